@@ -1,0 +1,113 @@
+//! Building architectures and random models in code: the official Jasper skeleton, metadata from a skeleton and a
+//! channel table, and randomly initialised weights (for tests and benchmarks; trained weights come from files).
+
+use crate::hierarchy::{HierarchyError, build_hierarchy};
+use crate::meta::{FORMAT_NAME, FORMAT_VERSION, LevelMeta, ModelMeta, Normalisation, SkeletonMeta};
+use crate::model::{LayerWeights, LinearWeights, Model};
+use crate::rng::SplitMix64;
+
+/// Channels per level of the published model, coarse → fine.
+pub const OFFICIAL_CHANNELS: [usize; 5] = [256, 128, 64, 64, 32];
+
+/// The official 20-joint Mixamo "Jasper" skeleton (reference §1.3), offsets in cm.
+pub fn jasper_skeleton() -> SkeletonMeta {
+    let names = [
+        "Hips", "Spine", "Spine1", "Spine2", "Neck", "Head", "LeftShoulder", "LeftArm", "LeftForeArm", "LeftHand",
+        "RightShoulder", "RightArm", "RightForeArm", "RightHand", "LeftUpLeg", "LeftLeg", "LeftFoot", "RightUpLeg",
+        "RightLeg", "RightFoot",
+    ];
+    let offsets = [
+        [0.0, 0.0, 0.0],
+        [0.0051, 8.712, -0.691],
+        [-0.0092, 8.660, -1.275],
+        [0.0063, 9.853, -1.857],
+        [0.0163, 11.421, -0.263],
+        [-0.0192, 9.262, 2.363],
+        [5.617, 6.732, -0.346],
+        [10.665, -0.183, -2.441],
+        [27.459, 0.0, 0.0],
+        [21.307, 0.0, 0.0],
+        [-5.617, 6.732, -0.346],
+        [-10.665, -0.183, -2.441],
+        [-27.459, 0.0, 0.0],
+        [-21.307, 0.0, 0.0],
+        [6.858, -6.740, 0.312],
+        [-0.368, -34.732, -4.572],
+        [0.368, -34.657, -6.067],
+        [-6.876, -6.733, 0.301],
+        [0.347, -34.795, -4.516],
+        [-0.347, -34.589, -6.070],
+    ];
+    SkeletonMeta {
+        joint_names: names.iter().map(|s| s.to_string()).collect(),
+        parents: vec![-1, 0, 1, 2, 3, 4, 3, 6, 7, 8, 3, 10, 11, 12, 0, 14, 15, 0, 17, 18],
+        offsets: offsets.to_vec(),
+        offset_unit: "cm".into(),
+        up_axis: "y".into(),
+        fps: 30.0,
+        foot_joints: vec!["LeftFoot".into(), "RightFoot".into()],
+    }
+}
+
+/// Metadata for a skeleton, channels per level (coarse → fine, one per pooling level) and coarsest frame count.
+/// Normalisation defaults to mean 0 / std 1.
+pub fn meta_for(skeleton: SkeletonMeta, channels: &[usize], coarsest_frames: usize, latent_dim: usize) -> Result<ModelMeta, String> {
+    let feet: Vec<usize> = skeleton
+        .foot_joints
+        .iter()
+        .map(|f| skeleton.joint_names.iter().position(|n| n == f).ok_or_else(|| format!("foot joint {f:?} not in the skeleton")))
+        .collect::<Result<_, _>>()?;
+    let levels = build_hierarchy(&skeleton.parents, &feet).map_err(|e: HierarchyError| e.to_string())?;
+    if levels.len() != channels.len() {
+        return Err(format!("the skeleton pools into {} levels but {} channel counts were given", levels.len(), channels.len()));
+    }
+    let j = levels.last().expect("levels").entities;
+    let levels: Vec<LevelMeta> = levels
+        .into_iter()
+        .enumerate()
+        .map(|(l, topology)| LevelMeta { channels: channels[l], frames: coarsest_frames << l, topology })
+        .collect();
+    Ok(ModelMeta {
+        format: FORMAT_NAME.into(),
+        version: FORMAT_VERSION,
+        name: "random".into(),
+        latent_dim,
+        mapping_layers: 8,
+        n_latent: 3 * (levels.len() - 1) + 2,
+        levels,
+        skeleton,
+        normalisation: Normalisation { mean: vec![[0.0; 4]; j], std: vec![[1.0; 4]; j] },
+        provenance: Default::default(),
+    })
+}
+
+/// A model with random weights of the official initialisation's scale (after equalised-lr scaling):
+/// mapping weights N(0, 1/d), modulation weights N(0, 1/d) with bias 1, conv weights N(0, 1/fan_in).
+pub fn random_model(meta: ModelMeta, seed: u64) -> Model {
+    let mut rng = SplitMix64::new(seed);
+    let mut normal = |n: usize, scale: f32| -> Vec<f32> { (0..n).map(|_| rng.next_normal() as f32 * scale).collect() };
+    let d = meta.latent_dim;
+    let inv_sqrt_d = 1.0 / (d as f32).sqrt();
+    let mapping = (0..meta.mapping_layers)
+        .map(|_| LinearWeights { weight: normal(d * d, inv_sqrt_d), bias: normal(d, 0.1) })
+        .collect();
+    let l0 = &meta.levels[0];
+    let constant = normal(l0.channels * l0.topology.entities * l0.frames, 1.0);
+    let layers = meta
+        .layer_specs()
+        .into_iter()
+        .map(|spec| {
+            let edges = meta.edges(&spec);
+            let fan_in = (spec.in_channels * spec.kernel * 3) as f32;
+            LayerWeights {
+                weight: normal(edges.len() * spec.kernel * spec.out_channels * spec.in_channels, 1.0 / fan_in.sqrt()),
+                bias: normal(spec.out_channels, 0.1),
+                modulation_weight: normal(spec.in_channels * d, inv_sqrt_d),
+                modulation_bias: normal(spec.in_channels, 0.1).into_iter().map(|v| v + 1.0).collect(),
+                edges,
+                spec,
+            }
+        })
+        .collect();
+    Model { meta, mapping, constant, layers }
+}

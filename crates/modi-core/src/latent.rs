@@ -1,0 +1,172 @@
+//! Latent requests shared by every backend: z / w / W+ inputs, style mixing at an inject index, and truncation
+//! toward a mean latent (reference §3.5), plus the [`Backend`] trait the CPU and GPU generators implement.
+//!
+//! Shapes: z and w are `(B, latent_dim)`, W+ is `(B, n_latent, latent_dim)`, all row-major f32.
+
+/// Where a generation starts in latent space.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Latents {
+    /// Gaussian z `(B, latent_dim)`, mapped to w; optionally a second z mixed in from `inject_index` on.
+    Z { z: Vec<f32>, mix: Option<Mix> },
+    /// w `(B, latent_dim)` (already mapped); optionally a second w mixed in.
+    W { w: Vec<f32>, mix: Option<Mix> },
+    /// Full W+ `(B, n_latent, latent_dim)`, used as is (truncation still applies row-wise).
+    WPlus(Vec<f32>),
+}
+
+/// Style mixing: rows `[0, inject_index)` come from the first latent, rows `[inject_index, n_latent)` from `other`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Mix {
+    /// The second latent, same kind and shape as the first.
+    pub other: Vec<f32>,
+    /// In `1..n_latent` (official range [1, 13]).
+    pub inject_index: usize,
+}
+
+/// Truncation `w' = mean + psi · (w − mean)`, applied to each style before broadcasting.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Truncation {
+    pub psi: f32,
+    /// `(latent_dim)` mean latent, e.g. from [`crate::cpu::CpuGenerator::mean_latent`].
+    pub mean: Vec<f32>,
+}
+
+/// One generation request for a batch of `batch` motions.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Request {
+    pub latents: Latents,
+    pub batch: usize,
+    pub truncation: Option<Truncation>,
+    /// Also return the to-motion output of every level.
+    pub sub_motions: bool,
+}
+
+/// What a backend returns.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Synthesis {
+    /// `(B, 4, J, T)` normalised motion (the last to-motion output).
+    pub motion: Vec<f32>,
+    /// `(B, n_latent, latent_dim)`: the W+ that was used.
+    pub wplus: Vec<f32>,
+    /// If requested: per level, coarse → fine, `(B, 4, J_l, T_l)`.
+    pub sub_motions: Vec<Vec<f32>>,
+}
+
+/// Errors of a generation.
+#[derive(Debug, thiserror::Error)]
+pub enum GenerateError {
+    #[error("{what}: expected {expected} values, found {found}")]
+    Shape { what: String, expected: usize, found: usize },
+    #[error("{what} contains NaN or infinity (first at index {index})")]
+    NonFinite { what: String, index: usize },
+    #[error("inject index {index} out of range 1..{n_latent}")]
+    InjectIndex { index: usize, n_latent: usize },
+    #[error("batch size must be at least 1")]
+    EmptyBatch,
+    #[error("GPU backend: {0}")]
+    Gpu(String),
+}
+
+/// A generator backend (CPU or GPU). The GPU backend reads back once per call.
+pub trait Backend {
+    /// Human-readable backend description, e.g. "cpu (2 threads)" or "gpu: llvmpipe (Vulkan)".
+    fn name(&self) -> String;
+    /// Mapping network: z `(B, latent_dim)` → w `(B, latent_dim)`.
+    fn map(&mut self, z: &[f32], batch: usize) -> Result<Vec<f32>, GenerateError>;
+    /// Full generation.
+    fn generate(&mut self, request: &Request) -> Result<Synthesis, GenerateError>;
+}
+
+/// Checks a slice's length and values.
+pub fn check_input(what: &str, values: &[f32], expected: usize) -> Result<(), GenerateError> {
+    if values.len() != expected {
+        return Err(GenerateError::Shape { what: what.into(), expected, found: values.len() });
+    }
+    if let Some(index) = values.iter().position(|v| !v.is_finite()) {
+        return Err(GenerateError::NonFinite { what: what.into(), index });
+    }
+    Ok(())
+}
+
+/// Validates a request's shapes and values for a model with `latent_dim` and `n_latent`.
+pub fn validate_request(req: &Request, latent_dim: usize, n_latent: usize) -> Result<(), GenerateError> {
+    if req.batch == 0 {
+        return Err(GenerateError::EmptyBatch);
+    }
+    let b = req.batch;
+    let check_mix = |mix: &Option<Mix>, what: &str| -> Result<(), GenerateError> {
+        if let Some(m) = mix {
+            check_input(what, &m.other, b * latent_dim)?;
+            if m.inject_index == 0 || m.inject_index >= n_latent {
+                return Err(GenerateError::InjectIndex { index: m.inject_index, n_latent });
+            }
+        }
+        Ok(())
+    };
+    match &req.latents {
+        Latents::Z { z, mix } => {
+            check_input("z", z, b * latent_dim)?;
+            check_mix(mix, "mixing z")?;
+        }
+        Latents::W { w, mix } => {
+            check_input("w", w, b * latent_dim)?;
+            check_mix(mix, "mixing w")?;
+        }
+        Latents::WPlus(wp) => check_input("W+", wp, b * n_latent * latent_dim)?,
+    }
+    if let Some(t) = &req.truncation {
+        check_input("mean latent", &t.mean, latent_dim)?;
+        if !t.psi.is_finite() {
+            return Err(GenerateError::NonFinite { what: "truncation psi".into(), index: 0 });
+        }
+    }
+    Ok(())
+}
+
+/// Builds W+ `(B, n_latent, d)` from one or two w `(B, d)` (already mapped) and an optional truncation.
+pub fn compose_wplus(
+    w: &[f32],
+    mix: Option<(&[f32], usize)>,
+    truncation: Option<&Truncation>,
+    batch: usize,
+    n_latent: usize,
+    d: usize,
+) -> Vec<f32> {
+    let mut out = vec![0.0f32; batch * n_latent * d];
+    for b in 0..batch {
+        for r in 0..n_latent {
+            let src = match mix {
+                Some((other, inject)) if r >= inject => &other[b * d..(b + 1) * d],
+                _ => &w[b * d..(b + 1) * d],
+            };
+            let dst = &mut out[(b * n_latent + r) * d..(b * n_latent + r + 1) * d];
+            truncate_into(dst, src, truncation);
+        }
+    }
+    out
+}
+
+/// Applies truncation row-wise to a W+ `(B, n_latent, d)`.
+pub fn truncate_wplus(wplus: &[f32], truncation: Option<&Truncation>, d: usize) -> Vec<f32> {
+    let mut out = vec![0.0f32; wplus.len()];
+    for (dst, src) in out.chunks_exact_mut(d).zip(wplus.chunks_exact(d)) {
+        truncate_into(dst, src, truncation);
+    }
+    out
+}
+
+fn truncate_into(dst: &mut [f32], src: &[f32], truncation: Option<&Truncation>) {
+    match truncation {
+        Some(t) => {
+            for ((o, &x), &m) in dst.iter_mut().zip(src).zip(&t.mean) {
+                *o = m + t.psi * (x - m);
+            }
+        }
+        None => dst.copy_from_slice(src),
+    }
+}
+
+/// Linear interpolation `a + t (b − a)` of two equally long latents.
+pub fn lerp(a: &[f32], b: &[f32], t: f32) -> Vec<f32> {
+    a.iter().zip(b).map(|(&x, &y)| x + t * (y - x)).collect()
+}

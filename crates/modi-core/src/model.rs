@@ -1,0 +1,342 @@
+//! A loaded, validated MoDi generator: metadata plus float32 weights in the layout of docs/MODEL_FORMAT.md.
+//!
+//! [`Model::from_bytes`] checks every tensor name, shape, dtype and value, and the metadata's consistency with the
+//! tensors and with the hierarchy recomputed from the skeleton, and reports **all** problems at once.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::Path;
+
+use safetensors::{Dtype, SafeTensors};
+
+use crate::hierarchy::build_hierarchy;
+use crate::meta::{FORMAT_NAME, FORMAT_VERSION, LayerKind, LayerSpec, ModelMeta};
+
+/// Errors of loading or saving a model file.
+#[derive(Debug, thiserror::Error)]
+pub enum ModelError {
+    #[error("cannot read model file {path}: {source}")]
+    Read { path: String, source: std::io::Error },
+    #[error("cannot write model file {path}: {source}")]
+    Write { path: String, source: std::io::Error },
+    #[error("{file} is not a valid safetensors file (truncated or corrupt?): {reason}")]
+    Corrupt { file: String, reason: String },
+    #[error("{file} has no `modi` entry in its safetensors __metadata__: it is not a modi-model file")]
+    NoMetadata { file: String },
+    #[error("{file}: the `modi` metadata is not valid JSON for format {FORMAT_NAME} v{FORMAT_VERSION}: {reason}")]
+    BadMetadata { file: String, reason: String },
+    #[error("{file} has {} problem(s):\n  - {}", problems.len(), problems.join("\n  - "))]
+    Invalid { file: String, problems: Vec<String> },
+}
+
+/// One layer's weights (shapes from [`LayerSpec`]: C in, O out, U kernel, E edges).
+#[derive(Clone, Debug)]
+pub struct LayerWeights {
+    pub spec: LayerSpec,
+    /// (output entity, input entity) per edge; see `ModelMeta::edges`.
+    pub edges: Vec<(usize, usize)>,
+    /// (E, U, O, C) effective weight.
+    pub weight: Vec<f32>,
+    /// (O) activation bias, or the to-motion bias (O = 4).
+    pub bias: Vec<f32>,
+    /// (C, latent_dim), already scaled by 1/√latent_dim.
+    pub modulation_weight: Vec<f32>,
+    /// (C).
+    pub modulation_bias: Vec<f32>,
+}
+
+/// One EqualLinear layer of the mapping network, scales baked in.
+#[derive(Clone, Debug)]
+pub struct LinearWeights {
+    /// (out, in) row-major.
+    pub weight: Vec<f32>,
+    /// (out).
+    pub bias: Vec<f32>,
+}
+
+/// A validated generator.
+#[derive(Clone, Debug)]
+pub struct Model {
+    pub meta: ModelMeta,
+    /// The 8 (or `mapping_layers`) EqualLinear layers, each (latent_dim, latent_dim).
+    pub mapping: Vec<LinearWeights>,
+    /// (C0, J0, T0) learned constant.
+    pub constant: Vec<f32>,
+    /// Layers in execution order.
+    pub layers: Vec<LayerWeights>,
+}
+
+/// Expected shape of every tensor of a model described by `meta`.
+pub fn expected_tensors(meta: &ModelMeta) -> BTreeMap<String, Vec<usize>> {
+    let mut t = BTreeMap::new();
+    let d = meta.latent_dim;
+    for k in 0..meta.mapping_layers {
+        t.insert(format!("mapping.{k}.weight"), vec![d, d]);
+        t.insert(format!("mapping.{k}.bias"), vec![d]);
+    }
+    if let Some(l0) = meta.levels.first() {
+        t.insert("const".into(), vec![l0.channels, l0.topology.entities, l0.frames]);
+    }
+    for spec in meta.layer_specs() {
+        let e = meta.edges(&spec).len();
+        let n = &spec.name;
+        t.insert(format!("{n}.weight"), vec![e, spec.kernel, spec.out_channels, spec.in_channels]);
+        t.insert(format!("{n}.bias"), vec![spec.out_channels]);
+        t.insert(format!("{n}.modulation.weight"), vec![spec.in_channels, d]);
+        t.insert(format!("{n}.modulation.bias"), vec![spec.in_channels]);
+    }
+    t
+}
+
+/// Problems of the metadata on its own (format, sizes, hierarchy, skeleton, normalisation).
+fn check_meta(meta: &ModelMeta, problems: &mut Vec<String>) {
+    if meta.format != FORMAT_NAME || meta.version != FORMAT_VERSION {
+        problems.push(format!(
+            "metadata: format {:?} version {}, expected {FORMAT_NAME:?} version {FORMAT_VERSION}",
+            meta.format, meta.version
+        ));
+    }
+    if meta.latent_dim == 0 || meta.mapping_layers == 0 {
+        problems.push(format!(
+            "metadata: latent_dim {} and mapping_layers {} must be > 0",
+            meta.latent_dim, meta.mapping_layers
+        ));
+    }
+    let n_levels = meta.levels.len();
+    if n_levels < 2 {
+        problems.push(format!("metadata: levels has {n_levels} entries, expected at least 2"));
+        return;
+    }
+    if meta.n_latent != 3 * (n_levels - 1) + 2 {
+        problems.push(format!(
+            "metadata: n_latent is {}, expected 3 * (levels - 1) + 2 = {}",
+            meta.n_latent,
+            3 * (n_levels - 1) + 2
+        ));
+    }
+    for (l, level) in meta.levels.iter().enumerate() {
+        if level.channels == 0 || level.frames == 0 {
+            problems.push(format!("levels[{l}]: channels {} and frames {} must be > 0", level.channels, level.frames));
+        }
+        if l > 0 && level.frames != 2 * meta.levels[l - 1].frames {
+            problems.push(format!(
+                "levels[{l}]: frames {} must be twice the coarser level's {}",
+                level.frames,
+                meta.levels[l - 1].frames
+            ));
+        }
+    }
+    let sk = &meta.skeleton;
+    let nj = sk.joint_names.len();
+    if sk.parents.len() != nj || sk.offsets.len() != nj {
+        problems.push(format!(
+            "skeleton: {nj} joint_names but {} parents and {} offsets",
+            sk.parents.len(),
+            sk.offsets.len()
+        ));
+    }
+    if sk.metres_per_unit().is_none() {
+        problems.push(format!("skeleton: offset_unit {:?}, expected \"cm\" or \"m\"", sk.offset_unit));
+    }
+    if sk.up_axis != "y" {
+        problems.push(format!("skeleton: up_axis {:?}, only \"y\" is supported", sk.up_axis));
+    }
+    if !(sk.fps.is_finite() && sk.fps > 0.0) {
+        problems.push(format!("skeleton: fps {} must be a positive number", sk.fps));
+    }
+    if sk.offsets.iter().flatten().any(|v| !v.is_finite()) {
+        problems.push("skeleton: offsets contain NaN or infinity".into());
+    }
+    let mut seen = std::collections::HashSet::new();
+    for n in &sk.joint_names {
+        if !seen.insert(n) {
+            problems.push(format!("skeleton: joint name {n:?} appears twice"));
+        }
+    }
+    let mut feet = Vec::new();
+    for f in &sk.foot_joints {
+        match sk.joint_names.iter().position(|n| n == f) {
+            Some(i) => feet.push(i),
+            None => problems.push(format!("skeleton: foot joint {f:?} is not among joint_names")),
+        }
+    }
+    if feet.len() == sk.foot_joints.len() {
+        match build_hierarchy(&sk.parents, &feet) {
+            Err(e) => problems.push(format!("skeleton: {e}")),
+            Ok(h) if h.len() != n_levels => problems.push(format!(
+                "levels: the skeleton pools into {} levels but the metadata lists {n_levels}",
+                h.len()
+            )),
+            Ok(h) => {
+                for (l, (want, got)) in h.iter().zip(&meta.levels).enumerate() {
+                    if want != &got.topology {
+                        problems.push(format!(
+                            "levels[{l}]: topology differs from the hierarchy computed from the skeleton \
+                             (expected {}, found {})",
+                            serde_json::to_string(want).unwrap_or_default(),
+                            serde_json::to_string(&got.topology).unwrap_or_default()
+                        ));
+                    }
+                }
+            }
+        }
+    }
+    let j = meta.levels[n_levels - 1].topology.entities;
+    let norm = &meta.normalisation;
+    if norm.mean.len() != j || norm.std.len() != j {
+        problems.push(format!(
+            "normalisation: mean has {} rows and std {}, expected {j} (finest-level entities)",
+            norm.mean.len(),
+            norm.std.len()
+        ));
+    }
+    if norm.mean.iter().flatten().any(|v| !v.is_finite()) {
+        problems.push("normalisation: mean contains NaN or infinity".into());
+    }
+    if norm.std.iter().flatten().any(|v| !(v.is_finite() && *v > 0.0)) {
+        problems.push("normalisation: std must be finite and > 0 everywhere".into());
+    }
+}
+
+fn dtype_name(d: Dtype) -> String {
+    format!("{d:?}")
+}
+
+impl Model {
+    /// Reads and validates a model file.
+    pub fn load(path: impl AsRef<Path>) -> Result<Self, ModelError> {
+        let path = path.as_ref();
+        let bytes = std::fs::read(path).map_err(|source| ModelError::Read { path: path.display().to_string(), source })?;
+        Self::from_bytes(&bytes, &path.display().to_string())
+    }
+
+    /// Parses and validates a model from the bytes of a safetensors file; `file` names it in errors.
+    pub fn from_bytes(bytes: &[u8], file: &str) -> Result<Self, ModelError> {
+        let corrupt = |e: safetensors::SafeTensorError| ModelError::Corrupt { file: file.into(), reason: e.to_string() };
+        let (_, header) = SafeTensors::read_metadata(bytes).map_err(corrupt)?;
+        let json = header
+            .metadata()
+            .as_ref()
+            .and_then(|m| m.get("modi"))
+            .ok_or_else(|| ModelError::NoMetadata { file: file.into() })?;
+        let meta: ModelMeta = serde_json::from_str(json)
+            .map_err(|e| ModelError::BadMetadata { file: file.into(), reason: e.to_string() })?;
+        let st = SafeTensors::deserialize(bytes).map_err(corrupt)?;
+        let mut problems = Vec::new();
+        check_meta(&meta, &mut problems);
+        if !problems.is_empty() {
+            // Shapes derive from the metadata: with broken metadata, tensor checks would only add noise.
+            return Err(ModelError::Invalid { file: file.into(), problems });
+        }
+        let expected = expected_tensors(&meta);
+        let present: HashMap<String, safetensors::tensor::TensorView<'_>> = st.tensors().into_iter().collect();
+        let mut data: HashMap<String, Vec<f32>> = HashMap::new();
+        for (name, shape) in &expected {
+            let Some(view) = present.get(name) else {
+                problems.push(format!("tensor {name}: missing (expected shape {shape:?})"));
+                continue;
+            };
+            if view.dtype() != Dtype::F32 {
+                problems.push(format!("tensor {name}: dtype {}, expected F32", dtype_name(view.dtype())));
+                continue;
+            }
+            if view.shape() != shape.as_slice() {
+                problems.push(format!("tensor {name}: shape {:?}, expected {shape:?}", view.shape()));
+                continue;
+            }
+            let values: Vec<f32> =
+                view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+            let bad = values.iter().filter(|v| !v.is_finite()).count();
+            if bad > 0 {
+                problems.push(format!("tensor {name}: {bad} NaN or infinite value(s)"));
+                continue;
+            }
+            data.insert(name.clone(), values);
+        }
+        let mut extra: Vec<&String> = present.keys().filter(|k| !expected.contains_key(*k)).collect();
+        extra.sort();
+        for name in extra {
+            problems.push(format!("tensor {name}: unexpected (not part of this architecture)"));
+        }
+        if !problems.is_empty() {
+            return Err(ModelError::Invalid { file: file.into(), problems });
+        }
+        let mut take = |n: &str| data.remove(n).expect("validated tensor present");
+        let mapping = (0..meta.mapping_layers)
+            .map(|k| LinearWeights { weight: take(&format!("mapping.{k}.weight")), bias: take(&format!("mapping.{k}.bias")) })
+            .collect();
+        let constant = take("const");
+        let layers = meta
+            .layer_specs()
+            .into_iter()
+            .map(|spec| {
+                let n = spec.name.clone();
+                LayerWeights {
+                    edges: meta.edges(&spec),
+                    weight: take(&format!("{n}.weight")),
+                    bias: take(&format!("{n}.bias")),
+                    modulation_weight: take(&format!("{n}.modulation.weight")),
+                    modulation_bias: take(&format!("{n}.modulation.bias")),
+                    spec,
+                }
+            })
+            .collect();
+        Ok(Model { meta, mapping, constant, layers })
+    }
+
+    /// Serialises the model as a modi-model safetensors file.
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let mut tensors: Vec<(String, Vec<usize>, &[f32])> = Vec::new();
+        let d = self.meta.latent_dim;
+        for (k, m) in self.mapping.iter().enumerate() {
+            tensors.push((format!("mapping.{k}.weight"), vec![d, d], &m.weight));
+            tensors.push((format!("mapping.{k}.bias"), vec![d], &m.bias));
+        }
+        let l0 = &self.meta.levels[0];
+        tensors.push(("const".into(), vec![l0.channels, l0.topology.entities, l0.frames], &self.constant));
+        for l in &self.layers {
+            let s = &l.spec;
+            let n = &s.name;
+            tensors.push((format!("{n}.weight"), vec![l.edges.len(), s.kernel, s.out_channels, s.in_channels], &l.weight));
+            tensors.push((format!("{n}.bias"), vec![s.out_channels], &l.bias));
+            tensors.push((format!("{n}.modulation.weight"), vec![s.in_channels, d], &l.modulation_weight));
+            tensors.push((format!("{n}.modulation.bias"), vec![s.in_channels], &l.modulation_bias));
+        }
+        let bytes: Vec<(String, Vec<usize>, Vec<u8>)> =
+            tensors.into_iter().map(|(n, s, v)| (n, s, v.iter().flat_map(|x| x.to_le_bytes()).collect())).collect();
+        let views: Vec<(String, safetensors::tensor::TensorView<'_>)> = bytes
+            .iter()
+            .map(|(n, s, b)| (n.clone(), safetensors::tensor::TensorView::new(Dtype::F32, s.clone(), b).expect("consistent view")))
+            .collect();
+        let mut md = HashMap::new();
+        md.insert("modi".to_string(), serde_json::to_string(&self.meta).expect("metadata serialises"));
+        safetensors::serialize(views, Some(md)).expect("in-memory serialisation")
+    }
+
+    /// Writes the model atomically (temporary file in the same folder, then rename).
+    pub fn save(&self, path: impl AsRef<Path>) -> Result<(), ModelError> {
+        let path = path.as_ref();
+        crate::io::write_atomic(path, &self.to_bytes())
+            .map_err(|source| ModelError::Write { path: path.display().to_string(), source })
+    }
+
+    /// Layers of one kind, in order.
+    pub fn layers_of(&self, kind: LayerKind) -> impl Iterator<Item = &LayerWeights> {
+        self.layers.iter().filter(move |l| l.spec.kind == kind)
+    }
+
+    /// Parameter count (floats) of the stored network.
+    pub fn parameter_count(&self) -> usize {
+        self.mapping.iter().map(|m| m.weight.len() + m.bias.len()).sum::<usize>()
+            + self.constant.len()
+            + self
+                .layers
+                .iter()
+                .map(|l| l.weight.len() + l.bias.len() + l.modulation_weight.len() + l.modulation_bias.len())
+                .sum::<usize>()
+    }
+
+    /// Output shape (4, J, T) of one motion.
+    pub fn motion_shape(&self) -> [usize; 3] {
+        self.meta.motion_shape()
+    }
+}

@@ -1,0 +1,103 @@
+//! Model file loading: round trip and rejection cases (every problem reported, names the key, expected vs found).
+
+use modi_core::builder::{jasper_skeleton, meta_for, random_model};
+use modi_core::{Model, ModelError};
+
+fn small() -> Model {
+    random_model(meta_for(jasper_skeleton(), &[8, 8, 4, 4, 4], 4, 16).unwrap(), 1)
+}
+
+#[test]
+fn round_trip_is_exact() {
+    let m = small();
+    let bytes = m.to_bytes();
+    let back = Model::from_bytes(&bytes, "mem").unwrap();
+    assert_eq!(back.meta, m.meta);
+    assert_eq!(back.layers.len(), 18);
+    for (a, b) in back.layers.iter().zip(&m.layers) {
+        assert_eq!(a.weight, b.weight);
+        assert_eq!(a.edges, b.edges);
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("m.safetensors");
+    m.save(&p).unwrap();
+    assert_eq!(std::fs::read(&p).unwrap(), bytes);
+}
+
+#[test]
+fn truncated_file_is_reported_as_corrupt() {
+    let bytes = small().to_bytes();
+    for cut in [0, 7, 100, bytes.len() / 2, bytes.len() - 1] {
+        let err = Model::from_bytes(&bytes[..cut], "cut.safetensors").unwrap_err();
+        assert!(matches!(err, ModelError::Corrupt { .. }), "cut at {cut}: {err}");
+        assert!(err.to_string().contains("cut.safetensors"));
+    }
+}
+
+/// Rewrites a model file with one tensor changed (None removes it) and/or extra tensors.
+fn rewrite(m: &Model, edit: impl Fn(&str, Vec<usize>, Vec<f32>) -> Option<(Vec<usize>, Vec<f32>)>, extra: bool, meta: Option<String>) -> Vec<u8> {
+    let bytes = m.to_bytes();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let mut owned: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::new();
+    for (name, view) in st.tensors() {
+        let vals: Vec<f32> = view.data().chunks_exact(4).map(|b| f32::from_le_bytes(b.try_into().unwrap())).collect();
+        if let Some((shape, v)) = edit(&name, view.shape().to_vec(), vals) {
+            owned.push((name, shape, v.iter().flat_map(|x| x.to_le_bytes()).collect()));
+        }
+    }
+    if extra {
+        owned.push(("bogus.weight".into(), vec![1], 1.0f32.to_le_bytes().to_vec()));
+    }
+    let views: Vec<(String, safetensors::tensor::TensorView<'_>)> = owned
+        .iter()
+        .map(|(n, s, b)| (n.clone(), safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.clone(), b).unwrap()))
+        .collect();
+    let mut md = std::collections::HashMap::new();
+    md.insert("modi".to_string(), meta.unwrap_or_else(|| serde_json::to_string(&m.meta).unwrap()));
+    safetensors::serialize(views, Some(md)).unwrap()
+}
+
+#[test]
+fn reports_every_tensor_problem_at_once() {
+    let m = small();
+    let bytes = rewrite(
+        &m,
+        |name, shape, mut v| match name {
+            "convs.4.weight" => None,
+            "convs.1.bias" => Some((vec![shape[0] + 1], vec![0.0; shape[0] + 1])),
+            "mapping.3.bias" => {
+                v[5] = f32::NAN;
+                Some((shape, v))
+            }
+            _ => Some((shape, v)),
+        },
+        true,
+        None,
+    );
+    let err = Model::from_bytes(&bytes, "bad.safetensors").unwrap_err();
+    let ModelError::Invalid { file, problems } = &err else { panic!("{err}") };
+    assert_eq!(file, "bad.safetensors");
+    let text = problems.join("\n");
+    assert!(text.contains("tensor convs.4.weight: missing"), "{text}");
+    assert!(text.contains("tensor convs.1.bias: shape [9], expected [8]"), "{text}");
+    assert!(text.contains("tensor mapping.3.bias: 1 NaN"), "{text}");
+    assert!(text.contains("tensor bogus.weight: unexpected"), "{text}");
+    assert_eq!(problems.len(), 4, "{text}");
+}
+
+#[test]
+fn metadata_that_contradicts_the_skeleton_is_rejected() {
+    let m = small();
+    let mut meta = m.meta.clone();
+    meta.levels[2].topology.neighbours[0].pop();
+    meta.normalisation.std[3][1] = 0.0;
+    meta.n_latent = 13;
+    let bytes = rewrite(&m, |_, s, v| Some((s, v)), false, Some(serde_json::to_string(&meta).unwrap()));
+    let err = Model::from_bytes(&bytes, "meta.safetensors").unwrap_err();
+    let text = err.to_string();
+    assert!(text.contains("levels[2]: topology differs"), "{text}");
+    assert!(text.contains("normalisation: std must be finite and > 0"), "{text}");
+    assert!(text.contains("n_latent is 13, expected 3 * (levels - 1) + 2 = 14"), "{text}");
+    let bytes = rewrite(&m, |_, s, v| Some((s, v)), false, Some("{\"format\": 3".into()));
+    assert!(matches!(Model::from_bytes(&bytes, "x").unwrap_err(), ModelError::BadMetadata { .. }));
+}

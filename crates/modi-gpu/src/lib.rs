@@ -1,0 +1,1 @@
+//! modi-gpu (being built).

@@ -1,0 +1,1 @@
+//! modi facade (being built).
