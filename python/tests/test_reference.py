@@ -154,3 +154,183 @@ def test_normal_z_box_muller_by_hand():
 def test_rng_golden_up_to_date(golden_dir):
     with open(os.path.join(golden_dir, "rng.json")) as f:
         assert json.load(f) == rng.rng_golden()
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# model format + official dense reference vs our gathered forward
+# ---------------------------------------------------------------------------------------------------------------
+
+torch = pytest.importorskip("torch")
+from modi_py import model_format as mf  # noqa: E402
+from modi_py import reference as R  # noqa: E402
+
+SMALL = [16, 8, 8, 8, 4]
+
+
+def _convert(g, parents=H.JASPER_PARENTS, names=H.JASPER_NAMES, offsets=H.JASPER_OFFSETS_CM,
+             feet=("LeftFoot", "RightFoot"), dtype=np.float32, seed=0):
+    J = g.levels[-1].entities
+    rs = np.random.RandomState(seed)
+    return R.official_to_modi(g.state_dict(), joint_names=names, parents=parents, offsets=offsets,
+                              offset_unit="cm", foot_joints=list(feet), mean=rs.randn(J, 4),
+                              std=rs.rand(J, 4) + 0.5, provenance={"source": "test"}, dtype=dtype)
+
+
+def _model(channels, seed=0):
+    torch.manual_seed(seed)
+    return R.perturb_(R.OfficialGenerator(H.JASPER_PARENTS, H.JASPER_FEET, channels), seed + 1)
+
+
+def test_official_state_dict_keys_and_shapes():
+    g = R.OfficialGenerator(H.JASPER_PARENTS, H.JASPER_FEET)
+    sd = g.state_dict()
+    assert len(sd) == 137  # reference §5.2
+    expect = {
+        "style.1.weight": (512, 512), "style.8.bias": (512,), "input.input": (1, 256, 4, 4),
+        "conv1.conv.weight": (1, 256, 256, 4, 4, 3), "conv1.conv.mask": (1, 256, 256, 4, 4, 3),
+        "conv1.conv.scale": (1, 1, 1, 4, 1, 1), "conv1.conv.modulation.weight": (256, 512),
+        "conv1.conv.modulation.bias": (256,), "conv1.activate.bias": (256,),
+        "to_xyz1.bias": (1, 4, 1, 1), "to_xyz1.conv.weight": (1, 4, 256, 4, 4, 1),
+        "convs.0.conv.weight": (1, 128, 256, 4, 5, 3), "convs.0.conv.blur.kernel": (1, 4),
+        "convs.1.conv.weight": (1, 128, 128, 5, 5, 3), "convs.3.conv.weight": (1, 64, 128, 5, 10, 3),
+        "convs.6.conv.weight": (1, 64, 64, 10, 12, 3), "convs.9.conv.weight": (1, 32, 64, 12, 23, 3),
+        "convs.11.conv.weight": (1, 32, 32, 23, 23, 3), "convs.9.conv.scale": (1, 1, 1, 12, 1, 1),
+        "to_xyzs.0.skeleton_unpool.weight": (5, 4), "to_xyzs.3.skeleton_unpool.weight": (23, 12),
+        "to_xyzs.3.conv.weight": (1, 4, 32, 23, 23, 1), "to_xyzs.2.upsample.kernel": (1, 4),
+        "to_xyzs.3.conv.modulation.weight": (32, 512),
+    }
+    for k, shp in expect.items():
+        assert tuple(sd[k].shape) == shp, k
+    assert torch.allclose(sd["convs.0.conv.blur.kernel"], torch.tensor([[.25, .75, .75, .25]]))
+    # modulation bias initialised to 1, scale = 1/sqrt(C * |neighbours| * U)
+    assert torch.all(sd["conv1.conv.modulation.bias"] == 1)
+    nb0 = [3, 4, 3, 2]
+    assert torch.allclose(sd["conv1.conv.scale"].flatten(), torch.tensor([1 / math.sqrt(256 * n * 3) for n in nb0]))
+    # up conv scale is per coarse input entity: 1/sqrt(C * |pool group| * U)
+    pools = [len(p) for p in g.levels[4].pool]
+    assert torch.allclose(sd["convs.9.conv.scale"].flatten(), torch.tensor([1 / math.sqrt(64 * n * 3) for n in pools]))
+    assert sd["to_xyzs.1.skeleton_unpool.weight"][9].abs().sum() == 0  # uncovered contact
+
+
+@pytest.mark.parametrize("channels", [SMALL, R.OFFICIAL_CHANNELS], ids=["small", "official"])
+def test_dense_official_equals_gathered_fp32(channels):
+    g = _model(channels)
+    tensors, meta = _convert(g)
+    z = torch.randn(3, 512, generator=torch.Generator().manual_seed(5))
+    with torch.no_grad():
+        ref, wp = g([z], return_sub_motions=True)
+        w = mf.mapping(tensors, meta, z)
+        out, subs = mf.forward_gathered(tensors, meta, wp)
+    err_w = (w - wp[:, 0]).abs().max().item()
+    err = (out - ref[-1]).abs().max().item()
+    scale = ref[-1].abs().max().item()
+    print(f"\nchannels {channels}: fp32 |w err| {err_w:.2e}, |output err| {err:.2e} (max |output| {scale:.1f})")
+    assert err_w <= 1e-5
+    assert err <= 1e-4
+    for a, b in zip(subs, ref):
+        assert a.shape == b.shape and (a - b).abs().max().item() <= 1e-4
+
+
+def test_dense_official_equals_gathered_fp64_per_layer():
+    g = _model(SMALL, seed=3).double()
+    tensors, meta = _convert(g, dtype=np.float64)
+    z = torch.randn(2, 512, dtype=torch.float64, generator=torch.Generator().manual_seed(1))
+    tr_ref, tr_ours = {}, {}
+    with torch.no_grad():
+        ref, wp = g([z], trace=tr_ref)
+        out, _ = mf.forward_gathered(tensors, meta, wp, trace=tr_ours)
+    assert set(tr_ref) == set(tr_ours)
+    worst = max((tr_ref[k] - tr_ours[k]).abs().max().item() for k in tr_ref)
+    err = (out - ref).abs().max().item()
+    print(f"\nfp64 per-layer worst {worst:.2e}, output {err:.2e}")
+    assert worst <= 1e-9 and err <= 1e-9
+    names = {s.name for s in mf.layer_specs(meta)}
+    for n in names:
+        assert f"{n}.style" in tr_ours and f"{n}.output" in tr_ours
+    assert tr_ours["convs.0.pre_demod"].shape == (2, 8, 5, 8)
+    assert "skip_in.4" in tr_ours and tr_ours["skip_in.4"].shape == (2, 4, 12, 32)
+
+
+def test_dead_wplus_rows():
+    g = _model(SMALL, seed=4)
+    tensors, meta = _convert(g)
+    wp = torch.randn(2, 14, 512, generator=torch.Generator().manual_seed(2))
+    wp2 = wp.clone()
+    wp2[:, [3, 6, 9, 12]] = torch.randn(2, 4, 512) * 10
+    with torch.no_grad():
+        a, _ = g([wp], input_is_latent=True)
+        b, _ = g([wp2], input_is_latent=True)
+        c, _ = mf.forward_gathered(tensors, meta, wp)
+        d, _ = mf.forward_gathered(tensors, meta, wp2)
+        wp3 = wp.clone()
+        wp3[:, 13] += 1
+        e, _ = mf.forward_gathered(tensors, meta, wp3)
+    assert torch.equal(a, b) and torch.equal(c, d)
+    assert (c - e).abs().max() > 1e-3  # a live row does matter
+    assert {s.row for s in mf.layer_specs(meta)} == set(range(14)) - {3, 6, 9, 12}
+
+
+def test_truncation_and_mixing_match_official():
+    g = _model(SMALL, seed=6)
+    tensors, meta = _convert(g)
+    gen = torch.Generator().manual_seed(9)
+    z1, z2, zm = torch.randn(3, 512, generator=gen), torch.randn(3, 512, generator=gen), torch.randn(64, 512, generator=gen)
+    with torch.no_grad():
+        m_ref = g.mean_latent(zm)
+        m = mf.mean_latent(tensors, meta, zm)
+        assert (m - m_ref[0]).abs().max() < 1e-5
+        ref, _ = g([z1], truncation=0.7, truncation_latent=m_ref)
+        ours, _ = mf.forward_gathered(tensors, meta, mf.make_wplus(mf.mapping(tensors, meta, z1), psi=0.7,
+                                                                    mean_latent=m))
+        assert (ref - ours).abs().max() < 1e-4
+        ref, wl = g([z1, z2], inject_index=5)
+        wp = mf.make_wplus(mf.mapping(tensors, meta, z1), mf.mapping(tensors, meta, z2), inject_index=5)
+        assert (wp - wl).abs().max() < 1e-5
+        ours, _ = mf.forward_gathered(tensors, meta, wp)
+        assert (ref - ours).abs().max() < 1e-4
+    with pytest.raises(ValueError, match="inject_index"):
+        mf.make_wplus(z1, z2, inject_index=14)
+
+
+def test_model_file_round_trip_and_checks(tmp_path):
+    g = _model(SMALL, seed=7)
+    tensors, meta = _convert(g)
+    p = str(tmp_path / "m.safetensors")
+    mf.write_model(p, tensors, meta)
+    t2, m2 = mf.read_model(p)
+    assert m2 == meta and set(t2) == set(tensors)
+    assert all(np.array_equal(t2[k], tensors[k]) for k in tensors)
+    assert mf.check_model(t2, m2) == []
+    assert [os.path.basename(f) for f in os.listdir(tmp_path)] == ["m.safetensors"]  # no temp file left
+    # edge lists
+    assert len(mf.edges(meta, "conv1")) == sum(len(n) for n in meta["levels"][0]["neighbours"])
+    assert mf.edges(meta, "convs.3")[-1] == (8, 4)  # level-2 contact 9 has no coarse parent
+    assert (9, 4) not in mf.edges(meta, "convs.3")
+    assert t2["convs.3.weight"].shape == (len(mf.edges(meta, "convs.3")), 3, 8, 8)
+    # problems are all reported
+    bad = dict(t2)
+    bad["conv1.weight"] = bad["conv1.weight"][:3]
+    del bad["const"]
+    bad_meta = json.loads(json.dumps(m2))
+    bad_meta["levels"][2]["neighbours"][0] = [0]
+    probs = mf.check_model(bad, bad_meta)
+    assert any("levels[2].neighbours" in s for s in probs)
+    bad_meta = json.loads(json.dumps(m2))
+    probs = mf.check_model(bad, bad_meta)
+    assert any("'const': missing" in s for s in probs)
+    assert any("'conv1.weight': expected shape (12, 3, 16, 16), found (3, 3, 16, 16)" in s for s in probs)
+    with pytest.raises(mf.ModelFormatError, match="must be float32"):
+        mf.write_model(p, {"x": np.zeros(3)}, meta)
+
+
+def test_bandai_topology_parity():
+    torch.manual_seed(11)
+    g = R.perturb_(R.OfficialGenerator(H.BANDAI_PARENTS, H.BANDAI_FEET, [8, 8, 4, 4, 4]), 12)
+    tensors, meta = _convert(g, parents=H.BANDAI_PARENTS, names=H.BANDAI_NAMES, offsets=np.ones((19, 3)),
+                             feet=("Foot_L", "Foot_R"))
+    wp = torch.randn(2, 14, 512, generator=torch.Generator().manual_seed(3))
+    with torch.no_grad():
+        a, _ = g([wp], input_is_latent=True)
+        b, _ = mf.forward_gathered(tensors, meta, wp)
+    assert a.shape == (2, 4, 22, 64)
+    assert (a - b).abs().max() < 1e-4
