@@ -1,1 +1,52 @@
-//! modi facade (being built).
+//! # modi — MoDi motion synthesis for Rust tools
+//!
+//! An embeddable implementation of MoDi (Raab et al., CVPR 2023), the skeleton-aware StyleGAN2-style generator of
+//! 3D character motion. Load a model file ([`Model::load`], or the embedded [`default_model`]), open a
+//! [`Generator`] on the CPU or a wgpu GPU, and generate normalised motions `(B, 4, J, T)`.
+//!
+//! ```no_run
+//! use modi::{Generator, BackendChoice};
+//! let model = modi::default_model()?;
+//! let mut g = Generator::new(model, BackendChoice::Auto)?;
+//! let out = g.sample_seeds(42, 4, None)?; // 4 motions from seeds 42..45, no truncation
+//! assert_eq!(out.motion.len(), 4 * g.model_meta().motion_shape().iter().product::<usize>());
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
+
+pub mod generator;
+pub mod npy;
+
+pub use generator::{BackendChoice, Generator, GeneratorError, MEAN_LATENT_SAMPLES, MEAN_LATENT_SEED};
+pub use modi_core::latent::{Backend, GenerateError, Latents, Mix, Request, Synthesis, Truncation};
+pub use modi_core::{Model, ModelError, ModelMeta, builder, hierarchy, meta, rng};
+pub use modi_core as core;
+
+/// Whether this build embeds a default model (`assets/default.modi.safetensors` existed at build time).
+pub const HAS_DEFAULT_MODEL: bool = cfg!(modi_default_model);
+
+#[cfg(modi_default_model)]
+static DEFAULT_MODEL_BYTES: &[u8] = include_bytes!(env!("MODI_DEFAULT_MODEL"));
+
+/// The bytes of the embedded default model, if this build has one.
+pub fn default_model_bytes() -> Option<&'static [u8]> {
+    #[cfg(modi_default_model)]
+    {
+        Some(DEFAULT_MODEL_BYTES)
+    }
+    #[cfg(not(modi_default_model))]
+    {
+        None
+    }
+}
+
+/// Loads the embedded default model (trained on the Bandai Namco Research Motion Dataset, CC BY-NC 4.0: see
+/// `assets/README.md`).
+pub fn default_model() -> Result<Model, ModelError> {
+    match default_model_bytes() {
+        Some(b) => Model::from_bytes(b, "<embedded default model>"),
+        None => Err(ModelError::Invalid {
+            file: "<embedded default model>".into(),
+            problems: vec!["this build has no embedded default model (assets/default.modi.safetensors was missing at build time); pass --model".into()],
+        }),
+    }
+}

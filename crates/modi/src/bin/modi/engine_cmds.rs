@@ -1,0 +1,284 @@
+//! Engine subcommands: `info`, `generate`, `import-official`, `bench`.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, ValueEnum};
+use modi::npy;
+use modi::{BackendChoice, Generator, Latents, Mix, Model, Request, Truncation};
+
+/// Backend flag.
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum BackendArg {
+    /// GPU if available, else CPU.
+    Auto,
+    Gpu,
+    Cpu,
+}
+
+impl From<BackendArg> for BackendChoice {
+    fn from(b: BackendArg) -> Self {
+        match b {
+            BackendArg::Auto => BackendChoice::Auto,
+            BackendArg::Gpu => BackendChoice::Gpu,
+            BackendArg::Cpu => BackendChoice::Cpu,
+        }
+    }
+}
+
+/// Loads `--model`, or the embedded default model when omitted.
+pub fn load_model(path: Option<&Path>) -> Result<Model> {
+    match path {
+        Some(p) => Model::load(p).with_context(|| format!("loading model {}", p.display())),
+        None => modi::default_model().context("no --model given and no usable embedded default model"),
+    }
+}
+
+/// Opens a generator and tells the user on stderr which backend runs.
+pub fn open_generator(model: Model, backend: BackendArg) -> Result<Generator> {
+    let g = Generator::new(model, backend.into())?;
+    match g.fallback_reason() {
+        Some(why) => eprintln!("backend: {} (no GPU: {why})", g.backend_name()),
+        None => eprintln!("backend: {}", g.backend_name()),
+    }
+    Ok(g)
+}
+
+#[derive(Args)]
+pub struct InfoArgs {
+    /// Model file (.safetensors); the embedded default model when omitted.
+    pub model: Option<PathBuf>,
+}
+
+pub fn info(a: InfoArgs) -> Result<()> {
+    let model = load_model(a.model.as_deref())?;
+    let m = &model.meta;
+    println!("model: {} (format {} v{})", if m.name.is_empty() { "(unnamed)" } else { &m.name }, m.format, m.version);
+    println!("parameters: {} ({:.1} MB as f32)", model.parameter_count(), model.parameter_count() as f64 * 4.0 / 1e6);
+    println!("latent: {} (mapping: PixelNorm + {} EqualLinear), W+ rows: {}", m.latent_dim, m.mapping_layers, m.n_latent);
+    let [k, j, t] = m.motion_shape();
+    println!("output: ({k}, {j}, {t}) per motion = {} joints + global position + {} foot contacts, {} frames at {} fps ({:.2} s)",
+        m.skeleton.joint_names.len(), m.skeleton.foot_joints.len(), t, m.skeleton.fps, t as f32 / m.skeleton.fps);
+    println!("levels (coarse -> fine):");
+    println!("  {:>5} {:>8} {:>6} {:>8} {:>9}  skeletal parents", "level", "channels", "frames", "entities", "neighbour");
+    for (l, lv) in m.levels.iter().enumerate() {
+        let edges: usize = lv.topology.neighbours.iter().map(Vec::len).sum();
+        println!("  {:>5} {:>8} {:>6} {:>8} {:>9}  {:?}", l, lv.channels, lv.frames, lv.topology.entities, edges, lv.topology.skeletal_parents);
+    }
+    println!("layers:");
+    for l in &model.layers {
+        let s = &l.spec;
+        println!("  {:<12} {:<9} level {} {:>4} -> {:<4} U={} edges={:<3} W+ row {}", s.name, format!("{:?}", s.kind), s.level, s.in_channels, s.out_channels, s.kernel, l.edges.len(), s.latent_row);
+    }
+    let sk = &m.skeleton;
+    println!("skeleton: {} joints, offsets in {}, up axis {}, feet {:?}", sk.joint_names.len(), sk.offset_unit, sk.up_axis, sk.foot_joints);
+    for (i, n) in sk.joint_names.iter().enumerate() {
+        let o = sk.offsets[i];
+        println!("  {:>2} {:<16} parent {:>2}  offset ({:.3}, {:.3}, {:.3})", i, n, sk.parents[i], o[0], o[1], o[2]);
+    }
+    if !m.provenance.is_empty() {
+        println!("provenance:");
+        for (k, v) in &m.provenance {
+            println!("  {k}: {}", v.as_str().map(str::to_string).unwrap_or_else(|| v.to_string()));
+        }
+    }
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct GenerateArgs {
+    /// Model file; the embedded default model when omitted.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// First seed of the project RNG (z for seeds N..N+count-1).
+    #[arg(long, group = "source")]
+    pub seed: Option<u64>,
+    /// Number of motions with --seed.
+    #[arg(long, default_value_t = 1)]
+    pub count: usize,
+    /// z latents (B, latent) float32 .npy.
+    #[arg(long, group = "source")]
+    pub z: Option<PathBuf>,
+    /// w latents (B, latent) float32 .npy (skips the mapping network).
+    #[arg(long, group = "source")]
+    pub w: Option<PathBuf>,
+    /// W+ latents (B, n_latent, latent) float32 .npy.
+    #[arg(long, group = "source")]
+    pub wplus: Option<PathBuf>,
+    /// Truncation psi (1 = none).
+    #[arg(long)]
+    pub truncation: Option<f32>,
+    /// Mean latent (latent,) or (1, latent) .npy for truncation; default: computed from 4096 project-RNG samples.
+    #[arg(long, requires = "truncation")]
+    pub mean_latent: Option<PathBuf>,
+    /// Style mixing: second latents from seeds N2.. (rows from the inject index on).
+    #[arg(long, group = "mix")]
+    pub mix_seed: Option<u64>,
+    /// Style mixing: second z latents (B, latent) .npy.
+    #[arg(long, group = "mix")]
+    pub mix_z: Option<PathBuf>,
+    /// First W+ row taken from the mixing latent (1..n_latent-1); default: n_latent / 2.
+    #[arg(long)]
+    pub inject_index: Option<usize>,
+    /// Also write every level's to-motion output as OUT.sub<L>.npy.
+    #[arg(long)]
+    pub sub_motions: bool,
+    #[arg(long, value_enum, default_value_t = BackendArg::Auto)]
+    pub backend: BackendArg,
+    /// Output .npy (B, 4, J, T); the W+ used goes to OUT.w.npy.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+fn sibling(out: &Path, suffix: &str) -> PathBuf {
+    let stem = out.file_stem().map(|s| s.to_string_lossy().to_string()).unwrap_or_default();
+    out.with_file_name(format!("{stem}{suffix}"))
+}
+
+/// Reads a latent .npy whose shape must be (B, d) (or (d) for one row); returns (rows, values).
+fn read_latents(path: &Path, d: usize, what: &str) -> Result<(usize, Vec<f32>)> {
+    let a = npy::read(path)?;
+    match a.shape.as_slice() {
+        [n, k] if *k == d && *n > 0 => Ok((*n, a.data)),
+        [k] if *k == d => Ok((1, a.data)),
+        s => bail!("{}: {what} must have shape (B, {d}), found {s:?}", path.display()),
+    }
+}
+
+pub fn generate(a: GenerateArgs) -> Result<()> {
+    let model = load_model(a.model.as_deref())?;
+    let (d, n_latent) = (model.meta.latent_dim, model.meta.n_latent);
+    let [k, j, t] = model.meta.motion_shape();
+    let n_levels = model.meta.levels.len();
+    let level_shapes: Vec<[usize; 3]> = model.meta.levels.iter().map(|l| [4, l.topology.entities, l.frames]).collect();
+    let mut g = open_generator(model, a.backend)?;
+    let (batch, first) = if let Some(p) = &a.z {
+        let (b, z) = read_latents(p, d, "z")?;
+        (b, Latents::Z { z, mix: None })
+    } else if let Some(p) = &a.w {
+        let (b, w) = read_latents(p, d, "w")?;
+        (b, Latents::W { w, mix: None })
+    } else if let Some(p) = &a.wplus {
+        let arr = npy::read(p)?;
+        match arr.shape.as_slice() {
+            [b, r, k] if *r == n_latent && *k == d && *b > 0 => (*b, Latents::WPlus(arr.data)),
+            s => bail!("{}: W+ must have shape (B, {n_latent}, {d}), found {s:?}", p.display()),
+        }
+    } else {
+        let seed = a.seed.unwrap_or(0);
+        if a.count == 0 {
+            bail!("--count must be at least 1");
+        }
+        (a.count, Latents::Z { z: g.z_for_seeds(seed, a.count), mix: None })
+    };
+    let mix_other = if let Some(s) = a.mix_seed {
+        Some(g.z_for_seeds(s, batch))
+    } else if let Some(p) = &a.mix_z {
+        let (b, z2) = read_latents(p, d, "mixing z")?;
+        if b != batch {
+            bail!("{}: {b} mixing latents for {batch} motions", p.display());
+        }
+        Some(z2)
+    } else {
+        None
+    };
+    let latents = match (first, mix_other) {
+        (l, None) => l,
+        (Latents::WPlus(_), Some(_)) => bail!("style mixing needs --seed, --z or --w, not --wplus"),
+        (Latents::Z { z, .. }, Some(other)) => {
+            let inject_index = a.inject_index.unwrap_or(n_latent / 2);
+            Latents::Z { z, mix: Some(Mix { other, inject_index }) }
+        }
+        (Latents::W { w, .. }, Some(other)) => {
+            // A seed-drawn mixing latent is a z: map it so both styles live in W.
+            let other = g.map(&other, batch)?;
+            let inject_index = a.inject_index.unwrap_or(n_latent / 2);
+            Latents::W { w, mix: Some(Mix { other, inject_index }) }
+        }
+    };
+    let truncation = match a.truncation {
+        None => None,
+        Some(psi) => {
+            let mean = match &a.mean_latent {
+                Some(p) => read_latents(p, d, "mean latent")?.1.get(..d).map(<[f32]>::to_vec).context("mean latent")?,
+                None => g.mean_latent()?,
+            };
+            Some(Truncation { psi, mean })
+        }
+    };
+    // Probe the output paths before the work.
+    for p in [a.out.clone(), sibling(&a.out, ".w.npy")] {
+        let dir = p.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+        if !dir.is_dir() {
+            bail!("cannot write {}: folder {} does not exist", p.display(), dir.display());
+        }
+    }
+    let bar = (batch > 256).then(|| indicatif::ProgressBar::new(batch as u64));
+    let chunk = 256;
+    let mut motion = Vec::with_capacity(batch * k * j * t);
+    let mut wplus = Vec::with_capacity(batch * n_latent * d);
+    let mut subs: Vec<Vec<f32>> = vec![Vec::new(); n_levels];
+    let started = Instant::now();
+    for start in (0..batch).step_by(chunk) {
+        let n = chunk.min(batch - start);
+        let rows = |v: &Vec<f32>, w: usize| v[start * w..(start + n) * w].to_vec();
+        let part = match &latents {
+            Latents::Z { z, mix } => Latents::Z { z: rows(z, d), mix: mix.as_ref().map(|m| Mix { other: rows(&m.other, d), inject_index: m.inject_index }) },
+            Latents::W { w, mix } => Latents::W { w: rows(w, d), mix: mix.as_ref().map(|m| Mix { other: rows(&m.other, d), inject_index: m.inject_index }) },
+            Latents::WPlus(wp) => Latents::WPlus(rows(wp, n_latent * d)),
+        };
+        let out = g.generate(&Request { latents: part, batch: n, truncation: truncation.clone(), sub_motions: a.sub_motions })?;
+        motion.extend_from_slice(&out.motion);
+        wplus.extend_from_slice(&out.wplus);
+        for (acc, s) in subs.iter_mut().zip(out.sub_motions) {
+            acc.extend_from_slice(&s);
+        }
+        if let Some(b) = &bar {
+            b.inc(n as u64);
+        }
+    }
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+    npy::write(&a.out, &[batch, k, j, t], &motion)?;
+    npy::write(&sibling(&a.out, ".w.npy"), &[batch, n_latent, d], &wplus)?;
+    if a.sub_motions {
+        for (l, s) in subs.iter().enumerate() {
+            let [k, jl, tl] = level_shapes[l];
+            npy::write(&sibling(&a.out, &format!(".sub{l}.npy")), &[batch, k, jl, tl], s)?;
+        }
+    }
+    eprintln!("wrote {} motions ({k}, {j}, {t}) to {} in {:.1} ms", batch, a.out.display(), started.elapsed().as_secs_f64() * 1e3);
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct ImportArgs {
+    /// Official checkpoint (torch.save dict with g_ema, args, mean_joints, std_joints).
+    #[arg(long)]
+    pub ckpt: PathBuf,
+    /// The official edge_rot_data.npy (element 0 gives names, parents, offsets).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Output model file.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Frames per second to record (the official data is 30 fps; its BVHs claim 24).
+    #[arg(long, default_value_t = 30.0)]
+    pub fps: f32,
+    /// Python interpreter with torch and numpy.
+    #[arg(long, default_value = "python3")]
+    pub python: String,
+}
+
+pub fn import_official(_a: ImportArgs) -> Result<()> {
+    bail!("import-official: not wired yet")
+}
+
+#[derive(Args)]
+pub struct BenchArgs {}
+
+pub fn bench(_a: BenchArgs) -> Result<()> {
+    bail!("bench: not wired yet")
+}

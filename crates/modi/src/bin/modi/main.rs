@@ -1,0 +1,42 @@
+//! `modi`: the headless MoDi command line (generate raw motions, inspect and import models, benchmark, export).
+
+mod engine_cmds;
+
+use clap::{Parser, Subcommand};
+
+/// MoDi motion synthesis: sample, inspect and export skeleton-aware generated motion.
+#[derive(Parser)]
+#[command(name = "modi", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Print a model file's architecture and skeleton summary.
+    Info(engine_cmds::InfoArgs),
+    /// Generate raw normalised motions (B, 4, J, T) as .npy, plus the W+ latents used.
+    Generate(engine_cmds::GenerateArgs),
+    /// Convert an official MoDi training checkpoint (torch .pt) into a modi-model file (needs python3 + torch).
+    ImportOfficial(engine_cmds::ImportArgs),
+    /// Benchmark motions/s of the CPU and GPU backends (and the PyTorch reference) on the official-size network.
+    Bench(engine_cmds::BenchArgs),
+}
+
+fn main() -> std::process::ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Info(a) => engine_cmds::info(a),
+        Command::Generate(a) => engine_cmds::generate(a),
+        Command::ImportOfficial(a) => engine_cmds::import_official(a),
+        Command::Bench(a) => engine_cmds::bench(a),
+    };
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::from(2)
+        }
+    }
+}

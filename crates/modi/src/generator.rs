@@ -1,0 +1,131 @@
+//! [`Generator`]: one model on one backend (CPU, or a wgpu GPU), with the conveniences every front end needs
+//! (seeds → z, a reproducible mean latent for truncation, batched requests).
+
+use modi_core::cpu::CpuGenerator;
+use modi_core::latent::{Backend, GenerateError, Latents, Request, Synthesis, Truncation};
+use modi_core::{Model, ModelMeta};
+
+/// Seed of the project RNG stream used for the mean latent (the official code re-samples it unseeded each run).
+pub const MEAN_LATENT_SEED: u64 = 0x6D65_616E; // "mean"
+/// Number of mapped samples averaged for the mean latent (as the official `--truncation_mean 4096`).
+pub const MEAN_LATENT_SAMPLES: usize = 4096;
+
+/// Which backend to open.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum BackendChoice {
+    /// A GPU if an adapter exists, else the CPU.
+    #[default]
+    Auto,
+    Cpu,
+    Gpu,
+}
+
+/// Errors of opening or running a generator.
+#[derive(Debug, thiserror::Error)]
+pub enum GeneratorError {
+    #[error(transparent)]
+    Generate(#[from] GenerateError),
+    #[error("GPU backend unavailable: {0}")]
+    GpuUnavailable(String),
+}
+
+/// A model on a backend.
+pub struct Generator {
+    meta: ModelMeta,
+    backend: Box<dyn Backend + Send>,
+    /// Why `Auto` fell back to the CPU, if it did.
+    fallback_reason: Option<String>,
+    mean_latent: Option<Vec<f32>>,
+}
+
+impl Generator {
+    /// Opens `model` on the chosen backend.
+    pub fn new(model: Model, choice: BackendChoice) -> Result<Self, GeneratorError> {
+        let meta = model.meta.clone();
+        let (backend, fallback_reason): (Box<dyn Backend + Send>, Option<String>) = match choice {
+            BackendChoice::Cpu => (Box::new(CpuGenerator::new(model)), None),
+            BackendChoice::Gpu => (open_gpu(&model).map_err(GeneratorError::GpuUnavailable)?, None),
+            BackendChoice::Auto => match open_gpu(&model) {
+                Ok(b) => (b, None),
+                Err(e) => (Box::new(CpuGenerator::new(model)), Some(e)),
+            },
+        };
+        Ok(Self { meta, backend, fallback_reason, mean_latent: None })
+    }
+
+    /// Wraps a backend the caller built (e.g. a GPU generator on the app's own wgpu device).
+    pub fn with_backend(meta: ModelMeta, backend: Box<dyn Backend + Send>) -> Self {
+        Self { meta, backend, fallback_reason: None, mean_latent: None }
+    }
+
+    pub fn backend_name(&self) -> String {
+        self.backend.name()
+    }
+
+    /// Why `BackendChoice::Auto` ended up on the CPU.
+    pub fn fallback_reason(&self) -> Option<&str> {
+        self.fallback_reason.as_deref()
+    }
+
+    pub fn model_meta(&self) -> &ModelMeta {
+        &self.meta
+    }
+
+    /// Mapping network: z `(B, d)` → w `(B, d)`.
+    pub fn map(&mut self, z: &[f32], batch: usize) -> Result<Vec<f32>, GeneratorError> {
+        Ok(self.backend.map(z, batch)?)
+    }
+
+    /// Runs a request.
+    pub fn generate(&mut self, request: &Request) -> Result<Synthesis, GeneratorError> {
+        Ok(self.backend.generate(request)?)
+    }
+
+    /// The mean latent `(d)`: the mean of [`MEAN_LATENT_SAMPLES`] mapped z from the project RNG at
+    /// [`MEAN_LATENT_SEED`], computed once and cached (reproducible, unlike the official code).
+    pub fn mean_latent(&mut self) -> Result<Vec<f32>, GeneratorError> {
+        if let Some(m) = &self.mean_latent {
+            return Ok(m.clone());
+        }
+        let d = self.meta.latent_dim;
+        let mut sum = vec![0.0f64; d];
+        let chunk = 1024;
+        for start in (0..MEAN_LATENT_SAMPLES).step_by(chunk) {
+            let n = chunk.min(MEAN_LATENT_SAMPLES - start);
+            let z = modi_core::rng::z_for_seeds(MEAN_LATENT_SEED.wrapping_add(start as u64), n, d);
+            let w = self.backend.map(&z, n)?;
+            for row in w.chunks_exact(d) {
+                sum.iter_mut().zip(row).for_each(|(s, &v)| *s += v as f64);
+            }
+        }
+        let mean: Vec<f32> = sum.into_iter().map(|s| (s / MEAN_LATENT_SAMPLES as f64) as f32).collect();
+        self.mean_latent = Some(mean.clone());
+        Ok(mean)
+    }
+
+    /// Uses a given mean latent instead of computing one.
+    pub fn set_mean_latent(&mut self, mean: Vec<f32>) {
+        self.mean_latent = Some(mean);
+    }
+
+    /// z `(count, d)` for seeds `seed .. seed + count` (project RNG).
+    pub fn z_for_seeds(&self, seed: u64, count: usize) -> Vec<f32> {
+        modi_core::rng::z_for_seeds(seed, count, self.meta.latent_dim)
+    }
+
+    /// Generates `count` motions from seeds `seed..`, with truncation `psi` toward the mean latent if given.
+    pub fn sample_seeds(&mut self, seed: u64, count: usize, psi: Option<f32>) -> Result<Synthesis, GeneratorError> {
+        let truncation = match psi {
+            Some(psi) => Some(Truncation { psi, mean: self.mean_latent()? }),
+            None => None,
+        };
+        let z = self.z_for_seeds(seed, count);
+        self.generate(&Request { latents: Latents::Z { z, mix: None }, batch: count, truncation, sub_motions: false })
+    }
+}
+
+/// Opens the GPU backend, or says why it cannot.
+fn open_gpu(model: &Model) -> Result<Box<dyn Backend + Send>, String> {
+    let _ = model;
+    Err("this build has no GPU backend compiled in".into())
+}

@@ -1,0 +1,141 @@
+//! Minimal NumPy `.npy` (format 1.0/2.0) reading and writing of little-endian float32 C-order arrays.
+
+use std::path::Path;
+
+/// Errors of `.npy` I/O; each names the file.
+#[derive(Debug, thiserror::Error)]
+pub enum NpyError {
+    #[error("cannot read {path}: {source}")]
+    Read { path: String, source: std::io::Error },
+    #[error("cannot write {path}: {source}")]
+    Write { path: String, source: std::io::Error },
+    #[error("{path} is not a valid .npy file: {reason}")]
+    Format { path: String, reason: String },
+    #[error("{path}: dtype {found}, expected float32 ('<f4')")]
+    Dtype { path: String, found: String },
+    #[error("{path}: Fortran-ordered arrays are not supported; save with C order")]
+    FortranOrder { path: String },
+    #[error("{path}: shape {found:?}, expected {expected}")]
+    Shape { path: String, found: Vec<usize>, expected: String },
+    #[error("{path}: {count} NaN or infinite value(s), first at flat index {first}")]
+    NonFinite { path: String, count: usize, first: usize },
+}
+
+/// A float32 array: shape and row-major values.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Array {
+    pub shape: Vec<usize>,
+    pub data: Vec<f32>,
+}
+
+/// Serialises an array as `.npy` version 1.0.
+pub fn to_bytes(shape: &[usize], data: &[f32]) -> Vec<u8> {
+    let dims: Vec<String> = shape.iter().map(|d| d.to_string()).collect();
+    let shape_txt = if shape.len() == 1 { format!("({},)", dims[0]) } else { format!("({})", dims.join(", ")) };
+    let mut header = format!("{{'descr': '<f4', 'fortran_order': False, 'shape': {shape_txt}, }}");
+    let total = 10 + header.len() + 1;
+    header.push_str(&" ".repeat((64 - total % 64) % 64));
+    header.push('\n');
+    let mut out = Vec::with_capacity(10 + header.len() + data.len() * 4);
+    out.extend_from_slice(b"\x93NUMPY\x01\x00");
+    out.extend_from_slice(&(header.len() as u16).to_le_bytes());
+    out.extend_from_slice(header.as_bytes());
+    for v in data {
+        out.extend_from_slice(&v.to_le_bytes());
+    }
+    out
+}
+
+/// Writes an array atomically (temporary file, then rename).
+pub fn write(path: &Path, shape: &[usize], data: &[f32]) -> Result<(), NpyError> {
+    debug_assert_eq!(shape.iter().product::<usize>(), data.len());
+    modi_core::io::write_atomic(path, &to_bytes(shape, data))
+        .map_err(|source| NpyError::Write { path: path.display().to_string(), source })
+}
+
+fn header_value<'a>(header: &'a str, key: &str) -> Option<&'a str> {
+    let at = header.find(&format!("'{key}'"))? + key.len() + 2;
+    let rest = header[at..].trim_start().strip_prefix(':')?.trim_start();
+    if rest.starts_with('(') {
+        rest.find(')').map(|e| &rest[..=e])
+    } else {
+        let end = rest.find([',', '}']).unwrap_or(rest.len());
+        Some(rest[..end].trim())
+    }
+}
+
+/// Parses `.npy` bytes; `path` names the file in errors. Rejects non-float32, Fortran order and NaN/inf.
+pub fn from_bytes(bytes: &[u8], path: &str) -> Result<Array, NpyError> {
+    let fmt = |reason: &str| NpyError::Format { path: path.into(), reason: reason.into() };
+    if bytes.len() < 10 || &bytes[..6] != b"\x93NUMPY" {
+        return Err(fmt("missing the \\x93NUMPY magic"));
+    }
+    let (hlen, start) = match bytes[6] {
+        1 => (u16::from_le_bytes([bytes[8], bytes[9]]) as usize, 10),
+        2 | 3 if bytes.len() >= 12 => (u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize, 12),
+        v => return Err(fmt(&format!("unsupported format version {v}"))),
+    };
+    let header = bytes.get(start..start + hlen).ok_or_else(|| fmt("truncated header"))?;
+    let header = std::str::from_utf8(header).map_err(|_| fmt("header is not text"))?;
+    let descr = header_value(header, "descr").ok_or_else(|| fmt("header lacks 'descr'"))?.trim_matches('\'');
+    if descr != "<f4" && descr != "=f4" {
+        return Err(NpyError::Dtype { path: path.into(), found: descr.into() });
+    }
+    if header_value(header, "fortran_order").ok_or_else(|| fmt("header lacks 'fortran_order'"))? != "False" {
+        return Err(NpyError::FortranOrder { path: path.into() });
+    }
+    let shape_txt = header_value(header, "shape").ok_or_else(|| fmt("header lacks 'shape'"))?;
+    let shape: Vec<usize> = shape_txt
+        .trim_matches(|c| c == '(' || c == ')')
+        .split(',')
+        .map(str::trim)
+        .filter(|s| !s.is_empty())
+        .map(|s| s.parse::<usize>().map_err(|_| fmt(&format!("bad shape {shape_txt}"))))
+        .collect::<Result<_, _>>()?;
+    let count: usize = shape.iter().product();
+    let body = &bytes[start + hlen..];
+    if body.len() != count * 4 {
+        return Err(fmt(&format!("shape {shape:?} needs {} data bytes, found {}", count * 4, body.len())));
+    }
+    let data: Vec<f32> = body.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+    let bad: Vec<usize> = data.iter().enumerate().filter(|(_, v)| !v.is_finite()).map(|(i, _)| i).collect();
+    if let Some(&first) = bad.first() {
+        return Err(NpyError::NonFinite { path: path.into(), count: bad.len(), first });
+    }
+    Ok(Array { shape, data })
+}
+
+/// Reads a float32 `.npy` file.
+pub fn read(path: &Path) -> Result<Array, NpyError> {
+    let bytes = std::fs::read(path).map_err(|source| NpyError::Read { path: path.display().to_string(), source })?;
+    from_bytes(&bytes, &path.display().to_string())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn round_trip_and_header_alignment() {
+        for shape in [vec![3], vec![2, 3], vec![1, 4, 23, 64], vec![0, 5]] {
+            let n: usize = shape.iter().product();
+            let data: Vec<f32> = (0..n).map(|i| i as f32 * 0.5 - 3.0).collect();
+            let bytes = to_bytes(&shape, &data);
+            let hlen = u16::from_le_bytes([bytes[8], bytes[9]]) as usize;
+            assert_eq!((10 + hlen) % 64, 0);
+            assert_eq!(from_bytes(&bytes, "x").unwrap(), Array { shape, data });
+        }
+    }
+
+    #[test]
+    fn rejects_bad_files() {
+        let mut b = to_bytes(&[2], &[1.0, 2.0]);
+        let s = String::from_utf8_lossy(&b).replace("<f4", "<f8").into_bytes();
+        assert!(matches!(from_bytes(&s, "d.npy"), Err(NpyError::Dtype { .. })));
+        b.pop();
+        assert!(matches!(from_bytes(&b, "t.npy"), Err(NpyError::Format { .. })));
+        let nan = to_bytes(&[2], &[1.0, f32::NAN]);
+        assert!(matches!(from_bytes(&nan, "n.npy"), Err(NpyError::NonFinite { first: 1, .. })));
+        assert!(from_bytes(b"hello world!", "h.npy").unwrap_err().to_string().contains("h.npy"));
+    }
+}
