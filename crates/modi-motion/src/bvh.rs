@@ -1,0 +1,709 @@
+//! BVH: parsing ([`Bvh::parse`]), joint-space FK, conversion to the MoDi edge representation
+//! ([`bvh_to_motion`]) and writing ([`bvh_string`], [`write_bvh`]).
+//!
+//! Reading accepts 0..6 channels per joint in any order (position channels of any joint replace the matching
+//! OFFSET component, as in the official `BVH.py`; rotation channels compose in the listed order,
+//! `R = R_axis1(a1) · R_axis2(a2) · …`, degrees), End Sites (kept as zero-channel joints flagged `end_site`, named by
+//! an `End Site #name: X` comment or `PARENT_end`), CRLF line ends, `#` / `//` comments and blank lines, names with
+//! spaces. Malformed input gives [`MotionError::Bvh`] with the file name and the 1-based line.
+//!
+//! Writing has two layouts: [`BvhLayout::Official`] reproduces the official MoDi export for the 20-joint Jasper
+//! skeleton (reference §2.4: 6 zero-offset dummies `Parent_Child` at the branching joints, rotations moved to the
+//! parents, leaves as `End Site #name: Leaf`, ZYX channels, root `Xposition Yposition Zposition Zrotation Yrotation
+//! Xrotation`); [`BvhLayout::Generic`] writes any skeleton with dummies only where needed (see [`BranchMode`]) and
+//! every joint kept as a JOINT (leaves get a short End Site). Frame Time = 1 / fps. Both are exact (dummies).
+
+use crate::error::{MotionError, Result};
+use crate::io::write_atomic;
+use crate::motion::Motion;
+use crate::rig::{BranchMode, Rig};
+use crate::skeleton::Skeleton;
+use glam::{DQuat, DVec3, EulerRot, Vec3};
+use std::fmt::Write as _;
+use std::path::Path;
+
+/// One BVH channel.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Channel {
+    Xposition,
+    Yposition,
+    Zposition,
+    Xrotation,
+    Yrotation,
+    Zrotation,
+}
+
+impl Channel {
+    fn parse(s: &str) -> Option<Channel> {
+        Some(match s.to_ascii_lowercase().as_str() {
+            "xposition" => Channel::Xposition,
+            "yposition" => Channel::Yposition,
+            "zposition" => Channel::Zposition,
+            "xrotation" => Channel::Xrotation,
+            "yrotation" => Channel::Yrotation,
+            "zrotation" => Channel::Zrotation,
+            _ => return None,
+        })
+    }
+
+    fn name(self) -> &'static str {
+        match self {
+            Channel::Xposition => "Xposition",
+            Channel::Yposition => "Yposition",
+            Channel::Zposition => "Zposition",
+            Channel::Xrotation => "Xrotation",
+            Channel::Yrotation => "Yrotation",
+            Channel::Zrotation => "Zrotation",
+        }
+    }
+}
+
+/// A joint (or End Site) of a BVH hierarchy.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BvhJoint {
+    /// Joint name (End Sites: the `#name:` comment or `PARENT_end`).
+    pub name: String,
+    /// Parent joint index (`None` for the root); parents come before children.
+    pub parent: Option<usize>,
+    /// OFFSET, file units.
+    pub offset: DVec3,
+    /// Channels in file order (empty for End Sites and zero-channel joints).
+    pub channels: Vec<Channel>,
+    /// Index of this joint's first value in a frame row.
+    pub first_value: usize,
+    /// True for an End Site.
+    pub end_site: bool,
+    /// 1-based line of the JOINT / ROOT / End Site keyword.
+    pub line: usize,
+}
+
+/// A parsed BVH file.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Bvh {
+    /// Joints in file order (depth first), End Sites included.
+    pub joints: Vec<BvhJoint>,
+    /// Number of frames.
+    pub frames: usize,
+    /// Seconds per frame.
+    pub frame_time: f64,
+    /// Channel values, frame-major `(frames, values_per_frame)`: positions in file units, rotations in degrees.
+    pub values: Vec<f64>,
+    /// Number of channel values per frame.
+    pub values_per_frame: usize,
+}
+
+struct Tok<'a> {
+    text: &'a str,
+    line: usize,
+}
+
+impl Bvh {
+    /// Read and parse a BVH file; errors name the file and line.
+    pub fn read(path: &Path) -> Result<Bvh> {
+        let bytes = std::fs::read(path).map_err(|source| MotionError::Io { path: path.to_path_buf(), source })?;
+        let text = String::from_utf8_lossy(&bytes);
+        Bvh::parse(&text, &path.display().to_string())
+    }
+
+    /// Parse BVH text; `file` is used in error messages.
+    pub fn parse(text: &str, file: &str) -> Result<Bvh> {
+        let err = |line: usize, msg: String| MotionError::Bvh { file: file.to_string(), line, msg };
+        // split lines, strip comments, keep `#name:` comments of End Sites
+        let lines: Vec<(&str, &str)> = text
+            .split('\n')
+            .map(|l| {
+                let l = l.strip_suffix('\r').unwrap_or(l);
+                let cut = [l.find('#'), l.find("//")].into_iter().flatten().min();
+                match cut {
+                    Some(c) => (&l[..c], &l[c..]),
+                    None => (l, ""),
+                }
+            })
+            .collect();
+        let mut toks: Vec<Tok> = Vec::new();
+        let mut motion_line = None;
+        for (i, (code, _)) in lines.iter().enumerate() {
+            let first = code.split_whitespace().next();
+            if first.is_some_and(|f| f.eq_ignore_ascii_case("MOTION")) {
+                motion_line = Some(i);
+                break;
+            }
+            for t in code.split_whitespace() {
+                // braces glued to words ("Hips{") become their own tokens
+                let mut rest = t;
+                while !rest.is_empty() {
+                    if let Some(p) = rest.find(['{', '}']) {
+                        if p > 0 {
+                            toks.push(Tok { text: &rest[..p], line: i + 1 });
+                        }
+                        toks.push(Tok { text: &rest[p..p + 1], line: i + 1 });
+                        rest = &rest[p + 1..];
+                    } else {
+                        toks.push(Tok { text: rest, line: i + 1 });
+                        rest = "";
+                    }
+                }
+            }
+        }
+        let Some(motion_line) = motion_line else {
+            return Err(err(0, "no MOTION section".into()));
+        };
+        let mut pos = 0usize;
+        let eof_line = motion_line + 1;
+        let next = |pos: &mut usize| -> Result<&Tok> {
+            let t = toks.get(*pos).ok_or_else(|| err(eof_line, "unexpected MOTION: hierarchy not finished".into()))?;
+            *pos += 1;
+            Ok(t)
+        };
+        let first = next(&mut pos)?;
+        if !first.text.eq_ignore_ascii_case("HIERARCHY") {
+            return Err(err(first.line, format!("expected HIERARCHY, found {:?}", first.text)));
+        }
+        let mut joints: Vec<BvhJoint> = Vec::new();
+        let mut values_per_frame = 0usize;
+        // stack of open joints
+        let mut stack: Vec<usize> = Vec::new();
+        let mut expect_root = true;
+        loop {
+            let Some(t) = toks.get(pos) else { break };
+            pos += 1;
+            let kw = t.text;
+            if kw.eq_ignore_ascii_case("ROOT") || kw.eq_ignore_ascii_case("JOINT") {
+                let is_root = kw.eq_ignore_ascii_case("ROOT");
+                if is_root && !expect_root {
+                    return Err(err(t.line, "a second ROOT is not supported".into()));
+                }
+                if !is_root && stack.is_empty() {
+                    return Err(err(t.line, "JOINT outside of a ROOT".into()));
+                }
+                expect_root = false;
+                let line = t.line;
+                let mut name_parts = Vec::new();
+                while let Some(n) = toks.get(pos) {
+                    if n.line != line || n.text == "{" || n.text == "}" {
+                        break;
+                    }
+                    name_parts.push(n.text);
+                    pos += 1;
+                }
+                if name_parts.is_empty() {
+                    return Err(err(line, format!("{kw} without a name")));
+                }
+                let name = name_parts.join(" ");
+                let parent = stack.last().copied();
+                if let Some(p) = parent {
+                    if joints[p].end_site {
+                        return Err(err(line, "a joint inside an End Site".into()));
+                    }
+                }
+                let open = next(&mut pos)?;
+                if open.text != "{" {
+                    return Err(err(open.line, format!("expected '{{' after {kw} {name}, found {:?}", open.text)));
+                }
+                joints.push(BvhJoint {
+                    name,
+                    parent,
+                    offset: DVec3::ZERO,
+                    channels: Vec::new(),
+                    first_value: values_per_frame,
+                    end_site: false,
+                    line,
+                });
+                stack.push(joints.len() - 1);
+            } else if kw.eq_ignore_ascii_case("End") {
+                let line = t.line;
+                let site = next(&mut pos)?;
+                if !site.text.eq_ignore_ascii_case("Site") {
+                    return Err(err(site.line, format!("expected 'Site' after 'End', found {:?}", site.text)));
+                }
+                let Some(&parent) = stack.last() else {
+                    return Err(err(line, "End Site outside of a joint".into()));
+                };
+                let comment = lines[line - 1].1.trim_start_matches(['#', '/']).trim();
+                let name = match comment.strip_prefix("name:") {
+                    Some(n) if !n.trim().is_empty() => n.trim().to_string(),
+                    _ => format!("{}_end", joints[parent].name),
+                };
+                let open = next(&mut pos)?;
+                if open.text != "{" {
+                    return Err(err(open.line, format!("expected '{{' after End Site, found {:?}", open.text)));
+                }
+                joints.push(BvhJoint {
+                    name,
+                    parent: Some(parent),
+                    offset: DVec3::ZERO,
+                    channels: Vec::new(),
+                    first_value: values_per_frame,
+                    end_site: true,
+                    line,
+                });
+                stack.push(joints.len() - 1);
+            } else if kw.eq_ignore_ascii_case("OFFSET") {
+                let Some(&j) = stack.last() else {
+                    return Err(err(t.line, "OFFSET outside of a joint".into()));
+                };
+                let mut o = [0.0f64; 3];
+                for v in o.iter_mut() {
+                    let n = next(&mut pos)?;
+                    *v = parse_num(n.text).ok_or_else(|| err(n.line, format!("OFFSET value {:?} is not a number", n.text)))?;
+                }
+                joints[j].offset = DVec3::from_array(o);
+            } else if kw.eq_ignore_ascii_case("CHANNELS") {
+                let Some(&j) = stack.last() else {
+                    return Err(err(t.line, "CHANNELS outside of a joint".into()));
+                };
+                if joints[j].end_site {
+                    return Err(err(t.line, "CHANNELS inside an End Site".into()));
+                }
+                let n = next(&mut pos)?;
+                let count: usize =
+                    n.text.parse().map_err(|_| err(n.line, format!("channel count {:?} is not an integer", n.text)))?;
+                if count > 6 {
+                    return Err(err(n.line, format!("{count} channels: at most 6 are supported")));
+                }
+                let mut chans = Vec::with_capacity(count);
+                for _ in 0..count {
+                    let c = next(&mut pos)?;
+                    let ch = Channel::parse(c.text).ok_or_else(|| {
+                        err(c.line, format!("unknown channel name {:?} (expected X/Y/Z position/rotation)", c.text))
+                    })?;
+                    if chans.contains(&ch) {
+                        return Err(err(c.line, format!("channel {} listed twice", ch.name())));
+                    }
+                    chans.push(ch);
+                }
+                joints[j].first_value = values_per_frame;
+                values_per_frame += count;
+                joints[j].channels = chans;
+            } else if kw == "}" {
+                if stack.pop().is_none() {
+                    return Err(err(t.line, "unbalanced '}'".into()));
+                }
+            } else {
+                return Err(err(t.line, format!("unexpected {:?} in HIERARCHY", kw)));
+            }
+        }
+        if let Some(&open) = stack.last() {
+            return Err(err(eof_line, format!("joint {:?} (line {}) is not closed before MOTION", joints[open].name, joints[open].line)));
+        }
+        if joints.is_empty() {
+            return Err(err(eof_line, "no ROOT joint".into()));
+        }
+        // MOTION section
+        let mut li = motion_line + 1;
+        let mut header = |key: &str| -> Result<(String, usize)> {
+            while li < lines.len() && lines[li].0.trim().is_empty() {
+                li += 1;
+            }
+            if li >= lines.len() {
+                return Err(err(li, format!("missing '{key}' line")));
+            }
+            let l = lines[li].0.trim();
+            let line = li + 1;
+            li += 1;
+            let low = l.to_ascii_lowercase();
+            if !low.starts_with(&key.to_ascii_lowercase()) {
+                return Err(err(line, format!("expected '{key}', found {l:?}")));
+            }
+            Ok((l[key.len()..].trim().to_string(), line))
+        };
+        let (f, fl) = header("Frames:")?;
+        let frames: usize = f.parse().map_err(|_| err(fl, format!("frame count {f:?} is not an integer")))?;
+        let (ft, ftl) = header("Frame Time:")?;
+        let frame_time = parse_num(&ft).ok_or_else(|| err(ftl, format!("frame time {ft:?} is not a number")))?;
+        if !(frame_time > 0.0 && frame_time.is_finite()) {
+            return Err(err(ftl, format!("frame time must be > 0, found {frame_time}")));
+        }
+        let mut values = Vec::with_capacity(frames * values_per_frame);
+        let mut rows = 0usize;
+        while li < lines.len() {
+            let l = lines[li].0.trim();
+            let line = li + 1;
+            li += 1;
+            if l.is_empty() {
+                continue;
+            }
+            if rows == frames {
+                return Err(err(line, format!("more frame rows than 'Frames: {frames}'")));
+            }
+            let before = values.len();
+            for (k, v) in l.split_whitespace().enumerate() {
+                let x = parse_num(v).ok_or_else(|| err(line, format!("value {} ({v:?}) is not a number", k + 1)))?;
+                if !x.is_finite() {
+                    return Err(err(line, format!("value {} ({v:?}) is not finite", k + 1)));
+                }
+                values.push(x);
+            }
+            let n = values.len() - before;
+            if n != values_per_frame {
+                return Err(err(line, format!("frame row has {n} values, the hierarchy has {values_per_frame} channels")));
+            }
+            rows += 1;
+        }
+        if rows != frames {
+            return Err(err(lines.len(), format!("'Frames: {frames}' but {rows} frame rows")));
+        }
+        Ok(Bvh { joints, frames, frame_time, values, values_per_frame })
+    }
+
+    /// Index of the joint (or End Site) called `name`.
+    pub fn joint_index(&self, name: &str) -> Option<usize> {
+        self.joints.iter().position(|j| j.name == name)
+    }
+
+    /// Local translation (file units) and rotation of joint `j` at frame `t`.
+    pub fn local(&self, j: usize, t: usize) -> (DVec3, DQuat) {
+        let jt = &self.joints[j];
+        let row = &self.values[t * self.values_per_frame..(t + 1) * self.values_per_frame];
+        let mut tr = jt.offset;
+        let mut q = DQuat::IDENTITY;
+        for (k, ch) in jt.channels.iter().enumerate() {
+            let v = row[jt.first_value + k];
+            match ch {
+                Channel::Xposition => tr.x = v,
+                Channel::Yposition => tr.y = v,
+                Channel::Zposition => tr.z = v,
+                Channel::Xrotation => q *= DQuat::from_rotation_x(v.to_radians()),
+                Channel::Yrotation => q *= DQuat::from_rotation_y(v.to_radians()),
+                Channel::Zrotation => q *= DQuat::from_rotation_z(v.to_radians()),
+            }
+        }
+        (tr, q)
+    }
+
+    /// Joint-space FK of frame `t`: world positions (file units) and world rotations of every joint.
+    pub fn world(&self, t: usize) -> (Vec<DVec3>, Vec<DQuat>) {
+        let n = self.joints.len();
+        let mut p = vec![DVec3::ZERO; n];
+        let mut r = vec![DQuat::IDENTITY; n];
+        for j in 0..n {
+            let (tr, q) = self.local(j, t);
+            match self.joints[j].parent {
+                None => {
+                    p[j] = tr;
+                    r[j] = q;
+                }
+                Some(par) => {
+                    p[j] = p[par] + r[par] * tr;
+                    r[j] = r[par] * q;
+                }
+            }
+        }
+        (p, r)
+    }
+
+    /// Frames per second (1 / frame_time).
+    pub fn fps(&self) -> f64 {
+        1.0 / self.frame_time
+    }
+}
+
+fn parse_num(s: &str) -> Option<f64> {
+    s.parse::<f64>().ok()
+}
+
+/// The length unit of a BVH file.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum BvhUnit {
+    Metres,
+    Centimetres,
+    Inches,
+    /// Metres per file unit.
+    Custom(f64),
+    /// Guess for a humanoid: the unit among m, cm, inch, mm and the CMU unit (0.056444 m) that makes the first
+    /// frame's bounding-box extent closest to 1.7 m.
+    AutoHumanoid,
+}
+
+impl BvhUnit {
+    /// Metres per file unit for `bvh`.
+    pub fn metres_per_unit(self, bvh: &Bvh) -> f64 {
+        match self {
+            BvhUnit::Metres => 1.0,
+            BvhUnit::Centimetres => 0.01,
+            BvhUnit::Inches => 0.0254,
+            BvhUnit::Custom(s) => s,
+            BvhUnit::AutoHumanoid => {
+                let (p, _) = bvh.world(0);
+                let (mut lo, mut hi) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
+                for q in &p {
+                    lo = lo.min(*q);
+                    hi = hi.max(*q);
+                }
+                let h = (hi - lo).max_element().max(1e-9);
+                [1.0, 0.01, 0.0254, 0.001, 0.056444]
+                    .into_iter()
+                    .min_by(|a, b| {
+                        let da = (h * a / 1.7).ln().abs();
+                        let db = (h * b / 1.7).ln().abs();
+                        da.total_cmp(&db)
+                    })
+                    .unwrap_or(0.01)
+            }
+        }
+    }
+}
+
+/// Options of [`bvh_to_motion`].
+#[derive(Clone, Debug)]
+pub struct BvhImportOptions {
+    /// Length unit of the file (default [`BvhUnit::AutoHumanoid`]).
+    pub unit: BvhUnit,
+    /// Joints to keep, by name (End Site names allowed); `None` = every ROOT / JOINT (no End Sites).
+    /// The kept joints keep the file order; the first kept joint becomes the root and must be an ancestor of all.
+    pub joints: Option<Vec<String>>,
+    /// Names of the foot joints (must be kept); their contact labels use the official heuristic (reference §2.1).
+    pub feet: Vec<String>,
+    /// Frame rate of the result; `None` = 1 / Frame Time.
+    pub fps: Option<f32>,
+}
+
+impl Default for BvhImportOptions {
+    fn default() -> Self {
+        BvhImportOptions { unit: BvhUnit::AutoHumanoid, joints: None, feet: Vec::new(), fps: None }
+    }
+}
+
+/// Convert a BVH to a skeleton and a motion in the MoDi edge representation (what the trainer's dataset uses):
+/// - skeleton: the kept joints in file order; offset of a kept joint = sum of the OFFSETs from its nearest kept
+///   ancestor (exclusive) down to it (position channels of non-root joints are ignored); metres;
+/// - rotation 0 = world rotation of the kept root; rotation of kept joint `c` =
+///   `world_from_edge(parent'(c))^-1 · world(bvh_parent(c))`, i.e. the local rotation of `c`'s parent joint with
+///   the rotations of dropped joints in between composed in (identity for bones hanging directly under the root);
+/// - root positions: the kept root's world position in metres (all position channels of it and its ancestors);
+/// - contacts: the official heuristic (contact unless the foot moved ≥ 0.05 × its bone length between frames
+///   `t-1` and `t+1`; first and last frame in contact).
+///
+/// Exact (FK of the result = the file's joint positions) when the dropped joints between kept ones have zero
+/// OFFSET (dummies, e.g. the official layout's `Spine2_Neck`) or no rotation.
+pub fn bvh_to_motion(bvh: &Bvh, opts: &BvhImportOptions) -> Result<(Skeleton, Motion)> {
+    let keep: Vec<usize> = match &opts.joints {
+        None => (0..bvh.joints.len()).filter(|&j| !bvh.joints[j].end_site).collect(),
+        Some(names) => {
+            let mut idx = Vec::new();
+            for n in names {
+                let j = bvh.joint_index(n).ok_or_else(|| {
+                    MotionError::Invalid(format!(
+                        "joint {n:?} not in the BVH (joints: {})",
+                        bvh.joints.iter().map(|j| j.name.as_str()).collect::<Vec<_>>().join(", ")
+                    ))
+                })?;
+                if idx.contains(&j) {
+                    return Err(MotionError::Invalid(format!("joint {n:?} selected twice")));
+                }
+                idx.push(j);
+            }
+            idx.sort_unstable();
+            idx
+        }
+    };
+    if keep.is_empty() {
+        return Err(MotionError::Invalid("no joint selected".into()));
+    }
+    let mut new_index = vec![usize::MAX; bvh.joints.len()];
+    for (i, &j) in keep.iter().enumerate() {
+        new_index[j] = i;
+    }
+    let root = keep[0];
+    // nearest kept ancestor and summed offset
+    let mut parents = vec![-1i32; keep.len()];
+    let mut offsets = vec![DVec3::ZERO; keep.len()];
+    for (i, &j) in keep.iter().enumerate().skip(1) {
+        let mut off = bvh.joints[j].offset;
+        let mut a = bvh.joints[j].parent;
+        while let Some(p) = a {
+            if new_index[p] != usize::MAX {
+                break;
+            }
+            off += bvh.joints[p].offset;
+            a = bvh.joints[p].parent;
+        }
+        let Some(p) = a else {
+            return Err(MotionError::Invalid(format!(
+                "joint {:?} is not below the first selected joint {:?}",
+                bvh.joints[j].name, bvh.joints[root].name
+            )));
+        };
+        parents[i] = new_index[p] as i32;
+        offsets[i] = off;
+    }
+    let unit = opts.unit.metres_per_unit(bvh);
+    if !(unit.is_finite() && unit > 0.0) {
+        return Err(MotionError::Invalid(format!("unit must be > 0 metres, found {unit}")));
+    }
+    offsets[0] = bvh.joints[root].offset;
+    let names: Vec<String> = keep.iter().map(|&j| bvh.joints[j].name.clone()).collect();
+    let mut feet = Vec::new();
+    for f in &opts.feet {
+        let i = names
+            .iter()
+            .position(|n| n == f)
+            .ok_or_else(|| MotionError::Invalid(format!("foot joint {f:?} is not among the selected joints")))?;
+        feet.push(i);
+    }
+    let fps = opts.fps.unwrap_or(bvh.fps() as f32);
+    let skeleton = Skeleton::new(
+        names,
+        parents.clone(),
+        offsets.iter().map(|o| (*o * unit).as_vec3()).collect(),
+        fps,
+        feet,
+    )?;
+    let n = keep.len();
+    let mut rotations = Vec::with_capacity(bvh.frames * n);
+    let mut root_positions = Vec::with_capacity(bvh.frames);
+    let mut wfe = vec![DQuat::IDENTITY; n];
+    for t in 0..bvh.frames {
+        let (p, r) = bvh.world(t);
+        for (i, &j) in keep.iter().enumerate() {
+            if i == 0 {
+                wfe[0] = r[j];
+                rotations.push(r[j].normalize().as_quat());
+                continue;
+            }
+            let bp = bvh.joints[j].parent.expect("non-root kept joint has a parent");
+            let w = r[bp];
+            let q = wfe[parents[i] as usize].inverse() * w;
+            wfe[i] = w;
+            rotations.push(q.normalize().as_quat());
+        }
+        root_positions.push((p[root] * unit).as_vec3());
+    }
+    let mut motion = Motion::new(rotations, root_positions, Vec::new(), skeleton.foot_joints.len())?;
+    motion.contacts = official_contacts(&skeleton, &motion)?;
+    Ok((skeleton, motion))
+}
+
+/// Contact labels by the official heuristic (reference §2.1), `(T, F)` 0/1: a foot is in contact at frame `t`
+/// unless `|p(t+1) - p(t-1)| >= 0.05 · |offset(foot)|`; the first and last frames are in contact.
+pub fn official_contacts(skeleton: &Skeleton, motion: &Motion) -> Result<Vec<f32>> {
+    let pos = crate::fk::fk_positions(skeleton, motion)?;
+    let (n, nf, tn) = (skeleton.len(), skeleton.foot_joints.len(), motion.frames);
+    let mut c = vec![1.0f32; tn * nf];
+    for (f, &j) in skeleton.foot_joints.iter().enumerate() {
+        let thr = 0.05 * skeleton.offsets_m[j].length();
+        for t in 1..tn.saturating_sub(1) {
+            if (pos[(t + 1) * n + j] - pos[(t - 1) * n + j]).length() >= thr {
+                c[t * nf + f] = 0.0;
+            }
+        }
+    }
+    Ok(c)
+}
+
+/// BVH layout of [`bvh_string`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum BvhLayout {
+    /// Official for the Jasper skeleton ([`Skeleton::is_jasper`]), generic otherwise.
+    #[default]
+    Auto,
+    /// The official MoDi layout (any skeleton; meant for Jasper): dummies at every branching joint, leaves as End
+    /// Sites named in a `#name:` comment.
+    Official,
+    /// Every joint a JOINT, dummies per `BvhWriteOptions::branch_mode`.
+    Generic,
+}
+
+/// Options of the BVH writer.
+#[derive(Clone, Debug)]
+pub struct BvhWriteOptions {
+    /// Layout (default Auto).
+    pub layout: BvhLayout,
+    /// Metres per file unit (default 0.01: centimetres, as the official files and most tools).
+    pub unit_m: f64,
+    /// Dummy policy of the generic layout (default Auto; the official layout always uses dummies).
+    pub branch_mode: BranchMode,
+}
+
+impl Default for BvhWriteOptions {
+    fn default() -> Self {
+        BvhWriteOptions { layout: BvhLayout::Auto, unit_m: 0.01, branch_mode: BranchMode::Auto }
+    }
+}
+
+/// Write `motion` as BVH text (see the module doc for the layouts). Euler channels are ZYX
+/// (`R = Rz · Ry · Rx`), degrees; positions in `unit_m`; Frame Time = 1 / fps.
+pub fn bvh_string(skeleton: &Skeleton, motion: &Motion, opts: &BvhWriteOptions) -> Result<String> {
+    skeleton.validate()?;
+    motion.validate(skeleton)?;
+    if !(opts.unit_m.is_finite() && opts.unit_m > 0.0) {
+        return Err(MotionError::Invalid(format!("unit_m must be > 0, found {}", opts.unit_m)));
+    }
+    let official = match opts.layout {
+        BvhLayout::Auto => skeleton.is_jasper(),
+        BvhLayout::Official => true,
+        BvhLayout::Generic => false,
+    };
+    let mode = if official { BranchMode::Always } else { opts.branch_mode };
+    let rig = Rig::build(skeleton, &[motion], mode, &|s| s.to_string());
+    let scale = 1.0 / opts.unit_m;
+    let f = |v: Vec3| {
+        let d = v.as_dvec3() * scale;
+        format!("{:.6} {:.6} {:.6}", d.x, d.y, d.z)
+    };
+    // nodes written as JOINTs (with channels) vs as End Sites
+    let end_site = |i: usize| official && rig.nodes[i].children.is_empty();
+    let mut s = String::from("HIERARCHY\n");
+    let mut order = Vec::new(); // nodes with channels, in file order
+    fn emit(
+        i: usize,
+        depth: usize,
+        rig: &Rig,
+        s: &mut String,
+        order: &mut Vec<usize>,
+        end_site: &dyn Fn(usize) -> bool,
+        f: &dyn Fn(Vec3) -> String,
+    ) {
+        let ind = "\t".repeat(depth);
+        let n = &rig.nodes[i];
+        if end_site(i) {
+            let _ = writeln!(s, "{ind}End Site #name: {}\n{ind}{{\n{ind}\tOFFSET {}\n{ind}}}", n.name, f(n.translation));
+            return;
+        }
+        let kw = if depth == 0 { "ROOT" } else { "JOINT" };
+        let _ = writeln!(s, "{ind}{kw} {}\n{ind}{{\n{ind}\tOFFSET {}", n.name, f(n.translation));
+        if depth == 0 {
+            let _ = writeln!(s, "{ind}\tCHANNELS 6 Xposition Yposition Zposition Zrotation Yrotation Xrotation");
+        } else {
+            let _ = writeln!(s, "{ind}\tCHANNELS 3 Zrotation Yrotation Xrotation");
+        }
+        order.push(i);
+        for &c in &n.children {
+            emit(c, depth + 1, rig, s, order, end_site, f);
+        }
+        if n.children.is_empty() {
+            // a JOINT leaf: short End Site along the incoming bone (or +Y)
+            let dir = if n.translation.length() > 1e-6 { n.translation * 0.25 } else { Vec3::new(0.0, 0.02, 0.0) };
+            let _ = writeln!(s, "{ind}\tEnd Site\n{ind}\t{{\n{ind}\t\tOFFSET {}\n{ind}\t}}", f(dir));
+        }
+        let _ = writeln!(s, "{ind}}}");
+    }
+    emit(0, 0, &rig, &mut s, &mut order, &end_site, &f);
+    let _ = writeln!(s, "MOTION\nFrames: {}\nFrame Time: {:.9}", motion.frames, 1.0 / skeleton.fps as f64);
+    for t in 0..motion.frames {
+        let mut row = Vec::with_capacity(order.len() * 3 + 3);
+        let p = motion.root_positions[t].as_dvec3() * scale;
+        row.extend([p.x, p.y, p.z]);
+        for &i in &order {
+            let q = rig.local_rotation(i, motion, t).as_dquat().normalize();
+            let (z, y, x) = q.to_euler(EulerRot::ZYX);
+            row.extend([z.to_degrees(), y.to_degrees(), x.to_degrees()]);
+        }
+        let line: Vec<String> = row.iter().map(|v| format!("{:.6}", if *v == 0.0 { 0.0 } else { *v })).collect();
+        s.push_str(&line.join(" "));
+        s.push('\n');
+    }
+    Ok(s)
+}
+
+/// Write a BVH file atomically (see [`bvh_string`]).
+pub fn write_bvh(path: &Path, skeleton: &Skeleton, motion: &Motion, opts: &BvhWriteOptions) -> Result<()> {
+    let s = bvh_string(skeleton, motion, opts)?;
+    write_atomic(path, s.as_bytes())
+}
+
+/// Names of a skeleton's joints as they appear in a BVH written by [`bvh_string`]: use them as
+/// `BvhImportOptions::joints` to read the file back onto the same skeleton (dummies are dropped).
+pub fn joint_selection(skeleton: &Skeleton) -> Vec<String> {
+    skeleton.joint_names.clone()
+}

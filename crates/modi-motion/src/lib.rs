@@ -1,0 +1,33 @@
+//! modi-motion: everything MoDi does with motions once the generator has run, on plain data (no GPU, no other
+//! project crate).
+//!
+//! - [`skeleton`]: [`Skeleton`] (names, parents, offsets in metres, fps, feet) and the model tensor
+//!   [`EntityLayout`] (`J = joints + 1 + feet`).
+//! - [`motion`]: [`Motion`] (edge representation, unit quaternions `(T, E)`, root positions `(T)` metres, contact
+//!   labels `(T, F)`) and [`MotionCodec`] decoding / encoding normalised `(B, 4, J, T)` channel-major tensors.
+//! - [`fk`]: forward kinematics in the official edge semantics.
+//! - [`gltf`]: glTF 2.0 export (skinned capsule preview or animation only, several clips, crowds).
+//! - [`bvh`]: BVH parsing, writing (official MoDi layout and a generic one) and conversion to the edge
+//!   representation.
+//! - [`render`]: PNG filmstrips / contact sheets of a motion.
+//! - [`stats`]: foot skating, contact agreement, jerk, bone-length drift, quaternion health.
+//!
+//! Every file write is atomic ([`io::write_atomic`]). Errors are [`MotionError`].
+
+pub mod bvh;
+pub mod error;
+pub mod fk;
+pub mod gltf;
+pub mod io;
+pub mod motion;
+pub mod render;
+mod rig;
+pub mod skeleton;
+pub mod stats;
+
+pub use error::{MotionError, Result};
+pub use fk::{fk_batch, fk_frame, fk_positions, fk_positions_rotations};
+pub use gltf::{Clip, GltfFormat, GltfOptions, crowd_gltf_bytes, gltf_bytes, write_crowd_gltf, write_gltf};
+pub use motion::{Motion, MotionCodec, contact_probability};
+pub use rig::BranchMode;
+pub use skeleton::{EntityLayout, Skeleton};
