@@ -482,6 +482,9 @@ def write_safetensors(path, tensors, metadata):
     hb += b" " * ((8 - len(hb) % 8) % 8)
     d = os.path.dirname(os.path.abspath(path))
     fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".safetensors", dir=d)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; give the result the usual permissions
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(len(hb).to_bytes(8, "little"))

@@ -45,6 +45,13 @@ class ModelFormatError(ValueError):
 # File I/O
 # ---------------------------------------------------------------------------------------------------------------
 
+def _chmod_default(path: str) -> None:
+    """mkstemp creates 0600 files; give the result the usual 0666 & ~umask permissions."""
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(path, 0o666 & ~umask)
+
+
 def write_model(path: str, tensors: dict, meta: dict) -> None:
     """Write `tensors` (name -> float32 array, C order) and `meta` (JSON object) to `path` atomically.
 
@@ -65,6 +72,7 @@ def write_model(path: str, tensors: dict, meta: dict) -> None:
     os.close(fd)
     try:
         save_file(arrays, tmp, metadata={"modi": text})
+        _chmod_default(tmp)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

@@ -334,3 +334,62 @@ def test_bandai_topology_parity():
         b, _ = mf.forward_gathered(tensors, meta, wp)
     assert a.shape == (2, 4, 22, 64)
     assert (a - b).abs().max() < 1e-4
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# committed goldens
+# ---------------------------------------------------------------------------------------------------------------
+
+from safetensors.numpy import load_file  # noqa: E402
+
+from modi_py import make_goldens as MG  # noqa: E402
+
+
+def _golden(golden_dir, tag):
+    t, meta = mf.read_model(os.path.join(golden_dir, f"model_{tag}.safetensors"))
+    g = load_file(os.path.join(golden_dir, f"forward_{tag}.safetensors"))
+    g.update(load_file(os.path.join(golden_dir, f"forward_{tag}_layers.safetensors")))
+    return t, meta, g
+
+
+@pytest.mark.parametrize("tag", ["small", "bandai_tiny"])
+def test_goldens_reproduce_with_our_format(golden_dir, tag):
+    t, meta, g = _golden(golden_dir, tag)
+    assert mf.check_model(t, meta) == []
+    for name in os.listdir(golden_dir):
+        assert os.path.getsize(os.path.join(golden_dir, name)) < 1 << 20, name
+    z = torch.from_numpy(g["z"])
+    assert np.array_equal(g["z"], rng.z_for_seeds(7, 3, meta["latent_dim"]))
+    trace = {}
+    with torch.no_grad():
+        w = mf.mapping(t, meta, z)
+        out, subs = mf.forward_gathered(t, meta, torch.from_numpy(g["wplus"]), trace=trace)
+        tr = mf.make_wplus(w, psi=float(g["trunc.psi"][0]), mean_latent=torch.from_numpy(g["trunc.mean_latent"]))
+        t_out, _ = mf.forward_gathered(t, meta, tr)
+        w2 = mf.mapping(t, meta, torch.from_numpy(g["mix.z2"]))
+        m_out, _ = mf.forward_gathered(t, meta, mf.make_wplus(w, w2, inject_index=int(g["mix.inject_index"][0])))
+    pairs = {"w": (w, g["w"]), "output": (out, g["output"]), "trunc": (t_out, g["trunc.output"]),
+             "mix": (m_out, g["mix.output"])}
+    errs = {k: float(np.abs(a.numpy() - b).max()) for k, (a, b) in pairs.items()}
+    print(f"\n{tag}: fp32 max abs errors vs golden {errs}")
+    for k, (a, b) in pairs.items():  # relative to the tensor's magnitude (outputs reach ~20)
+        assert errs[k] <= 1e-5 * max(1.0, float(np.abs(b).max())), k
+    assert set(trace) == {k for k in g if k.split(".")[0] in ("conv1", "convs", "to_motion", "skip_in")}
+    for k, v in trace.items():
+        assert v.shape == g[k].shape, k
+        assert np.abs(v.numpy() - g[k]).max() <= 1e-4 * max(1.0, np.abs(g[k]).max()), k
+    assert np.array_equal(g["output"], g["to_motion.4.output"])
+    assert meta["name"] == f"golden-{tag}"
+
+
+@pytest.mark.parametrize("cfg", [MG.SMALL, MG.BANDAI_TINY], ids=["small", "bandai_tiny"])
+def test_goldens_up_to_date(golden_dir, tmp_path, cfg):
+    MG.write_case(cfg, str(tmp_path))
+    tag = cfg["tag"]
+    t_new, m_new, g_new = _golden(str(tmp_path), tag)
+    t_old, m_old, g_old = _golden(golden_dir, tag)
+    assert m_new == m_old
+    assert set(t_new) == set(t_old) and set(g_new) == set(g_old)
+    for a, b in ((t_new, t_old), (g_new, g_old)):
+        for k in a:
+            assert np.abs(a[k] - b[k]).max() <= 1e-6 * max(1.0, np.abs(b[k]).max()), k

@@ -1,0 +1,183 @@
+"""Write the golden files under tests/golden/ for the Rust side (see tests/golden/README.md).
+
+    python3 -m modi_py.make_goldens [--out tests/golden]      (run from python/, or with python/ on PYTHONPATH)
+
+Writes:
+- hierarchy_jasper.json, hierarchy_bandai.json (modi_py.hierarchy), rng.json (modi_py.rng);
+- model_small.safetensors: OUR format, converted from a random OFFICIAL-layout reference generator
+  (`reference.OfficialGenerator`, Jasper topology, channels [16, 8, 8, 8, 4], frames [4, 8, 16, 32, 64], latent 128,
+  8 mapping layers, random biases and random normalisation, real Jasper names/offsets);
+- forward_small.safetensors + forward_small_layers.safetensors: inputs, per-layer intermediates and outputs for
+  B = 3, computed with the official-layout reference in float64 and stored as float32 (tensor names in README.md;
+  `{layer}.input` / `{layer}.pre_demod` are in the `_layers` file so that each file stays below 1 MiB);
+- model_bandai_tiny.safetensors + forward_bandai_tiny(_layers).safetensors: the same for the Bandai skeleton (19 joints,
+  J = 22 at the finest level), channels [8, 4, 4, 4, 2], latent 64.
+
+The latent size is 128/64 rather than 512 so that each file stays below 1 MiB (8 mapping layers of 512 x 512
+floats alone are 8 MiB); nothing in the format or the math depends on 512. Every file is written atomically and
+checked to be < 1 MiB. Everything is deterministic (fixed seeds, CPU).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+
+import numpy as np
+import torch
+
+from . import hierarchy as H
+from . import model_format as mf
+from . import reference as R
+from . import rng
+
+MAX_BYTES = 1 << 20
+
+SMALL = dict(tag="small", names=H.JASPER_NAMES, parents=H.JASPER_PARENTS, offsets=H.JASPER_OFFSETS_CM,
+             feet=["LeftFoot", "RightFoot"], channels=[16, 8, 8, 8, 4], latent=128, seed=1234)
+BANDAI_TINY = dict(tag="bandai_tiny", names=H.BANDAI_NAMES, parents=H.BANDAI_PARENTS, offsets=None,
+                   feet=["Foot_L", "Foot_R"], channels=[8, 4, 4, 4, 2], latent=64, seed=4321)
+FRAMES = [4, 8, 16, 32, 64]
+BATCH = 3
+PSI = 0.7
+INJECT = 5
+Z_SEED, Z2_SEED, MEAN_SEED, MEAN_COUNT = 7, 100, 1000, 256
+
+
+def _bandai_offsets(parents) -> np.ndarray:
+    """Plausible Bandai offsets in cm (bones along local +X as in the dataset's rest pose)."""
+    rs = np.random.RandomState(5)
+    off = np.zeros((len(parents), 3))
+    off[1:, 0] = 10 + 20 * rs.rand(len(parents) - 1)
+    off[1:, 1:] = rs.randn(len(parents) - 1, 2)
+    return off
+
+
+def build_case(cfg: dict):
+    """Returns (g64 official reference in float64, tensors (our format, float32), meta)."""
+    torch.manual_seed(cfg["seed"])
+    feet_idx = sorted(cfg["names"].index(f) for f in cfg["feet"])
+    g = R.OfficialGenerator(cfg["parents"], feet_idx, cfg["channels"], FRAMES, style_dim=cfg["latent"])
+    R.perturb_(g, cfg["seed"] + 1)
+    J = g.levels[-1].entities
+    rs = np.random.RandomState(cfg["seed"] + 2)
+    mean, std = rs.randn(J, 4) * 0.5, rs.rand(J, 4) + 0.1
+    offsets = cfg["offsets"] if cfg["offsets"] is not None else _bandai_offsets(cfg["parents"])
+    tensors, meta = R.official_to_modi(
+        g.state_dict(), joint_names=cfg["names"], parents=cfg["parents"], offsets=offsets, offset_unit="cm",
+        foot_joints=cfg["feet"], mean=mean, std=std, fps=30.0, name=f"golden-{cfg['tag']}",
+        provenance={"source": "modi_py.make_goldens: random official-layout reference generator",
+                    "training_data": "none (random weights)", "licence": "MIT OR Apache-2.0",
+                    "iterations": 0, "notes": f"seed {cfg['seed']}"})
+    return g.double(), tensors, meta
+
+
+def forward_case(g64, meta) -> dict:
+    """All golden tensors (float64 torch) for one model, computed with the official-layout reference."""
+    D = meta["latent_dim"]
+    z = torch.from_numpy(rng.z_for_seeds(Z_SEED, BATCH, D)).double()
+    z2 = torch.from_numpy(rng.z_for_seeds(Z2_SEED, BATCH, D)).double()
+    zm = torch.from_numpy(rng.z_for_seeds(MEAN_SEED, MEAN_COUNT, D)).double()
+    out = {"z": z}
+    trace = {}
+    with torch.no_grad():
+        w = g64.style(z)
+        motion, wplus = g64([z], trace=trace)
+        out.update(w=w, wplus=wplus, output=motion)
+        out.update(trace)
+        mean_latent = g64.mean_latent(zm)  # (1, D)
+        t_out, _ = g64([z], truncation=PSI, truncation_latent=mean_latent)
+        out.update({"trunc.psi": torch.tensor([PSI], dtype=torch.float64), "trunc.mean_latent": mean_latent[0],
+                    "trunc.output": t_out})
+        m_out, _ = g64([z, z2], inject_index=INJECT)
+        out.update({"mix.z2": z2, "mix.inject_index": torch.tensor([float(INJECT)], dtype=torch.float64),
+                    "mix.output": m_out})
+    return out
+
+
+def _chmod_default(path: str) -> None:
+    """mkstemp creates 0600 files; give the result the usual 0666 & ~umask permissions."""
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(path, 0o666 & ~umask)
+
+
+def _save_atomic(path: str, arrays: dict, metadata: dict) -> None:
+    from safetensors.numpy import save_file
+    d = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".safetensors", dir=d)
+    os.close(fd)
+    try:
+        save_file(arrays, tmp, metadata=metadata)
+        _chmod_default(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _is_layer_tensor(name: str) -> bool:
+    return name.endswith(".input") or name.endswith(".pre_demod")
+
+
+def write_case(cfg: dict, out_dir: str) -> dict:
+    """Write model_{tag}.safetensors, forward_{tag}.safetensors (latents, styles, layer outputs, skips, outputs,
+    truncation and mixing cases) and forward_{tag}_layers.safetensors (`{layer}.input`, `{layer}.pre_demod`); the
+    forward goldens are split in two so that each file stays below 1 MiB. Returns a summary (errors, sizes)."""
+    g64, tensors, meta = build_case(cfg)
+    gold = forward_case(g64, meta)
+    model_p = os.path.join(out_dir, f"model_{cfg['tag']}.safetensors")
+    fwd_p = os.path.join(out_dir, f"forward_{cfg['tag']}.safetensors")
+    lay_p = os.path.join(out_dir, f"forward_{cfg['tag']}_layers.safetensors")
+    mf.write_model(model_p, tensors, meta)
+    arrays = {k: np.ascontiguousarray(v.numpy().astype(np.float32)) for k, v in gold.items()}
+    desc = (f"MoDi golden forward for {os.path.basename(model_p)}, B={BATCH}, official-layout reference in float64 "
+            "stored as float32; see tests/golden/README.md")
+    # one metadata key only: safetensors serialises the metadata map in hash order (bytes would not be stable)
+    md = {"golden": json.dumps({"description": desc, "model": os.path.basename(model_p), "batch": BATCH,
+                                "psi": PSI, "inject_index": INJECT, "z_seed": Z_SEED, "z2_seed": Z2_SEED,
+                                "mean_latent_seeds": [MEAN_SEED, MEAN_COUNT]}, sort_keys=True)}
+    _save_atomic(fwd_p, {k: v for k, v in arrays.items() if not _is_layer_tensor(k)}, md)
+    _save_atomic(lay_p, {k: v for k, v in arrays.items() if _is_layer_tensor(k)}, md)
+    # sanity: our gathered forward on the stored float32 model (in float64) reproduces the goldens
+    with torch.no_grad():
+        ours, _ = mf.forward_gathered(tensors, meta, gold["wplus"], dtype=torch.float64)
+    err = (ours - gold["output"]).abs().max().item()
+    sizes = {p: os.path.getsize(p) for p in (model_p, fwd_p, lay_p)}
+    for p, s in sizes.items():
+        if s >= MAX_BYTES:
+            raise RuntimeError(f"{p} is {s} bytes, over the 1 MiB golden limit")
+    return {"model": model_p, "forward": fwd_p, "layers": lay_p, "gathered_vs_reference_err": err,
+            "sizes": sizes, "n_tensors": len(arrays)}
+
+
+def main(argv=None) -> int:
+    here = os.path.dirname(os.path.abspath(__file__))
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--out", default=os.path.join(here, "..", "..", "tests", "golden"))
+    a = ap.parse_args(argv)
+    torch.set_num_threads(1)
+    out = os.path.abspath(a.out)
+    os.makedirs(out, exist_ok=True)
+    for p in H.write_hierarchy_goldens(out):
+        print("wrote", p)
+    p = os.path.join(out, "rng.json")
+    with open(p + ".tmp", "w") as f:
+        json.dump(rng.rng_golden(), f, indent=1)
+        f.write("\n")
+    os.replace(p + ".tmp", p)
+    print("wrote", p)
+    for cfg in (SMALL, BANDAI_TINY):
+        s = write_case(cfg, out)
+        for k in ("model", "forward", "layers"):
+            print(f"wrote {s[k]} ({s['sizes'][s[k]]} bytes)")
+        print(f"  {s['n_tensors']} golden tensors; our gathered forward (float64 on the float32 file) vs the "
+              f"official-layout reference: max abs err {s['gathered_vs_reference_err']:.2e}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
