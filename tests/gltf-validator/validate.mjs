@@ -40,10 +40,16 @@ for (const file of files) {
   });
   const n = report.issues;
   console.log(`${file}: errors=${n.numErrors} warnings=${n.numWarnings} infos=${n.numInfos} hints=${n.numHints}`);
+  const infos = new Map();
   for (const m of n.messages) {
     if (m.severity <= 1) {
       console.log(`  ${m.severity === 0 ? 'ERROR' : 'WARNING'} ${m.code} at ${m.pointer ?? ''}: ${m.message}`);
+    } else {
+      infos.set(m.code, (infos.get(m.code) ?? 0) + 1);
     }
+  }
+  if (infos.size > 0) {
+    console.log(`  infos/hints: ${[...infos].map(([c, k]) => `${c} x${k}`).join(', ')}`);
   }
   if (n.numErrors > 0 || n.numWarnings > 0) failed = true;
 }

@@ -471,6 +471,7 @@ impl Default for BvhImportOptions {
 ///   `world_from_edge(parent'(c))^-1 · world(bvh_parent(c))`, i.e. the local rotation of `c`'s parent joint with
 ///   the rotations of dropped joints in between composed in (identity for bones hanging directly under the root);
 /// - root positions: the kept root's world position in metres (all position channels of it and its ancestors);
+/// - quaternion signs: `w >= 0` in the first frame, then `dot(q(t), q(t-1)) >= 0` (as `python/modi_py/dataset.py`);
 /// - contacts: the official heuristic (contact unless the foot moved ≥ 0.05 × its bone length between frames
 ///   `t-1` and `t+1`; first and last frame in contact).
 ///
@@ -568,6 +569,16 @@ pub fn bvh_to_motion(bvh: &Bvh, opts: &BvhImportOptions) -> Result<(Skeleton, Mo
             rotations.push(q.normalize().as_quat());
         }
         root_positions.push((p[root] * unit).as_vec3());
+    }
+    // sign convention of the trainer's dataset: w >= 0 in the first frame, then sign continuity over time
+    for t in 0..bvh.frames {
+        for i in 0..n {
+            let q = rotations[t * n + i];
+            let flip = if t == 0 { q.w < 0.0 } else { q.dot(rotations[(t - 1) * n + i]) < 0.0 };
+            if flip {
+                rotations[t * n + i] = -q;
+            }
+        }
     }
     let mut motion = Motion::new(rotations, root_positions, Vec::new(), skeleton.foot_joints.len())?;
     motion.contacts = official_contacts(&skeleton, &motion)?;
