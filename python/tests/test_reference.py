@@ -393,3 +393,30 @@ def test_goldens_up_to_date(golden_dir, tmp_path, cfg):
     for a, b in ((t_new, t_old), (g_new, g_old)):
         for k in a:
             assert np.abs(a[k] - b[k]).max() <= 1e-6 * max(1.0, np.abs(b[k]).max()), k
+
+
+def test_fir_and_demod_by_hand():
+    # transposed-conv blur: y[n] = .25 z[n-1] + .75 z[n] + .75 z[n+1] + .25 z[n+2], length 2T+1 -> 2T
+    z = torch.zeros(1, 1, 9, dtype=torch.float64)
+    z[..., 4] = 1.0
+    y = R.Blur()(z)
+    assert y.shape[-1] == 8
+    assert torch.allclose(y[0, 0], torch.tensor([0, 0, .25, .75, .75, .25, 0, 0], dtype=torch.float64))
+    assert torch.allclose(mf._blur_after_transposed(z), y)
+    # skip upsample: u[2t] = .25 x[t-1] + .75 x[t], u[2t+1] = .75 x[t] + .25 x[t+1]
+    x = torch.tensor([[[1.0, 2.0, 4.0]]], dtype=torch.float64)
+    u = R.Upsample()(x)
+    want = [.75 * 1, .75 * 1 + .25 * 2, .25 * 1 + .75 * 2, .75 * 2 + .25 * 4, .25 * 2 + .75 * 4, .75 * 4]
+    assert torch.allclose(u[0, 0], torch.tensor(want, dtype=torch.float64))
+    assert torch.allclose(mf._upsample_time(x), u)
+    # data demod: every (b, o) map of a keep conv has unbiased std 1 over (J, T) before the bias
+    g = _model(SMALL, seed=8).double()
+    tr = {}
+    with torch.no_grad():
+        g([torch.randn(2, 512, dtype=torch.float64)], trace=tr)
+        pre = tr["convs.4.pre_demod"]
+        y = pre / pre.std((2, 3), keepdim=True)
+        assert torch.allclose(y.std((2, 3), unbiased=True), torch.ones(2, 8, dtype=torch.float64))
+        bias = g.convs[4].activate.bias
+        assert torch.allclose(torch.nn.functional.leaky_relu(y + bias.view(1, -1, 1, 1), 0.2) * math.sqrt(2),
+                              tr["convs.4.output"])
