@@ -16,7 +16,7 @@ use crate::model::{LayerWeights, Model};
 
 const SQRT2: f32 = std::f32::consts::SQRT_2;
 /// Largest batch processed at once; larger requests are split (bounds memory to a few hundred MiB).
-pub const MAX_CHUNK: usize = 256;
+pub const MAX_CHUNK: usize = 32;
 
 thread_local! {
     static SCRATCH: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
@@ -230,31 +230,32 @@ impl CpuGenerator {
     }
 
     /// Keep conv (U = 3, zero padding in time): pre-demod output, then demod + bias + lrelu when `finish`.
+    /// The style scaling of the input channels is fused into the im2col copy.
     fn keep_conv(&self, layer: &LayerWeights, packed: &PackedLayer, x: &Act, s: &[f32], batch: usize, finish: bool) -> Act {
         let spec = &layer.spec;
         let (c_n, o_n, u_n, t) = (spec.in_channels, spec.out_channels, spec.kernel, x.frames);
         let n = batch * t;
-        let xs = Self::modulate(x, s, batch);
         let mut y = vec![0.0f32; x.entities * o_n * n];
         y.par_chunks_mut(o_n * n).enumerate().for_each(|(j, yj)| {
             let (inputs, w) = &packed.per_entity[j];
             let k = inputs.len() * u_n * c_n;
             SCRATCH.with(|cell| {
                 let mut col = cell.borrow_mut();
-                col.clear();
-                col.resize(k * n, 0.0);
+                if col.len() < k * n {
+                    col.resize(k * n, 0.0);
+                }
                 let half = (u_n / 2) as isize;
                 for (el, &i) in inputs.iter().enumerate() {
                     for u in 0..u_n {
                         let shift = u as isize - half;
                         for c in 0..c_n {
-                            let src = &xs[(i * c_n + c) * n..(i * c_n + c + 1) * n];
-                            let dst = &mut col[((el * u_n + u) * c_n + c) * n..((el * u_n + u) * c_n + c + 1) * n];
-                            shifted_copy(src, dst, batch, t, shift);
+                            let src = &x.data[(i * c_n + c) * n..(i * c_n + c + 1) * n];
+                            let row = (el * u_n + u) * c_n + c;
+                            shifted_scaled_copy(src, &mut col[row * n..(row + 1) * n], batch, t, shift, s, c, c_n);
                         }
                     }
                 }
-                gemm(o_n, k, n, w, &col, n, yj, 0.0);
+                gemm(o_n, k, n, w, &col[..k * n], n, yj, 0.0);
             });
         });
         let mut out = Act { data: y, channels: o_n, entities: x.entities, frames: t };
@@ -284,9 +285,11 @@ impl CpuGenerator {
                 let mut buf = cell.borrow_mut();
                 let p_len = u_n * o_n * nc;
                 let col_len = if inputs.len() == 1 { 0 } else { k * nc };
-                buf.clear();
-                buf.resize(p_len + col_len, 0.0);
-                let (p, col) = buf.split_at_mut(p_len);
+                if buf.len() < p_len + col_len {
+                    buf.resize(p_len + col_len, 0.0);
+                }
+                let (p, rest) = buf.split_at_mut(p_len);
+                let col = &mut rest[..col_len];
                 if inputs.len() == 1 {
                     let i = inputs[0];
                     gemm(u_n * o_n, k, nc, w, &xs[i * c_n * nc..(i + 1) * c_n * nc], nc, p, 0.0);
@@ -350,23 +353,23 @@ impl CpuGenerator {
     }
 }
 
-/// Copies `src` (B blocks of T frames) into `dst` shifted by `shift` frames within each block, zero outside.
-fn shifted_copy(src: &[f32], dst: &mut [f32], batch: usize, t: usize, shift: isize) {
+/// Copies `src` (B blocks of T frames) into `dst`, shifted by `shift` frames within each block (zero outside) and
+/// scaled per block by the style `s[b, c]` (`s` is `(B, C)`).
+#[allow(clippy::too_many_arguments)]
+fn shifted_scaled_copy(src: &[f32], dst: &mut [f32], batch: usize, t: usize, shift: isize, s: &[f32], c: usize, c_n: usize) {
+    let sh = shift.unsigned_abs();
     for b in 0..batch {
-        let s = &src[b * t..(b + 1) * t];
-        let d = &mut dst[b * t..(b + 1) * t];
-        match shift {
-            0 => d.copy_from_slice(s),
-            sh if sh > 0 => {
-                let sh = sh as usize;
-                d[..t - sh].copy_from_slice(&s[sh..]);
-                d[t - sh..].iter_mut().for_each(|v| *v = 0.0);
-            }
-            sh => {
-                let sh = (-sh) as usize;
-                d[sh..].copy_from_slice(&s[..t - sh]);
-                d[..sh].iter_mut().for_each(|v| *v = 0.0);
-            }
+        let sv = s[b * c_n + c];
+        let src = &src[b * t..(b + 1) * t];
+        let dst = &mut dst[b * t..(b + 1) * t];
+        if sh >= t {
+            dst.fill(0.0);
+        } else if shift >= 0 {
+            dst[..t - sh].iter_mut().zip(&src[sh..]).for_each(|(d, &v)| *d = v * sv);
+            dst[t - sh..].fill(0.0);
+        } else {
+            dst[sh..].iter_mut().zip(&src[..t - sh]).for_each(|(d, &v)| *d = v * sv);
+            dst[..sh].fill(0.0);
         }
     }
 }

@@ -1,0 +1,101 @@
+//! CPU backend vs PyTorch goldens (`tests/golden/*.safetensors`, written by `python/modi_py/make_goldens.py` from
+//! the independent re-implementation of the official dense-weight generator, computed in float64).
+//!
+//! Every op is checked on the golden's own inputs (style, conv pre-demod and output, to-motion with skip), then
+//! the full network from z, with truncation and with style mixing. Tolerance: 1e-4 max abs, relative to the
+//! tensor's scale where it exceeds 1 (these random-weight goldens reach |x| ≈ 17, trained models O(1)): the check is
+//! `max|got − want| ≤ 1e-4 · max(1, max|want|)`. The errors reached are printed (typically 1e-6 relative).
+
+use std::collections::HashMap;
+
+use modi_core::cpu::{CpuGenerator, ops};
+use modi_core::latent::{Backend, Latents, Mix, Request, Truncation};
+use modi_core::meta::LayerKind;
+use modi_core::Model;
+
+const TOL: f32 = 1e-4;
+
+fn golden_dir() -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/golden")
+}
+
+fn load_tensors(name: &str) -> HashMap<String, (Vec<usize>, Vec<f32>)> {
+    let p = golden_dir().join(name);
+    let bytes = std::fs::read(&p).unwrap_or_else(|e| panic!("golden {} missing: {e}", p.display()));
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    st.tensors()
+        .into_iter()
+        .map(|(n, v)| {
+            let vals = v.data().chunks_exact(4).map(|b| f32::from_le_bytes(b.try_into().unwrap())).collect();
+            (n, (v.shape().to_vec(), vals))
+        })
+        .collect()
+}
+
+fn max_abs(a: &[f32], b: &[f32]) -> f32 {
+    assert_eq!(a.len(), b.len(), "length mismatch");
+    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+}
+
+fn check(what: &str, got: &[f32], want: &[f32], worst: &mut f32) {
+    let e = max_abs(got, want);
+    let scale = want.iter().fold(1.0f32, |m, v| m.max(v.abs()));
+    println!("{what:<40} max abs err {e:.3e} (scale {scale:.2}, relative {:.2e})", e / scale);
+    assert!(e <= TOL * scale, "{what}: max abs error {e} > {TOL} x scale {scale}");
+    *worst = worst.max(e / scale);
+}
+
+fn run_golden(model_file: &str, forward_file: &str) {
+    let model = Model::load(golden_dir().join(model_file)).unwrap();
+    let mut g_t = load_tensors(forward_file);
+    g_t.extend(load_tensors(&forward_file.replace(".safetensors", "_layers.safetensors")));
+    let t = |n: &str| &g_t.get(n).unwrap_or_else(|| panic!("{forward_file}: tensor {n} missing")).1;
+    let shape = |n: &str| &g_t[n].0;
+    let batch = shape("z")[0];
+    let mut g = CpuGenerator::new(model.clone());
+    let mut worst = 0.0f32;
+    check("mapping w", &g.mapping(t("z"), batch), t("w"), &mut worst);
+    for layer in &model.layers {
+        let n = &layer.spec.name;
+        check(&format!("{n} style"), &ops::style(&g, n, t("wplus"), batch).unwrap(), t(&format!("{n}.style")), &mut worst);
+        let input = t(&format!("{n}.input"));
+        let style = t(&format!("{n}.style"));
+        match layer.spec.kind {
+            LayerKind::Keep | LayerKind::Up => {
+                let (pre, out) = ops::conv(&g, n, input, style, batch).unwrap();
+                check(&format!("{n} pre-demod"), &pre, t(&format!("{n}.pre_demod")), &mut worst);
+                check(&format!("{n} output"), &out, t(&format!("{n}.output")), &mut worst);
+            }
+            LayerKind::ToMotion => {
+                let l = layer.spec.level;
+                let skip = (l > 0).then(|| t(&format!("skip_in.{l}")).as_slice());
+                let out = ops::to_motion(&g, n, input, style, skip, batch).unwrap();
+                check(&format!("{n} output"), &out, t(&format!("{n}.output")), &mut worst);
+            }
+        }
+    }
+    let run = |g: &mut CpuGenerator, latents, truncation| g.generate(&Request { latents, batch, truncation, sub_motions: true }).unwrap();
+    let full = run(&mut g, Latents::Z { z: t("z").clone(), mix: None }, None);
+    check("full network from z", &full.motion, t("output"), &mut worst);
+    check("W+ used", &full.wplus, t("wplus"), &mut worst);
+    assert_eq!(full.sub_motions.len(), model.meta.levels.len());
+    let from_wplus = run(&mut g, Latents::WPlus(t("wplus").clone()), None);
+    check("full network from W+", &from_wplus.motion, t("output"), &mut worst);
+    let trunc = Truncation { psi: t("trunc.psi")[0], mean: t("trunc.mean_latent").clone() };
+    let out = run(&mut g, Latents::Z { z: t("z").clone(), mix: None }, Some(trunc));
+    check("truncation", &out.motion, t("trunc.output"), &mut worst);
+    let mix = Mix { other: t("mix.z2").clone(), inject_index: t("mix.inject_index")[0] as usize };
+    let out = run(&mut g, Latents::Z { z: t("z").clone(), mix: Some(mix) }, None);
+    check("style mixing", &out.motion, t("mix.output"), &mut worst);
+    println!("{model_file}: worst scaled max abs error {worst:.3e} (tolerance {TOL:.0e})");
+}
+
+#[test]
+fn cpu_equals_pytorch_on_jasper_small() {
+    run_golden("model_small.safetensors", "forward_small.safetensors");
+}
+
+#[test]
+fn cpu_equals_pytorch_on_bandai_tiny() {
+    run_golden("model_bandai_tiny.safetensors", "forward_bandai_tiny.safetensors");
+}
