@@ -392,6 +392,24 @@ impl Bvh {
         (p, r)
     }
 
+    /// Largest deviation (file units, any axis, any frame) of joint `j`'s position channels from its OFFSET.
+    pub fn position_channel_deviation(&self, j: usize) -> f64 {
+        let jt = &self.joints[j];
+        let mut dev = 0.0f64;
+        for (k, ch) in jt.channels.iter().enumerate() {
+            let axis = match ch {
+                Channel::Xposition => 0,
+                Channel::Yposition => 1,
+                Channel::Zposition => 2,
+                _ => continue,
+            };
+            for t in 0..self.frames {
+                dev = dev.max((self.values[t * self.values_per_frame + jt.first_value + k] - jt.offset[axis]).abs());
+            }
+        }
+        dev
+    }
+
     /// Frames per second (1 / frame_time).
     pub fn fps(&self) -> f64 {
         1.0 / self.frame_time
@@ -410,8 +428,8 @@ pub enum BvhUnit {
     Inches,
     /// Metres per file unit.
     Custom(f64),
-    /// Guess for a humanoid: the unit among m, cm, inch, mm and the CMU unit (0.056444 m) that makes the first
-    /// frame's bounding-box extent closest to 1.7 m.
+    /// Guess for a humanoid: the unit among m, cm, inch, mm and the CMU unit (0.056444 m) that makes the rest
+    /// pose's (OFFSETs only) largest bounding-box extent closest to 1.7 m.
     AutoHumanoid,
 }
 
@@ -424,7 +442,10 @@ impl BvhUnit {
             BvhUnit::Inches => 0.0254,
             BvhUnit::Custom(s) => s,
             BvhUnit::AutoHumanoid => {
-                let (p, _) = bvh.world(0);
+                let mut p = vec![DVec3::ZERO; bvh.joints.len()];
+                for (j, jt) in bvh.joints.iter().enumerate() {
+                    p[j] = jt.parent.map(|q| p[q]).unwrap_or(DVec3::ZERO) + jt.offset;
+                }
                 let (mut lo, mut hi) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
                 for q in &p {
                     lo = lo.min(*q);
@@ -444,12 +465,18 @@ impl BvhUnit {
     }
 }
 
+/// Position channels of non-root joints may deviate this much from the OFFSET (metres) before
+/// [`bvh_to_motion`] refuses them.
+pub const POSITION_CHANNEL_TOL_M: f64 = 1e-4;
+
 /// Options of [`bvh_to_motion`].
 #[derive(Clone, Debug)]
 pub struct BvhImportOptions {
     /// Length unit of the file (default [`BvhUnit::AutoHumanoid`]).
     pub unit: BvhUnit,
-    /// Joints to keep, by name (End Site names allowed); `None` = every ROOT / JOINT (no End Sites).
+    /// Joints to keep, by name (End Site names allowed); `None` = every ROOT / JOINT (no End Sites), except that a
+    /// root whose single child has animated position channels (a ground projection like Bandai's `joint_Root`) is
+    /// dropped, repeatedly.
     /// The kept joints keep the file order; the first kept joint becomes the root and must be an ancestor of all.
     pub joints: Option<Vec<String>>,
     /// Names of the foot joints (must be kept); their contact labels use the official heuristic (reference §2.1).
@@ -466,7 +493,8 @@ impl Default for BvhImportOptions {
 
 /// Convert a BVH to a skeleton and a motion in the MoDi edge representation (what the trainer's dataset uses):
 /// - skeleton: the kept joints in file order; offset of a kept joint = sum of the OFFSETs from its nearest kept
-///   ancestor (exclusive) down to it (position channels of non-root joints are ignored); metres;
+///   ancestor (exclusive) down to it, metres; position channels of kept non-root joints must equal their OFFSET
+///   (within [`POSITION_CHANNEL_TOL_M`], else an error);
 /// - rotation 0 = world rotation of the kept root; rotation of kept joint `c` =
 ///   `world_from_edge(parent'(c))^-1 · world(bvh_parent(c))`, i.e. the local rotation of `c`'s parent joint with
 ///   the rotations of dropped joints in between composed in (identity for bones hanging directly under the root);
@@ -478,8 +506,33 @@ impl Default for BvhImportOptions {
 /// Exact (FK of the result = the file's joint positions) when the dropped joints between kept ones have zero
 /// OFFSET (dummies, e.g. the official layout's `Spine2_Neck`) or no rotation.
 pub fn bvh_to_motion(bvh: &Bvh, opts: &BvhImportOptions) -> Result<(Skeleton, Motion)> {
+    let unit = opts.unit.metres_per_unit(bvh);
+    if !(unit.is_finite() && unit > 0.0) {
+        return Err(MotionError::Invalid(format!("unit must be > 0 metres, found {unit}")));
+    }
+    let tol_units = POSITION_CHANNEL_TOL_M / unit;
     let keep: Vec<usize> = match &opts.joints {
-        None => (0..bvh.joints.len()).filter(|&j| !bvh.joints[j].end_site).collect(),
+        None => {
+            // skip ground-projection roots: while the root has a single JOINT child whose position channels are
+            // animated, that child becomes the root (its world transform includes the dropped root's)
+            let mut root = 0;
+            loop {
+                let ch: Vec<usize> =
+                    (root + 1..bvh.joints.len()).filter(|&c| bvh.joints[c].parent == Some(root) && !bvh.joints[c].end_site).collect();
+                if ch.len() == 1 && bvh.position_channel_deviation(ch[0]) > tol_units {
+                    root = ch[0];
+                } else {
+                    break;
+                }
+            }
+            let mut keep = vec![root];
+            for j in root + 1..bvh.joints.len() {
+                if !bvh.joints[j].end_site && bvh.joints[j].parent.is_some_and(|p| keep.contains(&p)) {
+                    keep.push(j);
+                }
+            }
+            keep
+        }
         Some(names) => {
             let mut idx = Vec::new();
             for n in names {
@@ -528,9 +581,17 @@ pub fn bvh_to_motion(bvh: &Bvh, opts: &BvhImportOptions) -> Result<(Skeleton, Mo
         parents[i] = new_index[p] as i32;
         offsets[i] = off;
     }
-    let unit = opts.unit.metres_per_unit(bvh);
-    if !(unit.is_finite() && unit > 0.0) {
-        return Err(MotionError::Invalid(format!("unit must be > 0 metres, found {unit}")));
+    for &j in &keep[1..] {
+        let dev = bvh.position_channel_deviation(j);
+        if dev > tol_units {
+            return Err(MotionError::Invalid(format!(
+                "joint {:?} has animated position channels ({:.4} m away from its OFFSET); the edge representation \
+                 animates only the root: select joints starting at {:?} or below",
+                bvh.joints[j].name,
+                dev * unit,
+                bvh.joints[j].name
+            )));
+        }
     }
     offsets[0] = bvh.joints[root].offset;
     let names: Vec<String> = keep.iter().map(|&j| bvh.joints[j].name.clone()).collect();

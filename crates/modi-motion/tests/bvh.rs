@@ -1,0 +1,400 @@
+//! BVH: export -> import -> FK round trips (<= 1e-4 m), parser variants checked against hand-written rotation
+//! matrices, malformed input, and (with MODI_DATA_DIR) the shared fixture files.
+mod common;
+
+use common::*;
+use glam::{DMat3, DVec3, Vec3};
+use modi_motion::bvh::{Bvh, BvhImportOptions, BvhLayout, BvhUnit, BvhWriteOptions, bvh_string, bvh_to_motion, write_bvh};
+use modi_motion::skeleton::{JASPER_JOINTS, JASPER_OFFSETS_CM};
+use modi_motion::{BranchMode, MotionError, Skeleton, fk_positions};
+
+const TOL_M: f32 = 1e-4;
+
+fn reimport(text: &str, skel: &Skeleton, unit: BvhUnit) -> (Skeleton, modi_motion::Motion) {
+    let bvh = Bvh::parse(text, "roundtrip.bvh").unwrap();
+    let opts = BvhImportOptions {
+        unit,
+        joints: Some(skel.joint_names.clone()),
+        feet: skel.foot_joints.iter().map(|&f| skel.joint_names[f].clone()).collect(),
+        fps: None,
+    };
+    bvh_to_motion(&bvh, &opts).unwrap()
+}
+
+#[test]
+fn official_layout_round_trip() {
+    let s = Skeleton::jasper();
+    // a generated-like motion whose Spine2 children and under-root edges all differ
+    let m = random_motion(&s, 32, 21);
+    let text = bvh_string(&s, &m, &BvhWriteOptions::default()).unwrap();
+    // the official hierarchy: 21 JOINTs with the 6 dummies and 5 named End Sites (reference §2.4)
+    let bvh = Bvh::parse(&text, "x.bvh").unwrap();
+    let joints: Vec<&str> = bvh.joints.iter().filter(|j| !j.end_site).map(|j| j.name.as_str()).collect();
+    assert_eq!(
+        joints,
+        [
+            "Hips", "Hips_Spine", "Spine", "Spine1", "Spine2", "Spine2_Neck", "Neck", "Spine2_LeftShoulder",
+            "LeftShoulder", "LeftArm", "LeftForeArm", "Spine2_RightShoulder", "RightShoulder", "RightArm",
+            "RightForeArm", "Hips_LeftUpLeg", "LeftUpLeg", "LeftLeg", "Hips_RightUpLeg", "RightUpLeg", "RightLeg"
+        ]
+    );
+    let ends: Vec<&str> = bvh.joints.iter().filter(|j| j.end_site).map(|j| j.name.as_str()).collect();
+    assert_eq!(ends, ["Head", "LeftHand", "RightHand", "LeftFoot", "RightFoot"]);
+    assert!(text.contains("CHANNELS 6 Xposition Yposition Zposition Zrotation Yrotation Xrotation"));
+    assert!((bvh.frame_time - 1.0 / 30.0).abs() < 1e-9, "frame time = 1 / fps");
+    // Spine2 carries identity (rotations moved to the dummies)
+    let spine2 = bvh.joint_index("Spine2").unwrap();
+    for t in 0..bvh.frames {
+        assert!(bvh.local(spine2, t).1.angle_between(glam::DQuat::IDENTITY) < 1e-9);
+    }
+    let (s2, m2) = reimport(&text, &s, BvhUnit::Centimetres);
+    assert_eq!(s2.joint_names, s.joint_names);
+    assert_eq!(s2.parents, s.parents);
+    let e = max_dist(&fk_positions(&s, &m).unwrap(), &fk_positions(&s2, &m2).unwrap());
+    println!("official layout BVH round trip: {e:.2e} m");
+    assert!(e <= TOL_M, "{e}");
+}
+
+#[test]
+fn generic_layout_round_trip_with_dummies_and_units() {
+    let s = branchy_skeleton();
+    let m = random_motion(&s, 25, 5);
+    let dir = tempfile::tempdir().unwrap();
+    for (unit_m, unit, mode, name) in [
+        (0.01, BvhUnit::Centimetres, BranchMode::Auto, "cm_auto.bvh"),
+        (1.0, BvhUnit::Metres, BranchMode::Auto, "m_auto.bvh"),
+        (0.01, BvhUnit::Centimetres, BranchMode::Always, "cm_always.bvh"),
+    ] {
+        let path = dir.path().join(name);
+        let opts = BvhWriteOptions { layout: BvhLayout::Generic, unit_m, branch_mode: mode };
+        write_bvh(&path, &s, &m, &opts).unwrap();
+        let bvh = Bvh::read(&path).unwrap();
+        // dummies for the branching joint b (children c, d differ) and the root (children a, e differ)
+        for d in ["b_c", "b_d", "root_a", "root_e"] {
+            assert!(bvh.joint_index(d).is_some(), "{name}: dummy {d} missing");
+        }
+        let text = std::fs::read_to_string(&path).unwrap();
+        let (s2, m2) = reimport(&text, &s, unit);
+        let e = max_dist(&fk_positions(&s, &m).unwrap(), &fk_positions(&s2, &m2).unwrap());
+        println!("generic layout {name}: {e:.2e} m");
+        assert!(e <= TOL_M, "{name}: {e}");
+        // offsets in metres whatever the file unit
+        for (a, b) in s.offsets_m[1..].iter().zip(&s2.offsets_m[1..]) {
+            assert!((*a - *b).length() < 1e-6);
+        }
+    }
+    // FirstChild is lossy when children differ: the round trip must NOT be exact (the test can fail)
+    let opts = BvhWriteOptions { layout: BvhLayout::Generic, unit_m: 0.01, branch_mode: BranchMode::FirstChild };
+    let text = bvh_string(&s, &m, &opts).unwrap();
+    let (s2, m2) = reimport(&text, &s, BvhUnit::Centimetres);
+    let e = max_dist(&fk_positions(&s, &m).unwrap(), &fk_positions(&s2, &m2).unwrap());
+    assert!(e > 1e-2, "FirstChild should lose the differing child rotations ({e})");
+}
+
+// ---- parser variants, oracle = hand-written axis matrices ----
+
+fn axis_mat(axis: char, deg: f64) -> DMat3 {
+    let (s, c) = deg.to_radians().sin_cos();
+    match axis {
+        'X' => DMat3::from_cols(DVec3::new(1., 0., 0.), DVec3::new(0., c, s), DVec3::new(0., -s, c)),
+        'Y' => DMat3::from_cols(DVec3::new(c, 0., -s), DVec3::new(0., 1., 0.), DVec3::new(s, 0., c)),
+        'Z' => DMat3::from_cols(DVec3::new(c, s, 0.), DVec3::new(-s, c, 0.), DVec3::new(0., 0., 1.)),
+        _ => unreachable!(),
+    }
+}
+
+struct VJoint {
+    name: &'static str,
+    parent: Option<usize>,
+    offset: DVec3,
+    chans: &'static [&'static str],
+    end_site: bool,
+}
+
+/// Write a BVH with the given joints and random channel values; returns (text, oracle world positions (T, J)).
+fn variant(joints: &[VJoint], frames: usize, crlf: bool, indent: &str, seed: u64) -> (String, Vec<Vec<DVec3>>) {
+    let mut rng = Rng(seed);
+    let nl = if crlf { "\r\n" } else { "\n" };
+    let mut s = String::new();
+    s.push_str(&format!("# written by the modi-motion variant test{nl}HIERARCHY{nl}"));
+    fn emit(i: usize, d: usize, js: &[VJoint], s: &mut String, nl: &str, ind: &str) {
+        let pad = ind.repeat(d);
+        let j = &js[i];
+        let kw = if j.parent.is_none() { "ROOT" } else { "JOINT" };
+        s.push_str(&format!("{pad}{kw} {}{nl}{pad}{{ // open{nl}", j.name));
+        s.push_str(&format!("{pad}{ind}OFFSET {} {} {}{nl}", j.offset.x, j.offset.y, j.offset.z));
+        s.push_str(&format!("{pad}{ind}CHANNELS {} {}{nl}", j.chans.len(), j.chans.join(" ")));
+        for (c, cj) in js.iter().enumerate() {
+            if cj.parent == Some(i) {
+                emit(c, d + 1, js, s, nl, ind);
+            }
+        }
+        if j.end_site {
+            s.push_str(&format!("{pad}{ind}End Site{nl}{pad}{ind}{{{nl}{pad}{ind}{ind}OFFSET 0 1.5 0{nl}{pad}{ind}}}{nl}"));
+        }
+        s.push_str(&format!("{pad}}}{nl}"));
+    }
+    emit(0, 0, joints, &mut s, nl, indent);
+    s.push_str(&format!("MOTION{nl}Frames: {frames}{nl}Frame Time: 0.0333333{nl}{nl}"));
+    let mut oracle = Vec::new();
+    for t in 0..frames {
+        let mut row = Vec::new();
+        let mut wr = vec![DMat3::IDENTITY; joints.len()];
+        let mut wp = vec![DVec3::ZERO; joints.len()];
+        for (i, j) in joints.iter().enumerate() {
+            let mut local = DMat3::IDENTITY;
+            let mut tr = j.offset;
+            for ch in j.chans {
+                let axis = ch.chars().next().unwrap();
+                if ch.ends_with("position") {
+                    let v = if j.parent.is_none() { rng.range(-50.0, 50.0) as f64 } else { j.offset[(axis as u8 - b'X') as usize] };
+                    tr[(axis as u8 - b'X') as usize] = v;
+                    row.push(v);
+                } else {
+                    let v = rng.range(-180.0, 180.0) as f64;
+                    local *= axis_mat(axis, v);
+                    row.push(v);
+                }
+            }
+            match j.parent {
+                None => {
+                    wr[i] = local;
+                    wp[i] = tr;
+                }
+                Some(p) => {
+                    wp[i] = wp[p] + wr[p] * tr;
+                    wr[i] = wr[p] * local;
+                }
+            }
+        }
+        oracle.push(wp);
+        let vals: Vec<String> = row.iter().map(|v| format!("{v:.9}")).collect();
+        s.push_str(&vals.join("\t"));
+        s.push_str(nl);
+        if t == 1 {
+            s.push_str(nl); // blank line inside the data
+        }
+    }
+    (s, oracle)
+}
+
+fn variant_joints(dummy_chans: &'static [&'static str]) -> Vec<VJoint> {
+    let v = |x: f64, y: f64, z: f64| DVec3::new(x, y, z);
+    vec![
+        VJoint { name: "root", parent: None, offset: v(0., 0., 0.), chans: &["Xposition", "Yposition", "Zposition", "Yrotation", "Xrotation", "Zrotation"], end_site: false },
+        VJoint { name: "a", parent: Some(0), offset: v(0., 20., 0.), chans: &["Zrotation", "Xrotation", "Yrotation", "Xposition", "Yposition", "Zposition"], end_site: false },
+        VJoint { name: "b", parent: Some(1), offset: v(5., 25., -2.), chans: &["Xrotation", "Yrotation", "Zrotation"], end_site: false },
+        VJoint { name: "z", parent: Some(2), offset: v(0., 0., 0.), chans: dummy_chans, end_site: false },
+        VJoint { name: "c", parent: Some(3), offset: v(20., 10., 0.), chans: &["Yrotation", "Zrotation", "Xrotation"], end_site: true },
+        VJoint { name: "d", parent: Some(2), offset: v(-20., 10., 3.), chans: &["Zrotation", "Yrotation", "Xrotation"], end_site: true },
+        VJoint { name: "e", parent: Some(0), offset: v(10., -40., 0.), chans: &["Xrotation", "Zrotation", "Yrotation"], end_site: false },
+        VJoint { name: "f", parent: Some(6), offset: v(0., -45., 5.), chans: &["Yrotation", "Xrotation", "Zrotation"], end_site: true },
+    ]
+}
+
+#[test]
+fn parser_variants_match_hand_fk() {
+    // (CRLF, tab indent, zero-channel dummy) and (LF, space indent, 3-channel zero-offset dummy dropped on import)
+    for (crlf, indent, dummy, drop) in [
+        (true, "\t", &[][..], false),
+        (false, "  ", &["Zrotation", "Xrotation", "Yrotation"][..], true),
+    ] {
+        let js = variant_joints(dummy);
+        let (text, oracle) = variant(&js, 12, crlf, indent, 99);
+        let bvh = Bvh::parse(&text, "variant.bvh").unwrap();
+        assert_eq!(bvh.frames, 12);
+        assert_eq!(bvh.joints.iter().filter(|j| j.end_site).count(), 3);
+        let mut err = 0.0f64;
+        for t in 0..12 {
+            let (p, _) = bvh.world(t);
+            let real: Vec<DVec3> = bvh.joints.iter().zip(&p).filter(|(j, _)| !j.end_site).map(|(_, p)| *p).collect();
+            for (a, b) in real.iter().zip(&oracle[t]) {
+                err = err.max((*a - *b).length());
+            }
+        }
+        assert!(err < 1e-6, "joint-space FK vs hand matrices: {err} cm");
+        // conversion to the edge representation (cm -> m), optionally dropping the dummy
+        let names: Vec<String> = js.iter().map(|j| j.name.to_string()).filter(|n| !(drop && n == "z")).collect();
+        let opts = BvhImportOptions { unit: BvhUnit::Centimetres, joints: Some(names.clone()), feet: vec!["f".into()], fps: None };
+        let (s, m) = bvh_to_motion(&bvh, &opts).unwrap();
+        assert_eq!(s.joint_names, names);
+        assert!((s.fps - 30.0).abs() < 1e-3);
+        let fk = fk_positions(&s, &m).unwrap();
+        let mut e = 0.0f32;
+        for t in 0..12 {
+            for (i, n) in names.iter().enumerate() {
+                let o = oracle[t][js.iter().position(|j| j.name == n).unwrap()];
+                e = e.max((fk[t * s.len() + i] - (o * 0.01).as_vec3()).length());
+            }
+        }
+        println!("variant (crlf={crlf}, drop dummy={drop}): edge FK vs hand FK {e:.2e} m");
+        assert!(e <= TOL_M, "{e}");
+        // edges directly under the root are identity (the root rotation is its own entity)
+        for t in 0..12 {
+            for (i, &p) in s.parents.iter().enumerate() {
+                if p == 0 {
+                    assert!(m.rotation(t, i).angle_between(glam::Quat::IDENTITY) < 1e-3);
+                }
+            }
+        }
+    }
+}
+
+// ---- malformed input: error with file and line ----
+
+fn bvh_err(text: &str) -> (usize, String) {
+    match Bvh::parse(text, "bad.bvh") {
+        Err(MotionError::Bvh { file, line, msg }) => {
+            assert_eq!(file, "bad.bvh");
+            let full = MotionError::Bvh { file: file.clone(), line, msg: msg.clone() }.to_string();
+            assert!(full.starts_with(&format!("bad.bvh:{line}:")), "{full}");
+            (line, msg)
+        }
+        other => panic!("expected a BVH error, got {other:?}"),
+    }
+}
+
+const GOOD: &str = "HIERARCHY\nROOT r\n{\n  OFFSET 0 0 0\n  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n  JOINT a\n  {\n    OFFSET 0 1 0\n    CHANNELS 3 Zrotation Xrotation Yrotation\n    End Site\n    {\n      OFFSET 0 1 0\n    }\n  }\n}\nMOTION\nFrames: 2\nFrame Time: 0.5\n0 0 0 0 0 0 1 2 3\n0 0 0 0 0 0 4 5 6\n";
+
+#[test]
+fn malformed_bvh_errors_name_file_and_line() {
+    assert!(Bvh::parse(GOOD, "good.bvh").is_ok());
+    // wrong value count in row 2 (line 21)
+    let (line, msg) = bvh_err(&GOOD.replace("4 5 6", "4 5"));
+    assert_eq!(line, 20, "{msg}");
+    assert!(msg.contains("8 values") && msg.contains("9 channels"), "{msg}");
+    // missing MOTION
+    let (_, msg) = bvh_err(GOOD.split("MOTION").next().unwrap());
+    assert!(msg.contains("MOTION"), "{msg}");
+    // unknown channel name (line 9)
+    let (line, msg) = bvh_err(&GOOD.replace("3 Zrotation Xrotation", "3 Zrotation Wrotation"));
+    assert_eq!(line, 9);
+    assert!(msg.contains("Wrotation"), "{msg}");
+    // non-numeric value (line 19)
+    let (line, msg) = bvh_err(&GOOD.replace("1 2 3", "1 two 3"));
+    assert_eq!(line, 19);
+    assert!(msg.contains("two"), "{msg}");
+    // non-numeric offset (line 8)
+    let (line, _) = bvh_err(&GOOD.replace("OFFSET 0 1 0\n    CHANNELS", "OFFSET 0 x 0\n    CHANNELS"));
+    assert_eq!(line, 8);
+    // too few rows
+    let (_, msg) = bvh_err(&GOOD.replace("Frames: 2", "Frames: 3"));
+    assert!(msg.contains("2 frame rows"), "{msg}");
+    // bad frame count, unbalanced braces
+    let (line, _) = bvh_err(&GOOD.replace("Frames: 2", "Frames: two"));
+    assert_eq!(line, 17);
+    let (_, msg) = bvh_err(&GOOD.replace("    }\n  }\n}", "    }\n  }"));
+    assert!(msg.contains("not closed"), "{msg}");
+    // NaN values
+    let (line, _) = bvh_err(&GOOD.replace("1 2 3", "1 nan 3"));
+    assert_eq!(line, 19);
+    // Bvh::read names the path
+    let e = Bvh::read(std::path::Path::new("/no/such/file.bvh")).unwrap_err();
+    assert!(e.to_string().contains("/no/such/file.bvh"));
+    // selection of an unknown joint / foot
+    let bvh = Bvh::parse(GOOD, "good.bvh").unwrap();
+    let e = bvh_to_motion(&bvh, &BvhImportOptions { joints: Some(vec!["r".into(), "nope".into()]), ..Default::default() }).unwrap_err();
+    assert!(e.to_string().contains("nope"));
+    let e = bvh_to_motion(&bvh, &BvhImportOptions { feet: vec!["a_end".into()], ..Default::default() }).unwrap_err();
+    assert!(e.to_string().contains("a_end"));
+    // End Sites can be selected by their generated name
+    let (s, _) = bvh_to_motion(&bvh, &BvhImportOptions { joints: Some(vec!["r".into(), "a".into(), "a_end".into()]), feet: vec!["a_end".into()], unit: BvhUnit::Metres, fps: None }).unwrap();
+    assert_eq!(s.joint_names, ["r", "a", "a_end"]);
+    assert!((s.fps - 2.0).abs() < 1e-6);
+}
+
+// ---- shared fixtures (only with MODI_DATA_DIR) ----
+
+#[test]
+fn fixtures_parse_convert_and_export() {
+    let Some(dir) = data_dir() else {
+        eprintln!("MODI_DATA_DIR not set: skipping the fixture BVH tests");
+        return;
+    };
+    let fx = dir.join("fixtures");
+    let cases: [(&str, usize, usize); 7] = [
+        ("cmu_01_01_jump_30fps_120f.bvh", 120, 31),
+        ("cmu_131_01_walk_30fps_120f.bvh", 120, 31),
+        ("cmu_salsa_daz_30fps_120f.bvh", 120, 43),
+        ("cmu31_rest_pose.bvh", 1, 31),
+        ("synthetic_4joint_sinusoidal.bvh", 120, 4),
+        ("modi_generated_mixamo_30441.bvh", 64, 21),
+        ("NC_bandai2_walk_normal_001_60f.bvh", 60, 22),
+    ];
+    let out = tempfile::tempdir().unwrap();
+    let mut glbs = Vec::new();
+    for (name, frames, joints) in cases {
+        let path = fx.join(name);
+        let bvh = Bvh::read(&path).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(bvh.frames, frames, "{name}");
+        assert_eq!(bvh.joints.iter().filter(|j| !j.end_site).count(), joints, "{name}");
+        let (s, m) = bvh_to_motion(&bvh, &BvhImportOptions { unit: BvhUnit::Centimetres, ..Default::default() }).unwrap();
+        // edge FK == the file's own FK (every joint kept, except Bandai's ground projection `joint_Root`)
+        let fk = fk_positions(&s, &m).unwrap();
+        let kept: Vec<usize> = s.joint_names.iter().map(|n| bvh.joint_index(n).unwrap()).collect();
+        assert_eq!(kept.len(), if name.starts_with("NC_bandai") { joints - 1 } else { joints });
+        let mut e = 0.0f32;
+        for t in 0..frames {
+            let (p, _) = bvh.world(t);
+            for (i, &j) in kept.iter().enumerate() {
+                e = e.max((fk[t * s.len() + i] - (p[j] * 0.01).as_vec3()).length());
+            }
+        }
+        println!("{name}: edge FK vs file FK {e:.2e} m, auto unit {} m", BvhUnit::AutoHumanoid.metres_per_unit(&bvh));
+        // Bandai's non-root position channels equal the OFFSETs up to rounding of the file
+        assert!(e <= TOL_M, "{name}: {e}");
+        // export as glTF (validated below) and as generic BVH, and read that back
+        let glb = out.path().join(name.replace(".bvh", ".glb"));
+        modi_motion::write_gltf(&glb, &s, &[modi_motion::Clip { name, motion: &m }], &Default::default()).unwrap();
+        glbs.push(glb);
+        let text = bvh_string(&s, &m, &BvhWriteOptions::default()).unwrap();
+        let (s2, m2) = reimport(&text, &s, BvhUnit::Centimetres);
+        let e2 = max_dist(&fk, &fk_positions(&s2, &m2).unwrap());
+        assert!(e2 <= TOL_M, "{name}: re-export round trip {e2}");
+    }
+    // Bandai: keeping joint_Root as the root is refused (Hips' position channels are animated)
+    let bandai = Bvh::read(&fx.join("NC_bandai2_walk_normal_001_60f.bvh")).unwrap();
+    assert!((BvhUnit::AutoHumanoid.metres_per_unit(&bandai) - 0.01).abs() < 1e-12, "Bandai is in cm");
+    let all: Vec<String> = bandai.joints.iter().filter(|j| !j.end_site).map(|j| j.name.clone()).collect();
+    let e = bvh_to_motion(&bandai, &BvhImportOptions { joints: Some(all), ..Default::default() }).unwrap_err();
+    assert!(e.to_string().contains("\"Hips\" has animated position channels"), "{e}");
+    // the official MoDi file: select the 20 Jasper joints (dummies dropped, End Sites Head / hands / feet kept)
+    let bvh = Bvh::read(&fx.join("modi_generated_mixamo_30441.bvh")).unwrap();
+    let opts = BvhImportOptions {
+        unit: BvhUnit::Centimetres,
+        joints: Some(JASPER_JOINTS.iter().map(|s| s.to_string()).collect()),
+        feet: vec!["LeftFoot".into(), "RightFoot".into()],
+        fps: Some(30.0),
+    };
+    let (s, m) = bvh_to_motion(&bvh, &opts).unwrap();
+    assert!(s.is_jasper());
+    for (o, want) in s.offsets_m.iter().zip(JASPER_OFFSETS_CM).skip(1) {
+        assert!((*o - Vec3::from_array(want) * 0.01).length() < 1e-7);
+    }
+    let fk = fk_positions(&s, &m).unwrap();
+    let mut e = 0.0f32;
+    for t in 0..bvh.frames {
+        let (p, _) = bvh.world(t);
+        for (i, n) in JASPER_JOINTS.iter().enumerate() {
+            e = e.max((fk[t * 20 + i] - (p[bvh.joint_index(n).unwrap()] * 0.01).as_vec3()).length());
+        }
+    }
+    println!("official MoDi fixture -> 20-joint edges: FK error {e:.2e} m");
+    assert!(e <= TOL_M);
+    // official re-export reproduces the fixture's hierarchy text (names, channels, End Sites) and its motion
+    let text = bvh_string(&s, &m, &BvhWriteOptions::default()).unwrap();
+    let again = Bvh::parse(&text, "re.bvh").unwrap();
+    let names = |b: &Bvh| b.joints.iter().map(|j| (j.name.clone(), j.channels.clone(), j.end_site)).collect::<Vec<_>>();
+    assert_eq!(names(&again), names(&bvh));
+    let mut e = 0.0f64;
+    for t in 0..bvh.frames {
+        let (a, _) = bvh.world(t);
+        let (b, _) = again.world(t);
+        for (x, y) in a.iter().zip(&b) {
+            e = e.max((*x - *y).length());
+        }
+    }
+    println!("official MoDi fixture -> official re-export: {:.2e} m", e * 0.01);
+    assert!(e * 0.01 <= TOL_M as f64);
+    validate_gltf(&glbs);
+}
