@@ -1,0 +1,50 @@
+//! Throughput measurement of any [`Backend`] (used by `modi bench` and the crate's `bench` example):
+//! full generations from seeded z (project RNG), one warm-up call per batch size, then repeated calls until a time
+//! budget is spent.
+
+use std::time::Instant;
+
+use modi_core::latent::{Backend, GenerateError, Latents, Request};
+
+/// Timing of one batch size.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BenchResult {
+    /// Motions per call.
+    pub batch: usize,
+    /// Timed calls (after the warm-up).
+    pub calls: usize,
+    /// Mean wall time of one call, seconds (upload, all kernels, readback).
+    pub seconds_per_call: f64,
+    /// `batch / seconds_per_call`.
+    pub motions_per_second: f64,
+}
+
+/// Times `backend.generate` on z batches of each size in `batches`, for at least `min_seconds` (and at least
+/// `min_calls` calls) per size, after one untimed warm-up call (pipeline compilation, buffer allocation).
+pub fn bench(
+    backend: &mut dyn Backend,
+    latent_dim: usize,
+    batches: &[usize],
+    min_seconds: f64,
+    min_calls: usize,
+) -> Result<Vec<BenchResult>, GenerateError> {
+    let mut out = Vec::new();
+    for &batch in batches {
+        let req = Request {
+            latents: Latents::Z { z: modi_core::rng::z_for_seeds(1, batch, latent_dim), mix: None },
+            batch,
+            truncation: None,
+            sub_motions: false,
+        };
+        backend.generate(&req)?;
+        let start = Instant::now();
+        let mut calls = 0usize;
+        while calls < min_calls.max(1) || start.elapsed().as_secs_f64() < min_seconds {
+            backend.generate(&req)?;
+            calls += 1;
+        }
+        let per_call = start.elapsed().as_secs_f64() / calls as f64;
+        out.push(BenchResult { batch, calls, seconds_per_call: per_call, motions_per_second: batch as f64 / per_call });
+    }
+    Ok(out)
+}

@@ -1,0 +1,206 @@
+//! Repacking a [`modi_core::Model`] into the layouts the WGSL kernels read (done once, on the CPU, at construction).
+//!
+//! - mapping layer k: `Wt (d_in, d_out)` (transposed), bias `(d_out)`;
+//! - styles of all layers: `Mt (d, S)` with layer l in columns `[offset_l, offset_l + C_l)`, bias `(S)`, and the W+ row
+//!   of each 4-column block `(S/4)`;
+//! - keep / up conv: `W[e][c][u][o]` with edges grouped by output entity, and a table `[J_out + 1]` of edge starts
+//!   followed by the input entity of each edge;
+//! - to-motion: `W[j][c][k]` (k the 4 motion channels), and the unpool table `[J + 1]` of starts followed by
+//!   (coarse entity, weight as f32 bits) pairs.
+
+use modi_core::meta::{LayerKind, MOTION_CHANNELS};
+use modi_core::Model;
+
+use crate::GpuError;
+
+/// One layer, repacked.
+#[derive(Clone, Debug)]
+pub(crate) struct PackedLayer {
+    pub name: String,
+    pub kind: LayerKind,
+    /// Level of the output.
+    pub level: usize,
+    pub c: usize,
+    pub o: usize,
+    pub j_out: usize,
+    pub j_in: usize,
+    /// Frames of the output and of the input.
+    pub t_out: usize,
+    pub t_in: usize,
+    /// First column of this layer's style in the concatenated styles `(B, S)`.
+    pub s_offset: usize,
+    pub weight: Vec<f32>,
+    pub bias: Vec<f32>,
+    pub table: Vec<u32>,
+}
+
+/// The whole model, repacked.
+#[derive(Clone, Debug)]
+pub(crate) struct PackedModel {
+    pub d: usize,
+    pub n_latent: usize,
+    /// Per mapping layer: (Wt (d, d), bias (d)).
+    pub mapping: Vec<(Vec<f32>, Vec<f32>)>,
+    /// (C0, J0, T0).
+    pub constant: Vec<f32>,
+    /// Total style columns S.
+    pub s_total: usize,
+    pub styles_mt: Vec<f32>,
+    pub styles_bias: Vec<f32>,
+    pub styles_rows: Vec<u32>,
+    pub layers: Vec<PackedLayer>,
+}
+
+fn check4(problems: &mut Vec<String>, what: String, v: usize) {
+    if v == 0 || v % 4 != 0 {
+        problems.push(format!("{what} is {v}, the GPU kernels need a positive multiple of 4"));
+    }
+}
+
+/// Checks the model fits the kernels' blocking (channel counts, frame counts and latent size multiples of 4).
+pub(crate) fn check_supported(model: &Model) -> Result<(), GpuError> {
+    let meta = &model.meta;
+    let mut problems = Vec::new();
+    check4(&mut problems, "latent_dim".into(), meta.latent_dim);
+    for (l, level) in meta.levels.iter().enumerate() {
+        check4(&mut problems, format!("levels[{l}].channels"), level.channels);
+        check4(&mut problems, format!("levels[{l}].frames"), level.frames);
+    }
+    for spec in meta.layer_specs() {
+        let want = if spec.kind == LayerKind::ToMotion { 1 } else { 3 };
+        if spec.kernel != want {
+            problems.push(format!("layer {}: temporal kernel {} (expected {want})", spec.name, spec.kernel));
+        }
+    }
+    if problems.is_empty() {
+        Ok(())
+    } else {
+        Err(GpuError::Unsupported(problems.join("; ")))
+    }
+}
+
+/// Repacks the model (call [`check_supported`] first).
+pub(crate) fn pack(model: &Model) -> PackedModel {
+    let meta = &model.meta;
+    let d = meta.latent_dim;
+    let mapping = model
+        .mapping
+        .iter()
+        .map(|m| {
+            let mut wt = vec![0.0f32; d * d];
+            for o in 0..d {
+                for k in 0..d {
+                    wt[k * d + o] = m.weight[o * d + k];
+                }
+            }
+            (wt, m.bias.clone())
+        })
+        .collect();
+
+    let s_total: usize = model.layers.iter().map(|l| l.spec.in_channels).sum();
+    let mut styles_mt = vec![0.0f32; d * s_total];
+    let mut styles_bias = vec![0.0f32; s_total];
+    let mut styles_rows = vec![0u32; s_total / 4];
+    let mut layers = Vec::with_capacity(model.layers.len());
+    let mut offset = 0usize;
+    for lw in &model.layers {
+        let spec = &lw.spec;
+        let c_n = spec.in_channels;
+        for c in 0..c_n {
+            for k in 0..d {
+                styles_mt[k * s_total + offset + c] = lw.modulation_weight[c * d + k];
+            }
+            styles_bias[offset + c] = lw.modulation_bias[c];
+        }
+        for blk in offset / 4..(offset + c_n) / 4 {
+            styles_rows[blk] = spec.latent_row as u32;
+        }
+        let out_level = &meta.levels[spec.level];
+        let in_level = if spec.kind == LayerKind::Up { &meta.levels[spec.level - 1] } else { out_level };
+        let (j_out, j_in) = (out_level.topology.entities, in_level.topology.entities);
+        let (u_n, o_n) = (spec.kernel, spec.out_channels);
+        let block = u_n * o_n * c_n;
+        let (weight, table) = match spec.kind {
+            LayerKind::Keep | LayerKind::Up => {
+                let mut starts = Vec::with_capacity(j_out + 1);
+                let mut inputs = Vec::with_capacity(lw.edges.len());
+                let mut weight = Vec::with_capacity(lw.weight.len());
+                for j in 0..j_out {
+                    starts.push(inputs.len() as u32);
+                    for (e, &(jo, ji)) in lw.edges.iter().enumerate() {
+                        if jo != j {
+                            continue;
+                        }
+                        inputs.push(ji as u32);
+                        for c in 0..c_n {
+                            for u in 0..u_n {
+                                for o in 0..o_n {
+                                    weight.push(lw.weight[e * block + (u * o_n + o) * c_n + c]);
+                                }
+                            }
+                        }
+                    }
+                }
+                starts.push(inputs.len() as u32);
+                starts.extend(inputs);
+                (weight, starts)
+            }
+            LayerKind::ToMotion => {
+                let mut weight = vec![0.0f32; j_out * c_n * MOTION_CHANNELS];
+                for (e, &(j, _)) in lw.edges.iter().enumerate() {
+                    for k in 0..MOTION_CHANNELS {
+                        for c in 0..c_n {
+                            weight[(j * c_n + c) * MOTION_CHANNELS + k] = lw.weight[e * block + k * c_n + c];
+                        }
+                    }
+                }
+                let mut table = Vec::new();
+                if spec.level > 0 {
+                    let unpool = meta.unpool(spec.level);
+                    let mut pairs = Vec::with_capacity(2 * unpool.len());
+                    for f in 0..j_out {
+                        table.push((pairs.len() / 2) as u32);
+                        for &(ff, c, wgt) in &unpool {
+                            if ff == f {
+                                pairs.push(c as u32);
+                                pairs.push(wgt.to_bits());
+                            }
+                        }
+                    }
+                    table.push((pairs.len() / 2) as u32);
+                    table.extend(pairs);
+                } else {
+                    table = vec![0u32; j_out + 1];
+                }
+                (weight, table)
+            }
+        };
+        layers.push(PackedLayer {
+            name: spec.name.clone(),
+            kind: spec.kind,
+            level: spec.level,
+            c: c_n,
+            o: o_n,
+            j_out,
+            j_in,
+            t_out: out_level.frames,
+            t_in: in_level.frames,
+            s_offset: offset,
+            weight,
+            bias: lw.bias.clone(),
+            table,
+        });
+        offset += c_n;
+    }
+    PackedModel {
+        d,
+        n_latent: meta.n_latent,
+        mapping,
+        constant: model.constant.clone(),
+        s_total,
+        styles_mt,
+        styles_bias,
+        styles_rows,
+        layers,
+    }
+}

@@ -1,0 +1,116 @@
+//! GPU vs CPU (`modi_core::cpu::ops`, the oracle) for every op, on random small models: proptest over the batch size,
+//! the channel counts and the skeleton (the Jasper topology and a small custom one).
+//!
+//! Tolerances: normalised outputs (after demod / to-motion) max abs ≤ 1e-4; pre-demod tensors (unnormalised) and
+//! styles max abs ≤ 1e-4 relative to the reference's largest magnitude.
+
+mod common;
+
+use modi_core::builder::{jasper_skeleton, meta_for, random_model};
+use modi_core::cpu::{CpuGenerator, ops};
+use modi_core::meta::{LayerKind, MOTION_CHANNELS, SkeletonMeta};
+use modi_core::Model;
+use proptest::prelude::*;
+
+/// A 9-joint skeleton: a spine with two legs of two bones and one arm.
+fn custom_skeleton() -> SkeletonMeta {
+    let mut s = jasper_skeleton();
+    s.joint_names = ["Root", "Spine", "Chest", "Arm", "Hand", "LUp", "LFoot", "RUp", "RFoot"].iter().map(|n| n.to_string()).collect();
+    s.parents = vec![-1, 0, 1, 2, 3, 0, 5, 0, 7];
+    s.offsets = vec![[0.0, 0.0, 0.0], [0.0, 10.0, 0.0], [0.0, 10.0, 0.0], [10.0, 0.0, 0.0], [10.0, 0.0, 0.0], [5.0, -5.0, 0.0], [0.0, -30.0, 0.0], [-5.0, -5.0, 0.0], [0.0, -30.0, 0.0]];
+    s.foot_joints = vec!["LFoot".into(), "RFoot".into()];
+    s
+}
+
+fn model_for(skeleton: SkeletonMeta, base: usize, latent: usize, seed: u64) -> Model {
+    let parents = skeleton.parents.clone();
+    let feet: Vec<usize> = skeleton.foot_joints.iter().map(|f| skeleton.joint_names.iter().position(|n| n == f).unwrap()).collect();
+    let levels = modi_core::build_hierarchy(&parents, &feet).unwrap().len();
+    // Channels shrink towards the fine levels, staying multiples of 4.
+    let channels: Vec<usize> = (0..levels).map(|l| ((base >> (l / 2)) / 4 * 4).max(4)).collect();
+    random_model(meta_for(skeleton, &channels, 4, latent).unwrap(), seed)
+}
+
+struct Worst {
+    out: f32,
+    pre: f32,
+    style: f32,
+}
+
+fn check_model(model: &Model, batch: usize, seed: u64, worst: &mut Worst) {
+    let Some(mut gpu) = common::generator(model) else { return };
+    let cpu = CpuGenerator::new(model.clone());
+    let meta = &model.meta;
+    let (d, n) = (meta.latent_dim, meta.n_latent);
+    let wplus = common::normals(seed, batch * n * d);
+    for (li, layer) in model.layers.iter().enumerate() {
+        let spec = &layer.spec;
+        let name = &spec.name;
+        let want_s = ops::style(&cpu, name, &wplus, batch).unwrap();
+        let got_s = gpu.op_style(name, &wplus, batch).unwrap();
+        let es = common::max_rel(&got_s, &want_s);
+        assert!(es <= 1e-4, "{name}: style rel error {es}");
+        worst.style = worst.style.max(es);
+        // Styles near 1 with spread, as in trained models.
+        let style: Vec<f32> = common::normals(seed + 1 + li as u64, batch * spec.in_channels).iter().map(|v| 1.0 + 0.5 * v).collect();
+        let in_level = if spec.kind == LayerKind::Up { spec.level - 1 } else { spec.level };
+        let lv = &meta.levels[in_level];
+        let input = common::normals(seed + 100 + li as u64, batch * spec.in_channels * lv.topology.entities * lv.frames);
+        match spec.kind {
+            LayerKind::Keep | LayerKind::Up => {
+                let (want_pre, want_out) = ops::conv(&cpu, name, &input, &style, batch).unwrap();
+                let (got_pre, got_out) = gpu.op_conv(name, &input, &style, batch).unwrap();
+                let ep = common::max_rel(&got_pre, &want_pre);
+                let eo = common::max_abs(&got_out, &want_out);
+                assert!(ep <= 1e-4, "{name} (B={batch}): pre-demod rel error {ep}");
+                assert!(eo <= 1e-4, "{name} (B={batch}): output abs error {eo}");
+                worst.pre = worst.pre.max(ep);
+                worst.out = worst.out.max(eo);
+            }
+            LayerKind::ToMotion => {
+                let skip = if spec.level > 0 {
+                    let c = &meta.levels[spec.level - 1];
+                    Some(common::normals(seed + 200 + li as u64, batch * MOTION_CHANNELS * c.topology.entities * c.frames))
+                } else {
+                    None
+                };
+                let want = ops::to_motion(&cpu, name, &input, &style, skip.as_deref(), batch).unwrap();
+                let got = gpu.op_to_motion(name, &input, &style, skip.as_deref(), batch).unwrap();
+                let e = common::max_abs(&got, &want);
+                assert!(e <= 1e-4, "{name} (B={batch}): to-motion abs error {e}");
+                worst.out = worst.out.max(e);
+            }
+        }
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 4, failure_persistence: None, ..ProptestConfig::default() })]
+    #[test]
+    fn every_op_matches_the_cpu(batch in 1usize..=5, base in prop::sample::select(vec![4usize, 8, 12, 16, 24]),
+                                seed in 0u64..1000) {
+        for (label, skeleton) in [("jasper", jasper_skeleton()), ("custom 9-joint", custom_skeleton())] {
+            let model = model_for(skeleton, base, 32, seed);
+            let mut worst = Worst { out: 0.0, pre: 0.0, style: 0.0 };
+            check_model(&model, batch, seed, &mut worst);
+            println!("B={batch} base channels {base} {label} skeleton ({} levels): max abs output error {:.2e}, \
+                      max rel pre-demod {:.2e}, max rel style {:.2e} (tolerance 1e-4)",
+                     model.meta.levels.len(), worst.out, worst.pre, worst.style);
+        }
+    }
+}
+
+#[test]
+fn bad_op_inputs_are_clear_errors() {
+    let model = model_for(custom_skeleton(), 8, 32, 3);
+    let Some(mut gpu) = common::generator(&model) else { return };
+    let e = gpu.op_conv("nope", &[], &[], 1).unwrap_err();
+    assert!(e.to_string().contains("nope"), "{e}");
+    let e = gpu.op_conv("conv1", &[0.0; 3], &[0.0; 8], 1).unwrap_err();
+    assert!(e.to_string().contains("expected"), "{e}");
+    // Channel counts that are not multiples of 4 are rejected with the offending level named.
+    let mut odd = model_for(custom_skeleton(), 8, 32, 3);
+    odd.meta.levels[0].channels = 6;
+    let e = modi_gpu::GpuGenerator::new(&odd).err().expect("unsupported model");
+    assert!(e.to_string().contains("levels[0].channels is 6"), "{e}");
+}
