@@ -272,13 +272,147 @@ pub struct ImportArgs {
     pub python: String,
 }
 
-pub fn import_official(_a: ImportArgs) -> Result<()> {
-    bail!("import-official: not wired yet")
+/// The self-contained converter (stdlib + torch + numpy), embedded so the installed binary needs no source tree.
+const IMPORT_SCRIPT: &str = include_str!("../../../../../python/modi_py/import_official.py");
+
+pub fn import_official(a: ImportArgs) -> Result<()> {
+    for (flag, p) in [("--ckpt", &a.ckpt), ("--data", &a.data)] {
+        if !p.is_file() {
+            bail!("{flag} {}: no such file", p.display());
+        }
+    }
+    let dir = tempfile::tempdir().context("creating a temporary folder for the converter")?;
+    let script = dir.path().join("import_official.py");
+    std::fs::write(&script, IMPORT_SCRIPT).context("writing the converter script")?;
+    let status = std::process::Command::new(&a.python)
+        .arg(&script)
+        .arg("--ckpt")
+        .arg(&a.ckpt)
+        .arg("--data")
+        .arg(&a.data)
+        .arg("--out")
+        .arg(&a.out)
+        .args(["--fps", &a.fps.to_string()])
+        .status()
+        .map_err(|e| anyhow::anyhow!("cannot run {:?} ({e}): the importer needs Python 3 with torch and numpy (pip install torch numpy)", a.python))?;
+    if !status.success() {
+        bail!("the converter failed (exit {}); nothing was written to {}", status.code().unwrap_or(-1), a.out.display());
+    }
+    // Validate what Python wrote with the Rust loader before declaring success.
+    let model = Model::load(&a.out).with_context(|| format!("the converted file {} does not load", a.out.display()))?;
+    eprintln!("imported {} ({} parameters, {} joints) into {}", a.ckpt.display(), model.parameter_count(), model.meta.skeleton.joint_names.len(), a.out.display());
+    Ok(())
 }
 
 #[derive(Args)]
-pub struct BenchArgs {}
+pub struct BenchArgs {
+    /// Batch sizes to measure.
+    #[arg(long, value_delimiter = ',', default_value = "1,16,256")]
+    pub batches: Vec<usize>,
+    /// Minimum measuring time per (backend, batch), seconds.
+    #[arg(long, default_value_t = 3.0)]
+    pub seconds: f64,
+    /// Backends to measure.
+    #[arg(long, value_delimiter = ',', default_value = "cpu,gpu,torch")]
+    pub backends: Vec<String>,
+    /// Benchmark this model file instead of a random official-size network (channels 256/128/64/64/32, Jasper).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Python interpreter for the PyTorch reference.
+    #[arg(long, default_value = "python3")]
+    pub python: String,
+}
 
-pub fn bench(_a: BenchArgs) -> Result<()> {
-    bail!("bench: not wired yet")
+/// Times `run(batch)` until `seconds` have passed (after one warm-up call); returns (ms per call, motions/s).
+fn time_it(batch: usize, seconds: f64, mut run: impl FnMut(usize) -> Result<()>) -> Result<(f64, f64)> {
+    run(batch)?;
+    let start = Instant::now();
+    let mut calls = 0usize;
+    while calls == 0 || start.elapsed().as_secs_f64() < seconds {
+        run(batch)?;
+        calls += 1;
+    }
+    let per_call = start.elapsed().as_secs_f64() / calls as f64;
+    Ok((per_call * 1e3, batch as f64 / per_call))
+}
+
+pub fn bench(a: BenchArgs) -> Result<()> {
+    let model = match &a.model {
+        Some(p) => load_model(Some(p))?,
+        None => modi::builder::random_model(
+            modi::builder::meta_for(modi::builder::jasper_skeleton(), &modi::builder::OFFICIAL_CHANNELS, 4, 512)
+                .map_err(anyhow::Error::msg)?,
+            7,
+        ),
+    };
+    let cpu_info = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| s.lines().find(|l| l.starts_with("model name")).map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string()))
+        .unwrap_or_else(|| "unknown CPU".into());
+    println!("machine: {cpu_info}, {} threads", std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
+    println!("network: {} parameters, output {:?}", model.parameter_count(), model.meta.motion_shape());
+    println!("{:<34} {:>6} {:>12} {:>12}", "backend", "batch", "ms/call", "motions/s");
+    let d = model.meta.latent_dim;
+    let mut rows: Vec<(String, usize, f64, f64)> = Vec::new();
+    for backend in &a.backends {
+        match backend.as_str() {
+            "cpu" | "gpu" => {
+                let choice = if backend == "cpu" { BackendChoice::Cpu } else { BackendChoice::Gpu };
+                let mut g = match Generator::new(model.clone(), choice) {
+                    Ok(g) => g,
+                    Err(e) => {
+                        println!("{backend:<34} unavailable: {e}");
+                        continue;
+                    }
+                };
+                let name = g.backend_name();
+                for &b in &a.batches {
+                    let z = modi::rng::z_for_seeds(1, b, d);
+                    let (ms, mps) = time_it(b, a.seconds, |b| {
+                        g.generate(&Request { latents: Latents::Z { z: z.clone(), mix: None }, batch: b, truncation: None, sub_motions: false })?;
+                        Ok(())
+                    })?;
+                    println!("{name:<34} {b:>6} {ms:>12.2} {mps:>12.1}");
+                    rows.push((name.clone(), b, ms, mps));
+                }
+            }
+            "torch" => match torch_bench(&a, &model) {
+                Ok(lines) => {
+                    for (b, ms, mps) in lines {
+                        println!("{:<34} {b:>6} {ms:>12.2} {mps:>12.1}", "pytorch reference (cpu)");
+                    }
+                }
+                Err(e) => println!("{:<34} unavailable: {e:#}", "pytorch reference (cpu)"),
+            },
+            other => bail!("unknown backend {other:?} (expected cpu, gpu, torch)"),
+        }
+    }
+    Ok(())
+}
+
+/// Runs `python/modi_py/bench_reference.py` (the official dense-weight layout re-implemented in PyTorch).
+fn torch_bench(a: &BenchArgs, model: &Model) -> Result<Vec<(usize, f64, f64)>> {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../python/modi_py/bench_reference.py");
+    if !script.exists() {
+        bail!("{} not found (run from a source checkout)", script.display());
+    }
+    let channels: Vec<String> = model.meta.levels.iter().map(|l| l.channels.to_string()).collect();
+    let batches: Vec<String> = a.batches.iter().map(|b| b.to_string()).collect();
+    let out = std::process::Command::new(&a.python)
+        .arg(&script)
+        .args(["--channels", &channels.join(","), "--batches", &batches.join(","), "--seconds", &a.seconds.to_string()])
+        .output()
+        .with_context(|| format!("running {}", a.python))?;
+    if !out.status.success() {
+        bail!("{}", String::from_utf8_lossy(&out.stderr).trim());
+    }
+    let text = String::from_utf8_lossy(&out.stdout);
+    let mut rows = Vec::new();
+    for line in text.lines().filter(|l| l.starts_with("batch ")) {
+        let f: Vec<&str> = line.split_whitespace().collect();
+        if f.len() >= 4 {
+            rows.push((f[1].parse()?, f[2].parse()?, f[3].parse()?));
+        }
+    }
+    Ok(rows)
 }

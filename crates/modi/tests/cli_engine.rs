@@ -1,0 +1,152 @@
+//! End-to-end tests of the `modi` engine commands: generate against the PyTorch goldens, the official-checkpoint
+//! importer round trip (needs python3 with torch; required when `CI` is set), and bad-input handling (exit code,
+//! message naming the file, no output written).
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").canonicalize().unwrap()
+}
+
+fn modi(args: &[&str]) -> (bool, i32, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_modi")).args(args).output().unwrap();
+    (out.status.success(), out.status.code().unwrap_or(-1), String::from_utf8_lossy(&out.stdout).into(), String::from_utf8_lossy(&out.stderr).into())
+}
+
+fn golden_tensor(file: &str, name: &str) -> Vec<f32> {
+    let bytes = std::fs::read(repo().join("tests/golden").join(file)).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    st.tensor(name).unwrap().data().chunks_exact(4).map(|b| f32::from_le_bytes(b.try_into().unwrap())).collect()
+}
+
+fn max_scaled_err(got: &[f32], want: &[f32]) -> f32 {
+    assert_eq!(got.len(), want.len());
+    let scale = want.iter().fold(1.0f32, |m, v| m.max(v.abs()));
+    got.iter().zip(want).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max) / scale
+}
+
+#[test]
+fn info_describes_the_architecture() {
+    let m = repo().join("tests/golden/model_small.safetensors");
+    let (ok, _, out, err) = modi(&["info", m.to_str().unwrap()]);
+    assert!(ok, "{err}");
+    assert!(out.contains("output: (4, 23, 64)"), "{out}");
+    assert!(out.contains("convs.9"), "{out}");
+    assert!(out.contains("LeftFoot"), "{out}");
+}
+
+#[test]
+fn generate_from_seeds_equals_pytorch_and_writes_latents() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("m.npy");
+    let m = repo().join("tests/golden/model_small.safetensors");
+    // The golden's z is z_for_seeds(7, 3): seeds 7, 8, 9 of the project RNG.
+    let (ok, _, _, err) = modi(&["generate", "--model", m.to_str().unwrap(), "--seed", "7", "--count", "3", "--backend", "cpu", "--sub-motions", "--out", out.to_str().unwrap()]);
+    assert!(ok, "{err}");
+    assert!(err.contains("backend: cpu"), "{err}");
+    let got = modi::npy::read(&out).unwrap();
+    assert_eq!(got.shape, [3, 4, 23, 64]);
+    let e = max_scaled_err(&got.data, &golden_tensor("forward_small.safetensors", "output"));
+    println!("generate --seed 7 --count 3 vs PyTorch: scaled max abs error {e:.2e}");
+    assert!(e < 1e-4);
+    let w = modi::npy::read(&dir.path().join("m.w.npy")).unwrap();
+    assert_eq!(w.shape, [3, 14, 128]);
+    assert!(max_scaled_err(&w.data, &golden_tensor("forward_small.safetensors", "wplus")) < 1e-5);
+    assert_eq!(modi::npy::read(&dir.path().join("m.sub0.npy")).unwrap().shape, [3, 4, 4, 4]);
+    // Feeding the written W+ back reproduces the motion exactly.
+    let out2 = dir.path().join("again.npy");
+    let (ok, _, _, err) = modi(&["generate", "--model", m.to_str().unwrap(), "--wplus", dir.path().join("m.w.npy").to_str().unwrap(), "--backend", "cpu", "--out", out2.to_str().unwrap()]);
+    assert!(ok, "{err}");
+    assert_eq!(modi::npy::read(&out2).unwrap().data, got.data);
+    // Style mixing and truncation match the goldens' cases.
+    let (ok, _, _, err) = modi(&["generate", "--model", m.to_str().unwrap(), "--seed", "7", "--count", "3", "--mix-seed", "100", "--inject-index", "5", "--backend", "cpu", "--out", out2.to_str().unwrap()]);
+    assert!(ok, "{err}");
+    let e = max_scaled_err(&modi::npy::read(&out2).unwrap().data, &golden_tensor("forward_small.safetensors", "mix.output"));
+    assert!(e < 1e-4, "mixing error {e}");
+}
+
+#[test]
+fn bad_inputs_fail_cleanly_without_output() {
+    let dir = tempfile::tempdir().unwrap();
+    let m = repo().join("tests/golden/model_small.safetensors");
+    let m = m.to_str().unwrap();
+    let out = dir.path().join("o.npy");
+    let o = out.to_str().unwrap();
+    // A z of the wrong width.
+    let bad_z = dir.path().join("z.npy");
+    modi::npy::write(&bad_z, &[2, 5], &[0.5; 10]).unwrap();
+    let (ok, code, _, err) = modi(&["generate", "--model", m, "--z", bad_z.to_str().unwrap(), "--out", o]);
+    assert!(!ok && code == 2, "{err}");
+    assert!(err.contains("z.npy") && err.contains("(B, 128)") && err.contains("[2, 5]"), "{err}");
+    // NaN in a latent.
+    modi::npy::write(&bad_z, &[1, 128], &[f32::NAN; 128]).unwrap();
+    let (ok, _, _, err) = modi(&["generate", "--model", m, "--z", bad_z.to_str().unwrap(), "--out", o]);
+    assert!(!ok && err.contains("NaN"), "{err}");
+    // A truncated model file.
+    let bytes = std::fs::read(m).unwrap();
+    let cut = dir.path().join("cut.safetensors");
+    std::fs::write(&cut, &bytes[..bytes.len() / 3]).unwrap();
+    let (ok, _, _, err) = modi(&["generate", "--model", cut.to_str().unwrap(), "--seed", "1", "--out", o]);
+    assert!(!ok && err.contains("cut.safetensors") && err.contains("truncated or corrupt"), "{err}");
+    // An output folder that does not exist.
+    let (ok, _, _, err) = modi(&["generate", "--model", m, "--seed", "1", "--backend", "cpu", "--out", "/nonexistent-dir/x.npy"]);
+    assert!(!ok && err.contains("/nonexistent-dir"), "{err}");
+    assert!(!out.exists());
+    let leftovers: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+    assert_eq!(leftovers.len(), 2, "only the two inputs remain: {leftovers:?}");
+}
+
+fn python_with_torch() -> Option<String> {
+    let ok = Command::new("python3").args(["-c", "import torch, numpy"]).output().map(|o| o.status.success()).unwrap_or(false);
+    if ok {
+        Some("python3".into())
+    } else if std::env::var_os("CI").is_some() {
+        panic!("CI is set but python3 with torch and numpy is missing: the importer test cannot run");
+    } else {
+        eprintln!("SKIPPED import-official round trip: python3 with torch is not installed");
+        None
+    }
+}
+
+#[test]
+fn import_official_round_trip_zip_and_legacy() {
+    let Some(py) = python_with_torch() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path().to_str().unwrap();
+    let script = r#"
+import sys, numpy as np, torch
+sys.path.insert(0, sys.argv[1])
+from modi_py.official_ckpt import write_official_checkpoint, write_edge_rot_data
+from modi_py.rng import z_for_seeds
+out = sys.argv[2]
+for legacy in (False, True):
+    _, g = write_official_checkpoint(out + ('/legacy.pt' if legacy else '/zip.pt'), legacy=legacy, channels=[16, 8, 8, 8, 4], seed=3)
+write_edge_rot_data(out + '/edge_rot_data.npy', quaternion_objects=True, mixamo_prefix=True)
+g = g.double().eval()
+with torch.no_grad():
+    y, _ = g([torch.from_numpy(z_for_seeds(5, 2, 512)).double()])
+np.save(out + '/expected.npy', y.numpy().astype(np.float32))
+"#;
+    let st = Command::new(&py).args(["-c", script, repo().join("python").to_str().unwrap(), d]).status().unwrap();
+    assert!(st.success(), "writing official-format checkpoints failed");
+    let expected = modi::npy::read(&dir.path().join("expected.npy")).unwrap();
+    for kind in ["zip", "legacy"] {
+        let model = format!("{d}/{kind}.safetensors");
+        let (ok, _, _, err) = modi(&["import-official", "--ckpt", &format!("{d}/{kind}.pt"), "--data", &format!("{d}/edge_rot_data.npy"), "--out", &model]);
+        assert!(ok, "{kind}: {err}");
+        let loaded = modi::Model::load(&model).unwrap();
+        assert_eq!(loaded.meta.skeleton.joint_names[16], "LeftFoot", "mixamorig: prefix stripped");
+        let got = format!("{d}/{kind}.npy");
+        let (ok, _, _, err) = modi(&["generate", "--model", &model, "--seed", "5", "--count", "2", "--backend", "cpu", "--out", &got]);
+        assert!(ok, "{err}");
+        let e = max_scaled_err(&modi::npy::read(Path::new(&got)).unwrap().data, &expected.data);
+        println!("import-official ({kind}) then generate vs official-layout PyTorch forward: scaled max abs error {e:.2e}");
+        assert!(e < 1e-4);
+    }
+    // A checkpoint that is not one.
+    std::fs::write(dir.path().join("junk.pt"), b"not a checkpoint").unwrap();
+    let (ok, code, _, err) = modi(&["import-official", "--ckpt", &format!("{d}/junk.pt"), "--data", &format!("{d}/edge_rot_data.npy"), "--out", &format!("{d}/junk.safetensors")]);
+    assert!(!ok && code == 2 && err.contains("junk.pt"), "{err}");
+    assert!(!dir.path().join("junk.safetensors").exists());
+}
