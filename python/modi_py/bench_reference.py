@@ -1,0 +1,46 @@
+"""Benchmark of the PyTorch reference generator on CPU (the official dense masked-weight layout), for `modi bench`.
+
+Prints one line per batch size: `batch B ms_per_call motions_per_s`. Usage:
+`python3 python/modi_py/bench_reference.py --channels 256,128,64,64,32 --batches 1,16,256 --seconds 3`.
+Uses all torch threads of the machine (torch default) and float32, no autograd.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import torch  # noqa: E402
+
+from modi_py.hierarchy import JASPER_FEET, JASPER_PARENTS  # noqa: E402
+from modi_py.reference import OFFICIAL_FRAMES, OfficialGenerator  # noqa: E402
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--channels", default="256,128,64,64,32")
+    ap.add_argument("--batches", default="1,16,256")
+    ap.add_argument("--seconds", type=float, default=3.0)
+    a = ap.parse_args(argv)
+    channels = [int(c) for c in a.channels.split(",")]
+    torch.manual_seed(0)
+    g = OfficialGenerator(JASPER_PARENTS, JASPER_FEET, channels, OFFICIAL_FRAMES).eval()
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads", flush=True)
+    for b in (int(x) for x in a.batches.split(",")):
+        z = torch.randn(b, 512)
+        with torch.no_grad():
+            g([z])
+            calls, start = 0, time.perf_counter()
+            while calls == 0 or time.perf_counter() - start < a.seconds:
+                g([z])
+                calls += 1
+        per = (time.perf_counter() - start) / calls
+        print(f"batch {b} {per * 1e3:.3f} {b / per:.3f}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
