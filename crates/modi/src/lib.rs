@@ -14,6 +14,7 @@
 //! ```
 
 pub mod generator;
+pub mod motion;
 pub mod npy;
 
 pub use generator::{BackendChoice, Generator, GeneratorError, MEAN_LATENT_SAMPLES, MEAN_LATENT_SEED};

@@ -1,6 +1,7 @@
 //! `modi`: the headless MoDi command line (generate raw motions, inspect and import models, benchmark, export).
 
 mod engine_cmds;
+mod motion_cmds;
 
 use clap::{Parser, Subcommand};
 
@@ -22,6 +23,18 @@ enum Command {
     ImportOfficial(engine_cmds::ImportArgs),
     /// Benchmark motions/s of the CPU and GPU backends (and the PyTorch reference) on the official-size network.
     Bench(engine_cmds::BenchArgs),
+    /// Sample motions from seeds and write glTF (skinned preview character), BVH or raw .npy.
+    Sample(motion_cmds::SampleArgs),
+    /// Interpolate between two seeds' latents (or toward the mean latent) in W or W+.
+    Interpolate(motion_cmds::InterpolateArgs),
+    /// Style mixing: coarse styles from one seed, fine styles from another.
+    Mix(motion_cmds::MixArgs),
+    /// Convert raw generator output (.npy) or a BVH into glTF, BVH or world joint positions.
+    Export(motion_cmds::ExportArgs),
+    /// Render a PNG filmstrip / contact sheet of a motion.
+    Render(motion_cmds::RenderArgs),
+    /// Motion statistics: foot skating, contact agreement, jerk, bone-length drift, quaternion health.
+    Stats(motion_cmds::StatsArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -31,6 +44,12 @@ fn main() -> std::process::ExitCode {
         Command::Generate(a) => engine_cmds::generate(a),
         Command::ImportOfficial(a) => engine_cmds::import_official(a),
         Command::Bench(a) => engine_cmds::bench(a),
+        Command::Sample(a) => motion_cmds::sample(a),
+        Command::Interpolate(a) => motion_cmds::interpolate(a),
+        Command::Mix(a) => motion_cmds::mix(a),
+        Command::Export(a) => motion_cmds::export(a),
+        Command::Render(a) => motion_cmds::render(a),
+        Command::Stats(a) => motion_cmds::stats(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
