@@ -1,0 +1,415 @@
+"""MoDi generator and discriminator computed directly in the gathered (edge-list) layout of docs/MODEL_FORMAT.md.
+
+Math follows reference §3 (generator) and §4.1 (discriminator) exactly, but instead of dense masked 5-D weights every
+skeletal conv stores one (U, O, C) kernel per (output entity, input entity) edge: raw weight (E, U, O, C). The
+equalised learning rate of the official code is kept: the raw parameters are initialised N(0, 1) (EqualLinear:
+N(0, 1) / lr_mul) and multiplied in the forward pass by
+- convs: 1/sqrt(C * n_in(j) * U) per OUTPUT entity j (n_in = neighbour count); the up conv uses the COARSE INPUT
+  entity's 1/sqrt(C * |pool(c)| * U) (the official quirk); the D down convs use the coarse output entity;
+- EqualLinear: lr_mul / sqrt(in) on the weight, lr_mul on the bias (mapping lr_mul = 0.01, D linears 1);
+- modulation: 1/sqrt(512) on the weight, bias initialised to 1.
+`Generator.export_tensors()` bakes these scales into the MODEL_FORMAT tensors, so the exported file's forward equals
+`Generator.forward` up to float rounding.
+
+Shapes: motions are (B, C, J, T) (channels, entities, frames); latents z / w are (B, 512); W+ is (B, n_latent, 512).
+"""
+from __future__ import annotations
+
+import math
+import random
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from .hierarchy import Level, unpool_matrix
+
+SQRT2 = math.sqrt(2.0)
+
+
+def lrelu_act(x: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
+    """FusedLeakyReLU: lrelu_0.2(x + bias[channel]) * sqrt(2); x (B, O, ...), bias (O)."""
+    if bias is not None:
+        x = x + bias.view(1, -1, *([1] * (x.dim() - 2)))
+    return F.leaky_relu(x, 0.2) * SQRT2
+
+
+def lrelu_act_c(x: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
+    """FusedLeakyReLU on entity-major activations (B, J, O, T): lrelu_0.2(x + bias[o]) * sqrt(2)."""
+    if bias is not None:
+        x = x + bias.view(1, 1, -1, 1)
+    return F.leaky_relu(x, 0.2) * SQRT2
+
+
+def keep_edges(neighbours: list[list[int]]) -> tuple[list[int], list[int]]:
+    """Edges of a keep conv: (out_idx, in_idx) lists, output entities in order, inputs in neighbour-list order."""
+    out_idx, in_idx = [], []
+    for j, nb in enumerate(neighbours):
+        for i in nb:
+            out_idx.append(j)
+            in_idx.append(i)
+    return out_idx, in_idx
+
+
+def up_edges(pool: list[list[int]], n_fine: int) -> tuple[list[int], list[int]]:
+    """Edges of an up conv: for fine f ascending, coarse c ascending with f in pool[c]. Returns (fine, coarse)."""
+    fine, coarse = [], []
+    for f in range(n_fine):
+        for c, group in enumerate(pool):
+            if f in group:
+                fine.append(f)
+                coarse.append(c)
+    return fine, coarse
+
+
+class EqualLinear(nn.Module):
+    """EqualLinear (rosinality): y = x (W * lr_mul/sqrt(in))^T + b * lr_mul, optional fused lrelu. x (B, in)."""
+
+    def __init__(self, d_in: int, d_out: int, lr_mul: float = 1.0, activate: bool = False, bias_init: float = 0.0):
+        super().__init__()
+        self.weight = nn.Parameter(torch.randn(d_out, d_in) / lr_mul)
+        self.bias = nn.Parameter(torch.full((d_out,), bias_init / lr_mul) if bias_init else torch.zeros(d_out))
+        self.scale = lr_mul / math.sqrt(d_in)
+        self.lr_mul = lr_mul
+        self.activate = activate
+
+    def effective(self) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.weight * self.scale, self.bias * self.lr_mul
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        w, b = self.effective()
+        if self.activate:
+            return lrelu_act(x @ w.t(), b)
+        return x @ w.t() + b
+
+
+class EdgeConv(nn.Module):
+    """Skeletal temporal conv in gathered layout (no modulation): raw weight (E, U, O, C), scale (E,).
+
+    Internal activations are entity-major (B, J, C, T) so that gathering the input entities of all edges gives a
+    contiguous (B, E*C, T) tensor and every edge is one group of a grouped conv1d (profiled ~3x faster on CPU than
+    einsum/bmm, ~2x faster than the dense masked conv).
+    kind 'keep': y[b,j,o,t] = sum_{e=(j,i)} sum_u sum_c W[e,u,o,c] x[b,i,c,t+u-U//2] (zero padding).
+    kind 'up':   transposed stride-2 conv (length 2T+1) + [.25,.75,.75,.25] blur -> 2T, (B,Jc,C,T) -> (B,Jf,O,2T).
+    kind 'down': [1,3,3,1]/8 blur (pad 2,2 for U=3, 1,1 for U=1) + stride-2 valid conv, (B,Jf,C,T) -> (B,Jc,O,T/2).
+    """
+
+    def __init__(self, kind: str, c_in: int, c_out: int, U: int, out_idx: list[int], in_idx: list[int],
+                 n_out: int, scale: list[float]):
+        super().__init__()
+        self.kind, self.U, self.n_out, self.c_in, self.c_out = kind, U, n_out, c_in, c_out
+        E = len(out_idx)
+        self.E = E
+        self.weight = nn.Parameter(torch.randn(E, U, c_out, c_in))
+        self.register_buffer("out_idx", torch.tensor(out_idx, dtype=torch.long), persistent=False)
+        self.register_buffer("in_idx", torch.tensor(in_idx, dtype=torch.long), persistent=False)
+        self.register_buffer("scale", torch.tensor(scale, dtype=torch.float32), persistent=False)
+
+    def effective_weight(self) -> torch.Tensor:
+        """(E, U, O, C) effective weight = raw * per-edge scale."""
+        return self.weight * self.scale.view(-1, 1, 1, 1)
+
+    def _scatter(self, ye: torch.Tensor) -> torch.Tensor:
+        # ye (B, E, O, T) -> (B, n_out, O, T)
+        B, _, O, T = ye.shape
+        return ye.new_zeros(B, self.n_out, O, T).index_add(1, self.out_idx, ye)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        W = self.effective_weight()
+        U, E, C, O = self.U, self.E, self.c_in, self.c_out
+        B = x.shape[0]
+        xe = x.index_select(1, self.in_idx)  # (B, E, C, T)
+        T = xe.shape[-1]
+        if self.kind == "keep":
+            w = W.permute(0, 2, 3, 1).reshape(E * O, C, U)
+            ye = F.conv1d(xe.reshape(B, E * C, T), w, padding=U // 2, groups=E)
+            return self._scatter(ye.view(B, E, O, T))
+        if self.kind == "up":
+            w = W.permute(0, 3, 2, 1).reshape(E * C, O, U)
+            z = F.conv_transpose1d(xe.reshape(B, E * C, T), w, stride=2, groups=E)  # (B, E*O, 2T+U-2)
+            z = self._scatter(z.view(B, E, O, -1))
+            zp = F.pad(z, (1, 1))
+            n = 2 * T
+            return .25 * zp[..., 0:n] + .75 * zp[..., 1:n + 1] + .75 * zp[..., 2:n + 2] + .25 * zp[..., 3:n + 3]
+        if self.kind == "down":
+            pad = 2 if U == 3 else 1
+            xp = F.pad(xe, (pad, pad))
+            L = T + 2 * pad - 3
+            xb = (xp[..., 0:L] + 3 * xp[..., 1:L + 1] + 3 * xp[..., 2:L + 2] + xp[..., 3:L + 3]) / 8
+            w = W.permute(0, 2, 3, 1).reshape(E * O, C, U)
+            ye = F.conv1d(xb.reshape(B, E * C, L), w, stride=2, groups=E)
+            return self._scatter(ye.view(B, E, O, -1))
+        raise ValueError(self.kind)
+
+
+def _keep_conv(c_in, c_out, U, neighbours) -> EdgeConv:
+    if U == 1:
+        out_idx = in_idx = list(range(len(neighbours)))
+        scale = [1 / math.sqrt(c_in)] * len(out_idx)
+    else:
+        out_idx, in_idx = keep_edges(neighbours)
+        scale = [1 / math.sqrt(c_in * len(neighbours[j]) * U) for j in out_idx]
+    return EdgeConv("keep", c_in, c_out, U, out_idx, in_idx, len(neighbours), scale)
+
+
+def _up_conv(c_in, c_out, fine: Level) -> EdgeConv:
+    f_idx, c_idx = up_edges(fine.pool, fine.entities)
+    scale = [1 / math.sqrt(c_in * len(fine.pool[c]) * 3) for c in c_idx]
+    return EdgeConv("up", c_in, c_out, 3, f_idx, c_idx, fine.entities, scale)
+
+
+def _down_conv(c_in, c_out, fine: Level, U: int) -> EdgeConv:
+    out_idx, in_idx = [], []
+    for c, group in enumerate(fine.pool):
+        members = group if U == 3 else group[-1:]  # pool_dist_1 / pool_dist_0 (last fine edge of each group)
+        for f in members:
+            out_idx.append(c)
+            in_idx.append(f)
+    sizes = {c: (len(g) if U == 3 else 1) for c, g in enumerate(fine.pool)}
+    scale = [1 / math.sqrt(c_in * sizes[c] * U) for c in out_idx]
+    return EdgeConv("down", c_in, c_out, U, out_idx, in_idx, len(fine.pool), scale)
+
+
+class ModLayer(nn.Module):
+    """Modulated layer of G: s = w (Wm/sqrt(512))^T + bm; y = conv(x * s); then data demod (unbiased std over (J,T),
+    no eps) + fused lrelu for keep/up convs, or + bias + upsampled/unpooled skip for to-motion layers."""
+
+    def __init__(self, conv: EdgeConv, c_in: int, c_out: int, to_motion: bool, latent: int = 512,
+                 unpool: torch.Tensor | None = None):
+        super().__init__()
+        self.conv = conv
+        self.mod_weight = nn.Parameter(torch.randn(c_in, latent))
+        self.mod_bias = nn.Parameter(torch.ones(c_in))
+        self.mod_scale = 1 / math.sqrt(latent)
+        self.bias = nn.Parameter(torch.zeros(c_out))
+        self.to_motion = to_motion
+        if unpool is not None:
+            self.register_buffer("unpool", unpool, persistent=False)
+        else:
+            self.unpool = None
+
+    def style(self, w: torch.Tensor) -> torch.Tensor:
+        return w @ (self.mod_weight * self.mod_scale).t() + self.mod_bias
+
+    def forward(self, x: torch.Tensor, w: torch.Tensor, skip: torch.Tensor | None = None) -> torch.Tensor:
+        s = self.style(w)
+        y = self.conv(x * s[:, None, :, None])  # (B, J, O, T)
+        if not self.to_motion:
+            y = y / y.std(dim=(1, 3), keepdim=True)
+            return lrelu_act_c(y, self.bias)
+        y = y + self.bias.view(1, 1, -1, 1)
+        if skip is not None:
+            sp = F.pad(skip, (1, 1))
+            T = skip.shape[-1]
+            even = .25 * sp[..., 0:T] + .75 * sp[..., 1:T + 1]
+            odd = .75 * sp[..., 1:T + 1] + .25 * sp[..., 2:T + 2]
+            up = torch.stack([even, odd], -1).flatten(-2)  # (B, Jc, 4, 2T)
+            y = y + torch.einsum("bjct,fj->bfct", up, self.unpool)
+        return y
+
+
+def _k(name: str) -> str:
+    """ModuleDict key of a MODEL_FORMAT layer name ('.' is not allowed in module names)."""
+    return name.replace(".", "_")
+
+
+class Generator(nn.Module):
+    """MoDi generator (reference §3) on `levels` (coarse -> fine, from hierarchy.build_hierarchy).
+
+    channels: per level, coarse -> fine (official [256,128,64,64,32]); frames: per level ([4,8,16,32,64]).
+    forward(styles) takes a list of one or two z (B, 512) (mixing), or W+ via `synthesis`; output (B, 4, J, T_L)."""
+
+    def __init__(self, levels: list[Level], channels: list[int], frames: list[int], latent: int = 512,
+                 n_mlp: int = 8, lr_mlp: float = 0.01):
+        super().__init__()
+        assert len(channels) == len(levels) == len(frames)
+        self.levels, self.channels, self.frames = levels, list(channels), list(frames)
+        self.latent, self.n_mlp, self.lr_mlp = latent, n_mlp, lr_mlp
+        L = len(levels)
+        self.n_latent = 3 * (L - 1) + 2
+        self.mapping = nn.ModuleList([EqualLinear(latent, latent, lr_mul=lr_mlp, activate=True)
+                                      for _ in range(n_mlp)])
+        C = channels
+        self.const = nn.Parameter(torch.randn(C[0], levels[0].entities, frames[0]))
+        self.layers = nn.ModuleDict()
+        self.layer_rows: list[tuple[str, int]] = []
+        self.layers[_k("conv1")] = ModLayer(_keep_conv(C[0], C[0], 3, levels[0].neighbours), C[0], C[0], False, latent)
+        self.layers[_k("to_motion.0")] = ModLayer(_keep_conv(C[0], 4, 1, levels[0].neighbours), C[0], 4, True, latent)
+        self.layer_rows += [("conv1", 0), ("to_motion.0", 1)]
+        for l in range(1, L):
+            n = 3 * (l - 1)
+            up = torch.tensor(unpool_matrix(levels[l], levels[l - 1].entities), dtype=torch.float32)
+            self.layers[_k(f"convs.{n}")] = ModLayer(_up_conv(C[l - 1], C[l], levels[l]), C[l - 1], C[l], False, latent)
+            self.layers[_k(f"convs.{n + 1}")] = ModLayer(_keep_conv(C[l], C[l], 3, levels[l].neighbours), C[l], C[l],
+                                                     False, latent)
+            self.layers[_k(f"convs.{n + 2}")] = ModLayer(_keep_conv(C[l], C[l], 3, levels[l].neighbours), C[l], C[l],
+                                                     False, latent)
+            self.layers[_k(f"to_motion.{l}")] = ModLayer(_keep_conv(C[l], 4, 1, levels[l].neighbours), C[l], 4, True,
+                                                     latent, unpool=up)
+            self.layer_rows += [(f"convs.{n}", 3 * l - 2), (f"convs.{n + 1}", 3 * l - 2),
+                                (f"convs.{n + 2}", 3 * l - 1), (f"to_motion.{l}", 3 * l + 1)]
+
+    def map(self, z: torch.Tensor) -> torch.Tensor:
+        """Mapping network: z (B, 512) -> w (B, 512) (PixelNorm over the last axis, then n_mlp EqualLinear)."""
+        x = z * torch.rsqrt(torch.mean(z * z, dim=1, keepdim=True) + 1e-8)
+        for m in self.mapping:
+            x = m(x)
+        return x
+
+    def wplus(self, styles: list[torch.Tensor], inject_index: int | None = None,
+              rng: random.Random | None = None) -> torch.Tensor:
+        """W+ (B, n_latent, 512) from one or two z; two z mix at inject_index (random in [1, n_latent-1])."""
+        ws = [self.map(s) for s in styles]
+        if len(ws) == 1:
+            return ws[0].unsqueeze(1).repeat(1, self.n_latent, 1)
+        if inject_index is None:
+            inject_index = (rng or random).randint(1, self.n_latent - 1)
+        a = ws[0].unsqueeze(1).repeat(1, inject_index, 1)
+        b = ws[1].unsqueeze(1).repeat(1, self.n_latent - inject_index, 1)
+        return torch.cat([a, b], 1)
+
+    def synthesis(self, wp: torch.Tensor) -> torch.Tensor:
+        """W+ (B, n_latent, 512) -> normalised motion (B, 4, J_L, T_L)."""
+        B = wp.shape[0]
+        x = self.const.transpose(0, 1).unsqueeze(0).expand(B, -1, -1, -1)  # (B, J0, C0, T0)
+        skip = None
+        for name, row in self.layer_rows:
+            layer = self.layers[_k(name)]
+            if name.startswith("to_motion"):
+                skip = layer(x, wp[:, row], skip)
+            else:
+                x = layer(x, wp[:, row])
+        return skip.transpose(1, 2)
+
+    def forward(self, styles: list[torch.Tensor], inject_index: int | None = None,
+                rng: random.Random | None = None, return_latents: bool = False):
+        wp = self.wplus(styles, inject_index, rng)
+        out = self.synthesis(wp)
+        return (out, wp) if return_latents else out
+
+    @torch.no_grad()
+    def export_tensors(self, dtype: torch.dtype = torch.float32) -> dict[str, torch.Tensor]:
+        """MODEL_FORMAT tensors (float32 unless dtype is given, contiguous): scales baked in, weights (E, U, O, C)."""
+        t: dict[str, torch.Tensor] = {}
+        for k, m in enumerate(self.mapping):
+            w, b = m.effective()
+            t[f"mapping.{k}.weight"], t[f"mapping.{k}.bias"] = w, b
+        t["const"] = self.const
+        for name, _ in self.layer_rows:
+            layer = self.layers[_k(name)]
+            t[f"{name}.modulation.weight"] = layer.mod_weight * layer.mod_scale
+            t[f"{name}.modulation.bias"] = layer.mod_bias
+            t[f"{name}.weight"] = layer.conv.effective_weight()
+            t[f"{name}.bias"] = layer.bias
+        return {k: v.detach().to(dtype).contiguous().clone() for k, v in t.items()}
+
+
+class ConvLayer(nn.Module):
+    """D conv (EqualConv) + optional fused lrelu with bias; bias exists only when activated."""
+
+    def __init__(self, conv: EdgeConv, c_out: int, activate: bool = True):
+        super().__init__()
+        self.conv = conv
+        self.bias = nn.Parameter(torch.zeros(c_out)) if activate else None
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        y = self.conv(x)
+        return lrelu_act_c(y, self.bias) if self.bias is not None else y
+
+
+class ResBlock(nn.Module):
+    """D residual block from level l (fine) to l-1: n_inplace keep convs (C_in -> C_in), a down conv (C_in -> C_out),
+    plus a 1x1 down skip (pool_dist_0, no bias/act); output (main + skip)/sqrt(2)."""
+
+    def __init__(self, c_in: int, c_out: int, fine: Level, n_inplace: int = 2):
+        super().__init__()
+        self.keeps = nn.ModuleList([ConvLayer(_keep_conv(c_in, c_in, 3, fine.neighbours), c_in)
+                                    for _ in range(n_inplace)])
+        self.down = ConvLayer(_down_conv(c_in, c_out, fine, 3), c_out)
+        self.skip = ConvLayer(_down_conv(c_in, c_out, fine, 1), c_out, activate=False)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        y = x
+        for k in self.keeps:
+            y = k(y)
+        return (self.down(y) + self.skip(x)) / SQRT2
+
+
+class Discriminator(nn.Module):
+    """Skeleton-aware discriminator (reference §4.1), gathered. Input (B, 4, J_L, T_L) -> logits (B, 1)."""
+
+    def __init__(self, levels: list[Level], channels: list[int], frames: list[int], n_inplace: int = 2,
+                 stddev_group: int = 4):
+        super().__init__()
+        L = len(levels)
+        C = channels
+        self.stddev_group = stddev_group
+        self.first = ConvLayer(_keep_conv(4, C[-1], 1, levels[-1].neighbours), C[-1])
+        self.blocks = nn.ModuleList([ResBlock(C[l], C[l - 1], levels[l], n_inplace) for l in range(L - 1, 0, -1)])
+        self.final_conv = ConvLayer(_keep_conv(C[0] + 1, C[0], 3, levels[0].neighbours), C[0])
+        self.final_linear = nn.Sequential(
+            EqualLinear(C[0] * levels[0].entities * frames[0], C[0], activate=True), EqualLinear(C[0], 1))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        y = self.first(x.transpose(1, 2))  # internal layout (B, J, C, T)
+        for b in self.blocks:
+            y = b(y)
+        B, J, C, T = y.shape
+        g = min(B, self.stddev_group)
+        s = y.view(g, -1, 1, J, C, T)
+        s = torch.sqrt(s.var(0, unbiased=False) + 1e-8).mean([2, 3, 4], keepdim=True).squeeze(2)  # (B/g,1,1,1)
+        s = s.repeat(g, J, 1, T)
+        y = self.final_conv(torch.cat([y, s], 2))
+        return self.final_linear(y.transpose(1, 2).flatten(1))  # flatten in official (C, J, T) order
+
+
+def ancestors(parents: list[int], joints: list[int]) -> list[int]:
+    """Sorted set of `joints` and all their ancestors."""
+    keep = set()
+    for j in joints:
+        while j >= 0 and j not in keep:
+            keep.add(j)
+            j = parents[j]
+    return sorted(keep)
+
+
+def edge_fk_torch(quats: torch.Tensor, root_pos: torch.Tensor, offsets: torch.Tensor,
+                  parents: list[int], only: list[int] | None = None) -> torch.Tensor:
+    """Edge FK (reference §2.3) in torch. quats (B, J, T, 4) (normalised here), root_pos (B, T, 3),
+    offsets (J, 3) -> joint positions (B, J, T, 3) in the offsets' unit. With `only` (joint list), returns just those
+    joints (B, len(only), T, 3), computing only them and their ancestors."""
+    need = ancestors(parents, only) if only is not None else list(range(len(parents)))
+    quats = quats[:, need]
+    remap = {j: k for k, j in enumerate(need)}
+    sub_parents = [remap[parents[j]] if parents[j] >= 0 else -1 for j in need]
+    offsets = offsets[need]
+    parents = sub_parents
+    q = quats / quats.norm(dim=-1, keepdim=True)
+    w, x, y, z = q.unbind(-1)
+    R = torch.stack([
+        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1).view(*q.shape[:-1], 3, 3)
+    Rw: list[torch.Tensor] = [None] * len(parents)  # type: ignore
+    pw: list[torch.Tensor] = [None] * len(parents)  # type: ignore
+    for i, p in enumerate(parents):
+        if p < 0:
+            Rw[i], pw[i] = R[:, i], root_pos
+        else:
+            Rw[i] = Rw[p] @ R[:, i]
+            pw[i] = pw[p] + torch.einsum("ntab,b->nta", Rw[i], offsets[i])
+    out = torch.stack(pw, 1)
+    if only is not None:
+        out = out[:, [remap[j] for j in only]]
+    return out
+
+
+def decode_positions(x: torch.Tensor, mean: torch.Tensor, std: torch.Tensor, offsets: torch.Tensor,
+                     parents: list[int], only: list[int] | None = None) -> torch.Tensor:
+    """Normalised motion (B, 4, J_all, T) -> joint positions (B, J_skel, T, 3) in offset units (or only the joints
+    listed in `only`). Un-normalise with (J_all, 4) tables, root = cumsum of the velocity entity (index J_skel)."""
+    raw = x * std.t()[None, :, :, None] + mean.t()[None, :, :, None]
+    Js = len(parents)
+    quats = raw[:, :, :Js].permute(0, 2, 3, 1)  # (B, J, T, 4)
+    root = torch.cumsum(raw[:, :3, Js], dim=-1).transpose(1, 2)  # (B, T, 3)
+    return edge_fk_torch(quats, root, offsets, parents, only)

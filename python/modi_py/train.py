@@ -1,0 +1,430 @@
+"""MoDi GAN trainer (CPU or CUDA), resumable, on the prepared Bandai clips (`modi_py.dataset`).
+
+Losses and schedule follow the official `train.py` (reference §4.3):
+- D: softplus(-D(real)) + softplus(D(fake)); lazy R1 (gamma 10) every 16 steps: (10/2) * 16 * mean_b sum (dD/dx)^2.
+- G: softplus(-D(G(z))) + 1 * contact consistency (v2: mean(c_hat[..,1:] * |p_foot(t+1) - p_foot(t)|), foot
+  positions in cm from edge-FK of the un-normalised output, c_hat = sigmoid(12 (x_c - 0.5)))
+  + 0.01 * encourage contact (-mean log c_hat); lazy path length every 4 steps on batch/2 (weight 2 * 4, decay 0.01).
+- Adam with lazy ratios: G lr 0.002*4/5, betas (0, 0.99^(4/5)); D lr 0.002*16/17, betas (0, 0.99^(16/17)).
+- EMA of G: decay 0.5^(32/10000) per step at batch 16, i.e. 0.5^(2*B/10000) for batch B (same half-life in samples).
+- style mixing probability 0.9 (inject index uniform in [1, n_latent-1]).
+
+State (one file, written atomically every --ckpt-minutes, on SIGTERM/SIGINT and at the end): G, D, G_ema, both
+optimisers, step, path-length mean, torch / numpy / python RNG states, the config and the dataset tables needed for
+export. Adam's first moment is not stored: with beta1 = 0 it is overwritten by the next gradient before being read,
+so resuming without it is exact (and the checkpoint ~25 % smaller).
+
+Usage:
+  python3 -m modi_py.train --data runs/data --ckpt training/checkpoint.pt --channels 64,32,32,16,16 \
+      --stop-at 05:45 --export assets/default.modi.safetensors
+  (resume: the same command; an existing --ckpt is continued unless --fresh is given)
+"""
+from __future__ import annotations
+
+import argparse
+import copy
+import csv
+import io
+import json
+import math
+import os
+import platform
+import random
+import signal
+import sys
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from .hierarchy import build_hierarchy
+from .nets import Discriminator, Generator, decode_positions
+
+FRAMES = [4, 8, 16, 32, 64]
+PROVENANCE_SOURCE = "Bandai Namco Research Motion Dataset (BandaiNamcoResearchInc/Bandai-Namco-Research-Motiondataset)"
+LICENCE = ("CC BY-NC 4.0 (non-commercial; attribution: Bandai Namco Research Motion Dataset, "
+           "Bandai Namco Research Inc.). Weights trained on it inherit the non-commercial licence.")
+
+
+def default_config() -> dict:
+    """Training configuration (JSON-serialisable); every key can be overridden from the command line."""
+    return {"channels": [64, 32, 32, 16, 16], "frames": FRAMES, "batch": 16, "latent": 512, "n_mlp": 8,
+            "g_lr": 0.002, "d_lr": 0.002, "r1": 10.0, "d_reg_every": 16, "g_reg_every": 4,
+            "path_regularize": 2.0, "path_batch_shrink": 2, "mixing": 0.9, "foot_weight": 1.0,
+            "encourage_weight": 0.01, "seed": 0}
+
+
+class Trainer:
+    """Holds networks, optimisers and data; `step()` runs one official training iteration."""
+
+    def __init__(self, cfg: dict, data: dict, device: str = "cpu"):
+        self.cfg, self.device = cfg, torch.device(device)
+        self.names, self.parents = list(data["names"]), [int(p) for p in data["parents"]]
+        self.feet = [self.names.index(n) for n in ("Foot_L", "Foot_R")]
+        self.levels = build_hierarchy(self.parents, self.feet)
+        torch.manual_seed(cfg["seed"])
+        random.seed(cfg["seed"])
+        np.random.seed(cfg["seed"])
+        C, Fr = cfg["channels"], cfg["frames"]
+        self.G = Generator(self.levels, C, Fr, cfg["latent"], cfg["n_mlp"]).to(self.device)
+        self.D = Discriminator(self.levels, C, Fr).to(self.device)
+        self.G_ema = copy.deepcopy(self.G).eval()
+        for p in self.G_ema.parameters():
+            p.requires_grad_(False)
+        g_ratio = cfg["g_reg_every"] / (cfg["g_reg_every"] + 1)
+        d_ratio = cfg["d_reg_every"] / (cfg["d_reg_every"] + 1)
+        self.g_optim = torch.optim.Adam(self.G.parameters(), lr=cfg["g_lr"] * g_ratio,
+                                        betas=(0 ** g_ratio, 0.99 ** g_ratio))
+        self.d_optim = torch.optim.Adam(self.D.parameters(), lr=cfg["d_lr"] * d_ratio,
+                                        betas=(0 ** d_ratio, 0.99 ** d_ratio))
+        self.ema_decay = 0.5 ** (2 * cfg["batch"] / 10000)
+        self.train = torch.as_tensor(data["train"]).to(self.device)
+        self.mean = torch.as_tensor(np.asarray(data["mean"]), dtype=torch.float32, device=self.device)
+        self.std = torch.as_tensor(np.asarray(data["std"]), dtype=torch.float32, device=self.device)
+        self.offsets = torch.as_tensor(np.asarray(data["offsets"]), dtype=torch.float32, device=self.device)
+        self.contact_ent = self.levels[-1].contact_entities
+        self.data_tables = {k: np.asarray(data[k]).tolist() for k in ("mean", "std", "offsets")}
+        self.data_tables["names"], self.data_tables["parents"] = self.names, self.parents
+        self.data_tables["fps"] = float(np.asarray(data.get("fps", 30.0)))
+        self.step_i = 0
+        self.pl_mean = torch.zeros((), device=self.device)
+        self.wall = 0.0
+        self.history: list[dict] = []
+        self.hardware = ""
+        self.hardware_prev = ""
+
+    # -- pieces ------------------------------------------------------------------------------------------------
+    def noise(self, batch: int) -> list[torch.Tensor]:
+        if random.random() < self.cfg["mixing"]:
+            return [torch.randn(batch, self.cfg["latent"], device=self.device) for _ in range(2)]
+        return [torch.randn(batch, self.cfg["latent"], device=self.device)]
+
+    def foot_losses(self, fake: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(contact consistency, encourage contact) of a normalised batch (B, 4, J, T)."""
+        foot = decode_positions(fake, self.mean, self.std, self.offsets, self.parents, only=self.feet)  # (B,2,T,3) cm
+        v = (foot[:, :, 1:] - foot[:, :, :-1]).norm(dim=-1)  # (B, 2, T-1) cm/frame
+        logit = 12 * (fake[:, 0, self.contact_ent] - 0.5)  # (B, 2, T)
+        c = torch.sigmoid(logit)
+        return (c[..., 1:] * v).mean(), -F.logsigmoid(logit).mean()
+
+    def real_batch(self) -> torch.Tensor:
+        idx = torch.randint(self.train.shape[0], (self.cfg["batch"],), device=self.device)
+        return self.train[idx]
+
+    def accumulate(self) -> None:
+        with torch.no_grad():
+            for pe, p in zip(self.G_ema.parameters(), self.G.parameters()):
+                pe.mul_(self.ema_decay).add_(p, alpha=1 - self.ema_decay)
+
+    # -- one iteration -----------------------------------------------------------------------------------------
+    def step(self) -> dict:
+        cfg, G, D = self.cfg, self.G, self.D
+        B = cfg["batch"]
+        i = self.step_i
+        log = {"step": i}
+        real = self.real_batch()
+        # D step (G frozen)
+        with torch.no_grad():
+            fake = G(self.noise(B))
+        fake_pred, real_pred = D(fake), D(real)
+        d_loss = F.softplus(-real_pred).mean() + F.softplus(fake_pred).mean()
+        self.d_optim.zero_grad(set_to_none=True)
+        d_loss.backward()
+        self.d_optim.step()
+        log.update(d=d_loss.item(), real_score=real_pred.mean().item(), fake_score=fake_pred.mean().item())
+        if i % cfg["d_reg_every"] == 0:
+            real.requires_grad_(True)
+            rp = D(real)
+            g, = torch.autograd.grad(rp.sum(), real, create_graph=True)
+            r1 = g.pow(2).reshape(B, -1).sum(1).mean()
+            self.d_optim.zero_grad(set_to_none=True)
+            (cfg["r1"] / 2 * r1 * cfg["d_reg_every"] + 0 * rp[0]).sum().backward()
+            self.d_optim.step()
+            log["r1"] = r1.item()
+        # G step (D frozen)
+        for p in D.parameters():
+            p.requires_grad_(False)
+        fake = G(self.noise(B))
+        g_loss = F.softplus(-D(fake)).mean()
+        fc, enc = self.foot_losses(fake)
+        total = g_loss + cfg["foot_weight"] * fc + cfg["encourage_weight"] * enc
+        self.g_optim.zero_grad(set_to_none=True)
+        total.backward()
+        self.g_optim.step()
+        log.update(g=g_loss.item(), foot_contact=fc.item(), encourage=enc.item())
+        if i % cfg["g_reg_every"] == 0:
+            pb = max(1, B // cfg["path_batch_shrink"])
+            fake, wp = G(self.noise(pb), return_latents=True)
+            noise = torch.randn_like(fake) / math.sqrt(fake.shape[2] * fake.shape[3])
+            g, = torch.autograd.grad((fake * noise).sum(), wp, create_graph=True)
+            pl = torch.sqrt(g.pow(2).sum(2).mean(1))
+            pl_mean = self.pl_mean + 0.01 * (pl.mean() - self.pl_mean)
+            pl_pen = (pl - pl_mean).pow(2).mean()
+            self.pl_mean = pl_mean.detach()
+            self.g_optim.zero_grad(set_to_none=True)
+            (cfg["path_regularize"] * cfg["g_reg_every"] * pl_pen + 0 * fake[0, 0, 0, 0]).backward()
+            self.g_optim.step()
+            log.update(path=pl_pen.item(), path_mean=self.pl_mean.item())
+        for p in D.parameters():
+            p.requires_grad_(True)
+        self.accumulate()
+        self.step_i += 1
+        return log
+
+    # -- state ---------------------------------------------------------------------------------------------------
+    @staticmethod
+    def _optim_state(opt: torch.optim.Optimizer) -> dict:
+        sd = copy.deepcopy(opt.state_dict())
+        for st in sd["state"].values():
+            st.pop("exp_avg", None)  # beta1 = 0: overwritten by the next gradient before it is read
+        return sd
+
+    @staticmethod
+    def _load_optim(opt: torch.optim.Optimizer, sd: dict) -> None:
+        sd = copy.deepcopy(sd)
+        for st in sd["state"].values():
+            if "exp_avg" not in st:
+                st["exp_avg"] = torch.zeros_like(st["exp_avg_sq"])
+        opt.load_state_dict(sd)
+
+    def state_dict(self) -> dict:
+        return {"format": "modi-train-checkpoint", "version": 1, "config": self.cfg,
+                "G": self.G.state_dict(), "D": self.D.state_dict(), "G_ema": self.G_ema.state_dict(),
+                "g_optim": self._optim_state(self.g_optim), "d_optim": self._optim_state(self.d_optim),
+                "step": self.step_i, "pl_mean": self.pl_mean.item(), "wall_s": self.wall,
+                "rng": {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate(),
+                        "cuda": torch.cuda.get_rng_state_all() if self.device.type == "cuda" else None},
+                "data": self.data_tables, "history": self.history, "hardware": self.hardware}
+
+    def load_state_dict(self, ck: dict) -> None:
+        self.G.load_state_dict(ck["G"])
+        self.D.load_state_dict(ck["D"])
+        self.G_ema.load_state_dict(ck["G_ema"])
+        self._load_optim(self.g_optim, ck["g_optim"])
+        self._load_optim(self.d_optim, ck["d_optim"])
+        self.step_i = int(ck["step"])
+        self.pl_mean = torch.tensor(float(ck["pl_mean"]), device=self.device)
+        self.wall = float(ck.get("wall_s", 0.0))
+        self.hardware_prev = ck.get("hardware", "")
+        self.history = list(ck.get("history", []))
+        r = ck["rng"]
+        torch.set_rng_state(r["torch"])
+        np.random.set_state(r["numpy"])
+        random.setstate(r["python"])
+        if r.get("cuda") is not None and self.device.type == "cuda":
+            torch.cuda.set_rng_state_all(r["cuda"])
+
+    def save(self, path: Path) -> None:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+        torch.save(self.state_dict(), tmp)
+        os.replace(tmp, path)
+
+
+def load_checkpoint(path: Path) -> dict:
+    """torch.load a trainer checkpoint on CPU (our own files: numpy RNG state needs weights_only=False)."""
+    ck = torch.load(path, map_location="cpu", weights_only=False)
+    if not isinstance(ck, dict) or ck.get("format") != "modi-train-checkpoint":
+        raise ValueError(f"{path}: not a modi trainer checkpoint (missing format 'modi-train-checkpoint')")
+    return ck
+
+
+def hardware_string(device: str) -> str:
+    if device.startswith("cuda") and torch.cuda.is_available():
+        return torch.cuda.get_device_name(0)
+    model = platform.processor() or "cpu"
+    try:
+        for ln in Path("/proc/cpuinfo").read_text().splitlines():
+            if ln.startswith("model name"):
+                model = ln.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{model}, {os.cpu_count()} cores, torch {torch.__version__}, {torch.get_num_threads()} threads"
+
+
+def export(ck: dict, path: Path, name: str = "bandai-small", extra_provenance: dict | None = None) -> None:
+    """Write G_ema of a checkpoint in our model format (MODEL_FORMAT.md) with provenance."""
+    from .model_format import make_meta, write_model
+    cfg, d = ck["config"], ck["data"]
+    levels = build_hierarchy(d["parents"], [d["names"].index(n) for n in ("Foot_L", "Foot_R")])
+    G = Generator(levels, cfg["channels"], cfg["frames"], cfg["latent"], cfg["n_mlp"])
+    G.load_state_dict(ck["G_ema"])
+    prov = {"source": "modi_py.train (this repository), G_ema", "training_data": PROVENANCE_SOURCE,
+            "licence": LICENCE, "iterations": int(ck["step"]), "batch": cfg["batch"],
+            "wall_time_s": round(float(ck.get("wall_s", 0.0)), 1), "hardware": ck.get("hardware", ""),
+            "config": cfg, "notes": "reduced channels, CPU training; see assets/README.md"}
+    prov.update(extra_provenance or {})
+    meta = make_meta(name=name, joint_names=d["names"], parents=d["parents"], offsets=d["offsets"],
+                     offset_unit="cm", fps=d["fps"], foot_joints=["Foot_L", "Foot_R"], channels=cfg["channels"],
+                     frames=cfg["frames"], mean=d["mean"], std=d["std"], provenance=prov,
+                     latent_dim=cfg["latent"], mapping_layers=cfg["n_mlp"])
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    write_model(str(path), G.export_tensors(), meta)
+
+
+def write_log(history: list[dict], csv_path: Path, png_path: Path | None) -> None:
+    """CSV of the per-step losses (atomically) and, if png_path, a loss plot (matplotlib, Agg)."""
+    if not history:
+        return
+    keys = ["step", "time_s", "d", "g", "real_score", "fake_score", "r1", "path", "path_mean", "foot_contact",
+            "encourage"]
+    tmp = csv_path.with_name(f".{csv_path.name}.tmp")
+    with open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, keys, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(history)
+    os.replace(tmp, csv_path)
+    if png_path is None:
+        return
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    def smooth(steps, vals, n=50):
+        s = np.array([a for a, b in zip(steps, vals) if b is not None and b == b], dtype=float)
+        v = np.array([b for b in vals if b is not None and b == b], dtype=float)
+        if len(v) > n:
+            k = np.ones(n) / n
+            v = np.convolve(v, k, mode="valid")
+            s = s[n - 1:]
+        return s, v
+
+    fig, ax = plt.subplots(2, 2, figsize=(11, 7))
+    steps = [h["step"] for h in history]
+    for a, keys_, title in ((ax[0, 0], ["d", "g"], "adversarial losses"),
+                            (ax[0, 1], ["real_score", "fake_score"], "D scores"),
+                            (ax[1, 0], ["foot_contact", "encourage"], "foot losses"),
+                            (ax[1, 1], ["r1", "path"], "regularisers")):
+        for k in keys_:
+            st = [h["step"] for h in history if k in h]
+            vals = [h[k] for h in history if k in h]
+            if vals:
+                a.plot(*smooth(st, vals), label=k)
+        a.set_title(title)
+        a.set_xlabel("iteration")
+        a.legend()
+        if keys_[0] == "r1":
+            a.set_yscale("log")
+    fig.suptitle(f"MoDi training, {steps[-1] + 1} iterations (moving average over 50)")
+    fig.tight_layout()
+    tmpp = png_path.with_name(f".{png_path.stem}.tmp.png")
+    fig.savefig(tmpp, dpi=90)
+    plt.close(fig)
+    os.replace(tmpp, png_path)
+
+
+def parse_stop_at(s: str | None) -> float | None:
+    """'HH:MM' UTC today (or tomorrow if already past) -> unix time; None passes through."""
+    if not s:
+        return None
+    now = datetime.now(timezone.utc)
+    hh, mm = (int(v) for v in s.split(":"))
+    t = now.replace(hour=hh, minute=mm, second=0, microsecond=0)
+    ts = t.timestamp()
+    return ts + 86400 if ts < now.timestamp() - 60 else ts
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description="Train MoDi on the prepared Bandai clips (resumable).")
+    ap.add_argument("--data", default="runs/data", help="dataset cache (folder or .npz) from modi_py.dataset")
+    ap.add_argument("--data-dir", default=None, help="build the cache from this data dir if it is missing "
+                                                     "(default $MODI_DATA_DIR)")
+    ap.add_argument("--ckpt", default="training/checkpoint.pt", help="checkpoint path (resumed if it exists)")
+    ap.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint")
+    ap.add_argument("--channels", default=None, help="comma list coarse->fine, e.g. 64,32,32,16,16")
+    ap.add_argument("--batch", type=int, default=None)
+    ap.add_argument("--seed", type=int, default=None)
+    ap.add_argument("--iters", type=int, default=None, help="stop after this many total iterations")
+    ap.add_argument("--stop-at", default=None, help="stop at HH:MM UTC")
+    ap.add_argument("--ckpt-minutes", type=float, default=3.0)
+    ap.add_argument("--log-dir", default=None, help="CSV + loss PNG folder (default: next to --ckpt)")
+    ap.add_argument("--plot", default=None, help="loss plot PNG path (default <log-dir>/loss.png)")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--export", default=None, help="write G_ema in our model format to this path at the end")
+    a = ap.parse_args(argv)
+    torch.set_num_threads(a.threads)
+    torch.set_flush_denormal(True)  # denormal floats are very slow on CPU; this only affects values < 1e-38
+    ckpt = Path(a.ckpt)
+    resume = ckpt.is_file() and not a.fresh
+    ck = load_checkpoint(ckpt) if resume else None
+    cfg = dict(ck["config"]) if ck else default_config()
+    if a.channels:
+        ch = [int(v) for v in a.channels.split(",")]
+        if ck and ch != cfg["channels"]:
+            raise SystemExit(f"{ckpt}: checkpoint has channels {cfg['channels']}, --channels {ch}; use --fresh")
+        cfg["channels"] = ch
+    if a.batch:
+        if ck and a.batch != cfg["batch"]:
+            raise SystemExit(f"{ckpt}: checkpoint has batch {cfg['batch']}; use --fresh to change it")
+        cfg["batch"] = a.batch
+    if a.seed is not None and not ck:
+        cfg["seed"] = a.seed
+    from . import dataset as ds
+    try:
+        data = ds.load(Path(a.data))
+    except FileNotFoundError:
+        data_dir = ds.resolve_data_dir(a.data_dir)
+        out = ds.build(data_dir, Path(a.data) if not str(a.data).endswith(".npz") else Path(a.data).parent)
+        data = ds.load(out)
+    tr = Trainer(cfg, data, a.device)
+    if ck:
+        tr.load_state_dict(ck)
+        print(f"resumed {ckpt} at step {tr.step_i}", file=sys.stderr)
+    log_dir = Path(a.log_dir) if a.log_dir else ckpt.parent
+    log_dir.mkdir(parents=True, exist_ok=True)
+    png = Path(a.plot) if a.plot else log_dir / "loss.png"
+    stop_t = parse_stop_at(a.stop_at)
+    hw = hardware_string(a.device)
+    tr.hardware = hw if not tr.hardware_prev else tr.hardware_prev
+    stop = {"flag": False}
+
+    def on_signal(signum, frame):  # finish the current step, then save and exit
+        stop["flag"] = True
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    print(f"config {json.dumps(cfg)}; {len(data['train'])} training clips; {hw}", file=sys.stderr)
+    last_ck = time.time()
+    t_prev = time.time()
+    n_since, t_rate = 0, time.time()
+
+    def save_all():
+        tr.save(ckpt)
+        write_log(tr.history, log_dir / "train_log.csv", png)
+
+    while not stop["flag"]:
+        if a.iters is not None and tr.step_i >= a.iters:
+            break
+        if stop_t is not None and time.time() >= stop_t:
+            break
+        log = tr.step()
+        now = time.time()
+        tr.wall += now - t_prev
+        t_prev = now
+        log["time_s"] = round(tr.wall, 2)
+        tr.history.append(log)
+        n_since += 1
+        if tr.step_i % 100 == 0:
+            rate = n_since / (now - t_rate)
+            n_since, t_rate = 0, now
+            print(f"step {tr.step_i} {rate:.2f} it/s d {log['d']:.3f} g {log['g']:.3f} "
+                  f"fc {log['foot_contact']:.3f} enc {log['encourage']:.3f}", file=sys.stderr, flush=True)
+        if now - last_ck > a.ckpt_minutes * 60:
+            save_all()
+            last_ck = time.time()
+            t_prev = time.time()
+    save_all()
+    print(f"saved {ckpt} at step {tr.step_i} (wall {tr.wall:.0f}s)", file=sys.stderr)
+    if a.export:
+        export(tr.state_dict(), Path(a.export))
+        print(f"exported {a.export}", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main()

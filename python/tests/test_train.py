@@ -1,0 +1,205 @@
+"""Tests of the gathered networks, the trainer (smoke run, exact resume) and the export.
+
+Oracles:
+- `model_format.forward_gathered` (written independently from docs/MODEL_FORMAT.md by the reference side) on the
+  exported tensors vs our training Generator (float64: <= 1e-10 relative; float32 G_ema export: <= 1e-4 abs);
+- a dense masked implementation of the D convs written here from reference §4.1 (dense (O, C, Ja, Jb, U) weight
+  with the official mask/scale), vs the gathered D layers (float64, <= 1e-10);
+- resume: the parameters after k more steps from a saved checkpoint equal those of the uninterrupted run exactly.
+Synthetic data keeps the test self-contained (< 1 min on 2 cores).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from modi_py import model_format as mf
+from modi_py.hierarchy import BANDAI_FEET, BANDAI_NAMES, BANDAI_PARENTS, build_hierarchy
+from modi_py.nets import Discriminator, EdgeConv, Generator, decode_positions, edge_fk_torch
+from modi_py.train import Trainer, default_config, export, load_checkpoint
+
+LEVELS = build_hierarchy(BANDAI_PARENTS, BANDAI_FEET)
+FRAMES = [4, 8, 16, 32, 64]
+TINY = [16, 8, 8, 8, 8]
+
+
+def synthetic_data(n: int = 12, seed: int = 0) -> dict:
+    """A dataset dict like modi_py.dataset.load(): random unit quaternions near a rest pose, smooth root motion,
+    0/1 contacts; normalised with its own statistics."""
+    rng = np.random.default_rng(seed)
+    J = len(BANDAI_NAMES)
+    raw = np.zeros((n, 4, J + 3, 64))
+    q = np.concatenate([np.ones((n, 1, J, 64)), 0.2 * rng.normal(size=(n, 3, J, 64))], 1)
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    raw[:, :, :J] = q
+    raw[:, :3, J] = rng.normal(size=(n, 3, 64)) * [[1.0], [0.1], [1.0]]
+    raw[:, 0, J + 1:] = rng.random((n, 2, 64)) < 0.6
+    mean = raw.mean(axis=(0, 3)).T
+    std = np.maximum(raw.std(axis=(0, 3)).T, 1e-9)
+    mean[-2:], std[-2:] = 0, 1
+    x = ((raw - mean.T[None, :, :, None]) / std.T[None, :, :, None]).astype(np.float32)
+    offsets = rng.normal(size=(J, 3)) * 10
+    offsets[0] = 0
+    return {"train": x, "mean": mean, "std": std, "offsets": offsets, "names": list(BANDAI_NAMES),
+            "parents": list(BANDAI_PARENTS), "fps": 30.0}
+
+
+def tiny_config(batch: int = 4) -> dict:
+    cfg = default_config()
+    cfg.update(channels=TINY, batch=batch)
+    return cfg
+
+
+def meta_for(channels, mean=None, std=None) -> dict:
+    J = LEVELS[-1].entities
+    return mf.make_meta(name="test", joint_names=BANDAI_NAMES, parents=BANDAI_PARENTS, offsets=np.zeros((19, 3)),
+                        offset_unit="cm", fps=30, foot_joints=["Foot_L", "Foot_R"], channels=channels, frames=FRAMES,
+                        mean=np.zeros((J, 4)) if mean is None else mean, std=np.ones((J, 4)) if std is None else std,
+                        provenance={})
+
+
+def test_generator_equals_forward_gathered_float64():
+    """Training G (random init, style mixing) vs forward_gathered on the exported tensors, float64."""
+    torch.manual_seed(0)
+    G = Generator(LEVELS, [32, 16, 16, 8, 8], FRAMES).double()
+    meta = meta_for([32, 16, 16, 8, 8])
+    t = G.export_tensors(torch.float64)
+    t32 = G.export_tensors()
+    assert mf.check_model({k: v.numpy() for k, v in t32.items()}, meta) == []
+    z = [torch.randn(3, 512, dtype=torch.float64), torch.randn(3, 512, dtype=torch.float64)]
+    with torch.no_grad():
+        x, wp = G(z, inject_index=5, return_latents=True)
+        y, _ = mf.forward_gathered(t, meta, wp)
+        w_ref = mf.mapping(t, meta, z[0])
+    rel = ((x - y).abs().max() / x.abs().max()).item()
+    assert rel < 1e-10, rel
+    assert torch.allclose(w_ref, wp[:, 0], atol=1e-10)
+    assert x.shape == (3, 4, 22, 64)
+
+
+def _dense_conv_ref(conv: EdgeConv, x: torch.Tensor, J_out: int) -> torch.Tensor:
+    """Dense masked official-style conv (reference §3.2/§4.1) built from the gathered edges: weight Wd (O, C, Ja, Jb, U)
+    with Wd[o, c, j_out, i_in, u] = gathered[e, u, o, c]. x (B, C, J_in, T) -> (B, O, J_out, T')."""
+    W = conv.effective_weight()
+    E, U, O, C = W.shape
+    J_in = x.shape[2]
+    Wd = torch.zeros(O, C, J_out, J_in, U, dtype=x.dtype)
+    for e in range(E):
+        Wd[:, :, conv.out_idx[e], conv.in_idx[e], :] += W[e].permute(1, 2, 0)
+    B, _, _, T = x.shape
+    if conv.kind == "keep":
+        p = U // 2
+        xp = torch.nn.functional.pad(x, (p, p))
+        return sum(torch.einsum("ocji,bcit->bojt", Wd[..., u], xp[..., u:u + T]) for u in range(U))
+    if conv.kind == "down":
+        pad = 2 if U == 3 else 1
+        k = torch.tensor([1., 3., 3., 1.], dtype=x.dtype) / 8
+        xp = torch.nn.functional.pad(x, (pad, pad))
+        L = T + 2 * pad - 3
+        xb = sum(k[i] * xp[..., i:i + L] for i in range(4))
+        To = T // 2
+        out = torch.zeros(B, O, J_out, To, dtype=x.dtype)
+        for t in range(To):
+            for u in range(U):
+                out[..., t] += torch.einsum("ocji,bci->boj", Wd[..., u], xb[..., 2 * t + u])
+        return out
+    raise ValueError(conv.kind)
+
+
+def test_discriminator_convs_equal_dense_masked_reference():
+    """Every D conv (keep U=1/U=3, down U=3 with pool_dist_1, skip U=1 with pool_dist_0) equals a dense masked conv;
+    the minibatch-stddev + final layers run and D is finite."""
+    torch.manual_seed(1)
+    D = Discriminator(LEVELS, [32, 16, 16, 8, 8], FRAMES).double()
+    B = 4
+    x = torch.randn(B, 4, 22, 64, dtype=torch.float64)
+    got = D.first.conv(x.transpose(1, 2)).transpose(1, 2)
+    ref = _dense_conv_ref(D.first.conv, x, 22)
+    assert (got - ref).abs().max() < 1e-10
+    L = len(LEVELS)
+    for k, blk in enumerate(D.blocks):
+        l = L - 1 - k
+        C = blk.keeps[0].conv.c_in
+        h = torch.randn(B, C, LEVELS[l].entities, FRAMES[l], dtype=torch.float64)
+        for conv, J_out in ((blk.keeps[0].conv, LEVELS[l].entities), (blk.down.conv, LEVELS[l - 1].entities),
+                            (blk.skip.conv, LEVELS[l - 1].entities)):
+            got = conv(h.transpose(1, 2)).transpose(1, 2)
+            ref = _dense_conv_ref(conv, h, J_out)
+            assert got.shape == ref.shape and (got - ref).abs().max() < 1e-10, (k, conv.kind)
+    # official scale: the skip (U=1, pool_dist_0) uses 1/sqrt(C) and one fine entity per coarse entity
+    sk = D.blocks[0].skip.conv
+    assert sk.weight.shape[0] == LEVELS[-2].entities
+    assert torch.allclose(sk.scale, torch.full_like(sk.scale, 1 / math.sqrt(sk.c_in)))
+    out = D(x)
+    assert out.shape == (B, 1) and torch.isfinite(out).all()
+
+
+def test_edge_fk_torch_hand_case():
+    """Root rotated 90 deg about Y at (1,2,3); child offset (10,0,0) -> (1,2,-7); grandchild with a local 90 deg
+    about Z on the child edge and offset (0,5,0) -> rotated by Ry(90) Rz(90)."""
+    s = math.sqrt(0.5)
+    q = torch.tensor([[s, 0, s, 0], [1, 0, 0, 0], [s, 0, 0, s]], dtype=torch.float64)[None, :, None]  # (1,3,1,4)
+    root = torch.tensor([[[1.0, 2.0, 3.0]]], dtype=torch.float64)
+    off = torch.tensor([[0, 0, 0], [10.0, 0, 0], [0, 5.0, 0]], dtype=torch.float64)
+    p = edge_fk_torch(q, root, off, [-1, 0, 1])[0, :, 0]
+    assert torch.allclose(p[1], torch.tensor([1.0, 2.0, -7.0], dtype=torch.float64), atol=1e-12)
+    # R2 = Ry(90) Rz(90): (0,5,0) -Rz-> (-5,0,0) -Ry-> (0,0,5)
+    assert torch.allclose(p[2], torch.tensor([1.0, 2.0, -2.0], dtype=torch.float64), atol=1e-12)
+
+
+def test_trainer_smoke_resume_and_export(tmp_path):
+    """A few iterations (with R1 at step 0/16 and path length at 0/4): finite losses; checkpoint at step 3, two more
+    steps == resumed two steps (bit-exact); export loads and matches G_ema <= 1e-4."""
+    torch.set_num_threads(2)
+    data = synthetic_data()
+    tr = Trainer(tiny_config(), data)
+    logs = [tr.step() for _ in range(5)]
+    for lg in logs:
+        for k, v in lg.items():
+            assert math.isfinite(v), (k, v)
+    assert "r1" in logs[0] and "path" in logs[0] and "path" in logs[4]
+    ck = tmp_path / "ck.pt"
+    tr.save(ck)
+    a = [tr.step() for _ in range(2)]
+    tr2 = Trainer(tiny_config(), data)
+    tr2.load_state_dict(load_checkpoint(ck))
+    b = [tr2.step() for _ in range(2)]
+    assert a == b
+    for m1, m2 in ((tr.G, tr2.G), (tr.D, tr2.D), (tr.G_ema, tr2.G_ema)):
+        for (n, p1), p2 in zip(m1.state_dict().items(), m2.state_dict().values()):
+            assert torch.equal(p1, p2), n
+    for o1, o2 in ((tr.g_optim, tr2.g_optim), (tr.d_optim, tr2.d_optim)):
+        s1, s2 = o1.state_dict()["state"], o2.state_dict()["state"]
+        for k in s1:
+            assert torch.equal(s1[k]["exp_avg_sq"], s2[k]["exp_avg_sq"])
+    # export G_ema -> our format -> forward_gathered
+    out = tmp_path / "m.modi.safetensors"
+    export(tr.state_dict(), out)
+    tensors, meta = mf.read_model(str(out))
+    assert mf.check_model(tensors, meta) == []
+    assert meta["provenance"]["iterations"] == 7 and "CC BY-NC 4.0" in meta["provenance"]["licence"]
+    assert np.allclose(np.array(meta["normalisation"]["std"]), data["std"])
+    z = torch.randn(3, 512)
+    with torch.no_grad():
+        x, wp = tr.G_ema([z], return_latents=True)
+        y, _ = mf.forward_gathered(tensors, meta, mf.make_wplus(mf.mapping(tensors, meta, z)))
+    err = (x - y).abs().max().item()
+    assert err < 1e-4, err
+
+
+def test_foot_loss_uses_unnormalised_fk():
+    """Contact-consistency loss equals mean(sigmoid(12(c-0.5))[1:] * |foot step|) computed independently with
+    the full edge-FK in cm."""
+    data = synthetic_data(4)
+    tr = Trainer(tiny_config(), data)
+    x = torch.as_tensor(data["train"][:4])
+    fc, enc = tr.foot_losses(x)
+    m, s, o = (torch.as_tensor(np.asarray(data[k]), dtype=torch.float32) for k in ("mean", "std", "offsets"))
+    pos = decode_positions(x, m, s, o, data["parents"])[:, [15, 18]]
+    v = (pos[:, :, 1:] - pos[:, :, :-1]).norm(dim=-1)
+    c = torch.sigmoid(12 * (x[:, 0, [20, 21]] - 0.5))
+    assert torch.allclose(fc, (c[..., 1:] * v).mean(), rtol=1e-5)
+    assert torch.allclose(enc, -torch.log(c).mean(), rtol=1e-5)
