@@ -203,3 +203,48 @@ def test_foot_loss_uses_unnormalised_fk():
     c = torch.sigmoid(12 * (x[:, 0, [20, 21]] - 0.5))
     assert torch.allclose(fc, (c[..., 1:] * v).mean(), rtol=1e-5)
     assert torch.allclose(enc, -torch.log(c).mean(), rtol=1e-5)
+
+
+def test_evaluation_metrics_hand_cases():
+    """Metric definitions on hand-made motions: a cubic trajectory has jerk exactly 6 m/s^3; a planted foot never
+    skates, a foot gliding at 1 m/s on the ground always does; identical feature sets give precision = recall =
+    coverage = 1 and far-apart sets 0; diversity of two clips 1 m apart everywhere is 1 m."""
+    from modi_py import evaluate as ev
+    fps = 30.0
+    t = np.arange(64) / fps
+    pos = np.zeros((1, 64, 2, 3))
+    pos[0, :, 0, 0] = t ** 3
+    assert abs(ev.mean_jerk(pos[:, :, :1], fps) - 6.0) < 1e-6
+    planted = np.zeros((1, 64, 2, 3))
+    planted[0, :, 1, 1] = 1.0  # joint 1 high above the foot joint 0
+    assert ev.foot_skating(planted, [0], fps) == 0.0
+    glide = planted.copy()
+    glide[0, :, 0, 0] = t * 1.0  # 1 m/s > 0.30 m/s threshold, on the ground
+    assert ev.foot_skating(glide, [0], fps) == 1.0
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(40, 8))
+    m = ev.knn_metrics(a, a.copy())
+    assert m == {"precision": 1.0, "recall": 1.0, "coverage": 1.0}
+    m = ev.knn_metrics(a, a + 100.0)
+    assert m == {"precision": 0.0, "recall": 0.0, "coverage": 0.0}
+    two = np.zeros((2, 4, 3, 3))
+    two[1, :, :, 1] = 1.0  # shifted 1 m up (y is not root-aligned)
+    assert abs(ev.diversity(two) - 1.0) < 1e-12
+
+
+def test_evaluate_end_to_end_on_synthetic(tmp_path):
+    """evaluate() on an exported untrained model and synthetic data: all metrics finite, shapes as documented."""
+    from modi_py import evaluate as ev
+    data = synthetic_data(10)
+    data["heldout"] = data["train"][:6]
+    tr = Trainer(tiny_config(), data)
+    out = tmp_path / "m.modi.safetensors"
+    export(tr.state_dict(), out)
+    res, pos = ev.evaluate(out, data, n=8, seed=3, n_ref=5)
+    assert pos.shape == (8, 64, 19, 3)
+    for col in ("generated", "train_subset_reference"):
+        for k in ("foot_skating_ratio", "mean_jerk_m_s3", "diversity_m", "precision", "recall", "coverage"):
+            assert math.isfinite(res[col][k]), (col, k)
+    assert "| foot skating ratio" in ev.format_table(res)
+    ev.contact_sheet(pos, data["parents"], tmp_path / "sheet.png", "test")
+    assert (tmp_path / "sheet.png").stat().st_size > 1000
