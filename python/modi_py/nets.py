@@ -303,6 +303,24 @@ class Generator(nn.Module):
             t[f"{name}.bias"] = layer.bias
         return {k: v.detach().to(dtype).contiguous().clone() for k, v in t.items()}
 
+    @torch.no_grad()
+    def load_export_tensors(self, t: dict) -> None:
+        """Inverse of `export_tensors`: set the raw parameters from MODEL_FORMAT tensors (divides the baked scales
+        out again; exact up to one float32 rounding per value)."""
+        def get(name):
+            v = t[name]
+            return torch.as_tensor(v).to(self.const.dtype)
+        for k, m in enumerate(self.mapping):
+            m.weight.copy_(get(f"mapping.{k}.weight") / m.scale)
+            m.bias.copy_(get(f"mapping.{k}.bias") / m.lr_mul)
+        self.const.copy_(get("const"))
+        for name, _ in self.layer_rows:
+            layer = self.layers[_k(name)]
+            layer.mod_weight.copy_(get(f"{name}.modulation.weight") / layer.mod_scale)
+            layer.mod_bias.copy_(get(f"{name}.modulation.bias"))
+            layer.conv.weight.copy_(get(f"{name}.weight") / layer.conv.scale.view(-1, 1, 1, 1))
+            layer.bias.copy_(get(f"{name}.bias"))
+
 
 class ConvLayer(nn.Module):
     """D conv (EqualConv) + optional fused lrelu with bias; bias exists only when activated."""

@@ -199,10 +199,21 @@ class Trainer:
                         "cuda": torch.cuda.get_rng_state_all() if self.device.type == "cuda" else None},
                 "data": self.data_tables, "history": self.history, "hardware": self.hardware}
 
-    def load_state_dict(self, ck: dict) -> None:
+    def load_state_dict(self, ck: dict, ema_model: Path | None = None) -> None:
+        """Restore everything. A slim checkpoint (no G_ema, see `slim_checkpoint`) needs the model file exported
+        from the same step: G_ema is rebuilt from its tensors (exact up to one float32 rounding per weight)."""
         self.G.load_state_dict(ck["G"])
         self.D.load_state_dict(ck["D"])
-        self.G_ema.load_state_dict(ck["G_ema"])
+        if "G_ema" in ck:
+            self.G_ema.load_state_dict(ck["G_ema"])
+        else:
+            from .model_format import read_model
+            path = Path(ema_model or ck["g_ema_model"])
+            tensors, meta = read_model(str(path))
+            if int(meta["provenance"].get("iterations", -1)) != int(ck["step"]):
+                raise ValueError(f"{path}: exported at iteration {meta['provenance'].get('iterations')}, "
+                                 f"the slim checkpoint is at step {ck['step']}; G_ema cannot be rebuilt")
+            self.G_ema.load_export_tensors(tensors)
         self._load_optim(self.g_optim, ck["g_optim"])
         self._load_optim(self.d_optim, ck["d_optim"])
         self.step_i = int(ck["step"])
@@ -223,6 +234,14 @@ class Trainer:
         tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
         torch.save(self.state_dict(), tmp)
         os.replace(tmp, path)
+
+
+def slim_checkpoint(ck: dict, model_path: str) -> dict:
+    """A copy of a checkpoint without G_ema (the largest part after G); G_ema is rebuilt on resume from the model
+    file exported at the same step (`model_path`, stored relative as given)."""
+    out = {k: v for k, v in ck.items() if k != "G_ema"}
+    out["g_ema_model"] = str(model_path)
+    return out
 
 
 def load_checkpoint(path: Path) -> dict:
@@ -336,6 +355,8 @@ def main(argv: list[str] | None = None) -> None:
                                                      "(default $MODI_DATA_DIR)")
     ap.add_argument("--ckpt", default="training/checkpoint.pt", help="checkpoint path (resumed if it exists)")
     ap.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint")
+    ap.add_argument("--config", default=None, help="JSON file overriding default_config() keys (e.g. "
+                                                   "training/config.json); ignored when resuming")
     ap.add_argument("--channels", default=None, help="comma list coarse->fine, e.g. 64,32,32,16,16")
     ap.add_argument("--batch", type=int, default=None)
     ap.add_argument("--seed", type=int, default=None)
@@ -346,6 +367,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--plot", default=None, help="loss plot PNG path (default <log-dir>/loss.png)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--ema-model", default=None, help="model file to rebuild G_ema from when --ckpt is slim "
+                                                      "(default: the path recorded in the checkpoint)")
     ap.add_argument("--export", default=None, help="write G_ema in our model format to this path at the end")
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
@@ -354,6 +377,9 @@ def main(argv: list[str] | None = None) -> None:
     resume = ckpt.is_file() and not a.fresh
     ck = load_checkpoint(ckpt) if resume else None
     cfg = dict(ck["config"]) if ck else default_config()
+    if a.config and not ck:
+        user = json.loads(Path(a.config).read_text())
+        cfg.update({k: v for k, v in user.items() if k in cfg})
     if a.channels:
         ch = [int(v) for v in a.channels.split(",")]
         if ck and ch != cfg["channels"]:
@@ -374,7 +400,7 @@ def main(argv: list[str] | None = None) -> None:
         data = ds.load(out)
     tr = Trainer(cfg, data, a.device)
     if ck:
-        tr.load_state_dict(ck)
+        tr.load_state_dict(ck, a.ema_model)
         print(f"resumed {ckpt} at step {tr.step_i}", file=sys.stderr)
     log_dir = Path(a.log_dir) if a.log_dir else ckpt.parent
     log_dir.mkdir(parents=True, exist_ok=True)

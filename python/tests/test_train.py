@@ -10,6 +10,7 @@ Synthetic data keeps the test self-contained (< 1 min on 2 cores).
 """
 from __future__ import annotations
 
+import copy
 import math
 
 import numpy as np
@@ -188,6 +189,18 @@ def test_trainer_smoke_resume_and_export(tmp_path):
         y, _ = mf.forward_gathered(tensors, meta, mf.make_wplus(mf.mapping(tensors, meta, z)))
     err = (x - y).abs().max().item()
     assert err < 1e-4, err
+    # slim checkpoint (no G_ema) + the exported model resumes to the same next steps (G_ema rebuilt <= 1e-6 rel.)
+    from modi_py.train import slim_checkpoint
+    full = tr.state_dict()
+    ema_before = copy.deepcopy(tr.G_ema.state_dict())
+    torch.save(slim_checkpoint(full, str(out)), tmp_path / "slim.pt")
+    c = [tr.step() for _ in range(2)]
+    tr3 = Trainer(tiny_config(), data)  # (the RNG is global: load after tr has run)
+    tr3.load_state_dict(load_checkpoint(tmp_path / "slim.pt"))
+    for (n, p1), p3 in zip(ema_before.items(), tr3.G_ema.state_dict().values()):
+        assert torch.allclose(p1, p3, rtol=1e-6, atol=1e-7), n
+    d = [tr3.step() for _ in range(2)]
+    assert c == d  # G, D, optimisers and RNG are exact; only G_ema carries the rounding
 
 
 def test_foot_loss_uses_unnormalised_fk():
