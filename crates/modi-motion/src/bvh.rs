@@ -476,7 +476,8 @@ pub struct BvhImportOptions {
     pub unit: BvhUnit,
     /// Joints to keep, by name (End Site names allowed); `None` = every ROOT / JOINT (no End Sites), except that a
     /// root whose single child has animated position channels (a ground projection like Bandai's `joint_Root`) is
-    /// dropped, repeatedly.
+    /// dropped, repeatedly. A file holding all 20 official Jasper joints (the official MoDi layout, whose Head, hands
+    /// and feet are named End Sites) gets the Jasper selection ([`crate::skeleton::JASPER_JOINTS`]).
     /// The kept joints keep the file order; the first kept joint becomes the root and must be an ancestor of all.
     pub joints: Option<Vec<String>>,
     /// Names of the foot joints (must be kept); their contact labels use the official heuristic (reference §2.1).
@@ -511,7 +512,11 @@ pub fn bvh_to_motion(bvh: &Bvh, opts: &BvhImportOptions) -> Result<(Skeleton, Mo
         return Err(MotionError::Invalid(format!("unit must be > 0 metres, found {unit}")));
     }
     let tol_units = POSITION_CHANNEL_TOL_M / unit;
-    let keep: Vec<usize> = match &opts.joints {
+    let jasper: Option<Vec<String>> = crate::skeleton::JASPER_JOINTS
+        .iter()
+        .all(|n| bvh.joint_index(n).is_some())
+        .then(|| crate::skeleton::JASPER_JOINTS.iter().map(|s| s.to_string()).collect());
+    let keep: Vec<usize> = match opts.joints.as_ref().or(jasper.as_ref()) {
         None => {
             // skip ground-projection roots: while the root has a single JOINT child whose position channels are
             // animated, that child becomes the root (its world transform includes the dropped root's)

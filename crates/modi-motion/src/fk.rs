@@ -63,7 +63,8 @@ pub fn fk_positions_rotations(skeleton: &Skeleton, motion: &Motion) -> Result<(V
     Ok((pos, wfe))
 }
 
-/// FK of a batch of motions: one `(T, E)` position vector (metres) per motion.
+/// FK of a batch of motions: one `(T, E)` position vector (metres) per motion; large batches are split over the
+/// available CPU cores.
 pub fn fk_batch(skeleton: &Skeleton, motions: &[Motion]) -> Result<Vec<Vec<Vec3>>> {
-    motions.iter().map(|m| fk_positions(skeleton, m)).collect()
+    crate::par::par_map(motions.len(), |i| fk_positions(skeleton, &motions[i])).into_iter().collect()
 }

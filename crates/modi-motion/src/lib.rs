@@ -20,6 +20,7 @@ pub mod fk;
 pub mod gltf;
 pub mod io;
 pub mod motion;
+mod par;
 pub mod render;
 mod rig;
 pub mod skeleton;

@@ -91,6 +91,13 @@ impl Motion {
     }
 
     fn check_finite(&self) -> Result<()> {
+        // branch-free pass first (vectorises); locate the culprit only on failure
+        let ok = self.rotations.iter().fold(true, |ok, q| ok & q.is_finite())
+            & self.root_positions.iter().fold(true, |ok, p| ok & p.is_finite())
+            & self.contacts.iter().fold(true, |ok, c| ok & c.is_finite());
+        if ok {
+            return Ok(());
+        }
         let nf = |what: &str, at: String| MotionError::NonFinite { what: what.into(), at };
         if let Some(i) = self.rotations.iter().position(|q| !q.is_finite()) {
             return Err(nf("rotations", format!("frame {} entity {}", i / self.joints, i % self.joints)));
@@ -176,7 +183,8 @@ impl MotionCodec {
         MotionCodec { layout: skeleton.layout(), mean: vec![[0.0; 4]; j], std: vec![[1.0; 4]; j], unit_m }
     }
 
-    /// Decode a normalised `(B, 4, J, T)` channel-major tensor into `B` motions (see the module doc).
+    /// Decode a normalised `(B, 4, J, T)` channel-major tensor into `B` motions (see the module doc); large batches
+    /// are split over the available CPU cores.
     /// Errors on a size mismatch, NaN/inf anywhere in the tensor, or a zero quaternion.
     pub fn decode(&self, tensor: &[f32], batch: usize, frames: usize) -> Result<Vec<Motion>> {
         let jn = self.layout.entities();
@@ -188,49 +196,75 @@ impl MotionCodec {
                 format!("{} floats", tensor.len()),
             ));
         }
-        if let Some(i) = tensor.iter().position(|v| !v.is_finite()) {
+        let nonfinite = |i: usize| {
             let (t, j, k, b) = (i % frames, (i / frames) % jn, (i / (frames * jn)) % 4, i / (frames * jn * 4));
-            return Err(MotionError::NonFinite { what: "motion tensor".into(), at: format!("[b={b}][k={k}][j={j}][t={t}]") });
-        }
+            MotionError::NonFinite { what: "motion tensor".into(), at: format!("[b={b}][k={k}][j={j}][t={t}]") }
+        };
         let e = self.layout.joints;
         let nf = self.layout.contacts.len();
-        let mut out = Vec::with_capacity(batch);
-        for b in 0..batch {
-            let at = |k: usize, j: usize, t: usize| {
-                tensor[((b * 4 + k) * jn + j) * frames + t] * self.std[j][k] + self.mean[j][k]
-            };
-            let mut rotations = Vec::with_capacity(frames * e);
-            let mut norms = Vec::with_capacity(frames * e);
-            for t in 0..frames {
-                for j in 0..e {
-                    let q = Quat::from_xyzw(at(1, j, t), at(2, j, t), at(3, j, t), at(0, j, t));
-                    let n = q.length();
-                    norms.push(n);
-                    if !(n >= 1e-12) || !n.is_finite() {
-                        return Err(MotionError::Invalid(format!(
-                            "motion {b}: quaternion of entity {j} at frame {t} has norm {n}: cannot normalise"
-                        )));
-                    }
-                    rotations.push(q / n);
+        let decode_one = |b: usize| -> Result<Motion> {
+            let base = b * 4 * jn * frames;
+            let row = |k: usize, j: usize| &tensor[base + (k * jn + j) * frames..base + (k * jn + j + 1) * frames];
+            let mut rotations = vec![Quat::IDENTITY; frames * e];
+            let mut norms = vec![0.0f32; frames * e];
+            let mut bad = false;
+            for j in 0..e {
+                let (w, x, y, z) = (row(0, j), row(1, j), row(2, j), row(3, j));
+                let (sd, mu) = (self.std[j], self.mean[j]);
+                let (x, y, z) = (&x[..frames], &y[..frames], &z[..frames]);
+                for ((((&w, &x), &y), &z), (rot, norm)) in w
+                    .iter()
+                    .zip(x)
+                    .zip(y)
+                    .zip(z)
+                    .zip(rotations.iter_mut().skip(j).step_by(e).zip(norms.iter_mut().skip(j).step_by(e)))
+                {
+                    let (qw, qx, qy, qz) = (w * sd[0] + mu[0], x * sd[1] + mu[1], y * sd[2] + mu[2], z * sd[3] + mu[3]);
+                    let n = (qw * qw + qx * qx + qy * qy + qz * qz).sqrt();
+                    // false for NaN too
+                    bad |= !(n >= 1e-12 && n < f32::INFINITY);
+                    let inv = 1.0 / n;
+                    *norm = n;
+                    *rot = Quat::from_xyzw(qx * inv, qy * inv, qz * inv, qw * inv);
                 }
             }
             let g = self.layout.global_position;
+            let (vx, vy, vz) = (row(0, g), row(1, g), row(2, g));
+            let (sd, mu) = (self.std[g], self.mean[g]);
             let mut p = Vec3::ZERO;
             let mut root_positions = Vec::with_capacity(frames);
             for t in 0..frames {
-                p += Vec3::new(at(0, g, t), at(1, g, t), at(2, g, t));
+                p += Vec3::new(vx[t] * sd[0] + mu[0], vy[t] * sd[1] + mu[1], vz[t] * sd[2] + mu[2]);
                 root_positions.push(p * self.unit_m);
             }
-            let mut contacts = Vec::with_capacity(frames * nf);
-            for t in 0..frames {
-                for &c in &self.layout.contacts {
-                    contacts.push(at(0, c, t));
+            let mut contacts = vec![0.0f32; frames * nf];
+            for (f, &c) in self.layout.contacts.iter().enumerate() {
+                let (r, sd, mu) = (row(0, c), self.std[c][0], self.mean[c][0]);
+                for t in 0..frames {
+                    contacts[t * nf + f] = r[t] * sd + mu;
                 }
             }
             let m = Motion { frames, joints: e, rotations, root_positions, contacts, quat_norms: norms };
-            m.check_finite().map_err(|err| MotionError::Invalid(format!("motion {b}: {err}")))?;
-            out.push(m);
-        }
+
+            // the norms catch non-finite rotations; a non-finite velocity propagates to the last position
+            bad |= !p.is_finite() || !m.contacts.iter().fold(true, |ok, c| ok & c.is_finite());
+            if bad {
+                // locate the cause: a non-finite tensor element, else a (near) zero quaternion
+                let block = &tensor[base..base + 4 * jn * frames];
+                if let Some(i) = block.iter().position(|v| !v.is_finite()) {
+                    return Err(nonfinite(base + i));
+                }
+                if let Some(i) = m.quat_norms.iter().position(|n| !(*n >= 1e-12 && n.is_finite())) {
+                    let (t, j, n) = (i / e, i % e, m.quat_norms[i]);
+                    return Err(MotionError::Invalid(format!(
+                        "motion {b}: quaternion of entity {j} at frame {t} has norm {n}: cannot normalise"
+                    )));
+                }
+                m.check_finite().map_err(|err| MotionError::Invalid(format!("motion {b}: {err}")))?;
+            }
+            Ok(m)
+        };
+        let out: Vec<Motion> = crate::par::par_map(batch, decode_one).into_iter().collect::<Result<_>>()?;
         Ok(out)
     }
 

@@ -332,7 +332,13 @@ fn fixtures_parse_convert_and_export() {
         // edge FK == the file's own FK (every joint kept, except Bandai's ground projection `joint_Root`)
         let fk = fk_positions(&s, &m).unwrap();
         let kept: Vec<usize> = s.joint_names.iter().map(|n| bvh.joint_index(n).unwrap()).collect();
-        assert_eq!(kept.len(), if name.starts_with("NC_bandai") { joints - 1 } else { joints });
+        // Bandai drops its ground projection joint_Root; the official MoDi file gets the 20-joint Jasper selection
+        let want = match name {
+            n if n.starts_with("NC_bandai") => joints - 1,
+            n if n.starts_with("modi_") => 20,
+            _ => joints,
+        };
+        assert_eq!(kept.len(), want, "{name}");
         let mut e = 0.0f32;
         for t in 0..frames {
             let (p, _) = bvh.world(t);
