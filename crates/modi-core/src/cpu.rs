@@ -1,8 +1,10 @@
 //! The CPU backend: plain Rust, f32, threads over entities (rayon), every convolution as one GEMM per output entity
 //! over the sparse neighbour structure (no dense masked weights).
 //!
-//! Internal activation layout is entity-major `[j][c][b·T + t]` so that each entity's channels form a
-//! `(C, B·T)` matrix; inputs and outputs of the public API are `(B, C, J, T)`.
+//! Internal activations are entity-major rows `[j][c]` holding every sample's frames with a zero frame of padding
+//! on both sides, so a temporal tap is a plain offset: convolutions with many columns run a register-tiled direct
+//! kernel (AVX-512 / AVX2+FMA when the CPU has them) that reads the shifted rows in place — no im2col, no packing;
+//! small ones (B = 1 at coarse levels) go through im2col + `matrixmultiply`. The public API is `(B, C, J, T)`.
 
 use std::cell::RefCell;
 
@@ -79,11 +81,25 @@ fn linear(x: &[f32], w: &[f32], bias: &[f32], batch: usize, inp: usize, out: usi
     y
 }
 
-/// A layer repacked for GEMMs.
+/// Width (frames) of one output tile of the direct convolution kernel.
+const NB: usize = 32;
+/// Output channels of one tile of the direct convolution kernel.
+const OB: usize = 4;
+/// Below this many padded columns (B·(T+2)) a conv goes through im2col + GEMM instead of the direct kernel.
+const DIRECT_MIN_COLUMNS: usize = 64;
+
+/// A layer repacked for the CPU kernels.
 struct PackedLayer {
-    /// Per output entity: its input entities and the packed weight.
-    /// Keep / to-motion: `(O, E_j·U·C)` with column `(e·U + u)·C + c`; up: `(U·O, E_f·C)` with row `u·O + o`.
-    per_entity: Vec<(Vec<usize>, Vec<f32>)>,
+    /// Per output entity: its input entities and the packed weights.
+    per_entity: Vec<PackedEntity>,
+}
+
+struct PackedEntity {
+    inputs: Vec<usize>,
+    /// Keep / to-motion: `(O, E_j·U·C)` row-major, column `(e·U + u)·C + c`. Up: `(U·O, E_f·C)`, row `u·O + o`.
+    w: Vec<f32>,
+    /// Keep / to-motion, for the direct kernel: `[O/OB][K][OB]` (the OB weights of one column contiguous).
+    w_tiles: Vec<f32>,
 }
 
 fn pack(layer: &LayerWeights, entities: usize) -> PackedLayer {
@@ -94,39 +110,148 @@ fn pack(layer: &LayerWeights, entities: usize) -> PackedLayer {
     for j in 0..entities {
         let edge_ids: Vec<usize> = (0..layer.edges.len()).filter(|&e| layer.edges[e].0 == j).collect();
         let inputs: Vec<usize> = edge_ids.iter().map(|&e| layer.edges[e].1).collect();
-        let k = edge_ids.len() * if s.kind == LayerKind::Up { 1 } else { u_n } * c_n;
-        let rows = if s.kind == LayerKind::Up { u_n * o_n } else { o_n };
+        let up = s.kind == LayerKind::Up;
+        let k = edge_ids.len() * if up { 1 } else { u_n } * c_n;
+        let rows = if up { u_n * o_n } else { o_n };
         let mut w = vec![0.0f32; rows * k];
         for (el, &e) in edge_ids.iter().enumerate() {
             for u in 0..u_n {
                 for o in 0..o_n {
                     for c in 0..c_n {
                         let v = layer.weight[e * block + (u * o_n + o) * c_n + c];
-                        match s.kind {
-                            LayerKind::Up => w[(u * o_n + o) * k + el * c_n + c] = v,
-                            _ => w[o * k + (el * u_n + u) * c_n + c] = v,
+                        if up {
+                            w[(u * o_n + o) * k + el * c_n + c] = v;
+                        } else {
+                            w[o * k + (el * u_n + u) * c_n + c] = v;
                         }
                     }
                 }
             }
         }
-        per_entity.push((inputs, w));
+        let mut w_tiles = Vec::new();
+        if !up && o_n % OB == 0 {
+            w_tiles = vec![0.0f32; o_n * k];
+            for ob in 0..o_n / OB {
+                for kk in 0..k {
+                    for oo in 0..OB {
+                        w_tiles[(ob * k + kk) * OB + oo] = w[(ob * OB + oo) * k + kk];
+                    }
+                }
+            }
+        }
+        per_entity.push(PackedEntity { inputs, w, w_tiles });
     }
     PackedLayer { per_entity }
+}
+
+/// Activations of one level, entity-major rows `[j][c]`, each row holding the B samples' frames with one zero frame
+/// of padding on both sides of every sample (so temporal shifts are plain offsets), plus guards:
+/// row index `1 + p` is padded position `p = b·(T+2) + f` (f = 0 and T+1 are pads); frame t of sample b is at
+/// `2 + b·(T+2) + t`. Rows are `round_up(B·(T+2), NB) + 2` long; pads and tails are always zero on input.
+struct Act {
+    data: Vec<f32>,
+    channels: usize,
+    entities: usize,
+    frames: usize,
+    batch: usize,
+}
+
+impl Act {
+    fn padded_columns(batch: usize, frames: usize) -> usize {
+        batch * (frames + 2)
+    }
+
+    fn row_len(batch: usize, frames: usize) -> usize {
+        Self::padded_columns(batch, frames).div_ceil(NB) * NB + 2
+    }
+
+    fn zeros(channels: usize, entities: usize, frames: usize, batch: usize) -> Self {
+        let data = vec![0.0; entities * channels * Self::row_len(batch, frames)];
+        Act { data, channels, entities, frames, batch }
+    }
+
+    fn row(&self) -> usize {
+        Self::row_len(self.batch, self.frames)
+    }
+
+    /// Index of frame `t` of sample `b` within a row.
+    fn at(&self, b: usize, t: usize) -> usize {
+        2 + b * (self.frames + 2) + t
+    }
+}
+
+fn zero_row_pads(row: &mut [f32], batch: usize, t: usize) {
+    row[0] = 0.0;
+    for b in 0..batch {
+        row[1 + b * (t + 2)] = 0.0;
+        row[1 + b * (t + 2) + t + 1] = 0.0;
+    }
+    row[1 + batch * (t + 2)..].fill(0.0);
+}
+
+/// Direct convolution of one output entity: `y[o][1 + p] = Σ_k w[o][k] · x[offs[k] + p]` for padded positions
+/// `p < n_cols` (rounded up to NB), `o < o_n` (a multiple of OB). `w_tiles` is `[O/OB][K][OB]`.
+macro_rules! direct_conv_body {
+    ($w_tiles:ident, $offs:ident, $x:ident, $o_n:ident, $y:ident, $r:ident, $n_cols:ident, $fma:expr) => {{
+        let k = $offs.len();
+        for p0 in (0..$n_cols).step_by(NB) {
+            for ob in 0..$o_n / OB {
+                let mut acc = [[0.0f32; NB]; OB];
+                let wt = &$w_tiles[ob * k * OB..(ob + 1) * k * OB];
+                for (kk, &off) in $offs.iter().enumerate() {
+                    let xb: &[f32; NB] = $x[off + p0..off + p0 + NB].try_into().expect("tile in bounds");
+                    let wv: &[f32; OB] = wt[kk * OB..(kk + 1) * OB].try_into().expect("weights in bounds");
+                    for oo in 0..OB {
+                        let w = wv[oo];
+                        for t in 0..NB {
+                            acc[oo][t] = $fma(w, xb[t], acc[oo][t]);
+                        }
+                    }
+                }
+                for oo in 0..OB {
+                    let o = ob * OB + oo;
+                    $y[o * $r + 1 + p0..o * $r + 1 + p0 + NB].copy_from_slice(&acc[oo]);
+                }
+            }
+        }
+    }};
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,fma")]
+fn direct_conv_avx512(w_tiles: &[f32], offs: &[usize], x: &[f32], o_n: usize, y: &mut [f32], r: usize, n_cols: usize) {
+    direct_conv_body!(w_tiles, offs, x, o_n, y, r, n_cols, |a: f32, b: f32, c: f32| a.mul_add(b, c))
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn direct_conv_avx2(w_tiles: &[f32], offs: &[usize], x: &[f32], o_n: usize, y: &mut [f32], r: usize, n_cols: usize) {
+    direct_conv_body!(w_tiles, offs, x, o_n, y, r, n_cols, |a: f32, b: f32, c: f32| a.mul_add(b, c))
+}
+
+fn direct_conv_portable(w_tiles: &[f32], offs: &[usize], x: &[f32], o_n: usize, y: &mut [f32], r: usize, n_cols: usize) {
+    direct_conv_body!(w_tiles, offs, x, o_n, y, r, n_cols, |a: f32, b: f32, c: f32| c + a * b)
+}
+
+fn direct_conv(w_tiles: &[f32], offs: &[usize], x: &[f32], o_n: usize, y: &mut [f32], r: usize, n_cols: usize) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if is_x86_feature_detected!("avx512f") && is_x86_feature_detected!("fma") {
+            // SAFETY: the CPU supports the enabled features (checked just above).
+            return unsafe { direct_conv_avx512(w_tiles, offs, x, o_n, y, r, n_cols) };
+        }
+        if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
+            // SAFETY: as above.
+            return unsafe { direct_conv_avx2(w_tiles, offs, x, o_n, y, r, n_cols) };
+        }
+    }
+    direct_conv_portable(w_tiles, offs, x, o_n, y, r, n_cols)
 }
 
 /// The CPU generator for one model.
 pub struct CpuGenerator {
     model: Model,
     packed: Vec<PackedLayer>,
-}
-
-/// Activations of one level in the internal layout `[j][c][b·T + t]`.
-struct Act {
-    data: Vec<f32>,
-    channels: usize,
-    entities: usize,
-    frames: usize,
 }
 
 impl CpuGenerator {
@@ -188,12 +313,13 @@ impl CpuGenerator {
         let mut levels_out: Vec<Vec<f32>> = Vec::new();
         let l0 = &meta.levels[0];
         let (c0, j0, t0) = (l0.channels, l0.topology.entities, l0.frames);
-        // Constant, repeated over the batch, in the internal layout.
-        let mut x = Act { data: vec![0.0; j0 * c0 * batch * t0], channels: c0, entities: j0, frames: t0 };
+        // The constant, repeated over the batch.
+        let mut x = Act::zeros(c0, j0, t0, batch);
+        let r = x.row();
         for j in 0..j0 {
             for c in 0..c0 {
                 for b in 0..batch {
-                    let dst = ((j * c0 + c) * batch + b) * t0;
+                    let dst = (j * c0 + c) * r + x.at(b, 0);
                     let src = (c * j0 + j) * t0;
                     x.data[dst..dst + t0].copy_from_slice(&self.model.constant[src..src + t0]);
                 }
@@ -203,11 +329,11 @@ impl CpuGenerator {
         for (layer, packed) in self.model.layers.iter().zip(&self.packed) {
             let s = self.style(layer, wplus, batch);
             match layer.spec.kind {
-                LayerKind::Keep => x = self.keep_conv(layer, packed, &x, &s, batch, true),
-                LayerKind::Up => x = self.up_conv(layer, packed, &x, &s, batch, true),
+                LayerKind::Keep => x = self.keep_conv(layer, packed, &x, &s, true),
+                LayerKind::Up => x = self.up_conv(layer, packed, &x, &s, true),
                 LayerKind::ToMotion => {
-                    let out = self.to_motion(layer, packed, &x, &s, skip.as_ref(), batch);
-                    levels_out.push(to_bcjt(&out, batch));
+                    let out = self.to_motion(layer, packed, &x, &s, skip.as_ref());
+                    levels_out.push(to_bcjt(&out));
                     skip = Some(out);
                 }
             }
@@ -215,136 +341,154 @@ impl CpuGenerator {
         levels_out
     }
 
-    /// Scales the input channels by the style: `xs[j][c][b,t] = s[b,c] · x[j][c][b,t]`.
-    fn modulate(x: &Act, s: &[f32], batch: usize) -> Vec<f32> {
-        let (c_n, t) = (x.channels, x.frames);
-        let mut xs = x.data.clone();
-        xs.par_chunks_mut(batch * t).enumerate().for_each(|(jc, block)| {
+    /// Scales the input channels by the style: `xs[j][c][b, ·] = s[b, c] · x[j][c][b, ·]` (pads stay zero).
+    fn modulate(x: &Act, s: &[f32]) -> Act {
+        let (c_n, t, batch, r) = (x.channels, x.frames, x.batch, x.row());
+        let mut xs = Act { data: x.data.clone(), ..*x };
+        xs.data.par_chunks_mut(r).enumerate().for_each(|(jc, row)| {
             let c = jc % c_n;
             for b in 0..batch {
                 let sv = s[b * c_n + c];
-                block[b * t..(b + 1) * t].iter_mut().for_each(|v| *v *= sv);
+                let at = 2 + b * (t + 2);
+                row[at..at + t].iter_mut().for_each(|v| *v *= sv);
             }
         });
         xs
     }
 
-    /// Keep conv (U = 3, zero padding in time): pre-demod output, then demod + bias + lrelu when `finish`.
-    /// The style scaling of the input channels is fused into the im2col copy.
-    fn keep_conv(&self, layer: &LayerWeights, packed: &PackedLayer, x: &Act, s: &[f32], batch: usize, finish: bool) -> Act {
+    /// Keep conv (U = 3, or U = 1 for to-motion), zero padding in time: pre-demod output, then demod + bias + lrelu
+    /// when `finish`. Large column counts run the direct tiled kernel, small ones im2col + GEMM.
+    fn keep_conv(&self, layer: &LayerWeights, packed: &PackedLayer, x: &Act, s: &[f32], finish: bool) -> Act {
         let spec = &layer.spec;
-        let (c_n, o_n, u_n, t) = (spec.in_channels, spec.out_channels, spec.kernel, x.frames);
-        let n = batch * t;
-        let mut y = vec![0.0f32; x.entities * o_n * n];
-        y.par_chunks_mut(o_n * n).enumerate().for_each(|(j, yj)| {
-            let (inputs, w) = &packed.per_entity[j];
-            let k = inputs.len() * u_n * c_n;
-            SCRATCH.with(|cell| {
-                let mut col = cell.borrow_mut();
-                if col.len() < k * n {
-                    col.resize(k * n, 0.0);
-                }
-                let half = (u_n / 2) as isize;
-                for (el, &i) in inputs.iter().enumerate() {
-                    for u in 0..u_n {
-                        let shift = u as isize - half;
-                        for c in 0..c_n {
-                            let src = &x.data[(i * c_n + c) * n..(i * c_n + c + 1) * n];
-                            let row = (el * u_n + u) * c_n + c;
-                            shifted_scaled_copy(src, &mut col[row * n..(row + 1) * n], batch, t, shift, s, c, c_n);
-                        }
+        let (c_n, o_n, u_n) = (spec.in_channels, spec.out_channels, spec.kernel);
+        let xs = Self::modulate(x, s);
+        let r = x.row();
+        let n_cols = Act::padded_columns(x.batch, x.frames).div_ceil(NB) * NB;
+        let half = u_n / 2;
+        let mut y = Act::zeros(o_n, x.entities, x.frames, x.batch);
+        y.data.par_chunks_mut(o_n * r).enumerate().for_each(|(j, yj)| {
+            let pe = &packed.per_entity[j];
+            // Row offsets: input entity i, channel c, tap u reads padded position p + u − half at 1 + p + u − half.
+            let mut offs = Vec::with_capacity(pe.inputs.len() * u_n * c_n);
+            for &i in &pe.inputs {
+                for u in 0..u_n {
+                    for c in 0..c_n {
+                        offs.push((i * c_n + c) * r + 1 + u - half);
                     }
                 }
-                gemm(o_n, k, n, w, &col[..k * n], n, yj, 0.0);
-            });
+            }
+            if n_cols >= DIRECT_MIN_COLUMNS && !pe.w_tiles.is_empty() {
+                direct_conv(&pe.w_tiles, &offs, &xs.data, o_n, yj, r, n_cols);
+            } else {
+                let k = offs.len();
+                SCRATCH.with(|cell| {
+                    let mut col = cell.borrow_mut();
+                    if col.len() < k * n_cols {
+                        col.resize(k * n_cols, 0.0);
+                    }
+                    for (kk, &off) in offs.iter().enumerate() {
+                        col[kk * n_cols..(kk + 1) * n_cols].copy_from_slice(&xs.data[off..off + n_cols]);
+                    }
+                    // Output rows start at index 1 of each y row: write through a strided view.
+                    let mut tmp = vec![0.0f32; o_n * n_cols];
+                    gemm(o_n, k, n_cols, &pe.w, &col[..k * n_cols], n_cols, &mut tmp, 0.0);
+                    for o in 0..o_n {
+                        yj[o * r + 1..o * r + 1 + n_cols].copy_from_slice(&tmp[o * n_cols..(o + 1) * n_cols]);
+                    }
+                });
+            }
+            let t = x.frames;
+            yj.chunks_mut(r).for_each(|row| zero_row_pads(row, x.batch, t));
         });
-        let mut out = Act { data: y, channels: o_n, entities: x.entities, frames: t };
         if finish {
-            demod_bias_lrelu(&mut out, &layer.bias, batch);
+            demod_bias_lrelu(&mut y, &layer.bias);
         }
-        out
+        y
     }
 
     /// Up conv: transposed stride-2 conv (U = 3) into the finer level, [1,3,3,1]/4 blur, then demod + bias + lrelu.
-    fn up_conv(&self, layer: &LayerWeights, packed: &PackedLayer, x: &Act, s: &[f32], batch: usize, finish: bool) -> Act {
+    fn up_conv(&self, layer: &LayerWeights, packed: &PackedLayer, x: &Act, s: &[f32], finish: bool) -> Act {
         let spec = &layer.spec;
         let fine = &self.model.meta.levels[spec.level];
-        let (c_n, o_n, u_n, tc) = (spec.in_channels, spec.out_channels, spec.kernel, x.frames);
+        let (c_n, o_n, u_n, tc, batch) = (spec.in_channels, spec.out_channels, spec.kernel, x.frames, x.batch);
         let (jf, tf) = (fine.topology.entities, fine.frames);
         debug_assert_eq!(tf, 2 * tc);
-        let nc = batch * tc;
-        let xs = Self::modulate(x, s, batch);
-        let mut y = vec![0.0f32; jf * o_n * batch * tf];
-        y.par_chunks_mut(o_n * batch * tf).enumerate().for_each(|(f, yf)| {
-            let (inputs, w) = &packed.per_entity[f];
-            if inputs.is_empty() {
+        let xs = Self::modulate(x, s);
+        let rc = x.row();
+        let mut y = Act::zeros(o_n, jf, tf, batch);
+        let rf = y.row();
+        y.data.par_chunks_mut(o_n * rf).enumerate().for_each(|(f, yf)| {
+            let pe = &packed.per_entity[f];
+            if pe.inputs.is_empty() {
                 return;
             }
-            let k = inputs.len() * c_n;
+            let k = pe.inputs.len() * c_n;
             SCRATCH.with(|cell| {
                 let mut buf = cell.borrow_mut();
-                let p_len = u_n * o_n * nc;
-                let col_len = if inputs.len() == 1 { 0 } else { k * nc };
+                let p_len = u_n * o_n * rc;
+                let col_len = if pe.inputs.len() == 1 { 0 } else { k * rc };
                 if buf.len() < p_len + col_len {
                     buf.resize(p_len + col_len, 0.0);
                 }
                 let (p, rest) = buf.split_at_mut(p_len);
                 let col = &mut rest[..col_len];
-                if inputs.len() == 1 {
-                    let i = inputs[0];
-                    gemm(u_n * o_n, k, nc, w, &xs[i * c_n * nc..(i + 1) * c_n * nc], nc, p, 0.0);
+                if pe.inputs.len() == 1 {
+                    let i = pe.inputs[0];
+                    gemm(u_n * o_n, k, rc, &pe.w, &xs.data[i * c_n * rc..(i + 1) * c_n * rc], rc, p, 0.0);
                 } else {
-                    for (el, &i) in inputs.iter().enumerate() {
-                        col[el * c_n * nc..(el + 1) * c_n * nc].copy_from_slice(&xs[i * c_n * nc..(i + 1) * c_n * nc]);
+                    for (el, &i) in pe.inputs.iter().enumerate() {
+                        col[el * c_n * rc..(el + 1) * c_n * rc].copy_from_slice(&xs.data[i * c_n * rc..(i + 1) * c_n * rc]);
                     }
-                    gemm(u_n * o_n, k, nc, w, col, nc, p, 0.0);
+                    gemm(u_n * o_n, k, rc, &pe.w, col, rc, p, 0.0);
                 }
                 // z[2t + u] += p[u][o][b, t] (length 2T + 1), then y[n] = Σ_k K[k] z[n + k − 1].
                 let zlen = 2 * tc + 1;
-                let mut z = vec![0.0f32; zlen];
+                let mut z = vec![0.0f32; zlen + 3];
                 for o in 0..o_n {
                     for b in 0..batch {
-                        z.iter_mut().for_each(|v| *v = 0.0);
+                        z.fill(0.0);
                         for u in 0..u_n {
-                            let row = &p[(u * o_n + o) * nc + b * tc..(u * o_n + o) * nc + (b + 1) * tc];
-                            for (tt, &v) in row.iter().enumerate() {
-                                z[2 * tt + u] += v;
+                            let at = (u * o_n + o) * rc + 2 + b * (tc + 2);
+                            for (tt, &v) in p[at..at + tc].iter().enumerate() {
+                                z[1 + 2 * tt + u] += v;
                             }
                         }
-                        let dst = &mut yf[(o * batch + b) * tf..(o * batch + b + 1) * tf];
-                        for (nn, d) in dst.iter_mut().enumerate() {
-                            let at = |i: isize| if i >= 0 && (i as usize) < zlen { z[i as usize] } else { 0.0 };
-                            let i = nn as isize;
-                            *d = 0.25 * at(i - 1) + 0.75 * at(i) + 0.75 * at(i + 1) + 0.25 * at(i + 2);
+                        let at = o * rf + 2 + b * (tf + 2);
+                        // z is shifted by one (z[0] is the zero before the sequence).
+                        for (nn, d) in yf[at..at + tf].iter_mut().enumerate() {
+                            *d = 0.25 * z[nn] + 0.75 * z[nn + 1] + 0.75 * z[nn + 2] + 0.25 * z[nn + 3];
                         }
                     }
                 }
             });
         });
-        let mut out = Act { data: y, channels: o_n, entities: jf, frames: tf };
         if finish {
-            demod_bias_lrelu(&mut out, &layer.bias, batch);
+            demod_bias_lrelu(&mut y, &layer.bias);
         }
-        out
+        y
     }
 
     /// To-motion: U = 1 modulated conv to 4 channels + bias + unpool(upsample(skip)).
-    fn to_motion(&self, layer: &LayerWeights, packed: &PackedLayer, x: &Act, s: &[f32], skip: Option<&Act>, batch: usize) -> Act {
-        let mut out = self.keep_conv(layer, packed, x, s, batch, false);
-        let t = out.frames;
-        let n = batch * t;
+    fn to_motion(&self, layer: &LayerWeights, packed: &PackedLayer, x: &Act, s: &[f32], skip: Option<&Act>) -> Act {
+        let mut out = self.keep_conv(layer, packed, x, s, false);
+        let (t, batch, r) = (out.frames, out.batch, out.row());
+        let up = skip.map(upsample_time);
+        let unpool = if skip.is_some() { self.model.meta.unpool(layer.spec.level) } else { Vec::new() };
         for j in 0..out.entities {
             for k in 0..MOTION_CHANNELS {
-                let b = layer.bias[k];
-                out.data[(j * MOTION_CHANNELS + k) * n..(j * MOTION_CHANNELS + k + 1) * n].iter_mut().for_each(|v| *v += b);
+                let bias = layer.bias[k];
+                let row = (j * MOTION_CHANNELS + k) * r;
+                for b in 0..batch {
+                    let at = row + out.at(b, 0);
+                    out.data[at..at + t].iter_mut().for_each(|v| *v += bias);
+                }
             }
         }
-        if let Some(skip) = skip {
-            let up = upsample_time(skip, batch);
-            for (f, c, wgt) in self.model.meta.unpool(layer.spec.level) {
+        if let Some(up) = up {
+            for (f, c, wgt) in unpool {
                 for k in 0..MOTION_CHANNELS {
-                    let src = &up[(c * MOTION_CHANNELS + k) * n..(c * MOTION_CHANNELS + k + 1) * n];
-                    let dst = &mut out.data[(f * MOTION_CHANNELS + k) * n..(f * MOTION_CHANNELS + k + 1) * n];
+                    let src = &up[(c * MOTION_CHANNELS + k) * r..(c * MOTION_CHANNELS + k + 1) * r];
+                    let dst = &mut out.data[(f * MOTION_CHANNELS + k) * r..(f * MOTION_CHANNELS + k + 1) * r];
                     dst.iter_mut().zip(src).for_each(|(d, &v)| *d += wgt * v);
                 }
             }
@@ -353,64 +497,53 @@ impl CpuGenerator {
     }
 }
 
-/// Copies `src` (B blocks of T frames) into `dst`, shifted by `shift` frames within each block (zero outside) and
-/// scaled per block by the style `s[b, c]` (`s` is `(B, C)`).
-#[allow(clippy::too_many_arguments)]
-fn shifted_scaled_copy(src: &[f32], dst: &mut [f32], batch: usize, t: usize, shift: isize, s: &[f32], c: usize, c_n: usize) {
-    let sh = shift.unsigned_abs();
-    for b in 0..batch {
-        let sv = s[b * c_n + c];
-        let src = &src[b * t..(b + 1) * t];
-        let dst = &mut dst[b * t..(b + 1) * t];
-        if sh >= t {
-            dst.fill(0.0);
-        } else if shift >= 0 {
-            dst[..t - sh].iter_mut().zip(&src[sh..]).for_each(|(d, &v)| *d = v * sv);
-            dst[t - sh..].fill(0.0);
-        } else {
-            dst[sh..].iter_mut().zip(&src[..t - sh]).for_each(|(d, &v)| *d = v * sv);
-            dst[..sh].fill(0.0);
-        }
-    }
-}
-
-/// Temporal FIR ×2 upsampling of a skip: `u[2t] = .25 x[t−1] + .75 x[t]`, `u[2t+1] = .75 x[t] + .25 x[t+1]`.
-fn upsample_time(x: &Act, batch: usize) -> Vec<f32> {
-    let t = x.frames;
-    let rows = x.entities * x.channels * batch;
-    let mut out = vec![0.0f32; rows * 2 * t];
+/// Temporal FIR ×2 upsampling of a skip into the finer level's padded rows:
+/// `u[2t] = .25 x[t−1] + .75 x[t]`, `u[2t+1] = .75 x[t] + .25 x[t+1]` (x = 0 outside).
+fn upsample_time(x: &Act) -> Vec<f32> {
+    let (t, batch) = (x.frames, x.batch);
+    let (rc, rf) = (x.row(), Act::row_len(batch, 2 * t));
+    let rows = x.entities * x.channels;
+    let mut out = vec![0.0f32; rows * rf];
     for r in 0..rows {
-        let s = &x.data[r * t..(r + 1) * t];
-        let d = &mut out[r * 2 * t..(r + 1) * 2 * t];
-        for i in 0..t {
-            let prev = if i > 0 { s[i - 1] } else { 0.0 };
-            let next = if i + 1 < t { s[i + 1] } else { 0.0 };
-            d[2 * i] = 0.25 * prev + 0.75 * s[i];
-            d[2 * i + 1] = 0.75 * s[i] + 0.25 * next;
+        for b in 0..batch {
+            // The padded input already has zeros at t = −1 and t = T.
+            let s = &x.data[r * rc + 1 + b * (t + 2)..r * rc + 1 + b * (t + 2) + t + 2];
+            let d = &mut out[r * rf + 2 + b * (2 * t + 2)..r * rf + 2 + b * (2 * t + 2) + 2 * t];
+            for i in 0..t {
+                d[2 * i] = 0.25 * s[i] + 0.75 * s[i + 1];
+                d[2 * i + 1] = 0.75 * s[i + 1] + 0.25 * s[i + 2];
+            }
         }
     }
     out
 }
 
 /// Data demodulation (divide each (b, o) map by its unbiased std over (J, T), no epsilon), then
-/// `lrelu_0.2(y + bias) · √2`, in place.
-fn demod_bias_lrelu(a: &mut Act, bias: &[f32], batch: usize) {
-    let (o_n, j_n, t) = (a.channels, a.entities, a.frames);
+/// `lrelu_0.2(y + bias) · √2`, in place on the sample frames (pads stay zero).
+fn demod_bias_lrelu(a: &mut Act, bias: &[f32]) {
+    let (o_n, j_n, t, batch, r) = (a.channels, a.entities, a.frames, a.batch, a.row());
     let count = (j_n * t) as f64;
     let mut inv_std = vec![0.0f32; o_n * batch];
-    inv_std.par_iter_mut().enumerate().for_each(|(ob, inv)| {
-        let (o, b) = (ob / batch, ob % batch);
-        let row = |j: usize| &a.data[((j * o_n + o) * batch + b) * t..((j * o_n + o) * batch + b + 1) * t];
-        let sum: f64 = (0..j_n).map(|j| row(j).iter().map(|&v| v as f64).sum::<f64>()).sum();
-        let mean = sum / count;
-        let ss: f64 = (0..j_n).map(|j| row(j).iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>()).sum();
-        *inv = (1.0 / (ss / (count - 1.0)).sqrt()) as f32;
-    });
-    a.data.par_chunks_mut(batch * t).enumerate().for_each(|(jo, block)| {
+    {
+        let data = &a.data;
+        inv_std.par_iter_mut().enumerate().for_each(|(ob, inv)| {
+            let (o, b) = (ob / batch, ob % batch);
+            let seg = |j: usize| {
+                let at = (j * o_n + o) * r + 2 + b * (t + 2);
+                &data[at..at + t]
+            };
+            let sum: f64 = (0..j_n).map(|j| seg(j).iter().map(|&v| v as f64).sum::<f64>()).sum();
+            let mean = sum / count;
+            let ss: f64 = (0..j_n).map(|j| seg(j).iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>()).sum();
+            *inv = (1.0 / (ss / (count - 1.0)).sqrt()) as f32;
+        });
+    }
+    a.data.par_chunks_mut(r).enumerate().for_each(|(jo, row)| {
         let o = jo % o_n;
         for b in 0..batch {
             let inv = inv_std[o * batch + b];
-            for v in &mut block[b * t..(b + 1) * t] {
+            let at = 2 + b * (t + 2);
+            for v in &mut row[at..at + t] {
                 let x = *v * inv + bias[o];
                 *v = if x < 0.0 { 0.2 * SQRT2 * x } else { SQRT2 * x };
             }
@@ -418,14 +551,14 @@ fn demod_bias_lrelu(a: &mut Act, bias: &[f32], batch: usize) {
     });
 }
 
-/// Internal `[j][c][b·T + t]` → public `(B, C, J, T)`.
-fn to_bcjt(a: &Act, batch: usize) -> Vec<f32> {
-    let (c_n, j_n, t) = (a.channels, a.entities, a.frames);
+/// Internal padded layout → public `(B, C, J, T)`.
+fn to_bcjt(a: &Act) -> Vec<f32> {
+    let (c_n, j_n, t, batch, r) = (a.channels, a.entities, a.frames, a.batch, a.row());
     let mut out = vec![0.0f32; batch * c_n * j_n * t];
     for j in 0..j_n {
         for c in 0..c_n {
             for b in 0..batch {
-                let src = ((j * c_n + c) * batch + b) * t;
+                let src = (j * c_n + c) * r + a.at(b, 0);
                 let dst = ((b * c_n + c) * j_n + j) * t;
                 out[dst..dst + t].copy_from_slice(&a.data[src..src + t]);
             }
@@ -434,19 +567,20 @@ fn to_bcjt(a: &Act, batch: usize) -> Vec<f32> {
     out
 }
 
-/// Public `(B, C, J, T)` → internal layout.
+/// Public `(B, C, J, T)` → internal padded layout.
 fn from_bcjt(x: &[f32], batch: usize, c_n: usize, j_n: usize, t: usize) -> Act {
-    let mut data = vec![0.0f32; x.len()];
+    let mut a = Act::zeros(c_n, j_n, t, batch);
+    let r = a.row();
     for b in 0..batch {
         for c in 0..c_n {
             for j in 0..j_n {
                 let src = ((b * c_n + c) * j_n + j) * t;
-                let dst = ((j * c_n + c) * batch + b) * t;
-                data[dst..dst + t].copy_from_slice(&x[src..src + t]);
+                let dst = (j * c_n + c) * r + a.at(b, 0);
+                a.data[dst..dst + t].copy_from_slice(&x[src..src + t]);
             }
         }
     }
-    Act { data, channels: c_n, entities: j_n, frames: t }
+    a
 }
 
 /// Single-op entry points on public `(B, C, J, T)` tensors, for parity tests against goldens and the GPU backend.
@@ -474,10 +608,10 @@ pub mod ops {
         let lv = &meta.levels[in_level];
         let x = from_bcjt(input, batch, l.spec.in_channels, lv.topology.entities, lv.frames);
         let run = |finish| match l.spec.kind {
-            LayerKind::Up => g.up_conv(l, p, &x, style, batch, finish),
-            _ => g.keep_conv(l, p, &x, style, batch, finish),
+            LayerKind::Up => g.up_conv(l, p, &x, style, finish),
+            _ => g.keep_conv(l, p, &x, style, finish),
         };
-        Some((to_bcjt(&run(false), batch), to_bcjt(&run(true), batch)))
+        Some((to_bcjt(&run(false)), to_bcjt(&run(true))))
     }
 
     /// To-motion `name` on input `(B, C, J, T)`, style `(B, C)` and the coarser skip `(B, 4, J_c, T/2)`.
@@ -493,7 +627,7 @@ pub mod ops {
             }
             _ => None,
         };
-        Some(to_bcjt(&g.to_motion(l, p, &x, style, skip.as_ref(), batch), batch))
+        Some(to_bcjt(&g.to_motion(l, p, &x, style, skip.as_ref())))
     }
 }
 
