@@ -404,3 +404,57 @@ fn fixtures_parse_convert_and_export() {
     assert!(e * 0.01 <= TOL_M as f64);
     validate_gltf(&glbs);
 }
+
+// ---- cross-check with the project's independent numpy BVH reader (python/modi_py/bvh.py) ----
+
+#[test]
+fn written_bvh_matches_the_python_reader() {
+    let ci = std::env::var_os("CI").is_some();
+    let root = repo_root();
+    let probe = std::process::Command::new("python3")
+        .args(["-c", "import numpy, modi_py.bvh"])
+        .env("PYTHONPATH", root.join("python"))
+        .output();
+    if !probe.as_ref().map(|o| o.status.success()).unwrap_or(false) {
+        if ci {
+            panic!("python3 with numpy and python/modi_py is required in CI: {probe:?}");
+        }
+        eprintln!("\n!!!!!!!! SKIPPING the python BVH cross-check: python3 / numpy / modi_py unavailable !!!!!!!!\n");
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let js = Skeleton::jasper();
+    let bs = branchy_skeleton();
+    let cases = [
+        // (the python reader rejects the official layout's `End Site #name: X` comments, so the generic layout here)
+        ("jasper_generic.bvh", js.clone(), random_motion(&js, 20, 31), BvhWriteOptions { layout: BvhLayout::Generic, ..Default::default() }),
+        ("branchy_generic_m.bvh", bs.clone(), random_motion(&bs, 20, 32), BvhWriteOptions { unit_m: 1.0, ..Default::default() }),
+    ];
+    for (name, skel, motion, opts) in cases {
+        let path = dir.path().join(name);
+        write_bvh(&path, &skel, &motion, &opts).unwrap();
+        let script = format!(
+            "import json, modi_py.bvh as b\nx = b.read_bvh({:?})\nR, p = b.world_transforms(x)\nprint(json.dumps({{'names': x.names, 'p': p.tolist(), 'ft': x.frame_time}}))",
+            path.to_str().unwrap()
+        );
+        let out = std::process::Command::new("python3").args(["-c", &script]).env("PYTHONPATH", root.join("python")).output().unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        assert!((v["ft"].as_f64().unwrap() - 1.0 / 30.0).abs() < 1e-9);
+        let names: Vec<String> = v["names"].as_array().unwrap().iter().map(|n| n.as_str().unwrap().to_string()).collect();
+        let fk = fk_positions(&skel, &motion).unwrap();
+        let mut err = 0.0f64;
+        let mut compared = 0;
+        for (j, n) in skel.joint_names.iter().enumerate() {
+            let Some(k) = names.iter().position(|x| x == n) else { continue }; // End Sites are not joints there
+            compared += 1;
+            for t in 0..motion.frames {
+                let p = &v["p"][t][k];
+                let got = DVec3::new(p[0].as_f64().unwrap(), p[1].as_f64().unwrap(), p[2].as_f64().unwrap()) * opts.unit_m;
+                err = err.max((got - fk[t * skel.len() + j].as_dvec3()).length());
+            }
+        }
+        println!("{name}: python reader vs source FK over {compared} joints: {err:.2e} m");
+        assert!(compared >= 7 && err <= TOL_M as f64, "{name}: {err} m over {compared} joints");
+    }
+}
