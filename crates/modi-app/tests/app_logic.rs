@@ -1,0 +1,235 @@
+//! App logic without a display: the generator worker against a direct `modi::Generator` oracle (slider → latent →
+//! regenerate), "latest request only", bad model files, and UI interactions through egui_kittest (buttons → state →
+//! jobs, undo).
+
+use std::time::{Duration, Instant};
+
+use egui_kittest::Harness;
+use egui_kittest::kittest::Queryable;
+use modi::{BackendChoice, Generator, Latents, Mix, Request, Truncation};
+use modi_app::latent::{LatentSource, LatentSpec, Space};
+use modi_app::model_info::{DEV_CHANNELS, random_model};
+use modi_app::state::{AppState, Outgoing};
+use modi_app::ui::{self, Gfx, ViewOptions};
+use modi_app::worker::{BackendPlan, ModelSource, MotionJob, MotionResult, Reply, Worker};
+
+const WAIT: Duration = Duration::from_secs(120);
+
+fn worker_with_model(seed: u64) -> (Worker, u64, modi_app::model_info::ModelInfo) {
+    let w = Worker::spawn(BackendPlan::Cpu { reason: "test".into() }, Box::new(|| {}));
+    w.load_model(ModelSource::Loaded(Box::new(random_model(seed, &DEV_CHANNELS).unwrap()), "random".into()));
+    match w.recv_timeout(WAIT) {
+        Some(Reply::ModelLoaded { info, epoch, .. }) => (w, epoch, *info),
+        _ => panic!("model did not load"),
+    }
+}
+
+fn wait_motion(w: &Worker, id: u64) -> MotionResult {
+    let t0 = Instant::now();
+    while t0.elapsed() < WAIT {
+        match w.recv_timeout(WAIT) {
+            Some(Reply::Motion(r)) if r.id == id => return *r,
+            Some(Reply::Error { what, message }) => panic!("{what}: {message}"),
+            _ => {}
+        }
+    }
+    panic!("no reply for job {id}");
+}
+
+fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
+    assert_eq!(a.len(), b.len());
+    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+}
+
+/// The worker's W-space blend, W+ rows and style mixing give the motions the generator computes from its own
+/// latent paths (Latents::W with a lerped w, Latents::Z with Mix, Latents::WPlus built by hand).
+#[test]
+fn worker_latents_match_generator_oracle() {
+    let (w, epoch, info) = worker_with_model(11);
+    let mut oracle = Generator::new(random_model(11, &DEV_CHANNELS).unwrap(), BackendChoice::Cpu).unwrap();
+    let (d, n) = (info.meta.latent_dim, info.meta.n_latent);
+    let za = oracle.z_for_seeds(5, 1);
+    let zb = oracle.z_for_seeds(9, 1);
+    let wa = oracle.map(&za, 1).unwrap();
+    let wb = oracle.map(&zb, 1).unwrap();
+    let mean = oracle.mean_latent().unwrap();
+
+    // 1. W blend t = 0.3 with truncation psi = 0.7
+    let mut spec = LatentSpec::new(5, n);
+    spec.b = LatentSource::Seed(9);
+    spec.blend = 0.3;
+    spec.psi = 0.7;
+    w.submit(MotionJob { id: 1, epoch, spec: spec.clone(), submitted: Instant::now() });
+    let got = wait_motion(&w, 1);
+    let lerp: Vec<f32> = wa.iter().zip(&wb).map(|(a, b)| a + 0.3 * (b - a)).collect();
+    let want = oracle
+        .generate(&Request {
+            latents: Latents::W { w: lerp, mix: None },
+            batch: 1,
+            truncation: Some(Truncation { psi: 0.7, mean: mean.clone() }),
+            sub_motions: false,
+        })
+        .unwrap();
+    let e1 = max_abs_diff(&got.tensor, &want.motion);
+    // the mean latent is accumulated in other batch sizes by the worker: equal up to float rounding
+    let e1w = max_abs_diff(&got.wplus, &want.wplus);
+    assert!(e1 < 1e-4 && e1w < 1e-5, "W blend: motion err {e1}, W+ err {e1w}");
+
+    // 2. style mixing at inject index 5, no truncation: exactly the generator's own Mix path
+    let mut spec2 = spec.clone();
+    spec2.psi = 1.0;
+    spec2.mixing = true;
+    spec2.inject_index = 5;
+    w.submit(MotionJob { id: 2, epoch, spec: spec2, submitted: Instant::now() });
+    let got = wait_motion(&w, 2);
+    let want = oracle
+        .generate(&Request {
+            latents: Latents::Z { z: za.clone(), mix: Some(Mix { other: zb.clone(), inject_index: 5 }) },
+            batch: 1,
+            truncation: None,
+            sub_motions: false,
+        })
+        .unwrap();
+    let e2 = max_abs_diff(&got.tensor, &want.motion);
+    assert!(e2 <= 1e-6, "mixing: err {e2}");
+    assert_eq!(got.wplus, want.wplus, "mixing W+ rows are copies of w_A / w_B");
+
+    // 3. W+ rows: per-row weights, oracle builds the W+ by hand
+    let mut spec3 = LatentSpec::new(5, n);
+    spec3.b = LatentSource::Seed(9);
+    spec3.space = Space::WPlus;
+    spec3.row_blend = (0..n).map(|r| r as f32 / (n - 1) as f32).collect();
+    w.submit(MotionJob { id: 3, epoch, spec: spec3.clone(), submitted: Instant::now() });
+    let got = wait_motion(&w, 3);
+    let mut wp = Vec::with_capacity(n * d);
+    for r in 0..n {
+        let t = r as f32 / (n - 1) as f32;
+        wp.extend(wa.iter().zip(&wb).map(|(a, b)| a + t * (b - a)));
+    }
+    let want = oracle.generate(&Request { latents: Latents::WPlus(wp), batch: 1, truncation: None, sub_motions: false }).unwrap();
+    let e3 = max_abs_diff(&got.tensor, &want.motion);
+    assert!(e3 <= 1e-6, "W+ rows: err {e3}");
+    // decoded motion / FK are those of modi-motion on the returned tensor
+    let m = info.codec.decode(&got.tensor, 1, info.frames()).unwrap().remove(0);
+    assert_eq!(got.positions, modi_motion::fk_positions(&info.skeleton, &m).unwrap());
+    assert_eq!(got.motion, m);
+    assert_eq!(got.positions.len(), info.frames() * 20);
+    assert!(got.stats.is_ok());
+    eprintln!("oracle errors: W blend {e1:.2e} (W+ {e1w:.2e}), mixing {e2:.2e}, W+ rows {e3:.2e}");
+}
+
+/// Submitting faster than the worker generates keeps only the latest request: fewer replies than jobs, and the
+/// last reply is the last job.
+#[test]
+fn worker_keeps_latest_request_only() {
+    let (w, epoch, info) = worker_with_model(2);
+    let n = info.meta.n_latent;
+    for id in 1..=30u64 {
+        let mut spec = LatentSpec::new(1, n);
+        spec.blend = id as f32 / 30.0;
+        w.submit(MotionJob { id, epoch, spec, submitted: Instant::now() });
+    }
+    let mut ids = Vec::new();
+    let t0 = Instant::now();
+    while !ids.contains(&30) && t0.elapsed() < WAIT {
+        if let Some(Reply::Motion(r)) = w.recv_timeout(WAIT) {
+            ids.push(r.id);
+        }
+    }
+    assert_eq!(ids.last(), Some(&30));
+    assert!(ids.len() < 30, "replies: {ids:?}");
+    assert!(ids.windows(2).all(|p| p[0] < p[1]));
+}
+
+/// A model file that fails to load gives an error naming it; the previous model keeps working.
+#[test]
+fn bad_model_file_keeps_previous_model() {
+    let (w, epoch, info) = worker_with_model(3);
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("broken.safetensors");
+    std::fs::write(&bad, b"this is not a safetensors file").unwrap();
+    w.load_model(ModelSource::Path(bad));
+    match w.recv_timeout(WAIT) {
+        Some(Reply::Error { what, message }) => {
+            assert!(what.contains("broken.safetensors"), "{what}: {message}");
+        }
+        _ => panic!("expected an error"),
+    }
+    w.submit(MotionJob { id: 7, epoch, spec: LatentSpec::new(0, info.meta.n_latent), submitted: Instant::now() });
+    assert_eq!(wait_motion(&w, 7).epoch, epoch);
+
+    let mut state = AppState::new(0);
+    state.handle(Reply::Error { what: "loading model broken.safetensors".into(), message: "bad header".into() });
+    assert!(state.messages.last().unwrap().error);
+}
+
+/// Loads a model and its first motion into a state (through a real worker).
+fn ready_state() -> AppState {
+    let w = Worker::spawn(BackendPlan::Cpu { reason: "test".into() }, Box::new(|| {}));
+    let mut state = AppState::new(3);
+    w.load_model(ModelSource::Loaded(Box::new(random_model(4, &DEV_CHANNELS).unwrap()), "random".into()));
+    let t0 = Instant::now();
+    while state.current.is_none() && t0.elapsed() < WAIT {
+        if let Some(r) = w.recv_timeout(WAIT) {
+            state.handle(r);
+        }
+        for o in state.outbox.drain(..).collect::<Vec<_>>() {
+            match o {
+                Outgoing::Motion(j) => w.submit(j),
+                Outgoing::Gallery(j) => w.submit_gallery(j),
+                Outgoing::Model(m) => w.load_model(m),
+            }
+        }
+    }
+    assert!(state.current.is_some());
+    state
+}
+
+fn motion_jobs(state: &mut AppState) -> Vec<MotionJob> {
+    state
+        .outbox
+        .drain(..)
+        .filter_map(|o| match o {
+            Outgoing::Motion(j) => Some(j),
+            _ => None,
+        })
+        .collect()
+}
+
+/// Clicking through the real UI (no display, egui_kittest): random seed → one job and one undo step; style mixing
+/// checkbox → a mixing job; undo twice restores the first spec; panels show statistics and the model card.
+#[test]
+fn ui_buttons_drive_state_and_undo() {
+    let state = ready_state();
+    let first = state.spec.clone();
+    let mut harness = Harness::new_ui_state(
+        |ui, s: &mut (AppState, ViewOptions)| ui::app_ui(ui, &mut s.0, &mut s.1, Gfx::Painter),
+        (state, ViewOptions::default()),
+    );
+    harness.set_size(eframe::egui::vec2(1280.0, 800.0));
+    harness.run_steps(2);
+    harness.state_mut().0.outbox.clear();
+    assert!(harness.query_by_label_contains("foot skating").is_some());
+    assert!(harness.query_by_label_contains("parameters").is_some());
+
+    harness.get_all_by_label("random").next().unwrap().click();
+    harness.run_steps(2);
+    let jobs = motion_jobs(&mut harness.state_mut().0);
+    assert_eq!(jobs.len(), 1);
+    assert_ne!(jobs[0].spec.a, first.a);
+    assert_eq!(harness.state().0.undo.len(), 1);
+
+    harness.get_by_label("style mixing (coarse from A, fine from B)").click();
+    harness.run_steps(2);
+    let jobs = motion_jobs(&mut harness.state_mut().0);
+    assert_eq!(jobs.len(), 1);
+    assert!(jobs[0].spec.mixing);
+    assert_eq!(harness.state().0.undo.len(), 2);
+
+    harness.get_by_label("Undo (2)").click();
+    harness.run_steps(2);
+    harness.get_by_label("Undo (1)").click();
+    harness.run_steps(2);
+    assert_eq!(harness.state().0.spec, first);
+    assert_eq!(motion_jobs(&mut harness.state_mut().0).len(), 2, "each undo regenerates");
+}
