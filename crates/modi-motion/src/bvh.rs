@@ -164,8 +164,7 @@ impl Bvh {
         // stack of open joints
         let mut stack: Vec<usize> = Vec::new();
         let mut expect_root = true;
-        loop {
-            let Some(t) = toks.get(pos) else { break };
+        while let Some(t) = toks.get(pos) {
             pos += 1;
             let kw = t.text;
             if kw.eq_ignore_ascii_case("ROOT") || kw.eq_ignore_ascii_case("JOINT") {
@@ -191,11 +190,10 @@ impl Bvh {
                 }
                 let name = name_parts.join(" ");
                 let parent = stack.last().copied();
-                if let Some(p) = parent {
-                    if joints[p].end_site {
+                if let Some(p) = parent
+                    && joints[p].end_site {
                         return Err(err(line, "a joint inside an End Site".into()));
                     }
-                }
                 let open = next(&mut pos)?;
                 if open.text != "{" {
                     return Err(err(open.line, format!("expected '{{' after {kw} {name}, found {:?}", open.text)));

@@ -139,7 +139,7 @@ const ELEMENT_ARRAY_BUFFER: u32 = 34963;
 
 impl Buf {
     fn view(&mut self, bytes: &[u8], target: Option<u32>) -> usize {
-        while self.data.len() % 4 != 0 {
+        while !self.data.len().is_multiple_of(4) {
             self.data.push(0);
         }
         let mut v = json!({"buffer": 0, "byteOffset": self.data.len(), "byteLength": bytes.len()});
@@ -333,7 +333,7 @@ fn build(
         }
         animations.push(json!({"name": name, "samplers": samplers, "channels": channels}));
     }
-    while buf.data.len() % 4 != 0 {
+    while !buf.data.len().is_multiple_of(4) {
         buf.data.push(0);
     }
     let mut root = json!({

@@ -42,7 +42,7 @@ impl Motion {
         if frames == 0 {
             return Err(MotionError::Invalid("a motion needs at least one frame".into()));
         }
-        if rotations.len() % frames != 0 || rotations.is_empty() {
+        if !rotations.len().is_multiple_of(frames) || rotations.is_empty() {
             return Err(shape("Motion rotations (T*E)", format!("a multiple of T = {frames}"), rotations.len()));
         }
         let joints = rotations.len() / frames;
@@ -222,7 +222,7 @@ impl MotionCodec {
                     let (qw, qx, qy, qz) = (w * sd[0] + mu[0], x * sd[1] + mu[1], y * sd[2] + mu[2], z * sd[3] + mu[3]);
                     let n = (qw * qw + qx * qx + qy * qy + qz * qz).sqrt();
                     // false for NaN too
-                    bad |= !(n >= 1e-12 && n < f32::INFINITY);
+                    bad |= !(1e-12..f32::INFINITY).contains(&n);
                     let inv = 1.0 / n;
                     *norm = n;
                     *rot = Quat::from_xyzw(qx * inv, qy * inv, qz * inv, qw * inv);

@@ -70,11 +70,10 @@ pub fn render_contact_sheet(skeleton: &Skeleton, motion: &Motion, opts: &RenderO
     if !(opts.line_width_px.is_finite() && opts.line_width_px > 0.0 && opts.azimuth_deg.is_finite() && opts.elevation_deg.is_finite()) {
         return Err(MotionError::Invalid("render: line width, azimuth and elevation must be finite (width > 0)".into()));
     }
-    if let Projection::Perspective { fov_y_deg } = opts.projection {
-        if !(fov_y_deg > 1.0 && fov_y_deg < 170.0) {
+    if let Projection::Perspective { fov_y_deg } = opts.projection
+        && !(fov_y_deg > 1.0 && fov_y_deg < 170.0) {
             return Err(MotionError::Invalid(format!("render: fov_y_deg must be in (1, 170), found {fov_y_deg}")));
         }
-    }
     let pos = fk_positions(skeleton, motion)?;
     let (n, tn) = (skeleton.len(), motion.frames);
     let panels = opts.panels.min(tn);
@@ -152,8 +151,8 @@ pub fn render_contact_sheet(skeleton: &Skeleton, motion: &Motion, opts: &RenderO
             let p = skeleton.parents[c] as usize;
             seg(fp[p], fp[c], opts.line_width_px, opts.bone_colour, &mut img);
         }
-        for j in 0..n {
-            seg(fp[j], fp[j], opts.line_width_px * 1.6, opts.bone_colour, &mut img);
+        for &p in fp {
+            seg(p, p, opts.line_width_px * 1.6, opts.bone_colour, &mut img);
         }
         for (f, &j) in skeleton.foot_joints.iter().enumerate() {
             if motion.contacts[t * skeleton.foot_joints.len() + f] > 0.5 {
@@ -193,8 +192,8 @@ fn draw_segment(img: &mut RgbImage, a: Vec2, b: Vec2, w: f32, col: [u8; 3], clip
             let cover = (r + 0.5 - d).clamp(0.0, 1.0);
             if cover > 0.0 {
                 let px = img.get_pixel_mut(x as u32, y as u32);
-                for c in 0..3 {
-                    px.0[c] = (px.0[c] as f32 * (1.0 - cover) + col[c] as f32 * cover).round() as u8;
+                for (dst, &src) in px.0.iter_mut().zip(&col) {
+                    *dst = (*dst as f32 * (1.0 - cover) + src as f32 * cover).round() as u8;
                 }
             }
         }

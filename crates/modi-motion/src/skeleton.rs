@@ -53,6 +53,7 @@ pub const JASPER_JOINTS: [&str; 20] = [
 /// Parents of [`JASPER_JOINTS`].
 pub const JASPER_PARENTS: [i32; 20] = [-1, 0, 1, 2, 3, 4, 3, 6, 7, 8, 3, 10, 11, 12, 0, 14, 15, 0, 17, 18];
 /// Offsets of [`JASPER_JOINTS`] in centimetres, from the official generated BVH (`generated_30441.bvh`).
+#[allow(clippy::excessive_precision)] // digits as written in the file
 pub const JASPER_OFFSETS_CM: [[f32; 3]; 20] = [
     [0.0, 0.0, 0.0],
     [0.0051, 8.711998, -0.691],
@@ -72,7 +73,7 @@ pub const JASPER_OFFSETS_CM: [[f32; 3]; 20] = [
     [-0.36759, -34.731552, -4.5724],
     [0.36759, -34.656704, -6.0674],
     [-6.8761, -6.733299, 0.301],
-    [0.347353, -34.795158, -4.5159],
+    [0.347353, -34.795_16, -4.5159],
     [-0.347353, -34.589367, -6.0703],
 ];
 
