@@ -476,7 +476,8 @@ pub struct BvhImportOptions {
     /// root whose single child has animated position channels (a ground projection like Bandai's `joint_Root`) is
     /// dropped, repeatedly. A file holding all 20 official Jasper joints (the official MoDi layout, whose Head, hands
     /// and feet are named End Sites) gets the Jasper selection ([`crate::skeleton::JASPER_JOINTS`]).
-    /// The kept joints keep the file order; the first kept joint becomes the root and must be an ancestor of all.
+    /// The result has the joints in the order of this list (parents before children, e.g. a model's entity order);
+    /// the first one is the root and must be an ancestor of all others. Without a list the file order is kept.
     pub joints: Option<Vec<String>>,
     /// Names of the foot joints (must be kept); their contact labels use the official heuristic (reference §2.1).
     pub feet: Vec<String>,
@@ -491,8 +492,8 @@ impl Default for BvhImportOptions {
 }
 
 /// Convert a BVH to a skeleton and a motion in the MoDi edge representation (what the trainer's dataset uses):
-/// - skeleton: the kept joints in file order; offset of a kept joint = sum of the OFFSETs from its nearest kept
-///   ancestor (exclusive) down to it, metres; position channels of kept non-root joints must equal their OFFSET
+/// - skeleton: the kept joints in the order of `opts.joints` (file order without a list); offset of a kept
+///   joint = sum of the OFFSETs from its nearest kept ancestor (exclusive) down to it, metres; position channels of kept non-root joints must equal their OFFSET
 ///   (within [`POSITION_CHANNEL_TOL_M`], else an error);
 /// - rotation 0 = world rotation of the kept root; rotation of kept joint `c` =
 ///   `world_from_edge(parent'(c))^-1 · world(bvh_parent(c))`, i.e. the local rotation of `c`'s parent joint with
@@ -550,7 +551,6 @@ pub fn bvh_to_motion(bvh: &Bvh, opts: &BvhImportOptions) -> Result<(Skeleton, Mo
                 }
                 idx.push(j);
             }
-            idx.sort_unstable();
             idx
         }
     };
@@ -581,6 +581,12 @@ pub fn bvh_to_motion(bvh: &Bvh, opts: &BvhImportOptions) -> Result<(Skeleton, Mo
                 bvh.joints[j].name, bvh.joints[root].name
             )));
         };
+        if new_index[p] >= i {
+            return Err(MotionError::Invalid(format!(
+                "joint {:?} is selected before its ancestor {:?}: list parents before children",
+                bvh.joints[j].name, bvh.joints[p].name
+            )));
+        }
         parents[i] = new_index[p] as i32;
         offsets[i] = off;
     }

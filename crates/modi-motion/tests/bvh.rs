@@ -297,6 +297,11 @@ fn malformed_bvh_errors_name_file_and_line() {
     assert!(e.to_string().contains("nope"));
     let e = bvh_to_motion(&bvh, &BvhImportOptions { feet: vec!["a_end".into()], ..Default::default() }).unwrap_err();
     assert!(e.to_string().contains("a_end"));
+    // a child listed before its parent, or a joint outside the first one's subtree
+    let e = bvh_to_motion(&bvh, &BvhImportOptions { joints: Some(vec!["r".into(), "a_end".into(), "a".into()]), ..Default::default() }).unwrap_err();
+    assert!(e.to_string().contains("before its ancestor"), "{e}");
+    let e = bvh_to_motion(&bvh, &BvhImportOptions { joints: Some(vec!["a".into(), "r".into()]), ..Default::default() }).unwrap_err();
+    assert!(e.to_string().contains("not below"), "{e}");
     // End Sites can be selected by their generated name
     let (s, _) = bvh_to_motion(&bvh, &BvhImportOptions { joints: Some(vec!["r".into(), "a".into(), "a_end".into()]), feet: vec!["a_end".into()], unit: BvhUnit::Metres, fps: None }).unwrap();
     assert_eq!(s.joint_names, ["r", "a", "a_end"]);
@@ -457,4 +462,77 @@ fn written_bvh_matches_the_python_reader() {
         println!("{name}: python reader vs source FK over {compared} joints: {err:.2e} m");
         assert!(compared >= 7 && err <= TOL_M as f64, "{name}: {err} m over {compared} joints");
     }
+}
+
+#[test]
+fn random_skeletons_round_trip_through_bvh_and_gltf() {
+    // 40 random trees (random branching, every edge rotating): generic BVH <= 1e-4 m, glTF <= 1e-5 m
+    let (mut worst_bvh, mut worst_gltf) = (0.0f32, 0.0f32);
+    for seed in 0..40u64 {
+        let s = random_skeleton(2 + (seed as usize * 7) % 30, 1000 + seed);
+        let m = random_motion(&s, 3 + (seed as usize % 9), 2000 + seed);
+        let fk = fk_positions(&s, &m).unwrap();
+        for mode in [BranchMode::Auto, BranchMode::Always] {
+            let text = bvh_string(&s, &m, &BvhWriteOptions { layout: BvhLayout::Generic, unit_m: 0.01, branch_mode: mode }).unwrap();
+            let (s2, m2) = reimport(&text, &s, BvhUnit::Centimetres);
+            assert_eq!(s2.parents, s.parents, "seed {seed}");
+            worst_bvh = worst_bvh.max(max_dist(&fk, &fk_positions(&s2, &m2).unwrap()));
+        }
+        let opts = modi_motion::GltfOptions { anim_only: seed % 2 == 0, ..Default::default() };
+        let bytes = modi_motion::gltf_bytes(&s, &[modi_motion::Clip { name: "c", motion: &m }], &opts, modi_motion::GltfFormat::Glb).unwrap();
+        worst_gltf = worst_gltf.max(gltf_world_error(&bytes, &s, &m, &fk));
+    }
+    println!("random skeletons: BVH round trip {worst_bvh:.2e} m, glTF round trip {worst_gltf:.2e} m");
+    assert!(worst_bvh <= TOL_M, "{worst_bvh}");
+    assert!(worst_gltf <= 1e-5, "{worst_gltf}");
+}
+
+/// World positions of the joint nodes of a .glb (one character) at every keyframe vs `fk`.
+fn gltf_world_error(bytes: &[u8], s: &Skeleton, m: &modi_motion::Motion, fk: &[Vec3]) -> f32 {
+    use glam::{Mat4, Quat};
+    let g = gltf::Gltf::from_slice(bytes).unwrap();
+    let blob = g.blob.clone().unwrap();
+    let doc = &g.document;
+    let n = doc.nodes().count();
+    let mut parent = vec![None; n];
+    for node in doc.nodes() {
+        for c in node.children() {
+            parent[c.index()] = Some(node.index());
+        }
+    }
+    let anim = doc.animations().next().unwrap();
+    let mut rot = vec![None; n];
+    let mut tr = vec![None; n];
+    for ch in anim.channels() {
+        let r = ch.reader(|_| Some(&blob[..]));
+        let i = ch.target().node().index();
+        match r.read_outputs().unwrap() {
+            gltf::animation::util::ReadOutputs::Rotations(q) => rot[i] = Some(q.into_f32().map(Quat::from_array).collect::<Vec<_>>()),
+            gltf::animation::util::ReadOutputs::Translations(t) => tr[i] = Some(t.map(Vec3::from).collect::<Vec<_>>()),
+            _ => unreachable!(),
+        }
+    }
+    let mut err = 0.0f32;
+    for t in 0..m.frames {
+        let local: Vec<Mat4> = doc
+            .nodes()
+            .map(|nd| {
+                let (tt, rr, ss) = nd.transform().decomposed();
+                let i = nd.index();
+                let q = rot[i].as_ref().map(|v| v[t]).unwrap_or(Quat::from_array(rr));
+                let p = tr[i].as_ref().map(|v| v[t]).unwrap_or(Vec3::from(tt));
+                Mat4::from_scale_rotation_translation(Vec3::from(ss), q, p)
+            })
+            .collect();
+        for nd in doc.nodes() {
+            let Some(j) = nd.name().and_then(|nm| s.joint_index(nm)) else { continue };
+            let (mut w, mut i) = (local[nd.index()], nd.index());
+            while let Some(p) = parent[i] {
+                w = local[p] * w;
+                i = p;
+            }
+            err = err.max((w.w_axis.truncate() - fk[t * s.len() + j]).length());
+        }
+    }
+    err
 }

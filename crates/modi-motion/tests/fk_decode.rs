@@ -175,17 +175,22 @@ fn encode_decode_round_trip() {
 }
 
 #[test]
-fn batch_decode_and_fk_speed() {
-    // 256 motions x 64 frames on Jasper; the release-mode number is in benches/fk_decode.rs.
+fn batch_decode_and_fk_match_the_serial_path() {
+    // 256 motions x 64 frames on Jasper: the multi-threaded batch path returns the same motions, in order, as
+    // decoding / FK one motion at a time. (Timing: benches/fk_decode.rs; wall time is only printed here.)
     let s = Skeleton::jasper();
     let codec = MotionCodec::identity(&s, 0.01);
     let mut rng = Rng(3);
-    let x: Vec<f32> = (0..256 * 4 * 23 * 64).map(|_| rng.range(-1.0, 1.0)).collect();
+    let len = 4 * 23 * 64;
+    let x: Vec<f32> = (0..256 * len).map(|_| rng.range(-1.0, 1.0)).collect();
     let t0 = std::time::Instant::now();
     let ms = codec.decode(&x, 256, 64).unwrap();
     let pos = modi_motion::fk_batch(&s, &ms).unwrap();
-    let dt = t0.elapsed();
+    println!("decode + FK of 256 x 64 frames (test profile): {:.2} ms", t0.elapsed().as_secs_f64() * 1e3);
     assert_eq!(pos.len(), 256);
-    println!("decode + FK of 256 x 64 frames (test profile): {:.2} ms", dt.as_secs_f64() * 1e3);
-    assert!(dt.as_secs_f64() < 0.5, "decode + FK took {dt:?}");
+    for b in [0, 17, 100, 255] {
+        let one = codec.decode(&x[b * len..(b + 1) * len], 1, 64).unwrap().pop().unwrap();
+        assert_eq!(one, ms[b], "motion {b}");
+        assert_eq!(fk_positions(&s, &one).unwrap(), pos[b], "FK of motion {b}");
+    }
 }

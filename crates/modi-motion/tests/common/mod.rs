@@ -117,3 +117,15 @@ pub fn max_dist(a: &[Vec3], b: &[Vec3]) -> f32 {
     assert_eq!(a.len(), b.len());
     a.iter().zip(b).map(|(x, y)| (*x - *y).length()).fold(0.0, f32::max)
 }
+
+/// A random tree skeleton with `n` joints (random parents, so random branching), offsets up to 0.3 m, 1-2 feet.
+pub fn random_skeleton(n: usize, seed: u64) -> Skeleton {
+    let mut rng = Rng(seed);
+    let parents: Vec<i32> = (0..n).map(|i| if i == 0 { -1 } else { (rng.next_u64() % i as u64) as i32 }).collect();
+    let offsets = (0..n)
+        .map(|i| if i == 0 { Vec3::new(0.0, 1.0, 0.0) } else { Vec3::new(rng.range(-0.3, 0.3), rng.range(-0.3, 0.3), rng.range(-0.3, 0.3)) })
+        .collect();
+    let names = (0..n).map(|i| format!("j{i}")).collect();
+    let feet = if n > 2 { vec![n - 1, n / 2] } else { vec![n - 1] };
+    Skeleton::new(names, parents, offsets, 20.0 + (seed % 40) as f32, feet).unwrap()
+}
