@@ -5,7 +5,7 @@
 // mode 1: y is the up conv's blurred transposed conv, formed on the fly from P (B, 3, O, J, T/2) (up_conv.wgsl):
 //         z[2t+u] += P[u][t] (length T+1), y[n] = .25 z[n-1] + .75 z[n] + .75 z[n+1] + .25 z[n+2].
 // raw (flags bit 0 clear): write y itself (the pre-demod tensor, for parity tests).
-// One workgroup per (o, b) = (workgroup_id.x, workgroup_id.y).
+// One invocation per (b, o), serial over its J·T values (no barriers: they are costly on CPU adapters).
 
 struct Params {
     o: u32,      // channels
@@ -13,7 +13,7 @@ struct Params {
     t: u32,      // output frames
     mode: u32,
     flags: u32,
-    _p0: u32,
+    batch: u32,
     _p1: u32,
     _p2: u32,
 }
@@ -24,10 +24,6 @@ struct Params {
 @group(0) @binding(3) var<storage, read_write> out: array<f32>;   // (B, O, J, T)
 
 const SQRT2: f32 = 1.4142135623730951;
-const WG: u32 = 64u;
-
-var<workgroup> red_sum: array<f32, 64>;
-var<workgroup> red_sq: array<f32, 64>;
 
 // z[m] of the transposed conv for one (b, o, f): base indexes P[b, 0, o, f, 0], plane = O·J·tc.
 fn zval(base: u32, plane: u32, tc: u32, m: i32) -> f32 {
@@ -49,57 +45,67 @@ fn zval(base: u32, plane: u32, tc: u32, m: i32) -> f32 {
     return v;
 }
 
-fn yval(b: u32, o: u32, idx: u32) -> f32 {
-    if (p.mode == 0u) {
-        return src[(b * p.o + o) * p.j * p.t + idx];
-    }
-    let tc = p.t / 2u;
-    let f = idx / p.t;
-    let n = i32(idx % p.t);
-    let plane = p.o * p.j * tc;
-    let base = ((b * 3u) * p.o + o) * p.j * tc + f * tc;
-    return 0.25 * zval(base, plane, tc, n - 1) + 0.75 * zval(base, plane, tc, n)
-        + 0.75 * zval(base, plane, tc, n + 1) + 0.25 * zval(base, plane, tc, n + 2);
-}
-
 @compute @workgroup_size(64)
-fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) li: u32) {
-    let o = wg.x;
-    let b = wg.y;
-    let n = p.j * p.t;
-    let obase = (b * p.o + o) * n;
-    if ((p.flags & 1u) == 0u) {
-        for (var k = li; k < n; k += WG) {
-            out[obase + k] = yval(b, o, k);
-        }
+fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    if (gid.x >= p.batch * p.o) {
         return;
     }
+    let b = gid.x / p.o;
+    let o = gid.x % p.o;
+    let n = p.j * p.t;
+    let obase = (b * p.o + o) * n;
     var sum = 0.0;
-    for (var k = li; k < n; k += WG) {
-        sum += yval(b, o, k);
+    if (p.mode == 0u) {
+        if ((p.flags & 1u) == 0u) {
+            for (var k = 0u; k < n; k++) {
+                out[obase + k] = src[obase + k];
+            }
+            return;
+        }
+        for (var k = 0u; k < n; k++) {
+            sum += src[obase + k];
+        }
+    } else {
+        // Blur the transposed conv into out (the pre-demod tensor), summing on the way.
+        let tc = p.t / 2u;
+        let plane = p.o * p.j * tc;
+        for (var f = 0u; f < p.j; f++) {
+            let base = ((b * 3u) * p.o + o) * p.j * tc + f * tc;
+            for (var tt = 0u; tt < p.t; tt++) {
+                let m = i32(tt);
+                let y = 0.25 * zval(base, plane, tc, m - 1) + 0.75 * zval(base, plane, tc, m)
+                    + 0.75 * zval(base, plane, tc, m + 1) + 0.25 * zval(base, plane, tc, m + 2);
+                out[obase + f * p.t + tt] = y;
+                sum += y;
+            }
+        }
+        if ((p.flags & 1u) == 0u) {
+            return;
+        }
     }
-    red_sum[li] = sum;
-    workgroupBarrier();
-    var total = 0.0;
-    for (var k = 0u; k < WG; k++) {
-        total += red_sum[k];
-    }
-    let mean = total / f32(n);
-    var sq = 0.0;
-    for (var k = li; k < n; k += WG) {
-        let d = yval(b, o, k) - mean;
-        sq += d * d;
-    }
-    red_sq[li] = sq;
-    workgroupBarrier();
+    let mean = sum / f32(n);
     var ss = 0.0;
-    for (var k = 0u; k < WG; k++) {
-        ss += red_sq[k];
+    if (p.mode == 0u) {
+        for (var k = 0u; k < n; k++) {
+            let d = src[obase + k] - mean;
+            ss += d * d;
+        }
+    } else {
+        for (var k = 0u; k < n; k++) {
+            let d = out[obase + k] - mean;
+            ss += d * d;
+        }
     }
     let inv = 1.0 / sqrt(ss / f32(n - 1u));
     let bo = bias[o];
-    for (var k = li; k < n; k += WG) {
-        let v = yval(b, o, k) * inv + bo;
+    for (var k = 0u; k < n; k++) {
+        var y: f32;
+        if (p.mode == 0u) {
+            y = src[obase + k];
+        } else {
+            y = out[obase + k];
+        }
+        let v = y * inv + bo;
         out[obase + k] = select(SQRT2 * v, 0.2 * SQRT2 * v, v < 0.0);
     }
 }

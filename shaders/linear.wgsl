@@ -1,6 +1,8 @@
 // Mapping network layer (MODEL_FORMAT.md §4): y (R, N) = act(norm(x) (R, K) · Wt (K, N) + bias (N)).
 // norm (flag bit 0) is PixelNorm x · 1/sqrt(mean(x²) + 1e-8), folded in after the dot products
 // (norm(x)·W = inv · (x·W)); act (flag bit 1) is lrelu 0.2 × √2.
+// Also used for the first conv, whose input is the learned constant: conv1(s ⊙ const) = s · K with K (C, O·J·T)
+// precomputed at load time, so y (B, O·J·T) = s (B, C) · K (x rows strided within the styles buffer).
 // Each invocation computes a 4-row × 4-column block; K and N are multiples of 4.
 
 struct Params {
@@ -8,6 +10,10 @@ struct Params {
     k: u32,
     n: u32,
     flags: u32,
+    x_stride4: u32,  // vec4s between rows of x
+    x_offset4: u32,  // vec4s before row 0 of x
+    _p0: u32,
+    _p1: u32,
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
@@ -32,10 +38,10 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         return;
     }
     let last = p.rows - 1u;
-    let ra = r0 * kb;
-    let rb = min(r0 + 1u, last) * kb;
-    let rc = min(r0 + 2u, last) * kb;
-    let rd = min(r0 + 3u, last) * kb;
+    let ra = r0 * p.x_stride4 + p.x_offset4;
+    let rb = min(r0 + 1u, last) * p.x_stride4 + p.x_offset4;
+    let rc = min(r0 + 2u, last) * p.x_stride4 + p.x_offset4;
+    let rd = min(r0 + 3u, last) * p.x_stride4 + p.x_offset4;
     var a0 = vec4<f32>(0.0);
     var a1 = vec4<f32>(0.0);
     var a2 = vec4<f32>(0.0);

@@ -6,6 +6,17 @@ use std::time::Instant;
 
 use modi_core::latent::{Backend, GenerateError, Latents, Request};
 
+/// CPU seconds used so far by this process, all threads (Linux `/proc/self/stat`, 10 ms resolution); 0 elsewhere.
+/// On a software adapter (lavapipe) on a busy machine, work / CPU time is a steadier speed measure than wall time.
+pub fn process_cpu_seconds() -> f64 {
+    let Ok(stat) = std::fs::read_to_string("/proc/self/stat") else { return 0.0 };
+    // Fields after the parenthesised command name: state is field 3, utime 14, stime 15.
+    let Some(rest) = stat.rsplit_once(')').map(|r| r.1) else { return 0.0 };
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
+    (ticks(11) + ticks(12)) / 100.0
+}
+
 /// Timing of one batch size.
 #[derive(Clone, Debug, PartialEq)]
 pub struct BenchResult {
@@ -17,6 +28,8 @@ pub struct BenchResult {
     pub seconds_per_call: f64,
     /// `batch / seconds_per_call`.
     pub motions_per_second: f64,
+    /// Mean process CPU seconds of one call (all threads, including a software adapter's workers; 0 if unknown).
+    pub cpu_seconds_per_call: f64,
 }
 
 /// Times `backend.generate` on z batches of each size in `batches`, for at least `min_seconds` (and at least
@@ -38,13 +51,21 @@ pub fn bench(
         };
         backend.generate(&req)?;
         let start = Instant::now();
+        let cpu0 = process_cpu_seconds();
         let mut calls = 0usize;
         while calls < min_calls.max(1) || start.elapsed().as_secs_f64() < min_seconds {
             backend.generate(&req)?;
             calls += 1;
         }
         let per_call = start.elapsed().as_secs_f64() / calls as f64;
-        out.push(BenchResult { batch, calls, seconds_per_call: per_call, motions_per_second: batch as f64 / per_call });
+        let cpu = (process_cpu_seconds() - cpu0) / calls as f64;
+        out.push(BenchResult {
+            batch,
+            calls,
+            seconds_per_call: per_call,
+            motions_per_second: batch as f64 / per_call,
+            cpu_seconds_per_call: cpu,
+        });
     }
     Ok(out)
 }

@@ -62,8 +62,9 @@ struct Kernels {
     linear: wgpu::ComputePipeline,
     compose: wgpu::ComputePipeline,
     styles: wgpu::ComputePipeline,
-    keep: wgpu::ComputePipeline,
-    up: wgpu::ComputePipeline,
+    /// One per `shaders::CONV` variant, compiled on first use (CPU adapters take a while to compile the large ones).
+    conv: Vec<std::sync::OnceLock<wgpu::ComputePipeline>>,
+    device: wgpu::Device,
     demod: wgpu::ComputePipeline,
     to_motion: wgpu::ComputePipeline,
 }
@@ -73,8 +74,8 @@ enum Kernel {
     Linear,
     Compose,
     Styles,
-    Keep,
-    Up,
+    /// Keep or up conv: index into `shaders::CONV`.
+    Conv(usize),
     Demod,
     ToMotion,
 }
@@ -85,8 +86,7 @@ impl Kernels {
             Kernel::Linear => &self.linear,
             Kernel::Compose => &self.compose,
             Kernel::Styles => &self.styles,
-            Kernel::Keep => &self.keep,
-            Kernel::Up => &self.up,
+            Kernel::Conv(v) => self.conv[v].get_or_init(|| make_pipeline(&self.device, shaders::CONV[v].shader)),
             Kernel::Demod => &self.demod,
             Kernel::ToMotion => &self.to_motion,
         }
@@ -95,6 +95,8 @@ impl Kernels {
 
 /// One recorded dispatch: kernel, bind group, workgroup counts.
 struct Dispatch {
+    /// What it computes, for profiles, e.g. `convs.4 (keep)`.
+    label: String,
     kernel: Kernel,
     bind: wgpu::BindGroup,
     groups: (u32, u32),
@@ -114,6 +116,9 @@ struct Weights {
     styles_bias: wgpu::Buffer,
     styles_rows: wgpu::Buffer,
     layers: Vec<LayerBuffers>,
+    /// conv1 on the constant, `K (C0, O·J0·T0)`, and a zero bias of `O·J0·T0`.
+    conv1_k: wgpu::Buffer,
+    conv1_zero: wgpu::Buffer,
     /// (latent_dim) mean latent for truncation, written per request.
     mean: wgpu::Buffer,
     /// Bound where a kernel's optional input is unused.
@@ -200,6 +205,11 @@ fn uniform(device: &wgpu::Device, label: &str, words: &[u32]) -> wgpu::Buffer {
         contents: bytemuck::cast_slice(&w),
         usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
     })
+}
+
+/// Parameters of mapping layer `k` for `rows` rows of size `d` (PixelNorm on layer 0, leaky ReLU everywhere).
+fn map_words(rows: usize, d: usize, k: usize) -> [u32; 8] {
+    [rows as u32, d as u32, d as u32, if k == 0 { 3 } else { 2 }, (d / 4) as u32, 0, 0, 0]
 }
 
 fn div_ceil(a: usize, b: usize) -> usize {
@@ -318,6 +328,7 @@ impl GpuGenerator {
         out: &wgpu::Buffer,
         skip: Option<&wgpu::Buffer>,
         demod_flags: u32,
+        force_variant: Option<usize>,
     ) -> Vec<Dispatch> {
         let l = &self.packed.layers[li];
         let wb = &self.weights.layers[li];
@@ -327,6 +338,8 @@ impl GpuGenerator {
             LayerKind::Keep | LayerKind::Up => {
                 let up = l.kind == LayerKind::Up;
                 let t = if up { l.t_in } else { l.t_out };
+                let variant = force_variant.unwrap_or_else(|| conv_variant(up, t, l.o, l.j_out, batch));
+                let (tb, ob) = (shaders::CONV[variant].frames, shaders::CONV[variant].channels);
                 let params = uniform(
                     &self.device,
                     &l.name,
@@ -336,15 +349,16 @@ impl GpuGenerator {
                         l.j_out as u32,
                         l.j_in as u32,
                         t as u32,
-                        (t / 4) as u32,
+                        (t / tb) as u32,
                         x_bstride as u32,
                         s_stride as u32,
                         s_offset as u32,
                     ],
                 );
-                let kernel = if up { Kernel::Up } else { Kernel::Keep };
-                let threads = if up { 3 } else { 1 } * l.o / 4 * l.j_out * t / 4;
+                let kernel = Kernel::Conv(variant);
+                let threads = if up { 3 } else { 1 } * l.o / ob * l.j_out * t / tb;
                 v.push(Dispatch {
+                    label: format!("{} ({})", l.name, if up { "up" } else { "keep" }),
                     kernel,
                     bind: self.bind(kernel, &[&params, x, s, &wb.weight, &wb.table, pre]),
                     groups: (div_ceil(threads, 64) as u32, b),
@@ -352,12 +366,13 @@ impl GpuGenerator {
                 let dp = uniform(
                     &self.device,
                     "demod",
-                    &[l.o as u32, l.j_out as u32, l.t_out as u32, up as u32, demod_flags],
+                    &[l.o as u32, l.j_out as u32, l.t_out as u32, up as u32, demod_flags, b],
                 );
                 v.push(Dispatch {
+                    label: format!("{} (demod)", l.name),
                     kernel: Kernel::Demod,
                     bind: self.bind(Kernel::Demod, &[&dp, pre, &wb.bias, out]),
-                    groups: (l.o as u32, b),
+                    groups: (div_ceil(batch * l.o, 64) as u32, 1),
                 });
             }
             LayerKind::ToMotion => {
@@ -385,6 +400,7 @@ impl GpuGenerator {
                 );
                 let skip_buf = if has_skip { skip.expect("checked") } else { &self.weights.dummy };
                 v.push(Dispatch {
+                    label: l.name.clone(),
                     kernel: Kernel::ToMotion,
                     bind: self.bind(Kernel::ToMotion, &[&params, x, s, &wb.weight, &wb.bias, &wb.table, skip_buf, out]),
                     groups: (div_ceil(l.j_out * l.t_out / 4, 64) as u32, b),
@@ -420,7 +436,7 @@ impl GpuGenerator {
         // Mapping: z -> m1 -> m2 -> ... -> latent_in.
         let layers = p.mapping.len();
         let map_params: Vec<wgpu::Buffer> = (0..layers)
-            .map(|k| uniform(dev, "mapping", &[batch as u32, d as u32, d as u32, if k == 0 { 3 } else { 2 }]))
+            .map(|k| uniform(dev, "mapping", &map_words(batch, d, k)))
             .collect();
         let mut mapping = Vec::new();
         for k in 0..layers {
@@ -428,6 +444,7 @@ impl GpuGenerator {
             let dst = if k + 1 == layers { &latent_in } else if k % 2 == 0 { &m1 } else { &m2 };
             let (wt, bias) = &self.weights.mapping[k];
             mapping.push(Dispatch {
+                label: format!("mapping.{k}"),
                 kernel: Kernel::Linear,
                 bind: self.bind(Kernel::Linear, &[&map_params[k], src, wt, bias, dst]),
                 groups: (div_ceil(d / 4, 64) as u32, 0), // y set per call from the row count
@@ -435,6 +452,7 @@ impl GpuGenerator {
         }
         let compose_params = uniform(dev, "compose", &[batch as u32, n as u32, (d / 4) as u32, 0, n as u32, 0, 0, 0]);
         let compose = Dispatch {
+            label: "compose".into(),
             kernel: Kernel::Compose,
             bind: self.bind(Kernel::Compose, &[&compose_params, &latent_in, &self.weights.mean, &wplus]),
             groups: (div_ceil(d / 4, 64) as u32, (batch * n) as u32),
@@ -443,6 +461,7 @@ impl GpuGenerator {
         let mut synth = Vec::new();
         let sp = uniform(dev, "styles", &[batch as u32, n as u32, (d / 4) as u32, (p.s_total / 4) as u32]);
         synth.push(Dispatch {
+            label: "styles".into(),
             kernel: Kernel::Styles,
             bind: self.bind(
                 Kernel::Styles,
@@ -459,10 +478,25 @@ impl GpuGenerator {
                 Some(true) => (&act_b, l.c * l.j_in * l.t_in),
             };
             match l.kind {
+                LayerKind::Keep if cur.is_none() => {
+                    // conv1 on the constant: pre = s · K (linear.wgsl), then demod.
+                    let nk = l.o * l.j_out * l.t_out;
+                    let words = [batch as u32, l.c as u32, nk as u32, 0, (p.s_total / 4) as u32, (l.s_offset / 4) as u32, 0, 0];
+                    let lp = uniform(dev, "conv1", &words);
+                    synth.push(Dispatch {
+                        label: format!("{} (s·K)", l.name),
+                        kernel: Kernel::Linear,
+                        bind: self.bind(Kernel::Linear, &[&lp, &styles, &self.weights.conv1_k, &self.weights.conv1_zero, &pre]),
+                        groups: (div_ceil(nk / 4, 64) as u32, div_ceil(batch, 4) as u32),
+                    });
+                    let mut ds = self.layer_dispatches(li, batch, x, bstride, &styles, p.s_total, l.s_offset, &pre, &act_a, None, 1, None);
+                    synth.push(ds.pop().expect("demod dispatch"));
+                    cur = Some(false);
+                }
                 LayerKind::Keep | LayerKind::Up => {
                     let next = !cur.unwrap_or(true);
                     let out = if next { &act_b } else { &act_a };
-                    synth.extend(self.layer_dispatches(li, batch, x, bstride, &styles, p.s_total, l.s_offset, &pre, out, None, 1));
+                    synth.extend(self.layer_dispatches(li, batch, x, bstride, &styles, p.s_total, l.s_offset, &pre, out, None, 1, None));
                     cur = Some(next);
                 }
                 LayerKind::ToMotion => {
@@ -479,6 +513,7 @@ impl GpuGenerator {
                         &motions[l.level],
                         skip,
                         1,
+                        None,
                     ));
                 }
             }
@@ -612,7 +647,7 @@ impl GpuGenerator {
                 debug_assert_eq!(plan.batch, cb);
                 let rows = if second { 2 * cb } else { cb };
                 for (k, pbuf) in plan.map_params.iter().enumerate() {
-                    g.queue.write_buffer(pbuf, 0, bytemuck::cast_slice(&[rows as u32, d as u32, d as u32, if k == 0 { 3 } else { 2 }]));
+                    g.queue.write_buffer(pbuf, 0, bytemuck::cast_slice(&map_words(rows, d, k)));
                 }
                 let cp: [u32; 8] =
                     [cb as u32, n as u32, (d / 4) as u32, wplus_mode as u32, inject as u32, truncate, psi.to_bits(), 0];
@@ -664,6 +699,55 @@ impl GpuGenerator {
         })
     }
 
+    /// Per-dispatch wall times of one forward of `batch` (≤ chunk size) motions from z: each dispatch is submitted
+    /// alone and waited for, `reps` times after a warm-up; returns (label, mean wall seconds, mean process CPU seconds
+    /// where the OS reports them, else 0). Includes a submission's overhead (~0.1–0.2 ms on lavapipe), so it
+    /// over-counts small kernels. Process CPU time is the useful measure for software adapters on a shared machine.
+    pub fn profile(&mut self, batch: usize, reps: usize) -> Result<Vec<(String, f64, f64)>, GpuError> {
+        self.check_op_batch(batch)?;
+        let d = self.packed.d;
+        // Fill the plan's buffers with one real forward first, so every kernel sees realistic data.
+        let req = Request {
+            latents: Latents::Z { z: modi_core::rng::z_for_seeds(1, batch, d), mix: None },
+            batch,
+            truncation: None,
+            sub_motions: false,
+        };
+        self.forward(&req)?;
+        let plan = &self.plans[&batch];
+        let all: Vec<(&Dispatch, Option<u32>)> = plan
+            .mapping
+            .iter()
+            .map(|x| (x, Some(div_ceil(batch, 4) as u32)))
+            .chain(std::iter::once((&plan.compose, None)))
+            .chain(plan.synth.iter().map(|x| (x, None)))
+            .collect();
+        let mut out = Vec::new();
+        for (disp, y) in all {
+            let mut times = 0.0;
+            let mut cpu = 0.0;
+            for rep in 0..reps + 1 {
+                let t = std::time::Instant::now();
+                let c0 = bench::process_cpu_seconds();
+                let mut enc = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
+                {
+                    let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: None, timestamp_writes: None });
+                    self.encode(&mut pass, std::slice::from_ref(disp), y);
+                }
+                self.queue.submit(Some(enc.finish()));
+                self.device
+                    .poll(wgpu::PollType::wait_indefinitely())
+                    .map_err(|e| GpuError::Runtime(format!("waiting for the GPU: {e}")))?;
+                if rep > 0 {
+                    times += t.elapsed().as_secs_f64();
+                    cpu += bench::process_cpu_seconds() - c0;
+                }
+            }
+            out.push((disp.label.clone(), times / reps.max(1) as f64, cpu / reps.max(1) as f64));
+        }
+        Ok(out)
+    }
+
     /// Mapping network only: z `(B, d)` → w `(B, d)`.
     fn run_mapping(&mut self, z: &[f32], batch: usize) -> Result<Vec<f32>, GpuError> {
         let d = self.packed.d;
@@ -680,7 +764,7 @@ impl GpuGenerator {
             for &cb in &sizes {
                 let plan = &g.plans[&cb];
                 for (k, pbuf) in plan.map_params.iter().enumerate() {
-                    g.queue.write_buffer(pbuf, 0, bytemuck::cast_slice(&[cb as u32, d as u32, d as u32, if k == 0 { 3 } else { 2 }]));
+                    g.queue.write_buffer(pbuf, 0, bytemuck::cast_slice(&map_words(cb, d, k)));
                 }
                 enc.copy_buffer_to_buffer(&upload, (start * d * 4) as u64, &plan.z, 0, (cb * d * 4) as u64);
                 {
@@ -726,6 +810,7 @@ impl GpuGenerator {
             let sp = uniform(&g.device, "styles", &[batch as u32, n as u32, (d / 4) as u32, (s_total / 4) as u32]);
             let w = &g.weights;
             let disp = Dispatch {
+                label: "styles".into(),
                 kernel: Kernel::Styles,
                 bind: g.bind(Kernel::Styles, &[&sp, &wp, &w.styles_mt, &w.styles_bias, &w.styles_rows, &s]),
                 groups: (div_ceil(s_total / 4, 64) as u32, div_ceil(batch, 4) as u32),
@@ -738,7 +823,28 @@ impl GpuGenerator {
     /// Op-level: keep or up conv `name` on input `(B, C, J_in, T_in)` with style `(B, C)`; returns
     /// (pre-demod, output), both `(B, O, J_out, T_out)` — the same contract as `modi_core::cpu::ops::conv`.
     pub fn op_conv(&mut self, name: &str, input: &[f32], style: &[f32], batch: usize) -> Result<(Vec<f32>, Vec<f32>), GpuError> {
+        self.op_conv_variant(name, input, style, batch, None)
+    }
+
+    /// [`Self::op_conv`] with a chosen kernel variant (index into [`shaders::CONV`]; `None`: the automatic choice),
+    /// so tests can check every variant. A variant that does not fit the layer is an error.
+    pub fn op_conv_variant(
+        &mut self,
+        name: &str,
+        input: &[f32],
+        style: &[f32],
+        batch: usize,
+        variant: Option<usize>,
+    ) -> Result<(Vec<f32>, Vec<f32>), GpuError> {
         let li = self.layer_index(name)?;
+        if let Some(v) = variant {
+            let l = &self.packed.layers[li];
+            let cv = shaders::CONV.get(v).ok_or_else(|| GpuError::Unsupported(format!("no conv variant {v}")))?;
+            let t = if l.kind == LayerKind::Up { l.t_in } else { l.t_out };
+            if cv.up != (l.kind == LayerKind::Up) || t % cv.frames != 0 || l.o % cv.channels != 0 {
+                return Err(GpuError::Unsupported(format!("conv variant {} does not fit layer {name}", cv.shader.file)));
+            }
+        }
         self.check_op_batch(batch)?;
         let l = self.packed.layers[li].clone();
         if l.kind == LayerKind::ToMotion {
@@ -754,9 +860,9 @@ impl GpuGenerator {
             let pre = scratch(&g.device, "op pre", batch * pre_floats(&l));
             let raw = scratch(&g.device, "op raw", batch * out_len);
             let out = scratch(&g.device, "op out", batch * out_len);
-            let mut disp = g.layer_dispatches(li, batch, &x, in_len, &s, l.c, 0, &pre, &out, None, 1);
+            let mut disp = g.layer_dispatches(li, batch, &x, in_len, &s, l.c, 0, &pre, &out, None, 1, variant);
             // A second demod pass in raw mode gives the pre-demod tensor (for up: after the blur).
-            let raw_pass = g.layer_dispatches(li, batch, &x, in_len, &s, l.c, 0, &pre, &raw, None, 0);
+            let raw_pass = g.layer_dispatches(li, batch, &x, in_len, &s, l.c, 0, &pre, &raw, None, 0, variant);
             disp.push(raw_pass.into_iter().nth(1).expect("demod dispatch"));
             let mut r = g.run_ops(&disp, &[(&raw, batch * out_len), (&out, batch * out_len)])?;
             let o = r.pop().expect("two outputs");
@@ -795,7 +901,7 @@ impl GpuGenerator {
             let s = storage_f32(&g.device, "op s", style);
             let sk = skip.map(|v| storage_f32(&g.device, "op skip", v));
             let out = scratch(&g.device, "op out", batch * out_len);
-            let disp = g.layer_dispatches(li, batch, &x, in_len, &s, l.c, 0, &g.weights.dummy, &out, sk.as_ref(), 1);
+            let disp = g.layer_dispatches(li, batch, &x, in_len, &s, l.c, 0, &g.weights.dummy, &out, sk.as_ref(), 1, None);
             g.run_ops(&disp, &[(&out, batch * out_len)]).map(|mut v| v.remove(0))
         })
     }
@@ -825,6 +931,33 @@ impl GpuGenerator {
     }
 }
 
+/// Invocations a conv dispatch should keep at least, so a batch still spreads over several workgroups and cores.
+const MIN_INVOCATIONS: usize = 256;
+
+/// The conv kernel for a layer with `t` (input) frames, `o` output channels and `j` output entities at batch size
+/// `batch`: the most frames per invocation dividing `t`, then the most channels dividing `o` (at most
+/// `MODI_GPU_MAX_OB`, default 32) that still leave [`MIN_INVOCATIONS`] invocations; larger register blocks need fewer
+/// loads per multiply-add, which is what limits CPU adapters.
+fn conv_variant(up: bool, t: usize, o: usize, j: usize, batch: usize) -> usize {
+    let cap: usize = std::env::var("MODI_GPU_MAX_OB").ok().and_then(|v| v.parse().ok()).unwrap_or(32);
+    let mut fits: Vec<usize> = (0..shaders::CONV.len())
+        .filter(|&i| {
+            let v = &shaders::CONV[i];
+            v.up == up && t % v.frames == 0 && o % v.channels == 0 && (v.channels <= cap || v.channels == 4)
+        })
+        .collect();
+    fits.sort_by_key(|&i| std::cmp::Reverse((shaders::CONV[i].frames, shaders::CONV[i].channels)));
+    let invocations = |i: usize| {
+        let v = &shaders::CONV[i];
+        (if up { 3 } else { 1 }) * o / v.channels * j * t / v.frames * batch
+    };
+    fits.iter()
+        .copied()
+        .find(|&i| invocations(i) >= MIN_INVOCATIONS)
+        .or_else(|| fits.iter().copied().max_by_key(|&i| invocations(i)))
+        .expect("the 4-frame, 4-channel variant always fits")
+}
+
 /// Floats of the `pre` scratch one motion needs for a layer: keep `O·J·T`, up `3·O·J_f·T_c`.
 fn pre_floats(l: &PackedLayer) -> usize {
     match l.kind {
@@ -844,29 +977,31 @@ fn max_binding_floats_per_motion(meta: &modi_core::ModelMeta, p: &PackedModel) -
     [act, pre_floats_per_motion(p), p.n_latent * p.d, 2 * p.d, p.s_total].into_iter().max().unwrap_or(1)
 }
 
+fn make_pipeline(device: &wgpu::Device, s: shaders::Shader) -> wgpu::ComputePipeline {
+    let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+        label: Some(s.file),
+        source: wgpu::ShaderSource::Wgsl(s.source.into()),
+    });
+    device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+        label: Some(s.file),
+        layout: None,
+        module: &module,
+        entry_point: Some(s.entry),
+        compilation_options: Default::default(),
+        cache: None,
+    })
+}
+
 fn create_kernels(device: &wgpu::Device) -> Kernels {
-    let make = |s: shaders::Shader| {
-        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-            label: Some(s.file),
-            source: wgpu::ShaderSource::Wgsl(s.source.into()),
-        });
-        device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-            label: Some(s.file),
-            layout: None,
-            module: &module,
-            entry_point: Some(s.entry),
-            compilation_options: Default::default(),
-            cache: None,
-        })
-    };
+    let make = |s: shaders::Shader| make_pipeline(device, s);
     Kernels {
         linear: make(shaders::LINEAR),
         compose: make(shaders::COMPOSE),
         styles: make(shaders::STYLES),
-        keep: make(shaders::KEEP_CONV),
-        up: make(shaders::UP_CONV),
         demod: make(shaders::DEMOD),
         to_motion: make(shaders::TO_MOTION),
+        conv: shaders::CONV.iter().map(|_| std::sync::OnceLock::new()).collect(),
+        device: device.clone(),
     }
 }
 
@@ -890,6 +1025,8 @@ fn upload_weights(device: &wgpu::Device, p: &PackedModel) -> Weights {
                 table: storage_u32(device, &l.name, &l.table),
             })
             .collect(),
+        conv1_k: storage_f32(device, "conv1 on const", &p.conv1_k),
+        conv1_zero: scratch(device, "zeros", p.conv1_k.len() / p.layers[0].c),
         mean: scratch(device, "mean latent", p.d),
         dummy: scratch(device, "dummy", 4),
     }

@@ -49,6 +49,39 @@ pub(crate) struct PackedModel {
     pub styles_bias: Vec<f32>,
     pub styles_rows: Vec<u32>,
     pub layers: Vec<PackedLayer>,
+    /// The first conv (keep, level 0) applied to the constant input, per input channel:
+    /// `K[c][(o·J + j)·T + t] = Σ_{e=(j,i)} Σ_u W[e,u,o,c] · const[c,i,t+u−1]`, so that conv1's pre-demod output is
+    /// `s (B, C) · K (C, O·J·T)` (accumulated in f64).
+    pub conv1_k: Vec<f32>,
+}
+
+/// [`PackedModel::conv1_k`] for the model's first layer (a keep conv on the constant).
+fn constant_conv(model: &Model) -> Vec<f32> {
+    let lw = &model.layers[0];
+    let spec = &lw.spec;
+    let l0 = &model.meta.levels[0];
+    let (c_n, o_n, u_n) = (spec.in_channels, spec.out_channels, spec.kernel);
+    let (j_n, t_n) = (l0.topology.entities, l0.frames);
+    let half = (u_n / 2) as isize;
+    let block = u_n * o_n * c_n;
+    let mut k = vec![0.0f64; c_n * o_n * j_n * t_n];
+    for (e, &(j, i)) in lw.edges.iter().enumerate() {
+        for u in 0..u_n {
+            for o in 0..o_n {
+                for c in 0..c_n {
+                    let wv = lw.weight[e * block + (u * o_n + o) * c_n + c] as f64;
+                    let row = &mut k[c * o_n * j_n * t_n + (o * j_n + j) * t_n..][..t_n];
+                    for (t, dst) in row.iter_mut().enumerate() {
+                        let ti = t as isize + u as isize - half;
+                        if ti >= 0 && (ti as usize) < t_n {
+                            *dst += wv * model.constant[(c * j_n + i) * t_n + ti as usize] as f64;
+                        }
+                    }
+                }
+            }
+        }
+    }
+    k.into_iter().map(|v| v as f32).collect()
 }
 
 fn check4(problems: &mut Vec<String>, what: String, v: usize) {
@@ -192,7 +225,9 @@ pub(crate) fn pack(model: &Model) -> PackedModel {
         });
         offset += c_n;
     }
+    let conv1_k = constant_conv(model);
     PackedModel {
+        conv1_k,
         d,
         n_latent: meta.n_latent,
         mapping,

@@ -114,3 +114,38 @@ fn bad_op_inputs_are_clear_errors() {
     let e = modi_gpu::GpuGenerator::new(&odd).err().expect("unsupported model");
     assert!(e.to_string().contains("levels[0].channels is 6"), "{e}");
 }
+
+#[test]
+fn every_conv_kernel_variant_matches_the_cpu() {
+    // Channels 32 everywhere so that every frames × channels variant fits some layer.
+    let model = random_model(meta_for(jasper_skeleton(), &[32, 32, 32, 32, 32], 4, 32).unwrap(), 77);
+    let Some(mut gpu) = common::generator(&model) else { return };
+    let cpu = CpuGenerator::new(model.clone());
+    let meta = &model.meta;
+    let batch = 2;
+    let mut used = vec![false; modi_gpu::shaders::CONV.len()];
+    let mut worst = 0.0f32;
+    for (li, layer) in model.layers.iter().enumerate() {
+        let spec = &layer.spec;
+        if spec.kind == LayerKind::ToMotion {
+            continue;
+        }
+        let in_level = if spec.kind == LayerKind::Up { spec.level - 1 } else { spec.level };
+        let lv = &meta.levels[in_level];
+        let input = common::normals(li as u64, batch * spec.in_channels * lv.topology.entities * lv.frames);
+        let style: Vec<f32> = common::normals(50 + li as u64, batch * spec.in_channels).iter().map(|v| 1.0 + 0.5 * v).collect();
+        let (want_pre, want_out) = ops::conv(&cpu, &spec.name, &input, &style, batch).unwrap();
+        for v in 0..modi_gpu::shaders::CONV.len() {
+            let Ok((pre, out)) = gpu.op_conv_variant(&spec.name, &input, &style, batch, Some(v)) else { continue };
+            let (ep, eo) = (common::max_rel(&pre, &want_pre), common::max_abs(&out, &want_out));
+            let file = modi_gpu::shaders::CONV[v].shader.file;
+            assert!(ep <= 1e-4 && eo <= 1e-4, "{} with {file}: pre rel {ep}, out abs {eo}", spec.name);
+            worst = worst.max(eo);
+            used[v] = true;
+        }
+    }
+    for (v, u) in used.iter().enumerate() {
+        assert!(u, "variant {} was not exercised", modi_gpu::shaders::CONV[v].shader.file);
+    }
+    println!("all {} conv variants: max abs output error {worst:.2e} (tolerance 1e-4)", used.len());
+}

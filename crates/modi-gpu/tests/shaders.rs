@@ -56,3 +56,27 @@ fn registry_matches_the_files_on_disk() {
         assert_eq!(disk, s.source, "{}: embedded source differs from the file (rebuild)", s.file);
     }
 }
+
+#[test]
+fn generated_conv_shaders_match_their_generator() {
+    let out = tempfile::tempdir().expect("temp dir");
+    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("gen/gen_conv_shaders.py");
+    let status = match std::process::Command::new("python3").arg(&script).arg(out.path()).output() {
+        Ok(o) => o,
+        Err(e) => {
+            eprintln!("\n!!!!!!!! SKIPPING generator check: python3 not runnable ({e})\n");
+            return;
+        }
+    };
+    assert!(status.status.success(), "generator failed: {}", String::from_utf8_lossy(&status.stderr));
+    let mut n = 0;
+    for entry in std::fs::read_dir(out.path()).unwrap() {
+        let entry = entry.unwrap();
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let want = std::fs::read_to_string(entry.path()).unwrap();
+        let have = std::fs::read_to_string(shader_dir().join(&name)).unwrap_or_default();
+        assert_eq!(have, want, "shaders/{name} differs from gen/gen_conv_shaders.py's output: rerun the generator");
+        n += 1;
+    }
+    assert_eq!(n, modi_gpu::shaders::CONV.len(), "the generator writes every conv variant");
+}
