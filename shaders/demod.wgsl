@@ -14,7 +14,7 @@ struct Params {
     mode: u32,
     flags: u32,
     batch: u32,
-    _p1: u32,
+    o_real: u32, // channels >= o_real are padding (zero weights): written as exact zeros
     _p2: u32,
 }
 
@@ -54,6 +54,12 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let o = gid.x % p.o;
     let n = p.j * p.t;
     let obase = (b * p.o + o) * n;
+    if (o >= p.o_real) {
+        for (var k = 0u; k < n; k++) {
+            out[obase + k] = 0.0;
+        }
+        return;
+    }
     var sum = 0.0;
     if (p.mode == 0u) {
         if ((p.flags & 1u) == 0u) {

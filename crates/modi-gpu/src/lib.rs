@@ -111,7 +111,6 @@ struct LayerBuffers {
 
 struct Weights {
     mapping: Vec<(wgpu::Buffer, wgpu::Buffer)>,
-    constant: wgpu::Buffer,
     styles_mt: wgpu::Buffer,
     styles_bias: wgpu::Buffer,
     styles_rows: wgpu::Buffer,
@@ -366,7 +365,7 @@ impl GpuGenerator {
                 let dp = uniform(
                     &self.device,
                     "demod",
-                    &[l.o as u32, l.j_out as u32, l.t_out as u32, up as u32, demod_flags, b],
+                    &[l.o as u32, l.j_out as u32, l.t_out as u32, up as u32, demod_flags, b, l.o_real as u32],
                 );
                 v.push(Dispatch {
                     label: format!("{} (demod)", l.name),
@@ -422,7 +421,13 @@ impl GpuGenerator {
         let latent_in = scratch(dev, "latent_in", batch * n * d);
         let wplus = scratch(dev, "wplus", batch * n * d);
         let styles = scratch(dev, "styles", batch * p.s_total);
-        let act_len = meta.levels.iter().map(|l| l.channels * l.topology.entities * l.frames).max().unwrap_or(0);
+        let act_len = meta
+            .levels
+            .iter()
+            .zip(&p.level_channels)
+            .map(|(l, c)| c * l.topology.entities * l.frames)
+            .max()
+            .unwrap_or(0);
         let pre_len = pre_floats_per_motion(p);
         let act_a = scratch(dev, "act_a", batch * act_len);
         let act_b = scratch(dev, "act_b", batch * act_len);
@@ -473,7 +478,7 @@ impl GpuGenerator {
         let mut cur: Option<bool> = None; // Some(false) = act_a, Some(true) = act_b
         for (li, l) in p.layers.iter().enumerate() {
             let (x, bstride) = match cur {
-                None => (&self.weights.constant, 0),
+                None => (&self.weights.dummy, 0), // conv1 reads the constant through K
                 Some(false) => (&act_a, l.c * l.j_in * l.t_in),
                 Some(true) => (&act_b, l.c * l.j_in * l.t_in),
             };
@@ -803,7 +808,7 @@ impl GpuGenerator {
         let (d, n, s_total) = (self.packed.d, self.packed.n_latent, self.packed.s_total);
         Self::check_len("W+", wplus, batch * n * d)?;
         let l = &self.packed.layers[li];
-        let (off, c) = (l.s_offset, l.c);
+        let (off, c) = (l.s_offset, l.c_real);
         let all = self.scoped(|g| {
             let wp = storage_f32(&g.device, "op wplus", wplus);
             let s = scratch(&g.device, "op styles", batch * s_total);
@@ -852,11 +857,14 @@ impl GpuGenerator {
         }
         let in_len = l.c * l.j_in * l.t_in;
         let out_len = l.o * l.j_out * l.t_out;
-        Self::check_len("conv input", input, batch * in_len)?;
-        Self::check_len("style", style, batch * l.c)?;
+        Self::check_len("conv input", input, batch * l.c_real * l.j_in * l.t_in)?;
+        Self::check_len("style", style, batch * l.c_real)?;
+        let input = pad_channels(input, batch, l.c_real, l.c);
+        let style = pad_channels(style, batch, l.c_real, l.c);
+        let unpad = |v: Vec<f32>| unpad_channels(&v, batch, l.o, l.o_real);
         self.scoped(|g| {
-            let x = storage_f32(&g.device, "op x", input);
-            let s = storage_f32(&g.device, "op s", style);
+            let x = storage_f32(&g.device, "op x", &input);
+            let s = storage_f32(&g.device, "op s", &style);
             let pre = scratch(&g.device, "op pre", batch * pre_floats(&l));
             let raw = scratch(&g.device, "op raw", batch * out_len);
             let out = scratch(&g.device, "op out", batch * out_len);
@@ -867,7 +875,7 @@ impl GpuGenerator {
             let mut r = g.run_ops(&disp, &[(&raw, batch * out_len), (&out, batch * out_len)])?;
             let o = r.pop().expect("two outputs");
             let p = r.pop().expect("two outputs");
-            Ok((p, o))
+            Ok((unpad(p), unpad(o)))
         })
     }
 
@@ -889,16 +897,18 @@ impl GpuGenerator {
         }
         let in_len = l.c * l.j_in * l.t_in;
         let out_len = MOTION_CHANNELS * l.j_out * l.t_out;
-        Self::check_len("to-motion input", input, batch * in_len)?;
-        Self::check_len("style", style, batch * l.c)?;
+        Self::check_len("to-motion input", input, batch * l.c_real * l.j_in * l.t_in)?;
+        Self::check_len("style", style, batch * l.c_real)?;
+        let input = pad_channels(input, batch, l.c_real, l.c);
+        let style = pad_channels(style, batch, l.c_real, l.c);
         let skip = if l.level > 0 { skip } else { None };
         if let Some(sk) = skip {
             let c = &self.model.meta.levels[l.level - 1];
             Self::check_len("skip", sk, batch * MOTION_CHANNELS * c.topology.entities * c.frames)?;
         }
         self.scoped(|g| {
-            let x = storage_f32(&g.device, "op x", input);
-            let s = storage_f32(&g.device, "op s", style);
+            let x = storage_f32(&g.device, "op x", &input);
+            let s = storage_f32(&g.device, "op s", &style);
             let sk = skip.map(|v| storage_f32(&g.device, "op skip", v));
             let out = scratch(&g.device, "op out", batch * out_len);
             let disp = g.layer_dispatches(li, batch, &x, in_len, &s, l.c, 0, &g.weights.dummy, &out, sk.as_ref(), 1, None);
@@ -958,6 +968,30 @@ fn conv_variant(up: bool, t: usize, o: usize, j: usize, batch: usize) -> usize {
         .expect("the 4-frame, 4-channel variant always fits")
 }
 
+/// `(B, c, rest…)` → `(B, c_pad, rest…)` with zeros in the added channels (rest = the per-channel block).
+fn pad_channels(v: &[f32], batch: usize, c: usize, c_pad: usize) -> Vec<f32> {
+    if c == c_pad {
+        return v.to_vec();
+    }
+    let per = v.len() / batch;
+    let block = per / c;
+    let mut out = vec![0.0f32; batch * c_pad * block];
+    for b in 0..batch {
+        out[b * c_pad * block..][..c * block].copy_from_slice(&v[b * per..][..per]);
+    }
+    out
+}
+
+/// Inverse of [`pad_channels`].
+fn unpad_channels(v: &[f32], batch: usize, c_pad: usize, c: usize) -> Vec<f32> {
+    if c == c_pad {
+        return v.to_vec();
+    }
+    let per = v.len() / batch;
+    let block = per / c_pad;
+    (0..batch).flat_map(|b| v[b * per..][..c * block].iter().copied()).collect()
+}
+
 /// Floats of the `pre` scratch one motion needs for a layer: keep `O·J·T`, up `3·O·J_f·T_c`.
 fn pre_floats(l: &PackedLayer) -> usize {
     match l.kind {
@@ -973,7 +1007,7 @@ fn pre_floats_per_motion(p: &PackedModel) -> usize {
 
 /// The largest storage binding one motion needs, in floats.
 fn max_binding_floats_per_motion(meta: &modi_core::ModelMeta, p: &PackedModel) -> usize {
-    let act = meta.levels.iter().map(|l| l.channels * l.topology.entities * l.frames).max().unwrap_or(0);
+    let act = meta.levels.iter().zip(&p.level_channels).map(|(l, c)| c * l.topology.entities * l.frames).max().unwrap_or(0);
     [act, pre_floats_per_motion(p), p.n_latent * p.d, 2 * p.d, p.s_total].into_iter().max().unwrap_or(1)
 }
 
@@ -1012,7 +1046,6 @@ fn upload_weights(device: &wgpu::Device, p: &PackedModel) -> Weights {
             .iter()
             .map(|(w, b)| (storage_f32(device, "mapping.weight", w), storage_f32(device, "mapping.bias", b)))
             .collect(),
-        constant: storage_f32(device, "const", &p.constant),
         styles_mt: storage_f32(device, "styles.weight", &p.styles_mt),
         styles_bias: storage_f32(device, "styles.bias", &p.styles_bias),
         styles_rows: storage_u32(device, "styles.rows", &p.styles_rows),

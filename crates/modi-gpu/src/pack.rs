@@ -7,6 +7,9 @@
 //!   followed by the input entity of each edge;
 //! - to-motion: `W[j][c][k]` (k the 4 motion channels), and the unpool table `[J + 1]` of starts followed by
 //!   (coarse entity, weight as f32 bits) pairs.
+//!
+//! Channel counts are padded up to multiples of 4 (the kernels' vector width) with zero weights, zero styles and a
+//! zero constant; the demod kernel writes exact zeros for padded output channels, so padding never changes a value.
 
 use modi_core::meta::{LayerKind, MOTION_CHANNELS};
 use modi_core::Model;
@@ -20,8 +23,11 @@ pub(crate) struct PackedLayer {
     pub kind: LayerKind,
     /// Level of the output.
     pub level: usize,
+    /// Input and output channels, padded to multiples of 4 (the model's own counts are `c_real`, `o_real`).
     pub c: usize,
     pub o: usize,
+    pub c_real: usize,
+    pub o_real: usize,
     pub j_out: usize,
     pub j_in: usize,
     /// Frames of the output and of the input.
@@ -41,8 +47,8 @@ pub(crate) struct PackedModel {
     pub n_latent: usize,
     /// Per mapping layer: (Wt (d, d), bias (d)).
     pub mapping: Vec<(Vec<f32>, Vec<f32>)>,
-    /// (C0, J0, T0).
-    pub constant: Vec<f32>,
+    /// Channels per level, padded to multiples of 4.
+    pub level_channels: Vec<usize>,
     /// Total style columns S.
     pub s_total: usize,
     pub styles_mt: Vec<f32>,
@@ -51,26 +57,27 @@ pub(crate) struct PackedModel {
     pub layers: Vec<PackedLayer>,
     /// The first conv (keep, level 0) applied to the constant input, per input channel:
     /// `K[c][(o·J + j)·T + t] = Σ_{e=(j,i)} Σ_u W[e,u,o,c] · const[c,i,t+u−1]`, so that conv1's pre-demod output is
-    /// `s (B, C) · K (C, O·J·T)` (accumulated in f64).
+    /// `s (B, C) · K (C, O·J·T)` (accumulated in f64; channels padded).
     pub conv1_k: Vec<f32>,
 }
 
-/// [`PackedModel::conv1_k`] for the model's first layer (a keep conv on the constant).
+/// [`PackedModel::conv1_k`] for the model's first layer (a keep conv on the constant), `(C_pad, O_pad·J·T)`.
 fn constant_conv(model: &Model) -> Vec<f32> {
     let lw = &model.layers[0];
     let spec = &lw.spec;
     let l0 = &model.meta.levels[0];
     let (c_n, o_n, u_n) = (spec.in_channels, spec.out_channels, spec.kernel);
+    let (c_p, o_p) = (pad4(c_n), pad4(o_n));
     let (j_n, t_n) = (l0.topology.entities, l0.frames);
     let half = (u_n / 2) as isize;
     let block = u_n * o_n * c_n;
-    let mut k = vec![0.0f64; c_n * o_n * j_n * t_n];
+    let mut k = vec![0.0f64; c_p * o_p * j_n * t_n];
     for (e, &(j, i)) in lw.edges.iter().enumerate() {
         for u in 0..u_n {
             for o in 0..o_n {
                 for c in 0..c_n {
                     let wv = lw.weight[e * block + (u * o_n + o) * c_n + c] as f64;
-                    let row = &mut k[c * o_n * j_n * t_n + (o * j_n + j) * t_n..][..t_n];
+                    let row = &mut k[c * o_p * j_n * t_n + (o * j_n + j) * t_n..][..t_n];
                     for (t, dst) in row.iter_mut().enumerate() {
                         let ti = t as isize + u as isize - half;
                         if ti >= 0 && (ti as usize) < t_n {
@@ -90,13 +97,17 @@ fn check4(problems: &mut Vec<String>, what: String, v: usize) {
     }
 }
 
-/// Checks the model fits the kernels' blocking (channel counts, frame counts and latent size multiples of 4).
+/// `v` rounded up to a multiple of 4.
+pub(crate) fn pad4(v: usize) -> usize {
+    v.div_ceil(4) * 4
+}
+
+/// Checks the model fits the kernels' blocking (frame counts and latent size multiples of 4).
 pub(crate) fn check_supported(model: &Model) -> Result<(), GpuError> {
     let meta = &model.meta;
     let mut problems = Vec::new();
     check4(&mut problems, "latent_dim".into(), meta.latent_dim);
     for (l, level) in meta.levels.iter().enumerate() {
-        check4(&mut problems, format!("levels[{l}].channels"), level.channels);
         check4(&mut problems, format!("levels[{l}].frames"), level.frames);
     }
     for spec in meta.layer_specs() {
@@ -130,7 +141,7 @@ pub(crate) fn pack(model: &Model) -> PackedModel {
         })
         .collect();
 
-    let s_total: usize = model.layers.iter().map(|l| l.spec.in_channels).sum();
+    let s_total: usize = model.layers.iter().map(|l| pad4(l.spec.in_channels)).sum();
     let mut styles_mt = vec![0.0f32; d * s_total];
     let mut styles_bias = vec![0.0f32; s_total];
     let mut styles_rows = vec![0u32; s_total / 4];
@@ -145,7 +156,8 @@ pub(crate) fn pack(model: &Model) -> PackedModel {
             }
             styles_bias[offset + c] = lw.modulation_bias[c];
         }
-        for blk in offset / 4..(offset + c_n) / 4 {
+        let (c_p, o_p) = (pad4(c_n), pad4(spec.out_channels));
+        for blk in offset / 4..(offset + c_p) / 4 {
             styles_rows[blk] = spec.latent_row as u32;
         }
         let out_level = &meta.levels[spec.level];
@@ -157,18 +169,19 @@ pub(crate) fn pack(model: &Model) -> PackedModel {
             LayerKind::Keep | LayerKind::Up => {
                 let mut starts = Vec::with_capacity(j_out + 1);
                 let mut inputs = Vec::with_capacity(lw.edges.len());
-                let mut weight = Vec::with_capacity(lw.weight.len());
+                let mut weight = vec![0.0f32; lw.edges.len() * c_p * u_n * o_p];
                 for j in 0..j_out {
                     starts.push(inputs.len() as u32);
                     for (e, &(jo, ji)) in lw.edges.iter().enumerate() {
                         if jo != j {
                             continue;
                         }
+                        let el = inputs.len();
                         inputs.push(ji as u32);
                         for c in 0..c_n {
                             for u in 0..u_n {
                                 for o in 0..o_n {
-                                    weight.push(lw.weight[e * block + (u * o_n + o) * c_n + c]);
+                                    weight[((el * c_p + c) * u_n + u) * o_p + o] = lw.weight[e * block + (u * o_n + o) * c_n + c];
                                 }
                             }
                         }
@@ -179,11 +192,11 @@ pub(crate) fn pack(model: &Model) -> PackedModel {
                 (weight, starts)
             }
             LayerKind::ToMotion => {
-                let mut weight = vec![0.0f32; j_out * c_n * MOTION_CHANNELS];
+                let mut weight = vec![0.0f32; j_out * c_p * MOTION_CHANNELS];
                 for (e, &(j, _)) in lw.edges.iter().enumerate() {
                     for k in 0..MOTION_CHANNELS {
                         for c in 0..c_n {
-                            weight[(j * c_n + c) * MOTION_CHANNELS + k] = lw.weight[e * block + k * c_n + c];
+                            weight[(j * c_p + c) * MOTION_CHANNELS + k] = lw.weight[e * block + k * c_n + c];
                         }
                     }
                 }
@@ -212,26 +225,32 @@ pub(crate) fn pack(model: &Model) -> PackedModel {
             name: spec.name.clone(),
             kind: spec.kind,
             level: spec.level,
-            c: c_n,
-            o: o_n,
+            c: c_p,
+            o: o_p,
+            c_real: c_n,
+            o_real: o_n,
             j_out,
             j_in,
             t_out: out_level.frames,
             t_in: in_level.frames,
             s_offset: offset,
             weight,
-            bias: lw.bias.clone(),
+            bias: {
+                let mut b = lw.bias.clone();
+                b.resize(o_p, 0.0);
+                b
+            },
             table,
         });
-        offset += c_n;
+        offset += c_p;
     }
     let conv1_k = constant_conv(model);
     PackedModel {
         conv1_k,
+        level_channels: meta.levels.iter().map(|l| pad4(l.channels)).collect(),
         d,
         n_latent: meta.n_latent,
         mapping,
-        constant: model.constant.clone(),
         s_total,
         styles_mt,
         styles_bias,

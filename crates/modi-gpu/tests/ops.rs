@@ -26,8 +26,8 @@ fn model_for(skeleton: SkeletonMeta, base: usize, latent: usize, seed: u64) -> M
     let parents = skeleton.parents.clone();
     let feet: Vec<usize> = skeleton.foot_joints.iter().map(|f| skeleton.joint_names.iter().position(|n| n == f).unwrap()).collect();
     let levels = modi_core::build_hierarchy(&parents, &feet).unwrap().len();
-    // Channels shrink towards the fine levels, staying multiples of 4.
-    let channels: Vec<usize> = (0..levels).map(|l| ((base >> (l / 2)) / 4 * 4).max(4)).collect();
+    // Channels shrink towards the fine levels (any count: the GPU pads to multiples of 4).
+    let channels: Vec<usize> = (0..levels).map(|l| (base >> (l / 2)).max(2)).collect();
     random_model(meta_for(skeleton, &channels, 4, latent).unwrap(), seed)
 }
 
@@ -87,7 +87,7 @@ fn check_model(model: &Model, batch: usize, seed: u64, worst: &mut Worst) {
 proptest! {
     #![proptest_config(ProptestConfig { cases: 4, failure_persistence: None, ..ProptestConfig::default() })]
     #[test]
-    fn every_op_matches_the_cpu(batch in 1usize..=5, base in prop::sample::select(vec![4usize, 8, 12, 16, 24]),
+    fn every_op_matches_the_cpu(batch in 1usize..=5, base in prop::sample::select(vec![3usize, 4, 6, 8, 12, 16, 24]),
                                 seed in 0u64..1000) {
         for (label, skeleton) in [("jasper", jasper_skeleton()), ("custom 9-joint", custom_skeleton())] {
             let model = model_for(skeleton, base, 32, seed);
@@ -108,11 +108,10 @@ fn bad_op_inputs_are_clear_errors() {
     assert!(e.to_string().contains("nope"), "{e}");
     let e = gpu.op_conv("conv1", &[0.0; 3], &[0.0; 8], 1).unwrap_err();
     assert!(e.to_string().contains("expected"), "{e}");
-    // Channel counts that are not multiples of 4 are rejected with the offending level named.
-    let mut odd = model_for(custom_skeleton(), 8, 32, 3);
-    odd.meta.levels[0].channels = 6;
+    // Frame counts that are not multiples of 4 are rejected with the offending level named.
+    let odd = random_model(meta_for(custom_skeleton(), &[8, 8, 8, 8], 2, 32).unwrap(), 3);
     let e = modi_gpu::GpuGenerator::new(&odd).err().expect("unsupported model");
-    assert!(e.to_string().contains("levels[0].channels is 6"), "{e}");
+    assert!(e.to_string().contains("levels[0].frames is 2"), "{e}");
 }
 
 #[test]
