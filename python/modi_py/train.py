@@ -367,6 +367,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--plot", default=None, help="loss plot PNG path (default <log-dir>/loss.png)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--slim-ckpt", default=None, help="with --export: also write a slim checkpoint (no G_ema, "
+                                                      "rebuilt from the --export file on resume) to this path")
     ap.add_argument("--ema-model", default=None, help="model file to rebuild G_ema from when --ckpt is slim "
                                                       "(default: the path recorded in the checkpoint)")
     ap.add_argument("--export", default=None, help="write G_ema in our model format to this path at the end")
@@ -448,8 +450,16 @@ def main(argv: list[str] | None = None) -> None:
     save_all()
     print(f"saved {ckpt} at step {tr.step_i} (wall {tr.wall:.0f}s)", file=sys.stderr)
     if a.export:
-        export(tr.state_dict(), Path(a.export))
+        full = tr.state_dict()
+        export(full, Path(a.export))
         print(f"exported {a.export}", file=sys.stderr)
+        if a.slim_ckpt:
+            sp = Path(a.slim_ckpt)
+            sp.parent.mkdir(parents=True, exist_ok=True)
+            tmp = sp.with_name(f".{sp.name}.tmp{os.getpid()}")
+            torch.save(slim_checkpoint(full, a.export), tmp)
+            os.replace(tmp, sp)
+            print(f"wrote slim checkpoint {sp}", file=sys.stderr)
 
 
 if __name__ == "__main__":
