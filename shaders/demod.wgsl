@@ -25,26 +25,6 @@ struct Params {
 
 const SQRT2: f32 = 1.4142135623730951;
 
-// z[m] of the transposed conv for one (b, o, f): base indexes P[b, 0, o, f, 0], plane = O·J·tc.
-fn zval(base: u32, plane: u32, tc: u32, m: i32) -> f32 {
-    if (m < 0 || m > i32(2u * tc)) {
-        return 0.0;
-    }
-    let mu = u32(m);
-    let h = mu / 2u;
-    if ((mu & 1u) == 1u) {
-        return src[base + plane + h];
-    }
-    var v = 0.0;
-    if (h < tc) {
-        v += src[base + h];
-    }
-    if (h >= 1u) {
-        v += src[base + 2u * plane + h - 1u];
-    }
-    return v;
-}
-
 @compute @workgroup_size(64)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     if (gid.x >= p.batch * p.o) {
@@ -72,17 +52,32 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             sum += src[obase + k];
         }
     } else {
-        // Blur the transposed conv into out (the pre-demod tensor), summing on the way.
+        // Blur the transposed conv into out (the pre-demod tensor), summing on the way. Sliding window over the
+        // coarse frames s: z[2s+2] = P0[s+1] + P2[s], z[2s+3] = P1[s+1] (3 loads per 2 outputs);
+        // y[2s] = .25 z[2s-1] + .75 z[2s] + .75 z[2s+1] + .25 z[2s+2], y[2s+1] = .25 z[2s] + ... + .25 z[2s+3].
         let tc = p.t / 2u;
         let plane = p.o * p.j * tc;
         for (var f = 0u; f < p.j; f++) {
             let base = ((b * 3u) * p.o + o) * p.j * tc + f * tc;
-            for (var tt = 0u; tt < p.t; tt++) {
-                let m = i32(tt);
-                let y = 0.25 * zval(base, plane, tc, m - 1) + 0.75 * zval(base, plane, tc, m)
-                    + 0.75 * zval(base, plane, tc, m + 1) + 0.25 * zval(base, plane, tc, m + 2);
-                out[obase + f * p.t + tt] = y;
-                sum += y;
+            let ob = obase + f * p.t;
+            var zm1 = 0.0;                       // z[2s-1]
+            var z0 = src[base];                  // z[2s] = P0[0]
+            var z1 = src[base + plane];          // z[2s+1] = P1[0]
+            for (var sc = 0u; sc < tc; sc++) {
+                var z2 = src[base + 2u * plane + sc];    // P2[s]
+                var z3 = 0.0;
+                if (sc + 1u < tc) {
+                    z2 += src[base + sc + 1u];           // + P0[s+1]
+                    z3 = src[base + plane + sc + 1u];    // P1[s+1]
+                }
+                let y0 = 0.25 * zm1 + 0.75 * z0 + 0.75 * z1 + 0.25 * z2;
+                let y1 = 0.25 * z0 + 0.75 * z1 + 0.75 * z2 + 0.25 * z3;
+                out[ob + 2u * sc] = y0;
+                out[ob + 2u * sc + 1u] = y1;
+                sum += y0 + y1;
+                zm1 = z1;
+                z0 = z2;
+                z1 = z3;
             }
         }
         if ((p.flags & 1u) == 0u) {
