@@ -37,6 +37,28 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     if (col >= nb || r0 >= p.rows) {
         return;
     }
+    if (p.rows == 1u) {
+        // A single row (batch 1): no row blocking, so no wasted loads.
+        let r = p.x_offset4;
+        var a = vec4<f32>(0.0);
+        var qq = 0.0;
+        for (var kk = 0u; kk < kb; kk++) {
+            let x0 = x[r + kk];
+            let wi = 4u * kk * nb + col;
+            a += x0.x * wt[wi] + x0.y * wt[wi + nb] + x0.z * wt[wi + 2u * nb] + x0.w * wt[wi + 3u * nb];
+            qq += dot(x0, x0);
+        }
+        var inv1 = 1.0;
+        if ((p.flags & 1u) != 0u) {
+            inv1 = 1.0 / sqrt(qq / f32(p.k) + 1e-8);
+        }
+        var o = a * inv1 + bias[col];
+        if ((p.flags & 2u) != 0u) {
+            o = act(o);
+        }
+        y[col] = o;
+        return;
+    }
     let last = p.rows - 1u;
     let ra = r0 * p.x_stride4 + p.x_offset4;
     let rb = min(r0 + 1u, last) * p.x_stride4 + p.x_offset4;

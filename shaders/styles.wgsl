@@ -24,8 +24,20 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     if (col >= p.s4 || b0 >= p.batch) {
         return;
     }
-    let last = p.batch - 1u;
     let r = rows[col];
+    if (p.batch == 1u) {
+        // Batch 1: no row blocking, so no wasted loads.
+        var a = vec4<f32>(0.0);
+        let xr = r * p.d4;
+        for (var kk = 0u; kk < p.d4; kk++) {
+            let x0 = wplus[xr + kk];
+            let wi = 4u * kk * p.s4 + col;
+            a += x0.x * mt[wi] + x0.y * mt[wi + p.s4] + x0.z * mt[wi + 2u * p.s4] + x0.w * mt[wi + 3u * p.s4];
+        }
+        s[col] = a + bias[col];
+        return;
+    }
+    let last = p.batch - 1u;
     let xa = (b0 * p.n_latent + r) * p.d4;
     let xb = (min(b0 + 1u, last) * p.n_latent + r) * p.d4;
     let xc = (min(b0 + 2u, last) * p.n_latent + r) * p.d4;

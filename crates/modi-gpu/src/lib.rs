@@ -941,12 +941,15 @@ impl GpuGenerator {
     }
 }
 
-/// Invocations a conv dispatch should keep at least, so a batch still spreads over several workgroups and cores.
-const MIN_INVOCATIONS: usize = 256;
+/// Invocations a conv dispatch should keep at least, so a batch still spreads over several workgroups and cores
+/// (override: `MODI_GPU_MIN_INVOCATIONS`).
+fn min_invocations() -> usize {
+    std::env::var("MODI_GPU_MIN_INVOCATIONS").ok().and_then(|v| v.parse().ok()).unwrap_or(256)
+}
 
 /// The conv kernel for a layer with `t` (input) frames, `o` output channels and `j` output entities at batch size
 /// `batch`: the most frames per invocation dividing `t`, then the most channels dividing `o` (at most
-/// `MODI_GPU_MAX_OB`, default 32) that still leave [`MIN_INVOCATIONS`] invocations; larger register blocks need fewer
+/// `MODI_GPU_MAX_OB`, default 32) that still leave [`min_invocations`] invocations; larger register blocks need fewer
 /// loads per multiply-add, which is what limits CPU adapters.
 fn conv_variant(up: bool, t: usize, o: usize, j: usize, batch: usize) -> usize {
     let cap: usize = std::env::var("MODI_GPU_MAX_OB").ok().and_then(|v| v.parse().ok()).unwrap_or(32);
@@ -963,7 +966,7 @@ fn conv_variant(up: bool, t: usize, o: usize, j: usize, batch: usize) -> usize {
     };
     fits.iter()
         .copied()
-        .find(|&i| invocations(i) >= MIN_INVOCATIONS)
+        .find(|&i| invocations(i) >= min_invocations())
         .or_else(|| fits.iter().copied().max_by_key(|&i| invocations(i)))
         .expect("the 4-frame, 4-channel variant always fits")
 }
