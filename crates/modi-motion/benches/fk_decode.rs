@@ -32,6 +32,25 @@ fn main() {
         })
         .collect();
     let ms = codec.decode(&x, b, t).unwrap();
+    if let Ok(mode) = std::env::var("MODI_BENCH_ONLY") {
+        // profiling aid: 200 iterations of one path (`reuse`, `decode` or `fk`), nothing else
+        let (mut dm, mut fp) = (Vec::new(), Vec::new());
+        for _ in 0..200 {
+            match mode.as_str() {
+                "reuse" => {
+                    codec.decode_into(&x, b, t, &mut dm).unwrap();
+                    modi_motion::fk_batch_into(&s, &dm, &mut fp).unwrap();
+                }
+                "decode" => {
+                    std::hint::black_box(codec.decode(&x, b, t).unwrap());
+                }
+                _ => {
+                    std::hint::black_box(fk_batch(&s, &ms).unwrap());
+                }
+            }
+        }
+        return;
+    }
     let dec = best(20, || codec.decode(&x, b, t).unwrap());
     let fk = best(20, || fk_batch(&s, &ms).unwrap());
     let both = best(20, || fk_batch(&s, &codec.decode(&x, b, t).unwrap()).unwrap());
@@ -73,6 +92,13 @@ fn main() {
         }
     });
     println!("one thread CPU: decode {dec_cpu:.2} ms, FK {fk_cpu:.2} ms");
+    // the reuse path: decode_into / fk_batch_into keep their buffers (no fresh-memory page faults)
+    let (mut dm, mut fp) = (Vec::new(), Vec::new());
+    let reuse = best(20, || {
+        codec.decode_into(&x, b, t, &mut dm).unwrap();
+        modi_motion::fk_batch_into(&s, &dm, &mut fp).unwrap();
+    });
+    println!("decode_into + fk_batch_into (buffers reused): {reuse:.2} ms wall (best of 20)");
     let glb = best(5, || gltf_bytes(&s, &[Clip { name: "a", motion: &ms[0] }], &GltfOptions::default(), GltfFormat::Glb).unwrap());
     println!("256 x 64 frames, Jasper: decode {dec:.2} ms, FK {fk:.2} ms, decode + FK {both:.2} ms");
     println!("same, one thread: decode + FK {serial:.2} ms wall (best of 20), {:.2} ms CPU (mean of 20)", cpu.unwrap_or(f64::NAN));

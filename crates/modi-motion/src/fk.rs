@@ -32,39 +32,71 @@ pub fn fk_frame(
     }
 }
 
+/// FK of every frame of `motion` into `pos` / `wfe` (both `(T, E)`), joint-outer and frame-inner so that the
+/// independent frames fill the pipeline.
+fn fk_all(skeleton: &Skeleton, motion: &Motion, pos: &mut [Vec3], wfe: &mut [Quat]) {
+    let (n, tn) = (skeleton.len(), motion.frames);
+    let (rot, pos, wfe) = (&motion.rotations[..tn * n], &mut pos[..tn * n], &mut wfe[..tn * n]);
+    for t in 0..tn {
+        wfe[t * n] = rot[t * n];
+        pos[t * n] = motion.root_positions[t];
+    }
+    for i in 1..n {
+        let p = skeleton.parents[i] as usize;
+        let off = skeleton.offsets_m[i];
+        for t in 0..tn {
+            let w = wfe[t * n + p] * rot[t * n + i];
+            wfe[t * n + i] = w;
+            pos[t * n + i] = pos[t * n + p] + w * off;
+        }
+    }
+}
+
+thread_local! {
+    static SCRATCH: std::cell::RefCell<Vec<Quat>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
 /// World joint positions of a motion, metres, frame-major `(T, E)`.
 pub fn fk_positions(skeleton: &Skeleton, motion: &Motion) -> Result<Vec<Vec3>> {
-    motion.validate(skeleton)?;
-    let n = skeleton.len();
-    let mut pos = vec![Vec3::ZERO; motion.frames * n];
-    let mut wfe = vec![Quat::IDENTITY; n];
-    for t in 0..motion.frames {
-        fk_frame(
-            skeleton,
-            &motion.rotations[t * n..(t + 1) * n],
-            motion.root_positions[t],
-            &mut pos[t * n..(t + 1) * n],
-            &mut wfe,
-        );
-    }
+    let mut pos = Vec::new();
+    fk_positions_into(skeleton, motion, &mut pos)?;
     Ok(pos)
+}
+
+/// [`fk_positions`] into `out` (resized to `T * E`), reusing its allocation.
+pub fn fk_positions_into(skeleton: &Skeleton, motion: &Motion, out: &mut Vec<Vec3>) -> Result<()> {
+    motion.validate(skeleton)?;
+    let len = motion.frames * skeleton.len();
+    out.clear();
+    out.resize(len, Vec3::ZERO);
+    SCRATCH.with_borrow_mut(|wfe| {
+        wfe.resize(len.max(wfe.len()), Quat::IDENTITY);
+        fk_all(skeleton, motion, out, wfe);
+    });
+    Ok(())
 }
 
 /// World joint positions `(T, E)` and world-from-edge rotations `(T, E)` of a motion.
 pub fn fk_positions_rotations(skeleton: &Skeleton, motion: &Motion) -> Result<(Vec<Vec3>, Vec<Quat>)> {
     motion.validate(skeleton)?;
-    let n = skeleton.len();
-    let mut pos = vec![Vec3::ZERO; motion.frames * n];
-    let mut wfe = vec![Quat::IDENTITY; motion.frames * n];
-    for t in 0..motion.frames {
-        let r = t * n..(t + 1) * n;
-        fk_frame(skeleton, &motion.rotations[r.clone()], motion.root_positions[t], &mut pos[r.clone()], &mut wfe[r]);
-    }
+    let len = motion.frames * skeleton.len();
+    let mut pos = vec![Vec3::ZERO; len];
+    let mut wfe = vec![Quat::IDENTITY; len];
+    fk_all(skeleton, motion, &mut pos, &mut wfe);
     Ok((pos, wfe))
 }
 
 /// FK of a batch of motions: one `(T, E)` position vector (metres) per motion; large batches are split over the
 /// available CPU cores.
 pub fn fk_batch(skeleton: &Skeleton, motions: &[Motion]) -> Result<Vec<Vec<Vec3>>> {
-    crate::par::par_map(motions.len(), |i| fk_positions(skeleton, &motions[i])).into_iter().collect()
+    let mut out = Vec::new();
+    fk_batch_into(skeleton, motions, &mut out)?;
+    Ok(out)
+}
+
+/// [`fk_batch`] into `out` (resized to the batch), reusing its allocations.
+pub fn fk_batch_into(skeleton: &Skeleton, motions: &[Motion], out: &mut Vec<Vec<Vec3>>) -> Result<()> {
+    out.truncate(motions.len());
+    out.resize_with(motions.len(), Vec::new);
+    crate::par::par_for_each_mut(out, |i, o| fk_positions_into(skeleton, &motions[i], o)).into_iter().collect()
 }

@@ -27,7 +27,7 @@ pub mod skeleton;
 pub mod stats;
 
 pub use error::{MotionError, Result};
-pub use fk::{fk_batch, fk_frame, fk_positions, fk_positions_rotations};
+pub use fk::{fk_batch, fk_batch_into, fk_frame, fk_positions, fk_positions_into, fk_positions_rotations};
 pub use gltf::{Clip, GltfFormat, GltfOptions, crowd_gltf_bytes, gltf_bytes, write_crowd_gltf, write_gltf};
 pub use motion::{Motion, MotionCodec, contact_probability};
 pub use rig::BranchMode;

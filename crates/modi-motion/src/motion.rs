@@ -184,9 +184,17 @@ impl MotionCodec {
     }
 
     /// Decode a normalised `(B, 4, J, T)` channel-major tensor into `B` motions (see the module doc); large batches
-    /// are split over the available CPU cores.
-    /// Errors on a size mismatch, NaN/inf anywhere in the tensor, or a zero quaternion.
+    /// are split over the available CPU cores. Errors on a size mismatch, NaN/inf anywhere in the tensor, or a zero
+    /// quaternion.
     pub fn decode(&self, tensor: &[f32], batch: usize, frames: usize) -> Result<Vec<Motion>> {
+        let mut out = Vec::new();
+        self.decode_into(tensor, batch, frames, &mut out)?;
+        Ok(out)
+    }
+
+    /// [`decode`](Self::decode) into `out` (resized to `batch`), reusing its allocations: the fast path for
+    /// repeated decoding (no page faults for fresh output memory).
+    pub fn decode_into(&self, tensor: &[f32], batch: usize, frames: usize, out: &mut Vec<Motion>) -> Result<()> {
         let jn = self.layout.entities();
         let want = batch * 4 * jn * frames;
         if tensor.len() != want || frames == 0 {
@@ -196,76 +204,75 @@ impl MotionCodec {
                 format!("{} floats", tensor.len()),
             ));
         }
-        let nonfinite = |i: usize| {
-            let (t, j, k, b) = (i % frames, (i / frames) % jn, (i / (frames * jn)) % 4, i / (frames * jn * 4));
-            MotionError::NonFinite { what: "motion tensor".into(), at: format!("[b={b}][k={k}][j={j}][t={t}]") }
-        };
+        let empty = || Motion { frames: 0, joints: 0, rotations: Vec::new(), root_positions: Vec::new(), contacts: Vec::new(), quat_norms: Vec::new() };
+        out.truncate(batch);
+        out.resize_with(batch, empty);
+        let results = crate::par::par_for_each_mut(out, |b, m| self.decode_one(tensor, b, frames, m));
+        results.into_iter().collect()
+    }
+
+    fn decode_one(&self, tensor: &[f32], b: usize, frames: usize, m: &mut Motion) -> Result<()> {
+        let jn = self.layout.entities();
         let e = self.layout.joints;
         let nf = self.layout.contacts.len();
-        let decode_one = |b: usize| -> Result<Motion> {
-            let base = b * 4 * jn * frames;
-            let row = |k: usize, j: usize| &tensor[base + (k * jn + j) * frames..base + (k * jn + j + 1) * frames];
-            let mut rotations = vec![Quat::IDENTITY; frames * e];
-            let mut norms = vec![0.0f32; frames * e];
-            let mut bad = false;
-            for j in 0..e {
-                let (w, x, y, z) = (row(0, j), row(1, j), row(2, j), row(3, j));
-                let (sd, mu) = (self.std[j], self.mean[j]);
-                let (x, y, z) = (&x[..frames], &y[..frames], &z[..frames]);
-                for ((((&w, &x), &y), &z), (rot, norm)) in w
-                    .iter()
-                    .zip(x)
-                    .zip(y)
-                    .zip(z)
-                    .zip(rotations.iter_mut().skip(j).step_by(e).zip(norms.iter_mut().skip(j).step_by(e)))
-                {
-                    let (qw, qx, qy, qz) = (w * sd[0] + mu[0], x * sd[1] + mu[1], y * sd[2] + mu[2], z * sd[3] + mu[3]);
-                    let n = (qw * qw + qx * qx + qy * qy + qz * qz).sqrt();
-                    // false for NaN too
-                    bad |= !(1e-12..f32::INFINITY).contains(&n);
-                    let inv = 1.0 / n;
-                    *norm = n;
-                    *rot = Quat::from_xyzw(qx * inv, qy * inv, qz * inv, qw * inv);
-                }
-            }
-            let g = self.layout.global_position;
-            let (vx, vy, vz) = (row(0, g), row(1, g), row(2, g));
-            let (sd, mu) = (self.std[g], self.mean[g]);
-            let mut p = Vec3::ZERO;
-            let mut root_positions = Vec::with_capacity(frames);
+        let base = b * 4 * jn * frames;
+        let row = |k: usize, j: usize| &tensor[base + (k * jn + j) * frames..base + (k * jn + j + 1) * frames];
+        m.frames = frames;
+        m.joints = e;
+        m.rotations.clear();
+        m.rotations.resize(frames * e, Quat::IDENTITY);
+        m.quat_norms.clear();
+        m.quat_norms.resize(frames * e, 0.0);
+        let mut bad = false;
+        for j in 0..e {
+            let (w, x, y, z) = (row(0, j), row(1, j), row(2, j), row(3, j));
+            let (sd, mu) = (self.std[j], self.mean[j]);
             for t in 0..frames {
-                p += Vec3::new(vx[t] * sd[0] + mu[0], vy[t] * sd[1] + mu[1], vz[t] * sd[2] + mu[2]);
-                root_positions.push(p * self.unit_m);
+                let (qw, qx, qy, qz) =
+                    (w[t] * sd[0] + mu[0], x[t] * sd[1] + mu[1], y[t] * sd[2] + mu[2], z[t] * sd[3] + mu[3]);
+                let n = (qw * qw + qx * qx + qy * qy + qz * qz).sqrt();
+                // false for NaN too
+                bad |= !(1e-12..f32::INFINITY).contains(&n);
+                let inv = 1.0 / n;
+                m.quat_norms[t * e + j] = n;
+                m.rotations[t * e + j] = Quat::from_xyzw(qx * inv, qy * inv, qz * inv, qw * inv);
             }
-            let mut contacts = vec![0.0f32; frames * nf];
-            for (f, &c) in self.layout.contacts.iter().enumerate() {
-                let (r, sd, mu) = (row(0, c), self.std[c][0], self.mean[c][0]);
-                for t in 0..frames {
-                    contacts[t * nf + f] = r[t] * sd + mu;
-                }
+        }
+        let g = self.layout.global_position;
+        let (vx, vy, vz) = (row(0, g), row(1, g), row(2, g));
+        let (sd, mu) = (self.std[g], self.mean[g]);
+        let mut p = Vec3::ZERO;
+        m.root_positions.clear();
+        for t in 0..frames {
+            p += Vec3::new(vx[t] * sd[0] + mu[0], vy[t] * sd[1] + mu[1], vz[t] * sd[2] + mu[2]);
+            m.root_positions.push(p * self.unit_m);
+        }
+        m.contacts.clear();
+        m.contacts.resize(frames * nf, 0.0);
+        for (f, &c) in self.layout.contacts.iter().enumerate() {
+            let (r, sd, mu) = (row(0, c), self.std[c][0], self.mean[c][0]);
+            for t in 0..frames {
+                m.contacts[t * nf + f] = r[t] * sd + mu;
             }
-            let m = Motion { frames, joints: e, rotations, root_positions, contacts, quat_norms: norms };
-
-            // the norms catch non-finite rotations; a non-finite velocity propagates to the last position
-            bad |= !p.is_finite() || !m.contacts.iter().fold(true, |ok, c| ok & c.is_finite());
-            if bad {
-                // locate the cause: a non-finite tensor element, else a (near) zero quaternion
-                let block = &tensor[base..base + 4 * jn * frames];
-                if let Some(i) = block.iter().position(|v| !v.is_finite()) {
-                    return Err(nonfinite(base + i));
-                }
-                if let Some(i) = m.quat_norms.iter().position(|n| !(*n >= 1e-12 && n.is_finite())) {
-                    let (t, j, n) = (i / e, i % e, m.quat_norms[i]);
-                    return Err(MotionError::Invalid(format!(
-                        "motion {b}: quaternion of entity {j} at frame {t} has norm {n}: cannot normalise"
-                    )));
-                }
-                m.check_finite().map_err(|err| MotionError::Invalid(format!("motion {b}: {err}")))?;
+        }
+        // the norms catch non-finite rotations; a non-finite velocity propagates to the last position
+        bad |= !p.is_finite() || !m.contacts.iter().fold(true, |ok, c| ok & c.is_finite());
+        if bad {
+            // locate the cause: a non-finite tensor element, else a (near) zero quaternion
+            let block = &tensor[base..base + 4 * jn * frames];
+            if let Some(i) = block.iter().position(|v| !v.is_finite()) {
+                let (t, j, k) = (i % frames, (i / frames) % jn, i / (frames * jn));
+                return Err(MotionError::NonFinite { what: "motion tensor".into(), at: format!("[b={b}][k={k}][j={j}][t={t}]") });
             }
-            Ok(m)
-        };
-        let out: Vec<Motion> = crate::par::par_map(batch, decode_one).into_iter().collect::<Result<_>>()?;
-        Ok(out)
+            if let Some(i) = m.quat_norms.iter().position(|n| !(*n >= 1e-12 && n.is_finite())) {
+                let (t, j, n) = (i / e, i % e, m.quat_norms[i]);
+                return Err(MotionError::Invalid(format!(
+                    "motion {b}: quaternion of entity {j} at frame {t} has norm {n}: cannot normalise"
+                )));
+            }
+            m.check_finite().map_err(|err| MotionError::Invalid(format!("motion {b}: {err}")))?;
+        }
+        Ok(())
     }
 
     /// Encode motions (all with the same frame count `T`) into a normalised `(B, 4, J, T)` channel-major tensor,
