@@ -13,7 +13,8 @@ pub const MEAN_LATENT_SAMPLES: usize = 4096;
 /// Which backend to open.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum BackendChoice {
-    /// A GPU if an adapter exists, else the CPU.
+    /// A hardware GPU if one exists, else the CPU (a software adapter such as lavapipe is slower than the CPU
+    /// backend, so `Auto` skips it; ask for `Gpu` to use it anyway).
     #[default]
     Auto,
     Cpu,
@@ -45,7 +46,7 @@ impl Generator {
         let (backend, fallback_reason): (Box<dyn Backend + Send>, Option<String>) = match choice {
             BackendChoice::Cpu => (Box::new(CpuGenerator::new(model)), None),
             BackendChoice::Gpu => (open_gpu(&model).map_err(GeneratorError::GpuUnavailable)?, None),
-            BackendChoice::Auto => match open_gpu(&model) {
+            BackendChoice::Auto => match open_hardware_gpu(&model) {
                 Ok(b) => (b, None),
                 Err(e) => (Box::new(CpuGenerator::new(model)), Some(e)),
             },
@@ -125,7 +126,29 @@ impl Generator {
 }
 
 /// Opens the GPU backend, or says why it cannot.
+#[cfg(feature = "gpu")]
 fn open_gpu(model: &Model) -> Result<Box<dyn Backend + Send>, String> {
-    let _ = model;
-    Err("this build has no GPU backend compiled in".into())
+    modi_gpu::GpuGenerator::new(model).map(|g| Box::new(g) as Box<dyn Backend + Send>).map_err(|e| e.to_string())
+}
+
+/// Opens the GPU backend only on a hardware adapter.
+#[cfg(feature = "gpu")]
+fn open_hardware_gpu(model: &Model) -> Result<Box<dyn Backend + Send>, String> {
+    let g = modi_gpu::GpuGenerator::new(model).map_err(|e| e.to_string())?;
+    let info = g.adapter_info();
+    if info.device_type == wgpu::DeviceType::Cpu {
+        return Err(format!("only the software adapter {} was found, and the CPU backend is faster than it; use --backend gpu to force it", info.name));
+    }
+    Ok(Box::new(g))
+}
+
+#[cfg(not(feature = "gpu"))]
+fn open_hardware_gpu(model: &Model) -> Result<Box<dyn Backend + Send>, String> {
+    open_gpu(model)
+}
+
+/// Without the `gpu` feature there is no GPU backend.
+#[cfg(not(feature = "gpu"))]
+fn open_gpu(_model: &Model) -> Result<Box<dyn Backend + Send>, String> {
+    Err("this build of modi was compiled without the `gpu` feature".into())
 }

@@ -21,6 +21,8 @@ pub use generator::{BackendChoice, Generator, GeneratorError, MEAN_LATENT_SAMPLE
 pub use modi_core::latent::{Backend, GenerateError, Latents, Mix, Request, Synthesis, Truncation};
 pub use modi_core::{Model, ModelError, ModelMeta, builder, hierarchy, meta, rng};
 pub use modi_core as core;
+#[cfg(feature = "gpu")]
+pub use modi_gpu as gpu;
 
 /// Whether this build embeds a default model (`assets/default.modi.safetensors` existed at build time).
 pub const HAS_DEFAULT_MODEL: bool = cfg!(modi_default_model);
