@@ -26,7 +26,9 @@ pub struct GltfOptions {
     pub name_prefix: String,
     /// Write only nodes and animations (no mesh, no skin), for retargeting onto a user rig.
     pub anim_only: bool,
-    /// Dummy-node policy at branching joints (default [`BranchMode::Auto`], exact).
+    /// Dummy-node policy at branching joints (default [`BranchMode::Auto`], exact). For retargeting onto a user rig
+    /// that cannot hold the extra `Parent_Child` nodes, [`BranchMode::FirstChild`] keeps one node per joint (lossy
+    /// where the children of a branching joint rotate differently).
     pub branch_mode: BranchMode,
     /// Distance between neighbouring characters of a crowd grid, metres.
     pub crowd_spacing_m: f32,

@@ -64,6 +64,16 @@ impl Motion {
         self.contacts.len() / self.frames.max(1)
     }
 
+    /// Contact labels `(T, F)`: `contacts > 0.5` (the official scripts' threshold).
+    pub fn contact_labels(&self) -> Vec<bool> {
+        self.contacts.iter().map(|&c| c > 0.5).collect()
+    }
+
+    /// Contact probabilities `(T, F)`: [`contact_probability`] of each label.
+    pub fn contact_probabilities(&self) -> Vec<f32> {
+        self.contacts.iter().map(|&c| contact_probability(c)).collect()
+    }
+
     /// Rotation of entity `e` at frame `t`.
     pub fn rotation(&self, t: usize, e: usize) -> Quat {
         self.rotations[t * self.joints + e]
@@ -251,8 +261,8 @@ impl MotionCodec {
         m.contacts.resize(frames * nf, 0.0);
         for (f, &c) in self.layout.contacts.iter().enumerate() {
             let (r, sd, mu) = (row(0, c), self.std[c][0], self.mean[c][0]);
-            for t in 0..frames {
-                m.contacts[t * nf + f] = r[t] * sd + mu;
+            for (t, &v) in r.iter().enumerate() {
+                m.contacts[t * nf + f] = v * sd + mu;
             }
         }
         // the norms catch non-finite rotations; a non-finite velocity propagates to the last position

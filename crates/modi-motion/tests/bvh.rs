@@ -536,3 +536,57 @@ fn gltf_world_error(bytes: &[u8], s: &Skeleton, m: &modi_motion::Motion, fk: &[V
     }
     err
 }
+
+#[test]
+fn bandai_conversion_matches_the_python_dataset() {
+    // the trainer's dataset (python/modi_py/dataset.py convert_bvh) and bvh_to_motion give the same edge motion
+    let Some(dir) = data_dir() else {
+        eprintln!("MODI_DATA_DIR not set: skipping the Bandai dataset cross-check");
+        return;
+    };
+    let root = repo_root();
+    let path = dir.join("fixtures/NC_bandai2_walk_normal_001_60f.bvh");
+    let script = format!(
+        "import json, modi_py.bvh as b, modi_py.dataset as d\nfm = d.convert_bvh(b.read_bvh({:?}), min_frames=1)\n\
+         names, parents = d.bandai_skeleton()\n\
+         print(json.dumps({{'names': names, 'parents': parents, 'q': fm.quats.tolist(), 'p': fm.root_pos.tolist(), 'c': fm.contacts.tolist()}}))",
+        path.to_str().unwrap()
+    );
+    let out = std::process::Command::new("python3").args(["-c", &script]).env("PYTHONPATH", root.join("python")).output();
+    let out = match out {
+        Ok(o) if o.status.success() => o,
+        other => {
+            if std::env::var_os("CI").is_some() {
+                panic!("python dataset cross-check could not run: {other:?}");
+            }
+            eprintln!("\n!!!!!!!! SKIPPING the python dataset cross-check: {other:?} !!!!!!!!\n");
+            return;
+        }
+    };
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let names: Vec<String> = v["names"].as_array().unwrap().iter().map(|x| x.as_str().unwrap().to_string()).collect();
+    let bvh = Bvh::read(&path).unwrap();
+    let opts = BvhImportOptions { unit: BvhUnit::Centimetres, joints: Some(names.clone()), feet: vec!["Foot_L".into(), "Foot_R".into()], fps: None };
+    let (s, m) = bvh_to_motion(&bvh, &opts).unwrap();
+    let py_parents: Vec<i32> = v["parents"].as_array().unwrap().iter().map(|x| x.as_i64().unwrap() as i32).collect();
+    assert_eq!(s.parents, py_parents);
+    let (mut eq, mut ep, mut ec) = (0.0f64, 0.0f64, 0.0f64);
+    for t in 0..m.frames {
+        for j in 0..s.len() {
+            let q = m.rotation(t, j);
+            let pq = &v["q"][t][j];
+            for (k, c) in [q.w, q.x, q.y, q.z].into_iter().enumerate() {
+                eq = eq.max((c as f64 - pq[k].as_f64().unwrap()).abs());
+            }
+        }
+        for k in 0..3 {
+            // python keeps centimetres, we convert to metres
+            ep = ep.max((m.root_positions[t][k] as f64 - 0.01 * v["p"][t][k].as_f64().unwrap()).abs());
+        }
+        for f in 0..2 {
+            ec = ec.max((m.contacts[t * 2 + f] as f64 - v["c"][t][f].as_f64().unwrap()).abs());
+        }
+    }
+    println!("Bandai vs python dataset: quaternion {eq:.2e}, root {ep:.2e} m, contacts {ec}");
+    assert!(eq < 1e-5 && ep < 1e-6 && ec == 0.0, "quat {eq}, root {ep}, contacts {ec}");
+}

@@ -113,6 +113,10 @@ fn decode_by_hand() {
     }
     close(ms[0].root_positions[2], Vec3::new(0.03, 0.0, 0.0), 1e-7);
     assert_eq!(m.contacts, vec![0.0, 0.5, 1.0]);
+    assert_eq!(m.contact_labels(), vec![false, false, true]);
+    // sigmoid(12 (x - 0.5)): 1 / (1 + e^6) at 0, 0.5 at 0.5
+    let pr = m.contact_probabilities();
+    assert!((pr[0] - 1.0 / (1.0 + 6f32.exp())).abs() < 1e-7 && (pr[1] - 0.5).abs() < 1e-7);
 }
 
 #[test]
