@@ -10,16 +10,20 @@ use crate::skeleton::Skeleton;
 use glam::{Quat, Vec3};
 
 /// FK of one frame. `rotations`: unit quaternions `(E)`; `root`: metres. Writes `positions` `(E)` metres and
-/// `world_from_edge` `(E)`. Slices must have the skeleton's length (checked by the callers of the public API).
-#[inline]
+/// `world_from_edge` `(E)`. Errors when a slice is shorter than the skeleton.
 pub fn fk_frame(
     skeleton: &Skeleton,
     rotations: &[Quat],
     root: Vec3,
     positions: &mut [Vec3],
     world_from_edge: &mut [Quat],
-) {
+) -> Result<()> {
     let n = skeleton.parents.len();
+    for (what, len) in [("rotations", rotations.len()), ("positions", positions.len()), ("world_from_edge", world_from_edge.len())] {
+        if len < n {
+            return Err(crate::error::shape(format!("fk_frame {what} (E)"), n, len));
+        }
+    }
     let (rot, pos, wfe) = (&rotations[..n], &mut positions[..n], &mut world_from_edge[..n]);
     wfe[0] = rot[0];
     pos[0] = root;
@@ -30,6 +34,7 @@ pub fn fk_frame(
         wfe[i] = w;
         pos[i] = pos[p] + w * skeleton.offsets_m[i];
     }
+    Ok(())
 }
 
 /// FK of every frame of `motion` into `pos` / `wfe` (both `(T, E)`), joint-outer and frame-inner so that the

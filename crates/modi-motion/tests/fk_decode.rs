@@ -32,6 +32,12 @@ fn two_bone_chain_known_answers() {
     close(p[0], Vec3::new(1.0, 2.0, 3.0), 1e-6);
     close(p[1], Vec3::new(0.0, 2.0, 3.0), 1e-6);
     close(p[2], Vec3::new(0.0, 1.0, 3.0), 1e-6);
+    // the single-frame entry point gives the same, and the world-from-edge rotations R1 = Rz90, R2 = Rz180
+    let (mut fp, mut fw) = ([Vec3::ZERO; 3], [Quat::IDENTITY; 3]);
+    modi_motion::fk_frame(&s, &m.rotations, m.root_positions[0], &mut fp, &mut fw).unwrap();
+    close(fp[2], Vec3::new(0.0, 1.0, 3.0), 1e-6);
+    assert!(fw[2].angle_between(Quat::from_rotation_z(std::f32::consts::PI)) < 1e-6);
+    assert!(modi_motion::fk_frame(&s, &m.rotations[..2], Vec3::ZERO, &mut fp, &mut fw).is_err());
 
     // second case: offsets (0,1,0), (1,0,0); q0 = I, q1 = Rx90, q2 = Ry90, root at 0:
     // p1 = Rx90 (0,1,0) = (0,0,1); R2 = Rx90 Ry90; Ry90 (1,0,0) = (0,0,-1); Rx90 (0,0,-1) = (0,1,0); p2 = (0,1,1).
