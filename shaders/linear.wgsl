@@ -3,8 +3,7 @@
 // (norm(x)·W = inv · (x·W)); act (flag bit 1) is lrelu 0.2 × √2.
 // Also used for the first conv, whose input is the learned constant: conv1(s ⊙ const) = s · K with K (C, O·J·T)
 // precomputed at load time, so y (B, O·J·T) = s (B, C) · K (x rows strided within the styles buffer).
-// Each invocation computes a 4-row × 4-column block (one column when R = 1: dispatch N/64 workgroups in x);
-// K and N are multiples of 4.
+// Each invocation computes a 4-row × 4-column block; K and N are multiples of 4.
 
 struct Params {
     rows: u32,
@@ -33,37 +32,31 @@ fn act(v: vec4<f32>) -> vec4<f32> {
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let nb = p.n / 4u;
     let kb = p.k / 4u;
+    let col = gid.x;
+    let r0 = gid.y * 4u;
+    if (col >= nb || r0 >= p.rows) {
+        return;
+    }
     if (p.rows == 1u) {
-        // A single row (batch 1): one output column per invocation (more invocations, no wasted row loads).
-        let n = gid.x;
-        if (n >= p.n) {
-            return;
-        }
-        let q4 = n / 4u;
-        let comp = n % 4u;
+        // A single row (batch 1): no row blocking, so no wasted loads.
         let r = p.x_offset4;
-        var a = 0.0;
+        var a = vec4<f32>(0.0);
         var qq = 0.0;
         for (var kk = 0u; kk < kb; kk++) {
             let x0 = x[r + kk];
-            let wi = 4u * kk * nb + q4;
-            a += x0.x * wt[wi][comp] + x0.y * wt[wi + nb][comp] + x0.z * wt[wi + 2u * nb][comp] + x0.w * wt[wi + 3u * nb][comp];
+            let wi = 4u * kk * nb + col;
+            a += x0.x * wt[wi] + x0.y * wt[wi + nb] + x0.z * wt[wi + 2u * nb] + x0.w * wt[wi + 3u * nb];
             qq += dot(x0, x0);
         }
         var inv1 = 1.0;
         if ((p.flags & 1u) != 0u) {
             inv1 = 1.0 / sqrt(qq / f32(p.k) + 1e-8);
         }
-        var o = a * inv1 + bias[q4][comp];
+        var o = a * inv1 + bias[col];
         if ((p.flags & 2u) != 0u) {
-            o = select(o * SQRT2, o * (0.2 * SQRT2), o < 0.0);
+            o = act(o);
         }
-        y[q4][comp] = o;
-        return;
-    }
-    let col = gid.x;
-    let r0 = gid.y * 4u;
-    if (col >= nb || r0 >= p.rows) {
+        y[col] = o;
         return;
     }
     let last = p.rows - 1u;

@@ -492,8 +492,7 @@ impl GpuGenerator {
                         label: format!("{} (s·K)", l.name),
                         kernel: Kernel::Linear,
                         bind: self.bind(Kernel::Linear, &[&lp, &styles, &self.weights.conv1_k, &self.weights.conv1_zero, &pre]),
-                        // One column per invocation at batch 1 (linear.wgsl's single-row path).
-                        groups: (div_ceil(if batch == 1 { nk } else { nk / 4 }, 64) as u32, div_ceil(batch, 4) as u32),
+                        groups: (div_ceil(nk / 4, 64) as u32, div_ceil(batch, 4) as u32),
                     });
                     let mut ds = self.layer_dispatches(li, batch, x, bstride, &styles, p.s_total, l.s_offset, &pre, &act_a, None, 1, None);
                     synth.push(ds.pop().expect("demod dispatch"));
@@ -539,17 +538,6 @@ impl GpuGenerator {
             pass.set_pipeline(self.kernels.get(d.kernel));
             pass.set_bind_group(0, &d.bind, &[]);
             pass.dispatch_workgroups(d.groups.0, y_override.unwrap_or(d.groups.1), 1);
-        }
-    }
-
-    /// Encodes the mapping layers for `rows` rows (linear.wgsl: 4 × 4 blocks, or one column per invocation for 1 row).
-    fn encode_mapping(&self, pass: &mut wgpu::ComputePass<'_>, dispatches: &[Dispatch], rows: usize) {
-        let d = self.packed.d;
-        for disp in dispatches {
-            pass.set_pipeline(self.kernels.get(disp.kernel));
-            pass.set_bind_group(0, &disp.bind, &[]);
-            let x = if rows == 1 { div_ceil(d, 64) } else { div_ceil(d / 4, 64) };
-            pass.dispatch_workgroups(x as u32, div_ceil(rows, 4) as u32, 1);
         }
     }
 
@@ -682,7 +670,7 @@ impl GpuGenerator {
                 {
                     let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("modi"), timestamp_writes: None });
                     if map_mode {
-                        g.encode_mapping(&mut pass, &plan.mapping, rows);
+                        g.encode(&mut pass, &plan.mapping, Some(div_ceil(rows, 4) as u32));
                     }
                     g.encode(&mut pass, std::slice::from_ref(&plan.compose), None);
                     g.encode(&mut pass, &plan.synth, None);
@@ -735,7 +723,7 @@ impl GpuGenerator {
         let all: Vec<(&Dispatch, Option<u32>)> = plan
             .mapping
             .iter()
-            .map(|x| (x, None))
+            .map(|x| (x, Some(div_ceil(batch, 4) as u32)))
             .chain(std::iter::once((&plan.compose, None)))
             .chain(plan.synth.iter().map(|x| (x, None)))
             .collect();
@@ -749,11 +737,7 @@ impl GpuGenerator {
                 let mut enc = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
                 {
                     let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: None, timestamp_writes: None });
-                    if disp.label.starts_with("mapping.") {
-                        self.encode_mapping(&mut pass, std::slice::from_ref(disp), batch);
-                    } else {
-                        self.encode(&mut pass, std::slice::from_ref(disp), y);
-                    }
+                    self.encode(&mut pass, std::slice::from_ref(disp), y);
                 }
                 self.queue.submit(Some(enc.finish()));
                 self.device
@@ -790,7 +774,7 @@ impl GpuGenerator {
                 enc.copy_buffer_to_buffer(&upload, (start * d * 4) as u64, &plan.z, 0, (cb * d * 4) as u64);
                 {
                     let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("mapping"), timestamp_writes: None });
-                    g.encode_mapping(&mut pass, &plan.mapping, cb);
+                    g.encode(&mut pass, &plan.mapping, Some(div_ceil(cb, 4) as u32));
                 }
                 enc.copy_buffer_to_buffer(&plan.latent_in, 0, &readback, (start * d * 4) as u64, (cb * d * 4) as u64);
                 start += cb;
