@@ -37,6 +37,8 @@ pub struct Script {
     /// Measure for this many seconds: play, and change the A → B slider every `change_every_s`.
     pub measure_s: Option<f64>,
     pub change_every_s: f64,
+    /// MSAA samples of the 3D viewport (4 or 1).
+    pub msaa: u32,
 }
 
 impl Script {
@@ -92,10 +94,14 @@ impl ModiApp {
         }
         let (gfx, renderer, plan) = match cc.wgpu_render_state.as_ref() {
             Some(rs) => {
-                crate::render::install(rs);
+                crate::render::install(rs, script.msaa);
                 let info = rs.adapter.get_info();
-                let renderer = format!("wgpu {:?} {} ({:?})", info.backend, info.name, info.device_type);
                 let software = info.device_type == eframe::wgpu::DeviceType::Cpu;
+                let mut renderer = format!("wgpu {:?} {} ({:?})", info.backend, info.name, info.device_type);
+                if software {
+                    // measured on lavapipe under Xvfb: glow draws the same window about 3x faster
+                    renderer.push_str("; software rasteriser: --renderer glow is faster here");
+                }
                 let plan = match backend {
                     BackendArg::Cpu => BackendPlan::Cpu { reason: "--backend cpu".into() },
                     #[cfg(feature = "gpu")]
@@ -231,7 +237,9 @@ impl ModiApp {
             self.state.playback.playing = false;
             self.state.playback.time_s = t.clamp(0.0, self.state.playback.last_time());
         }
-        let ready = if self.script.shot_time.is_some() { self.run.frames_with_motion >= 3 } else { self.run.frames_with_motion >= self.script.play_frames.max(3) };
+        // wait for the gallery too, so the screenshot shows the whole app
+        let frames_ok = if self.script.shot_time.is_some() { self.run.frames_with_motion >= 3 } else { self.run.frames_with_motion >= self.script.play_frames.max(3) };
+        let ready = frames_ok && self.state.gallery.pending.is_none() && !self.state.busy();
         if !ready {
             return;
         }
@@ -300,6 +308,8 @@ impl eframe::App for ModiApp {
         if let Some(r) = self.view.last_viewport {
             self.viewport_px = [r.left() * ppp, r.top() * ppp, r.right() * ppp, r.bottom() * ppp];
         }
+        let ctx = ui.ctx().clone();
+        self.step_script(&ctx);
         for o in self.state.outbox.drain(..) {
             match o {
                 Outgoing::Motion(j) => self.worker.submit(j),
@@ -307,8 +317,6 @@ impl eframe::App for ModiApp {
                 Outgoing::Model(m) => self.worker.load_model(m),
             }
         }
-        let ctx = ui.ctx().clone();
-        self.step_script(&ctx);
         let now = Instant::now();
         if self.state.current.is_some() {
             self.state.frame_drawn(now);

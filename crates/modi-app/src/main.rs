@@ -69,6 +69,12 @@ struct Args {
     measure: Option<f64>,
     #[arg(long, default_value_t = 0.5)]
     change_every: f64,
+    /// MSAA samples of the 3D viewport: 4 (smooth) or 1 (cheapest on software rasterisers).
+    #[arg(long, default_value_t = 4)]
+    msaa: u32,
+    /// Present without waiting for vertical sync.
+    #[arg(long)]
+    no_vsync: bool,
     /// Window size in points, WxH.
     #[arg(long, default_value = "1280x800")]
     size: String,
@@ -89,6 +95,7 @@ fn main() -> Result<()> {
         info_out: args.report.clone(),
         measure_s: args.measure,
         change_every_s: args.change_every.max(0.05),
+        msaa: args.msaa,
     };
     let headless = script.is_active();
     let backend = match args.backend {
@@ -125,6 +132,10 @@ fn main() -> Result<()> {
             centered: true,
             ..Default::default()
         };
+        let mut options = options;
+        if args.no_vsync {
+            options.wgpu_options.surface.present_mode = eframe::wgpu::PresentMode::AutoNoVsync;
+        }
         let (seed, psi, script, res) = (args.seed, args.psi, script.clone(), result.clone());
         let run = eframe::run_native(
             "modi-app",

@@ -64,7 +64,7 @@ impl ModelInfo {
             ),
         ];
         for (key, v) in &m.provenance {
-            rows.push((key.clone(), v.as_str().map(str::to_string).unwrap_or_else(|| v.to_string())));
+            rows.push((key.clone(), v.as_str().map(str::to_string).unwrap_or_else(|| v.to_string().replace(',', ", "))));
         }
         rows
     }

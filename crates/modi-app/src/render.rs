@@ -2,7 +2,7 @@
 //!
 //! [`ViewportRenderer`] lives in the egui renderer's `callback_resources`. Each frame the UI builds a
 //! [`crate::scene::Scene`] and hands it to a [`ViewportCallback`]: its `prepare` draws the scene into an
-//! offscreen 4× MSAA colour + depth target of the viewport's pixel size (on egui's command encoder), and its `paint`
+//! offscreen colour + depth target (4× MSAA by default) of the viewport's pixel size (on egui's command encoder), and its `paint`
 //! blits the resolved image into egui's render pass inside the callback's rect. Capsules are instanced from one
 //! unit-capsule template (two hemispheres joined by a cylinder) and lit in the fragment shader; the grid and the
 //! trajectory are a line list. [`render_offscreen`] draws the same scene into an image without a window (tests).
@@ -17,7 +17,6 @@ use crate::scene::{Capsule, LineVertex, Scene};
 const SHADER: &str = include_str!("../shaders/viewport.wgsl");
 const COLOUR_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8Unorm;
 const DEPTH_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
-const SAMPLES: u32 = 4;
 /// Segments around a capsule and rings per hemisphere of the template.
 const SEG: u32 = 16;
 const HALF: u32 = 6;
@@ -57,7 +56,8 @@ pub fn capsule_template() -> (Vec<[f32; 4]>, Vec<u32>) {
 
 struct Targets {
     size: [u32; 2],
-    msaa: wgpu::TextureView,
+    /// The multisampled colour target (`None` without MSAA: draw straight into `resolve`).
+    msaa: Option<wgpu::TextureView>,
     resolve_tex: wgpu::Texture,
     resolve: wgpu::TextureView,
     depth: wgpu::TextureView,
@@ -84,6 +84,8 @@ pub struct ViewportRenderer {
     targets: Option<Targets>,
     /// Counts drawn in the last prepared frame.
     counts: (u32, u32),
+    /// MSAA samples of the offscreen target (1 or 4).
+    samples: u32,
 }
 
 fn buffer(device: &wgpu::Device, label: &str, bytes: u64, usage: wgpu::BufferUsages) -> wgpu::Buffer {
@@ -91,8 +93,10 @@ fn buffer(device: &wgpu::Device, label: &str, bytes: u64, usage: wgpu::BufferUsa
 }
 
 impl ViewportRenderer {
-    /// Creates pipelines; `target_format` is egui's render target (for the blit), `None` for offscreen use.
-    pub fn new(device: &wgpu::Device, target_format: Option<wgpu::TextureFormat>) -> Self {
+    /// Creates pipelines; `target_format` is egui's render target (for the blit), `None` for offscreen use;
+    /// `samples`: MSAA of the 3D image, 4 (smooth edges) or 1 (cheapest on software rasterisers).
+    pub fn new(device: &wgpu::Device, target_format: Option<wgpu::TextureFormat>, samples: u32) -> Self {
+        let samples = if samples >= 4 { 4 } else { 1 };
         let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
             label: Some("modi-app viewport.wgsl"),
             source: wgpu::ShaderSource::Wgsl(SHADER.into()),
@@ -122,7 +126,7 @@ impl ViewportRenderer {
             stencil: Default::default(),
             bias: Default::default(),
         });
-        let msaa = wgpu::MultisampleState { count: SAMPLES, mask: !0, alpha_to_coverage_enabled: false };
+        let msaa = wgpu::MultisampleState { count: samples, mask: !0, alpha_to_coverage_enabled: false };
         let colour_target = [Some(wgpu::ColorTargetState { format: COLOUR_FORMAT, blend: None, write_mask: wgpu::ColorWrites::ALL })];
         let v4 = |loc: u32, off: u64| wgpu::VertexAttribute { format: wgpu::VertexFormat::Float32x4, offset: off, shader_location: loc };
         let capsule_buffers = [
@@ -275,6 +279,7 @@ impl ViewportRenderer {
             line_cap: 1024,
             targets: None,
             counts: (0, 0),
+            samples,
         }
     }
 
@@ -296,8 +301,8 @@ impl ViewportRenderer {
             })
         };
         let att = wgpu::TextureUsages::RENDER_ATTACHMENT;
-        let msaa = tex("viewport msaa", COLOUR_FORMAT, SAMPLES, att).create_view(&Default::default());
-        let depth = tex("viewport depth", DEPTH_FORMAT, SAMPLES, att).create_view(&Default::default());
+        let msaa = (self.samples > 1).then(|| tex("viewport msaa", COLOUR_FORMAT, self.samples, att).create_view(&Default::default()));
+        let depth = tex("viewport depth", DEPTH_FORMAT, self.samples, att).create_view(&Default::default());
         let resolve_tex = tex(
             "viewport image",
             COLOUR_FORMAT,
@@ -344,10 +349,13 @@ impl ViewportRenderer {
         let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
             label: Some("modi viewport"),
             color_attachments: &[Some(wgpu::RenderPassColorAttachment {
-                view: &t.msaa,
+                view: t.msaa.as_ref().unwrap_or(&t.resolve),
                 depth_slice: None,
-                resolve_target: Some(&t.resolve),
-                ops: wgpu::Operations { load: wgpu::LoadOp::Clear(wgpu::Color { r, g, b, a }), store: wgpu::StoreOp::Discard },
+                resolve_target: t.msaa.as_ref().map(|_| &t.resolve),
+                ops: wgpu::Operations {
+                    load: wgpu::LoadOp::Clear(wgpu::Color { r, g, b, a }),
+                    store: if t.msaa.is_some() { wgpu::StoreOp::Discard } else { wgpu::StoreOp::Store },
+                },
             })],
             depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
                 view: &t.depth,
@@ -382,8 +390,8 @@ impl ViewportRenderer {
 }
 
 /// Puts a [`ViewportRenderer`] into eframe's renderer (call once, at app creation).
-pub fn install(rs: &egui_wgpu::RenderState) {
-    let r = ViewportRenderer::new(&rs.device, Some(rs.target_format));
+pub fn install(rs: &egui_wgpu::RenderState, samples: u32) {
+    let r = ViewportRenderer::new(&rs.device, Some(rs.target_format), samples);
     rs.renderer.write().callback_resources.insert(r);
 }
 
@@ -423,8 +431,8 @@ pub fn paint_viewport(painter: &egui::Painter, rect: egui::Rect, pixels_per_poin
 }
 
 /// Draws `scene` into a `size` image without a window; returns RGBA8 rows, `size[0] * 4` bytes each.
-pub fn render_offscreen(device: &wgpu::Device, queue: &wgpu::Queue, scene: &Scene, size: [u32; 2]) -> Result<Vec<u8>, String> {
-    let mut r = ViewportRenderer::new(device, None);
+pub fn render_offscreen(device: &wgpu::Device, queue: &wgpu::Queue, scene: &Scene, size: [u32; 2], samples: u32) -> Result<Vec<u8>, String> {
+    let mut r = ViewportRenderer::new(device, None, samples);
     let mut enc = device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("offscreen") });
     r.draw(device, queue, &mut enc, scene, size);
     let row = (size[0] * 4).div_ceil(256) * 256;

@@ -89,7 +89,7 @@ pub fn app_ui(ui: &mut egui::Ui, state: &mut AppState, view: &mut ViewOptions, g
 
     egui::Panel::bottom("status").show(ui, |ui| status_bar(ui, state));
     egui::Panel::bottom("timeline").show(ui, |ui| timeline(ui, state));
-    egui::Panel::left("latent").default_size(300.0).show(ui, |ui| {
+    egui::Panel::left("latent").default_size(300.0).max_size(420.0).show(ui, |ui| {
         egui::ScrollArea::vertical().show(ui, |ui| {
             latent_panel(ui, state, &mut spec, &mut actions);
             if view.show_gallery {
@@ -98,7 +98,7 @@ pub fn app_ui(ui: &mut egui::Ui, state: &mut AppState, view: &mut ViewOptions, g
             }
         });
     });
-    egui::Panel::right("info").default_size(300.0).show(ui, |ui| {
+    egui::Panel::right("info").default_size(320.0).max_size(420.0).show(ui, |ui| {
         egui::ScrollArea::vertical().show(ui, |ui| info_panel(ui, state, &mut actions));
     });
     egui::CentralPanel::default().show(ui, |ui| viewport(ui, state, view, gfx));
@@ -271,7 +271,6 @@ fn gallery_panel(ui: &mut egui::Ui, state: &mut AppState, actions: &mut Vec<Acti
             }
         }
     });
-    ui.request_repaint();
 }
 
 /// Draws capsules as thick projected segments (painter fallback and thumbnails), far ones first.
@@ -403,13 +402,13 @@ fn timeline(ui: &mut egui::Ui, state: &mut AppState) {
         ui.separator();
         ui.monospace(pb.counter());
     });
-    let mut frame = pb.frame();
-    let last = pb.frames - 1;
+    // 1-based, like the frame counter
+    let mut frame = pb.frame() + 1;
     let w = ui.available_width();
     ui.spacing_mut().slider_width = (w - 80.0).max(100.0);
-    if ui.add(egui::Slider::new(&mut frame, 0..=last).text("frame")).changed() {
+    if ui.add(egui::Slider::new(&mut frame, 1..=pb.frames).text("frame")).changed() {
         pb.playing = false;
-        pb.set_frame(frame);
+        pb.set_frame(frame.saturating_sub(1));
     }
     // contact tracks: one row per foot, red where the generated label says contact
     let Some(m) = &state.model else { return };
@@ -526,13 +525,14 @@ fn info_panel(ui: &mut egui::Ui, state: &mut AppState, actions: &mut Vec<Action>
     ui.separator();
     if let Some(m) = &state.model {
         egui::CollapsingHeader::new("Model card").default_open(true).show(ui, |ui| {
-            egui::Grid::new("card").striped(true).show(ui, |ui| {
-                for (k, v) in m.card() {
-                    ui.label(k);
-                    ui.label(v);
-                    ui.end_row();
-                }
-            });
+            for (k, v) in m.card() {
+                // long provenance values (training configs) are cut; the full text is on hover
+                let short: String = if v.chars().count() > 90 { v.chars().take(90).chain("…".chars()).collect() } else { v.clone() };
+                ui.horizontal_wrapped(|ui| {
+                    ui.label(RichText::new(format!("{k}:")).strong());
+                    ui.label(short).on_hover_text(v);
+                });
+            }
         });
         egui::CollapsingHeader::new("Architecture").default_open(false).show(ui, |ui| {
             for l in m.architecture() {
