@@ -109,3 +109,21 @@ fn bad_requests_are_errors_not_panics() {
     assert!(gpu.generate(&req).is_err());
     assert!(gpu.map(&[f32::NAN; 64], 1).is_err());
 }
+
+#[test]
+fn a_callers_device_gives_the_same_result() {
+    common::setup_env();
+    let model = random_model(meta_for(jasper_skeleton(), &[16, 8, 8, 8, 4], 4, 64).unwrap(), 9);
+    let Some(mut own) = common::generator(&model) else { return };
+    // The caller's own device (as eframe would create it), shared with the generator.
+    let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+    let adapter = pollster::block_on(instance.request_adapter(&Default::default())).expect("adapter");
+    let (device, queue) = pollster::block_on(adapter.request_device(&Default::default())).expect("device");
+    let mut shared = modi_gpu::GpuGenerator::with_device(&model, device.clone(), queue.clone()).unwrap();
+    assert_eq!(shared.adapter_info().name, adapter.get_info().name);
+    let z = modi_core::rng::z_for_seeds(3, 2, 64);
+    let req = Request { latents: Latents::Z { z, mix: None }, batch: 2, truncation: None, sub_motions: false };
+    let a = own.generate(&req).unwrap();
+    let b = shared.generate(&req).unwrap();
+    assert_eq!(a.motion, b.motion, "same kernels on the same adapter give identical results");
+}
