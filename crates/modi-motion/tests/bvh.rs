@@ -1,5 +1,6 @@
 //! BVH: export -> import -> FK round trips (<= 1e-4 m), parser variants checked against hand-written rotation
 //! matrices, malformed input, and (with MODI_DATA_DIR) the shared fixture files.
+#![allow(clippy::needless_range_loop)]
 mod common;
 
 use common::*;

@@ -1,5 +1,6 @@
 //! glTF export: every file the suite writes is checked by the Khronos glTF-Validator (0 errors, 0 warnings) and read
 //! back with the `gltf` crate; world positions sampled at every frame match FK of the source within 1e-5 m.
+#![allow(clippy::needless_range_loop)]
 mod common;
 
 use common::*;
