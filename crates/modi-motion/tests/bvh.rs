@@ -469,6 +469,8 @@ fn written_bvh_matches_the_python_reader() {
 fn random_skeletons_round_trip_through_bvh_and_gltf() {
     // 40 random trees (random branching, every edge rotating): generic BVH <= 1e-4 m, glTF <= 1e-5 m
     let (mut worst_bvh, mut worst_gltf) = (0.0f32, 0.0f32);
+    let dir = tempfile::tempdir().unwrap();
+    let mut files = Vec::new();
     for seed in 0..40u64 {
         let s = random_skeleton(2 + (seed as usize * 7) % 30, 1000 + seed);
         let m = random_motion(&s, 3 + (seed as usize % 9), 2000 + seed);
@@ -482,7 +484,11 @@ fn random_skeletons_round_trip_through_bvh_and_gltf() {
         let opts = modi_motion::GltfOptions { anim_only: seed % 2 == 0, ..Default::default() };
         let bytes = modi_motion::gltf_bytes(&s, &[modi_motion::Clip { name: "c", motion: &m }], &opts, modi_motion::GltfFormat::Glb).unwrap();
         worst_gltf = worst_gltf.max(gltf_world_error(&bytes, &s, &m, &fk));
+        let path = dir.path().join(format!("random_{seed}.glb"));
+        modi_motion::io::write_atomic(&path, &bytes).unwrap();
+        files.push(path);
     }
+    validate_gltf(&files);
     println!("random skeletons: BVH round trip {worst_bvh:.2e} m, glTF round trip {worst_gltf:.2e} m");
     assert!(worst_bvh <= TOL_M, "{worst_bvh}");
     assert!(worst_gltf <= 1e-5, "{worst_gltf}");
