@@ -163,16 +163,10 @@ fn bad_model_file_keeps_previous_model() {
     assert!(state.messages.last().unwrap().error);
 }
 
-/// Loads a model and its first motion into a state (through a real worker).
-fn ready_state() -> AppState {
-    let w = Worker::spawn(BackendPlan::Cpu { reason: "test".into() }, Box::new(|| {}));
-    let mut state = AppState::new(3);
-    w.load_model(ModelSource::Loaded(Box::new(random_model(4, &DEV_CHANNELS).unwrap()), "random".into()));
+/// Forwards the state's jobs to the worker and applies replies until `done` (or a timeout).
+fn pump(w: &Worker, state: &mut AppState, done: impl Fn(&AppState) -> bool) {
     let t0 = Instant::now();
-    while state.current.is_none() && t0.elapsed() < WAIT {
-        if let Some(r) = w.recv_timeout(WAIT) {
-            state.handle(r);
-        }
+    loop {
         for o in state.outbox.drain(..).collect::<Vec<_>>() {
             match o {
                 Outgoing::Motion(j) => w.submit(j),
@@ -180,9 +174,74 @@ fn ready_state() -> AppState {
                 Outgoing::Model(m) => w.load_model(m),
             }
         }
+        if done(state) {
+            return;
+        }
+        assert!(t0.elapsed() < WAIT, "timed out");
+        if let Some(r) = w.recv_timeout(Duration::from_millis(200)) {
+            state.handle(r);
+        }
     }
+}
+
+/// A worker and a state with a model and its first motion.
+fn ready() -> (Worker, AppState) {
+    let w = Worker::spawn(BackendPlan::Cpu { reason: "test".into() }, Box::new(|| {}));
+    let mut state = AppState::new(3);
+    w.load_model(ModelSource::Loaded(Box::new(random_model(4, &DEV_CHANNELS).unwrap()), "random".into()));
+    pump(&w, &mut state, |s| s.current.is_some() && s.pending.is_none());
+    (w, state)
+}
+
+fn ready_state() -> AppState {
+    ready().1
+}
+
+/// Save the W+ on screen, change the latent, load the file back into A: the same motion comes back (ψ = 1), and
+/// bad files / paths leave the state as it was, with a message.
+#[test]
+fn latent_files_round_trip_and_bad_input_through_the_state() {
+    let (w, mut state) = ready();
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("w.npy");
+    // a truncated motion first, so the saved W+ is the truncated one
+    state.edit(|s| s.psi = 0.6);
+    pump(&w, &mut state, |s| s.pending.is_none() && s.current.as_ref().is_some_and(|c| c.result.spec.psi == 0.6));
+    let shown = state.current.as_ref().unwrap().result.tensor.clone();
+    state.save_latent(&p);
+    assert!(!state.messages.last().unwrap().error, "{:?}", state.messages.last());
+    state.random_a();
+    pump(&w, &mut state, |s| s.pending.is_none());
+    assert_ne!(state.current.as_ref().unwrap().result.tensor, shown);
+    state.load_latent(&p);
+    assert!(matches!(state.spec.a, LatentSource::WPlus(_)) && state.spec.psi == 1.0);
+    pump(&w, &mut state, |s| s.pending.is_none());
+    let back = &state.current.as_ref().unwrap().result.tensor;
+    let err = max_abs_diff(back, &shown);
+    assert!(err == 0.0, "reloaded W+ motion differs by {err}");
+
+    let spec = state.spec.clone();
+    let undo = state.undo.len();
+    state.export(&dir.path().join("missing/dir/m.glb"));
+    let m = state.messages.last().unwrap();
+    assert!(m.error && m.text.contains("missing/dir"), "{m:?}");
+    std::fs::write(dir.path().join("bad.npy"), b"\x93NUMPY\x01\x00\x10\x00{'descr': '<f4'}").unwrap();
+    state.load_latent(&dir.path().join("bad.npy"));
+    assert!(state.messages.last().unwrap().error);
+    // a model file that fails to load: message, previous model and motion stay
+    let bad = dir.path().join("broken.safetensors");
+    std::fs::write(&bad, [0u8; 64]).unwrap();
+    let name = state.model.as_ref().unwrap().meta.name.clone();
+    state.load_model_path(&bad);
+    pump(&w, &mut state, |s| s.loading_model.is_none());
+    assert!(state.messages.last().unwrap().text.contains("broken.safetensors"));
+    assert_eq!(state.model.as_ref().unwrap().meta.name, name);
     assert!(state.current.is_some());
-    state
+    assert_eq!((state.spec.clone(), state.undo.len()), (spec, undo));
+    // the app still generates after all that
+    state.edit(|s| s.blend = 0.5);
+    pump(&w, &mut state, |s| s.pending.is_none());
+    assert_eq!(state.current.as_ref().unwrap().result.spec.blend, 0.5);
 }
 
 fn motion_jobs(state: &mut AppState) -> Vec<MotionJob> {
