@@ -130,8 +130,10 @@ mod tests {
     #[test]
     fn rejects_bad_files() {
         let mut b = to_bytes(&[2], &[1.0, 2.0]);
-        let s = String::from_utf8_lossy(&b).replace("<f4", "<f8").into_bytes();
-        assert!(matches!(from_bytes(&s, "d.npy"), Err(NpyError::Dtype { .. })));
+        let mut s = b.clone();
+        let at = s.windows(3).position(|w| w == b"<f4").unwrap();
+        s[at..at + 3].copy_from_slice(b"<f8");
+        assert!(matches!(from_bytes(&s, "d.npy"), Err(NpyError::Dtype { .. })), "{:?}", from_bytes(&s, "d.npy"));
         b.pop();
         assert!(matches!(from_bytes(&b, "t.npy"), Err(NpyError::Format { .. })));
         let nan = to_bytes(&[2], &[1.0, f32::NAN]);
