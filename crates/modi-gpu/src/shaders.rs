@@ -15,7 +15,9 @@ macro_rules! shader {
     };
 }
 
-/// Mapping network layer (EqualLinear with optional PixelNorm and leaky ReLU).
+/// The whole mapping network in one dispatch (latent_dim ≤ 512).
+pub const MAPPING: Shader = shader!("mapping.wgsl");
+/// Mapping network layer (EqualLinear with optional PixelNorm and leaky ReLU); also conv1 as `s · K`.
 pub const LINEAR: Shader = shader!("linear.wgsl");
 /// W+ composition: style mixing and truncation.
 pub const COMPOSE: Shader = shader!("compose.wgsl");
@@ -71,6 +73,7 @@ pub const TO_MOTION: Shader = shader!("to_motion.wgsl");
 
 /// Every shader, in registry order.
 pub const ALL: &[Shader] = &[
+    MAPPING,
     LINEAR,
     COMPOSE,
     STYLES,
