@@ -62,6 +62,20 @@ struct ScriptRun {
     started: Option<Instant>,
 }
 
+/// What the app starts with.
+pub struct Launch {
+    /// The first model (`None` when there is none: `startup_error` says why).
+    pub model: Option<ModelSource>,
+    pub startup_error: Option<String>,
+    /// Seed of latent A.
+    pub seed: u64,
+    /// Initial truncation ψ.
+    pub psi: Option<f32>,
+    pub backend: BackendArg,
+    pub script: Script,
+    pub result: ScriptResult,
+}
+
 /// The app.
 pub struct ModiApp {
     pub state: AppState,
@@ -78,16 +92,8 @@ pub struct ModiApp {
 impl ModiApp {
     /// Creates the app inside eframe: picks the generator backend from the renderer, starts the worker and queues
     /// the first model.
-    pub fn new(
-        cc: &eframe::CreationContext<'_>,
-        model: Option<ModelSource>,
-        startup_error: Option<String>,
-        seed: u64,
-        psi: Option<f32>,
-        backend: BackendArg,
-        script: Script,
-        result: ScriptResult,
-    ) -> Self {
+    pub fn new(cc: &eframe::CreationContext<'_>, launch: Launch) -> Self {
+        let Launch { model, startup_error, seed, psi, backend, script, result } = launch;
         let mut state = AppState::new(seed);
         if let Some(p) = psi {
             state.spec.psi = p;
@@ -285,10 +291,11 @@ pub fn save_png(path: &std::path::Path, img: &egui::ColorImage) -> Result<(), St
 impl eframe::App for ModiApp {
     fn ui(&mut self, ui: &mut egui::Ui, _frame: &mut eframe::Frame) {
         let t0 = Instant::now();
-        if let Some(prev) = self.last_frame {
-            if self.state.playback.playing && self.state.current.is_some() {
-                self.state.timings.frame_ms.push(t0.duration_since(prev).as_secs_f64() * 1e3);
-            }
+        if let Some(prev) = self.last_frame
+            && self.state.playback.playing
+            && self.state.current.is_some()
+        {
+            self.state.timings.frame_ms.push(t0.duration_since(prev).as_secs_f64() * 1e3);
         }
         self.last_frame = Some(t0);
         while let Some(reply) = self.worker.try_recv() {

@@ -6,7 +6,7 @@ use std::sync::{Arc, Mutex};
 use anyhow::{Result, bail};
 use clap::{Parser, ValueEnum};
 use eframe::egui;
-use modi_app::app::{BackendArg, ModiApp, Script, ScriptResult};
+use modi_app::app::{BackendArg, Launch, ModiApp, Script, ScriptResult};
 use modi_app::model_info::{DEV_CHANNELS, random_model};
 use modi_app::worker::ModelSource;
 
@@ -140,7 +140,9 @@ fn main() -> Result<()> {
         let run = eframe::run_native(
             "modi-app",
             options,
-            Box::new(move |cc| Ok(Box::new(ModiApp::new(cc, model, startup_error, seed, psi, backend, script, res)))),
+            Box::new(move |cc| {
+                Ok(Box::new(ModiApp::new(cc, Launch { model, startup_error, seed, psi, backend, script, result: res })))
+            }),
         );
         match run {
             Ok(()) => break,

@@ -37,7 +37,7 @@ impl Playback {
 
     /// Advances by `dt` seconds of wall time while playing; wraps when looping, stops at the last frame otherwise.
     pub fn advance(&mut self, dt: f64) {
-        if !self.playing || !(dt.is_finite() && dt > 0.0) {
+        if !(self.playing && dt.is_finite() && dt > 0.0) {
             return;
         }
         let t = self.time_s + dt * self.speed as f64;

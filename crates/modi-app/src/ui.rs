@@ -55,6 +55,8 @@ fn colour(c: [f32; 4]) -> Color32 {
     Color32::from_rgb((c[0] * 255.0) as u8, (c[1] * 255.0) as u8, (c[2] * 255.0) as u8)
 }
 
+const NO_FILE: &str = "no file chosen (if no dialog opened, this desktop has no file-dialog portal: type the path)";
+
 /// Opens a native file dialog; `None` when cancelled or when no dialog service is available.
 fn pick_file(save: bool, filters: &[(&str, &[&str])]) -> Option<PathBuf> {
     let mut d = rfd::FileDialog::new();
@@ -447,10 +449,13 @@ fn info_panel(ui: &mut egui::Ui, state: &mut AppState, actions: &mut Vec<Action>
     ui.label("model (.safetensors)");
     ui.horizontal(|ui| {
         ui.add(egui::TextEdit::singleline(&mut state.paths.model).desired_width(170.0).hint_text("path/to/model.safetensors"));
-        if ui.button("browse").on_hover_text("browse").clicked() {
-            if let Some(p) = pick_file(false, &[("MoDi model", &["safetensors"])]) {
-                state.paths.model = p.display().to_string();
-                actions.push(Action::LoadModel(p));
+        if ui.button("browse").on_hover_text("native file dialog").clicked() {
+            match pick_file(false, &[("MoDi model", &["safetensors"])]) {
+                Some(p) => {
+                    state.paths.model = p.display().to_string();
+                    actions.push(Action::LoadModel(p));
+                }
+                None => state.info(NO_FILE),
             }
         }
         if ui.button("load").clicked() {
@@ -467,8 +472,9 @@ fn info_panel(ui: &mut egui::Ui, state: &mut AppState, actions: &mut Vec<Action>
     ui.horizontal(|ui| {
         ui.add(egui::TextEdit::singleline(&mut state.paths.export).desired_width(170.0));
         if ui.button("browse").clicked() {
-            if let Some(p) = pick_file(true, &[("glTF binary", &["glb"]), ("BVH", &["bvh"]), ("NumPy", &["npy"])]) {
-                state.paths.export = p.display().to_string();
+            match pick_file(true, &[("glTF binary", &["glb"]), ("BVH", &["bvh"]), ("NumPy", &["npy"])]) {
+                Some(p) => state.paths.export = p.display().to_string(),
+                None => state.info(NO_FILE),
             }
         }
         if ui.button("export").clicked() {
@@ -486,8 +492,9 @@ fn info_panel(ui: &mut egui::Ui, state: &mut AppState, actions: &mut Vec<Action>
     ui.horizontal(|ui| {
         ui.add(egui::TextEdit::singleline(&mut state.paths.latent).desired_width(170.0));
         if ui.button("browse").clicked() {
-            if let Some(p) = pick_file(false, &[("NumPy", &["npy"])]) {
-                state.paths.latent = p.display().to_string();
+            match pick_file(false, &[("NumPy", &["npy"])]) {
+                Some(p) => state.paths.latent = p.display().to_string(),
+                None => state.info(NO_FILE),
             }
         }
     });
