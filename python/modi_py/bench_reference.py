@@ -1,7 +1,9 @@
-"""Benchmark of the PyTorch reference generator on CPU (the official dense masked-weight layout), for `modi bench`.
+"""Benchmark of the PyTorch generators on CPU, for `modi bench`.
 
+`--impl official`: `reference.OfficialGenerator`, the official code's dense masked 5-D weights (conv3d path);
+`--impl gathered`: the trainer's `nets.Generator`, the same math over the sparse neighbour edges.
 Prints one line per batch size: `batch B ms_per_call motions_per_s`. Usage:
-`python3 python/modi_py/bench_reference.py --channels 256,128,64,64,32 --batches 1,16,256 --seconds 3`.
+`python3 python/modi_py/bench_reference.py --impl official --channels 256,128,64,64,32 --batches 1,16,256 --seconds 3`.
 Uses all torch threads of the machine (torch default) and float32, no autograd.
 """
 
@@ -25,10 +27,16 @@ def main(argv=None) -> None:
     ap.add_argument("--channels", default="256,128,64,64,32")
     ap.add_argument("--batches", default="1,16,256")
     ap.add_argument("--seconds", type=float, default=3.0)
+    ap.add_argument("--impl", choices=["official", "gathered"], default="official")
     a = ap.parse_args(argv)
     channels = [int(c) for c in a.channels.split(",")]
     torch.manual_seed(0)
-    g = OfficialGenerator(JASPER_PARENTS, JASPER_FEET, channels, OFFICIAL_FRAMES).eval()
+    if a.impl == "official":
+        g = OfficialGenerator(JASPER_PARENTS, JASPER_FEET, channels, OFFICIAL_FRAMES).eval()
+    else:
+        from modi_py.hierarchy import build_hierarchy
+        from modi_py.nets import Generator
+        g = Generator(build_hierarchy(JASPER_PARENTS, JASPER_FEET), channels, OFFICIAL_FRAMES).eval()
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads", flush=True)
     for b in (int(x) for x in a.batches.split(",")):
         z = torch.randn(b, 512)

@@ -313,7 +313,8 @@ pub struct BenchArgs {
     #[arg(long, default_value_t = 3.0)]
     pub seconds: f64,
     /// Backends to measure.
-    #[arg(long, value_delimiter = ',', default_value = "cpu,gpu,torch")]
+    /// (torch = the official dense-weight layout in PyTorch, torch-gathered = PyTorch over the neighbour edges)
+    #[arg(long, value_delimiter = ',', default_value = "cpu,gpu,torch,torch-gathered")]
     pub backends: Vec<String>,
     /// Benchmark this model file instead of a random official-size network (channels 256/128/64/64/32, Jasper).
     #[arg(long)]
@@ -376,22 +377,25 @@ pub fn bench(a: BenchArgs) -> Result<()> {
                     rows.push((name.clone(), b, ms, mps));
                 }
             }
-            "torch" => match torch_bench(&a, &model) {
-                Ok(lines) => {
-                    for (b, ms, mps) in lines {
-                        println!("{:<34} {b:>6} {ms:>12.2} {mps:>12.1}", "pytorch reference (cpu)");
+            "torch" | "torch-gathered" => {
+                let (imp, label) = if backend == "torch" { ("official", "pytorch official layout (cpu)") } else { ("gathered", "pytorch gathered (cpu)") };
+                match torch_bench(&a, &model, imp) {
+                    Ok(lines) => {
+                        for (b, ms, mps) in lines {
+                            println!("{label:<34} {b:>6} {ms:>12.2} {mps:>12.1}");
+                        }
                     }
+                    Err(e) => println!("{label:<34} unavailable: {e:#}"),
                 }
-                Err(e) => println!("{:<34} unavailable: {e:#}", "pytorch reference (cpu)"),
-            },
-            other => bail!("unknown backend {other:?} (expected cpu, gpu, torch)"),
+            }
+            other => bail!("unknown backend {other:?} (expected cpu, gpu, torch, torch-gathered)"),
         }
     }
     Ok(())
 }
 
 /// Runs `python/modi_py/bench_reference.py` (the official dense-weight layout re-implemented in PyTorch).
-fn torch_bench(a: &BenchArgs, model: &Model) -> Result<Vec<(usize, f64, f64)>> {
+fn torch_bench(a: &BenchArgs, model: &Model, imp: &str) -> Result<Vec<(usize, f64, f64)>> {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../python/modi_py/bench_reference.py");
     if !script.exists() {
         bail!("{} not found (run from a source checkout)", script.display());
@@ -400,7 +404,7 @@ fn torch_bench(a: &BenchArgs, model: &Model) -> Result<Vec<(usize, f64, f64)>> {
     let batches: Vec<String> = a.batches.iter().map(|b| b.to_string()).collect();
     let out = std::process::Command::new(&a.python)
         .arg(&script)
-        .args(["--channels", &channels.join(","), "--batches", &batches.join(","), "--seconds", &a.seconds.to_string()])
+        .args(["--impl", imp, "--channels", &channels.join(","), "--batches", &batches.join(","), "--seconds", &a.seconds.to_string()])
         .output()
         .with_context(|| format!("running {}", a.python))?;
     if !out.status.success() {
