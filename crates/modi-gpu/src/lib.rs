@@ -213,7 +213,7 @@ fn scratch(device: &wgpu::Device, label: &str, floats: usize) -> wgpu::Buffer {
 /// A uniform parameter block of u32 words (padded to a multiple of 4 words).
 fn uniform(device: &wgpu::Device, label: &str, words: &[u32]) -> wgpu::Buffer {
     let mut w = words.to_vec();
-    while w.len() % 4 != 0 || w.is_empty() {
+    while !w.len().is_multiple_of(4) || w.is_empty() {
         w.push(0);
     }
     device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
@@ -905,7 +905,7 @@ impl GpuGenerator {
             let l = &self.packed.layers[li];
             let cv = shaders::CONV.get(v).ok_or_else(|| GpuError::Unsupported(format!("no conv variant {v}")))?;
             let t = if l.kind == LayerKind::Up { l.t_in } else { l.t_out };
-            if cv.up != (l.kind == LayerKind::Up) || t % cv.frames != 0 || l.o % cv.channels != 0 {
+            if cv.up != (l.kind == LayerKind::Up) || t % cv.frames != 0 || !l.o.is_multiple_of(cv.channels) {
                 return Err(GpuError::Unsupported(format!("conv variant {} does not fit layer {name}", cv.shader.file)));
             }
         }
@@ -1015,7 +1015,7 @@ fn conv_variant(up: bool, t: usize, o: usize, j: usize, batch: usize) -> usize {
     let mut fits: Vec<usize> = (0..shaders::CONV.len())
         .filter(|&i| {
             let v = &shaders::CONV[i];
-            v.up == up && t % v.frames == 0 && o % v.channels == 0 && (v.channels <= cap || v.channels == 4)
+            v.up == up && t.is_multiple_of(v.frames) && o.is_multiple_of(v.channels) && (v.channels <= cap || v.channels == 4)
         })
         .collect();
     fits.sort_by_key(|&i| std::cmp::Reverse((shaders::CONV[i].frames, shaders::CONV[i].channels)));

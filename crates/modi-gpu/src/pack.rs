@@ -92,7 +92,7 @@ fn constant_conv(model: &Model) -> Vec<f32> {
 }
 
 fn check4(problems: &mut Vec<String>, what: String, v: usize) {
-    if v == 0 || v % 4 != 0 {
+    if v == 0 || !v.is_multiple_of(4) {
         problems.push(format!("{what} is {v}, the GPU kernels need a positive multiple of 4"));
     }
 }
@@ -157,9 +157,7 @@ pub(crate) fn pack(model: &Model) -> PackedModel {
             styles_bias[offset + c] = lw.modulation_bias[c];
         }
         let (c_p, o_p) = (pad4(c_n), pad4(spec.out_channels));
-        for blk in offset / 4..(offset + c_p) / 4 {
-            styles_rows[blk] = spec.latent_row as u32;
-        }
+        styles_rows[offset / 4..(offset + c_p) / 4].fill(spec.latent_row as u32);
         let out_level = &meta.levels[spec.level];
         let in_level = if spec.kind == LayerKind::Up { &meta.levels[spec.level - 1] } else { out_level };
         let (j_out, j_in) = (out_level.topology.entities, in_level.topology.entities);
