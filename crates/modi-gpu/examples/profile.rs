@@ -1,5 +1,5 @@
 //! Per-kernel wall times of the GPU backend on a random official-size network:
-//! `cargo run --release -p modi-gpu --example profile -- [batch, default 16] [reps, default 3]`.
+//! `cargo run --release -p modi-gpu --example profile -- [batch, default 16] [reps, default 3] [tiny]`.
 
 use modi_core::builder::{OFFICIAL_CHANNELS, jasper_skeleton, meta_for, random_model};
 
@@ -7,7 +7,13 @@ fn main() {
     let args: Vec<String> = std::env::args().collect();
     let batch: usize = args.get(1).map(|s| s.parse().expect("batch")).unwrap_or(16);
     let reps: usize = args.get(2).map(|s| s.parse().expect("reps")).unwrap_or(3);
-    let model = random_model(meta_for(jasper_skeleton(), &OFFICIAL_CHANNELS, 4, 512).expect("official meta"), 7);
+    // A third argument "tiny": a 4-channel, 64-latent network (fixed costs only); "trained": channels 64/32/32/16/16.
+    let (channels, latent): (&[usize], usize) = match args.get(3).map(String::as_str) {
+        Some("tiny") => (&[4, 4, 4, 4, 4], 64),
+        Some("trained") => (&[64, 32, 32, 16, 16], 512),
+        _ => (&OFFICIAL_CHANNELS, 512),
+    };
+    let model = random_model(meta_for(jasper_skeleton(), channels, 4, latent).expect("meta"), 7);
     let mut gpu = modi_gpu::GpuGenerator::new(&model).unwrap_or_else(|e| {
         eprintln!("{e}");
         std::process::exit(1)
