@@ -31,7 +31,7 @@ pub mod shaders;
 use std::collections::HashMap;
 use std::sync::mpsc;
 
-use modi_core::latent::{Backend, GenerateError, Latents, Request, Synthesis, validate_request};
+use modi_core::latent::{Backend, GenerateError, Latents, Mix, Request, Synthesis, validate_request};
 use modi_core::meta::{LayerKind, MOTION_CHANNELS};
 use modi_core::Model;
 use wgpu::util::DeviceExt;
@@ -657,6 +657,25 @@ impl GpuGenerator {
         let meta = self.model.meta.clone();
         let (d, n) = (meta.latent_dim, meta.n_latent);
         let b = req.batch;
+        // A result larger than one buffer may hold (max_buffer_size, 256 MiB by default: ~3000 motions with
+        // sub-motions) is produced by several forwards, each still one submission with one readback.
+        let per_motion = MOTION_CHANNELS * meta.finest().topology.entities * meta.finest().frames
+            + n * d
+            + if req.sub_motions { meta.levels.iter().map(|l| MOTION_CHANNELS * l.topology.entities * l.frames).sum() } else { 0 };
+        let max_motions = (self.device.limits().max_buffer_size / (per_motion as u64 * 4)).max(1) as usize;
+        if b > max_motions {
+            let first = (max_motions / self.chunk).max(1) * self.chunk;
+            let first = first.min(max_motions).min(b - 1);
+            let (r1, r2) = split_request(req, first, d, n);
+            let mut a = self.forward(&r1)?;
+            let c = self.forward(&r2)?;
+            a.motion.extend_from_slice(&c.motion);
+            a.wplus.extend_from_slice(&c.wplus);
+            for (x, y) in a.sub_motions.iter_mut().zip(&c.sub_motions) {
+                x.extend_from_slice(y);
+            }
+            return Ok(a);
+        }
         let chunk = self.chunk;
         let sizes: Vec<usize> = (0..b).step_by(chunk).map(|s| (b - s).min(chunk)).collect();
         for &s in &sizes {
@@ -1028,6 +1047,36 @@ fn conv_variant(up: bool, t: usize, o: usize, j: usize, batch: usize) -> usize {
         .find(|&i| invocations(i) >= min_invocations())
         .or_else(|| fits.iter().copied().max_by_key(|&i| invocations(i)))
         .expect("the 4-frame, 4-channel variant always fits")
+}
+
+/// Splits a request into its first `first` motions and the rest.
+fn split_request(req: &Request, first: usize, d: usize, n: usize) -> (Request, Request) {
+    let cut = |v: &[f32], row: usize| (v[..first * row].to_vec(), v[first * row..].to_vec());
+    let cut_mix = |m: &Option<Mix>| match m {
+        Some(m) => {
+            let (a, b) = cut(&m.other, d);
+            (Some(Mix { other: a, inject_index: m.inject_index }), Some(Mix { other: b, inject_index: m.inject_index }))
+        }
+        None => (None, None),
+    };
+    let (l1, l2) = match &req.latents {
+        Latents::Z { z, mix } => {
+            let (a, b) = cut(z, d);
+            let (ma, mb) = cut_mix(mix);
+            (Latents::Z { z: a, mix: ma }, Latents::Z { z: b, mix: mb })
+        }
+        Latents::W { w, mix } => {
+            let (a, b) = cut(w, d);
+            let (ma, mb) = cut_mix(mix);
+            (Latents::W { w: a, mix: ma }, Latents::W { w: b, mix: mb })
+        }
+        Latents::WPlus(wp) => {
+            let (a, b) = cut(wp, n * d);
+            (Latents::WPlus(a), Latents::WPlus(b))
+        }
+    };
+    let part = |latents, batch| Request { latents, batch, truncation: req.truncation.clone(), sub_motions: req.sub_motions };
+    (part(l1, first), part(l2, req.batch - first))
 }
 
 /// `(B, c, rest…)` → `(B, c_pad, rest…)` with zeros in the added channels (rest = the per-channel block).

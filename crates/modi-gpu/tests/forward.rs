@@ -28,9 +28,12 @@ fn compare(label: &str, cpu: &mut CpuGenerator, gpu: &mut modi_gpu::GpuGenerator
         es = es.max(common::max_abs(g, w));
     }
     let scale = want.motion.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-    println!("{label}: motion max abs error {em:.2e} (max |motion| {scale:.2}), sub-motions {es:.2e}, W+ rel {ew:.2e} (tolerance 1e-4)");
-    // 1e-4 absolute for motions within ±10, 1e-5 relative beyond (random weights can give larger outputs).
     let tol = 1e-5 * scale.max(10.0);
+    println!(
+        "{label}: motion max abs error {em:.2e} (max |motion| {scale:.2}), sub-motions {es:.2e}, W+ rel {ew:.2e} \
+         (tolerance {tol:.1e} abs, 1e-4 rel for W+)"
+    );
+    // 1e-4 absolute for motions within ±10, 1e-5 relative beyond (random weights can give larger outputs).
     assert!(em <= tol, "{label}: motion error {em} > {tol}");
     assert!(es <= tol, "{label}: sub-motion error {es} > {tol}");
     assert!(ew <= 1e-4, "{label}: W+ error {ew}");
@@ -126,4 +129,33 @@ fn a_callers_device_gives_the_same_result() {
     let a = own.generate(&req).unwrap();
     let b = shared.generate(&req).unwrap();
     assert_eq!(a.motion, b.motion, "same kernels on the same adapter give identical results");
+}
+
+#[test]
+fn results_larger_than_one_buffer_are_split_and_still_match() {
+    common::setup_env();
+    let model = random_model(meta_for(jasper_skeleton(), &[16, 8, 8, 8, 4], 4, 64).unwrap(), 9);
+    let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+    let Ok(adapter) = pollster::block_on(instance.request_adapter(&Default::default())) else {
+        // common::generator decides between skipping and failing (CI).
+        let _ = common::generator(&model);
+        return;
+    };
+    // A device with 1 MiB buffers: chunks of a few dozen motions and results split over several readbacks.
+    let limits = wgpu::Limits { max_buffer_size: 1 << 20, max_storage_buffer_binding_size: 1 << 20, ..Default::default() };
+    let desc = wgpu::DeviceDescriptor { required_limits: limits, ..Default::default() };
+    let (device, queue) = pollster::block_on(adapter.request_device(&desc)).expect("device with small limits");
+    let mut gpu = modi_gpu::GpuGenerator::with_device(&model, device, queue).unwrap();
+    assert!(gpu.chunk_size() < 64, "chunk {}", gpu.chunk_size());
+    let mut cpu = CpuGenerator::new(model.clone());
+    let b = 100;
+    let z = modi_core::rng::z_for_seeds(50, b, 64);
+    let z2 = modi_core::rng::z_for_seeds(500, b, 64);
+    let req = Request {
+        latents: Latents::Z { z, mix: Some(Mix { other: z2, inject_index: 3 }) },
+        batch: b,
+        truncation: None,
+        sub_motions: true,
+    };
+    compare(&format!("B=100 on 1 MiB buffers (chunk {})", gpu.chunk_size()), &mut cpu, &mut gpu, &req);
 }
