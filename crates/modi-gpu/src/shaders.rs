@@ -15,8 +15,6 @@ macro_rules! shader {
     };
 }
 
-/// The whole mapping network in one dispatch (latent_dim ≤ 512).
-pub const MAPPING: Shader = shader!("mapping.wgsl");
 /// Mapping network layer (EqualLinear with optional PixelNorm and leaky ReLU); also conv1 as `s · K`.
 pub const LINEAR: Shader = shader!("linear.wgsl");
 /// W+ composition: style mixing and truncation.
@@ -73,7 +71,6 @@ pub const TO_MOTION: Shader = shader!("to_motion.wgsl");
 
 /// Every shader, in registry order.
 pub const ALL: &[Shader] = &[
-    MAPPING,
     LINEAR,
     COMPOSE,
     STYLES,
