@@ -1,7 +1,6 @@
 //! What the app knows about the loaded model: its metadata, the [`modi_motion`] skeleton and codec built from it
 //! (offsets converted to metres), and the model card / architecture text shown in the UI.
 
-use glam::Vec3;
 use modi::ModelMeta;
 use modi_motion::{MotionCodec, Skeleton};
 
@@ -22,23 +21,11 @@ pub struct ModelInfo {
 impl ModelInfo {
     /// Builds the skeleton and codec; fails with a message naming the bad field.
     pub fn new(meta: ModelMeta, source: String, parameters: usize) -> Result<Self, String> {
-        let sk = &meta.skeleton;
-        let unit = sk
-            .metres_per_unit()
-            .ok_or_else(|| format!("{source}: skeleton.offset_unit {:?}: expected \"cm\" or \"m\"", sk.offset_unit))?;
-        if !sk.up_axis.eq_ignore_ascii_case("y") {
-            return Err(format!("{source}: skeleton.up_axis {:?}: the app draws y-up skeletons only", sk.up_axis));
+        if !meta.skeleton.up_axis.eq_ignore_ascii_case("y") {
+            return Err(format!("{source}: skeleton.up_axis {:?}: the app draws y-up skeletons only", meta.skeleton.up_axis));
         }
-        let feet = sk
-            .foot_joints
-            .iter()
-            .map(|f| sk.joint_names.iter().position(|n| n == f).ok_or_else(|| format!("{source}: foot joint {f:?} is not a joint")))
-            .collect::<Result<Vec<_>, _>>()?;
-        let offsets = sk.offsets.iter().map(|o| Vec3::from_array(*o) * unit).collect();
-        let skeleton = Skeleton::new(sk.joint_names.clone(), sk.parents.clone(), offsets, sk.fps, feet)
-            .map_err(|e| format!("{source}: {e}"))?;
-        let codec = MotionCodec::new(&skeleton, meta.normalisation.mean.clone(), meta.normalisation.std.clone(), unit)
-            .map_err(|e| format!("{source}: {e}"))?;
+        let skeleton = modi::motion::skeleton_of(&meta).map_err(|e| format!("{source}: {e}"))?;
+        let codec = modi::motion::codec_of(&meta, &skeleton).map_err(|e| format!("{source}: {e}"))?;
         Ok(ModelInfo { meta, skeleton, codec, source, parameters })
     }
 
