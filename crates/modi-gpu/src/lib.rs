@@ -19,7 +19,9 @@
 //! to multiples of 4 internally; frame counts and the latent size must be multiples of 4.
 //!
 //! Tuning knobs (environment, for experiments): `MODI_GPU_MAX_OB` (largest channel block, default 32),
-//! `MODI_GPU_MIN_INVOCATIONS` (smallest conv dispatch, default 128).
+//! `MODI_GPU_MIN_INVOCATIONS` (smallest conv dispatch, default 64; measured on lavapipe, bigger register blocks beat
+//! more parallelism down to about one workgroup), `MODI_GPU_TRACE` (print submit / wait times),
+//! `MODI_GPU_PROFILE_IN_PASS` (see [`GpuGenerator::profile`]).
 //!
 //! Tensor layouts of the public API are those of `modi_core`: activations `(B, C, J, T)`, styles `(B, C)`,
 //! z / w `(B, latent_dim)`, W+ `(B, n_latent, latent_dim)`, all f32, row-major.
@@ -1003,7 +1005,7 @@ impl GpuGenerator {
 /// Invocations a conv dispatch should keep at least, so a batch still spreads over several workgroups and cores
 /// (override: `MODI_GPU_MIN_INVOCATIONS`).
 fn min_invocations() -> usize {
-    std::env::var("MODI_GPU_MIN_INVOCATIONS").ok().and_then(|v| v.parse().ok()).unwrap_or(128)
+    std::env::var("MODI_GPU_MIN_INVOCATIONS").ok().and_then(|v| v.parse().ok()).unwrap_or(64)
 }
 
 /// The conv kernel for a layer with `t` (input) frames, `o` output channels and `j` output entities at batch size
