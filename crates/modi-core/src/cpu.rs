@@ -53,6 +53,17 @@ pub fn gemm(m: usize, k: usize, n: usize, a: &[f32], b: &[f32], b_row_stride: us
 /// `y (B, out) = lrelu(x (B, in) · wᵀ + bias) · √2` for `w (out, in)`; `activate` false skips the activation.
 fn linear(x: &[f32], w: &[f32], bias: &[f32], batch: usize, inp: usize, out: usize, activate: bool) -> Vec<f32> {
     let mut y = vec![0.0f32; batch * out];
+    if batch <= 4 {
+        // Matrix-vector: GEMM packing of the whole weight would cost more than the product.
+        for b in 0..batch {
+            let xb = &x[b * inp..(b + 1) * inp];
+            for (o, v) in y[b * out..(b + 1) * out].iter_mut().enumerate() {
+                let t = dot(xb, &w[o * inp..(o + 1) * inp]) + bias[o];
+                *v = if activate { if t < 0.0 { 0.2 * t * SQRT2 } else { t * SQRT2 } } else { t };
+            }
+        }
+        return y;
+    }
     // SAFETY: x is (batch, inp), w is (out, inp) read transposed, y is (batch, out).
     unsafe {
         matrixmultiply::sgemm(
@@ -88,6 +99,19 @@ const OB: usize = 4;
 /// Below this many padded columns (B·(T+2)) a conv goes through im2col + GEMM instead of the direct kernel.
 const DIRECT_MIN_COLUMNS: usize = 64;
 
+/// Dot product with 16 independent lanes (vectorises without reassociating a single sum).
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 16];
+    let (ca, cb) = (a.chunks_exact(16), b.chunks_exact(16));
+    let tail: f32 = ca.remainder().iter().zip(cb.remainder()).map(|(x, y)| x * y).sum();
+    for (x, y) in ca.zip(cb) {
+        for l in 0..16 {
+            acc[l] += x[l] * y[l];
+        }
+    }
+    acc.iter().sum::<f32>() + tail
+}
+
 /// A layer repacked for the CPU kernels.
 struct PackedLayer {
     /// Per output entity: its input entities and the packed weights.
@@ -100,6 +124,9 @@ struct PackedEntity {
     w: Vec<f32>,
     /// Keep / to-motion, for the direct kernel: `[O/OB][K][OB]` (the OB weights of one column contiguous).
     w_tiles: Vec<f32>,
+    /// For the small-batch kernel: the rows of `w` tiled as `[rows/TO][K][TO]`, `TO = small_to` (0 = not available).
+    w_small: Vec<f32>,
+    small_to: usize,
 }
 
 fn pack(layer: &LayerWeights, entities: usize) -> PackedLayer {
@@ -139,7 +166,19 @@ fn pack(layer: &LayerWeights, entities: usize) -> PackedLayer {
                 }
             }
         }
-        per_entity.push(PackedEntity { inputs, w, w_tiles });
+        let small_to = if rows % 64 == 0 { 64 } else if rows % 32 == 0 { 32 } else { 0 };
+        let mut w_small = Vec::new();
+        if small_to > 0 {
+            w_small = vec![0.0f32; rows * k];
+            for ob in 0..rows / small_to {
+                for kk in 0..k {
+                    for oo in 0..small_to {
+                        w_small[(ob * k + kk) * small_to + oo] = w[(ob * small_to + oo) * k + kk];
+                    }
+                }
+            }
+        }
+        per_entity.push(PackedEntity { inputs, w, w_tiles, w_small, small_to });
     }
     PackedLayer { per_entity }
 }
@@ -246,6 +285,82 @@ fn direct_conv(w_tiles: &[f32], offs: &[usize], x: &[f32], o_n: usize, y: &mut [
         }
     }
     direct_conv_portable(w_tiles, offs, x, o_n, y, r, n_cols)
+}
+
+/// Frames per tile of the small-batch kernel.
+const TP: usize = 4;
+
+/// Small-batch convolution of one output entity, vectorised over output channels: for the sample-frame row indices
+/// `frames` (a multiple of TP long), `y[o][idx] = Σ_k w[o][k] · x[offs[k] + idx − 1]`. `w_small` is `[O/TO][K][TO]`.
+macro_rules! small_conv_body {
+    ($to:expr, $w_small:ident, $offs:ident, $x:ident, $o_n:ident, $y:ident, $r:ident, $frames:ident, $fma:expr) => {{
+        const TO: usize = $to;
+        let k = $offs.len();
+        for q in $frames.chunks_exact(TP) {
+            for ob in 0..$o_n / TO {
+                let mut acc = [[0.0f32; TO]; TP];
+                let wt = &$w_small[ob * k * TO..(ob + 1) * k * TO];
+                for (kk, &off) in $offs.iter().enumerate() {
+                    let wv: &[f32; TO] = wt[kk * TO..(kk + 1) * TO].try_into().expect("weights in bounds");
+                    for tp in 0..TP {
+                        let xv = $x[off + q[tp] - 1];
+                        for oo in 0..TO {
+                            acc[tp][oo] = $fma(wv[oo], xv, acc[tp][oo]);
+                        }
+                    }
+                }
+                for tp in 0..TP {
+                    for oo in 0..TO {
+                        $y[(ob * TO + oo) * $r + q[tp]] = acc[tp][oo];
+                    }
+                }
+            }
+        }
+    }};
+}
+
+macro_rules! small_conv_fns {
+    ($name:ident, $to:expr) => {
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx512f,fma")]
+        fn $name(w: &[f32], offs: &[usize], x: &[f32], o_n: usize, y: &mut [f32], r: usize, frames: &[usize]) {
+            small_conv_body!($to, w, offs, x, o_n, y, r, frames, |a: f32, b: f32, c: f32| a.mul_add(b, c))
+        }
+    };
+}
+small_conv_fns!(small_conv_avx512_64, 64);
+small_conv_fns!(small_conv_avx512_32, 32);
+
+fn small_conv_portable(to: usize, w: &[f32], offs: &[usize], x: &[f32], o_n: usize, y: &mut [f32], r: usize, frames: &[usize]) {
+    if to == 64 {
+        small_conv_body!(64, w, offs, x, o_n, y, r, frames, |a: f32, b: f32, c: f32| c + a * b)
+    } else {
+        small_conv_body!(32, w, offs, x, o_n, y, r, frames, |a: f32, b: f32, c: f32| c + a * b)
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn small_conv(to: usize, w: &[f32], offs: &[usize], x: &[f32], o_n: usize, y: &mut [f32], r: usize, frames: &[usize]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if is_x86_feature_detected!("avx512f") && is_x86_feature_detected!("fma") {
+            // SAFETY: the CPU supports the enabled features (checked just above).
+            return unsafe {
+                if to == 64 { small_conv_avx512_64(w, offs, x, o_n, y, r, frames) } else { small_conv_avx512_32(w, offs, x, o_n, y, r, frames) }
+            };
+        }
+    }
+    small_conv_portable(to, w, offs, x, o_n, y, r, frames)
+}
+
+/// Row indices of every sample frame, padded to a multiple of TP by repeating the last one.
+fn frame_indices(batch: usize, t: usize) -> Vec<usize> {
+    let mut v: Vec<usize> = (0..batch).flat_map(|b| (0..t).map(move |f| 2 + b * (t + 2) + f)).collect();
+    let last = *v.last().expect("at least one frame");
+    while v.len() % TP != 0 {
+        v.push(last);
+    }
+    v
 }
 
 /// The CPU generator for one model.
@@ -366,6 +481,7 @@ impl CpuGenerator {
         let n_cols = Act::padded_columns(x.batch, x.frames).div_ceil(NB) * NB;
         let half = u_n / 2;
         let mut y = Act::zeros(o_n, x.entities, x.frames, x.batch);
+        let frames = frame_indices(x.batch, x.frames);
         y.data.par_chunks_mut(o_n * r).enumerate().for_each(|(j, yj)| {
             let pe = &packed.per_entity[j];
             // Row offsets: input entity i, channel c, tap u reads padded position p + u − half at 1 + p + u − half.
@@ -379,6 +495,8 @@ impl CpuGenerator {
             }
             if n_cols >= DIRECT_MIN_COLUMNS && !pe.w_tiles.is_empty() {
                 direct_conv(&pe.w_tiles, &offs, &xs.data, o_n, yj, r, n_cols);
+            } else if pe.small_to > 0 {
+                small_conv(pe.small_to, &pe.w_small, &offs, &xs.data, o_n, yj, r, &frames);
             } else {
                 let k = offs.len();
                 SCRATCH.with(|cell| {
@@ -417,6 +535,7 @@ impl CpuGenerator {
         let rc = x.row();
         let mut y = Act::zeros(o_n, jf, tf, batch);
         let rf = y.row();
+        let frames = frame_indices(batch, tc);
         y.data.par_chunks_mut(o_n * rf).enumerate().for_each(|(f, yf)| {
             let pe = &packed.per_entity[f];
             if pe.inputs.is_empty() {
@@ -432,7 +551,10 @@ impl CpuGenerator {
                 }
                 let (p, rest) = buf.split_at_mut(p_len);
                 let col = &mut rest[..col_len];
-                if pe.inputs.len() == 1 {
+                if pe.small_to > 0 && Act::padded_columns(batch, tc) < DIRECT_MIN_COLUMNS {
+                    let offs: Vec<usize> = pe.inputs.iter().flat_map(|&i| (0..c_n).map(move |c| (i * c_n + c) * rc + 1)).collect();
+                    small_conv(pe.small_to, &pe.w_small, &offs, &xs.data, u_n * o_n, p, rc, &frames);
+                } else if pe.inputs.len() == 1 {
                     let i = pe.inputs[0];
                     gemm(u_n * o_n, k, rc, &pe.w, &xs.data[i * c_n * rc..(i + 1) * c_n * rc], rc, p, 0.0);
                 } else {
