@@ -54,33 +54,33 @@ pub struct InfoArgs {
 pub fn info(a: InfoArgs) -> Result<()> {
     let model = load_model(a.model.as_deref())?;
     let m = &model.meta;
-    println!("model: {} (format {} v{})", if m.name.is_empty() { "(unnamed)" } else { &m.name }, m.format, m.version);
-    println!("parameters: {} ({:.1} MB as f32)", model.parameter_count(), model.parameter_count() as f64 * 4.0 / 1e6);
-    println!("latent: {} (mapping: PixelNorm + {} EqualLinear), W+ rows: {}", m.latent_dim, m.mapping_layers, m.n_latent);
+    outln!("model: {} (format {} v{})", if m.name.is_empty() { "(unnamed)" } else { &m.name }, m.format, m.version);
+    outln!("parameters: {} ({:.1} MB as f32)", model.parameter_count(), model.parameter_count() as f64 * 4.0 / 1e6);
+    outln!("latent: {} (mapping: PixelNorm + {} EqualLinear), W+ rows: {}", m.latent_dim, m.mapping_layers, m.n_latent);
     let [k, j, t] = m.motion_shape();
-    println!("output: ({k}, {j}, {t}) per motion = {} joints + global position + {} foot contacts, {} frames at {} fps ({:.2} s)",
+    outln!("output: ({k}, {j}, {t}) per motion = {} joints + global position + {} foot contacts, {} frames at {} fps ({:.2} s)",
         m.skeleton.joint_names.len(), m.skeleton.foot_joints.len(), t, m.skeleton.fps, t as f32 / m.skeleton.fps);
-    println!("levels (coarse -> fine):");
-    println!("  {:>5} {:>8} {:>6} {:>8} {:>9}  skeletal parents", "level", "channels", "frames", "entities", "neighbour");
+    outln!("levels (coarse -> fine):");
+    outln!("  {:>5} {:>8} {:>6} {:>8} {:>9}  skeletal parents", "level", "channels", "frames", "entities", "neighbour");
     for (l, lv) in m.levels.iter().enumerate() {
         let edges: usize = lv.topology.neighbours.iter().map(Vec::len).sum();
-        println!("  {:>5} {:>8} {:>6} {:>8} {:>9}  {:?}", l, lv.channels, lv.frames, lv.topology.entities, edges, lv.topology.skeletal_parents);
+        outln!("  {:>5} {:>8} {:>6} {:>8} {:>9}  {:?}", l, lv.channels, lv.frames, lv.topology.entities, edges, lv.topology.skeletal_parents);
     }
-    println!("layers:");
+    outln!("layers:");
     for l in &model.layers {
         let s = &l.spec;
-        println!("  {:<12} {:<9} level {} {:>4} -> {:<4} U={} edges={:<3} W+ row {}", s.name, format!("{:?}", s.kind), s.level, s.in_channels, s.out_channels, s.kernel, l.edges.len(), s.latent_row);
+        outln!("  {:<12} {:<9} level {} {:>4} -> {:<4} U={} edges={:<3} W+ row {}", s.name, format!("{:?}", s.kind), s.level, s.in_channels, s.out_channels, s.kernel, l.edges.len(), s.latent_row);
     }
     let sk = &m.skeleton;
-    println!("skeleton: {} joints, offsets in {}, up axis {}, feet {:?}", sk.joint_names.len(), sk.offset_unit, sk.up_axis, sk.foot_joints);
+    outln!("skeleton: {} joints, offsets in {}, up axis {}, feet {:?}", sk.joint_names.len(), sk.offset_unit, sk.up_axis, sk.foot_joints);
     for (i, n) in sk.joint_names.iter().enumerate() {
         let o = sk.offsets[i];
-        println!("  {:>2} {:<16} parent {:>2}  offset ({:.3}, {:.3}, {:.3})", i, n, sk.parents[i], o[0], o[1], o[2]);
+        outln!("  {:>2} {:<16} parent {:>2}  offset ({:.3}, {:.3}, {:.3})", i, n, sk.parents[i], o[0], o[1], o[2]);
     }
     if !m.provenance.is_empty() {
-        println!("provenance:");
+        outln!("provenance:");
         for (k, v) in &m.provenance {
-            println!("  {k}: {}", v.as_str().map(str::to_string).unwrap_or_else(|| v.to_string()));
+            outln!("  {k}: {}", v.as_str().map(str::to_string).unwrap_or_else(|| v.to_string()));
         }
     }
     Ok(())
@@ -350,9 +350,9 @@ pub fn bench(a: BenchArgs) -> Result<()> {
         .ok()
         .and_then(|s| s.lines().find(|l| l.starts_with("model name")).map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string()))
         .unwrap_or_else(|| "unknown CPU".into());
-    println!("machine: {cpu_info}, {} threads", std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
-    println!("network: {} parameters, output {:?}", model.parameter_count(), model.meta.motion_shape());
-    println!("{:<34} {:>6} {:>12} {:>12}", "backend", "batch", "ms/call", "motions/s");
+    outln!("machine: {cpu_info}, {} threads", std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
+    outln!("network: {} parameters, output {:?}", model.parameter_count(), model.meta.motion_shape());
+    outln!("{:<34} {:>6} {:>12} {:>12}", "backend", "batch", "ms/call", "motions/s");
     let d = model.meta.latent_dim;
     let mut rows: Vec<(String, usize, f64, f64)> = Vec::new();
     for backend in &a.backends {
@@ -362,7 +362,7 @@ pub fn bench(a: BenchArgs) -> Result<()> {
                 let mut g = match Generator::new(model.clone(), choice) {
                     Ok(g) => g,
                     Err(e) => {
-                        println!("{backend:<34} unavailable: {e}");
+                        outln!("{backend:<34} unavailable: {e}");
                         continue;
                     }
                 };
@@ -373,7 +373,7 @@ pub fn bench(a: BenchArgs) -> Result<()> {
                         g.generate(&Request { latents: Latents::Z { z: z.clone(), mix: None }, batch: b, truncation: None, sub_motions: false })?;
                         Ok(())
                     })?;
-                    println!("{name:<34} {b:>6} {ms:>12.2} {mps:>12.1}");
+                    outln!("{name:<34} {b:>6} {ms:>12.2} {mps:>12.1}");
                     rows.push((name.clone(), b, ms, mps));
                 }
             }
@@ -382,10 +382,10 @@ pub fn bench(a: BenchArgs) -> Result<()> {
                 match torch_bench(&a, &model, imp) {
                     Ok(lines) => {
                         for (b, ms, mps) in lines {
-                            println!("{label:<34} {b:>6} {ms:>12.2} {mps:>12.1}");
+                            outln!("{label:<34} {b:>6} {ms:>12.2} {mps:>12.1}");
                         }
                     }
-                    Err(e) => println!("{label:<34} unavailable: {e:#}"),
+                    Err(e) => outln!("{label:<34} unavailable: {e:#}"),
                 }
             }
             other => bail!("unknown backend {other:?} (expected cpu, gpu, torch, torch-gathered)"),

@@ -1,5 +1,17 @@
 //! `modi`: the headless MoDi command line (generate raw motions, inspect and import models, benchmark, export).
 
+/// Like `println!`, but a closed stdout (`modi info | head`) ends the program quietly instead of panicking.
+macro_rules! outln {
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        if let Err(e) = writeln!(std::io::stdout(), $($t)*) {
+            if e.kind() == std::io::ErrorKind::BrokenPipe {
+                std::process::exit(0);
+            }
+        }
+    }};
+}
+
 mod engine_cmds;
 mod motion_cmds;
 

@@ -103,7 +103,7 @@ fn write_motions(w: &WriteArgs, meta: &ModelMeta, raw: &[f32], wplus: &[f32], na
 
 fn report(written: &[PathBuf]) {
     for p in written {
-        println!("{}", p.display());
+        outln!("{}", p.display());
     }
     eprintln!("wrote {} file(s)", written.len());
 }
@@ -463,22 +463,22 @@ pub fn stats(a: StatsArgs) -> Result<()> {
         _ => bail!("give either a FILE or --sample N (N > 0)"),
     };
     let opts = mm::stats::StatsOptions::default();
-    println!(
+    outln!(
         "thresholds: foot low below {} m above ground (lowest foot of the clip), skating faster than {} m/s horizontally",
         opts.foot_height_m, opts.foot_speed_mps
     );
-    println!("{:>5} {:>10} {:>10} {:>12} {:>12} {:>10} {:>10}", "clip", "foot-skate", "contact-ok", "jerk m/s^3", "bone-drift m", "non-unit q", "sign-flips");
+    outln!("{:>5} {:>10} {:>10} {:>12} {:>12} {:>10} {:>10}", "clip", "foot-skate", "contact-ok", "jerk m/s^3", "bone-drift m", "non-unit q", "sign-flips");
     let mut sums = [0.0f64; 3];
     for (i, m) in motions.iter().enumerate() {
         let s = mm::stats::motion_stats(&skeleton, m, &opts)?;
         let ca = s.contact_agreement.map(|v| format!("{v:.3}")).unwrap_or_else(|| "-".into());
         let jerk = s.mean_jerk_mps3.map(|v| format!("{v:.2}")).unwrap_or_else(|| "-".into());
-        println!("{i:>5} {:>10.3} {ca:>10} {jerk:>12} {:>12.2e} {:>10} {:>10}", s.foot_skating_ratio, s.bone_length_drift_m, s.non_unit_quats, s.quat_sign_flips);
+        outln!("{i:>5} {:>10.3} {ca:>10} {jerk:>12} {:>12.2e} {:>10} {:>10}", s.foot_skating_ratio, s.bone_length_drift_m, s.non_unit_quats, s.quat_sign_flips);
         sums[0] += s.foot_skating_ratio as f64;
         sums[1] += s.contact_agreement.unwrap_or(0.0) as f64;
         sums[2] += s.mean_jerk_mps3.unwrap_or(0.0) as f64;
     }
     let n = motions.len() as f64;
-    println!("mean: foot-skate {:.3}, contact agreement {:.3}, jerk {:.2} m/s^3 over {} clip(s)", sums[0] / n, sums[1] / n, sums[2] / n, motions.len());
+    outln!("mean: foot-skate {:.3}, contact agreement {:.3}, jerk {:.2} m/s^3 over {} clip(s)", sums[0] / n, sums[1] / n, sums[2] / n, motions.len());
     Ok(())
 }
