@@ -367,6 +367,9 @@ fn frame_indices(batch: usize, t: usize) -> Vec<usize> {
 pub struct CpuGenerator {
     model: Model,
     packed: Vec<PackedLayer>,
+    /// The first layer only ever sees the learned constant, so its modulated conv is a linear map of the style:
+    /// `pre_demod[b] = s[b] · const_response`, with `const_response` `(C0, J0·O0·T0)` (entity, channel, frame order).
+    const_response: Vec<f32>,
 }
 
 impl CpuGenerator {
@@ -377,11 +380,73 @@ impl CpuGenerator {
             .iter()
             .map(|l| pack(l, model.meta.levels[l.spec.level].topology.entities))
             .collect();
-        Self { model, packed }
+        let const_response = Self::constant_response(&model);
+        Self { model, packed, const_response }
     }
 
     pub fn model(&self) -> &Model {
         &self.model
+    }
+
+    /// `K[c][(j, o, t)] = Σ_{e=(j,i), u} W[e,u,o,c] · const[c][i][t+u−1]` for the first layer (a keep conv on the
+    /// constant input), so that its pre-demod output is `s · K` (reference §3.2: the style scales input channels).
+    fn constant_response(model: &Model) -> Vec<f32> {
+        let layer = &model.layers[0];
+        let spec = &layer.spec;
+        let l0 = &model.meta.levels[0];
+        let (c_n, o_n, u_n, j_n, t_n) = (spec.in_channels, spec.out_channels, spec.kernel, l0.topology.entities, l0.frames);
+        debug_assert_eq!(spec.kind, LayerKind::Keep);
+        let half = (u_n / 2) as isize;
+        let mut k = vec![0.0f32; c_n * j_n * o_n * t_n];
+        for (e, &(j, i)) in layer.edges.iter().enumerate() {
+            for u in 0..u_n {
+                for c in 0..c_n {
+                    let cst = &model.constant[(c * j_n + i) * t_n..(c * j_n + i + 1) * t_n];
+                    for o in 0..o_n {
+                        let w = layer.weight[((e * u_n + u) * o_n + o) * c_n + c];
+                        let dst = &mut k[((c * j_n + j) * o_n + o) * t_n..((c * j_n + j) * o_n + o + 1) * t_n];
+                        for (t, d) in dst.iter_mut().enumerate() {
+                            let src = t as isize + u as isize - half;
+                            if src >= 0 && (src as usize) < t_n {
+                                *d += w * cst[src as usize];
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        k
+    }
+
+    /// The first layer on the constant input: `s (B, C0) · K`, then demod + bias + lrelu.
+    fn first_layer(&self, s: &[f32], batch: usize) -> Act {
+        let layer = &self.model.layers[0];
+        let l0 = &self.model.meta.levels[0];
+        let (c_n, o_n, j_n, t_n) = (layer.spec.in_channels, layer.spec.out_channels, l0.topology.entities, l0.frames);
+        let n = j_n * o_n * t_n;
+        let mut pre = vec![0.0f32; batch * n];
+        if batch <= 4 {
+            // Vector-matrix: streaming K once per sample beats packing it for a GEMM.
+            for b in 0..batch {
+                let row = &mut pre[b * n..(b + 1) * n];
+                for c in 0..c_n {
+                    let sv = s[b * c_n + c];
+                    row.iter_mut().zip(&self.const_response[c * n..(c + 1) * n]).for_each(|(y, &k)| *y += sv * k);
+                }
+            }
+        } else {
+            gemm(batch, c_n, n, s, &self.const_response, n, &mut pre, 0.0);
+        }
+        let mut y = Act::zeros(o_n, j_n, t_n, batch);
+        let r = y.row();
+        for b in 0..batch {
+            for jo in 0..j_n * o_n {
+                let at = jo * r + y.at(b, 0);
+                y.data[at..at + t_n].copy_from_slice(&pre[b * n + jo * t_n..b * n + (jo + 1) * t_n]);
+            }
+        }
+        demod_bias_lrelu(&mut y, &layer.bias);
+        y
     }
 
     /// Mapping network on z `(B, d)` → w `(B, d)`: PixelNorm, then the EqualLinear layers.
@@ -441,9 +506,10 @@ impl CpuGenerator {
             }
         }
         let mut skip: Option<Act> = None;
-        for (layer, packed) in self.model.layers.iter().zip(&self.packed) {
+        for (index, (layer, packed)) in self.model.layers.iter().zip(&self.packed).enumerate() {
             let s = self.style(layer, wplus, batch);
             match layer.spec.kind {
+                LayerKind::Keep if index == 0 => x = self.first_layer(&s, batch),
                 LayerKind::Keep => x = self.keep_conv(layer, packed, &x, &s, true),
                 LayerKind::Up => x = self.up_conv(layer, packed, &x, &s, true),
                 LayerKind::ToMotion => {
