@@ -206,8 +206,8 @@ pub struct InterpolateArgs {
     #[command(flatten)]
     pub write: WriteArgs,
     /// Seed of latent A.
-    #[arg(long)]
-    pub from: u64,
+    #[arg(long, required_unless_present = "from_wplus", conflicts_with = "from_wplus")]
+    pub from: Option<u64>,
     /// Seed of latent B; omit to walk toward the mean latent.
     #[arg(long)]
     pub to: Option<u64>,
@@ -218,7 +218,7 @@ pub struct InterpolateArgs {
     /// --from-wplus/--to-wplus files).
     #[arg(long, value_enum, default_value_t = Space::W)]
     pub space: Space,
-    /// W+ file (1, n_latent, d) for A instead of --from (implies W+ space).
+    /// W+ file (1, n_latent, d) for A instead of --from (needs --space wplus).
     #[arg(long)]
     pub from_wplus: Option<PathBuf>,
     /// W+ file (1, n_latent, d) for B.
@@ -239,6 +239,10 @@ pub fn interpolate(a: InterpolateArgs) -> Result<()> {
     if a.steps < 2 {
         bail!("--steps must be at least 2");
     }
+    if a.space == Space::W && (a.from_wplus.is_some() || a.to_wplus.is_some()) {
+        bail!("--from-wplus/--to-wplus hold W+ latents: interpolate them with --space wplus");
+    }
+    // Seed latents are one w broadcast to every row, so W interpolation is row-wise W+ interpolation of them.
     let model = load_model(a.model.model.as_deref())?;
     let meta = model.meta.clone();
     let (d, r) = (meta.latent_dim, meta.n_latent);
@@ -246,7 +250,7 @@ pub fn interpolate(a: InterpolateArgs) -> Result<()> {
     let broadcast = |w: &[f32]| -> Vec<f32> { (0..r).flat_map(|_| w.iter().copied()).collect() };
     let wa = match &a.from_wplus {
         Some(p) => read_one_wplus(p, &meta)?,
-        None => broadcast(&g.map(&modi::rng::normal_z(a.from, d), 1)?),
+        None => broadcast(&g.map(&modi::rng::normal_z(a.from.unwrap_or(0), d), 1)?),
     };
     let (wb, b_name) = match (&a.to_wplus, a.to) {
         (Some(p), _) => (read_one_wplus(p, &meta)?, "file".to_string()),
@@ -258,10 +262,8 @@ pub fn interpolate(a: InterpolateArgs) -> Result<()> {
         let t = k as f32 / (a.steps - 1) as f32;
         wplus.extend(modi::core::latent::lerp(&wa, &wb, t));
     }
-    // W-space interpolation of broadcast latents is the same as row-wise W+ interpolation; the flag documents intent.
-    let _ = a.space;
     let out = g.generate(&Request { latents: Latents::WPlus(wplus), batch: a.steps, truncation: None, sub_motions: false })?;
-    let a_name = if a.from_wplus.is_some() { "file".to_string() } else { a.from.to_string() };
+    let a_name = a.from.map(|s| s.to_string()).unwrap_or_else(|| "file".to_string());
     let names: Vec<String> = (0..a.steps).map(|k| format!("interp_{a_name}-{b_name}_{k:02}")).collect();
     report(&write_motions(&a.write, &meta, &out.motion, &out.wplus, &names, &format!("interp_{a_name}-{b_name}"))?);
     Ok(())
