@@ -14,9 +14,16 @@ optimisers, step, path-length mean, torch / numpy / python RNG states, the confi
 export. Adam's first moment is not stored: with beta1 = 0 it is overwritten by the next gradient before being read,
 so resuming without it is exact (and the checkpoint ~25 % smaller).
 
+Data parallel (torchrun / DistributedDataParallel, gloo on CPU, nccl on CUDA): the global batch `batch` is split
+evenly over the ranks, G and D are wrapped in DDP (gradients averaged = the gradient of the global-batch mean loss),
+the path-length mean is all-reduced so every rank holds the same state, rank 0 keeps the checkpointed RNG streams
+(ranks > 0 are reseeded from (seed, step, rank)), writes logs and checkpoints, and a MAX all-reduce of the stop/save
+flags makes every rank stop or save at the same step.
+
 Usage:
   python3 -m modi_py.train --data runs/data --ckpt training/checkpoint.pt --channels 64,32,32,16,16 \
       --stop-at 05:45 --export assets/default.modi.safetensors
+  python3 -m torch.distributed.run --nproc_per_node 2 -m modi_py.train --threads 1 ...   (same flags, 2 ranks)
   (resume: the same command; an existing --ckpt is continued unless --fresh is given)
 """
 from __future__ import annotations
@@ -38,7 +45,9 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import torch.distributed as dist
 import torch.nn.functional as F
+from torch.nn.parallel import DistributedDataParallel
 
 from .hierarchy import build_hierarchy
 from .nets import Discriminator, Generator, decode_positions
@@ -58,10 +67,20 @@ def default_config() -> dict:
 
 
 class Trainer:
-    """Holds networks, optimisers and data; `step()` runs one official training iteration."""
+    """Holds networks, optimisers and data; `step()` runs one official training iteration.
 
-    def __init__(self, cfg: dict, data: dict, device: str = "cpu"):
+    With `world > 1` (an initialised torch.distributed process group) this object is one rank: it draws
+    `batch // world` samples per step, and G / D are trained through DistributedDataParallel wrappers
+    (`G_train`, `D_train`); the plain modules `G`, `D` stay the ones that are checkpointed and exported."""
+
+    def __init__(self, cfg: dict, data: dict, device: str = "cpu", rank: int = 0, world: int = 1):
         self.cfg, self.device = cfg, torch.device(device)
+        if world < 1 or not 0 <= rank < world:
+            raise ValueError(f"rank {rank} of world {world}")
+        if cfg["batch"] % world or cfg["batch"] // world < 2:
+            raise ValueError(f"batch {cfg['batch']} must split into >= 2 samples on each of the {world} ranks")
+        self.rank, self.world = rank, world
+        self.local_batch = cfg["batch"] // world
         self.names, self.parents = list(data["names"]), [int(p) for p in data["parents"]]
         self.feet = [self.names.index(n) for n in ("Foot_L", "Foot_R")]
         self.levels = build_hierarchy(self.parents, self.feet)
@@ -81,6 +100,14 @@ class Trainer:
         self.d_optim = torch.optim.Adam(self.D.parameters(), lr=cfg["d_lr"] * d_ratio,
                                         betas=(0 ** d_ratio, 0.99 ** d_ratio))
         self.ema_decay = 0.5 ** (2 * cfg["batch"] / 10000)
+        if world > 1:
+            ids = [self.device.index] if self.device.type == "cuda" else None
+            # broadcast_buffers=False: the nets have no running buffers; DDP broadcasts rank 0's parameters now
+            self.G_train = DistributedDataParallel(self.G, device_ids=ids, broadcast_buffers=False)
+            self.D_train = DistributedDataParallel(self.D, device_ids=ids, broadcast_buffers=False)
+            self.G_ema.load_state_dict(self.G.state_dict())
+        else:
+            self.G_train, self.D_train = self.G, self.D
         self.train = torch.as_tensor(data["train"]).to(self.device)
         self.mean = torch.as_tensor(np.asarray(data["mean"]), dtype=torch.float32, device=self.device)
         self.std = torch.as_tensor(np.asarray(data["std"]), dtype=torch.float32, device=self.device)
@@ -111,8 +138,26 @@ class Trainer:
         return (c[..., 1:] * v).mean(), -F.logsigmoid(logit).mean()
 
     def real_batch(self) -> torch.Tensor:
-        idx = torch.randint(self.train.shape[0], (self.cfg["batch"],), device=self.device)
+        idx = torch.randint(self.train.shape[0], (self.local_batch,), device=self.device)
         return self.train[idx]
+
+    def reseed_rank(self) -> None:
+        """Ranks > 0 draw their own noise and real batches: seed their RNGs from (seed, step, rank). Rank 0 keeps
+        the stream restored from the checkpoint (so a 1-rank run is unchanged)."""
+        if self.rank == 0:
+            return
+        s = (self.cfg["seed"] * 1_000_003 + self.step_i * 7919 + self.rank) % (2 ** 31)
+        torch.manual_seed(s)
+        random.seed(s)
+        np.random.seed(s)
+
+    def _global_mean(self, x: torch.Tensor) -> torch.Tensor:
+        """Mean of a detached scalar over the ranks (itself when world == 1)."""
+        if self.world == 1:
+            return x
+        y = x.detach().clone()
+        dist.all_reduce(y)
+        return y / self.world
 
     def accumulate(self) -> None:
         with torch.no_grad():
@@ -121,15 +166,16 @@ class Trainer:
 
     # -- one iteration -----------------------------------------------------------------------------------------
     def step(self) -> dict:
-        cfg, G, D = self.cfg, self.G, self.D
-        B = cfg["batch"]
+        """One iteration on this rank's share of the batch; returns this rank's losses (see `reduce_log`)."""
+        cfg, G, D, Gt, Dt = self.cfg, self.G, self.D, self.G_train, self.D_train
+        B = self.local_batch
         i = self.step_i
         log = {"step": i}
         real = self.real_batch()
         # D step (G frozen)
         with torch.no_grad():
             fake = G(self.noise(B))
-        fake_pred, real_pred = D(fake), D(real)
+        fake_pred, real_pred = Dt(fake), Dt(real)
         d_loss = F.softplus(-real_pred).mean() + F.softplus(fake_pred).mean()
         self.d_optim.zero_grad(set_to_none=True)
         d_loss.backward()
@@ -137,17 +183,17 @@ class Trainer:
         log.update(d=d_loss.item(), real_score=real_pred.mean().item(), fake_score=fake_pred.mean().item())
         if i % cfg["d_reg_every"] == 0:
             real.requires_grad_(True)
-            rp = D(real)
+            rp = Dt(real)
             g, = torch.autograd.grad(rp.sum(), real, create_graph=True)
             r1 = g.pow(2).reshape(B, -1).sum(1).mean()
             self.d_optim.zero_grad(set_to_none=True)
             (cfg["r1"] / 2 * r1 * cfg["d_reg_every"] + 0 * rp[0]).sum().backward()
             self.d_optim.step()
             log["r1"] = r1.item()
-        # G step (D frozen)
+        # G step (D frozen: called as the plain module, so its DDP reducer expects no gradients)
         for p in D.parameters():
             p.requires_grad_(False)
-        fake = G(self.noise(B))
+        fake = Gt(self.noise(B))
         g_loss = F.softplus(-D(fake)).mean()
         fc, enc = self.foot_losses(fake)
         total = g_loss + cfg["foot_weight"] * fc + cfg["encourage_weight"] * enc
@@ -156,12 +202,15 @@ class Trainer:
         self.g_optim.step()
         log.update(g=g_loss.item(), foot_contact=fc.item(), encourage=enc.item())
         if i % cfg["g_reg_every"] == 0:
-            pb = max(1, B // cfg["path_batch_shrink"])
-            fake, wp = G(self.noise(pb), return_latents=True)
+            pb = max(1, cfg["batch"] // cfg["path_batch_shrink"] // self.world)
+            fake, wp = Gt(self.noise(pb), return_latents=True)
             noise = torch.randn_like(fake) / math.sqrt(fake.shape[2] * fake.shape[3])
             g, = torch.autograd.grad((fake * noise).sum(), wp, create_graph=True)
             pl = torch.sqrt(g.pow(2).sum(2).mean(1))
-            pl_mean = self.pl_mean + 0.01 * (pl.mean() - self.pl_mean)
+            pl_batch = pl.mean()
+            if self.world > 1:  # the value of the global mean, the gradient of this rank's share
+                pl_batch = pl_batch + (self._global_mean(pl_batch) - pl_batch).detach()
+            pl_mean = self.pl_mean + 0.01 * (pl_batch - self.pl_mean)
             pl_pen = (pl - pl_mean).pow(2).mean()
             self.pl_mean = pl_mean.detach()
             self.g_optim.zero_grad(set_to_none=True)
@@ -173,6 +222,16 @@ class Trainer:
         self.accumulate()
         self.step_i += 1
         return log
+
+    def reduce_log(self, log: dict) -> dict:
+        """The losses of one step averaged over the ranks (every rank logs the same keys at the same step)."""
+        if self.world == 1:
+            return log
+        keys = [k for k in log if k != "step"]
+        v = torch.tensor([float(log[k]) for k in keys], dtype=torch.float64, device=self.device)
+        dist.all_reduce(v)
+        v /= self.world
+        return {"step": log["step"], **{k: float(x) for k, x in zip(keys, v.tolist())}}
 
     # -- state ---------------------------------------------------------------------------------------------------
     @staticmethod
@@ -186,6 +245,8 @@ class Trainer:
     def _load_optim(opt: torch.optim.Optimizer, sd: dict) -> None:
         sd = copy.deepcopy(sd)
         for st in sd["state"].values():
+            if "exp_avg_sq_q8" in st:  # compact checkpoint: 8-bit log-coded second moments
+                st["exp_avg_sq"] = dequantise_log8(st.pop("exp_avg_sq_q8"))
             if "exp_avg" not in st:
                 st["exp_avg"] = torch.zeros_like(st["exp_avg_sq"])
         opt.load_state_dict(sd)
@@ -220,7 +281,10 @@ class Trainer:
         self.pl_mean = torch.tensor(float(ck["pl_mean"]), device=self.device)
         self.wall = float(ck.get("wall_s", 0.0))
         self.hardware_prev = ck.get("hardware", "")
-        self.history = list(ck.get("history", []))
+        if "history" in ck:
+            self.history = list(ck["history"])
+        else:  # compact checkpoint: the loss history is the CSV log written beside it
+            self.history = read_log(Path(ck["history_csv"]), self.step_i)
         r = ck["rng"]
         torch.set_rng_state(r["torch"])
         np.random.set_state(r["numpy"])
@@ -236,12 +300,85 @@ class Trainer:
         os.replace(tmp, path)
 
 
-def slim_checkpoint(ck: dict, model_path: str) -> dict:
-    """A copy of a checkpoint without G_ema (the largest part after G); G_ema is rebuilt on resume from the model
-    file exported at the same step (`model_path`, stored relative as given)."""
+LOG8_LEVELS = 254  # codes 1..255 span [log2 min, log2 max] of one tensor's positive values; code 0 is exactly 0
+
+
+def quantise_log8(v: torch.Tensor) -> dict:
+    """Non-negative tensor -> 8-bit codes on a per-tensor log2 scale (`dequantise_log8` inverts it). The relative
+    error of every positive value is at most 2^(range / (2 * 254)) - 1 for its tensor's log2 range (Adam's second
+    moments here span <= 34 octaves: <= 4.8 %)."""
+    v = v.detach().to(torch.float64).cpu()
+    if (v < 0).any() or not torch.isfinite(v).all():
+        raise ValueError("quantise_log8 takes finite non-negative values")
+    pos = v > 0
+    lo = hi = 0.0
+    codes = torch.zeros(v.shape, dtype=torch.uint8)
+    if pos.any():
+        lv = torch.log2(v[pos])
+        lo, hi = float(lv.min()), float(lv.max())
+        span = max(hi - lo, 1e-30)
+        codes[pos] = (1 + torch.round((lv - lo) / span * LOG8_LEVELS)).to(torch.uint8)
+    return {"codes": codes, "log2_lo": lo, "log2_hi": hi}
+
+
+def dequantise_log8(q: dict) -> torch.Tensor:
+    """Inverse of `quantise_log8` (float32)."""
+    c = q["codes"].to(torch.float64)
+    lo, hi = float(q["log2_lo"]), float(q["log2_hi"])
+    v = torch.exp2(lo + (c - 1) / LOG8_LEVELS * (hi - lo))
+    return torch.where(c > 0, v, torch.zeros_like(v)).to(torch.float32)
+
+
+def slim_checkpoint(ck: dict, model_path: str, history_csv: str | None = None) -> dict:
+    """The compact copy that is committed (training/checkpoint.pt, < 20 MiB): without G_ema (rebuilt on resume
+    from the model file exported at the same step, `model_path`, stored relative as given) and, when
+    `history_csv` is given, without the loss history (read back from that CSV log on resume) and with Adam's
+    second moments coded in 8 bits (`quantise_log8`, <= 4.8 % relative). G, D, step, RNG streams and the
+    path-length mean stay exact; the moment rounding is a perturbation of the step sizes that Adam forgets with
+    beta2 = 0.99 (half-life ~90 iterations)."""
     out = {k: v for k, v in ck.items() if k != "G_ema"}
     out["g_ema_model"] = str(model_path)
+    if history_csv is not None:
+        out.pop("history", None)
+        out["history_csv"] = str(history_csv)
+        for name in ("g_optim", "d_optim"):
+            sd = copy.deepcopy(ck[name])
+            for st in sd["state"].values():
+                st.pop("exp_avg", None)
+                st["exp_avg_sq_q8"] = quantise_log8(st.pop("exp_avg_sq"))
+            out[name] = sd
     return out
+
+
+def write_slim(ck: dict, model_path: str, slim_path: Path) -> None:
+    """Write the compact checkpoint `slim_path` and its loss log `<slim_path dir>/train_log.csv` (both atomically)
+    for the full checkpoint `ck`, whose G_ema was exported to `model_path`."""
+    slim_path = Path(slim_path)
+    slim_path.parent.mkdir(parents=True, exist_ok=True)
+    csv_path = slim_path.parent / "train_log.csv"
+    write_log(ck["history"], csv_path, None)
+    tmp = slim_path.with_name(f".{slim_path.name}.tmp{os.getpid()}")
+    torch.save(slim_checkpoint(ck, model_path, str(csv_path)), tmp)
+    os.replace(tmp, slim_path)
+
+
+LOG_KEYS = ["step", "time_s", "d", "g", "real_score", "fake_score", "r1", "path", "path_mean", "foot_contact",
+            "encourage"]
+
+
+def read_log(csv_path: Path, steps: int) -> list[dict]:
+    """The loss history of the first `steps` iterations from a CSV written by `write_log` (empty cells = keys that
+    step did not log). Raises if the log does not cover them."""
+    hist: list[dict] = []
+    with open(csv_path, newline="") as f:
+        for row in csv.DictReader(f):
+            st = int(row["step"])
+            if st >= steps:
+                break
+            hist.append({"step": st, **{k: float(v) for k, v in row.items() if k != "step" and v not in ("", None)}})
+    if len(hist) != steps or (hist and hist[-1]["step"] != steps - 1):
+        raise ValueError(f"{csv_path}: holds {len(hist)} logged steps, the checkpoint is at step {steps}")
+    return hist
 
 
 def load_checkpoint(path: Path) -> dict:
@@ -290,11 +427,9 @@ def write_log(history: list[dict], csv_path: Path, png_path: Path | None) -> Non
     """CSV of the per-step losses (atomically) and, if png_path, a loss plot (matplotlib, Agg)."""
     if not history:
         return
-    keys = ["step", "time_s", "d", "g", "real_score", "fake_score", "r1", "path", "path_mean", "foot_contact",
-            "encourage"]
     tmp = csv_path.with_name(f".{csv_path.name}.tmp")
     with open(tmp, "w", newline="") as f:
-        w = csv.DictWriter(f, keys, extrasaction="ignore")
+        w = csv.DictWriter(f, LOG_KEYS, extrasaction="ignore")
         w.writeheader()
         w.writerows(history)
     os.replace(tmp, csv_path)
@@ -367,14 +502,23 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--plot", default=None, help="loss plot PNG path (default <log-dir>/loss.png)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--device", default="cpu")
-    ap.add_argument("--slim-ckpt", default=None, help="with --export: also write a slim checkpoint (no G_ema, "
-                                                      "rebuilt from the --export file on resume) to this path")
+    ap.add_argument("--slim-ckpt", default=None, help="with --export: also write the compact checkpoint (no G_ema, "
+                                                      "rebuilt from the --export file on resume; 8-bit Adam moments; "
+                                                      "loss history in train_log.csv beside it) to this path")
     ap.add_argument("--ema-model", default=None, help="model file to rebuild G_ema from when --ckpt is slim "
                                                       "(default: the path recorded in the checkpoint)")
     ap.add_argument("--export", default=None, help="write G_ema in our model format to this path at the end")
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
     torch.set_flush_denormal(True)  # denormal floats are very slow on CPU; this only affects values < 1e-38
+    world, rank = int(os.environ.get("WORLD_SIZE", "1")), int(os.environ.get("RANK", "0"))
+    device = a.device
+    if world > 1:  # launched by torchrun: one process per rank
+        if device.startswith("cuda"):
+            local = int(os.environ.get("LOCAL_RANK", "0"))
+            torch.cuda.set_device(local)
+            device = f"cuda:{local}"
+        dist.init_process_group("nccl" if device.startswith("cuda") else "gloo")
     ckpt = Path(a.ckpt)
     resume = ckpt.is_file() and not a.fresh
     ck = load_checkpoint(ckpt) if resume else None
@@ -393,23 +537,32 @@ def main(argv: list[str] | None = None) -> None:
         cfg["batch"] = a.batch
     if a.seed is not None and not ck:
         cfg["seed"] = a.seed
+    if cfg["batch"] % world:
+        raise SystemExit(f"batch {cfg['batch']} does not split evenly over {world} ranks")
     from . import dataset as ds
-    try:
-        data = ds.load(Path(a.data))
-    except FileNotFoundError:
-        data_dir = ds.resolve_data_dir(a.data_dir)
-        out = ds.build(data_dir, Path(a.data) if not str(a.data).endswith(".npz") else Path(a.data).parent)
-        data = ds.load(out)
-    tr = Trainer(cfg, data, a.device)
+    if rank == 0:  # rank 0 builds the cache if it is missing; the others wait for it
+        try:
+            ds.load(Path(a.data))
+        except FileNotFoundError:
+            data_dir = ds.resolve_data_dir(a.data_dir)
+            ds.build(data_dir, Path(a.data) if not str(a.data).endswith(".npz") else Path(a.data).parent)
+    if world > 1:
+        dist.barrier()
+    data = ds.load(Path(a.data))
+    tr = Trainer(cfg, data, device, rank, world)
     if ck:
         tr.load_state_dict(ck, a.ema_model)
-        print(f"resumed {ckpt} at step {tr.step_i}", file=sys.stderr)
+        if rank == 0:
+            print(f"resumed {ckpt} at step {tr.step_i}", file=sys.stderr)
+    tr.reseed_rank()
     log_dir = Path(a.log_dir) if a.log_dir else ckpt.parent
     log_dir.mkdir(parents=True, exist_ok=True)
     png = Path(a.plot) if a.plot else log_dir / "loss.png"
     stop_t = parse_stop_at(a.stop_at)
-    hw = hardware_string(a.device)
-    tr.hardware = hw if not tr.hardware_prev else tr.hardware_prev
+    hw = hardware_string(device) + (f", {world} DDP ranks" if world > 1 else "")
+    # a resumed run keeps every distinct setup it ran on
+    tr.hardware = tr.hardware_prev if hw in tr.hardware_prev.split("; ") else "; ".join(
+        x for x in (tr.hardware_prev, hw) if x)
     stop = {"flag": False}
 
     def on_signal(signum, frame):  # finish the current step, then save and exit
@@ -417,49 +570,59 @@ def main(argv: list[str] | None = None) -> None:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
-    print(f"config {json.dumps(cfg)}; {len(data['train'])} training clips; {hw}", file=sys.stderr)
+    if rank == 0:
+        print(f"config {json.dumps(cfg)}; {len(data['train'])} training clips; {hw}", file=sys.stderr)
     last_ck = time.time()
     t_prev = time.time()
     n_since, t_rate = 0, time.time()
 
     def save_all():
-        tr.save(ckpt)
-        write_log(tr.history, log_dir / "train_log.csv", png)
+        if rank == 0:
+            tr.save(ckpt)
+            write_log(tr.history, log_dir / "train_log.csv", png)
 
-    while not stop["flag"]:
-        if a.iters is not None and tr.step_i >= a.iters:
+    def agree(*flags: bool) -> list[bool]:  # MAX over the ranks: all stop / save at the same step
+        if world == 1:
+            return list(flags)
+        t = torch.tensor([int(f) for f in flags], dtype=torch.int32, device=tr.device)
+        dist.all_reduce(t, op=dist.ReduceOp.MAX)
+        return [bool(v) for v in t.tolist()]
+
+    while True:
+        want_stop = (stop["flag"] or (a.iters is not None and tr.step_i >= a.iters)
+                     or (stop_t is not None and time.time() >= stop_t))
+        want_stop, want_save = agree(want_stop, time.time() - last_ck > a.ckpt_minutes * 60)
+        if want_stop:
             break
-        if stop_t is not None and time.time() >= stop_t:
-            break
-        log = tr.step()
+        if want_save:
+            save_all()
+            last_ck = t_prev = time.time()
+        log = tr.reduce_log(tr.step())
         now = time.time()
         tr.wall += now - t_prev
         t_prev = now
         log["time_s"] = round(tr.wall, 2)
-        tr.history.append(log)
+        if rank == 0:
+            tr.history.append(log)
         n_since += 1
-        if tr.step_i % 100 == 0:
+        if tr.step_i % 100 == 0 and rank == 0:
             rate = n_since / (now - t_rate)
             n_since, t_rate = 0, now
             print(f"step {tr.step_i} {rate:.2f} it/s d {log['d']:.3f} g {log['g']:.3f} "
                   f"fc {log['foot_contact']:.3f} enc {log['encourage']:.3f}", file=sys.stderr, flush=True)
-        if now - last_ck > a.ckpt_minutes * 60:
-            save_all()
-            last_ck = time.time()
-            t_prev = time.time()
     save_all()
-    print(f"saved {ckpt} at step {tr.step_i} (wall {tr.wall:.0f}s)", file=sys.stderr)
-    if a.export:
+    if rank == 0:
+        print(f"saved {ckpt} at step {tr.step_i} (wall {tr.wall:.0f}s)", file=sys.stderr)
+    if a.export and rank == 0:
         full = tr.state_dict()
         export(full, Path(a.export))
         print(f"exported {a.export}", file=sys.stderr)
         if a.slim_ckpt:
-            sp = Path(a.slim_ckpt)
-            sp.parent.mkdir(parents=True, exist_ok=True)
-            tmp = sp.with_name(f".{sp.name}.tmp{os.getpid()}")
-            torch.save(slim_checkpoint(full, a.export), tmp)
-            os.replace(tmp, sp)
-            print(f"wrote slim checkpoint {sp}", file=sys.stderr)
+            write_slim(full, a.export, Path(a.slim_ckpt))
+            print(f"wrote compact checkpoint {a.slim_ckpt}", file=sys.stderr)
+    if world > 1:
+        dist.barrier()
+        dist.destroy_process_group()
 
 
 if __name__ == "__main__":

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import copy
 import math
+import os
 
 import numpy as np
 import pytest
@@ -261,3 +262,57 @@ def test_evaluate_end_to_end_on_synthetic(tmp_path):
     assert "| foot skating ratio" in ev.format_table(res)
     ev.contact_sheet(pos, data["parents"], tmp_path / "sheet.png", "test")
     assert (tmp_path / "sheet.png").stat().st_size > 1000
+
+
+def test_log8_quantiser_bound_and_zeros():
+    """quantise_log8 -> dequantise_log8: zeros stay zero, every positive value within the stated relative bound
+    2^(range/508) - 1 (here 34 octaves: 4.75 %), the extremes exactly representable up to float32."""
+    from modi_py.train import dequantise_log8, quantise_log8
+    g = torch.Generator().manual_seed(0)
+    v = torch.exp2(-14 - 34 * torch.rand(5000, generator=g, dtype=torch.float64))
+    v[:7] = 0
+    q = quantise_log8(v)
+    assert q["codes"].dtype == torch.uint8 and q["codes"].shape == v.shape
+    back = dequantise_log8(q).double()
+    assert torch.equal(back[:7], torch.zeros(7, dtype=torch.float64))
+    rel = ((back[7:] - v[7:]).abs() / v[7:]).max().item()
+    bound = 2 ** ((q["log2_hi"] - q["log2_lo"]) / 508) - 1
+    print(f"log8 max relative error {rel:.4f} (bound {bound:.4f})")
+    assert rel <= bound * (1 + 1e-6) + 1e-7 and bound < 0.0476
+    with pytest.raises(ValueError):
+        quantise_log8(torch.tensor([1.0, -1.0]))
+
+
+def test_compact_checkpoint_resume_is_close_to_exact(tmp_path):
+    """The committed (compact) checkpoint: no G_ema, no history (read back from the CSV written beside it), 8-bit
+    Adam moments. Resumed 3 steps, G's and D's updates since the checkpoint differ from those of the exactly resumed
+    run by < 5 % (norm over all parameters; Adam's step scales as 1/sqrt(v), so the <= 4.8 % error in v moves each
+    step by <= 2.4 %), and the file is much smaller than the full checkpoint."""
+    from modi_py.train import export, load_checkpoint, write_slim
+    torch.set_num_threads(2)
+    data = synthetic_data()
+    tr = Trainer(tiny_config(), data)
+    for _ in range(5):
+        tr.history.append(tr.step())
+    full = tr.state_dict()
+    tr.save(tmp_path / "full.pt")
+    export(full, tmp_path / "m.modi.safetensors")
+    write_slim(full, str(tmp_path / "m.modi.safetensors"), tmp_path / "c" / "checkpoint.pt")
+    ck = load_checkpoint(tmp_path / "c" / "checkpoint.pt")
+    assert "G_ema" not in ck and "history" not in ck
+    sizes = {p: os.path.getsize(tmp_path / p) for p in ("full.pt", "c/checkpoint.pt")}
+    assert sizes["c/checkpoint.pt"] < 0.55 * sizes["full.pt"], sizes
+    runs = []
+    for path in ("full.pt", "c/checkpoint.pt"):
+        t = Trainer(tiny_config(), data)
+        t.load_state_dict(load_checkpoint(tmp_path / path))
+        assert t.history == tr.history
+        for _ in range(3):
+            t.step()
+        runs.append(t)
+    for net in ("G", "D"):
+        p0 = torch.cat([v.flatten() for v in full[net].values()])
+        pe, pc = (torch.cat([v.flatten() for v in getattr(t, net).state_dict().values()]) for t in runs)
+        rel = ((pc - pe).norm() / (pe - p0).norm()).item()
+        print(f"{net}: compact vs exact resume, 3 steps: |update difference| / |update| = {rel:.4f}")
+        assert 0 < rel < 0.05, (net, rel)
