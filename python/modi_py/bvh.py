@@ -141,6 +141,16 @@ def world_transforms(b: Bvh) -> tuple[np.ndarray, np.ndarray]:
     return Rw, pw
 
 
+def strip_comments(text: str) -> str:
+    """Text without `#` and `//` comments (to the end of each line), e.g. the official layout's `End Site #name: X`;
+    any line ending (LF, CRLF, CR) is accepted."""
+    out = []
+    for line in text.splitlines():
+        cut = [k for k in (line.find("#"), line.find("//")) if k >= 0]
+        out.append(line[:min(cut)] if cut else line)
+    return "\n".join(out)
+
+
 def read_bvh(path: str | Path) -> Bvh:
     """Parse a BVH file. Raises BvhError naming the file on any structural problem or non-finite value."""
     path = str(path)
@@ -148,7 +158,7 @@ def read_bvh(path: str | Path) -> Bvh:
         text = Path(path).read_text(encoding="utf-8", errors="replace")
     except OSError as e:
         raise BvhError(f"{path}: cannot read: {e}") from e
-    tok = text.split()
+    tok = strip_comments(text).split()
     i = 0
 
     def need(cond: bool, what: str) -> None:

@@ -1,9 +1,10 @@
 """Evaluate a model file (our format) against the held-out Bandai clips, and draw a contact sheet.
 
 `python3 -m modi_py.evaluate --model assets/default.modi.safetensors --data runs/data [--data-dir DIR]
- [--n 512] [--seed 0] [--json out.json] [--sheet assets/contact_sheet.png]`
+ [--n 512] [--seed 0] [--psi 1] [--json out.json] [--sheet assets/contact_sheet.png]`
 
-Generation: z for seeds seed..seed+n-1 (project RNG, MODEL_FORMAT.md §5), psi = 1, no mixing, run through
+Generation: z for seeds seed..seed+n-1 (project RNG, MODEL_FORMAT.md §5), no mixing, truncation psi (default 1)
+toward the same mean latent as `modi --truncation` (mean of the mapped z of 4096 seeds from MEAN_LATENT_SEED), run through
 `model_format.forward_gathered` (the reference forward of the file, not the trainer's code).
 Decoding (generated and real alike): un-normalise with the file's tables, normalise the quaternions, root position =
 cumsum of the velocity entity, edge-FK -> joint positions in METRES (offsets cm / 100), (N, T, J, 3), Y up.
@@ -115,17 +116,35 @@ def nn_to_train(feat: np.ndarray, train_feat: np.ndarray, chunk: int = 256) -> n
     return np.concatenate(out)
 
 
-def generate(tensors: dict, meta: dict, n: int, seed: int, batch: int = 64) -> np.ndarray:
-    """n motions (n, 4, J, T) float32, normalised, for seeds seed..seed+n-1 (psi = 1)."""
+MEAN_LATENT_SEED = 0x6D65_616E  # "mean": the Rust crate's modi::MEAN_LATENT_SEED
+MEAN_LATENT_SAMPLES = 4096  # modi::MEAN_LATENT_SAMPLES
+
+
+def truncation_mean(tensors: dict, meta: dict) -> "torch.Tensor":
+    """The truncation centre w̄ (latent_dim,) of the Rust crate: mean of mapping(z) over the 4096 project-RNG z
+    starting at MEAN_LATENT_SEED (float64 sum, like `CpuGenerator::mean_latent`)."""
+    import torch
+    from . import model_format as mf
+    from .rng import z_for_seeds
+    z = torch.as_tensor(z_for_seeds(MEAN_LATENT_SEED, MEAN_LATENT_SAMPLES, int(meta["latent_dim"])))
+    with torch.no_grad():
+        w = torch.cat([mf.mapping(tensors, meta, z[i:i + 512]) for i in range(0, len(z), 512)])
+    return w.double().mean(0).float()
+
+
+def generate(tensors: dict, meta: dict, n: int, seed: int, batch: int = 64, psi: float = 1.0) -> np.ndarray:
+    """n motions (n, 4, J, T) float32, normalised, for seeds seed..seed+n-1, truncation psi (1 = none)."""
     import torch
     from . import model_format as mf
     from .rng import z_for_seeds
     z = z_for_seeds(seed, n, int(meta["latent_dim"]))
+    mean = truncation_mean(tensors, meta) if psi != 1.0 else None
     out = []
     with torch.no_grad():
         for i in range(0, n, batch):
             w = mf.mapping(tensors, meta, torch.as_tensor(z[i:i + batch]))
-            x, _ = mf.forward_gathered(tensors, meta, mf.make_wplus(w, n_latent=int(meta["n_latent"])))
+            wp = mf.make_wplus(w, psi=psi, mean_latent=mean, n_latent=int(meta["n_latent"]))
+            x, _ = mf.forward_gathered(tensors, meta, wp)
             out.append(x.numpy())
     return np.concatenate(out)
 
@@ -167,8 +186,10 @@ def contact_sheet(pos: np.ndarray, parents: list[int], path: Path, title: str, n
     os.replace(tmp, path)
 
 
-def evaluate(model: Path, data: dict, n: int = 512, seed: int = 0, n_ref: int = 512) -> tuple[dict, np.ndarray]:
-    """Compute the metric table; returns (results dict, generated positions (n, T, J, 3) metres)."""
+def evaluate(model: Path, data: dict, n: int = 512, seed: int = 0, n_ref: int = 512,
+             psi: float = 1.0) -> tuple[dict, np.ndarray]:
+    """Compute the metric table (generated with truncation psi); returns (results dict, generated positions
+    (n, T, J, 3) metres)."""
     from . import model_format as mf
     tensors, meta = mf.read_model(str(model))
     sk = meta["skeleton"]
@@ -178,7 +199,7 @@ def evaluate(model: Path, data: dict, n: int = 512, seed: int = 0, n_ref: int = 
     fps = float(sk["fps"])
     feet = [sk["joint_names"].index(f) for f in sk["foot_joints"]]
     mean, std = np.asarray(meta["normalisation"]["mean"]), np.asarray(meta["normalisation"]["std"])
-    gen = generate(tensors, meta, n, seed)
+    gen = generate(tensors, meta, n, seed, psi=psi)
     pos_g = decode(gen, mean, std, offsets, parents)
     # real data is decoded with the DATASET tables it was normalised with
     dm, dsd = data["mean"], data["std"]
@@ -192,7 +213,7 @@ def evaluate(model: Path, data: dict, n: int = 512, seed: int = 0, n_ref: int = 
     f_r, _ = features(pos_r, fps, sc)
     f_t, _ = features(pos_t, fps, sc)
     nn_g, nn_h = nn_to_train(f_g, f_t), nn_to_train(f_h, f_t)
-    res = {"n_generated": int(n), "n_heldout": int(len(pos_h)), "n_train": int(len(pos_t)), "seed": seed,
+    res = {"n_generated": int(n), "n_heldout": int(len(pos_h)), "n_train": int(len(pos_t)), "seed": seed, "psi": psi,
            "thresholds": {"ground_margin_m": GROUND_MARGIN_M, "skate_speed_m_s": SKATE_SPEED_MS, "k": K_NN},
            "generated": {}, "heldout_real": {}, "train_subset_reference": {}}
     for key, pos, f in (("generated", pos_g, f_g), ("heldout_real", pos_h, None),
@@ -246,6 +267,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--data-dir", default=None, help="data dir to build the cache from (default $MODI_DATA_DIR)")
     ap.add_argument("--n", type=int, default=512, help="generated motions (>= 500 for the model card)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--psi", type=float, default=1.0, help="truncation toward the mean latent (1 = none), as "
+                                                         "modi --truncation")
     ap.add_argument("--json", default=None, help="write the results here")
     ap.add_argument("--sheet", default=None, help="16-sample contact sheet PNG")
     a = ap.parse_args(argv)
@@ -256,7 +279,9 @@ def main(argv: list[str] | None = None) -> None:
         data = ds.load(ds.build(ds.resolve_data_dir(a.data_dir), Path(a.data)))
     if len(data["heldout"]) == 0:
         raise SystemExit(f"{a.data}: the dataset cache has no held-out clips")
-    res, pos_g = evaluate(Path(a.model), data, a.n, a.seed)
+    if not 0.0 <= a.psi <= 2.0:
+        raise SystemExit(f"--psi {a.psi}: expected a truncation in [0, 2]")
+    res, pos_g = evaluate(Path(a.model), data, a.n, a.seed, psi=a.psi)
     print(format_table(res))
     print(json.dumps(res["memorisation"]))
     if a.json:
@@ -265,7 +290,7 @@ def main(argv: list[str] | None = None) -> None:
         os.replace(tmp, a.json)
     if a.sheet:
         contact_sheet(pos_g, data["parents"], Path(a.sheet),
-                      f"{Path(a.model).name}: 16 samples (seeds {a.seed}..{a.seed + 15}, psi 1)")
+                      f"{Path(a.model).name}: 16 samples (seeds {a.seed}..{a.seed + 15}, psi {a.psi:g})")
 
 
 if __name__ == "__main__":

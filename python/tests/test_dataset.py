@@ -248,3 +248,30 @@ def test_edge_fk_matches_bvh_fk_real_files():
         err = np.abs(p - fm.world_pos).max()
         assert err < 1e-3, (f, err)
         assert fm.pos_channel_dev < 1e-4, (f, fm.pos_channel_dev)
+
+
+def test_comments_and_crlf_are_ignored(tmp_path):
+    """`#` and `//` comments (the official layout's `End Site #name: X`) and CRLF line ends parse to exactly the same
+    joints, offsets and motion as the plain file."""
+    plain = ("HIERARCHY\nROOT A\n{\n OFFSET 0 0 0\n CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation "
+             "Yrotation\n JOINT B\n {\n  OFFSET 1 2 3\n  CHANNELS 3 Zrotation Xrotation Yrotation\n  End Site\n  {\n"
+             "   OFFSET 0 0 4\n  }\n }\n}\nMOTION\nFrames: 2\nFrame Time: 0.033333\n1 2 3 10 20 30 4 5 6\n"
+             "0 0 0 0 0 0 0 0 0\n")
+    noisy = (plain.replace("  End Site\n", "  End Site #name: B_tip\n")
+             .replace(" JOINT B\n", " JOINT B // the child\n").replace("MOTION\n", "# motion follows\nMOTION\n")
+             .replace("\n", "\r\n"))
+    (tmp_path / "plain.bvh").write_text(plain)
+    (tmp_path / "noisy.bvh").write_bytes(noisy.encode())
+    a, b = read_bvh(tmp_path / "plain.bvh"), read_bvh(tmp_path / "noisy.bvh")
+    assert a.names == b.names == ["A", "B"]
+    assert np.array_equal(a.offsets, b.offsets) and np.array_equal(a.motion, b.motion)
+
+
+@pytest.mark.skipif(not os.environ.get("MODI_DATA_DIR"), reason="MODI_DATA_DIR not set (official-layout fixture)")
+def test_official_layout_fixture_parses():
+    """The official MoDi BVH layout (End Site #name: comments) reads with one joint per ROOT/JOINT line."""
+    f = Path(os.environ["MODI_DATA_DIR"]) / "fixtures" / "modi_generated_mixamo_30441.bvh"
+    b = read_bvh(f)
+    text = f.read_text()
+    n = sum(1 for ln in text.splitlines() if ln.strip().split()[:1] in (["ROOT"], ["JOINT"]))
+    assert len(b.names) == n and b.motion.shape[1] == sum(len(c) for c in b.channels)

@@ -316,3 +316,23 @@ def test_compact_checkpoint_resume_is_close_to_exact(tmp_path):
         rel = ((pc - pe).norm() / (pe - p0).norm()).item()
         print(f"{net}: compact vs exact resume, 3 steps: |update difference| / |update| = {rel:.4f}")
         assert 0 < rel < 0.05, (net, rel)
+
+
+def test_evaluate_psi_zero_collapses_to_the_mean_motion(tmp_path):
+    """Truncation psi = 0 maps every seed onto the mean latent: all generated motions are identical; psi = 1 keeps
+    them apart; the mean latent is the float64 mean of 4096 mapped project-RNG z from MEAN_LATENT_SEED."""
+    from modi_py import evaluate as ev
+    from modi_py.rng import z_for_seeds
+    data = synthetic_data(4)
+    tr = Trainer(tiny_config(), data)
+    out = tmp_path / "m.modi.safetensors"
+    export(tr.state_dict(), out)
+    tensors, meta = mf.read_model(str(out))
+    x0 = ev.generate(tensors, meta, 3, 5, psi=0.0)
+    assert np.abs(x0 - x0[:1]).max() < 1e-5 * np.abs(x0).max()
+    x1 = ev.generate(tensors, meta, 3, 5, psi=1.0)
+    assert np.abs(x1 - x1[:1]).max() > 1e-3 * np.abs(x1).max()
+    z = torch.as_tensor(z_for_seeds(ev.MEAN_LATENT_SEED, 4096, 512)).double()
+    t64 = {k: torch.as_tensor(v).double() for k, v in tensors.items()}
+    ref = mf.mapping(t64, meta, z).mean(0)
+    assert (ev.truncation_mean(tensors, meta).double() - ref).abs().max() < 1e-5 * ref.abs().max()

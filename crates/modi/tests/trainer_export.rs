@@ -1,6 +1,7 @@
 //! The trainer's export (python/modi_py/nets.py `Generator.export_tensors` + `make_meta`) loads in Rust and the CPU
-//! backend generates what PyTorch generates for the same latents (project RNG seeds). Needs python3 with torch;
-//! required when `CI` is set.
+//! backend generates what PyTorch generates for the same latents (project RNG seeds), with and without truncation
+//! (the evaluation's `--psi` uses the same mean latent as `modi --truncation`). Needs python3 with torch; required
+//! when `CI` is set.
 
 use std::path::Path;
 use std::process::Command;
@@ -40,20 +41,26 @@ write_model(out + "/t.safetensors", G.export_tensors(), meta)
 with torch.no_grad():
     y = G([torch.from_numpy(z_for_seeds(3, 2, 512))])
 np.save(out + "/y.npy", y.numpy().astype(np.float32))
+from modi_py.evaluate import generate
+from modi_py.model_format import read_model
+tensors, meta = read_model(out + "/t.safetensors")
+np.save(out + "/y_psi.npy", generate(tensors, meta, 2, 3, psi=0.7).astype(np.float32))
 "#;
     let st = Command::new("python3").args(["-c", script, repo.join("python").to_str().unwrap(), d]).status().unwrap();
     assert!(st.success(), "the trainer-export script failed");
-    let got = dir.path().join("got.npy");
-    let out = Command::new(env!("CARGO_BIN_EXE_modi"))
-        .args(["generate", "--model", &format!("{d}/t.safetensors"), "--seed", "3", "--count", "2", "--backend", "cpu", "--out", got.to_str().unwrap()])
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let a = modi::npy::read(&got).unwrap();
-    let b = modi::npy::read(&dir.path().join("y.npy")).unwrap();
-    assert_eq!(a.shape, b.shape);
-    let scale = b.data.iter().fold(1.0f32, |m, v| m.max(v.abs()));
-    let e = a.data.iter().zip(&b.data).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
-    println!("trainer export -> Rust CPU vs PyTorch nets.Generator: max abs {e:.2e} (scale {scale:.2})");
-    assert!(e <= 1e-4 * scale, "max abs error {e}");
+    for (extra, golden, what) in [(&[][..], "y.npy", "nets.Generator"), (&["--truncation", "0.7"][..], "y_psi.npy", "evaluate.generate(psi=0.7)")] {
+        let got = dir.path().join("got.npy");
+        let mut args = vec!["generate", "--model", &format!("{d}/t.safetensors")].into_iter().map(String::from).collect::<Vec<_>>();
+        args.extend(["--seed", "3", "--count", "2", "--backend", "cpu", "--out", got.to_str().unwrap()].map(String::from));
+        args.extend(extra.iter().map(|s| s.to_string()));
+        let out = Command::new(env!("CARGO_BIN_EXE_modi")).args(&args).output().unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let a = modi::npy::read(&got).unwrap();
+        let b = modi::npy::read(&dir.path().join(golden)).unwrap();
+        assert_eq!(a.shape, b.shape);
+        let scale = b.data.iter().fold(1.0f32, |m, v| m.max(v.abs()));
+        let e = a.data.iter().zip(&b.data).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+        println!("trainer export -> Rust CPU ({extra:?}) vs PyTorch {what}: max abs {e:.2e} (scale {scale:.2})");
+        assert!(e <= 1e-4 * scale, "{what}: max abs error {e}");
+    }
 }
