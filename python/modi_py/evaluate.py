@@ -65,6 +65,12 @@ def mean_jerk(pos: np.ndarray, fps: float) -> float:
     return float(np.linalg.norm(j, axis=-1).mean())
 
 
+def jerk_by_joint(pos: np.ndarray, fps: float) -> np.ndarray:
+    """Mean |third difference| * fps^3 per joint (J,) in m/s^3 (the mean over joints is `mean_jerk`)."""
+    j = np.diff(pos, n=3, axis=1) * fps ** 3
+    return np.linalg.norm(j, axis=-1).mean(axis=(0, 1))
+
+
 def root_aligned(pos: np.ndarray) -> np.ndarray:
     """Subtract the first frame's root (joint 0) x and z: (N, T, J, 3)."""
     p = pos.copy()
@@ -228,6 +234,10 @@ def evaluate(model: Path, data: dict, n: int = 512, seed: int = 0, n_ref: int = 
                                                        .mean())
     res["heldout_real"]["contact_label_fraction"] = float(
         (data["heldout"][:, 0, -2:] > 0.5).mean())
+    jg, jh = jerk_by_joint(pos_g, fps), jerk_by_joint(pos_h, fps)
+    res["jerk_by_joint_m_s3"] = {name: {"generated": float(a), "heldout_real": float(b),
+                                        "ratio": float(a / b) if b > 0 else None}
+                                 for name, a, b in zip(sk["joint_names"], jg, jh)}
     res["memorisation"] = {
         "generated_nn_to_train_median": float(np.median(nn_g)),
         "heldout_nn_to_train_median": float(np.median(nn_h)),

@@ -229,6 +229,7 @@ def test_evaluation_metrics_hand_cases():
     pos = np.zeros((1, 64, 2, 3))
     pos[0, :, 0, 0] = t ** 3
     assert abs(ev.mean_jerk(pos[:, :, :1], fps) - 6.0) < 1e-6
+    assert np.allclose(ev.jerk_by_joint(pos, fps), [6.0, 0.0], atol=1e-6)  # joint 1 stands still
     planted = np.zeros((1, 64, 2, 3))
     planted[0, :, 1, 1] = 1.0  # joint 1 high above the foot joint 0
     assert ev.foot_skating(planted, [0], fps) == 0.0
@@ -336,3 +337,4 @@ def test_evaluate_psi_zero_collapses_to_the_mean_motion(tmp_path):
     t64 = {k: torch.as_tensor(v).double() for k, v in tensors.items()}
     ref = mf.mapping(t64, meta, z).mean(0)
     assert (ev.truncation_mean(tensors, meta).double() - ref).abs().max() < 1e-5 * ref.abs().max()
+
