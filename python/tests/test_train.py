@@ -338,3 +338,33 @@ def test_evaluate_psi_zero_collapses_to_the_mean_motion(tmp_path):
     ref = mf.mapping(t64, meta, z).mean(0)
     assert (ev.truncation_mean(tensors, meta).double() - ref).abs().max() < 1e-5 * ref.abs().max()
 
+
+def test_committed_checkpoint_resumes_with_the_default_model():
+    """training/checkpoint.pt is the compact checkpoint of assets/default.modi.safetensors: < 20 MiB, same iteration,
+    its loss log covers every step, and a Trainer restores from it with G_ema rebuilt from the model file (which
+    re-exports to the same tensors within float32 rounding)."""
+    from modi_py.train import load_checkpoint
+    repo = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    ck_path = os.path.join(repo, "training", "checkpoint.pt")
+    model = os.path.join(repo, "assets", "default.modi.safetensors")
+    assert os.path.getsize(ck_path) < 20 * 2 ** 20
+    ck = load_checkpoint(ck_path)
+    assert "G_ema" not in ck and "history" not in ck
+    tensors, meta = mf.read_model(model)
+    assert meta["provenance"]["iterations"] == ck["step"]
+    d = ck["data"]
+    data = {**d, "train": np.zeros((4, 4, len(d["mean"]), 64), np.float32)}
+    cwd = os.getcwd()
+    os.chdir(repo)  # the checkpoint names the model file and the CSV relative to the repository root
+    try:
+        torch.set_num_threads(2)
+        tr = Trainer(ck["config"], data)
+        tr.load_state_dict(ck)
+    finally:
+        os.chdir(cwd)
+    assert tr.step_i == ck["step"] and len(tr.history) == ck["step"]
+    again = tr.G_ema.export_tensors()
+    worst = max((again[k] - torch.as_tensor(v)).abs().max().item() / max(1e-12, float(np.abs(v).max()))
+                for k, v in tensors.items())
+    print(f"G_ema rebuilt from the model file re-exports within {worst:.2g} relative")
+    assert worst < 1e-6
