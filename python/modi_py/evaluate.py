@@ -59,16 +59,16 @@ def foot_skating(pos: np.ndarray, feet: list[int], fps: float) -> float:
     return float((near & (speed > SKATE_SPEED_MS)).sum() / max(n, 1))
 
 
-def mean_jerk(pos: np.ndarray, fps: float) -> float:
-    """Mean |third difference| * fps^3 over clips, frames and joints (m/s^3)."""
-    j = np.diff(pos, n=3, axis=1) * fps ** 3
-    return float(np.linalg.norm(j, axis=-1).mean())
-
-
 def jerk_by_joint(pos: np.ndarray, fps: float) -> np.ndarray:
-    """Mean |third difference| * fps^3 per joint (J,) in m/s^3 (the mean over joints is `mean_jerk`)."""
+    """Mean |third difference| * fps^3 per joint (J,) in m/s^3, over clips and frames."""
     j = np.diff(pos, n=3, axis=1) * fps ** 3
     return np.linalg.norm(j, axis=-1).mean(axis=(0, 1))
+
+
+def mean_jerk(pos: np.ndarray, fps: float) -> float:
+    """Mean |third difference| * fps^3 over clips, frames and joints (m/s^3): every joint has the same number of
+    frames, so this is the mean of `jerk_by_joint`."""
+    return float(jerk_by_joint(pos, fps).mean())
 
 
 def root_aligned(pos: np.ndarray) -> np.ndarray:
