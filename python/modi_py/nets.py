@@ -368,17 +368,27 @@ class Discriminator(nn.Module):
         self.final_linear = nn.Sequential(
             EqualLinear(C[0] * levels[0].entities * frames[0], C[0], activate=True), EqualLinear(C[0], 1))
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, stddev_splits: int = 1) -> torch.Tensor:
+        """x (B, 4, J, T) -> (B, 1). `stddev_splits` > 1 scores that many equal, independent batches stacked along
+        B in one call: the convs are per sample, and the minibatch-stddev feature is computed within each part, so
+        the result equals separate calls on the parts (the trainer scores [fake; real] this way)."""
         y = self.first(x.transpose(1, 2))  # internal layout (B, J, C, T)
         for b in self.blocks:
             y = b(y)
+        if y.shape[0] % stddev_splits:
+            raise ValueError(f"batch {y.shape[0]} does not split into {stddev_splits} equal parts")
+        s = torch.cat([self._stddev(part) for part in y.chunk(stddev_splits)]) if stddev_splits > 1 \
+            else self._stddev(y)
+        y = self.final_conv(torch.cat([y, s], 2))
+        return self.final_linear(y.transpose(1, 2).flatten(1))  # flatten in official (C, J, T) order
+
+    def _stddev(self, y: torch.Tensor) -> torch.Tensor:
+        """Minibatch stddev feature (B, J, 1, T) of one batch y (B, J, C, T), groups of min(B, 4) (official)."""
         B, J, C, T = y.shape
         g = min(B, self.stddev_group)
         s = y.view(g, -1, 1, J, C, T)
         s = torch.sqrt(s.var(0, unbiased=False) + 1e-8).mean([2, 3, 4], keepdim=True).squeeze(2)  # (B/g,1,1,1)
-        s = s.repeat(g, J, 1, T)
-        y = self.final_conv(torch.cat([y, s], 2))
-        return self.final_linear(y.transpose(1, 2).flatten(1))  # flatten in official (C, J, T) order
+        return s.repeat(g, J, 1, T)
 
 
 def ancestors(parents: list[int], joints: list[int]) -> list[int]:

@@ -73,7 +73,8 @@ class Trainer:
     `batch // world` samples per step, and G / D are trained through DistributedDataParallel wrappers
     (`G_train`, `D_train`); the plain modules `G`, `D` stay the ones that are checkpointed and exported."""
 
-    def __init__(self, cfg: dict, data: dict, device: str = "cpu", rank: int = 0, world: int = 1):
+    def __init__(self, cfg: dict, data: dict, device: str = "cpu", rank: int = 0, world: int = 1,
+                 fast: bool = True):
         self.cfg, self.device = cfg, torch.device(device)
         if world < 1 or not 0 <= rank < world:
             raise ValueError(f"rank {rank} of world {world}")
@@ -100,6 +101,7 @@ class Trainer:
         self.d_optim = torch.optim.Adam(self.D.parameters(), lr=cfg["d_lr"] * d_ratio,
                                         betas=(0 ** d_ratio, 0.99 ** d_ratio))
         self.ema_decay = 0.5 ** (2 * cfg["batch"] / 10000)
+        self.set_fast(fast)
         if world > 1:
             ids = [self.device.index] if self.device.type == "cuda" else None
             # broadcast_buffers=False: the nets have no running buffers; DDP broadcasts rank 0's parameters now
@@ -122,6 +124,18 @@ class Trainer:
         self.history: list[dict] = []
         self.hardware = ""
         self.hardware_prev = ""
+
+    def set_fast(self, fast: bool) -> None:
+        """Select the step implementation; both compute the same iteration (equal to float32 rounding, tested in
+        `test_train.py::test_fast_step_equals_legacy_step`, measured by `--benchmark`):
+        - fast: fused Adam kernels, the EMA as one multi-tensor lerp, D on fake and real as ONE batch (minibatch
+          stddev still taken over each half, so its groups are those of two separate calls);
+        - legacy: the original step (per-parameter Adam loop, per-parameter EMA, two D calls)."""
+        self.fast = bool(fast)
+        for opt in (self.g_optim, self.d_optim):
+            for group in opt.param_groups:
+                group["fused"] = True if self.fast else None
+                group["foreach"] = None
 
     # -- pieces ------------------------------------------------------------------------------------------------
     def noise(self, batch: int) -> list[torch.Tensor]:
@@ -160,7 +174,11 @@ class Trainer:
         return y / self.world
 
     def accumulate(self) -> None:
+        """G_ema <- decay * G_ema + (1 - decay) * G."""
         with torch.no_grad():
+            if self.fast:  # pe + (1 - decay) (p - pe), one multi-tensor kernel
+                torch._foreach_lerp_(list(self.G_ema.parameters()), list(self.G.parameters()), 1 - self.ema_decay)
+                return
             for pe, p in zip(self.G_ema.parameters(), self.G.parameters()):
                 pe.mul_(self.ema_decay).add_(p, alpha=1 - self.ema_decay)
 
@@ -173,9 +191,14 @@ class Trainer:
         log = {"step": i}
         real = self.real_batch()
         # D step (G frozen)
-        with torch.no_grad():
-            fake = G(self.noise(B))
-        fake_pred, real_pred = Dt(fake), Dt(real)
+        if self.fast:
+            with torch.no_grad():
+                fake = G(self.noise(B))
+            fake_pred, real_pred = Dt(torch.cat([fake, real]), stddev_splits=2).chunk(2)
+        else:
+            with torch.no_grad():
+                fake = G(self.noise(B))
+            fake_pred, real_pred = Dt(fake), Dt(real)
         d_loss = F.softplus(-real_pred).mean() + F.softplus(fake_pred).mean()
         self.d_optim.zero_grad(set_to_none=True)
         d_loss.backward()
@@ -243,6 +266,7 @@ class Trainer:
 
     @staticmethod
     def _load_optim(opt: torch.optim.Optimizer, sd: dict) -> None:
+        group_impl = (opt.param_groups[0].get("fused"), opt.param_groups[0].get("foreach"))
         sd = copy.deepcopy(sd)
         for st in sd["state"].values():
             if "exp_avg_sq_q8" in st:  # compact checkpoint: 8-bit log-coded second moments
@@ -250,6 +274,8 @@ class Trainer:
             if "exp_avg" not in st:
                 st["exp_avg"] = torch.zeros_like(st["exp_avg_sq"])
         opt.load_state_dict(sd)
+        for group in opt.param_groups:  # the implementation is this trainer's choice, not the checkpoint's
+            group["fused"], group["foreach"] = group_impl
 
     def state_dict(self) -> dict:
         return {"format": "modi-train-checkpoint", "version": 1, "config": self.cfg,
@@ -483,6 +509,34 @@ def parse_stop_at(s: str | None) -> float | None:
     return ts + 86400 if ts < now.timestamp() - 60 else ts
 
 
+def benchmark(tr: Trainer, n: int, hw: str, rounds: int = 4, warmup: int = 10) -> dict:
+    """Time `n` iterations of each step implementation on this trainer (interleaved: `rounds` rounds of n/rounds
+    fast then n/rounds legacy iterations, so load changes hit both alike); rank 0 prints a table. Returns
+    {"fast": it/s, "legacy": it/s}. The trainer's state moves on (nothing is saved)."""
+    per = max(1, n // rounds)
+    spent = {True: 0.0, False: 0.0}
+    for fast in (True, False):
+        tr.set_fast(fast)
+        for _ in range(warmup):
+            tr.reduce_log(tr.step())
+    for _ in range(rounds):
+        for fast in (True, False):
+            tr.set_fast(fast)
+            t0 = time.perf_counter()
+            for _ in range(per):
+                tr.reduce_log(tr.step())  # the same per-step all-reduce as training
+            spent[fast] += time.perf_counter() - t0
+    tr.set_fast(True)
+    rate = {"fast": rounds * per / spent[True], "legacy": rounds * per / spent[False]}
+    if tr.rank == 0:
+        print(f"benchmark: {rounds * per} iterations each, batch {tr.cfg['batch']}, channels {tr.cfg['channels']}, "
+              f"{hw}")
+        print("| step | it/s |\n|---|---|")
+        print(f"| fast (default) | {rate['fast']:.2f} |\n| legacy | {rate['legacy']:.2f} |")
+        print(f"fast / legacy = {rate['fast'] / rate['legacy']:.2f}x", flush=True)
+    return rate
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description="Train MoDi on the prepared Bandai clips (resumable).")
     ap.add_argument("--data", default="runs/data", help="dataset cache (folder or .npz) from modi_py.dataset")
@@ -508,6 +562,10 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--ema-model", default=None, help="model file to rebuild G_ema from when --ckpt is slim "
                                                       "(default: the path recorded in the checkpoint)")
     ap.add_argument("--export", default=None, help="write G_ema in our model format to this path at the end")
+    ap.add_argument("--benchmark", type=int, default=None, metavar="N",
+                    help="write nothing: time N iterations of the fast step and N of the legacy step (interleaved "
+                         "in 4 rounds, after 10 warm-up iterations each) from the --ckpt state or a fresh one, "
+                         "print it/s for both and their ratio")
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
     torch.set_flush_denormal(True)  # denormal floats are very slow on CPU; this only affects values < 1e-38
@@ -568,6 +626,11 @@ def main(argv: list[str] | None = None) -> None:
     def on_signal(signum, frame):  # finish the current step, then save and exit
         stop["flag"] = True
 
+    if a.benchmark:
+        benchmark(tr, a.benchmark, hw)
+        if world > 1:
+            dist.destroy_process_group()
+        return
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     if rank == 0:

@@ -30,6 +30,18 @@ JASPER_TABLE = {
 }
 
 
+
+# float32 forwards of ~18 layers accumulate in an order that depends on the instruction set (AVX-512 vs AVX2 kernels
+# of the BLAS / oneDNN), so network outputs are compared relative to the output scale, as the README's parity table
+# states: max |a - b| / max |b| <= F32_NET_REL (measured: <= 8e-6 on Intel AVX-512 and AMD AVX2 machines).
+F32_NET_REL = 2e-5
+
+
+def rel_err(a, b) -> float:
+    """max |a - b| / max(max |b|, 1): the error relative to the output scale."""
+    a, b = torch.as_tensor(a), torch.as_tensor(b)
+    return float((a - b).abs().max() / max(float(b.abs().max()), 1.0))
+
 def _chain(j, p, c, extra=()):
     return [j, p] + ([c] if c is not None else []) + list(extra)
 
@@ -226,9 +238,9 @@ def test_dense_official_equals_gathered_fp32(channels):
     scale = ref[-1].abs().max().item()
     print(f"\nchannels {channels}: fp32 |w err| {err_w:.2e}, |output err| {err:.2e} (max |output| {scale:.1f})")
     assert err_w <= 1e-5
-    assert err <= 1e-4
+    assert rel_err(out, ref[-1]) <= F32_NET_REL
     for a, b in zip(subs, ref):
-        assert a.shape == b.shape and (a - b).abs().max().item() <= 1e-4
+        assert a.shape == b.shape and rel_err(a, b) <= F32_NET_REL
 
 
 def test_dense_official_equals_gathered_fp64_per_layer():
@@ -282,12 +294,14 @@ def test_truncation_and_mixing_match_official():
         ref, _ = g([z1], truncation=0.7, truncation_latent=m_ref)
         ours, _ = mf.forward_gathered(tensors, meta, mf.make_wplus(mf.mapping(tensors, meta, z1), psi=0.7,
                                                                     mean_latent=m))
-        assert (ref - ours).abs().max() < 1e-4
+        print(f"\ntruncation: relative error {rel_err(ours, ref):.2e} (max |output| {ref.abs().max():.1f})")
+        assert rel_err(ours, ref) <= F32_NET_REL
         ref, wl = g([z1, z2], inject_index=5)
         wp = mf.make_wplus(mf.mapping(tensors, meta, z1), mf.mapping(tensors, meta, z2), inject_index=5)
         assert (wp - wl).abs().max() < 1e-5
         ours, _ = mf.forward_gathered(tensors, meta, wp)
-        assert (ref - ours).abs().max() < 1e-4
+        print(f"mixing: relative error {rel_err(ours, ref):.2e} (max |output| {ref.abs().max():.1f})")
+        assert rel_err(ours, ref) <= F32_NET_REL
     with pytest.raises(ValueError, match="inject_index"):
         mf.make_wplus(z1, z2, inject_index=14)
 
@@ -333,7 +347,7 @@ def test_bandai_topology_parity():
         a, _ = g([wp], input_is_latent=True)
         b, _ = mf.forward_gathered(tensors, meta, wp)
     assert a.shape == (2, 4, 22, 64)
-    assert (a - b).abs().max() < 1e-4
+    assert rel_err(b, a) <= F32_NET_REL
 
 
 # ---------------------------------------------------------------------------------------------------------------

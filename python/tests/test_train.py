@@ -13,10 +13,12 @@ from __future__ import annotations
 import copy
 import math
 import os
+import random
 
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 
 from modi_py import model_format as mf
 from modi_py.hierarchy import BANDAI_FEET, BANDAI_NAMES, BANDAI_PARENTS, build_hierarchy
@@ -368,3 +370,87 @@ def test_committed_checkpoint_resumes_with_the_default_model():
                 for k, v in tensors.items())
     print(f"G_ema rebuilt from the model file re-exports within {worst:.2g} relative")
     assert worst < 1e-6
+
+
+def test_discriminator_split_call_equals_separate_calls():
+    """D(cat([a, b]), stddev_splits=2) (the fast D step) equals D(a), D(b): outputs and parameter gradients."""
+    torch.manual_seed(3)
+    D = Discriminator(LEVELS, TINY, FRAMES)
+    a, b = torch.randn(4, 4, 22, 64), torch.randn(4, 4, 22, 64)
+    sep = torch.cat([D(a), D(b)])
+    g_sep = torch.autograd.grad(F.softplus(sep).sum(), list(D.parameters()))
+    one = D(torch.cat([a, b]), stddev_splits=2)
+    g_one = torch.autograd.grad(F.softplus(one).sum(), list(D.parameters()))
+    err_out = ((one - sep).abs().max() / sep.abs().max()).item()
+    err_grad = max(((x - y).abs().max() / y.abs().max()).item() for x, y in zip(g_one, g_sep))
+    print(f"\nsplit D call: output rel err {err_out:.1e}, gradient rel err {err_grad:.1e}")
+    assert err_out <= 1e-5 and err_grad <= 1e-5
+    with pytest.raises(ValueError, match="equal parts"):
+        D(torch.randn(5, 4, 22, 64), stddev_splits=2)
+
+
+def test_fast_step_equals_legacy_step():
+    """The fast step computes the legacy step's iteration.
+    (1) fused Adam and the EMA lerp on identical gradients: equal to 1e-5 of the update scale + 2 float32 ulps of
+    the parameter (one rounding of the update, one of the parameter);
+    (2) one whole iteration with R1 and path length from the same state and RNG: every loss to float32 rounding, and
+    the parameter updates of G, D and G_ema to 2e-3 of the update scale + 2 ulps (the G step runs on D after its
+    update, which fused Adam rounds differently by an ulp, and Adam divides the gradient by sqrt(v), so such
+    differences grow; measured 6.6e-4)."""
+    cfg, data = tiny_config(4), synthetic_data(12)
+    legacy = Trainer(cfg, data, fast=False)
+    for _ in range(3):  # Adam second moments away from zero, so an update is a smooth function of the gradient
+        legacy.step()
+    fast = Trainer(cfg, data, fast=True)
+    fast.load_state_dict(legacy.state_dict())
+    assert fast.fast and all(g["fused"] for g in fast.g_optim.param_groups + fast.d_optim.param_groups)
+    assert not any(g["fused"] for g in legacy.g_optim.param_groups)
+    eps = torch.finfo(torch.float32).eps
+
+    def worst_ratio(nets_a, nets_b, before, rel):
+        worst = 0.0
+        for a_net, b_net, b0 in zip(nets_a, nets_b, before):
+            pa, pb = list(a_net.parameters()), list(b_net.parameters())
+            scale = max((a - b).abs().max().item() for a, b in zip(pa, b0))
+            assert scale > 0
+            for a, b in zip(pa, pb):
+                bound = 2 * eps * a.detach().abs() + rel * scale
+                worst = max(worst, ((a - b).abs() / bound).max().item())
+        return worst
+
+    # (1) optimiser and EMA alone, on the same gradients
+    a, b = copy.deepcopy(legacy), copy.deepcopy(fast)
+    before = [[p.detach().clone() for p in a.G.parameters()], [p.detach().clone() for p in a.D.parameters()]]
+    gen = torch.Generator().manual_seed(5)
+    for pa, pb in zip(list(a.G.parameters()) + list(a.D.parameters()), list(b.G.parameters()) + list(b.D.parameters())):
+        pa.grad = torch.randn(pa.shape, generator=gen)
+        pb.grad = pa.grad.clone()
+    for tr in (a, b):
+        tr.g_optim.step()
+        tr.d_optim.step()
+    opt_worst = worst_ratio([a.G, a.D], [b.G, b.D], before, 1e-5)
+    ema_before = [[p.detach().clone() for p in a.G_ema.parameters()]]
+    a.accumulate()
+    b.accumulate()
+    ema_worst = worst_ratio([a.G_ema], [b.G_ema], ema_before, 1e-5)
+
+    # (2) one whole iteration
+    legacy.step_i = fast.step_i = 16  # an iteration with both R1 (every 16) and path length (every 4)
+
+    def one_step(tr):
+        torch.manual_seed(1)
+        random.seed(1)
+        np.random.seed(1)
+        before = [[p.detach().clone() for p in getattr(tr, n).parameters()] for n in ("G", "D", "G_ema")]
+        return tr.step(), before
+
+    log_l, before_l = one_step(legacy)
+    log_f, _ = one_step(fast)
+    assert set(log_l) == set(log_f) and {"r1", "path"} <= set(log_l)
+    loss_err = max(abs(log_l[k] - log_f[k]) / max(abs(log_l[k]), 1e-6) for k in log_l if k != "step")
+    step_worst = worst_ratio([legacy.G, legacy.D, legacy.G_ema], [fast.G, fast.D, fast.G_ema], before_l, 2e-3)
+    print(f"\nfast vs legacy: Adam {opt_worst:.2f}, EMA {ema_worst:.2f} of their bound; iteration: loss rel err "
+          f"{loss_err:.1e}, updates {step_worst:.2f} of their bound")
+    assert opt_worst <= 1.0 and ema_worst <= 1.0
+    assert loss_err <= 1e-5
+    assert step_worst <= 1.0
