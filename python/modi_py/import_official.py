@@ -3,7 +3,8 @@
 
 Self-contained: needs only the standard library, NumPy and PyTorch (the Rust CLI embeds this file and runs it from a
 temporary directory). It does not need the official MoDi source on the path: classes that cannot be imported while
-unpickling (e.g. `Motion.Quaternions`) are replaced by a stub that keeps their state (`.qs`).
+unpickling (e.g. `Motion.Quaternions`) are replaced by a stub that keeps their state (`.qs`). Unpickling resolves
+only an allow-list of globals (`RestrictedUnpickler`): a crafted file that names any other callable is refused.
 
     python3 import_official.py --ckpt CKPT.pt --data edge_rot_data.npy --out MODEL.safetensors [--fps 30]
                                [--name NAME] [--feet LeftFoot,RightFoot] [--key g_ema]
@@ -201,11 +202,12 @@ def expected_shapes(levels, channels, frames0, latent, n_mlp):
 
 
 # ---------------------------------------------------------------------------------------------------------------
-# Loading (permissive unpickling)
+# Loading (restricted unpickling)
 # ---------------------------------------------------------------------------------------------------------------
 
 class _Stub:
-    """Stand-in for a class that cannot be imported; keeps constructor args and pickled state."""
+    """Stand-in for a MoDi data class (e.g. `Motion.Quaternions`); keeps constructor args and pickled state and
+    runs no code of its own."""
 
     def __init__(self, *args, **kwargs):
         self._args = args
@@ -223,27 +225,58 @@ class _Stub:
 
 _STUBS = {}
 
+# The globals an official checkpoint or edge_rot_data.npy may name, and nothing else: a pickle can name ANY
+# importable callable (os.system, builtins.eval, ...) and the unpickler would call it, so everything outside this
+# list is refused by name before it is imported.
+ALLOWED_GLOBALS = {
+    ("collections", "OrderedDict"), ("argparse", "Namespace"), ("_codecs", "encode"),  # bytes of NumPy pickles
+    ("torch._utils", "_rebuild_tensor"), ("torch._utils", "_rebuild_tensor_v2"), ("torch._utils", "_rebuild_parameter"),
+    ("torch._utils", "_rebuild_parameter_with_state"), ("torch", "Size"),
+    ("numpy", "ndarray"), ("numpy", "dtype"),
+    ("numpy.core.multiarray", "_reconstruct"), ("numpy.core.multiarray", "scalar"),
+    ("numpy._core.multiarray", "_reconstruct"), ("numpy._core.multiarray", "scalar"),
+}
+ALLOWED_MODULE_DTYPES = ("numpy", "numpy.dtypes")  # numpy.dtypes.Float64DType etc. (NumPy >= 1.25 pickles)
+TORCH_DTYPES = {"float16", "float32", "float64", "bfloat16", "int8", "int16", "int32", "int64", "uint8", "bool"}
+# classes of the official MoDi code base that appear in its data files: rebuilt as inert `_Stub`s, never imported
+STUB_MODULES = ("Motion", "motion_class", "utils.data")
 
-class PermissiveUnpickler(pickle.Unpickler):
-    """Unpickler that maps classes of missing modules (MoDi's `Motion`, ...) to `_Stub` subclasses."""
+
+class RestrictedUnpickler(pickle.Unpickler):
+    """Unpickler for official MoDi files: resolves only `ALLOWED_GLOBALS` (tensors, storages, NumPy arrays and
+    dtypes, OrderedDict, argparse.Namespace), maps MoDi's own data classes (`STUB_MODULES`, e.g.
+    `Motion.Quaternions`) to inert `_Stub` subclasses, and refuses every other global with an UnpicklingError that
+    names it."""
 
     def find_class(self, module, name):
-        try:
+        if module.startswith("numpy._core") and not _has_module("numpy._core"):
+            module = module.replace("numpy._core", "numpy.core", 1)  # pickled by NumPy 2, loaded with NumPy 1
+        if (module, name) in ALLOWED_GLOBALS or (module in ALLOWED_MODULE_DTYPES and name.endswith("DType")) or \
+                (module == "torch" and (name in TORCH_DTYPES or name.endswith("Storage"))):
             return super().find_class(module, name)
-        except ModuleNotFoundError:
-            if module.startswith("numpy._core"):  # pickled by NumPy 2, loaded with NumPy 1
-                return super().find_class(module.replace("numpy._core", "numpy.core", 1), name)
+        if any(module == m or module.startswith(m + ".") for m in STUB_MODULES):
             key = (module, name)
             if key not in _STUBS:
                 _STUBS[key] = type(name, (_Stub,), {"__module__": module, "_stub_of": f"{module}.{name}"})
             return _STUBS[key]
+        raise pickle.UnpicklingError(
+            f"refusing to load global '{module}.{name}': an official MoDi file holds only tensors, NumPy arrays, "
+            f"OrderedDict, argparse.Namespace and MoDi data classes ({', '.join(STUB_MODULES)})")
+
+
+def _has_module(name):
+    import importlib.util
+    try:
+        return importlib.util.find_spec(name) is not None
+    except (ImportError, ValueError):
+        return False
 
 
 def _pickle_module():
-    m = types.ModuleType("permissive_pickle")
-    m.Unpickler = PermissiveUnpickler
+    m = types.ModuleType("restricted_pickle")
+    m.Unpickler = RestrictedUnpickler
     m.Pickler = pickle.Pickler
-    m.load = lambda f, **kw: PermissiveUnpickler(f, **kw).load()
+    m.load = lambda f, **kw: RestrictedUnpickler(f, **kw).load()
     m.dump = pickle.dump
     m.__version__ = "1"
     return m
@@ -264,7 +297,7 @@ def load_checkpoint(path):
 
 
 def load_npy(path):
-    """np.load(allow_pickle=True) with the permissive unpickler for object arrays."""
+    """np.load of a .npy file; object arrays are unpickled with `RestrictedUnpickler`."""
     import numpy as np
     if not os.path.isfile(path):
         raise ConvertError(f"{path}: data file not found")
@@ -278,7 +311,7 @@ def load_npy(path):
             else:
                 shape, fortran, dtype = np.lib.format._read_array_header(f, version)
             if dtype.hasobject:
-                return PermissiveUnpickler(f, encoding="latin1").load()
+                return RestrictedUnpickler(f, encoding="latin1").load()
         return np.load(path, allow_pickle=False)
     except ConvertError:
         raise

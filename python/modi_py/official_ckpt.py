@@ -142,7 +142,7 @@ def write_edge_rot_data(path: str, *, names=JASPER_NAMES, parents=JASPER_PARENTS
     """Write an official-style edge_rot_data.npy (object array of per-clip dicts); returns the list of dicts.
 
     quaternion_objects=True pickles the rotations as `Motion.Quaternions.Quaternions` objects holding `.qs`, so
-    loading needs MoDi's `Motion` package (or a permissive unpickler).
+    loading needs MoDi's `Motion` package (or the importer's `RestrictedUnpickler`, which stubs it).
     """
     rs = np.random.RandomState(seed)
     J = len(names)

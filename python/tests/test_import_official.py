@@ -194,3 +194,44 @@ def test_importer_is_self_contained():
     src = open(SCRIPT).read()
     assert "modi_py" not in src.replace("modi_py/hierarchy.py", "")
     assert "safetensors" not in [line.split()[1] for line in src.splitlines() if line.startswith("import ")]
+
+
+class _RunsCode:
+    """Pickles as a call of `fn(*args)`: what a malicious checkpoint does to run code while it is loaded."""
+
+    def __init__(self, fn, *args):
+        self.fn, self.args = fn, args
+
+    def __reduce__(self):
+        return self.fn, self.args
+
+
+@pytest.mark.parametrize("legacy", [False, True], ids=["zip", "legacy"])
+def test_checkpoint_that_runs_code_is_refused(official, tmp_path, legacy):
+    """A checkpoint whose pickle calls os.system (or builtins.exec) is refused by name; the call never happens."""
+    marker = tmp_path / "pwned"
+    for fn, arg, shown in ((os.system, f"touch {marker}", f"'{os.system.__module__}.system'"),
+                           (exec, f"open({str(marker)!r}, 'w').close()", "'__builtin__.exec'")):  # protocol 2 name
+        ck = dict(official["ckpt"])
+        ck["args"] = _RunsCode(fn, arg)
+        p = str(tmp_path / f"evil_{legacy}.pt")
+        torch.save(ck, p, _use_new_zipfile_serialization=not legacy)
+        out = str(tmp_path / "evil.safetensors")
+        r = _run_standalone(tmp_path, "--ckpt", p, "--data", official["data"], "--out", out)
+        assert r.returncode == 2, r.stderr
+        assert f"refusing to load global {shown}" in r.stderr and p in r.stderr, r.stderr
+        assert not marker.exists() and not os.path.exists(out)
+
+
+def test_data_file_that_runs_code_is_refused(official, tmp_path):
+    """An edge_rot_data.npy object array whose pickle calls os.system is refused by name; nothing runs."""
+    marker = tmp_path / "pwned"
+    arr = np.empty(1, dtype=object)
+    arr[0] = {"rot_edge_no_root": _RunsCode(os.system, f"touch {marker}")}
+    p = str(tmp_path / "evil.npy")
+    np.save(p, arr, allow_pickle=True)
+    out = str(tmp_path / "evil.safetensors")
+    r = _run_standalone(tmp_path, "--ckpt", official["zip"], "--data", p, "--out", out)
+    assert r.returncode == 2, r.stderr
+    assert f"refusing to load global '{os.system.__module__}.system'" in r.stderr and p in r.stderr, r.stderr
+    assert not marker.exists() and not os.path.exists(out)
