@@ -27,8 +27,13 @@ thread_local! {
 /// `c = a · b` for row-major `a (m, k)`, `b (k, n)`, `c (m, n)`; `beta` 0 overwrites, 1 accumulates.
 #[allow(clippy::too_many_arguments)]
 pub fn gemm(m: usize, k: usize, n: usize, a: &[f32], b: &[f32], b_row_stride: usize, c: &mut [f32], beta: f32) {
-    debug_assert!(a.len() >= m * k && c.len() >= m * n);
-    debug_assert!(k == 0 || b.len() >= (k - 1) * b_row_stride + n);
+    // Real checks, not debug-only: this safe function hands raw pointers to sgemm (the cost is nil next to a gemm).
+    let extent = |x: usize, y: usize| x.checked_mul(y).expect("gemm: matrix extent overflows usize");
+    assert!(a.len() >= extent(m, k) && c.len() >= extent(m, n), "gemm: a or c shorter than ({m}, {k}) / ({m}, {n})");
+    assert!(
+        m == 0 || n == 0 || k == 0 || (b_row_stride >= n && b.len() >= extent(k - 1, b_row_stride) + n),
+        "gemm: b shorter than {k} rows of stride {b_row_stride}"
+    );
     // SAFETY: the slices cover the strided extents checked above; matrixmultiply reads a, b and writes c only there.
     unsafe {
         matrixmultiply::sgemm(
@@ -450,7 +455,12 @@ impl CpuGenerator {
     }
 
     /// Mapping network on z `(B, d)` → w `(B, d)`: PixelNorm, then the EqualLinear layers.
-    pub fn mapping(&self, z: &[f32], batch: usize) -> Vec<f32> {
+    pub fn mapping(&self, z: &[f32], batch: usize) -> Result<Vec<f32>, GenerateError> {
+        crate::latent::check_input("z", z, batch.saturating_mul(self.model.meta.latent_dim))?;
+        Ok(self.mapping_unchecked(z, batch))
+    }
+
+    fn mapping_unchecked(&self, z: &[f32], batch: usize) -> Vec<f32> {
         let d = self.model.meta.latent_dim;
         let mut x: Vec<f32> = z.to_vec();
         for row in x.chunks_exact_mut(d) {
@@ -468,7 +478,7 @@ impl CpuGenerator {
     pub fn mean_latent(&self, n: usize, seed: u64) -> Vec<f32> {
         let d = self.model.meta.latent_dim;
         let z = crate::rng::z_for_seeds(seed, n, d);
-        let w = self.mapping(&z, n);
+        let w = self.mapping_unchecked(&z, n);
         let mut mean = vec![0.0f64; d];
         for row in w.chunks_exact(d) {
             for (m, &v) in mean.iter_mut().zip(row) {
@@ -488,7 +498,14 @@ impl CpuGenerator {
     }
 
     /// Synthesis network on W+ `(B, n_latent, d)`; returns per level the to-motion outputs `(B, 4, J_l, T_l)`.
-    pub fn synthesize(&self, wplus: &[f32], batch: usize) -> Vec<Vec<f32>> {
+    pub fn synthesize(&self, wplus: &[f32], batch: usize) -> Result<Vec<Vec<f32>>, GenerateError> {
+        let meta = &self.model.meta;
+        let expected = batch.saturating_mul(meta.n_latent * meta.latent_dim);
+        crate::latent::check_input("W+", wplus, expected)?;
+        Ok(self.synthesize_unchecked(wplus, batch))
+    }
+
+    fn synthesize_unchecked(&self, wplus: &[f32], batch: usize) -> Vec<Vec<f32>> {
         let meta = &self.model.meta;
         let mut levels_out: Vec<Vec<f32>> = Vec::new();
         let l0 = &meta.levels[0];
@@ -825,8 +842,7 @@ impl Backend for CpuGenerator {
     }
 
     fn map(&mut self, z: &[f32], batch: usize) -> Result<Vec<f32>, GenerateError> {
-        crate::latent::check_input("z", z, batch * self.model.meta.latent_dim)?;
-        Ok(self.mapping(z, batch))
+        self.mapping(z, batch)
     }
 
     fn generate(&mut self, req: &Request) -> Result<Synthesis, GenerateError> {
@@ -837,8 +853,8 @@ impl Backend for CpuGenerator {
         let wplus = match &req.latents {
             Latents::WPlus(wp) => truncate_wplus(wp, req.truncation.as_ref(), d),
             Latents::Z { z, mix } => {
-                let w = self.mapping(z, b);
-                let w2 = mix.as_ref().map(|m| (self.mapping(&m.other, b), m.inject_index));
+                let w = self.mapping_unchecked(z, b); // validate_request checked the shapes
+                let w2 = mix.as_ref().map(|m| (self.mapping_unchecked(&m.other, b), m.inject_index));
                 compose_wplus(&w, w2.as_ref().map(|(o, i)| (o.as_slice(), *i)), req.truncation.as_ref(), b, n_latent, d)
             }
             Latents::W { w, mix } => compose_wplus(
@@ -855,7 +871,7 @@ impl Backend for CpuGenerator {
         let row = n_latent * d;
         for start in (0..b).step_by(MAX_CHUNK) {
             let end = (start + MAX_CHUNK).min(b);
-            let outs = self.synthesize(&wplus[start * row..end * row], end - start);
+            let outs = self.synthesize_unchecked(&wplus[start * row..end * row], end - start);
             for (acc, o) in levels.iter_mut().zip(outs) {
                 acc.extend_from_slice(&o);
             }

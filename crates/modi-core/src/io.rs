@@ -1,24 +1,233 @@
-//! Atomic file writes: never leave a half-written output file behind.
+//! File I/O rules: atomic writes (never a half-written output file) and bounded reads (never an unbounded
+//! allocation from an input path).
 
 use std::io::Write;
-use std::path::Path;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
 
-/// Writes `bytes` to `path` through a temporary file in the same folder, then renames it into place.
+static TMP_COUNTER: AtomicU64 = AtomicU64::new(0);
+
+/// Writes `bytes` to `path` atomically: a temporary file `.NAME.tmp-PID-N` in the same folder (unique per process
+/// and call, so concurrent writers never share one), flushed to disk, then renamed into place. On error the
+/// temporary file is removed and `path` is left untouched. See [`AtomicBatch`] for the rules on existing targets.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    let dir = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-        _ => std::path::PathBuf::from("."),
-    };
-    let name = path.file_name().ok_or_else(|| std::io::Error::new(std::io::ErrorKind::InvalidInput, "path has no file name"))?;
-    let tmp = dir.join(format!(".{}.tmp-{}", name.to_string_lossy(), std::process::id()));
-    let result = (|| {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
+    let mut batch = AtomicBatch::new();
+    batch.stage(path, bytes)?;
+    batch.commit()
+}
+
+/// All-or-nothing output of several files: each [`stage`](Self::stage) writes one file's temporary copy (so memory
+/// holds one file at a time), and [`commit`](Self::commit) renames them all into place only after every one was
+/// written; if anything fails first, or the batch is dropped without commit (an early `?` return), the temporary
+/// files are removed and no target is touched.
+///
+/// Targets: a missing path or a regular file is (re)placed; a symbolic link is followed and its target replaced (the
+/// link stays); anything else that exists (a device such as `/dev/full`, a FIFO, a socket, a folder) is refused,
+/// never replaced by a regular file. The same path staged twice is refused.
+#[derive(Debug, Default)]
+pub struct AtomicBatch {
+    /// (temporary file, final path) of each staged file.
+    staged: Vec<(PathBuf, PathBuf)>,
+}
+
+impl AtomicBatch {
+    pub fn new() -> Self {
+        Self::default()
     }
-    result
+
+    /// Writes `bytes` to a temporary file beside `path` (fsync'ed); `path` itself is untouched until `commit`.
+    pub fn stage(&mut self, path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+        let target = output_target(path)?;
+        if self.staged.iter().any(|(_, t)| *t == target) {
+            return Err(invalid(format!("is written twice by one command ({})", target.display())));
+        }
+        let dir = match target.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+            _ => PathBuf::from("."),
+        };
+        let name = target.file_name().ok_or_else(|| invalid("has no file name".into()))?;
+        let n = TMP_COUNTER.fetch_add(1, Ordering::Relaxed);
+        let tmp = dir.join(format!(".{}.tmp-{}-{n}", name.to_string_lossy(), std::process::id()));
+        let result = (|| {
+            let mut f = std::fs::File::create(&tmp)?;
+            f.write_all(bytes)?;
+            f.sync_all()
+        })();
+        match result {
+            Ok(()) => {
+                self.staged.push((tmp, target));
+                Ok(())
+            }
+            Err(e) => {
+                let _ = std::fs::remove_file(&tmp);
+                Err(e)
+            }
+        }
+    }
+
+    /// Number of staged files.
+    pub fn len(&self) -> usize {
+        self.staged.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.staged.is_empty()
+    }
+
+    /// Renames every staged file into place (renames within a folder; they fail only if the folder itself goes
+    /// away meanwhile, and then the remaining temporary files are removed).
+    pub fn commit(mut self) -> std::io::Result<()> {
+        let staged = std::mem::take(&mut self.staged);
+        let mut result = Ok(());
+        for (tmp, target) in &staged {
+            if result.is_ok() {
+                result = std::fs::rename(tmp, target);
+            }
+            if result.is_err() {
+                let _ = std::fs::remove_file(tmp);
+            }
+        }
+        result
+    }
+}
+
+impl Drop for AtomicBatch {
+    fn drop(&mut self) {
+        for (tmp, _) in self.staged.drain(..) {
+            let _ = std::fs::remove_file(tmp);
+        }
+    }
+}
+
+fn invalid(msg: String) -> std::io::Error {
+    std::io::Error::new(std::io::ErrorKind::InvalidInput, msg)
+}
+
+/// The file an output path writes: itself, or a symbolic link's target; refuses existing non-regular files.
+fn output_target(path: &Path) -> std::io::Result<PathBuf> {
+    match std::fs::symlink_metadata(path) {
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(path.to_path_buf()),
+        Err(e) => Err(e),
+        Ok(m) if m.file_type().is_symlink() => {
+            let target = std::fs::canonicalize(path).map_err(|e| invalid(format!("is a symbolic link that cannot be followed ({e})")))?;
+            output_target(&target)
+        }
+        Ok(m) if m.is_file() => Ok(path.to_path_buf()),
+        Ok(m) => {
+            let kind = if m.is_dir() { "a folder" } else { "not a regular file (a device, FIFO or socket)" };
+            Err(invalid(format!("exists and is {kind}; refusing to replace it")))
+        }
+    }
+}
+
+/// True when `a` and `b` name the same existing file (through links or different spellings): an output that is
+/// also an input would be overwritten while it is the command's source.
+pub fn same_file(a: &Path, b: &Path) -> bool {
+    match (std::fs::canonicalize(a), std::fs::canonicalize(b)) {
+        (Ok(x), Ok(y)) => x == y,
+        _ => false,
+    }
+}
+
+/// Reads a whole input file of at most `limit` bytes. Refuses, before reading anything, what is not a regular
+/// file (a device such as `/dev/zero`, a FIFO, a folder) and files whose size exceeds the limit, so a bad path can
+/// never make the reader allocate without bound. The error's message says which rule failed; the caller adds the
+/// path.
+pub fn read_input(path: &Path, limit: u64) -> std::io::Result<Vec<u8>> {
+    use std::io::Read;
+    let file = std::fs::File::open(path)?;
+    let meta = file.metadata()?;
+    if !meta.is_file() {
+        let kind = if meta.is_dir() { "a folder" } else { "not a regular file (a device, FIFO or socket)" };
+        return Err(std::io::Error::new(std::io::ErrorKind::InvalidInput, format!("is {kind}")));
+    }
+    if meta.len() > limit {
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            format!("is {} bytes, more than the limit of {limit} bytes for this kind of file", meta.len()),
+        ));
+    }
+    let mut bytes = Vec::with_capacity(meta.len() as usize);
+    file.take(limit + 1).read_to_end(&mut bytes)?;
+    if bytes.len() as u64 > limit {
+        return Err(std::io::Error::new(std::io::ErrorKind::InvalidInput, format!("grew past the limit of {limit} bytes while being read")));
+    }
+    Ok(bytes)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scratch(tag: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("modi-io-{tag}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        dir
+    }
+
+    fn names(dir: &Path) -> Vec<String> {
+        let mut v: Vec<String> = std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+        v.sort();
+        v
+    }
+
+    #[test]
+    fn batch_is_all_or_nothing() {
+        let dir = scratch("batch");
+        // a failure while staging the second file leaves neither file nor any temporary file
+        let mut b = AtomicBatch::new();
+        b.stage(&dir.join("a.npy"), b"aaa").unwrap();
+        let e = b.stage(&dir.join("no/such/folder/b.npy"), b"bbb");
+        assert!(e.is_err());
+        drop(b);
+        assert_eq!(names(&dir), Vec::<String>::new());
+        // the same path twice is refused
+        let mut b = AtomicBatch::new();
+        b.stage(&dir.join("a.npy"), b"1").unwrap();
+        assert!(b.stage(&dir.join("a.npy"), b"2").unwrap_err().to_string().contains("twice"));
+        b.commit().unwrap();
+        assert_eq!(names(&dir), ["a.npy"]);
+        assert_eq!(std::fs::read(dir.join("a.npy")).unwrap(), b"1");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn special_targets_are_refused_and_links_followed() {
+        let dir = scratch("special");
+        let e = write_atomic(Path::new("/dev/null"), b"x").unwrap_err().to_string();
+        assert!(e.contains("not a regular file"), "{e}");
+        use std::os::unix::fs::FileTypeExt;
+        assert!(std::fs::metadata("/dev/null").unwrap().file_type().is_char_device());
+        std::fs::create_dir(dir.join("d")).unwrap();
+        assert!(write_atomic(&dir.join("d"), b"x").unwrap_err().to_string().contains("folder"));
+        std::fs::write(dir.join("real.bin"), b"old").unwrap();
+        std::os::unix::fs::symlink(dir.join("real.bin"), dir.join("link.bin")).unwrap();
+        write_atomic(&dir.join("link.bin"), b"new").unwrap();
+        assert!(std::fs::symlink_metadata(dir.join("link.bin")).unwrap().file_type().is_symlink());
+        assert_eq!(std::fs::read(dir.join("real.bin")).unwrap(), b"new");
+        assert!(same_file(&dir.join("link.bin"), &dir.join("real.bin")));
+        assert!(!same_file(&dir.join("real.bin"), &dir.join("missing.bin")));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn read_input_refuses_devices_folders_and_oversized_files() {
+        let dir = std::env::temp_dir().join(format!("modi-io-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let f = dir.join("ten.bin");
+        std::fs::write(&f, [7u8; 10]).unwrap();
+        assert_eq!(read_input(&f, 10).unwrap(), vec![7u8; 10]);
+        let e = read_input(&f, 9).unwrap_err().to_string();
+        assert!(e.contains("10 bytes, more than the limit of 9"), "{e}");
+        let e = read_input(&dir, 100).unwrap_err().to_string();
+        assert!(e.contains("folder"), "{e}");
+        #[cfg(unix)]
+        {
+            let e = read_input(Path::new("/dev/zero"), 1 << 40).unwrap_err().to_string();
+            assert!(e.contains("not a regular file"), "{e}");
+        }
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }

@@ -14,10 +14,10 @@ use crate::meta::{FORMAT_NAME, FORMAT_VERSION, LayerKind, LayerSpec, ModelMeta};
 /// Errors of loading or saving a model file.
 #[derive(Debug, thiserror::Error)]
 pub enum ModelError {
-    #[error("cannot read model file {path}: {source}")]
-    Read { path: String, source: std::io::Error },
-    #[error("cannot write model file {path}: {source}")]
-    Write { path: String, source: std::io::Error },
+    #[error("cannot read model file {path}: {error}")]
+    Read { path: String, error: std::io::Error },
+    #[error("cannot write model file {path}: {error}")]
+    Write { path: String, error: std::io::Error },
     #[error("{file} is not a valid safetensors file (truncated or corrupt?): {reason}")]
     Corrupt { file: String, reason: String },
     #[error("{file} has no `modi` entry in its safetensors __metadata__: it is not a modi-model file")]
@@ -88,7 +88,56 @@ pub fn expected_tensors(meta: &ModelMeta) -> BTreeMap<String, Vec<usize>> {
 }
 
 /// Problems of the metadata on its own (format, sizes, hierarchy, skeleton, normalisation).
+/// Bounds on the numbers in a model's metadata, checked before anything is sized from them (a file claiming
+/// `mapping_layers: 1000000000` must fail with a message, not allocate). Each is far above any MoDi model: the
+/// official one has latent 512, 8 mapping layers, 5 levels of <= 256 channels and <= 64 frames, 23 joints.
+pub mod meta_limits {
+    pub const MAX_LATENT_DIM: usize = 4096;
+    pub const MAX_MAPPING_LAYERS: usize = 64;
+    pub const MAX_LEVELS: usize = 12;
+    pub const MAX_CHANNELS: usize = 4096;
+    pub const MAX_FRAMES: usize = 65_536;
+    pub const MAX_JOINTS: usize = 1024;
+    /// Frame rate range in frames per second (outside it, exported clips are not valid glTF timelines).
+    pub const FPS_RANGE: (f32, f32) = (1.0, 1000.0);
+    /// Largest |offset| component in the skeleton's unit (1e6 cm = 10 km).
+    pub const MAX_OFFSET: f32 = 1e6;
+}
+
 fn check_meta(meta: &ModelMeta, problems: &mut Vec<String>) {
+    use meta_limits::*;
+    let bounded = [
+        ("latent_dim", meta.latent_dim, MAX_LATENT_DIM),
+        ("mapping_layers", meta.mapping_layers, MAX_MAPPING_LAYERS),
+        ("levels", meta.levels.len(), MAX_LEVELS),
+        ("skeleton.joint_names", meta.skeleton.joint_names.len(), MAX_JOINTS),
+    ];
+    let mut out_of_range = false;
+    for (what, value, max) in bounded {
+        if value > max {
+            problems.push(format!("metadata: {what} is {value}, at most {max} is supported"));
+            out_of_range = true;
+        }
+    }
+    for (l, level) in meta.levels.iter().enumerate().take(MAX_LEVELS) {
+        if level.channels > MAX_CHANNELS || level.frames > MAX_FRAMES {
+            problems.push(format!(
+                "levels[{l}]: channels {} / frames {}, at most {MAX_CHANNELS} / {MAX_FRAMES} are supported",
+                level.channels, level.frames
+            ));
+            out_of_range = true;
+        }
+    }
+    if out_of_range {
+        return; // everything below sizes tables from these numbers
+    }
+    let sk = &meta.skeleton;
+    if !(sk.fps >= FPS_RANGE.0 && sk.fps <= FPS_RANGE.1) {
+        problems.push(format!("skeleton: fps {} is outside {} ..= {} frames per second", sk.fps, FPS_RANGE.0, FPS_RANGE.1));
+    }
+    if sk.offsets.iter().flatten().any(|v| v.is_finite() && v.abs() > MAX_OFFSET) {
+        problems.push(format!("skeleton: an offset component exceeds {MAX_OFFSET} {}", sk.offset_unit));
+    }
     if meta.format != FORMAT_NAME || meta.version != FORMAT_VERSION {
         problems.push(format!(
             "metadata: format {:?} version {}, expected {FORMAT_NAME:?} version {FORMAT_VERSION}",
@@ -125,7 +174,6 @@ fn check_meta(meta: &ModelMeta, problems: &mut Vec<String>) {
             ));
         }
     }
-    let sk = &meta.skeleton;
     let nj = sk.joint_names.len();
     if sk.parents.len() != nj || sk.offsets.len() != nj {
         problems.push(format!(
@@ -139,9 +187,6 @@ fn check_meta(meta: &ModelMeta, problems: &mut Vec<String>) {
     }
     if sk.up_axis != "y" {
         problems.push(format!("skeleton: up_axis {:?}, only \"y\" is supported", sk.up_axis));
-    }
-    if !(sk.fps.is_finite() && sk.fps > 0.0) {
-        problems.push(format!("skeleton: fps {} must be a positive number", sk.fps));
     }
     if sk.offsets.iter().flatten().any(|v| !v.is_finite()) {
         problems.push("skeleton: offsets contain NaN or infinity".into());
@@ -201,11 +246,16 @@ fn dtype_name(d: Dtype) -> String {
     format!("{d:?}")
 }
 
+/// Largest model file `Model::load` reads (checked from the file's size before reading): the official-size network
+/// is ~40 MB as float32, so 1 GiB leaves room for far wider models while a wrong path fails at once.
+pub const MAX_MODEL_FILE_BYTES: u64 = 1 << 30;
+
 impl Model {
-    /// Reads and validates a model file.
+    /// Reads and validates a model file (at most `MAX_MODEL_FILE_BYTES`, a regular file).
     pub fn load(path: impl AsRef<Path>) -> Result<Self, ModelError> {
         let path = path.as_ref();
-        let bytes = std::fs::read(path).map_err(|source| ModelError::Read { path: path.display().to_string(), source })?;
+        let bytes = crate::io::read_input(path, MAX_MODEL_FILE_BYTES)
+            .map_err(|error| ModelError::Read { path: path.display().to_string(), error })?;
         Self::from_bytes(&bytes, &path.display().to_string())
     }
 
@@ -316,7 +366,7 @@ impl Model {
     pub fn save(&self, path: impl AsRef<Path>) -> Result<(), ModelError> {
         let path = path.as_ref();
         crate::io::write_atomic(path, &self.to_bytes())
-            .map_err(|source| ModelError::Write { path: path.display().to_string(), source })
+            .map_err(|error| ModelError::Write { path: path.display().to_string(), error })
     }
 
     /// Layers of one kind, in order.

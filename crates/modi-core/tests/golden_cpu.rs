@@ -54,7 +54,7 @@ fn run_golden(model_file: &str, forward_file: &str) {
     let batch = shape("z")[0];
     let mut g = CpuGenerator::new(model.clone());
     let mut worst = 0.0f32;
-    check("mapping w", &g.mapping(t("z"), batch), t("w"), &mut worst);
+    check("mapping w", &g.mapping(t("z"), batch).unwrap(), t("w"), &mut worst);
     for layer in &model.layers {
         let n = &layer.spec.name;
         check(&format!("{n} style"), &ops::style(&g, n, t("wplus"), batch).unwrap(), t(&format!("{n}.style")), &mut worst);
@@ -98,4 +98,22 @@ fn cpu_equals_pytorch_on_jasper_small() {
 #[test]
 fn cpu_equals_pytorch_on_bandai_tiny() {
     run_golden("model_bandai_tiny.safetensors", "forward_bandai_tiny.safetensors");
+}
+
+#[test]
+fn public_entry_points_refuse_wrong_shapes() {
+    let model = Model::load(golden_dir().join("model_small.safetensors")).unwrap();
+    let d = model.meta.latent_dim;
+    let n_latent = model.meta.n_latent;
+    let g = CpuGenerator::new(model);
+    // z shorter than (B, d): an error, never an out-of-bounds read in the gemm
+    let e = g.mapping(&vec![0.1; d], 3).unwrap_err().to_string();
+    assert!(e.contains(&format!("expected {} values, found {d}", 3 * d)), "{e}");
+    assert!(g.mapping(&vec![0.1; 2 * d], 2).is_ok());
+    let e = g.synthesize(&vec![0.1; n_latent * d - 1], 1).unwrap_err().to_string();
+    assert!(e.contains("W+"), "{e}");
+    // a batch whose size overflows is an error too
+    assert!(g.mapping(&[0.1; 4], usize::MAX).is_err());
+    let e = std::panic::catch_unwind(|| modi_core::cpu::gemm(2, 2, 2, &[1.0; 3], &[1.0; 4], 2, &mut [0.0; 4], 0.0));
+    assert!(e.is_err(), "gemm must refuse an `a` shorter than m x k");
 }

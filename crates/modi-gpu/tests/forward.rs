@@ -65,8 +65,8 @@ fn official_size_generation_matches_the_cpu() {
         sub_motions: false,
     };
     compare("z + mixing at 5 + truncation 0.7, B=3", &mut cpu, &mut gpu, &req);
-    let w = cpu.mapping(&z, b);
-    let w2 = cpu.mapping(&z2, b);
+    let w = cpu.mapping(&z, b).unwrap();
+    let w2 = cpu.mapping(&z2, b).unwrap();
     let req = Request {
         latents: Latents::W { w: w.clone(), mix: Some(Mix { other: w2, inject_index: 13 }) },
         batch: b,

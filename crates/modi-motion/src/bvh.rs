@@ -97,10 +97,23 @@ struct Tok<'a> {
     line: usize,
 }
 
+/// Largest BVH file `Bvh::read` accepts (checked from the file's size before reading; long mocap takes are tens of
+/// MB).
+pub const MAX_BVH_FILE_BYTES: u64 = 1 << 30;
+
+/// An input token for an error message: quoted, cut to 40 characters (a 10 MB token must not be echoed whole).
+fn shown(token: &str) -> String {
+    const MAX: usize = 40;
+    match token.char_indices().nth(MAX) {
+        None => format!("{token:?}"),
+        Some((cut, _)) => format!("{:?}… ({} bytes)", &token[..cut], token.len()),
+    }
+}
+
 impl Bvh {
-    /// Read and parse a BVH file; errors name the file and line.
+    /// Read and parse a BVH file (at most `MAX_BVH_FILE_BYTES`, a regular file); errors name the file and line.
     pub fn read(path: &Path) -> Result<Bvh> {
-        let bytes = std::fs::read(path).map_err(|source| MotionError::Io { path: path.to_path_buf(), source })?;
+        let bytes = crate::io::read_input(path, MAX_BVH_FILE_BYTES)?;
         let text = String::from_utf8_lossy(&bytes);
         Bvh::parse(&text, &path.display().to_string())
     }
@@ -157,7 +170,7 @@ impl Bvh {
         };
         let first = next(&mut pos)?;
         if !first.text.eq_ignore_ascii_case("HIERARCHY") {
-            return Err(err(first.line, format!("expected HIERARCHY, found {:?}", first.text)));
+            return Err(err(first.line, format!("expected HIERARCHY, found {}", shown(first.text))));
         }
         let mut joints: Vec<BvhJoint> = Vec::new();
         let mut values_per_frame = 0usize;
@@ -196,7 +209,7 @@ impl Bvh {
                     }
                 let open = next(&mut pos)?;
                 if open.text != "{" {
-                    return Err(err(open.line, format!("expected '{{' after {kw} {name}, found {:?}", open.text)));
+                    return Err(err(open.line, format!("expected '{{' after {kw} {name}, found {}", shown(open.text))));
                 }
                 joints.push(BvhJoint {
                     name,
@@ -212,7 +225,7 @@ impl Bvh {
                 let line = t.line;
                 let site = next(&mut pos)?;
                 if !site.text.eq_ignore_ascii_case("Site") {
-                    return Err(err(site.line, format!("expected 'Site' after 'End', found {:?}", site.text)));
+                    return Err(err(site.line, format!("expected 'Site' after 'End', found {}", shown(site.text))));
                 }
                 let Some(&parent) = stack.last() else {
                     return Err(err(line, "End Site outside of a joint".into()));
@@ -224,7 +237,7 @@ impl Bvh {
                 };
                 let open = next(&mut pos)?;
                 if open.text != "{" {
-                    return Err(err(open.line, format!("expected '{{' after End Site, found {:?}", open.text)));
+                    return Err(err(open.line, format!("expected '{{' after End Site, found {}", shown(open.text))));
                 }
                 joints.push(BvhJoint {
                     name,
@@ -243,7 +256,7 @@ impl Bvh {
                 let mut o = [0.0f64; 3];
                 for v in o.iter_mut() {
                     let n = next(&mut pos)?;
-                    *v = parse_num(n.text).ok_or_else(|| err(n.line, format!("OFFSET value {:?} is not a number", n.text)))?;
+                    *v = parse_num(n.text).ok_or_else(|| err(n.line, format!("OFFSET value {} is not a number", shown(n.text))))?;
                 }
                 joints[j].offset = DVec3::from_array(o);
             } else if kw.eq_ignore_ascii_case("CHANNELS") {
@@ -255,7 +268,7 @@ impl Bvh {
                 }
                 let n = next(&mut pos)?;
                 let count: usize =
-                    n.text.parse().map_err(|_| err(n.line, format!("channel count {:?} is not an integer", n.text)))?;
+                    n.text.parse().map_err(|_| err(n.line, format!("channel count {} is not an integer", shown(n.text))))?;
                 if count > 6 {
                     return Err(err(n.line, format!("{count} channels: at most 6 are supported")));
                 }
@@ -263,7 +276,7 @@ impl Bvh {
                 for _ in 0..count {
                     let c = next(&mut pos)?;
                     let ch = Channel::parse(c.text).ok_or_else(|| {
-                        err(c.line, format!("unknown channel name {:?} (expected X/Y/Z position/rotation)", c.text))
+                        err(c.line, format!("unknown channel name {} (expected X/Y/Z position/rotation)", shown(c.text)))
                     })?;
                     if chans.contains(&ch) {
                         return Err(err(c.line, format!("channel {} listed twice", ch.name())));
@@ -278,7 +291,7 @@ impl Bvh {
                     return Err(err(t.line, "unbalanced '}'".into()));
                 }
             } else {
-                return Err(err(t.line, format!("unexpected {:?} in HIERARCHY", kw)));
+                return Err(err(t.line, format!("unexpected {} in HIERARCHY", shown(kw))));
             }
         }
         if let Some(&open) = stack.last() {
@@ -301,18 +314,20 @@ impl Bvh {
             li += 1;
             let low = l.to_ascii_lowercase();
             if !low.starts_with(&key.to_ascii_lowercase()) {
-                return Err(err(line, format!("expected '{key}', found {l:?}")));
+                return Err(err(line, format!("expected '{key}', found {}", shown(l))));
             }
             Ok((l[key.len()..].trim().to_string(), line))
         };
         let (f, fl) = header("Frames:")?;
-        let frames: usize = f.parse().map_err(|_| err(fl, format!("frame count {f:?} is not an integer")))?;
+        let frames: usize = f.parse().map_err(|_| err(fl, format!("frame count {} is not an integer", shown(&f))))?;
         let (ft, ftl) = header("Frame Time:")?;
-        let frame_time = parse_num(&ft).ok_or_else(|| err(ftl, format!("frame time {ft:?} is not a number")))?;
+        let frame_time = parse_num(&ft).ok_or_else(|| err(ftl, format!("frame time {} is not a number", shown(&ft))))?;
         if !(frame_time > 0.0 && frame_time.is_finite()) {
             return Err(err(ftl, format!("frame time must be > 0, found {frame_time}")));
         }
-        let mut values = Vec::with_capacity(frames * values_per_frame);
+        // capacity from the rows actually present, never from the header's count alone (`Frames: 1000000000`)
+        let rows_present = lines.len().saturating_sub(li);
+        let mut values = Vec::with_capacity(frames.min(rows_present).saturating_mul(values_per_frame));
         let mut rows = 0usize;
         while li < lines.len() {
             let l = lines[li].0.trim();
@@ -326,9 +341,9 @@ impl Bvh {
             }
             let before = values.len();
             for (k, v) in l.split_whitespace().enumerate() {
-                let x = parse_num(v).ok_or_else(|| err(line, format!("value {} ({v:?}) is not a number", k + 1)))?;
+                let x = parse_num(v).ok_or_else(|| err(line, format!("value {} ({}) is not a number", k + 1, shown(v))))?;
                 if !x.is_finite() {
-                    return Err(err(line, format!("value {} ({v:?}) is not finite", k + 1)));
+                    return Err(err(line, format!("value {} ({}) is not finite", k + 1, shown(v))));
                 }
                 values.push(x);
             }

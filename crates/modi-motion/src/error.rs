@@ -21,8 +21,8 @@ pub enum MotionError {
     #[error("invalid input: {0}")]
     Invalid(String),
     /// Reading or writing a file failed.
-    #[error("I/O error on {path}: {source}")]
-    Io { path: PathBuf, source: std::io::Error },
+    #[error("I/O error on {path}: {error}")]
+    Io { path: PathBuf, error: std::io::Error },
     /// PNG encoding failed.
     #[error("PNG encoding of {path}: {msg}")]
     Image { path: PathBuf, msg: String },

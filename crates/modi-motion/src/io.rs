@@ -1,36 +1,19 @@
-//! Atomic file writes: data goes to a temporary file in the destination's directory, is flushed to disk and then
-//! renamed over the destination, so a reader never sees a half-written file.
+//! File I/O of motion files, over the project's one implementation in `modi_core::io`: atomic writes (a reader
+//! never sees a half-written file) and bounded reads (an input path never causes an unbounded allocation).
 
 use crate::error::{MotionError, Result};
-use std::io::Write;
 use std::path::Path;
-use std::sync::atomic::{AtomicU64, Ordering};
 
-static COUNTER: AtomicU64 = AtomicU64::new(0);
-
-/// Write `bytes` to `path` atomically (temp file `.NAME.tmp-PID-N` in the same directory, fsync, rename).
-/// On error the temporary file is removed and `path` is left untouched.
+/// Write `bytes` to `path` atomically (`modi_core::io::write_atomic`: temp file in the same directory, fsync,
+/// rename). On error the temporary file is removed and `path` is left untouched.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let io = |source| MotionError::Io { path: path.to_path_buf(), source };
-    let name = path
-        .file_name()
-        .ok_or_else(|| MotionError::Invalid(format!("output path {} has no file name", path.display())))?;
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
-        _ => std::path::PathBuf::from("."),
-    };
-    let n = COUNTER.fetch_add(1, Ordering::Relaxed);
-    let tmp = dir.join(format!(".{}.tmp-{}-{}", name.to_string_lossy(), std::process::id(), n));
-    let result = (|| {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        drop(f);
-        std::fs::rename(&tmp, path)
-    })();
-    if let Err(e) = result {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(io(e));
+    if path.file_name().is_none() {
+        return Err(MotionError::Invalid(format!("output path {} has no file name", path.display())));
     }
-    Ok(())
+    modi_core::io::write_atomic(path, bytes).map_err(|error| MotionError::Io { path: path.to_path_buf(), error })
+}
+
+/// Read a whole input file of at most `limit` bytes that must be a regular file (`modi_core::io::read_input`).
+pub fn read_input(path: &Path, limit: u64) -> Result<Vec<u8>> {
+    modi_core::io::read_input(path, limit).map_err(|error| MotionError::Io { path: path.to_path_buf(), error })
 }

@@ -303,6 +303,21 @@ fn malformed_bvh_errors_name_file_and_line() {
     assert!(e.to_string().contains("before its ancestor"), "{e}");
     let e = bvh_to_motion(&bvh, &BvhImportOptions { joints: Some(vec!["a".into(), "r".into()]), ..Default::default() }).unwrap_err();
     assert!(e.to_string().contains("not below"), "{e}");
+    // a huge frame count is checked against the rows present, never allocated up front (it aborted before)
+    for frames in ["1000000000", "18446744073709551615"] {
+        let (_, msg) = bvh_err(&GOOD.replace("Frames: 2", &format!("Frames: {frames}")));
+        assert!(msg.contains(&format!("'Frames: {frames}' but 2 frame rows")), "{msg}");
+    }
+    // a huge token is quoted cut short, not echoed whole (a 10 MB token used to be printed in full)
+    let long = "x".repeat(100_000);
+    let (_, msg) = bvh_err(&GOOD.replace("1 2 3", &format!("1 {long} 3")));
+    assert!(msg.len() < 200 && msg.contains("(100000 bytes)"), "{} bytes: {}", msg.len(), &msg[..msg.len().min(300)]);
+    // a device or a folder is refused before anything is read (`/dev/zero` was read until out of memory)
+    #[cfg(unix)]
+    for (path, what) in [("/dev/zero", "not a regular file"), ("/tmp", "folder")] {
+        let e = Bvh::read(std::path::Path::new(path)).unwrap_err().to_string();
+        assert!(e.contains(path) && e.contains(what), "{e}");
+    }
     // End Sites can be selected by their generated name
     let (s, _) = bvh_to_motion(&bvh, &BvhImportOptions { joints: Some(vec!["r".into(), "a".into(), "a_end".into()]), feet: vec!["a_end".into()], unit: BvhUnit::Metres, fps: None }).unwrap();
     assert_eq!(s.joint_names, ["r", "a", "a_end"]);

@@ -5,10 +5,10 @@ use std::path::Path;
 /// Errors of `.npy` I/O; each names the file.
 #[derive(Debug, thiserror::Error)]
 pub enum NpyError {
-    #[error("cannot read {path}: {source}")]
-    Read { path: String, source: std::io::Error },
-    #[error("cannot write {path}: {source}")]
-    Write { path: String, source: std::io::Error },
+    #[error("cannot read {path}: {error}")]
+    Read { path: String, error: std::io::Error },
+    #[error("cannot write {path}: {error}")]
+    Write { path: String, error: std::io::Error },
     #[error("{path} is not a valid .npy file: {reason}")]
     Format { path: String, reason: String },
     #[error("{path}: dtype {found}, expected float32 ('<f4')")]
@@ -46,11 +46,17 @@ pub fn to_bytes(shape: &[usize], data: &[f32]) -> Vec<u8> {
     out
 }
 
+/// Stages an array in an all-or-nothing batch of outputs (`modi_core::io::AtomicBatch`); written by its commit.
+pub fn stage(batch: &mut modi_core::io::AtomicBatch, path: &Path, shape: &[usize], data: &[f32]) -> Result<(), NpyError> {
+    debug_assert_eq!(shape.iter().product::<usize>(), data.len());
+    batch.stage(path, &to_bytes(shape, data)).map_err(|error| NpyError::Write { path: path.display().to_string(), error })
+}
+
 /// Writes an array atomically (temporary file, then rename).
 pub fn write(path: &Path, shape: &[usize], data: &[f32]) -> Result<(), NpyError> {
     debug_assert_eq!(shape.iter().product::<usize>(), data.len());
     modi_core::io::write_atomic(path, &to_bytes(shape, data))
-        .map_err(|source| NpyError::Write { path: path.display().to_string(), source })
+        .map_err(|error| NpyError::Write { path: path.display().to_string(), error })
 }
 
 fn header_value<'a>(header: &'a str, key: &str) -> Option<&'a str> {
@@ -92,8 +98,11 @@ pub fn from_bytes(bytes: &[u8], path: &str) -> Result<Array, NpyError> {
         .filter(|s| !s.is_empty())
         .map(|s| s.parse::<usize>().map_err(|_| fmt(&format!("bad shape {shape_txt}"))))
         .collect::<Result<_, _>>()?;
-    let count: usize = shape.iter().product();
     let body = &bytes[start + hlen..];
+    let count = shape.iter().try_fold(1usize, |n, &d| n.checked_mul(d)).filter(|n| n.checked_mul(4).is_some());
+    let Some(count) = count else {
+        return Err(fmt(&format!("shape {shape_txt} has more elements than fit in memory ({} data bytes found)", body.len())));
+    };
     if body.len() != count * 4 {
         return Err(fmt(&format!("shape {shape:?} needs {} data bytes, found {}", count * 4, body.len())));
     }
@@ -105,15 +114,34 @@ pub fn from_bytes(bytes: &[u8], path: &str) -> Result<Array, NpyError> {
     Ok(Array { shape, data })
 }
 
-/// Reads a float32 `.npy` file.
+/// Largest `.npy` file `read` accepts (checked from the file's size before reading): 4 GiB, ~170 000 motions of the
+/// official size.
+pub const MAX_NPY_FILE_BYTES: u64 = 4 << 30;
+
+/// Reads a float32 `.npy` file (at most `MAX_NPY_FILE_BYTES`, a regular file).
 pub fn read(path: &Path) -> Result<Array, NpyError> {
-    let bytes = std::fs::read(path).map_err(|source| NpyError::Read { path: path.display().to_string(), source })?;
+    let bytes = modi_core::io::read_input(path, MAX_NPY_FILE_BYTES)
+        .map_err(|error| NpyError::Read { path: path.display().to_string(), error })?;
     from_bytes(&bytes, &path.display().to_string())
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn shape_whose_element_count_overflows_is_refused() {
+        // 2^62 x 512 elements wraps to 0 in 64 bits: it must not be taken as an empty array
+        for shape in ["(4611686018427387904, 512)", "(18446744073709551615, 2)", "(4611686018427387904,)"] {
+            let mut header = format!("{{'descr': '<f4', 'fortran_order': False, 'shape': {shape}, }}");
+            header.push('\n');
+            let mut bytes = b"\x93NUMPY\x01\x00".to_vec();
+            bytes.extend_from_slice(&(header.len() as u16).to_le_bytes());
+            bytes.extend_from_slice(header.as_bytes());
+            let e = from_bytes(&bytes, "huge.npy").unwrap_err().to_string();
+            assert!(e.starts_with("huge.npy") && (e.contains("more elements than fit") || e.contains("data bytes")), "{shape}: {e}");
+        }
+    }
 
     #[test]
     fn round_trip_and_header_alignment() {

@@ -94,8 +94,8 @@ pub struct GenerateArgs {
     /// First seed of the project RNG (z for seeds N..N+count-1).
     #[arg(long, group = "source")]
     pub seed: Option<u64>,
-    /// Number of motions with --seed.
-    #[arg(long, default_value_t = 1)]
+    /// Number of motions with --seed (at most crate::MAX_MOTIONS per call).
+    #[arg(long, default_value_t = 1, value_parser = crate::motions_in(1, crate::MAX_MOTIONS))]
     pub count: usize,
     /// z latents (B, latent) float32 .npy.
     #[arg(long, group = "source")]
@@ -147,6 +147,12 @@ fn read_latents(path: &Path, d: usize, what: &str) -> Result<(usize, Vec<f32>)> 
 }
 
 pub fn generate(a: GenerateArgs) -> Result<()> {
+    let outputs = [a.out.clone(), sibling(&a.out, ".w.npy")];
+    for input in [&a.z, &a.w, &a.wplus, &a.mix_z, &a.mean_latent].into_iter().flatten() {
+        if let Some(o) = outputs.iter().find(|o| modi::core::io::same_file(input, o)) {
+            bail!("{}: is both an input and an output ({}); choose another --out", input.display(), o.display());
+        }
+    }
     let model = load_model(a.model.as_deref())?;
     let (d, n_latent) = (model.meta.latent_dim, model.meta.n_latent);
     let [k, j, t] = model.meta.motion_shape();
@@ -170,6 +176,7 @@ pub fn generate(a: GenerateArgs) -> Result<()> {
         if a.count == 0 {
             bail!("--count must be at least 1");
         }
+        crate::check_seed_range(seed, a.count)?;
         (a.count, Latents::Z { z: g.z_for_seeds(seed, a.count), mix: None })
     };
     let mix_other = if let Some(s) = a.mix_seed {
@@ -241,14 +248,17 @@ pub fn generate(a: GenerateArgs) -> Result<()> {
     if let Some(b) = bar {
         b.finish_and_clear();
     }
-    npy::write(&a.out, &[batch, k, j, t], &motion)?;
-    npy::write(&sibling(&a.out, ".w.npy"), &[batch, n_latent, d], &wplus)?;
+    // all outputs or none (a failure on OUT.w.npy must not leave OUT.npy behind)
+    let mut out = modi::core::io::AtomicBatch::new();
+    npy::stage(&mut out, &a.out, &[batch, k, j, t], &motion)?;
+    npy::stage(&mut out, &sibling(&a.out, ".w.npy"), &[batch, n_latent, d], &wplus)?;
     if a.sub_motions {
         for (l, s) in subs.iter().enumerate() {
             let [k, jl, tl] = level_shapes[l];
-            npy::write(&sibling(&a.out, &format!(".sub{l}.npy")), &[batch, k, jl, tl], s)?;
+            npy::stage(&mut out, &sibling(&a.out, &format!(".sub{l}.npy")), &[batch, k, jl, tl], s)?;
         }
     }
+    out.commit().with_context(|| format!("cannot move the outputs of {} into place", a.out.display()))?;
     eprintln!("wrote {} motions ({k}, {j}, {t}) to {} in {:.1} ms", batch, a.out.display(), started.elapsed().as_secs_f64() * 1e3);
     Ok(())
 }
@@ -306,8 +316,8 @@ pub fn import_official(a: ImportArgs) -> Result<()> {
 
 #[derive(Args)]
 pub struct BenchArgs {
-    /// Batch sizes to measure.
-    #[arg(long, value_delimiter = ',', default_value = "1,16,256")]
+    /// Batch sizes to measure (each 1..=65536).
+    #[arg(long, value_delimiter = ',', default_value = "1,16,256", value_parser = crate::motions_in(1, 65_536))]
     pub batches: Vec<usize>,
     /// Minimum measuring time per (backend, batch), seconds.
     #[arg(long, default_value_t = 3.0)]

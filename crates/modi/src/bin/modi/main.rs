@@ -15,6 +15,25 @@ macro_rules! outln {
 mod engine_cmds;
 mod motion_cmds;
 
+/// Most motions one command generates: results are built in memory before they are written (100 000 motions of
+/// the official size are 2.4 GB as float32), so larger runs are split over several calls (different --seed).
+pub const MAX_MOTIONS: u64 = 100_000;
+
+/// Checks that seeds `seed .. seed + count` exist (no silent wrap past 2^64 - 1).
+pub fn check_seed_range(seed: u64, count: usize) -> anyhow::Result<()> {
+    let last = (count as u64).checked_sub(1).and_then(|n| seed.checked_add(n));
+    if count > 0 && last.is_none() {
+        anyhow::bail!("--seed {seed} with {count} motions runs past the last seed {}", u64::MAX);
+    }
+    Ok(())
+}
+
+/// clap parser of a count in `lo..=hi`: out-of-range values are refused before anything is allocated, with clap's
+/// usual message naming the option and the range (exit code 2).
+pub fn motions_in(lo: u64, hi: u64) -> clap::builder::RangedU64ValueParser<usize> {
+    clap::builder::RangedU64ValueParser::<usize>::new().range(lo..=hi)
+}
+
 use clap::{Parser, Subcommand};
 
 /// MoDi motion synthesis: sample, inspect and export skeleton-aware generated motion.

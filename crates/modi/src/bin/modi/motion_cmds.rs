@@ -57,12 +57,15 @@ fn write_motions(w: &WriteArgs, meta: &ModelMeta, raw: &[f32], wplus: &[f32], na
     std::fs::create_dir_all(&w.out_dir).with_context(|| format!("cannot create output folder {}", w.out_dir.display()))?;
     let b = names.len();
     let mut written = Vec::new();
+    // every file of the command or none: staged as temporary files, renamed into place at the end
+    let mut out = modi::core::io::AtomicBatch::new();
     if w.format == Format::Npy {
         let [k, j, t] = meta.motion_shape();
         let p = w.out_dir.join(format!("{stem}.npy"));
-        npy::write(&p, &[b, k, j, t], raw)?;
+        npy::stage(&mut out, &p, &[b, k, j, t], raw)?;
         let pw = w.out_dir.join(format!("{stem}.w.npy"));
-        npy::write(&pw, &[b, meta.n_latent, meta.latent_dim], wplus)?;
+        npy::stage(&mut out, &pw, &[b, meta.n_latent, meta.latent_dim], wplus)?;
+        out.commit().with_context(|| format!("cannot move the outputs into {}", w.out_dir.display()))?;
         written.extend([p, pw]);
         return Ok(written);
     }
@@ -72,9 +75,9 @@ fn write_motions(w: &WriteArgs, meta: &ModelMeta, raw: &[f32], wplus: &[f32], na
             let ext = if w.format == Format::Glb { "glb" } else { "gltf" };
             let fmt = if w.format == Format::Glb { GltfFormat::Glb } else { GltfFormat::Gltf };
             let opts = gltf_options(w);
-            let write = |p: &Path, clips: &[Clip]| -> Result<()> {
+            let mut write = |p: &Path, clips: &[Clip]| -> Result<()> {
                 let bytes = mm::gltf_bytes(&skeleton, clips, &opts, fmt)?;
-                modi::core::io::write_atomic(p, &bytes).with_context(|| format!("cannot write {}", p.display()))
+                out.stage(p, &bytes).with_context(|| format!("cannot write {}", p.display()))
             };
             if w.one_file {
                 let clips: Vec<Clip> = names.iter().zip(&motions).map(|(n, m)| Clip { name: n, motion: m }).collect();
@@ -92,13 +95,19 @@ fn write_motions(w: &WriteArgs, meta: &ModelMeta, raw: &[f32], wplus: &[f32], na
         Format::Bvh => {
             for (n, m) in names.iter().zip(&motions) {
                 let p = w.out_dir.join(format!("{n}.bvh"));
-                mm::bvh::write_bvh(&p, &skeleton, m, &mm::bvh::BvhWriteOptions::default())?;
+                stage_bvh(&mut out, &p, &skeleton, m)?;
                 written.push(p);
             }
         }
         Format::Npy => unreachable!("handled above"),
     }
+    out.commit().with_context(|| format!("cannot move the outputs into {}", w.out_dir.display()))?;
     Ok(written)
+}
+
+fn stage_bvh(out: &mut modi::core::io::AtomicBatch, p: &Path, skeleton: &Skeleton, m: &Motion) -> Result<()> {
+    let text = mm::bvh::bvh_string(skeleton, m, &mm::bvh::BvhWriteOptions::default())?;
+    out.stage(p, text.as_bytes()).with_context(|| format!("cannot write {}", p.display()))
 }
 
 fn report(written: &[PathBuf]) {
@@ -114,8 +123,8 @@ pub struct SampleArgs {
     pub model: ModelArgs,
     #[command(flatten)]
     pub write: WriteArgs,
-    /// Number of motions.
-    #[arg(long, default_value_t = 4)]
+    /// Number of motions (at most crate::MAX_MOTIONS per call).
+    #[arg(long, default_value_t = 4, value_parser = crate::motions_in(1, crate::MAX_MOTIONS))]
     pub count: usize,
     /// First seed (motion k uses seed + k, or the k-th active seed with --no-idle).
     #[arg(long, default_value_t = 0)]
@@ -127,8 +136,8 @@ pub struct SampleArgs {
     /// tries up to 5x as many seeds.
     #[arg(long)]
     pub no_idle: bool,
-    /// Also write one crowd scene with this many different characters on a grid (crowd.glb).
-    #[arg(long)]
+    /// Also write one crowd scene with this many different characters on a grid (crowd.glb; 1..=1024).
+    #[arg(long, value_parser = crate::motions_in(1, 1024))]
     pub crowd: Option<usize>,
 }
 
@@ -168,6 +177,7 @@ pub fn sample(a: SampleArgs) -> Result<()> {
     let row = meta.n_latent * meta.latent_dim;
     let want = a.count + a.crowd.unwrap_or(0);
     let tries = if a.no_idle { want * 5 } else { want };
+    crate::check_seed_range(a.seed, tries)?;
     let seeds: Vec<u64> = (0..tries as u64).map(|k| a.seed + k).collect();
     let (raw, wplus) = generate_seeds(&mut g, &seeds, &truncation)?;
     let keep: Vec<usize> = (0..tries).filter(|&i| !a.no_idle || mm_is_active(&meta, &raw[i * per..(i + 1) * per])).take(want).collect();
@@ -211,8 +221,8 @@ pub struct InterpolateArgs {
     /// Seed of latent B; omit to walk toward the mean latent.
     #[arg(long)]
     pub to: Option<u64>,
-    /// Number of motions along the path, A and B included.
-    #[arg(long, default_value_t = 5)]
+    /// Number of motions along the path, A and B included (2..=10000).
+    #[arg(long, default_value_t = 5, value_parser = crate::motions_in(2, 10_000))]
     pub steps: usize,
     /// Interpolate in W (the mapped 512-d latent) or row-wise in W+ (identical for seed latents; differs for
     /// --from-wplus/--to-wplus files).
@@ -356,7 +366,15 @@ fn read_motions(input: &Path, model: Option<&Path>, feet: &[String]) -> Result<(
     }
 }
 
+fn refuse_overwriting_input(input: &Path, output: &Path) -> Result<()> {
+    if modi::core::io::same_file(input, output) {
+        bail!("{}: is both the input and an output; choose another --out", input.display());
+    }
+    Ok(())
+}
+
 pub fn export(a: ExportArgs) -> Result<()> {
+    refuse_overwriting_input(&a.input, &a.out)?;
     let (skeleton, motions) = read_motions(&a.input, a.model.as_deref(), &a.feet)?;
     let stem = a.out.file_stem().map(|s| s.to_string_lossy().to_string()).unwrap_or_else(|| "motion".into());
     match a.format {
@@ -371,11 +389,14 @@ pub fn export(a: ExportArgs) -> Result<()> {
         }
         ExportFormat::Bvh => {
             let mut written = Vec::new();
+            let mut out = modi::core::io::AtomicBatch::new();
             for (k, m) in motions.iter().enumerate() {
                 let p = if motions.len() == 1 { a.out.clone() } else { a.out.with_file_name(format!("{stem}_{k}.bvh")) };
-                mm::bvh::write_bvh(&p, &skeleton, m, &mm::bvh::BvhWriteOptions::default())?;
+                refuse_overwriting_input(&a.input, &p)?;
+                stage_bvh(&mut out, &p, &skeleton, m)?;
                 written.push(p);
             }
+            out.commit().with_context(|| format!("cannot move the outputs of {} into place", a.out.display()))?;
             report(&written);
         }
         ExportFormat::Positions => {
@@ -443,8 +464,8 @@ pub struct StatsArgs {
     pub model: ModelArgs,
     /// Raw (B, 4, J, T) .npy or .bvh; omit with --sample.
     pub file: Option<PathBuf>,
-    /// Generate this many motions (seeds 0..N) and report their statistics.
-    #[arg(long)]
+    /// Generate this many motions (seeds 0..N) and report their statistics (at most crate::MAX_MOTIONS).
+    #[arg(long, value_parser = crate::motions_in(1, crate::MAX_MOTIONS))]
     pub sample: Option<usize>,
     /// Feet (for .bvh input), comma separated.
     #[arg(long, value_delimiter = ',')]
