@@ -1,5 +1,13 @@
 //! Project tasks: `cargo xtask test` runs every test suite (Rust workspace, then Python) and fails if any fails.
+//!
+//! The suites need tools beyond Rust: lavapipe (software Vulkan) for the GPU tests, Xvfb for the app screenshot,
+//! node with the Khronos glTF validator, python3 with torch. `cargo xtask test` checks for them first and, when one
+//! is missing, fails at once with the list (install them with `bash scripts/install-deps.sh`), so a test can never
+//! pass by skipping silently; it then runs the suites with `CI=1`, the tests' own "tool required" mode.
+//! `cargo xtask test --allow-skips` runs without the missing tools (their tests skip loudly) and says which.
+//! The real-data tests run only when `MODI_DATA_DIR` points at the shared data (licensed, not in the repository).
 
+use std::path::Path;
 use std::process::{Command, ExitCode};
 
 fn run(what: &str, cmd: &mut Command) -> bool {
@@ -17,23 +25,93 @@ fn run(what: &str, cmd: &mut Command) -> bool {
     }
 }
 
+/// True when `program args` starts and exits successfully (output discarded).
+fn succeeds(program: &str, args: &[&str], dir: &Path) -> bool {
+    Command::new(program)
+        .args(args)
+        .current_dir(dir)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success())
+}
+
+/// One tool the suites need: what it is for, and whether it is here.
+struct Tool {
+    name: &'static str,
+    needed_by: &'static str,
+    present: bool,
+}
+
+fn tools(root: &Path) -> Vec<Tool> {
+    let lavapipe = ["/usr/share/vulkan/icd.d", "/etc/vulkan/icd.d", "/usr/local/share/vulkan/icd.d"].iter().any(|d| {
+        std::fs::read_dir(d).is_ok_and(|entries| entries.flatten().any(|e| e.file_name().to_string_lossy().starts_with("lvp_icd")))
+    });
+    vec![
+        Tool { name: "lavapipe (mesa-vulkan-drivers)", needed_by: "modi-gpu and modi-app GPU tests", present: lavapipe },
+        Tool { name: "Xvfb + xvfb-run", needed_by: "modi-app screenshot test", present: succeeds("sh", &["-c", "command -v Xvfb && command -v xvfb-run"], root) },
+        Tool {
+            name: "node + Khronos glTF validator (tests/gltf-validator)",
+            needed_by: "glTF export validation",
+            present: succeeds("node", &["--version"], root) && root.join("tests/gltf-validator/node_modules/gltf-validator").is_dir(),
+        },
+        Tool { name: "python3 with torch, numpy, safetensors, pytest", needed_by: "Python suites, importer and trainer cross-checks", present: succeeds("python3", &["-c", "import torch, numpy, safetensors, pytest"], root) },
+    ]
+}
+
+fn test(root: &Path, allow_skips: bool) -> ExitCode {
+    let tools = tools(root);
+    eprintln!("xtask: tools the suites need:");
+    for t in &tools {
+        eprintln!("  [{}] {:<52} for {}", if t.present { "found" } else { "MISSING" }, t.name, t.needed_by);
+    }
+    let missing: Vec<&Tool> = tools.iter().filter(|t| !t.present).collect();
+    let data = std::env::var_os("MODI_DATA_DIR").filter(|d| Path::new(d).is_dir());
+    match &data {
+        Some(d) => eprintln!("  [found] real-data tests: MODI_DATA_DIR={}", Path::new(d).display()),
+        None => eprintln!("  [off]   real-data tests: MODI_DATA_DIR is not set to a folder (they skip and say so)"),
+    }
+    if !missing.is_empty() && !allow_skips {
+        eprintln!("xtask: {} tool(s) missing, so their tests could not run; install them with `bash scripts/install-deps.sh`, or run `cargo xtask test --allow-skips` to skip those tests knowingly", missing.len());
+        return ExitCode::FAILURE;
+    }
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let mut rust_cmd = Command::new(&cargo);
+    rust_cmd.current_dir(root).args(["test", "--workspace", "--exclude", "xtask"]);
+    let mut py_cmd = Command::new("python3");
+    py_cmd.current_dir(root).args(["-m", "pytest", "-q", "python/tests"]);
+    if missing.is_empty() {
+        // every tool is here: the tests' strict mode turns any skip into a failure
+        rust_cmd.env("CI", "1");
+        py_cmd.env("CI", "1");
+    }
+    let rust = run("rust tests", &mut rust_cmd);
+    let python = run("python tests", &mut py_cmd);
+    eprintln!("xtask: summary");
+    eprintln!("  rust workspace tests: {}", if rust { "passed" } else { "FAILED" });
+    eprintln!("  python tests:         {}", if python { "passed" } else { "FAILED" });
+    for t in &missing {
+        eprintln!("  skipped (tool missing, --allow-skips): {}", t.needed_by);
+    }
+    if data.is_none() {
+        eprintln!("  skipped: real-data tests (MODI_DATA_DIR unset)");
+    }
+    if rust && python {
+        eprintln!("xtask: all test suites passed");
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::FAILURE
+    }
+}
+
 fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    match args.first().map(String::as_str) {
-        Some("test") => {
-            let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-            let rust = run("rust tests", Command::new(&cargo).current_dir(&root).args(["test", "--workspace", "--exclude", "xtask"]));
-            let python = run("python tests", Command::new("python3").current_dir(&root).args(["-m", "pytest", "-q", "python/tests"]));
-            if rust && python {
-                eprintln!("xtask: all test suites passed");
-                ExitCode::SUCCESS
-            } else {
-                ExitCode::FAILURE
-            }
-        }
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    match args.iter().map(String::as_str).collect::<Vec<_>>().as_slice() {
+        ["test"] => test(&root, false),
+        ["test", "--allow-skips"] => test(&root, true),
         _ => {
-            eprintln!("usage: cargo xtask test    (Rust workspace tests, then Python tests)");
+            eprintln!("usage: cargo xtask test [--allow-skips]    (Rust workspace tests, then Python tests)");
             ExitCode::from(2)
         }
     }
