@@ -189,3 +189,14 @@ fn seeds_past_the_last_one_are_refused_not_wrapped() {
     let (code, err) = modi_in(d, &["generate", "--model", &m, "--backend", "cpu", "--seed", &max, "--count", "1", "--out", "o.npy"]);
     assert_eq!(code, 0, "{err}");
 }
+
+#[test]
+fn conversion_errors_name_the_input_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let text = "HIERARCHY\nROOT r\n{\n  OFFSET 0 0 0\n  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n  JOINT a\n  {\n    OFFSET 0 1 0\n    CHANNELS 3 Zrotation Xrotation Yrotation\n    End Site\n    {\n      OFFSET 0 1 0\n    }\n  }\n}\nMOTION\nFrames: 0\nFrame Time: 0.5\n";
+    std::fs::write(d.join("empty.bvh"), text).unwrap();
+    // used to print only "a motion needs at least one frame"
+    expect_refused(d, &["export", "--input", "empty.bvh", "--format", "glb", "--out", "o.glb"], "empty.bvh", "at least one frame", &["empty.bvh"]);
+    expect_refused(d, &["export", "--input", "empty.bvh", "--feet", "nope", "--format", "glb", "--out", "o.glb"], "empty.bvh", "nope", &["empty.bvh"]);
+}

@@ -351,17 +351,19 @@ pub struct ExportArgs {
 /// Reads motions from a raw .npy (with a model) or a .bvh.
 fn read_motions(input: &Path, model: Option<&Path>, feet: &[String]) -> Result<(Skeleton, Vec<Motion>)> {
     let is_bvh = input.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case("bvh"));
+    // conversion errors say what is wrong with the content; prefix them with the file they came from
+    let named = |e: mm::MotionError| anyhow::anyhow!("{}: {e}", input.display());
     if is_bvh {
         let bvh = mm::bvh::Bvh::read(input)?;
         let opts = mm::bvh::BvhImportOptions { feet: feet.to_vec(), ..Default::default() };
-        let (sk, m) = mm::bvh::bvh_to_motion(&bvh, &opts)?;
+        let (sk, m) = mm::bvh::bvh_to_motion(&bvh, &opts).map_err(named)?;
         return Ok((sk, vec![m]));
     }
     let model = load_model(model)?;
     let arr = npy::read(input)?;
     let [k, j, t] = model.meta.motion_shape();
     match arr.shape.as_slice() {
-        [b, kk, jj, tt] if *kk == k && *jj == j && *tt == t && *b > 0 => Ok(mm::decode(&model.meta, &arr.data, *b)?),
+        [b, kk, jj, tt] if *kk == k && *jj == j && *tt == t && *b > 0 => Ok(mm::decode(&model.meta, &arr.data, *b).map_err(named)?),
         s => bail!("{}: expected raw motions of shape (B, {k}, {j}, {t}) for this model, found {s:?}", input.display()),
     }
 }
