@@ -233,7 +233,9 @@ impl ModiApp {
             if self.script.screenshot.is_none() {
                 let rep = self.report(ctx);
                 if let Some(p) = &self.script.info_out {
-                    let _ = std::fs::write(p, serde_json::to_string_pretty(&rep).unwrap_or_default());
+                    if let Err(e) = write_info(p, &rep) {
+                        return self.finish(ctx, Err(e));
+                    }
                 }
                 return self.finish(ctx, Ok(rep.to_string()));
             }
@@ -264,11 +266,11 @@ impl ModiApp {
         let img = self.run.shot.lock().ok().and_then(|mut s| s.take());
         if let Some(img) = img {
             let rep = self.report(ctx);
-            let outcome = save_png(&out, &img).map(|()| {
+            let outcome = save_png(&out, &img).and_then(|()| {
                 if let Some(p) = &self.script.info_out {
-                    let _ = std::fs::write(p, serde_json::to_string_pretty(&rep).unwrap_or_default());
+                    write_info(p, &rep)?;
                 }
-                format!("wrote {} ({}x{})", out.display(), img.size[0], img.size[1])
+                Ok(format!("wrote {} ({}x{})", out.display(), img.size[0], img.size[1]))
             });
             self.finish(ctx, outcome.map(|s| format!("{s}\n{rep}")));
         }
@@ -286,6 +288,12 @@ pub fn save_png(path: &std::path::Path, img: &egui::ColorImage) -> Result<(), St
     let mut bytes = Vec::new();
     buf.write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png).map_err(|e| format!("{}: encoding PNG: {e}", path.display()))?;
     modi::core::io::write_atomic(path, &bytes).map_err(|e| format!("cannot write {}: {e}", path.display()))
+}
+
+/// Writes the script mode's measurement report as pretty JSON, atomically.
+fn write_info(path: &std::path::Path, report: &serde_json::Value) -> Result<(), String> {
+    let text = serde_json::to_string_pretty(report).map_err(|e| format!("{}: encoding JSON: {e}", path.display()))?;
+    modi::core::io::write_atomic(path, text.as_bytes()).map_err(|e| format!("cannot write {}: {e}", path.display()))
 }
 
 impl eframe::App for ModiApp {
