@@ -191,13 +191,11 @@ class Trainer:
         log = {"step": i}
         real = self.real_batch()
         # D step (G frozen)
+        with torch.no_grad():
+            fake = G(self.noise(B))
         if self.fast:
-            with torch.no_grad():
-                fake = G(self.noise(B))
             fake_pred, real_pred = Dt(torch.cat([fake, real]), stddev_splits=2).chunk(2)
         else:
-            with torch.no_grad():
-                fake = G(self.noise(B))
             fake_pred, real_pred = Dt(fake), Dt(real)
         d_loss = F.softplus(-real_pred).mean() + F.softplus(fake_pred).mean()
         self.d_optim.zero_grad(set_to_none=True)

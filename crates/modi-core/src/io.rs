@@ -65,15 +65,6 @@ impl AtomicBatch {
         }
     }
 
-    /// Number of staged files.
-    pub fn len(&self) -> usize {
-        self.staged.len()
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.staged.is_empty()
-    }
-
     /// Renames every staged file into place (renames within a folder; they fail only if the folder itself goes
     /// away meanwhile, and then the remaining temporary files are removed).
     pub fn commit(mut self) -> std::io::Result<()> {
@@ -103,6 +94,11 @@ fn invalid(msg: String) -> std::io::Error {
     std::io::Error::new(std::io::ErrorKind::InvalidInput, msg)
 }
 
+/// What a path that is not a regular file is, for messages.
+fn not_regular(meta: &std::fs::Metadata) -> &'static str {
+    if meta.is_dir() { "a folder" } else { "not a regular file (a device, FIFO or socket)" }
+}
+
 /// The file an output path writes: itself, or a symbolic link's target; refuses existing non-regular files.
 fn output_target(path: &Path) -> std::io::Result<PathBuf> {
     match std::fs::symlink_metadata(path) {
@@ -113,10 +109,7 @@ fn output_target(path: &Path) -> std::io::Result<PathBuf> {
             output_target(&target)
         }
         Ok(m) if m.is_file() => Ok(path.to_path_buf()),
-        Ok(m) => {
-            let kind = if m.is_dir() { "a folder" } else { "not a regular file (a device, FIFO or socket)" };
-            Err(invalid(format!("exists and is {kind}; refusing to replace it")))
-        }
+        Ok(m) => Err(invalid(format!("exists and is {}; refusing to replace it", not_regular(&m)))),
     }
 }
 
@@ -138,19 +131,15 @@ pub fn read_input(path: &Path, limit: u64) -> std::io::Result<Vec<u8>> {
     let file = std::fs::File::open(path)?;
     let meta = file.metadata()?;
     if !meta.is_file() {
-        let kind = if meta.is_dir() { "a folder" } else { "not a regular file (a device, FIFO or socket)" };
-        return Err(std::io::Error::new(std::io::ErrorKind::InvalidInput, format!("is {kind}")));
+        return Err(invalid(format!("is {}", not_regular(&meta))));
     }
     if meta.len() > limit {
-        return Err(std::io::Error::new(
-            std::io::ErrorKind::InvalidInput,
-            format!("is {} bytes, more than the limit of {limit} bytes for this kind of file", meta.len()),
-        ));
+        return Err(invalid(format!("is {} bytes, more than the limit of {limit} bytes for this kind of file", meta.len())));
     }
     let mut bytes = Vec::with_capacity(meta.len() as usize);
     file.take(limit + 1).read_to_end(&mut bytes)?;
     if bytes.len() as u64 > limit {
-        return Err(std::io::Error::new(std::io::ErrorKind::InvalidInput, format!("grew past the limit of {limit} bytes while being read")));
+        return Err(invalid(format!("grew past the limit of {limit} bytes while being read")));
     }
     Ok(bytes)
 }
@@ -214,8 +203,7 @@ mod tests {
 
     #[test]
     fn read_input_refuses_devices_folders_and_oversized_files() {
-        let dir = std::env::temp_dir().join(format!("modi-io-test-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = scratch("read");
         let f = dir.join("ten.bin");
         std::fs::write(&f, [7u8; 10]).unwrap();
         assert_eq!(read_input(&f, 10).unwrap(), vec![7u8; 10]);

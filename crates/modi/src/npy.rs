@@ -139,7 +139,7 @@ mod tests {
             bytes.extend_from_slice(&(header.len() as u16).to_le_bytes());
             bytes.extend_from_slice(header.as_bytes());
             let e = from_bytes(&bytes, "huge.npy").unwrap_err().to_string();
-            assert!(e.starts_with("huge.npy") && (e.contains("more elements than fit") || e.contains("data bytes")), "{shape}: {e}");
+            assert!(e.starts_with("huge.npy") && e.contains("more elements than fit"), "{shape}: {e}");
         }
     }
 

@@ -14,6 +14,9 @@ fn modi_in(dir: &Path, args: &[&str]) -> (i32, String) {
     (out.status.code().unwrap_or(-1), String::from_utf8_lossy(&out.stderr).into())
 }
 
+/// A valid two-joint BVH with 2 frames.
+const TWO_JOINT_BVH: &str = "HIERARCHY\nROOT r\n{\n  OFFSET 0 0 0\n  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n  JOINT a\n  {\n    OFFSET 0 1 0\n    CHANNELS 3 Zrotation Xrotation Yrotation\n    End Site\n    {\n      OFFSET 0 1 0\n    }\n  }\n}\nMOTION\nFrames: 2\nFrame Time: 0.5\n0 0 0 0 0 0 1 2 3\n0 0 0 0 0 0 4 5 6\n";
+
 fn small_model() -> String {
     repo().join("tests/golden/model_small.safetensors").to_str().unwrap().to_string()
 }
@@ -86,10 +89,7 @@ fn absurd_counts_are_refused_before_allocating() {
 fn bvh_with_a_huge_frame_count_is_refused_without_allocating_it() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let text = std::fs::read_to_string(repo().join("tests/fixtures").join("tiny.bvh")).ok();
-    // a two-joint file written here when the repository carries no fixture of that name
-    let text = text.unwrap_or_else(|| "HIERARCHY\nROOT r\n{\n  OFFSET 0 0 0\n  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n  JOINT a\n  {\n    OFFSET 0 1 0\n    CHANNELS 3 Zrotation Xrotation Yrotation\n    End Site\n    {\n      OFFSET 0 1 0\n    }\n  }\n}\nMOTION\nFrames: 2\nFrame Time: 0.5\n0 0 0 0 0 0 1 2 3\n0 0 0 0 0 0 4 5 6\n".into());
-    let huge = text.replacen("Frames: 2", "Frames: 1000000000", 1);
+    let huge = TWO_JOINT_BVH.replacen("Frames: 2", "Frames: 1000000000", 1);
     std::fs::write(d.join("huge.bvh"), huge).unwrap();
     expect_refused(d, &["export", "--input", "huge.bvh", "--format", "glb", "--out", "o.glb"], "huge.bvh", "'Frames: 1000000000' but 2 frame rows", &["huge.bvh"]);
 }
@@ -167,7 +167,7 @@ fn special_files_and_inputs_are_never_replaced_by_outputs() {
     assert_eq!(code, 0, "{err}");
     let bvh = std::fs::read(d.join("a.bvh")).unwrap();
     let inputs = ["z.npy", "z.w.npy", "a.bvh"];
-    expect_refused(d, &["export", "--input", "a.bvh", "--format", "bvh", "--out", "a.bvh"], "a.bvh", "both the input and an output", &inputs);
+    expect_refused(d, &["export", "--input", "a.bvh", "--format", "bvh", "--out", "a.bvh"], "a.bvh", "both an input and an output", &inputs);
     assert_eq!(std::fs::read(d.join("a.bvh")).unwrap(), bvh);
     // a FIFO as the output stays a FIFO
     assert!(Command::new("mkfifo").arg(d.join("pipe.npy")).status().unwrap().success());
@@ -194,7 +194,7 @@ fn seeds_past_the_last_one_are_refused_not_wrapped() {
 fn conversion_errors_name_the_input_file() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let text = "HIERARCHY\nROOT r\n{\n  OFFSET 0 0 0\n  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n  JOINT a\n  {\n    OFFSET 0 1 0\n    CHANNELS 3 Zrotation Xrotation Yrotation\n    End Site\n    {\n      OFFSET 0 1 0\n    }\n  }\n}\nMOTION\nFrames: 0\nFrame Time: 0.5\n";
+    let text = TWO_JOINT_BVH.split("Frames: 2").next().unwrap().to_string() + "Frames: 0\nFrame Time: 0.5\n";
     std::fs::write(d.join("empty.bvh"), text).unwrap();
     // used to print only "a motion needs at least one frame"
     expect_refused(d, &["export", "--input", "empty.bvh", "--format", "glb", "--out", "o.glb"], "empty.bvh", "at least one frame", &["empty.bvh"]);

@@ -147,10 +147,9 @@ fn read_latents(path: &Path, d: usize, what: &str) -> Result<(usize, Vec<f32>)> 
 }
 
 pub fn generate(a: GenerateArgs) -> Result<()> {
-    let outputs = [a.out.clone(), sibling(&a.out, ".w.npy")];
     for input in [&a.z, &a.w, &a.wplus, &a.mix_z, &a.mean_latent].into_iter().flatten() {
-        if let Some(o) = outputs.iter().find(|o| modi::core::io::same_file(input, o)) {
-            bail!("{}: is both an input and an output ({}); choose another --out", input.display(), o.display());
+        for output in [a.out.clone(), sibling(&a.out, ".w.npy")] {
+            crate::motion_cmds::refuse_overwriting_input(input, &output)?;
         }
     }
     let model = load_model(a.model.as_deref())?;

@@ -368,9 +368,10 @@ fn read_motions(input: &Path, model: Option<&Path>, feet: &[String]) -> Result<(
     }
 }
 
-fn refuse_overwriting_input(input: &Path, output: &Path) -> Result<()> {
+/// Refuses a command whose `output` is its `input` (the same file under any spelling or link).
+pub fn refuse_overwriting_input(input: &Path, output: &Path) -> Result<()> {
     if modi::core::io::same_file(input, output) {
-        bail!("{}: is both the input and an output; choose another --out", input.display());
+        bail!("{}: is both an input and an output ({}); choose another --out", input.display(), output.display());
     }
     Ok(())
 }
