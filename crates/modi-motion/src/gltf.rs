@@ -1,5 +1,9 @@
 //! glTF 2.0 export (`.glb` and `.gltf` with an embedded buffer).
 //!
+//! World frame (see [`crate::pose`]): by default the skeleton is written in its standing rest pose (T-pose facing
+//! +Z) with the animation expressed relative to it, and every clip is lifted so that its lowest foot joint touches
+//! `y = 0`; [`GltfOptions::rest`] and [`GltfOptions::ground`] turn either off.
+//!
 //! Layout: one node per joint (TRS only, +Y up, metres, rest TRS = translation `offset`, identity rotation), dummy
 //! nodes where needed (see [`BranchMode`]), all under one `Character` node per character (its translation places the
 //! character on the crowd grid; identity for a single character). One animation per clip: a LINEAR rotation channel
@@ -13,6 +17,7 @@
 use crate::error::{MotionError, Result};
 use crate::io::write_atomic;
 use crate::motion::Motion;
+use crate::pose::{Ground, RestPose};
 use crate::rig::{BranchMode, Rig};
 use crate::skeleton::Skeleton;
 use glam::{Quat, Vec3};
@@ -34,6 +39,10 @@ pub struct GltfOptions {
     pub crowd_spacing_m: f32,
     /// Capsule radius in metres; `None` = 12 % of each bone's length clamped to 1.5..5 cm.
     pub capsule_radius_m: Option<f32>,
+    /// Rest (bind) pose of the written skeleton (default: standing T-pose, see [`crate::pose`]).
+    pub rest: RestPose,
+    /// Floor placement of each clip (default: lowest foot joint at y = 0, see [`crate::pose`]).
+    pub ground: Ground,
 }
 
 impl Default for GltfOptions {
@@ -44,6 +53,8 @@ impl Default for GltfOptions {
             branch_mode: BranchMode::Auto,
             crowd_spacing_m: 2.0,
             capsule_radius_m: None,
+            rest: RestPose::default(),
+            ground: Ground::default(),
         }
     }
 }
@@ -218,6 +229,17 @@ fn build(
     if !(opts.crowd_spacing_m.is_finite()) {
         return Err(MotionError::Invalid("crowd_spacing_m must be finite".into()));
     }
+    // the world frame: standing rest pose, each clip on the floor
+    let mut world = Vec::with_capacity(anims.len());
+    let mut world_skeleton = skeleton.clone();
+    for (name, ms) in anims {
+        let (sk, w) = crate::pose::to_world(skeleton, ms, opts.rest, opts.ground)?;
+        world_skeleton = sk;
+        world.push((name.clone(), w));
+    }
+    let skeleton = &world_skeleton;
+    let anims: Vec<(String, Vec<&Motion>)> = world.iter().map(|(n, ms)| (n.clone(), ms.iter().collect())).collect();
+    let anims = anims.as_slice();
     let mut buf = Buf { data: Vec::new(), views: Vec::new(), accessors: Vec::new() };
     let mut nodes: Vec<Value> = Vec::new();
     let mut scene_roots: Vec<usize> = Vec::new();

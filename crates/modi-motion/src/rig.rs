@@ -59,8 +59,11 @@ pub(crate) struct Rig {
     pub bone_node: Vec<usize>,
 }
 
+/// Rotations equal within ~3e-6 rad; compared as normalised f64 so that f32 quaternions a few ulps off unit length
+/// (every product of rotations) still compare equal to themselves.
 fn same_rotation(a: Quat, b: Quat) -> bool {
-    let d = (a.x as f64 * b.x as f64 + a.y as f64 * b.y as f64 + a.z as f64 * b.z as f64 + a.w as f64 * b.w as f64).abs();
+    let (a, b) = (a.as_dquat(), b.as_dquat());
+    let d = a.dot(b).abs() / (a.length() * b.length());
     d > 1.0 - 1e-12
 }
 

@@ -4,138 +4,20 @@
 mod common;
 
 use common::*;
-use glam::{Mat4, Quat, Vec3};
+use glam::{Mat4, Vec3};
 use modi_motion::gltf::crowd_position;
 use modi_motion::{BranchMode, Clip, GltfOptions, Motion, MotionCodec, Skeleton, fk_positions, write_crowd_gltf, write_gltf};
-use std::collections::HashMap;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 const TOL_M: f32 = 1e-5;
-
-fn b64decode(s: &str) -> Vec<u8> {
-    let val = |c: u8| match c {
-        b'A'..=b'Z' => c - b'A',
-        b'a'..=b'z' => c - b'a' + 26,
-        b'0'..=b'9' => c - b'0' + 52,
-        b'+' => 62,
-        b'/' => 63,
-        _ => panic!("bad base64 {c}"),
-    } as u32;
-    let b = s.trim_end_matches('=').as_bytes();
-    let mut out = Vec::new();
-    for ch in b.chunks(4) {
-        let mut n = 0u32;
-        for (i, c) in ch.iter().enumerate() {
-            n |= val(*c) << (18 - 6 * i);
-        }
-        out.push((n >> 16) as u8);
-        if ch.len() > 2 {
-            out.push((n >> 8) as u8);
-        }
-        if ch.len() > 3 {
-            out.push(n as u8);
-        }
-    }
-    out
-}
-
-struct Loaded {
-    doc: gltf::Document,
-    buf: Vec<u8>,
-}
-
-fn load(path: &Path) -> Loaded {
-    let bytes = std::fs::read(path).unwrap();
-    let g = gltf::Gltf::from_slice(&bytes).unwrap();
-    let buf = match g.blob.clone() {
-        Some(b) => b,
-        None => match g.document.buffers().next().unwrap().source() {
-            gltf::buffer::Source::Uri(u) => b64decode(u.split_once("base64,").unwrap().1),
-            gltf::buffer::Source::Bin => panic!("no blob"),
-        },
-    };
-    Loaded { doc: g.document, buf }
-}
-
-/// World positions of every named node at every keyframe of animation `anim`: name -> (T) positions.
-fn sample_world(l: &Loaded, anim: usize, fps: f32) -> HashMap<String, Vec<Vec3>> {
-    let doc = &l.doc;
-    let n = doc.nodes().count();
-    let mut parent = vec![None; n];
-    let mut rest = vec![(Vec3::ZERO, Quat::IDENTITY, Vec3::ONE); n];
-    for node in doc.nodes() {
-        for c in node.children() {
-            parent[c.index()] = Some(node.index());
-        }
-        let (t, r, s) = node.transform().decomposed();
-        rest[node.index()] = (Vec3::from(t), Quat::from_array(r), Vec3::from(s));
-    }
-    let a = doc.animations().nth(anim).unwrap();
-    let mut rot: HashMap<usize, Vec<Quat>> = HashMap::new();
-    let mut tr: HashMap<usize, Vec<Vec3>> = HashMap::new();
-    let mut frames = 0;
-    for ch in a.channels() {
-        let reader = ch.reader(|_| Some(&l.buf[..]));
-        let times: Vec<f32> = reader.read_inputs().unwrap().collect();
-        for (k, t) in times.iter().enumerate() {
-            assert_eq!(*t, k as f32 / fps, "key time {k}");
-        }
-        assert!(times.windows(2).all(|w| w[1] > w[0]), "times strictly increasing");
-        assert_eq!(ch.sampler().interpolation(), gltf::animation::Interpolation::Linear);
-        frames = frames.max(times.len());
-        let node = ch.target().node().index();
-        match reader.read_outputs().unwrap() {
-            gltf::animation::util::ReadOutputs::Rotations(r) => {
-                let q: Vec<Quat> = r.into_f32().map(Quat::from_array).collect();
-                for (k, x) in q.iter().enumerate() {
-                    assert!((x.length() - 1.0).abs() < 1e-6, "unit quaternion");
-                    if k > 0 {
-                        assert!(x.dot(q[k - 1]) >= 0.0, "sign continuity");
-                    }
-                }
-                assert!(rot.insert(node, q).is_none());
-            }
-            gltf::animation::util::ReadOutputs::Translations(t) => {
-                assert!(tr.insert(node, t.map(Vec3::from).collect()).is_none());
-            }
-            _ => panic!("unexpected channel"),
-        }
-    }
-    let mut out: HashMap<String, Vec<Vec3>> = HashMap::new();
-    for t in 0..frames {
-        let mut world: Vec<Option<Mat4>> = vec![None; n];
-        fn get(i: usize, t: usize, w: &mut Vec<Option<Mat4>>, parent: &[Option<usize>], rest: &[(Vec3, Quat, Vec3)], rot: &HashMap<usize, Vec<Quat>>, tr: &HashMap<usize, Vec<Vec3>>) -> Mat4 {
-            if let Some(m) = w[i] {
-                return m;
-            }
-            let (mut tt, mut rr, ss) = rest[i];
-            if let Some(v) = rot.get(&i) {
-                rr = v[t.min(v.len() - 1)];
-            }
-            if let Some(v) = tr.get(&i) {
-                tt = v[t.min(v.len() - 1)];
-            }
-            let local = Mat4::from_scale_rotation_translation(ss, rr, tt);
-            let m = match parent[i] {
-                Some(p) => get(p, t, w, parent, rest, rot, tr) * local,
-                None => local,
-            };
-            w[i] = Some(m);
-            m
-        }
-        for node in doc.nodes() {
-            let m = get(node.index(), t, &mut world, &parent, &rest, &rot, &tr);
-            out.entry(node.name().unwrap().to_string()).or_default().push(m.w_axis.truncate());
-        }
-    }
-    out
-}
 
 /// Max distance between the glTF's sampled joints (character `k`, name suffix) and FK of `m`, plus crowd offset.
 fn round_trip_error(l: &Loaded, anim: usize, skel: &Skeleton, m: &Motion, prefix: &str, k: usize, crowd: usize) -> f32 {
     let w = sample_world(l, anim, skel.fps);
     let fk = fk_positions(skel, m).unwrap();
-    let off = crowd_position(k, crowd, GltfOptions::default().crowd_spacing_m);
+    // the writer puts each clip on the floor: its lowest foot joint at y = 0
+    let lift = Vec3::Y * -modi_motion::pose::ground_offset(skel, m).unwrap();
+    let off = crowd_position(k, crowd, GltfOptions::default().crowd_spacing_m) + lift;
     let suffix = if k == 0 { String::new() } else { format!(".{k:03}") };
     let n = skel.len();
     let mut err = 0.0f32;

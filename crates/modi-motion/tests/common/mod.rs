@@ -1,9 +1,12 @@
-//! Shared test helpers: a deterministic RNG, test skeletons, random motions, the glTF-Validator runner.
+//! Shared test helpers: a deterministic RNG, test skeletons, random motions, the glTF-Validator runner, a glTF
+//! reader that samples node world positions per keyframe (with the `gltf` crate, independent of the writer).
 #![allow(dead_code)]
 
 use glam::{Quat, Vec3};
 use modi_motion::{Motion, Skeleton};
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
+use glam::Mat4;
 use std::process::Command;
 
 /// SplitMix64, for reproducible test data.
@@ -106,6 +109,37 @@ pub fn validate_gltf(files: &[PathBuf]) -> Option<String> {
     Some(text)
 }
 
+/// The glTF-Validator's findings for each file without failing on them: the error and warning counts and the
+/// distinct `"SEVERITY CODE at /pointer"` of the printed messages; `None` when the validator is unavailable outside
+/// CI (panics in CI, as [`validate_gltf`]).
+pub fn validator_issues(files: &[PathBuf]) -> Option<Vec<(usize, usize, std::collections::BTreeSet<String>)>> {
+    let dir = repo_root().join("tests/gltf-validator");
+    let node_ok = Command::new("node").arg("--version").output().map(|o| o.status.success()).unwrap_or(false);
+    if !node_ok || !dir.join("node_modules/gltf-validator").is_dir() {
+        assert!(std::env::var_os("CI").is_none(), "glTF-Validator unavailable in CI");
+        eprintln!("\n!!!!!!!! SKIPPING glTF-Validator: node or the package is missing (set CI=1 to make this a failure) !!!!!!!!\n");
+        return None;
+    }
+    let mut out = Vec::new();
+    for f in files {
+        let o = Command::new("node").arg(dir.join("validate.mjs")).arg(f).output().expect("run node");
+        let text = String::from_utf8_lossy(&o.stdout).to_string();
+        assert!(text.contains(&format!("{}: errors=", f.display())), "no report for {}:\n{text}", f.display());
+        let header = text.lines().find(|l| l.starts_with(&format!("{}: errors=", f.display()))).unwrap_or("");
+        let count = |key: &str| -> usize {
+            header.split_whitespace().find_map(|w| w.strip_prefix(key)).and_then(|v| v.parse().ok()).unwrap_or(usize::MAX)
+        };
+        let kinds = text
+            .lines()
+            .map(str::trim)
+            .filter(|l| l.starts_with("ERROR ") || l.starts_with("WARNING "))
+            .map(|l| l.split(": ").next().unwrap_or(l).to_string())
+            .collect();
+        out.push((count("errors="), count("warnings="), kinds));
+    }
+    Some(out)
+}
+
 /// `MODI_DATA_DIR` (relative paths are taken relative to the repository root), if set.
 pub fn data_dir() -> Option<PathBuf> {
     let d = std::env::var_os("MODI_DATA_DIR")?;
@@ -129,3 +163,160 @@ pub fn random_skeleton(n: usize, seed: u64) -> Skeleton {
     let feet = if n > 2 { vec![n - 1, n / 2] } else { vec![n - 1] };
     Skeleton::new(names, parents, offsets, 20.0 + (seed % 40) as f32, feet).unwrap()
 }
+
+pub fn b64decode(s: &str) -> Vec<u8> {
+    let val = |c: u8| match c {
+        b'A'..=b'Z' => c - b'A',
+        b'a'..=b'z' => c - b'a' + 26,
+        b'0'..=b'9' => c - b'0' + 52,
+        b'+' => 62,
+        b'/' => 63,
+        _ => panic!("bad base64 {c}"),
+    } as u32;
+    let b = s.trim_end_matches('=').as_bytes();
+    let mut out = Vec::new();
+    for ch in b.chunks(4) {
+        let mut n = 0u32;
+        for (i, c) in ch.iter().enumerate() {
+            n |= val(*c) << (18 - 6 * i);
+        }
+        out.push((n >> 16) as u8);
+        if ch.len() > 2 {
+            out.push((n >> 8) as u8);
+        }
+        if ch.len() > 3 {
+            out.push(n as u8);
+        }
+    }
+    out
+}
+
+pub struct Loaded {
+    pub doc: gltf::Document,
+    pub buf: Vec<u8>,
+}
+
+pub fn load(path: &Path) -> Loaded {
+    let bytes = std::fs::read(path).unwrap();
+    let g = gltf::Gltf::from_slice(&bytes).unwrap();
+    let buf = match g.blob.clone() {
+        Some(b) => b,
+        None => match g.document.buffers().next().unwrap().source() {
+            gltf::buffer::Source::Uri(u) => b64decode(u.split_once("base64,").unwrap().1),
+            gltf::buffer::Source::Bin => panic!("no blob"),
+        },
+    };
+    Loaded { doc: g.document, buf }
+}
+
+/// World positions of every named node at every keyframe of animation `anim`: name -> (T) positions.
+pub fn sample_world(l: &Loaded, anim: usize, fps: f32) -> HashMap<String, Vec<Vec3>> {
+    let doc = &l.doc;
+    let a = doc.animations().nth(anim).unwrap();
+    let mut rot: HashMap<usize, Vec<Quat>> = HashMap::new();
+    let mut tr: HashMap<usize, Vec<Vec3>> = HashMap::new();
+    let mut frames = 0;
+    for ch in a.channels() {
+        let reader = ch.reader(|_| Some(&l.buf[..]));
+        let times: Vec<f32> = reader.read_inputs().unwrap().collect();
+        for (k, t) in times.iter().enumerate() {
+            assert_eq!(*t, k as f32 / fps, "key time {k}");
+        }
+        assert!(times.windows(2).all(|w| w[1] > w[0]), "times strictly increasing");
+        assert_eq!(ch.sampler().interpolation(), gltf::animation::Interpolation::Linear);
+        frames = frames.max(times.len());
+        let node = ch.target().node().index();
+        match reader.read_outputs().unwrap() {
+            gltf::animation::util::ReadOutputs::Rotations(r) => {
+                let q: Vec<Quat> = r.into_f32().map(Quat::from_array).collect();
+                for (k, x) in q.iter().enumerate() {
+                    assert!((x.length() - 1.0).abs() < 1e-6, "unit quaternion");
+                    if k > 0 {
+                        assert!(x.dot(q[k - 1]) >= 0.0, "sign continuity");
+                    }
+                }
+                assert!(rot.insert(node, q).is_none());
+            }
+            gltf::animation::util::ReadOutputs::Translations(t) => {
+                assert!(tr.insert(node, t.map(Vec3::from).collect()).is_none());
+            }
+            _ => panic!("unexpected channel"),
+        }
+    }
+    let per_node = sample_nodes(l, &rot, &tr, frames);
+    let mut out: HashMap<String, Vec<Vec3>> = HashMap::new();
+    for node in doc.nodes() {
+        // the first node of a name wins (rigs may name a mesh node like its joint)
+        out.entry(node.name().unwrap_or("").to_string()).or_insert_with(|| per_node[node.index()].clone());
+    }
+    out
+}
+
+/// World positions `(frames)` of every node (by index) at every keyframe of animation `anim`.
+pub fn sample_world_nodes(l: &Loaded, anim: usize, fps: f32) -> Vec<Vec<Vec3>> {
+    let a = l.doc.animations().nth(anim).unwrap();
+    let (mut rot, mut tr, mut frames) = (HashMap::new(), HashMap::new(), 0);
+    for ch in a.channels() {
+        let reader = ch.reader(|_| Some(&l.buf[..]));
+        let times: Vec<f32> = reader.read_inputs().unwrap().collect();
+        for (k, t) in times.iter().enumerate() {
+            assert!((t - k as f32 / fps).abs() < 1e-6, "key time {k}");
+        }
+        frames = frames.max(times.len());
+        let node = ch.target().node().index();
+        match reader.read_outputs().unwrap() {
+            gltf::animation::util::ReadOutputs::Rotations(r) => {
+                rot.insert(node, r.into_f32().map(Quat::from_array).collect::<Vec<_>>());
+            }
+            gltf::animation::util::ReadOutputs::Translations(t) => {
+                tr.insert(node, t.map(Vec3::from).collect::<Vec<_>>());
+            }
+            _ => panic!("unexpected channel"),
+        }
+    }
+    sample_nodes(l, &rot, &tr, frames)
+}
+
+fn sample_nodes(l: &Loaded, rot: &HashMap<usize, Vec<Quat>>, tr: &HashMap<usize, Vec<Vec3>>, frames: usize) -> Vec<Vec<Vec3>> {
+    let doc = &l.doc;
+    let n = doc.nodes().count();
+    let mut parent = vec![None; n];
+    let mut rest = vec![(Vec3::ZERO, Quat::IDENTITY, Vec3::ONE); n];
+    for node in doc.nodes() {
+        for c in node.children() {
+            parent[c.index()] = Some(node.index());
+        }
+        let (t, r, s) = node.transform().decomposed();
+        rest[node.index()] = (Vec3::from(t), Quat::from_array(r), Vec3::from(s));
+    }
+    let (rot, tr) = (rot.clone(), tr.clone());
+    let mut out: Vec<Vec<Vec3>> = vec![Vec::with_capacity(frames); n];
+    for t in 0..frames {
+        let mut world: Vec<Option<Mat4>> = vec![None; n];
+        fn get(i: usize, t: usize, w: &mut Vec<Option<Mat4>>, parent: &[Option<usize>], rest: &[(Vec3, Quat, Vec3)], rot: &HashMap<usize, Vec<Quat>>, tr: &HashMap<usize, Vec<Vec3>>) -> Mat4 {
+            if let Some(m) = w[i] {
+                return m;
+            }
+            let (mut tt, mut rr, ss) = rest[i];
+            if let Some(v) = rot.get(&i) {
+                rr = v[t.min(v.len() - 1)];
+            }
+            if let Some(v) = tr.get(&i) {
+                tt = v[t.min(v.len() - 1)];
+            }
+            let local = Mat4::from_scale_rotation_translation(ss, rr, tt);
+            let m = match parent[i] {
+                Some(p) => get(p, t, w, parent, rest, rot, tr) * local,
+                None => local,
+            };
+            w[i] = Some(m);
+            m
+        }
+        for node in doc.nodes() {
+            let m = get(node.index(), t, &mut world, &parent, &rest, &rot, &tr);
+            out[node.index()].push(m.w_axis.truncate());
+        }
+    }
+    out
+}
+

@@ -1,0 +1,621 @@
+//! Retargeting: a motion on a MoDi skeleton put onto the user's own glTF character, which is written back with its
+//! meshes, materials, skins, textures and animations untouched and the motion added as new animations.
+//!
+//! How (all in the rig's scene space, +Y up, whatever its nodes' units and up-axis transforms):
+//! 1. **Joints.** The rig's joints are the nodes of its skins. Both skeletons get humanoid roles
+//!    ([`crate::humanoid::classify`]); rig joints and motion joints with the same role are paired. An explicit map
+//!    (`rig joint name -> motion joint name | role name | null`) overrides or adds pairs.
+//! 2. **Rest poses.** The motion is put into its standing T-pose frame ([`crate::pose`]); for the rig,
+//!    [`crate::pose::t_pose_corrections`] gives per joint the rotation `C_k` from its rest pose (its nodes' default
+//!    TRS, whether an A-pose or a T-pose) to the same standing T-pose. With `D_s(t)` the motion joint's world
+//!    rotation relative to its T-pose, a paired rig joint gets the world rotation `D_s(t) · C_k · B_k` (`B_k` its
+//!    rest world rotation); unpaired joints keep their rest local rotation (they follow their parent).
+//! 3. **Root.** The hips translation is the motion's (grounded) hips position times the leg-length ratio
+//!    `scale = rig leg / motion leg`; then the clip is lifted so that the rig's lowest foot over the clip sits at
+//!    the height its feet have in the rest pose. Paired joints that are not below their partner's parent in the rig
+//!    (IK targets such as a foot parented to the root) also get a translation channel that puts them where the
+//!    scaled motion has them.
+//!
+//! [`retarget_glb`] does it and returns a [`RetargetReport`]: the pairs used, what stayed unmapped, the scale, and
+//! two checks measured on the written animation: hand and foot trajectory error against the scaled motion's
+//! (relative to the hips, as a fraction of the rig's height) and the foot sliding added during the motion's
+//! contacts.
+
+use crate::error::{MotionError, Result};
+use crate::humanoid::{HumanBone, classify};
+use crate::motion::Motion;
+use crate::pose::{Ground, RestPose, t_pose_corrections, to_world};
+use crate::skeleton::Skeleton;
+use glam::{Mat4, Quat, Vec3};
+use serde_json::{Value, json};
+use std::collections::HashMap;
+
+/// Largest rig file read (1 GiB): a bound on the allocation, far above real characters.
+pub const MAX_RIG_FILE_BYTES: u64 = 1 << 30;
+
+/// Options of [`retarget_glb`].
+#[derive(Clone, Debug, Default)]
+pub struct RetargetOptions {
+    /// Explicit pairs, rig joint name -> motion joint name or humanoid role name ([`HumanBone::name`]); `None`
+    /// unmaps the rig joint.
+    pub map: HashMap<String, Option<String>>,
+    /// Remove the rig's own animations (default: keep them beside the new ones).
+    pub drop_existing_animations: bool,
+}
+
+/// One pair of a retarget.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RetargetPair {
+    /// Rig joint (node name).
+    pub rig_joint: String,
+    /// Its node index in the file.
+    pub rig_node: usize,
+    /// Motion joint.
+    pub motion_joint: String,
+    /// The shared role, if the pair came from roles (`None` for explicit name pairs).
+    pub role: Option<HumanBone>,
+    /// The rig joint also gets a translation channel (hips, or a joint not parented below its partner's parent).
+    pub translated: bool,
+}
+
+/// What [`retarget_glb`] did and measured.
+#[derive(Clone, Debug)]
+pub struct RetargetReport {
+    /// The pairs used, in rig order.
+    pub pairs: Vec<RetargetPair>,
+    /// Rig joints that stay at rest relative to their parent.
+    pub unmapped_rig_joints: Vec<String>,
+    /// Motion joints no rig joint follows.
+    pub unused_motion_joints: Vec<String>,
+    /// Rig leg length / motion leg length (scene units per metre).
+    pub scale: f32,
+    /// Rig height in its rest pose (scene units; highest minus lowest joint).
+    pub rig_height: f32,
+    /// Mean and maximum distance between the rig's hands and feet and the motion's, both relative to the hips, the
+    /// motion scaled by `scale`, divided by `rig_height` (over all frames and clips; `None` without paired hands /
+    /// feet): 0 for equal proportions, otherwise it includes the proportion difference.
+    pub end_effector_error: Option<(f32, f32)>,
+    /// Mean horizontal foot speed during the motion's contact frames (scene units per second): the scaled motion's
+    /// and the rig's (`None` without paired feet or contacts).
+    pub foot_slide: Option<(f32, f32)>,
+    /// Animations written.
+    pub animations: Vec<String>,
+}
+
+impl RetargetReport {
+    /// Human-readable lines (the CLI prints them).
+    pub fn lines(&self) -> Vec<String> {
+        let mut out = vec![format!("retarget: {} joint pair(s), scale {:.4} rig units per metre", self.pairs.len(), self.scale)];
+        for p in &self.pairs {
+            let role = p.role.map(|r| r.name()).unwrap_or("explicit");
+            let tr = if p.translated { " (+translation)" } else { "" };
+            out.push(format!("  {:<28} <- {:<16} [{role}]{tr}", p.rig_joint, p.motion_joint));
+        }
+        if !self.unmapped_rig_joints.is_empty() {
+            out.push(format!("  rig joints at rest: {}", self.unmapped_rig_joints.join(", ")));
+        }
+        if !self.unused_motion_joints.is_empty() {
+            out.push(format!("  motion joints not used: {}", self.unused_motion_joints.join(", ")));
+        }
+        if let Some((mean, max)) = self.end_effector_error {
+            out.push(format!("  hand/foot error relative to the hips: mean {:.2} %, max {:.2} % of the height", mean * 100.0, max * 100.0));
+        }
+        if let Some((src, dst)) = self.foot_slide {
+            out.push(format!("  foot sliding in contact: motion {src:.4}, rig {dst:.4} units/s (added {:.4})", dst - src));
+        }
+        out
+    }
+}
+
+/// A parsed binary glTF: its JSON and BIN chunk.
+struct Glb {
+    json: Value,
+    bin: Vec<u8>,
+}
+
+fn bad(file: &str, msg: impl std::fmt::Display) -> MotionError {
+    MotionError::Invalid(format!("{file}: {msg}"))
+}
+
+fn parse_glb(bytes: &[u8], file: &str) -> Result<Glb> {
+    let u32_at = |o: usize| -> Option<u32> { bytes.get(o..o + 4).map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]])) };
+    if u32_at(0) != Some(0x4654_6C67) {
+        return Err(bad(file, "not a binary glTF (.glb): the file does not start with the magic \"glTF\""));
+    }
+    if u32_at(4) != Some(2) {
+        return Err(bad(file, format!("glTF container version {:?}, expected 2", u32_at(4))));
+    }
+    let total = u32_at(8).unwrap_or(0) as usize;
+    if total != bytes.len() {
+        return Err(bad(file, format!("header says {total} bytes, the file has {}", bytes.len())));
+    }
+    let (mut json, mut bin) = (None, None);
+    let mut o = 12;
+    while o + 8 <= bytes.len() {
+        let (len, kind) = (u32_at(o).unwrap_or(0) as usize, u32_at(o + 4).unwrap_or(0));
+        let body = bytes.get(o + 8..o + 8 + len).ok_or_else(|| bad(file, format!("chunk at byte {o} of {len} bytes runs past the end")))?;
+        match kind {
+            0x4E4F_534A if json.is_none() => {
+                json = Some(serde_json::from_slice::<Value>(body).map_err(|e| bad(file, format!("JSON chunk: {e}")))?)
+            }
+            0x004E_4942 if bin.is_none() => bin = Some(body.to_vec()),
+            _ => {}
+        }
+        o += 8 + len;
+    }
+    let json = json.ok_or_else(|| bad(file, "no JSON chunk"))?;
+    Ok(Glb { json, bin: bin.unwrap_or_default() })
+}
+
+/// The rig's node tree at rest.
+struct RigNodes {
+    names: Vec<String>,
+    parent: Vec<Option<usize>>,
+    /// Rest local TRS.
+    t: Vec<Vec3>,
+    r: Vec<Quat>,
+    s: Vec<Vec3>,
+    /// Nodes in parents-before-children order.
+    order: Vec<usize>,
+}
+
+fn read_nodes(json: &Value, file: &str) -> Result<RigNodes> {
+    let nodes = json["nodes"].as_array().ok_or_else(|| bad(file, "no nodes"))?;
+    let n = nodes.len();
+    let mut parent = vec![None; n];
+    let (mut t, mut r, mut s) = (vec![Vec3::ZERO; n], vec![Quat::IDENTITY; n], vec![Vec3::ONE; n]);
+    let mut names = Vec::with_capacity(n);
+    let num = |v: &Value| v.as_f64().map(|x| x as f32);
+    for (i, node) in nodes.iter().enumerate() {
+        names.push(node["name"].as_str().map(|s| s.to_string()).unwrap_or_else(|| format!("node{i}")));
+        for c in node["children"].as_array().into_iter().flatten() {
+            let c = c.as_u64().filter(|&c| (c as usize) < n).ok_or_else(|| bad(file, format!("node {i} has a bad child {c}")))?;
+            if parent[c as usize].is_some() {
+                return Err(bad(file, format!("node {c} has two parents")));
+            }
+            parent[c as usize] = Some(i);
+        }
+        let arr = |k: &str, len: usize| -> Result<Option<Vec<f32>>> {
+            match node.get(k) {
+                None => Ok(None),
+                Some(v) => {
+                    let a: Option<Vec<f32>> = v.as_array().map(|a| a.iter().filter_map(num).collect());
+                    match a {
+                        Some(a) if a.len() == len && a.iter().all(|x| x.is_finite()) => Ok(Some(a)),
+                        _ => Err(bad(file, format!("node {i} ({}): {k} must be {len} finite numbers", names[i]))),
+                    }
+                }
+            }
+        };
+        if let Some(m) = arr("matrix", 16)? {
+            let (sc, rot, tr) = Mat4::from_cols_slice(&m).to_scale_rotation_translation();
+            (t[i], r[i], s[i]) = (tr, rot.normalize(), sc);
+        }
+        if let Some(v) = arr("translation", 3)? {
+            t[i] = Vec3::from_slice(&v);
+        }
+        if let Some(v) = arr("rotation", 4)? {
+            r[i] = Quat::from_xyzw(v[0], v[1], v[2], v[3]).normalize();
+        }
+        if let Some(v) = arr("scale", 3)? {
+            s[i] = Vec3::from_slice(&v);
+        }
+    }
+    let mut order = Vec::with_capacity(n);
+    let mut stack: Vec<usize> = (0..n).filter(|&i| parent[i].is_none()).rev().collect();
+    while let Some(i) = stack.pop() {
+        order.push(i);
+        for c in nodes[i]["children"].as_array().into_iter().flatten().rev() {
+            stack.push(c.as_u64().unwrap_or(0) as usize);
+        }
+    }
+    if order.len() != n {
+        return Err(bad(file, "the node hierarchy has a cycle"));
+    }
+    Ok(RigNodes { names, parent, t, r, s, order })
+}
+
+impl RigNodes {
+    /// World matrices for local rotations / translations `rot`, `tr` (rest scales).
+    fn world(&self, rot: &[Quat], tr: &[Vec3]) -> Vec<Mat4> {
+        let mut w = vec![Mat4::IDENTITY; self.names.len()];
+        for &i in &self.order {
+            let local = Mat4::from_scale_rotation_translation(self.s[i], rot[i], tr[i]);
+            w[i] = match self.parent[i] {
+                Some(p) => w[p] * local,
+                None => local,
+            };
+        }
+        w
+    }
+}
+
+fn world_rotation(m: &Mat4) -> Quat {
+    m.to_scale_rotation_translation().1.normalize()
+}
+
+/// Leg length (upper leg -> lower leg -> foot) of a skeleton given joint positions and roles; the left side, else
+/// the right.
+fn leg_length(roles: &[Option<HumanBone>], pos: &dyn Fn(usize) -> Vec3) -> Option<f32> {
+    let find = |r: HumanBone| roles.iter().position(|x| *x == Some(r));
+    for [a, b, c] in [
+        [HumanBone::LeftUpperLeg, HumanBone::LeftLowerLeg, HumanBone::LeftFoot],
+        [HumanBone::RightUpperLeg, HumanBone::RightLowerLeg, HumanBone::RightFoot],
+    ] {
+        if let (Some(a), Some(b), Some(c)) = (find(a), find(b), find(c)) {
+            let l = (pos(b) - pos(a)).length() + (pos(c) - pos(b)).length();
+            if l > 1e-6 {
+                return Some(l);
+            }
+        }
+    }
+    None
+}
+
+/// Retarget `clips` (named motions on `skeleton`) onto the character in `rig_bytes` (a `.glb`; `file` names it in
+/// errors). Returns the new `.glb` bytes and the report. See the module doc.
+pub fn retarget_glb(
+    rig_bytes: &[u8],
+    file: &str,
+    skeleton: &Skeleton,
+    clips: &[crate::gltf::Clip],
+    opts: &RetargetOptions,
+) -> Result<(Vec<u8>, RetargetReport)> {
+    if clips.is_empty() {
+        return Err(MotionError::Invalid("retarget needs at least one clip".into()));
+    }
+    skeleton.validate()?;
+    let Glb { mut json, mut bin } = parse_glb(rig_bytes, file)?;
+    let nodes = read_nodes(&json, file)?;
+    let n = nodes.names.len();
+    // the rig's joints: every node of every skin
+    let mut is_joint = vec![false; n];
+    for skin in json["skins"].as_array().into_iter().flatten() {
+        for j in skin["joints"].as_array().into_iter().flatten() {
+            if let Some(j) = j.as_u64().filter(|&j| (j as usize) < n) {
+                is_joint[j as usize] = true;
+            }
+        }
+    }
+    let joints: Vec<usize> = nodes.order.iter().copied().filter(|&i| is_joint[i]).collect();
+    if joints.is_empty() {
+        return Err(bad(file, "the file has no skin: nothing to put the motion on"));
+    }
+    let slot: HashMap<usize, usize> = joints.iter().enumerate().map(|(k, &i)| (i, k)).collect();
+    let joint_parent: Vec<i32> = joints
+        .iter()
+        .map(|&i| {
+            let mut p = nodes.parent[i];
+            while let Some(q) = p {
+                if let Some(&k) = slot.get(&q) {
+                    return k as i32;
+                }
+                p = nodes.parent[q];
+            }
+            -1
+        })
+        .collect();
+    let joint_names: Vec<String> = joints.iter().map(|&i| nodes.names[i].clone()).collect();
+    let rig_roles = classify(&joint_names, &joint_parent);
+    let rest_world = nodes.world(&nodes.r, &nodes.t);
+    let rest_pos: Vec<Vec3> = joints.iter().map(|&i| rest_world[i].w_axis.truncate()).collect();
+    let bones: Vec<Vec3> =
+        (0..joints.len()).map(|k| if joint_parent[k] >= 0 { rest_pos[k] - rest_pos[joint_parent[k] as usize] } else { Vec3::ZERO }).collect();
+    let corr = t_pose_corrections(&joint_parent, &rig_roles, &bones);
+    // T-pose world frame of each rig joint
+    let t_frame: Vec<Quat> = joints.iter().enumerate().map(|(k, &i)| (corr[k] * world_rotation(&rest_world[i])).normalize()).collect();
+
+    // the motion in its standing, grounded world frame
+    let motions: Vec<&Motion> = clips.iter().map(|c| c.motion).collect();
+    let (src, world_motions) = to_world(skeleton, &motions, RestPose::Standing, Ground::LowestFoot)?;
+    let src_roles = classify(&src.joint_names, &src.parents);
+    let src_children = src.children();
+
+    // pairs: roles, then the explicit map
+    let mut partner: Vec<Option<(usize, Option<HumanBone>)>> = vec![None; joints.len()];
+    for k in 0..joints.len() {
+        if let Some(r) = rig_roles[k] {
+            if let Some(s) = src_roles.iter().position(|x| *x == Some(r)) {
+                partner[k] = Some((s, Some(r)));
+            }
+        }
+    }
+    let mut keys: Vec<&String> = opts.map.keys().collect();
+    keys.sort();
+    for rig_name in keys {
+        let k = joint_names.iter().position(|x| x == rig_name).ok_or_else(|| {
+            bad(file, format!("map: rig joint {rig_name:?} is not a joint of this rig (joints: {})", joint_names.join(", ")))
+        })?;
+        partner[k] = match &opts.map[rig_name] {
+            None => None,
+            Some(v) => {
+                if let Some(s) = src.joint_index(v) {
+                    Some((s, None))
+                } else if let Some(r) = HumanBone::from_name(v) {
+                    let s = src_roles.iter().position(|x| *x == Some(r)).ok_or_else(|| {
+                        MotionError::Invalid(format!("map: {rig_name:?} -> role {v:?}, but no motion joint has that role"))
+                    })?;
+                    Some((s, Some(r)))
+                } else {
+                    return Err(MotionError::Invalid(format!(
+                        "map: {rig_name:?} -> {v:?} is neither a motion joint ({}) nor a role name ({})",
+                        src.joint_names.join(", "),
+                        HumanBone::ALL.map(|b| b.name()).join(", ")
+                    )));
+                }
+            }
+        };
+    }
+    if partner.iter().all(|p| p.is_none()) {
+        return Err(bad(
+            file,
+            format!(
+                "no rig joint could be paired with the motion's joints (rig joints: {}); pass a map (--map MAP.json)",
+                joint_names.join(", ")
+            ),
+        ));
+    }
+    // the root joint: the paired hips, else the highest paired joint
+    let hips_k = (0..joints.len())
+        .find(|&k| partner[k].is_some_and(|(s, _)| src_roles[s] == Some(HumanBone::Hips)))
+        .or_else(|| (0..joints.len()).find(|&k| partner[k].is_some()))
+        .expect("some joint is paired");
+    let hips_s = partner[hips_k].expect("paired").0;
+    // translated: the root, and joints whose nearest paired rig ancestor is not paired with an ancestor of theirs
+    let src_is_ancestor = |a: usize, mut j: usize| {
+        while src.parents[j] >= 0 {
+            j = src.parents[j] as usize;
+            if j == a {
+                return true;
+            }
+        }
+        false
+    };
+    let translated: Vec<bool> = (0..joints.len())
+        .map(|k| {
+            let Some((s, _)) = partner[k] else { return false };
+            if k == hips_k {
+                return true;
+            }
+            let mut p = joint_parent[k];
+            while p >= 0 {
+                if let Some((ps, _)) = partner[p as usize] {
+                    return !src_is_ancestor(ps, s);
+                }
+                p = joint_parent[p as usize];
+            }
+            true
+        })
+        .collect();
+    // scale by leg length
+    let src_rest = src.rest_positions();
+    let src_leg = leg_length(&src_roles, &|j| src_rest[j]);
+    let rig_leg = leg_length(&rig_roles, &|k| rest_pos[k]);
+    let (lo, hi) = rest_pos.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), p| (l.min(p.y), h.max(p.y)));
+    let rig_height = (hi - lo).max(1e-6);
+    let src_height = src_rest.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), p| (l.min(p.y), h.max(p.y)));
+    let src_h = (src_height.1 - src_height.0).max(1e-6);
+    let scale = match (rig_leg, src_leg) {
+        (Some(a), Some(b)) => a / b,
+        _ => rig_height / src_h,
+    };
+    let feet_k: Vec<usize> = (0..joints.len()).filter(|&k| rig_roles[k].is_some_and(|r| r.is_foot()) && partner[k].is_some()).collect();
+    let ground_k: Vec<usize> = if feet_k.is_empty() { (0..joints.len()).collect() } else { feet_k.clone() };
+    let rest_floor = ground_k.iter().map(|&k| rest_pos[k].y).fold(f32::INFINITY, f32::min);
+
+    // animations
+    let mut accessors = json["accessors"].as_array().cloned().unwrap_or_default();
+    let mut views = json["bufferViews"].as_array().cloned().unwrap_or_default();
+    let mut animations = if opts.drop_existing_animations { Vec::new() } else { json["animations"].as_array().cloned().unwrap_or_default() };
+    let mut push_floats = |vals: &[f32], comps: usize, ty: &str, minmax: bool, bin: &mut Vec<u8>| -> usize {
+        while bin.len() % 4 != 0 {
+            bin.push(0);
+        }
+        let offset = bin.len();
+        bin.extend(vals.iter().flat_map(|v| v.to_le_bytes()));
+        views.push(json!({"buffer": 0, "byteOffset": offset, "byteLength": vals.len() * 4}));
+        let mut a = json!({"bufferView": views.len() - 1, "componentType": 5126, "count": vals.len() / comps, "type": ty});
+        if minmax {
+            let mut mn = vec![f32::INFINITY; comps];
+            let mut mx = vec![f32::NEG_INFINITY; comps];
+            for (i, v) in vals.iter().enumerate() {
+                mn[i % comps] = mn[i % comps].min(*v);
+                mx[i % comps] = mx[i % comps].max(*v);
+            }
+            a["min"] = json!(mn);
+            a["max"] = json!(mx);
+        }
+        accessors.push(a);
+        accessors.len() - 1
+    };
+    let (mut ee_sum, mut ee_max, mut ee_count) = (0.0f64, 0.0f32, 0usize);
+    let (mut slide_src, mut slide_dst, mut slide_count) = (0.0f64, 0.0f64, 0usize);
+    let mut names_written = Vec::new();
+    let ee_k: Vec<usize> = (0..joints.len())
+        .filter(|&k| {
+            matches!(rig_roles[k], Some(HumanBone::LeftHand | HumanBone::RightHand | HumanBone::LeftFoot | HumanBone::RightFoot))
+                && partner[k].is_some()
+        })
+        .collect();
+    for (clip, m) in clips.iter().zip(&world_motions) {
+        let (spos, swfe) = crate::fk::fk_positions_rotations(&src, m)?;
+        let e = src.len();
+        // world rotation of motion joint s at t relative to its T-pose: the frame of its bones
+        let d = |t: usize, s: usize| -> Quat {
+            match src_children[s].first() {
+                Some(&c) => swfe[t * e + c],
+                None => swfe[t * e + s],
+            }
+        };
+        let frames = m.frames;
+        let mut rot = vec![Vec::with_capacity(frames); n];
+        let mut trs = vec![Vec::with_capacity(frames); n];
+        let mut rig_pos = vec![Vec::new(); frames];
+        for pass in 0..2 {
+            let lift = if pass == 0 {
+                0.0
+            } else {
+                let low = (0..frames)
+                    .flat_map(|t| ground_k.iter().map(move |&k| (t, k)))
+                    .map(|(t, k)| rig_pos[t][k])
+                    .map(|p: Vec3| p.y)
+                    .fold(f32::INFINITY, f32::min);
+                rest_floor - low
+            };
+            rot.iter_mut().for_each(Vec::clear);
+            trs.iter_mut().for_each(Vec::clear);
+            for t in 0..frames {
+                let (mut lr, mut lt) = (nodes.r.clone(), nodes.t.clone());
+                let mut w = vec![Mat4::IDENTITY; n];
+                let hips_world = spos[t * e + hips_s] * scale + Vec3::Y * lift;
+                for &i in &nodes.order {
+                    let pw = nodes.parent[i].map(|p| w[p]).unwrap_or(Mat4::IDENTITY);
+                    if let Some(&k) = slot.get(&i) {
+                        if let Some((s, _)) = partner[k] {
+                            let g = (d(t, s) * t_frame[k]).normalize();
+                            lr[i] = (world_rotation(&pw).inverse() * g).normalize();
+                            if translated[k] {
+                                let target = hips_world + (spos[t * e + s] - spos[t * e + hips_s]) * scale;
+                                lt[i] = pw.inverse().transform_point3(target);
+                            }
+                        }
+                    }
+                    w[i] = pw * Mat4::from_scale_rotation_translation(nodes.s[i], lr[i], lt[i]);
+                }
+                rig_pos[t] = joints.iter().map(|&i| w[i].w_axis.truncate()).collect();
+                for i in 0..n {
+                    rot[i].push(lr[i]);
+                    trs[i].push(lt[i]);
+                }
+                if pass == 1 {
+                    // hands and feet relative to the hips, the motion scaled like the root (by leg length)
+                    let rig_hips = rig_pos[t][hips_k];
+                    for &k in &ee_k {
+                        let s = partner[k].expect("paired").0;
+                        let src_rel = (spos[t * e + s] - spos[t * e + hips_s]) * scale;
+                        let err = ((rig_pos[t][k] - rig_hips) - src_rel).length() / rig_height;
+                        ee_sum += err as f64;
+                        ee_max = ee_max.max(err);
+                        ee_count += 1;
+                    }
+                }
+            }
+        }
+        // foot sliding during the motion's contact frames
+        for (f, &sj) in src.foot_joints.iter().enumerate() {
+            let Some(k) = (0..joints.len()).find(|&k| partner[k].is_some_and(|(s, _)| s == sj)) else { continue };
+            for t in 1..frames {
+                if m.contacts[t * src.foot_joints.len() + f] > 0.5 && m.contacts[(t - 1) * src.foot_joints.len() + f] > 0.5 {
+                    let hs = |p: Vec3| Vec3::new(p.x, 0.0, p.z);
+                    slide_src += (hs(spos[t * e + sj] - spos[(t - 1) * e + sj]) * scale).length() as f64 * src.fps as f64;
+                    slide_dst += hs(rig_pos[t][k] - rig_pos[t - 1][k]).length() as f64 * src.fps as f64;
+                    slide_count += 1;
+                }
+            }
+        }
+        // channels: rotations of paired joints, translations of translated ones
+        let times: Vec<f32> = (0..frames).map(|t| t as f32 / src.fps).collect();
+        let input = push_floats(&times, 1, "SCALAR", true, &mut bin);
+        let (mut samplers, mut channels) = (Vec::new(), Vec::new());
+        for (k, &i) in joints.iter().enumerate() {
+            if partner[k].is_none() {
+                continue;
+            }
+            let mut vals = Vec::with_capacity(frames * 4);
+            let mut prev = Quat::IDENTITY;
+            for (t, q) in rot[i].iter().enumerate() {
+                let q = if t > 0 && q.dot(prev) < 0.0 { -*q } else { *q };
+                prev = q;
+                vals.extend_from_slice(&[q.x, q.y, q.z, q.w]);
+            }
+            let out = push_floats(&vals, 4, "VEC4", false, &mut bin);
+            samplers.push(json!({"input": input, "output": out, "interpolation": "LINEAR"}));
+            channels.push(json!({"sampler": samplers.len() - 1, "target": {"node": i, "path": "rotation"}}));
+            if translated[k] {
+                let vals: Vec<f32> = trs[i].iter().flat_map(|p| p.to_array()).collect();
+                let out = push_floats(&vals, 3, "VEC3", false, &mut bin);
+                samplers.push(json!({"input": input, "output": out, "interpolation": "LINEAR"}));
+                channels.push(json!({"sampler": samplers.len() - 1, "target": {"node": i, "path": "translation"}}));
+            }
+        }
+        animations.push(json!({"name": clip.name, "samplers": samplers, "channels": channels}));
+        names_written.push(clip.name.to_string());
+    }
+    // animated nodes must use TRS, not a matrix
+    for (k, &i) in joints.iter().enumerate() {
+        if partner[k].is_some() {
+            let node = &mut json["nodes"][i];
+            if node.get("matrix").is_some() {
+                node.as_object_mut().expect("node object").remove("matrix");
+                node["translation"] = json!(nodes.t[i].to_array());
+                node["rotation"] = json!([nodes.r[i].x, nodes.r[i].y, nodes.r[i].z, nodes.r[i].w]);
+                node["scale"] = json!(nodes.s[i].to_array());
+            }
+        }
+    }
+    while bin.len() % 4 != 0 {
+        bin.push(0);
+    }
+    json["accessors"] = json!(accessors);
+    json["bufferViews"] = json!(views);
+    json["animations"] = json!(animations);
+    match json["buffers"].as_array_mut() {
+        Some(b) if !b.is_empty() => {
+            if b[0].get("uri").is_some() {
+                return Err(bad(file, "buffer 0 is an external file; only .glb files with an embedded buffer can be retargeted"));
+            }
+            b[0]["byteLength"] = json!(bin.len());
+        }
+        _ => json["buffers"] = json!([{"byteLength": bin.len()}]),
+    }
+    let mut js = serde_json::to_vec(&json).map_err(|e| MotionError::Invalid(format!("JSON: {e}")))?;
+    while js.len() % 4 != 0 {
+        js.push(b' ');
+    }
+    let total = 12 + 8 + js.len() + 8 + bin.len();
+    let mut out = Vec::with_capacity(total);
+    for v in [0x4654_6C67u32, 2, total as u32, js.len() as u32, 0x4E4F_534A] {
+        out.extend_from_slice(&v.to_le_bytes());
+    }
+    out.extend_from_slice(&js);
+    for v in [bin.len() as u32, 0x004E_4942] {
+        out.extend_from_slice(&v.to_le_bytes());
+    }
+    out.extend_from_slice(&bin);
+
+    let used: std::collections::HashSet<usize> = partner.iter().flatten().map(|(s, _)| *s).collect();
+    let report = RetargetReport {
+        pairs: (0..joints.len())
+            .filter_map(|k| {
+                partner[k].map(|(s, role)| RetargetPair {
+                    rig_joint: joint_names[k].clone(),
+                    rig_node: joints[k],
+                    motion_joint: src.joint_names[s].clone(),
+                    role,
+                    translated: translated[k],
+                })
+            })
+            .collect(),
+        unmapped_rig_joints: (0..joints.len()).filter(|&k| partner[k].is_none()).map(|k| joint_names[k].clone()).collect(),
+        unused_motion_joints: (0..src.len()).filter(|s| !used.contains(s)).map(|s| src.joint_names[s].clone()).collect(),
+        scale,
+        rig_height,
+        end_effector_error: (ee_count > 0).then(|| ((ee_sum / ee_count as f64) as f32, ee_max)),
+        foot_slide: (slide_count > 0).then(|| ((slide_src / slide_count as f64) as f32, (slide_dst / slide_count as f64) as f32)),
+        animations: names_written,
+    };
+    Ok((out, report))
+}
+
+/// Parse a retarget map file's JSON: an object `{"rig joint": "motion joint or role" | null, ...}`.
+pub fn parse_map(text: &str, file: &str) -> Result<HashMap<String, Option<String>>> {
+    let v: Value = serde_json::from_str(text).map_err(|e| bad(file, format!("not JSON: {e}")))?;
+    let obj = v.as_object().ok_or_else(|| bad(file, "expected a JSON object {\"rig joint\": \"motion joint or role\" | null}"))?;
+    obj.iter()
+        .map(|(k, v)| match v {
+            Value::Null => Ok((k.clone(), None)),
+            Value::String(s) => Ok((k.clone(), Some(s.clone()))),
+            other => Err(bad(file, format!("{k:?}: expected a joint or role name or null, found {other}"))),
+        })
+        .collect()
+}
