@@ -1,7 +1,7 @@
 //! The viewport's scene on the CPU: the character as capsules between FK joint positions (the glTF preview mesh:
 //! one capsule per bone longer than 1 mm, radius 12 % of the bone clamped to 1.5–5 cm, the same rule as
-//! `modi_motion::gltf`), spheres on the feet coloured by the contact labels, the ground grid and the root
-//! trajectory. Pure data: [`crate::render`] uploads it, [`crate::ui`]'s fallback and thumbnails project it with
+//! `modi_motion::gltf`), spheres on the feet coloured by the contact labels, a loaded character rig's bones beside
+//! it, the ground grid and the root trajectory. Pure data: [`crate::render`] uploads it, [`crate::ui`]'s fallback and thumbnails project it with
 //! [`project`]. Positions are metres, y up; colours are display (sRGB) RGBA in `[0, 1]`.
 
 use bytemuck::{Pod, Zeroable};
@@ -38,6 +38,8 @@ pub struct Style {
     pub grid: [f32; 4],
     pub grid_axis: [f32; 4],
     pub trajectory: [f32; 4],
+    /// Bones of a loaded character rig.
+    pub rig: [f32; 4],
 }
 
 impl Default for Style {
@@ -50,6 +52,7 @@ impl Default for Style {
             grid: [0.30, 0.32, 0.36, 1.0],
             grid_axis: [0.45, 0.47, 0.52, 1.0],
             trajectory: [0.35, 0.80, 0.95, 1.0],
+            rig: [0.45, 0.70, 0.95, 1.0],
         }
     }
 }
@@ -120,6 +123,18 @@ pub fn character(skeleton: &Skeleton, pose: &[Vec3], contacts: &[bool], radii: &
         }
     }
     out
+}
+
+/// A character rig's skeleton at one pose (joint world positions `pose`, parents among the joints), moved by
+/// `offset`: one capsule per bone of radius `radius` (scene units).
+pub fn rig_bones(parents: &[i32], pose: &[Vec3], offset: Vec3, radius: f32, style: &Style) -> Vec<Capsule> {
+    (0..parents.len().min(pose.len()))
+        .filter(|&c| parents[c] >= 0 && (parents[c] as usize) < pose.len())
+        .map(|c| {
+            let (a, b) = (pose[parents[c] as usize] + offset, pose[c] + offset);
+            Capsule { a: a.to_array(), radius, b: b.to_array(), _pad: 0.0, colour: style.rig }
+        })
+        .collect()
 }
 
 fn line(out: &mut Vec<LineVertex>, a: Vec3, b: Vec3, colour: [f32; 4]) {

@@ -1,7 +1,8 @@
 //! The app's state and logic, without any drawing: the latent being edited and its undo stack, the current
 //! motion, playback and camera, the gallery, file actions, messages and timings. The UI mutates it and reads it;
 //! jobs for the generator worker are queued in [`AppState::outbox`] (the app forwards them), replies come back
-//! through [`AppState::handle`]. Everything here is unit-testable without a display.
+//! through [`AppState::handle`]. A loaded character rig ([`RigView`]) gets every new motion retargeted onto it
+//! (`modi_motion::retarget`) for the preview and for export. Everything here is unit-testable without a display.
 
 use std::path::Path;
 use std::time::Instant;
@@ -93,6 +94,18 @@ pub struct Paths {
     pub model: String,
     pub export: String,
     pub latent: String,
+    /// A character to preview and export the motion on (`.glb` with a skin).
+    pub rig: String,
+}
+
+/// A loaded character rig: the retargeting onto it and the current motion on it.
+pub struct RigView {
+    /// The file it came from.
+    pub path: String,
+    bytes: Vec<u8>,
+    pub retargeter: modi_motion::retarget::Retargeter,
+    /// The current motion on the rig (joint world positions per frame).
+    pub clip: Option<modi_motion::retarget::RigClip>,
 }
 
 /// All app state.
@@ -124,6 +137,8 @@ pub struct AppState {
     rng: u64,
     /// A model load was requested by the user and has not answered yet.
     pub loading_model: Option<String>,
+    /// The character the motion is previewed on, if one is loaded.
+    pub rig: Option<RigView>,
 }
 
 impl AppState {
@@ -146,11 +161,12 @@ impl AppState {
             camera: OrbitCamera::default(),
             gallery: Gallery { first_seed: seed, count: 9, result: None, pending: None },
             messages: Vec::new(),
-            paths: Paths { model: String::new(), export: "motion.glb".into(), latent: "latent.npy".into() },
+            paths: Paths { model: String::new(), export: "motion.glb".into(), latent: "latent.npy".into(), rig: String::new() },
             timings: Timings::default(),
             outbox: Vec::new(),
             rng: rng | 1,
             loading_model: None,
+            rig: None,
         }
     }
 
@@ -326,6 +342,60 @@ impl AppState {
         }
     }
 
+    /// Loads a character (`.glb` with a skin) to preview and export the motion on; the previous one stays on
+    /// failure.
+    pub fn load_rig(&mut self, path: &Path) {
+        let Some(m) = &self.model else {
+            self.error("no model loaded");
+            return;
+        };
+        let bytes = match modi::core::io::read_input(path, modi_motion::retarget::MAX_RIG_FILE_BYTES) {
+            Ok(b) => b,
+            Err(e) => return self.error(format!("{}: {e}", path.display())),
+        };
+        match Self::rig_view(path.display().to_string(), bytes, &m.skeleton) {
+            Ok(mut rig) => {
+                let pairs = rig.retargeter.pairs().len();
+                let joints = rig.retargeter.joint_names().len();
+                if let Some(c) = &self.current {
+                    rig.clip = rig.retargeter.animate(&c.result.motion).ok();
+                }
+                self.info(format!("rig {}: {pairs} of its {joints} joints follow the motion", rig.path));
+                self.rig = Some(rig);
+            }
+            Err(e) => self.error(e),
+        }
+    }
+
+    fn rig_view(path: String, bytes: Vec<u8>, skeleton: &modi_motion::Skeleton) -> Result<RigView, String> {
+        let retargeter = modi_motion::retarget::Retargeter::new(&bytes, &path, skeleton, &Default::default()).map_err(|e| e.to_string())?;
+        Ok(RigView { path, bytes, retargeter, clip: None })
+    }
+
+    /// Removes the character rig.
+    pub fn unload_rig(&mut self) {
+        self.rig = None;
+    }
+
+    /// Exports the motion on screen on the loaded character (a `.glb`: the character with the motion added).
+    pub fn export_on_rig(&mut self, path: &Path) {
+        let (Some(c), Some(rig)) = (&self.current, &self.rig) else {
+            self.error("load a character rig and a motion first");
+            return;
+        };
+        let name = c.result.spec.a.describe().replace(' ', "_");
+        let clip = modi_motion::Clip { name: &name, motion: &c.result.motion };
+        let result = rig
+            .retargeter
+            .write_glb(&[clip])
+            .map_err(|e| format!("{}: {e}", path.display()))
+            .and_then(|(bytes, _)| modi::core::io::write_atomic(path, &bytes).map_err(|e| format!("{}: {e}", path.display())));
+        match result {
+            Ok(()) => self.info(format!("exported {} on {}", path.display(), rig.path)),
+            Err(e) => self.error(e),
+        }
+    }
+
     /// Applies a worker reply.
     pub fn handle(&mut self, reply: Reply) {
         match reply {
@@ -337,6 +407,13 @@ impl AppState {
                 self.playback.set_clip(info.frames(), info.skeleton.fps);
                 if self.loading_model.take().is_some() {
                     self.info(format!("loaded model {} ({})", info.meta.name, info.source));
+                }
+                // a loaded rig follows the new model's skeleton
+                if let Some(rig) = self.rig.take() {
+                    match Self::rig_view(rig.path.clone(), rig.bytes, &info.skeleton) {
+                        Ok(r) => self.rig = Some(r),
+                        Err(e) => self.error(format!("rig dropped: {e}")),
+                    }
                 }
                 self.model = Some(*info);
                 self.epoch = epoch;
@@ -364,6 +441,9 @@ impl AppState {
                 }
                 self.timings.generate_ms.push(r.generate_ms);
                 self.undrawn = Some((r.id, r.submitted));
+                if let Some(rig) = &mut self.rig {
+                    rig.clip = rig.retargeter.animate(&r.motion).ok();
+                }
                 self.current = Some(Current { result: *r, roots, ground });
             }
             Reply::Gallery(g) => {

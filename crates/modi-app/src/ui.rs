@@ -49,6 +49,9 @@ enum Action {
     Export(PathBuf),
     SaveLatent(PathBuf),
     LoadLatent(PathBuf),
+    LoadRig(PathBuf),
+    UnloadRig,
+    ExportOnRig(PathBuf),
 }
 
 fn colour(c: [f32; 4]) -> Color32 {
@@ -131,6 +134,9 @@ pub fn app_ui(ui: &mut egui::Ui, state: &mut AppState, view: &mut ViewOptions, g
             Action::Export(p) => state.export(&p),
             Action::SaveLatent(p) => state.save_latent(&p),
             Action::LoadLatent(p) => state.load_latent(&p),
+            Action::LoadRig(p) => state.load_rig(&p),
+            Action::UnloadRig => state.unload_rig(),
+            Action::ExportOnRig(p) => state.export_on_rig(&p),
         }
     }
 }
@@ -325,12 +331,17 @@ pub fn build_scene(state: &AppState, view: &ViewOptions, aspect: f32) -> Scene {
     if view.show_trajectory {
         lines.extend(scene::trajectory(&c.roots, c.ground, frame, &style));
     }
-    Scene {
-        uniforms: Uniforms::new(state.camera.view_proj(focus, aspect), state.camera.eye(focus)),
-        capsules: scene::character(&m.skeleton, &pose, &contacts, &scene::bone_radii(&m.skeleton), &style),
-        lines,
-        background: style.background,
+    let mut capsules = scene::character(&m.skeleton, &pose, &contacts, &scene::bone_radii(&m.skeleton), &style);
+    if let Some(rig) = &state.rig {
+        if let Some(clip) = &rig.clip {
+            // the character rig walks beside the model's skeleton, 1.2 of its heights to the side
+            let parents = rig.retargeter.joint_parents();
+            let h = rig.retargeter.rig_height();
+            let rig_pose = scene::pose_at(&clip.joint_positions, parents.len(), frame_f);
+            capsules.extend(scene::rig_bones(parents, &rig_pose, Vec3::new(1.2 * h.max(1.0), 0.0, 0.0), 0.012 * h, &style));
+        }
     }
+    Scene { uniforms: Uniforms::new(state.camera.view_proj(focus, aspect), state.camera.eye(focus)), capsules, lines, background: style.background }
 }
 
 fn viewport(ui: &mut egui::Ui, state: &mut AppState, view: &mut ViewOptions, gfx: Gfx) {
@@ -488,6 +499,37 @@ fn info_panel(ui: &mut egui::Ui, state: &mut AppState, actions: &mut Vec<Action>
             }
         }
     });
+    ui.label("character rig (.glb with a skin)");
+    ui.horizontal(|ui| {
+        ui.add(egui::TextEdit::singleline(&mut state.paths.rig).desired_width(170.0).hint_text("path/to/character.glb"));
+        if ui.button("browse").on_hover_text("native file dialog").clicked() {
+            match pick_file(false, &[("glTF binary", &["glb"])]) {
+                Some(p) => {
+                    state.paths.rig = p.display().to_string();
+                    actions.push(Action::LoadRig(p));
+                }
+                None => state.info(NO_FILE),
+            }
+        }
+        if ui.button("load").on_hover_text("retarget the motion onto this character and show it beside").clicked() {
+            actions.push(Action::LoadRig(PathBuf::from(&state.paths.rig)));
+        }
+    });
+    if let Some(rig) = &state.rig {
+        let pairs = rig.retargeter.pairs();
+        ui.label(format!("{}: {} of {} joints follow the motion", rig.path, pairs.len(), rig.retargeter.joint_names().len()))
+            .on_hover_text(pairs.iter().map(|p| format!("{} <- {}", p.rig_joint, p.motion_joint)).collect::<Vec<_>>().join("\n"));
+        ui.horizontal(|ui| {
+            if ui.button("export on rig").on_hover_text("the character with this motion added, next to the export path").clicked() {
+                let p = PathBuf::from(&state.paths.export);
+                let stem = p.file_stem().map(|s| s.to_string_lossy().to_string()).unwrap_or_else(|| "motion".into());
+                actions.push(Action::ExportOnRig(p.with_file_name(format!("{stem}_on_rig.glb"))));
+            }
+            if ui.button("remove rig").clicked() {
+                actions.push(Action::UnloadRig);
+            }
+        });
+    }
     ui.label("latent (.npy)");
     ui.horizontal(|ui| {
         ui.add(egui::TextEdit::singleline(&mut state.paths.latent).desired_width(170.0));

@@ -371,7 +371,9 @@ impl Engine {
             .map_err(|e| e.to_string())?;
         let generate_ms = t0.elapsed().as_secs_f64() * 1e3;
         let frames = self.info.frames();
-        let motion = self.info.codec.decode(&out.motion, 1, frames).map_err(|e| e.to_string())?.remove(0);
+        let mut motion = self.info.codec.decode(&out.motion, 1, frames).map_err(|e| e.to_string())?.remove(0);
+        // the exporters' world frame: the lowest foot of the clip on y = 0
+        modi_motion::pose::place_on_ground(&self.info.skeleton, &mut motion).map_err(|e| e.to_string())?;
         let positions = modi_motion::fk_positions(&self.info.skeleton, &motion).map_err(|e| e.to_string())?;
         let stats = motion_stats(&self.info.skeleton, &motion, &StatsOptions::default()).map_err(|e| e.to_string());
         Ok(MotionResult {
@@ -399,10 +401,11 @@ impl Engine {
             .generate(&Request { latents: Latents::Z { z, mix: None }, batch: count, truncation, sub_motions: false })
             .map_err(|e| e.to_string())?;
         let generate_ms = t0.elapsed().as_secs_f64() * 1e3;
-        let motions = self.info.codec.decode(&out.motion, count, self.info.frames()).map_err(|e| e.to_string())?;
+        let mut motions = self.info.codec.decode(&out.motion, count, self.info.frames()).map_err(|e| e.to_string())?;
         let mut positions = Vec::with_capacity(count);
         let mut contacts = Vec::with_capacity(count);
-        for m in &motions {
+        for m in &mut motions {
+            modi_motion::pose::place_on_ground(&self.info.skeleton, m).map_err(|e| e.to_string())?;
             positions.push(modi_motion::fk_positions(&self.info.skeleton, m).map_err(|e| e.to_string())?);
             contacts.push(m.contacts.clone());
         }

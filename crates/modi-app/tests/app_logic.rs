@@ -292,3 +292,112 @@ fn ui_buttons_drive_state_and_undo() {
     assert_eq!(harness.state().0.spec, first);
     assert_eq!(motion_jobs(&mut harness.state_mut().0).len(), 2, "each undo regenerates");
 }
+
+/// World position of every node at every key of animation `anim` of a .glb, read with the `gltf` crate.
+fn sample_glb(path: &std::path::Path, anim: usize) -> Vec<Vec<glam::Vec3>> {
+    use glam::{Mat4, Quat, Vec3};
+    let g = gltf::Gltf::open(path).unwrap();
+    let blob = g.blob.clone().unwrap();
+    let doc = g.document;
+    let n = doc.nodes().count();
+    let mut parent = vec![None; n];
+    let mut rest = vec![(Vec3::ZERO, Quat::IDENTITY, Vec3::ONE); n];
+    for node in doc.nodes() {
+        for c in node.children() {
+            parent[c.index()] = Some(node.index());
+        }
+        let (t, r, s) = node.transform().decomposed();
+        rest[node.index()] = (Vec3::from(t), Quat::from_array(r), Vec3::from(s));
+    }
+    let (mut rot, mut tr, mut frames) = (std::collections::HashMap::new(), std::collections::HashMap::new(), 0);
+    for ch in doc.animations().nth(anim).unwrap().channels() {
+        let reader = ch.reader(|_| Some(&blob[..]));
+        frames = frames.max(reader.read_inputs().unwrap().count());
+        match reader.read_outputs().unwrap() {
+            gltf::animation::util::ReadOutputs::Rotations(r) => {
+                rot.insert(ch.target().node().index(), r.into_f32().map(Quat::from_array).collect::<Vec<_>>());
+            }
+            gltf::animation::util::ReadOutputs::Translations(t) => {
+                tr.insert(ch.target().node().index(), t.map(Vec3::from).collect::<Vec<_>>());
+            }
+            _ => {}
+        }
+    }
+    let mut order: Vec<usize> = (0..n).filter(|&i| parent[i].is_none()).collect();
+    let mut k = 0;
+    while k < order.len() {
+        let i = order[k];
+        order.extend(doc.nodes().nth(i).unwrap().children().map(|c| c.index()));
+        k += 1;
+    }
+    let mut out = vec![Vec::new(); n];
+    for t in 0..frames {
+        let mut w = vec![Mat4::IDENTITY; n];
+        for &i in &order {
+            let (mut tt, mut rr, ss) = rest[i];
+            if let Some(v) = rot.get(&i) {
+                rr = v[t];
+            }
+            if let Some(v) = tr.get(&i) {
+                tt = v[t];
+            }
+            w[i] = parent[i].map(|p| w[p]).unwrap_or(Mat4::IDENTITY) * Mat4::from_scale_rotation_translation(ss, rr, tt);
+            out[i].push(w[i].w_axis.truncate());
+        }
+    }
+    out
+}
+
+/// A character rig loaded into the state follows every new motion: the preview is what the exported file plays
+/// (read back with the `gltf` crate), the rig's hips follow the motion's hips (same skeleton: scale 1, one constant
+/// lift onto the rig's floor), and a file that is not a rig leaves the state with a message naming it.
+#[test]
+fn character_rig_previews_and_exports_the_motion() {
+    let (w, mut state) = ready();
+    let dir = tempfile::tempdir().unwrap();
+    let skeleton = state.model.as_ref().unwrap().skeleton.clone();
+    let rig_path = dir.path().join("character.glb");
+    let still = modi_motion::Motion::new(vec![glam::Quat::IDENTITY; skeleton.len()], vec![glam::Vec3::ZERO], vec![], skeleton.foot_joints.len()).unwrap();
+    let opts = modi_motion::GltfOptions { name_prefix: "mixamorig:".into(), ..Default::default() };
+    modi_motion::write_gltf(&rig_path, &skeleton, &[modi_motion::Clip { name: "bind", motion: &still }], &opts).unwrap();
+    let bad = dir.path().join("not_a_rig.glb");
+    std::fs::write(&bad, b"not glTF").unwrap();
+    state.load_rig(&bad);
+    assert!(state.rig.is_none() && state.messages.last().unwrap().error && state.messages.last().unwrap().text.contains("not_a_rig.glb"));
+    state.load_rig(&rig_path);
+    assert!(!state.messages.last().unwrap().error, "{:?}", state.messages.last());
+    // a new motion is retargeted as it arrives
+    state.random_a();
+    pump(&w, &mut state, |s| s.pending.is_none() && s.rig.as_ref().is_some_and(|r| r.clip.is_some()));
+    let out = dir.path().join("on_rig.glb");
+    state.export_on_rig(&out);
+    assert!(!state.messages.last().unwrap().error, "{:?}", state.messages.last());
+    let rig = state.rig.as_ref().unwrap();
+    let clip = rig.clip.as_ref().unwrap();
+    let motion = &state.current.as_ref().unwrap().result.motion;
+    let names = rig.retargeter.joint_names().to_vec();
+    let kk = names.len();
+    let played = sample_glb(&out, 1);
+    let doc = gltf::Gltf::open(&out).unwrap();
+    assert_eq!(doc.animations().count(), 2, "the rig's own clip and the motion");
+    let node_of = |name: &str| doc.nodes().find(|nd| nd.name() == Some(name)).unwrap().index();
+    let (mut err, mut lift_spread) = (0.0f32, (f32::INFINITY, f32::NEG_INFINITY));
+    let fk = modi_motion::fk_positions(&skeleton, motion).unwrap();
+    for t in 0..motion.frames {
+        for (k, name) in names.iter().enumerate() {
+            err = err.max((clip.joint_positions[t * kk + k] - played[node_of(name)][t]).length());
+        }
+        let d = clip.joint_positions[t * kk + names.iter().position(|n| n == "mixamorig:Hips").unwrap()] - fk[t * skeleton.len()];
+        assert!(d.x.abs() < 1e-4 && d.z.abs() < 1e-4, "hips off the motion's at frame {t}: {d}");
+        lift_spread = (lift_spread.0.min(d.y), lift_spread.1.max(d.y));
+    }
+    println!("rig preview vs the exported file: max {err:.2e} m; hips lift {:.4}..{:.4} m", lift_spread.0, lift_spread.1);
+    assert!(err < 1e-4, "{err}");
+    assert!(lift_spread.1 - lift_spread.0 < 1e-4, "one constant lift");
+    // the scene shows the rig's bones beside the model's skeleton
+    let scene = ui::build_scene(&state, &ViewOptions::default(), 1.5);
+    let n = skeleton.len();
+    let skeleton_caps = modi_app::scene::character(&skeleton, &vec![glam::Vec3::ZERO; n], &[], &modi_app::scene::bone_radii(&skeleton), &Default::default()).len();
+    let rig_bones = rig.retargeter.joint_parents().iter().filter(|&&p| p >= 0).count();
+    assert_eq!(scene.capsules.len(), skeleton_caps + rig_bones, "model capsules + one per rig bone");
+}

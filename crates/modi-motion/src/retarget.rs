@@ -4,7 +4,8 @@
 //! How (all in the rig's scene space, +Y up, whatever its nodes' units and up-axis transforms):
 //! 1. **Joints.** The rig's joints are the nodes of its skins. Both skeletons get humanoid roles
 //!    ([`crate::humanoid::classify`]); rig joints and motion joints with the same role are paired. An explicit map
-//!    (`rig joint name -> motion joint name | role name | null`) overrides or adds pairs.
+//!    (`rig joint name -> motion joint name | role name | null`) overrides or adds pairs. Torso chains of different
+//!    lengths (spine, chest, upper chest) are matched end to end, so the rig's top torso joint follows the motion's.
 //! 2. **Rest poses.** The motion is put into its standing T-pose frame ([`crate::pose`]); for the rig,
 //!    [`crate::pose::t_pose_corrections`] gives per joint the rotation `C_k` from its rest pose (its nodes' default
 //!    TRS, whether an A-pose or a T-pose) to the same standing T-pose. With `D_s(t)` the motion joint's world
@@ -252,197 +253,279 @@ fn leg_length(roles: &[Option<HumanBone>], pos: &dyn Fn(usize) -> Vec3) -> Optio
     None
 }
 
-/// Retarget `clips` (named motions on `skeleton`) onto the character in `rig_bytes` (a `.glb`; `file` names it in
-/// errors). Returns the new `.glb` bytes and the report. See the module doc.
-pub fn retarget_glb(
-    rig_bytes: &[u8],
-    file: &str,
-    skeleton: &Skeleton,
-    clips: &[crate::gltf::Clip],
-    opts: &RetargetOptions,
-) -> Result<(Vec<u8>, RetargetReport)> {
-    if clips.is_empty() {
-        return Err(MotionError::Invalid("retarget needs at least one clip".into()));
-    }
-    skeleton.validate()?;
-    let Glb { mut json, mut bin } = parse_glb(rig_bytes, file)?;
-    let nodes = read_nodes(&json, file)?;
-    let n = nodes.names.len();
-    // the rig's joints: every node of every skin
-    let mut is_joint = vec![false; n];
-    for skin in json["skins"].as_array().into_iter().flatten() {
-        for j in skin["joints"].as_array().into_iter().flatten() {
-            if let Some(j) = j.as_u64().filter(|&j| (j as usize) < n) {
-                is_joint[j as usize] = true;
-            }
-        }
-    }
-    let joints: Vec<usize> = nodes.order.iter().copied().filter(|&i| is_joint[i]).collect();
-    if joints.is_empty() {
-        return Err(bad(file, "the file has no skin: nothing to put the motion on"));
-    }
-    let slot: HashMap<usize, usize> = joints.iter().enumerate().map(|(k, &i)| (i, k)).collect();
-    let joint_parent: Vec<i32> = joints
-        .iter()
-        .map(|&i| {
-            let mut p = nodes.parent[i];
-            while let Some(q) = p {
-                if let Some(&k) = slot.get(&q) {
-                    return k as i32;
-                }
-                p = nodes.parent[q];
-            }
-            -1
-        })
-        .collect();
-    let joint_names: Vec<String> = joints.iter().map(|&i| nodes.names[i].clone()).collect();
-    let rig_roles = classify(&joint_names, &joint_parent);
-    let rest_world = nodes.world(&nodes.r, &nodes.t);
-    let rest_pos: Vec<Vec3> = joints.iter().map(|&i| rest_world[i].w_axis.truncate()).collect();
-    let bones: Vec<Vec3> =
-        (0..joints.len()).map(|k| if joint_parent[k] >= 0 { rest_pos[k] - rest_pos[joint_parent[k] as usize] } else { Vec3::ZERO }).collect();
-    let corr = t_pose_corrections(&joint_parent, &rig_roles, &bones);
-    // T-pose world frame of each rig joint
-    let t_frame: Vec<Quat> = joints.iter().enumerate().map(|(k, &i)| (corr[k] * world_rotation(&rest_world[i])).normalize()).collect();
+/// A rig prepared for retargeting one skeleton's motions onto it: the parsed file, the pairs, the rest frames and
+/// the scale (see the module doc). [`Retargeter::animate`] gives a clip's rig animation, [`Retargeter::write_glb`]
+/// the character with the clips added.
+pub struct Retargeter {
+    json: Value,
+    bin: Vec<u8>,
+    file: String,
+    nodes: RigNodes,
+    /// Skin joints (node indices) in hierarchy order, their names, parents among themselves and roles.
+    joints: Vec<usize>,
+    slot: HashMap<usize, usize>,
+    joint_names: Vec<String>,
+    joint_parent: Vec<i32>,
+    t_frame: Vec<Quat>,
+    /// The motion skeleton as given, and in its standing world frame.
+    skeleton: Skeleton,
+    src: Skeleton,
+    src_children: Vec<Vec<usize>>,
+    partner: Vec<Option<(usize, Option<HumanBone>)>>,
+    translated: Vec<bool>,
+    hips_k: usize,
+    hips_s: usize,
+    scale: f32,
+    rig_height: f32,
+    ground_k: Vec<usize>,
+    rest_floor: f32,
+    ee_k: Vec<usize>,
+    drop_existing_animations: bool,
+}
 
-    // the motion in its standing, grounded world frame
-    let motions: Vec<&Motion> = clips.iter().map(|c| c.motion).collect();
-    let (src, world_motions) = to_world(skeleton, &motions, RestPose::Standing, Ground::LowestFoot)?;
-    let src_roles = classify(&src.joint_names, &src.parents);
-    let src_children = src.children();
+/// One motion on the rig: local rotations / translations of every node per frame and the joints' world positions.
+#[derive(Clone, Debug)]
+pub struct RigClip {
+    /// Number of frames `T`.
+    pub frames: usize,
+    /// World position of every rig joint (the order of [`Retargeter::joint_names`]) per frame, scene units, `(T, K)`.
+    pub joint_positions: Vec<Vec3>,
+    rot: Vec<Vec<Quat>>,
+    trs: Vec<Vec<Vec3>>,
+    ee: (f64, f32, usize),
+    slide: (f64, f64, usize),
+}
 
-    // pairs: roles, then the explicit map
-    let mut partner: Vec<Option<(usize, Option<HumanBone>)>> = vec![None; joints.len()];
-    for k in 0..joints.len() {
-        if let Some(r) = rig_roles[k] {
-            if let Some(s) = src_roles.iter().position(|x| *x == Some(r)) {
-                partner[k] = Some((s, Some(r)));
-            }
-        }
-    }
-    let mut keys: Vec<&String> = opts.map.keys().collect();
-    keys.sort();
-    for rig_name in keys {
-        let k = joint_names.iter().position(|x| x == rig_name).ok_or_else(|| {
-            bad(file, format!("map: rig joint {rig_name:?} is not a joint of this rig (joints: {})", joint_names.join(", ")))
-        })?;
-        partner[k] = match &opts.map[rig_name] {
-            None => None,
-            Some(v) => {
-                if let Some(s) = src.joint_index(v) {
-                    Some((s, None))
-                } else if let Some(r) = HumanBone::from_name(v) {
-                    let s = src_roles.iter().position(|x| *x == Some(r)).ok_or_else(|| {
-                        MotionError::Invalid(format!("map: {rig_name:?} -> role {v:?}, but no motion joint has that role"))
-                    })?;
-                    Some((s, Some(r)))
-                } else {
-                    return Err(MotionError::Invalid(format!(
-                        "map: {rig_name:?} -> {v:?} is neither a motion joint ({}) nor a role name ({})",
-                        src.joint_names.join(", "),
-                        HumanBone::ALL.map(|b| b.name()).join(", ")
-                    )));
+impl Retargeter {
+    /// Parse the rig in `rig_bytes` (a `.glb`; `file` names it in errors) and pair its joints with `skeleton`'s.
+    pub fn new(rig_bytes: &[u8], file: &str, skeleton: &Skeleton, opts: &RetargetOptions) -> Result<Self> {
+        skeleton.validate()?;
+        let Glb { json, bin } = parse_glb(rig_bytes, file)?;
+        let nodes = read_nodes(&json, file)?;
+        let n = nodes.names.len();
+        // the rig's joints: every node of every skin
+        let mut is_joint = vec![false; n];
+        for skin in json["skins"].as_array().into_iter().flatten() {
+            for j in skin["joints"].as_array().into_iter().flatten() {
+                if let Some(j) = j.as_u64().filter(|&j| (j as usize) < n) {
+                    is_joint[j as usize] = true;
                 }
             }
+        }
+        let joints: Vec<usize> = nodes.order.iter().copied().filter(|&i| is_joint[i]).collect();
+        if joints.is_empty() {
+            return Err(bad(file, "the file has no skin: nothing to put the motion on"));
+        }
+        let slot: HashMap<usize, usize> = joints.iter().enumerate().map(|(k, &i)| (i, k)).collect();
+        let joint_parent: Vec<i32> = joints
+            .iter()
+            .map(|&i| {
+                let mut p = nodes.parent[i];
+                while let Some(q) = p {
+                    if let Some(&k) = slot.get(&q) {
+                        return k as i32;
+                    }
+                    p = nodes.parent[q];
+                }
+                -1
+            })
+            .collect();
+        let joint_names: Vec<String> = joints.iter().map(|&i| nodes.names[i].clone()).collect();
+        let rig_roles = classify(&joint_names, &joint_parent);
+        let rest_world = nodes.world(&nodes.r, &nodes.t);
+        let rest_pos: Vec<Vec3> = joints.iter().map(|&i| rest_world[i].w_axis.truncate()).collect();
+        let bones: Vec<Vec3> =
+            (0..joints.len()).map(|k| if joint_parent[k] >= 0 { rest_pos[k] - rest_pos[joint_parent[k] as usize] } else { Vec3::ZERO }).collect();
+        let corr = t_pose_corrections(&joint_parent, &rig_roles, &bones);
+        // T-pose world frame of each rig joint
+        let t_frame: Vec<Quat> = joints.iter().enumerate().map(|(k, &i)| (corr[k] * world_rotation(&rest_world[i])).normalize()).collect();
+
+        // the motion's skeleton in its standing world frame
+        let (src, _) = to_world(skeleton, &[], RestPose::Standing, Ground::LowestFoot)?;
+        let src_roles = classify(&src.joint_names, &src.parents);
+
+        // pairs: roles, then the explicit map
+        let mut partner: Vec<Option<(usize, Option<HumanBone>)>> = vec![None; joints.len()];
+        for k in 0..joints.len() {
+            if let Some(r) = rig_roles[k] {
+                if let Some(s) = src_roles.iter().position(|x| *x == Some(r)) {
+                    partner[k] = Some((s, Some(r)));
+                }
+            }
+        }
+        // torso chains of different lengths are matched by their ends: the rig's top torso joint (which carries the
+        // neck and arms) follows the motion's top one, the rest by proportional position
+        let torso = |roles: &[Option<HumanBone>]| -> Vec<usize> {
+            [HumanBone::Spine, HumanBone::Chest, HumanBone::UpperChest]
+                .iter()
+                .filter_map(|r| roles.iter().position(|x| x == &Some(*r)))
+                .collect()
         };
-    }
-    if partner.iter().all(|p| p.is_none()) {
-        return Err(bad(
-            file,
-            format!(
-                "no rig joint could be paired with the motion's joints (rig joints: {}); pass a map (--map MAP.json)",
-                joint_names.join(", ")
-            ),
-        ));
-    }
-    // the root joint: the paired hips, else the highest paired joint
-    let hips_k = (0..joints.len())
-        .find(|&k| partner[k].is_some_and(|(s, _)| src_roles[s] == Some(HumanBone::Hips)))
-        .or_else(|| (0..joints.len()).find(|&k| partner[k].is_some()))
-        .expect("some joint is paired");
-    let hips_s = partner[hips_k].expect("paired").0;
-    // translated: the root, and joints whose nearest paired rig ancestor is not paired with an ancestor of theirs
-    let src_is_ancestor = |a: usize, mut j: usize| {
-        while src.parents[j] >= 0 {
-            j = src.parents[j] as usize;
-            if j == a {
-                return true;
+        let (rt, st) = (torso(&rig_roles), torso(&src_roles));
+        if !rt.is_empty() && !st.is_empty() && rt.len() != st.len() {
+            for (i, &k) in rt.iter().enumerate() {
+                let at = if rt.len() == 1 { st.len() - 1 } else { (i * (st.len() - 1) + (rt.len() - 1) / 2) / (rt.len() - 1) };
+                partner[k] = Some((st[at], rig_roles[k]));
             }
         }
-        false
-    };
-    let translated: Vec<bool> = (0..joints.len())
-        .map(|k| {
-            let Some((s, _)) = partner[k] else { return false };
-            if k == hips_k {
-                return true;
-            }
-            let mut p = joint_parent[k];
-            while p >= 0 {
-                if let Some((ps, _)) = partner[p as usize] {
-                    return !src_is_ancestor(ps, s);
+        let mut keys: Vec<&String> = opts.map.keys().collect();
+        keys.sort();
+        for rig_name in keys {
+            let k = joint_names.iter().position(|x| x == rig_name).ok_or_else(|| {
+                bad(file, format!("map: rig joint {rig_name:?} is not a joint of this rig (joints: {})", joint_names.join(", ")))
+            })?;
+            partner[k] = match &opts.map[rig_name] {
+                None => None,
+                Some(v) => {
+                    if let Some(s) = src.joint_index(v) {
+                        Some((s, None))
+                    } else if let Some(r) = HumanBone::from_name(v) {
+                        let s = src_roles.iter().position(|x| *x == Some(r)).ok_or_else(|| {
+                            MotionError::Invalid(format!("map: {rig_name:?} -> role {v:?}, but no motion joint has that role"))
+                        })?;
+                        Some((s, Some(r)))
+                    } else {
+                        return Err(MotionError::Invalid(format!(
+                            "map: {rig_name:?} -> {v:?} is neither a motion joint ({}) nor a role name ({})",
+                            src.joint_names.join(", "),
+                            HumanBone::ALL.map(|b| b.name()).join(", ")
+                        )));
+                    }
                 }
-                p = joint_parent[p as usize];
+            };
+        }
+        if partner.iter().all(|p| p.is_none()) {
+            return Err(bad(
+                file,
+                format!(
+                    "no rig joint could be paired with the motion's joints (rig joints: {}); pass a map (--map MAP.json)",
+                    joint_names.join(", ")
+                ),
+            ));
+        }
+        // the root joint: the paired hips, else the highest paired joint
+        let hips_k = (0..joints.len())
+            .find(|&k| partner[k].is_some_and(|(s, _)| src_roles[s] == Some(HumanBone::Hips)))
+            .or_else(|| (0..joints.len()).find(|&k| partner[k].is_some()))
+            .expect("some joint is paired");
+        let hips_s = partner[hips_k].expect("paired").0;
+        // translated: the root, and joints whose nearest paired rig ancestor is not paired with an ancestor of theirs
+        let src_is_ancestor = |a: usize, mut j: usize| {
+            while src.parents[j] >= 0 {
+                j = src.parents[j] as usize;
+                if j == a {
+                    return true;
+                }
             }
-            true
-        })
-        .collect();
-    // scale by leg length
-    let src_rest = src.rest_positions();
-    let src_leg = leg_length(&src_roles, &|j| src_rest[j]);
-    let rig_leg = leg_length(&rig_roles, &|k| rest_pos[k]);
-    let (lo, hi) = rest_pos.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), p| (l.min(p.y), h.max(p.y)));
-    let rig_height = (hi - lo).max(1e-6);
-    let src_height = src_rest.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), p| (l.min(p.y), h.max(p.y)));
-    let src_h = (src_height.1 - src_height.0).max(1e-6);
-    let scale = match (rig_leg, src_leg) {
-        (Some(a), Some(b)) => a / b,
-        _ => rig_height / src_h,
-    };
-    let feet_k: Vec<usize> = (0..joints.len()).filter(|&k| rig_roles[k].is_some_and(|r| r.is_foot()) && partner[k].is_some()).collect();
-    let ground_k: Vec<usize> = if feet_k.is_empty() { (0..joints.len()).collect() } else { feet_k.clone() };
-    let rest_floor = ground_k.iter().map(|&k| rest_pos[k].y).fold(f32::INFINITY, f32::min);
+            false
+        };
+        let translated: Vec<bool> = (0..joints.len())
+            .map(|k| {
+                let Some((s, _)) = partner[k] else { return false };
+                if k == hips_k {
+                    return true;
+                }
+                let mut p = joint_parent[k];
+                while p >= 0 {
+                    if let Some((ps, _)) = partner[p as usize] {
+                        return !src_is_ancestor(ps, s);
+                    }
+                    p = joint_parent[p as usize];
+                }
+                true
+            })
+            .collect();
+        // scale by leg length
+        let src_rest = src.rest_positions();
+        let src_leg = leg_length(&src_roles, &|j| src_rest[j]);
+        let rig_leg = leg_length(&rig_roles, &|k| rest_pos[k]);
+        let (lo, hi) = rest_pos.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), p| (l.min(p.y), h.max(p.y)));
+        let rig_height = (hi - lo).max(1e-6);
+        let src_height = src_rest.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), p| (l.min(p.y), h.max(p.y)));
+        let src_h = (src_height.1 - src_height.0).max(1e-6);
+        let scale = match (rig_leg, src_leg) {
+            (Some(a), Some(b)) => a / b,
+            _ => rig_height / src_h,
+        };
+        let feet_k: Vec<usize> = (0..joints.len()).filter(|&k| rig_roles[k].is_some_and(|r| r.is_foot()) && partner[k].is_some()).collect();
+        let ground_k: Vec<usize> = if feet_k.is_empty() { (0..joints.len()).collect() } else { feet_k.clone() };
+        let rest_floor = ground_k.iter().map(|&k| rest_pos[k].y).fold(f32::INFINITY, f32::min);
 
-    // animations
-    let mut accessors = json["accessors"].as_array().cloned().unwrap_or_default();
-    let mut views = json["bufferViews"].as_array().cloned().unwrap_or_default();
-    let mut animations = if opts.drop_existing_animations { Vec::new() } else { json["animations"].as_array().cloned().unwrap_or_default() };
-    let mut push_floats = |vals: &[f32], comps: usize, ty: &str, minmax: bool, bin: &mut Vec<u8>| -> usize {
-        while bin.len() % 4 != 0 {
-            bin.push(0);
-        }
-        let offset = bin.len();
-        bin.extend(vals.iter().flat_map(|v| v.to_le_bytes()));
-        views.push(json!({"buffer": 0, "byteOffset": offset, "byteLength": vals.len() * 4}));
-        let mut a = json!({"bufferView": views.len() - 1, "componentType": 5126, "count": vals.len() / comps, "type": ty});
-        if minmax {
-            let mut mn = vec![f32::INFINITY; comps];
-            let mut mx = vec![f32::NEG_INFINITY; comps];
-            for (i, v) in vals.iter().enumerate() {
-                mn[i % comps] = mn[i % comps].min(*v);
-                mx[i % comps] = mx[i % comps].max(*v);
-            }
-            a["min"] = json!(mn);
-            a["max"] = json!(mx);
-        }
-        accessors.push(a);
-        accessors.len() - 1
-    };
-    let (mut ee_sum, mut ee_max, mut ee_count) = (0.0f64, 0.0f32, 0usize);
-    let (mut slide_src, mut slide_dst, mut slide_count) = (0.0f64, 0.0f64, 0usize);
-    let mut names_written = Vec::new();
-    let ee_k: Vec<usize> = (0..joints.len())
-        .filter(|&k| {
-            matches!(rig_roles[k], Some(HumanBone::LeftHand | HumanBone::RightHand | HumanBone::LeftFoot | HumanBone::RightFoot))
-                && partner[k].is_some()
+
+        let ee_k: Vec<usize> = (0..joints.len())
+            .filter(|&k| {
+                matches!(rig_roles[k], Some(HumanBone::LeftHand | HumanBone::RightHand | HumanBone::LeftFoot | HumanBone::RightFoot))
+                    && partner[k].is_some()
+            })
+            .collect();
+        let src_children = src.children();
+        Ok(Retargeter {
+            json,
+            bin,
+            file: file.to_string(),
+            nodes,
+            joints,
+            slot,
+            joint_names,
+            joint_parent,
+            t_frame,
+            skeleton: skeleton.clone(),
+            src,
+            src_children,
+            partner,
+            translated,
+            hips_k,
+            hips_s,
+            scale,
+            rig_height,
+            ground_k,
+            rest_floor,
+            ee_k,
+            drop_existing_animations: opts.drop_existing_animations,
         })
-        .collect();
-    for (clip, m) in clips.iter().zip(&world_motions) {
-        let (spos, swfe) = crate::fk::fk_positions_rotations(&src, m)?;
+    }
+
+    /// Names of the rig's joints (skin joints in hierarchy order).
+    pub fn joint_names(&self) -> &[String] {
+        &self.joint_names
+    }
+
+    /// Parent of each rig joint among the joints (`-1` for roots).
+    pub fn joint_parents(&self) -> &[i32] {
+        &self.joint_parent
+    }
+
+    /// Rig height in its rest pose, scene units.
+    pub fn rig_height(&self) -> f32 {
+        self.rig_height
+    }
+
+    /// The pairs used, in rig order.
+    pub fn pairs(&self) -> Vec<RetargetPair> {
+        (0..self.joints.len())
+            .filter_map(|k| {
+                self.partner[k].map(|(s, role)| RetargetPair {
+                    rig_joint: self.joint_names[k].clone(),
+                    rig_node: self.joints[k],
+                    motion_joint: self.src.joint_names[s].clone(),
+                    role,
+                    translated: self.translated[k],
+                })
+            })
+            .collect()
+    }
+
+    /// `motion` (on the skeleton given to [`Retargeter::new`]) as an animation of the rig.
+    pub fn animate(&self, motion: &Motion) -> Result<RigClip> {
+        let (src, m) = (&self.src, to_world(&self.skeleton, &[motion], RestPose::Standing, Ground::LowestFoot)?.1.remove(0));
+        let (nodes, joints, partner, slot) = (&self.nodes, &self.joints, &self.partner, &self.slot);
+        let (hips_s, hips_k, scale) = (self.hips_s, self.hips_k, self.scale);
+        let n = nodes.names.len();
+        let (spos, swfe) = crate::fk::fk_positions_rotations(src, &m)?;
         let e = src.len();
         // world rotation of motion joint s at t relative to its T-pose: the frame of its bones
         let d = |t: usize, s: usize| -> Quat {
-            match src_children[s].first() {
+            match self.src_children[s].first() {
                 Some(&c) => swfe[t * e + c],
                 None => swfe[t * e + s],
             }
@@ -450,17 +533,17 @@ pub fn retarget_glb(
         let frames = m.frames;
         let mut rot = vec![Vec::with_capacity(frames); n];
         let mut trs = vec![Vec::with_capacity(frames); n];
-        let mut rig_pos = vec![Vec::new(); frames];
+        let mut rig_pos: Vec<Vec<Vec3>> = vec![Vec::new(); frames];
+        let (mut ee_sum, mut ee_max, mut ee_count) = (0.0f64, 0.0f32, 0usize);
         for pass in 0..2 {
             let lift = if pass == 0 {
                 0.0
             } else {
                 let low = (0..frames)
-                    .flat_map(|t| ground_k.iter().map(move |&k| (t, k)))
-                    .map(|(t, k)| rig_pos[t][k])
-                    .map(|p: Vec3| p.y)
+                    .flat_map(|t| self.ground_k.iter().map(move |&k| (t, k)))
+                    .map(|(t, k)| rig_pos[t][k].y)
                     .fold(f32::INFINITY, f32::min);
-                rest_floor - low
+                self.rest_floor - low
             };
             rot.iter_mut().for_each(Vec::clear);
             trs.iter_mut().for_each(Vec::clear);
@@ -472,9 +555,9 @@ pub fn retarget_glb(
                     let pw = nodes.parent[i].map(|p| w[p]).unwrap_or(Mat4::IDENTITY);
                     if let Some(&k) = slot.get(&i) {
                         if let Some((s, _)) = partner[k] {
-                            let g = (d(t, s) * t_frame[k]).normalize();
+                            let g = (d(t, s) * self.t_frame[k]).normalize();
                             lr[i] = (world_rotation(&pw).inverse() * g).normalize();
-                            if translated[k] {
+                            if self.translated[k] {
                                 let target = hips_world + (spos[t * e + s] - spos[t * e + hips_s]) * scale;
                                 lt[i] = pw.inverse().transform_point3(target);
                             }
@@ -490,10 +573,10 @@ pub fn retarget_glb(
                 if pass == 1 {
                     // hands and feet relative to the hips, the motion scaled like the root (by leg length)
                     let rig_hips = rig_pos[t][hips_k];
-                    for &k in &ee_k {
+                    for &k in &self.ee_k {
                         let s = partner[k].expect("paired").0;
                         let src_rel = (spos[t * e + s] - spos[t * e + hips_s]) * scale;
-                        let err = ((rig_pos[t][k] - rig_hips) - src_rel).length() / rig_height;
+                        let err = ((rig_pos[t][k] - rig_hips) - src_rel).length() / self.rig_height;
                         ee_sum += err as f64;
                         ee_max = ee_max.max(err);
                         ee_count += 1;
@@ -502,10 +585,12 @@ pub fn retarget_glb(
             }
         }
         // foot sliding during the motion's contact frames
+        let (mut slide_src, mut slide_dst, mut slide_count) = (0.0f64, 0.0f64, 0usize);
+        let nf = src.foot_joints.len();
         for (f, &sj) in src.foot_joints.iter().enumerate() {
             let Some(k) = (0..joints.len()).find(|&k| partner[k].is_some_and(|(s, _)| s == sj)) else { continue };
             for t in 1..frames {
-                if m.contacts[t * src.foot_joints.len() + f] > 0.5 && m.contacts[(t - 1) * src.foot_joints.len() + f] > 0.5 {
+                if m.contacts[t * nf + f] > 0.5 && m.contacts[(t - 1) * nf + f] > 0.5 {
                     let hs = |p: Vec3| Vec3::new(p.x, 0.0, p.z);
                     slide_src += (hs(spos[t * e + sj] - spos[(t - 1) * e + sj]) * scale).length() as f64 * src.fps as f64;
                     slide_dst += hs(rig_pos[t][k] - rig_pos[t - 1][k]).length() as f64 * src.fps as f64;
@@ -513,98 +598,161 @@ pub fn retarget_glb(
                 }
             }
         }
-        // channels: rotations of paired joints, translations of translated ones
-        let times: Vec<f32> = (0..frames).map(|t| t as f32 / src.fps).collect();
-        let input = push_floats(&times, 1, "SCALAR", true, &mut bin);
-        let (mut samplers, mut channels) = (Vec::new(), Vec::new());
-        for (k, &i) in joints.iter().enumerate() {
-            if partner[k].is_none() {
-                continue;
-            }
-            let mut vals = Vec::with_capacity(frames * 4);
-            let mut prev = Quat::IDENTITY;
-            for (t, q) in rot[i].iter().enumerate() {
-                let q = if t > 0 && q.dot(prev) < 0.0 { -*q } else { *q };
-                prev = q;
-                vals.extend_from_slice(&[q.x, q.y, q.z, q.w]);
-            }
-            let out = push_floats(&vals, 4, "VEC4", false, &mut bin);
-            samplers.push(json!({"input": input, "output": out, "interpolation": "LINEAR"}));
-            channels.push(json!({"sampler": samplers.len() - 1, "target": {"node": i, "path": "rotation"}}));
-            if translated[k] {
-                let vals: Vec<f32> = trs[i].iter().flat_map(|p| p.to_array()).collect();
-                let out = push_floats(&vals, 3, "VEC3", false, &mut bin);
-                samplers.push(json!({"input": input, "output": out, "interpolation": "LINEAR"}));
-                channels.push(json!({"sampler": samplers.len() - 1, "target": {"node": i, "path": "translation"}}));
-            }
-        }
-        animations.push(json!({"name": clip.name, "samplers": samplers, "channels": channels}));
-        names_written.push(clip.name.to_string());
+        Ok(RigClip {
+            frames,
+            joint_positions: rig_pos.into_iter().flatten().collect(),
+            rot,
+            trs,
+            ee: (ee_sum, ee_max, ee_count),
+            slide: (slide_src, slide_dst, slide_count),
+        })
     }
-    // animated nodes must use TRS, not a matrix
-    for (k, &i) in joints.iter().enumerate() {
-        if partner[k].is_some() {
-            let node = &mut json["nodes"][i];
-            if node.get("matrix").is_some() {
-                node.as_object_mut().expect("node object").remove("matrix");
-                node["translation"] = json!(nodes.t[i].to_array());
-                node["rotation"] = json!([nodes.r[i].x, nodes.r[i].y, nodes.r[i].z, nodes.r[i].w]);
-                node["scale"] = json!(nodes.s[i].to_array());
-            }
-        }
-    }
-    while bin.len() % 4 != 0 {
-        bin.push(0);
-    }
-    json["accessors"] = json!(accessors);
-    json["bufferViews"] = json!(views);
-    json["animations"] = json!(animations);
-    match json["buffers"].as_array_mut() {
-        Some(b) if !b.is_empty() => {
-            if b[0].get("uri").is_some() {
-                return Err(bad(file, "buffer 0 is an external file; only .glb files with an embedded buffer can be retargeted"));
-            }
-            b[0]["byteLength"] = json!(bin.len());
-        }
-        _ => json["buffers"] = json!([{"byteLength": bin.len()}]),
-    }
-    let mut js = serde_json::to_vec(&json).map_err(|e| MotionError::Invalid(format!("JSON: {e}")))?;
-    while js.len() % 4 != 0 {
-        js.push(b' ');
-    }
-    let total = 12 + 8 + js.len() + 8 + bin.len();
-    let mut out = Vec::with_capacity(total);
-    for v in [0x4654_6C67u32, 2, total as u32, js.len() as u32, 0x4E4F_534A] {
-        out.extend_from_slice(&v.to_le_bytes());
-    }
-    out.extend_from_slice(&js);
-    for v in [bin.len() as u32, 0x004E_4942] {
-        out.extend_from_slice(&v.to_le_bytes());
-    }
-    out.extend_from_slice(&bin);
 
-    let used: std::collections::HashSet<usize> = partner.iter().flatten().map(|(s, _)| *s).collect();
-    let report = RetargetReport {
-        pairs: (0..joints.len())
-            .filter_map(|k| {
-                partner[k].map(|(s, role)| RetargetPair {
-                    rig_joint: joint_names[k].clone(),
-                    rig_node: joints[k],
-                    motion_joint: src.joint_names[s].clone(),
-                    role,
-                    translated: translated[k],
-                })
-            })
-            .collect(),
-        unmapped_rig_joints: (0..joints.len()).filter(|&k| partner[k].is_none()).map(|k| joint_names[k].clone()).collect(),
-        unused_motion_joints: (0..src.len()).filter(|s| !used.contains(s)).map(|s| src.joint_names[s].clone()).collect(),
-        scale,
-        rig_height,
-        end_effector_error: (ee_count > 0).then(|| ((ee_sum / ee_count as f64) as f32, ee_max)),
-        foot_slide: (slide_count > 0).then(|| ((slide_src / slide_count as f64) as f32, (slide_dst / slide_count as f64) as f32)),
-        animations: names_written,
-    };
-    Ok((out, report))
+    /// The rig file with `clips` (named motions on the skeleton of [`Retargeter::new`]) added as animations, and the
+    /// report.
+    pub fn write_glb(&self, clips: &[crate::gltf::Clip]) -> Result<(Vec<u8>, RetargetReport)> {
+        if clips.is_empty() {
+            return Err(MotionError::Invalid("retarget needs at least one clip".into()));
+        }
+        let (mut json, mut bin) = (self.json.clone(), self.bin.clone());
+        let (joints, partner, file) = (&self.joints, &self.partner, self.file.as_str());
+        let fps = self.src.fps;
+        let mut accessors = json["accessors"].as_array().cloned().unwrap_or_default();
+        let mut views = json["bufferViews"].as_array().cloned().unwrap_or_default();
+        let mut animations =
+            if self.drop_existing_animations { Vec::new() } else { json["animations"].as_array().cloned().unwrap_or_default() };
+        let mut push_floats = |vals: &[f32], comps: usize, ty: &str, minmax: bool, bin: &mut Vec<u8>| -> usize {
+            while bin.len() % 4 != 0 {
+                bin.push(0);
+            }
+            let offset = bin.len();
+            bin.extend(vals.iter().flat_map(|v| v.to_le_bytes()));
+            views.push(json!({"buffer": 0, "byteOffset": offset, "byteLength": vals.len() * 4}));
+            let mut a = json!({"bufferView": views.len() - 1, "componentType": 5126, "count": vals.len() / comps, "type": ty});
+            if minmax {
+                let mut mn = vec![f32::INFINITY; comps];
+                let mut mx = vec![f32::NEG_INFINITY; comps];
+                for (i, v) in vals.iter().enumerate() {
+                    mn[i % comps] = mn[i % comps].min(*v);
+                    mx[i % comps] = mx[i % comps].max(*v);
+                }
+                a["min"] = json!(mn);
+                a["max"] = json!(mx);
+            }
+            accessors.push(a);
+            accessors.len() - 1
+        };
+        let (mut ee_sum, mut ee_max, mut ee_count) = (0.0f64, 0.0f32, 0usize);
+        let (mut slide_src, mut slide_dst, mut slide_count) = (0.0f64, 0.0f64, 0usize);
+        let mut names_written = Vec::new();
+        for clip in clips {
+            let rc = self.animate(clip.motion)?;
+            let (rot, trs, frames) = (&rc.rot, &rc.trs, rc.frames);
+            ee_sum += rc.ee.0;
+            ee_max = ee_max.max(rc.ee.1);
+            ee_count += rc.ee.2;
+            slide_src += rc.slide.0;
+            slide_dst += rc.slide.1;
+            slide_count += rc.slide.2;
+            // channels: rotations of paired joints, translations of translated ones
+            let times: Vec<f32> = (0..frames).map(|t| t as f32 / fps).collect();
+            let input = push_floats(&times, 1, "SCALAR", true, &mut bin);
+            let (mut samplers, mut channels) = (Vec::new(), Vec::new());
+            for (k, &i) in joints.iter().enumerate() {
+                if partner[k].is_none() {
+                    continue;
+                }
+                let mut vals = Vec::with_capacity(frames * 4);
+                let mut prev = Quat::IDENTITY;
+                for (t, q) in rot[i].iter().enumerate() {
+                    let q = if t > 0 && q.dot(prev) < 0.0 { -*q } else { *q };
+                    prev = q;
+                    vals.extend_from_slice(&[q.x, q.y, q.z, q.w]);
+                }
+                let out = push_floats(&vals, 4, "VEC4", false, &mut bin);
+                samplers.push(json!({"input": input, "output": out, "interpolation": "LINEAR"}));
+                channels.push(json!({"sampler": samplers.len() - 1, "target": {"node": i, "path": "rotation"}}));
+                if self.translated[k] {
+                    let vals: Vec<f32> = trs[i].iter().flat_map(|p| p.to_array()).collect();
+                    let out = push_floats(&vals, 3, "VEC3", false, &mut bin);
+                    samplers.push(json!({"input": input, "output": out, "interpolation": "LINEAR"}));
+                    channels.push(json!({"sampler": samplers.len() - 1, "target": {"node": i, "path": "translation"}}));
+                }
+            }
+            animations.push(json!({"name": clip.name, "samplers": samplers, "channels": channels}));
+            names_written.push(clip.name.to_string());
+        }
+        // animated nodes must use TRS, not a matrix
+        for (k, &i) in joints.iter().enumerate() {
+            if partner[k].is_some() {
+                let node = &mut json["nodes"][i];
+                if node.get("matrix").is_some() {
+                    node.as_object_mut().expect("node object").remove("matrix");
+                    let nodes = &self.nodes;
+                    node["translation"] = json!(nodes.t[i].to_array());
+                    node["rotation"] = json!([nodes.r[i].x, nodes.r[i].y, nodes.r[i].z, nodes.r[i].w]);
+                    node["scale"] = json!(nodes.s[i].to_array());
+                }
+            }
+        }
+        while bin.len() % 4 != 0 {
+            bin.push(0);
+        }
+        json["accessors"] = json!(accessors);
+        json["bufferViews"] = json!(views);
+        json["animations"] = json!(animations);
+        match json["buffers"].as_array_mut() {
+            Some(b) if !b.is_empty() => {
+                if b[0].get("uri").is_some() {
+                    return Err(bad(file, "buffer 0 is an external file; only .glb files with an embedded buffer can be retargeted"));
+                }
+                b[0]["byteLength"] = json!(bin.len());
+            }
+            _ => json["buffers"] = json!([{"byteLength": bin.len()}]),
+        }
+        let mut js = serde_json::to_vec(&json).map_err(|e| MotionError::Invalid(format!("JSON: {e}")))?;
+        while js.len() % 4 != 0 {
+            js.push(b' ');
+        }
+        let total = 12 + 8 + js.len() + 8 + bin.len();
+        let mut out = Vec::with_capacity(total);
+        for v in [0x4654_6C67u32, 2, total as u32, js.len() as u32, 0x4E4F_534A] {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+        out.extend_from_slice(&js);
+        for v in [bin.len() as u32, 0x004E_4942] {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+        out.extend_from_slice(&bin);
+
+        let used: std::collections::HashSet<usize> = partner.iter().flatten().map(|(s, _)| *s).collect();
+        let report = RetargetReport {
+            pairs: self.pairs(),
+            unmapped_rig_joints: (0..joints.len()).filter(|&k| partner[k].is_none()).map(|k| self.joint_names[k].clone()).collect(),
+            unused_motion_joints: (0..self.src.len()).filter(|s| !used.contains(s)).map(|s| self.src.joint_names[s].clone()).collect(),
+            scale: self.scale,
+            rig_height: self.rig_height,
+            end_effector_error: (ee_count > 0).then(|| ((ee_sum / ee_count as f64) as f32, ee_max)),
+            foot_slide: (slide_count > 0).then(|| ((slide_src / slide_count as f64) as f32, (slide_dst / slide_count as f64) as f32)),
+            animations: names_written,
+        };
+        Ok((out, report))
+    }
+}
+
+/// Retarget `clips` (named motions on `skeleton`) onto the character in `rig_bytes` (a `.glb`; `file` names it in
+/// errors): [`Retargeter::new`] then [`Retargeter::write_glb`]. Returns the new `.glb` bytes and the report.
+pub fn retarget_glb(
+    rig_bytes: &[u8],
+    file: &str,
+    skeleton: &Skeleton,
+    clips: &[crate::gltf::Clip],
+    opts: &RetargetOptions,
+) -> Result<(Vec<u8>, RetargetReport)> {
+    if clips.is_empty() {
+        return Err(MotionError::Invalid("retarget needs at least one clip".into()));
+    }
+    Retargeter::new(rig_bytes, file, skeleton, opts)?.write_glb(clips)
 }
 
 /// Parse a retarget map file's JSON: an object `{"rig joint": "motion joint or role" | null, ...}`.
