@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Installs everything the project needs on a fresh Debian machine (idempotent: skips what is present).
 #   system: lavapipe (software Vulkan) for the wgpu backend, Xvfb for the app's screenshot test, node/npm for the
-#           Khronos glTF validator; Rust toolchain components; Python: torch, numpy, safetensors, matplotlib, pytest.
+#           Khronos glTF validator, Blender for the import check; Rust toolchain components; Python: torch, numpy, safetensors, matplotlib, pytest.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -23,6 +23,14 @@ if [ ${#need_apt[@]} -gt 0 ]; then
   apt-get install -y -qq "${need_apt[@]}" >/dev/null
 fi
 
+# Blender's own glTF / BVH importers check that the exports (and their standing bind pose) import as written
+if ! command -v blender >/dev/null 2>&1; then
+  echo "install-deps: apt-get install blender"
+  export DEBIAN_FRONTEND=noninteractive
+  [ ${#need_apt[@]} -gt 0 ] || apt-get update -qq
+  apt-get install -y -qq --no-install-recommends blender >/dev/null
+fi
+
 if ! command -v cargo >/dev/null 2>&1; then
   echo "install-deps: cargo not found; install Rust 1.95+ (rustup) first" >&2
   exit 1
@@ -33,8 +41,8 @@ if ! python3 -c "import torch, numpy, safetensors, matplotlib, pytest" >/dev/nul
   python3 -m pip install -q -r python/requirements.txt
 fi
 
-if [ -f tests/gltf-validator/package.json ] && [ ! -d tests/gltf-validator/node_modules/gltf-validator ]; then
-  echo "install-deps: npm install (Khronos glTF validator)"
+if [ -f tests/gltf-validator/package.json ] && { [ ! -d tests/gltf-validator/node_modules/gltf-validator ] || [ ! -d tests/gltf-validator/node_modules/three ]; }; then
+  echo "install-deps: npm install (Khronos glTF validator, three.js for the playback check)"
   (cd tests/gltf-validator && npm install --no-audit --no-fund --silent)
 fi
 echo "install-deps: done"

@@ -1,7 +1,7 @@
 //! Project tasks: `cargo xtask test` runs every test suite (Rust workspace, then Python) and fails if any fails.
 //!
 //! The suites need tools beyond Rust: lavapipe (software Vulkan) for the GPU tests, Xvfb for the app screenshot,
-//! node with the Khronos glTF validator, python3 with torch. `cargo xtask test` checks for them first and, when one
+//! node with the Khronos glTF validator, Blender for the import check, python3 with torch. `cargo xtask test` checks for them first and, when one
 //! is missing, fails at once with the list (install them with `bash scripts/install-deps.sh`), so a test can never
 //! pass by skipping silently; it then runs the suites with `CI=1`, the tests' own "tool required" mode.
 //! `cargo xtask test --allow-skips` runs without the missing tools (their tests skip loudly) and says which.
@@ -51,9 +51,16 @@ fn tools(root: &Path) -> Vec<Tool> {
         Tool { name: "lavapipe (mesa-vulkan-drivers)", needed_by: "modi-gpu and modi-app GPU tests", present: lavapipe },
         Tool { name: "Xvfb + xvfb-run", needed_by: "modi-app screenshot test", present: succeeds("sh", &["-c", "command -v Xvfb && command -v xvfb-run"], root) },
         Tool {
-            name: "node + Khronos glTF validator (tests/gltf-validator)",
-            needed_by: "glTF export validation",
-            present: succeeds("node", &["--version"], root) && root.join("tests/gltf-validator/node_modules/gltf-validator").is_dir(),
+            name: "node + Khronos glTF validator + three.js (tests/gltf-validator)",
+            needed_by: "glTF export validation and three.js playback",
+            present: succeeds("node", &["--version"], root)
+                && root.join("tests/gltf-validator/node_modules/gltf-validator").is_dir()
+                && root.join("tests/gltf-validator/node_modules/three").is_dir(),
+        },
+        Tool {
+            name: "blender (glTF and BVH importers)",
+            needed_by: "Blender import check of the exports and their bind pose",
+            present: succeeds("blender", &["-b", "--factory-startup", "--version"], root),
         },
         Tool { name: "python3 with torch, numpy, safetensors, pytest", needed_by: "Python suites, importer and trainer cross-checks", present: succeeds("python3", &["-c", "import torch, numpy, safetensors, pytest"], root) },
     ]

@@ -4,7 +4,8 @@
 //! Oracles: a Mixamo-style character built here from the Jasper skeleton (centimetres under a 0.01-scaled armature,
 //! `mixamorig:` names, arms lowered into an A-pose) has the source's proportions, so retargeting onto it must
 //! reproduce the source's world joint positions; the real rigs of `MODI_DATA_DIR/rigs` get the per-rig table of
-//! pairs, hand/foot error, foot sliding and validator result.
+//! pairs, hand/foot error, foot sliding and validator result. three.js (GLTFLoader + AnimationMixer in node) plays
+//! every written file to the same positions.
 #![allow(clippy::needless_range_loop)]
 mod common;
 
@@ -224,6 +225,17 @@ fn bind_pose_stands_and_clips_touch_the_floor() {
         }
         println!("{label}: animation vs FK + lift: {err:.2e} m");
         assert!(err < 2e-5, "{label}: {err}");
+        let idx: Vec<usize> = sk.joint_names.iter().map(|name| l.doc.nodes().find(|nd| nd.name() == Some(name.as_str())).unwrap().index()).collect();
+        if let Some(three) = three_play(&path, 0, sk.fps, &idx) {
+            let mut e3 = 0.0f32;
+            for (j, traj) in three.iter().enumerate() {
+                for t in 0..m.frames {
+                    e3 = e3.max((traj[t] - (fk[t * sk.len() + j] + Vec3::Y * lift)).length());
+                }
+            }
+            println!("{label}: three.js playback vs FK + lift: {e3:.2e} m");
+            assert!(e3 < 2e-5, "{label}: three.js {e3}");
+        }
         files.push(path);
     }
     validate_gltf(&files);
@@ -268,6 +280,19 @@ fn retarget_onto_a_mixamo_centimetre_a_pose_rig_reproduces_the_motion() {
         }
         println!("A-pose {a_pose} deg: retargeted joints vs the source's world positions: max {err:.2e} m");
         assert!(err < 2e-4, "A-pose {a_pose}: {err} m");
+        // three.js plays the same
+        let idx: Vec<usize> = sk.joint_names.iter().map(|name| l.doc.nodes().find(|nd| nd.name() == Some(&format!("mixamorig:{name}"))).unwrap().index()).collect();
+        if let Some(three) = three_play(&path, 0, sk.fps, &idx) {
+            let mut e3 = 0.0f32;
+            for (j, traj) in three.iter().enumerate() {
+                assert_eq!(traj.len(), m.frames);
+                for t in 0..m.frames {
+                    e3 = e3.max((traj[t] - fk[t * sk.len() + j]).length());
+                }
+            }
+            println!("A-pose {a_pose} deg: three.js playback vs the source: max {e3:.2e} m");
+            assert!(e3 < 2e-4, "three.js: {e3} m");
+        }
         files.push(rig_path);
         files.push(path);
     }
@@ -286,6 +311,7 @@ fn retarget_onto_real_rigs() {
     let opts = modi_motion::bvh::BvhImportOptions { feet: vec!["LeftAnkle".into(), "RightAnkle".into()], ..Default::default() };
     let (sk, m) = modi_motion::bvh::bvh_to_motion(&bvh, &opts).unwrap();
     let mut issue_counts = Vec::new();
+    let mut three_ok = Vec::new();
     let mut table = vec!["| rig | joints paired / rig joints | hand+foot error mean / max (% height) | foot sliding in contact: motion -> rig (m/s) |".to_string(), "|---|---|---|---|".to_string()];
     // (rig, least pairs, largest mean hand/foot error): the robot's big head, long arms and short legs keep it far
     // from the leg-scaled motion; a wrong pairing, a mirrored or a lying character gives 30 % and more
@@ -323,6 +349,14 @@ fn retarget_onto_real_rigs() {
             assert!(w[head][t].y > w[hips][t].y && w[hips][t].y > foot, "{rig_name}: frame {t} not upright");
         }
         println!("{rig_name}: lowest foot over the clip {:+.4} vs the rig's rest floor {:+.4} (scene units)", low, floor);
+        // three.js plays what was written (its GLTFLoader + AnimationMixer vs the gltf crate's reading)
+        let idx: Vec<usize> = report.pairs.iter().map(|p| p.rig_node).collect();
+        if let Some(three) = three_play(&path, before, sk.fps, &idx) {
+            let e3 = idx.iter().zip(&three).flat_map(|(&i, traj)| traj.iter().zip(&w[i]).map(|(a, b)| (*a - *b).length())).fold(0.0f32, f32::max);
+            println!("{rig_name}: three.js playback vs the file's animation: max {:.2e} of the rig height", e3 / report.rig_height);
+            assert!(e3 < 1e-4 * report.rig_height, "{rig_name}: three.js differs by {e3}");
+            three_ok.push(format!("{rig_name}: three.js plays it (max {:.1e} of the height off)", e3 / report.rig_height));
+        }
         assert!((low - floor).abs() < 0.02 * report.rig_height, "{rig_name}: feet leave the floor");
         let (mean, max) = report.end_effector_error.unwrap();
         let (s0, s1) = report.foot_slide.unwrap();
@@ -342,4 +376,5 @@ fn retarget_onto_real_rigs() {
     }
     println!("{}", table.join("\n"));
     println!("{}", issue_counts.join("\n"));
+    println!("{}", three_ok.join("\n"));
 }

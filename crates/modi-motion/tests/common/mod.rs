@@ -140,6 +140,42 @@ pub fn validator_issues(files: &[PathBuf]) -> Option<Vec<(usize, usize, std::col
     Some(out)
 }
 
+/// World positions that three.js shows (GLTFLoader + AnimationMixer, `tests/gltf-validator/play_three.mjs`) for
+/// nodes `nodes` of `file` at every keyframe of animation `anim`: `[node][frame]`. `None` when node or the `three`
+/// package is missing outside CI (panics in CI).
+pub fn three_play(file: &Path, anim: usize, fps: f32, nodes: &[usize]) -> Option<Vec<Vec<Vec3>>> {
+    let dir = repo_root().join("tests/gltf-validator");
+    let node_ok = Command::new("node").arg("--version").output().map(|o| o.status.success()).unwrap_or(false);
+    if !node_ok || !dir.join("node_modules/three").is_dir() {
+        assert!(std::env::var_os("CI").is_none(), "three.js playback check unavailable in CI (bash scripts/install-deps.sh)");
+        eprintln!("\n!!!!!!!! SKIPPING three.js playback: node or the three package is missing (set CI=1 to make this a failure) !!!!!!!!\n");
+        return None;
+    }
+    let out = Command::new("node")
+        .arg(dir.join("play_three.mjs"))
+        .arg(file)
+        .arg(anim.to_string())
+        .arg(fps.to_string())
+        .args(nodes.iter().map(|n| n.to_string()))
+        .output()
+        .expect("run node");
+    assert!(out.status.success(), "three.js playback failed: {}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("three.js JSON");
+    Some(
+        nodes
+            .iter()
+            .map(|n| {
+                v["positions"][n.to_string()]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|p| Vec3::new(p[0].as_f64().unwrap() as f32, p[1].as_f64().unwrap() as f32, p[2].as_f64().unwrap() as f32))
+                    .collect()
+            })
+            .collect(),
+    )
+}
+
 /// `MODI_DATA_DIR` (relative paths are taken relative to the repository root), if set.
 pub fn data_dir() -> Option<PathBuf> {
     let d = std::env::var_os("MODI_DATA_DIR")?;
