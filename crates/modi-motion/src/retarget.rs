@@ -609,10 +609,33 @@ impl Retargeter {
     }
 
     /// The rig file with `clips` (named motions on the skeleton of [`Retargeter::new`]) added as animations, and the
-    /// report.
+    /// report. Errors (instead of writing NaN) when the rig has a degenerate transform, e.g. a zero scale above a
+    /// joint.
     pub fn write_glb(&self, clips: &[crate::gltf::Clip]) -> Result<(Vec<u8>, RetargetReport)> {
         if clips.is_empty() {
             return Err(MotionError::Invalid("retarget needs at least one clip".into()));
+        }
+        // the nodes whose world transform is singular cannot be posed
+        for (k, &i) in self.joints.iter().enumerate() {
+            if self.partner[k].is_some() {
+                let mut p = self.nodes.parent[i];
+                let mut m = Mat4::IDENTITY;
+                let mut chain = vec![i];
+                while let Some(q) = p {
+                    chain.push(q);
+                    p = self.nodes.parent[q];
+                }
+                for &q in chain.iter().rev().skip(1) {
+                    m *= Mat4::from_scale_rotation_translation(self.nodes.s[q], self.nodes.r[q], self.nodes.t[q]);
+                }
+                let det = m.determinant();
+                if !(det.is_finite() && det.abs() > 1e-30) {
+                    return Err(bad(
+                        &self.file,
+                        format!("joint {:?} sits below a node with a zero or non-finite scale (determinant {det}): it cannot be posed", self.joint_names[k]),
+                    ));
+                }
+            }
         }
         let (mut json, mut bin) = (self.json.clone(), self.bin.clone());
         let (joints, partner, file) = (&self.joints, &self.partner, self.file.as_str());
@@ -648,6 +671,9 @@ impl Retargeter {
         for clip in clips {
             let rc = self.animate(clip.motion)?;
             let (rot, trs, frames) = (&rc.rot, &rc.trs, rc.frames);
+            if let Some(i) = (0..rot.len()).find(|&i| !rot[i].iter().all(|q| q.is_finite()) || !trs[i].iter().all(|v| v.is_finite())) {
+                return Err(bad(file, format!("node {i} ({:?}) gets a non-finite pose: check its transforms", self.nodes.names[i])));
+            }
             ee_sum += rc.ee.0;
             ee_max = ee_max.max(rc.ee.1);
             ee_count += rc.ee.2;

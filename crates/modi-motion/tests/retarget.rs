@@ -378,3 +378,60 @@ fn retarget_onto_real_rigs() {
     println!("{}", issue_counts.join("\n"));
     println!("{}", three_ok.join("\n"));
 }
+
+/// Damaged rig files never panic: 3000 random byte edits, truncations and JSON edits of a valid rig each give a
+/// clean result or an error naming the file.
+#[test]
+fn damaged_rigs_give_errors_not_panics() {
+    let rig = mixamo_cm_rig(20.0);
+    let sk = Skeleton::jasper();
+    let m = jasper_motion(8, 1);
+    let mut rng = Rng(77);
+    let (mut ok, mut errs) = (0, 0);
+    let (json, bin) = split_glb(&rig);
+    for case in 0..3000 {
+        let bytes = match case % 3 {
+            0 => {
+                let mut b = rig.clone();
+                for _ in 0..1 + rng.next_u64() % 8 {
+                    let i = (rng.next_u64() as usize) % b.len();
+                    b[i] = rng.next_u64() as u8;
+                }
+                b
+            }
+            1 => rig[..(rng.next_u64() as usize) % rig.len()].to_vec(),
+            _ => {
+                // structural JSON edits: a random node field replaced by a random value
+                let mut j = json.clone();
+                let n = j["nodes"].as_array().unwrap().len();
+                let node = &mut j["nodes"][(rng.next_u64() as usize) % n];
+                let field = ["translation", "rotation", "scale", "matrix", "children", "name"][(rng.next_u64() % 6) as usize];
+                node[field] = match rng.next_u64() % 6 {
+                    0 => json!([0.0, 0.0, 0.0]),
+                    1 => json!([1e38, -1e38, 1e38, 1e38]),
+                    2 => json!([(rng.next_u64() % 40) as usize]),
+                    3 => json!("x"),
+                    4 => json!([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
+                    _ => Value::Null,
+                };
+                join_glb(&j, &bin)
+            }
+        };
+        let r = std::panic::catch_unwind(|| retarget_glb(&bytes, "damaged.glb", &sk, &[Clip { name: "c", motion: &m }], &RetargetOptions::default()));
+        match r {
+            Ok(Ok((out, _))) => {
+                // a rig the gltf crate reads gives a file the gltf crate reads
+                if gltf::Gltf::from_slice(&bytes).is_ok() {
+                    assert!(gltf::Gltf::from_slice(&out).is_ok(), "case {case}: output does not parse");
+                }
+                ok += 1
+            }
+            Ok(Err(e)) => {
+                assert!(e.to_string().contains("damaged.glb"), "case {case}: the message does not name the file: {e}");
+                errs += 1
+            }
+            Err(_) => panic!("case {case} panicked"),
+        }
+    }
+    println!("damaged rigs: {ok} retargeted, {errs} refused with a message, 0 panics of 3000");
+}
