@@ -1,11 +1,18 @@
 //! BVH: parsing ([`Bvh::parse`]), joint-space FK, conversion to the MoDi edge representation
-//! ([`bvh_to_motion`]) and writing ([`bvh_string`], [`write_bvh`]).
+//! ([`bvh_convert`] / [`bvh_to_motion`]), mapping onto a model skeleton ([`select_joints`]) and writing
+//! ([`bvh_string`], [`write_bvh`]).
 //!
 //! Reading accepts 0..6 channels per joint in any order (position channels of any joint replace the matching
 //! OFFSET component, as in the official `BVH.py`; rotation channels compose in the listed order,
 //! `R = R_axis1(a1) · R_axis2(a2) · …`, degrees), End Sites (kept as zero-channel joints flagged `end_site`, named by
-//! an `End Site #name: X` comment or `PARENT_end`), CRLF line ends, `#` / `//` comments and blank lines, names with
-//! spaces. Malformed input gives [`MotionError::Bvh`] with the file name and the 1-based line.
+//! an `End Site #name: X` comment or `PARENT_end`), a UTF-8 byte order mark, LF / CRLF / CR-only line ends, any
+//! whitespace in `Frame Time:`, `#` / `//` comments and blank lines, names with spaces. Malformed input (including
+//! a joint or End Site without its OFFSET line) gives [`MotionError::Bvh`] with the file name and the 1-based line.
+//!
+//! Conversion loses nothing without saying so: by default every joint is kept in file order, the unit
+//! ([`BvhUnit::guess`]) and up axis ([`BvhUp::guess`]) are guessed when not given, and the [`BvhReport`] says what
+//! was guessed, dropped and how far any kept joint moved. [`bvh_string`] writes centimetres, which the unit guess
+//! reads back at the same size for characters 0.4 to 2.7 m tall.
 //!
 //! Writing has two layouts: [`BvhLayout::Official`] reproduces the official MoDi export for the 20-joint Jasper
 //! skeleton (reference §2.4: 6 zero-offset dummies `Parent_Child` at the branching joints, rotations moved to the
@@ -73,6 +80,9 @@ pub struct BvhJoint {
     pub first_value: usize,
     /// True for an End Site.
     pub end_site: bool,
+    /// True for an End Site named by an `End Site #name: X` comment (the official MoDi layout's Head, hands and
+    /// feet): [`bvh_to_motion`] keeps these as joints; other End Sites (named `PARENT_end`) are not joints.
+    pub named: bool,
     /// 1-based line of the JOINT / ROOT / End Site keyword.
     pub line: usize,
 }
@@ -118,14 +128,15 @@ impl Bvh {
         Bvh::parse(&text, &path.display().to_string())
     }
 
-    /// Parse BVH text; `file` is used in error messages.
+    /// Parse BVH text; `file` is used in error messages. A leading UTF-8 byte order mark is skipped; lines may end
+    /// in LF, CRLF or CR alone.
     pub fn parse(text: &str, file: &str) -> Result<Bvh> {
         let err = |line: usize, msg: String| MotionError::Bvh { file: file.to_string(), line, msg };
+        let text = text.strip_prefix('\u{feff}').unwrap_or(text);
         // split lines, strip comments, keep `#name:` comments of End Sites
-        let lines: Vec<(&str, &str)> = text
-            .split('\n')
+        let lines: Vec<(&str, &str)> = split_lines(text)
+            .into_iter()
             .map(|l| {
-                let l = l.strip_suffix('\r').unwrap_or(l);
                 let cut = [l.find('#'), l.find("//")].into_iter().flatten().min();
                 match cut {
                     Some(c) => (&l[..c], &l[c..]),
@@ -173,6 +184,8 @@ impl Bvh {
             return Err(err(first.line, format!("expected HIERARCHY, found {}", shown(first.text))));
         }
         let mut joints: Vec<BvhJoint> = Vec::new();
+        // whether each joint had its OFFSET line (a missing one is an error, never a silent zero)
+        let mut has_offset: Vec<bool> = Vec::new();
         let mut values_per_frame = 0usize;
         // stack of open joints
         let mut stack: Vec<usize> = Vec::new();
@@ -218,8 +231,10 @@ impl Bvh {
                     channels: Vec::new(),
                     first_value: values_per_frame,
                     end_site: false,
+                    named: false,
                     line,
                 });
+                has_offset.push(false);
                 stack.push(joints.len() - 1);
             } else if kw.eq_ignore_ascii_case("End") {
                 let line = t.line;
@@ -231,9 +246,9 @@ impl Bvh {
                     return Err(err(line, "End Site outside of a joint".into()));
                 };
                 let comment = lines[line - 1].1.trim_start_matches(['#', '/']).trim();
-                let name = match comment.strip_prefix("name:") {
-                    Some(n) if !n.trim().is_empty() => n.trim().to_string(),
-                    _ => format!("{}_end", joints[parent].name),
+                let (name, named) = match comment.strip_prefix("name:") {
+                    Some(n) if !n.trim().is_empty() => (n.trim().to_string(), true),
+                    _ => (format!("{}_end", joints[parent].name), false),
                 };
                 let open = next(&mut pos)?;
                 if open.text != "{" {
@@ -246,13 +261,19 @@ impl Bvh {
                     channels: Vec::new(),
                     first_value: values_per_frame,
                     end_site: true,
+                    named,
                     line,
                 });
+                has_offset.push(false);
                 stack.push(joints.len() - 1);
             } else if kw.eq_ignore_ascii_case("OFFSET") {
                 let Some(&j) = stack.last() else {
                     return Err(err(t.line, "OFFSET outside of a joint".into()));
                 };
+                if has_offset[j] {
+                    return Err(err(t.line, format!("{} has a second OFFSET", joint_label(&joints[j]))));
+                }
+                has_offset[j] = true;
                 let mut o = [0.0f64; 3];
                 for v in o.iter_mut() {
                     let n = next(&mut pos)?;
@@ -287,8 +308,11 @@ impl Bvh {
                 values_per_frame += count;
                 joints[j].channels = chans;
             } else if kw == "}" {
-                if stack.pop().is_none() {
+                let Some(j) = stack.pop() else {
                     return Err(err(t.line, "unbalanced '}'".into()));
+                };
+                if !has_offset[j] {
+                    return Err(err(t.line, format!("{} has no OFFSET", joint_label(&joints[j]))));
                 }
             } else {
                 return Err(err(t.line, format!("unexpected {} in HIERARCHY", shown(kw))));
@@ -312,11 +336,10 @@ impl Bvh {
             let l = lines[li].0.trim();
             let line = li + 1;
             li += 1;
-            let low = l.to_ascii_lowercase();
-            if !low.starts_with(&key.to_ascii_lowercase()) {
-                return Err(err(line, format!("expected '{key}', found {}", shown(l))));
+            match strip_keyword(l, key) {
+                Some(rest) => Ok((rest.trim().to_string(), line)),
+                None => Err(err(line, format!("expected '{key}', found {}", shown(l)))),
             }
-            Ok((l[key.len()..].trim().to_string(), line))
         };
         let (f, fl) = header("Frames:")?;
         let frames: usize = f.parse().map_err(|_| err(fl, format!("frame count {} is not an integer", shown(&f))))?;
@@ -433,66 +456,271 @@ fn parse_num(s: &str) -> Option<f64> {
     s.parse::<f64>().ok()
 }
 
+/// Lines of `text` split at LF, CRLF and lone CR (the terminators are not part of the lines).
+fn split_lines(text: &str) -> Vec<&str> {
+    let b = text.as_bytes();
+    let mut out = Vec::new();
+    let (mut start, mut i) = (0usize, 0usize);
+    while i < b.len() {
+        match b[i] {
+            b'\n' => {
+                out.push(&text[start..i]);
+                i += 1;
+                start = i;
+            }
+            b'\r' => {
+                out.push(&text[start..i]);
+                i += if b.get(i + 1) == Some(&b'\n') { 2 } else { 1 };
+                start = i;
+            }
+            _ => i += 1,
+        }
+    }
+    out.push(&text[start..]);
+    out
+}
+
+/// The rest of `line` after the keyword `key` (e.g. `"Frame Time:"`), matched case-insensitively with any
+/// whitespace (spaces, tabs, none) between its words and before the colon; `None` if the line does not start so.
+fn strip_keyword<'a>(line: &'a str, key: &str) -> Option<&'a str> {
+    let mut rest = line;
+    for w in key.trim_end_matches(':').split_whitespace() {
+        rest = rest.trim_start();
+        let head = rest.get(..w.len())?;
+        if !head.eq_ignore_ascii_case(w) {
+            return None;
+        }
+        rest = &rest[w.len()..];
+    }
+    rest.trim_start().strip_prefix(':')
+}
+
+/// `joint "X" (line N)` / `End Site "X" (line N)`, for messages.
+fn joint_label(j: &BvhJoint) -> String {
+    let kind = if j.end_site { "End Site" } else { "joint" };
+    format!("{kind} {:?} (line {})", j.name, j.line)
+}
+
+/// Metres per unit of the CMU motion-capture database's BVH conversions.
+pub const CMU_UNIT_M: f64 = 0.056444;
+
+/// Sizes (the rest pose's largest extent, metres) that [`BvhUnit::guess`] takes as a plausible humanoid.
+pub const HUMANOID_SIZE_M: std::ops::RangeInclusive<f64> = 0.4..=2.7;
+
 /// The length unit of a BVH file.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum BvhUnit {
+    /// Metres.
     Metres,
+    /// Centimetres (what [`bvh_string`] writes by default, and most tools).
     Centimetres,
+    /// Millimetres.
+    Millimetres,
+    /// Inches (never guessed: pass it explicitly).
     Inches,
     /// Metres per file unit.
     Custom(f64),
-    /// Guess for a humanoid: the unit among m, cm, inch, mm and the CMU unit (0.056444 m) that makes the rest
-    /// pose's (OFFSETs only) largest bounding-box extent closest to 1.7 m.
+    /// Guess for a humanoid, see [`BvhUnit::guess`].
     AutoHumanoid,
 }
 
 impl BvhUnit {
-    /// Metres per file unit for `bvh`.
+    /// Metres per file unit for `bvh` (the guess for [`BvhUnit::AutoHumanoid`]).
     pub fn metres_per_unit(self, bvh: &Bvh) -> f64 {
+        self.resolve(bvh).metres()
+    }
+
+    /// The concrete unit: [`BvhUnit::guess`] for `AutoHumanoid`, `self` otherwise.
+    pub fn resolve(self, bvh: &Bvh) -> BvhUnit {
+        match self {
+            BvhUnit::AutoHumanoid => BvhUnit::guess(bvh),
+            u => u,
+        }
+    }
+
+    fn metres(self) -> f64 {
         match self {
             BvhUnit::Metres => 1.0,
             BvhUnit::Centimetres => 0.01,
+            BvhUnit::Millimetres => 0.001,
             BvhUnit::Inches => 0.0254,
             BvhUnit::Custom(s) => s,
-            BvhUnit::AutoHumanoid => {
-                let mut p = vec![DVec3::ZERO; bvh.joints.len()];
-                for (j, jt) in bvh.joints.iter().enumerate() {
-                    p[j] = jt.parent.map(|q| p[q]).unwrap_or(DVec3::ZERO) + jt.offset;
-                }
-                let (mut lo, mut hi) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
-                for q in &p {
-                    lo = lo.min(*q);
-                    hi = hi.max(*q);
-                }
-                let h = (hi - lo).max_element().max(1e-9);
-                [1.0, 0.01, 0.0254, 0.001, 0.056444]
-                    .into_iter()
-                    .min_by(|a, b| {
-                        let da = (h * a / 1.7).ln().abs();
-                        let db = (h * b / 1.7).ln().abs();
-                        da.total_cmp(&db)
-                    })
-                    .unwrap_or(0.01)
-            }
+            BvhUnit::AutoHumanoid => f64::NAN,
         }
     }
+
+    /// The rest pose's (OFFSETs only, End Sites included) largest bounding-box extent, file units.
+    pub fn rest_extent(bvh: &Bvh) -> f64 {
+        extent(&rest_positions(bvh)).max_element().max(1e-9)
+    }
+
+    /// The unit of a humanoid BVH, from the rest pose's largest extent `s` ([`BvhUnit::rest_extent`]):
+    /// 1. the first of metres, centimetres, millimetres that makes `s` a plausible humanoid size
+    ///    ([`HUMANOID_SIZE_M`], 0.4 to 2.7 m) — these three ranges do not overlap, and the centimetre range
+    ///    (40 to 270 units) holds everything [`bvh_string`] writes for a 0.4 to 2.7 m character, so such files
+    ///    read back at the size they were written;
+    /// 2. otherwise the one among m, cm, mm, inch and the CMU unit ([`CMU_UNIT_M`]) that makes `s` closest to
+    ///    1.7 m (log scale; CMU files, about 25 units, get the CMU unit).
+    ///
+    /// Inches are never chosen: an inch file of an adult (60 to 75 units) is indistinguishable from a centimetre
+    /// file of a child-sized character, and centimetres win; read such files with [`BvhUnit::Inches`].
+    pub fn guess(bvh: &Bvh) -> BvhUnit {
+        let s = BvhUnit::rest_extent(bvh);
+        for u in [BvhUnit::Metres, BvhUnit::Centimetres, BvhUnit::Millimetres] {
+            if HUMANOID_SIZE_M.contains(&(s * u.metres())) {
+                return u;
+            }
+        }
+        [BvhUnit::Metres, BvhUnit::Centimetres, BvhUnit::Millimetres, BvhUnit::Inches, BvhUnit::Custom(CMU_UNIT_M)]
+            .into_iter()
+            .min_by(|a, b| (s * a.metres() / 1.7).ln().abs().total_cmp(&(s * b.metres() / 1.7).ln().abs()))
+            .unwrap_or(BvhUnit::Centimetres)
+    }
+
+    /// Short name for messages: `m`, `cm`, `mm`, `in`, `CMU unit (0.056444 m)`, `0.5 m`, `auto`.
+    pub fn label(self) -> String {
+        match self {
+            BvhUnit::Metres => "m".into(),
+            BvhUnit::Centimetres => "cm".into(),
+            BvhUnit::Millimetres => "mm".into(),
+            BvhUnit::Inches => "in".into(),
+            BvhUnit::Custom(s) if s == CMU_UNIT_M => format!("CMU unit ({CMU_UNIT_M} m)"),
+            BvhUnit::Custom(s) => format!("{s} m"),
+            BvhUnit::AutoHumanoid => "auto".into(),
+        }
+    }
+}
+
+/// The up axis of a BVH file. The result of [`bvh_to_motion`] is always +Y up.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum BvhUp {
+    /// Guess, see [`BvhUp::guess`].
+    #[default]
+    Auto,
+    /// +Y up (most BVH files, and the result's convention): nothing is rotated.
+    Y,
+    /// +Z up (e.g. 3ds Max / Blender-style exports): the kept root's world rotation and position are rotated by
+    /// −90° about X, file `(x, y, z)` → `(x, z, −y)`, so +Z becomes +Y and a character that faces −Y in the file
+    /// (the Z-up front) faces +Z. Every world position of the result is exactly the file's, rotated so.
+    Z,
+}
+
+impl BvhUp {
+    /// The concrete axis: [`BvhUp::guess`] for `Auto`, `self` otherwise.
+    pub fn resolve(self, bvh: &Bvh) -> BvhUp {
+        match self {
+            BvhUp::Auto => BvhUp::guess(bvh),
+            u => u,
+        }
+    }
+
+    /// The guessed axis, see [`BvhUp::guess_explained`].
+    pub fn guess(bvh: &Bvh) -> BvhUp {
+        BvhUp::guess_explained(bvh).0
+    }
+
+    /// The guess with its evidence: `(axis, (extent along Y, extent along Z) in file units, from_rest_pose)`.
+    /// 1. The rest pose (OFFSETs only, End Sites included): `Z` when it extends more than 1.5× further along Z
+    ///    than along Y, `Y` when more than 1.5× further along Y than along Z (a standing figure is taller than it
+    ///    is deep; a motion cannot fool this, and every file [`bvh_string`] writes from a Y-up skeleton reads back
+    ///    as `Y`).
+    /// 2. Otherwise (a rest pose whose bones point sideways, e.g. Bandai's along +X) the animated frames
+    ///    ([`BvhUp::frame_extents`]): `Z` when the joints extend further along Z than along Y, else `Y`.
+    ///
+    /// Ties give `Y`. Figures lying down in the file fool it: pass the axis explicitly for those.
+    pub fn guess_explained(bvh: &Bvh) -> (BvhUp, (f64, f64), bool) {
+        let r = extent(&rest_positions(bvh));
+        if r.z > 1.5 * r.y {
+            return (BvhUp::Z, (r.y, r.z), true);
+        }
+        if r.y > 1.5 * r.z {
+            return (BvhUp::Y, (r.y, r.z), true);
+        }
+        let (y, z) = BvhUp::frame_extents(bvh);
+        (if z > y { BvhUp::Z } else { BvhUp::Y }, (y, z), false)
+    }
+
+    /// Median over up to 33 evenly spaced frames (the rest pose when there are none) of the joints' (End Sites
+    /// included) extent along the file's Y and along its Z axis, file units: `(along Y, along Z)`.
+    pub fn frame_extents(bvh: &Bvh) -> (f64, f64) {
+        if bvh.frames == 0 {
+            let e = extent(&rest_positions(bvh));
+            return (e.y, e.z);
+        }
+        let k = bvh.frames.min(33);
+        let (mut ys, mut zs) = (Vec::with_capacity(k), Vec::with_capacity(k));
+        for i in 0..k {
+            let t = if k == 1 { 0 } else { i * (bvh.frames - 1) / (k - 1) };
+            let e = extent(&bvh.world(t).0);
+            ys.push(e.y);
+            zs.push(e.z);
+        }
+        ys.sort_by(f64::total_cmp);
+        zs.sort_by(f64::total_cmp);
+        (ys[k / 2], zs[k / 2])
+    }
+
+    /// Rotation from file coordinates to +Y up.
+    pub fn to_y_up(self) -> DQuat {
+        match self {
+            BvhUp::Z => DQuat::from_rotation_x(-std::f64::consts::FRAC_PI_2),
+            _ => DQuat::IDENTITY,
+        }
+    }
+
+    /// `auto`, `Y`, `Z`.
+    pub fn label(self) -> &'static str {
+        match self {
+            BvhUp::Auto => "auto",
+            BvhUp::Y => "Y",
+            BvhUp::Z => "Z",
+        }
+    }
+}
+
+/// Rest-pose positions (OFFSETs only) of every joint and End Site, file units.
+fn rest_positions(bvh: &Bvh) -> Vec<DVec3> {
+    let mut p = vec![DVec3::ZERO; bvh.joints.len()];
+    for (j, jt) in bvh.joints.iter().enumerate() {
+        p[j] = jt.parent.map(|q| p[q]).unwrap_or(DVec3::ZERO) + jt.offset;
+    }
+    p
+}
+
+/// Bounding-box size of `p` (zero when empty).
+fn extent(p: &[DVec3]) -> DVec3 {
+    let (mut lo, mut hi) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
+    for q in p {
+        lo = lo.min(*q);
+        hi = hi.max(*q);
+    }
+    if p.is_empty() { DVec3::ZERO } else { hi - lo }
 }
 
 /// Position channels of non-root joints may deviate this much from the OFFSET (metres) before
 /// [`bvh_to_motion`] refuses them.
 pub const POSITION_CHANNEL_TOL_M: f64 = 1e-4;
 
+/// A conversion is lossless ([`BvhReport::is_lossless`]) when no kept joint moves more than this (metres).
+pub const LOSSLESS_TOL_M: f64 = 1e-5;
+
 /// Options of [`bvh_to_motion`].
 #[derive(Clone, Debug)]
 pub struct BvhImportOptions {
     /// Length unit of the file (default [`BvhUnit::AutoHumanoid`]).
     pub unit: BvhUnit,
-    /// Joints to keep, by name (End Site names allowed); `None` = every ROOT / JOINT (no End Sites), except that a
-    /// root whose single child has animated position channels (a ground projection like Bandai's `joint_Root`) is
-    /// dropped, repeatedly. A file holding all 20 official Jasper joints (the official MoDi layout, whose Head, hands
-    /// and feet are named End Sites) gets the Jasper selection ([`crate::skeleton::JASPER_JOINTS`]).
-    /// The result has the joints in the order of this list (parents before children, e.g. a model's entity order);
-    /// the first one is the root and must be an ancestor of all others. Without a list the file order is kept.
+    /// Up axis of the file (default [`BvhUp::Auto`]); the result is +Y up.
+    pub up: BvhUp,
+    /// Joints to keep, by name (End Site names allowed): the mapping onto a model skeleton, see [`select_joints`].
+    /// The result has the joints in the order of this list (parents before children, e.g. a model's entity
+    /// order); the first one is the root and must be an ancestor of all others.
+    ///
+    /// `None` (the default) = every joint of the file in file order: every ROOT / JOINT and every End Site named
+    /// by a `#name:` comment (the official MoDi layout's Head, hands and feet); other End Sites are not joints.
+    /// One exception, reported in [`BvhReport::ground_projection_roots`]: a root whose single child has animated
+    /// position channels (a ground projection like Bandai's `joint_Root`) is dropped, repeatedly, because only the
+    /// root may move in the edge representation; its transform is composed into the new root, so every kept
+    /// joint stays exact, but the dropped root's own trajectory is not kept.
     pub joints: Option<Vec<String>>,
     /// Names of the foot joints (must be kept); their contact labels use the official heuristic (reference §2.1).
     pub feet: Vec<String>,
@@ -502,35 +730,177 @@ pub struct BvhImportOptions {
 
 impl Default for BvhImportOptions {
     fn default() -> Self {
-        BvhImportOptions { unit: BvhUnit::AutoHumanoid, joints: None, feet: Vec::new(), fps: None }
+        BvhImportOptions { unit: BvhUnit::AutoHumanoid, up: BvhUp::Auto, joints: None, feet: Vec::new(), fps: None }
     }
 }
 
-/// Convert a BVH to a skeleton and a motion in the MoDi edge representation (what the trainer's dataset uses):
-/// - skeleton: the kept joints in the order of `opts.joints` (file order without a list); offset of a kept
-///   joint = sum of the OFFSETs from its nearest kept ancestor (exclusive) down to it, metres; position channels of kept non-root joints must equal their OFFSET
-///   (within [`POSITION_CHANNEL_TOL_M`], else an error);
-/// - rotation 0 = world rotation of the kept root; rotation of kept joint `c` =
-///   `world_from_edge(parent'(c))^-1 · world(bvh_parent(c))`, i.e. the local rotation of `c`'s parent joint with
-///   the rotations of dropped joints in between composed in (identity for bones hanging directly under the root);
-/// - root positions: the kept root's world position in metres (all position channels of it and its ancestors);
+/// What a BVH conversion did ([`bvh_convert`], [`select_joints`]): the unit and up axis used, and which of the
+/// file's joints the result leaves out and what that costs.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BvhReport {
+    /// The unit used (never `AutoHumanoid`).
+    pub unit: BvhUnit,
+    /// Metres per file unit.
+    pub metres_per_unit: f64,
+    /// True when the unit was guessed ([`BvhUnit::AutoHumanoid`]).
+    pub unit_guessed: bool,
+    /// The rest pose's largest extent in metres (the unit guess's input, [`BvhUnit::rest_extent`]).
+    pub rest_extent_m: f64,
+    /// The up axis of the file (never `Auto`).
+    pub up: BvhUp,
+    /// True when the up axis was guessed ([`BvhUp::Auto`]).
+    pub up_guessed: bool,
+    /// Extent of the joints along the file's Y and Z axes, metres: the up guess's evidence
+    /// ([`BvhUp::guess_explained`]), of the rest pose when `up_from_rest_pose`, else of the animated frames.
+    pub extent_yz_m: (f64, f64),
+    /// True when the rest pose decided the up axis.
+    pub up_from_rest_pose: bool,
+    /// The joints of the file (ROOT / JOINT and `#name:` End Sites), file order.
+    pub file_joints: Vec<String>,
+    /// The joints of the result, in its order.
+    pub kept: Vec<String>,
+    /// Joints of the file that are not in the result, file order.
+    pub dropped: Vec<String>,
+    /// Of `dropped`, the roots dropped as ground projections (see [`BvhImportOptions::joints`]).
+    pub ground_projection_roots: Vec<String>,
+    /// Of `dropped`, those whose position the result does not give: every dropped joint except those at a zero
+    /// OFFSET (and without moving position channels) from a kept joint, whose position is that joint's.
+    pub lost: Vec<String>,
+    /// True when the kept joints are not in file order.
+    pub reordered: bool,
+    /// Largest distance, over all frames and kept joints, between the result's FK position (f64 FK of the stored
+    /// values) and the file's own world position ([`Bvh::world`], in metres and +Y up), metres. The full
+    /// conversion gives float rounding here; selections that drop rotating joints with non-zero OFFSETs give
+    /// more (the dropped bones are straightened).
+    pub max_position_change_m: f64,
+    /// The kept joint where `max_position_change_m` occurs.
+    pub worst_joint: String,
+}
+
+impl BvhReport {
+    /// True when the result gives every joint of the file: nothing `lost` and no kept joint moved more than
+    /// [`LOSSLESS_TOL_M`] (dropped joints are zero-offset dummies, e.g. the official layout's `Spine2_Neck`).
+    pub fn is_lossless(&self) -> bool {
+        self.lost.is_empty() && self.max_position_change_m <= LOSSLESS_TOL_M
+    }
+
+    /// What was done, one line each, for users (each line starts with `file: `): the guessed unit and up axis,
+    /// the up rotation, dropped roots and joints with their cost.
+    pub fn messages(&self, file: &str) -> Vec<String> {
+        let mut out = Vec::new();
+        if self.unit_guessed {
+            out.push(format!("{file}: unit auto -> {} (rest-pose extent {:.2} m)", self.unit.label(), self.rest_extent_m));
+        }
+        let (sy, sz) = self.extent_yz_m;
+        let rotated = if self.up == BvhUp::Z { ", rotated -90° about X to +Y up" } else { "" };
+        if self.up_guessed {
+            let what = if self.up_from_rest_pose { "rest pose" } else { "animated joints (median)" };
+            out.push(format!("{file}: up auto -> {} ({what} {sy:.2} m along Y, {sz:.2} m along Z){rotated}", self.up.label()));
+        } else if self.up == BvhUp::Z {
+            out.push(format!("{file}: up Z{rotated}"));
+        }
+        for r in &self.ground_projection_roots {
+            out.push(format!(
+                "{file}: dropped the ground-projection root {r:?}: its motion is composed into {:?} (kept joints exact), its own trajectory is not kept",
+                self.kept.first().map(String::as_str).unwrap_or("")
+            ));
+        }
+        let others: Vec<&String> = self.dropped.iter().filter(|d| !self.ground_projection_roots.contains(d)).collect();
+        if !others.is_empty() {
+            out.push(format!(
+                "{file}: kept {} of {} joints{}; dropped {}: {}",
+                self.kept.len(),
+                self.file_joints.len(),
+                if self.reordered { " (reordered)" } else { "" },
+                others.len(),
+                name_list(&others)
+            ));
+            let lost: Vec<&String> = self.lost.iter().filter(|d| !self.ground_projection_roots.contains(d)).collect();
+            if lost.is_empty() {
+                out.push(format!("{file}: the dropped joints are zero-offset dummies: no position is lost"));
+            } else {
+                out.push(format!("{file}: positions of {} dropped joint(s) are lost: {}", lost.len(), name_list(&lost)));
+            }
+        }
+        if !self.dropped.is_empty() {
+            out.push(format!(
+                "{file}: max position change of the kept joints {:.2e} m (at {:?})",
+                self.max_position_change_m, self.worst_joint
+            ));
+        }
+        out
+    }
+}
+
+/// `a, b, c` (at most 12 names, then `… (N more)`).
+fn name_list(names: &[&String]) -> String {
+    let mut s: Vec<String> = names.iter().take(12).map(|n| n.to_string()).collect();
+    if names.len() > 12 {
+        s.push(format!("… ({} more)", names.len() - 12));
+    }
+    s.join(", ")
+}
+
+/// A BVH converted to the edge representation, with the report of what the conversion did.
+#[derive(Clone, Debug)]
+pub struct BvhConversion {
+    /// The kept joints.
+    pub skeleton: Skeleton,
+    /// The motion, metres, +Y up.
+    pub motion: Motion,
+    /// Unit, up axis, dropped joints and their cost.
+    pub report: BvhReport,
+}
+
+/// [`bvh_convert`] without the report.
+pub fn bvh_to_motion(bvh: &Bvh, opts: &BvhImportOptions) -> Result<(Skeleton, Motion)> {
+    bvh_convert(bvh, opts).map(|c| (c.skeleton, c.motion))
+}
+
+/// Map a BVH onto a model skeleton: keep only the joints `names` (End Site names allowed), in that order (parents
+/// before children; the first is the root), as [`bvh_convert`] with `opts.joints = Some(names)`. The report says
+/// which joints were dropped, which of them lose their positions and how far the kept joints move against the
+/// file (dropping a rotating joint with a non-zero OFFSET straightens that bone). Zero-offset dummies (the
+/// official layout's `Spine2_Neck`, the writer's `Parent_Child` joints) drop without loss.
+pub fn select_joints(bvh: &Bvh, names: &[String], opts: &BvhImportOptions) -> Result<(Skeleton, Motion, BvhReport)> {
+    let opts = BvhImportOptions { joints: Some(names.to_vec()), ..opts.clone() };
+    bvh_convert(bvh, &opts).map(|c| (c.skeleton, c.motion, c.report))
+}
+
+/// Convert a BVH to a skeleton and a motion in the MoDi edge representation (what the trainer's dataset uses),
+/// with a [`BvhReport`]:
+/// - joints: see [`BvhImportOptions::joints`] (default: every joint, file order);
+/// - skeleton: offset of a kept joint = sum of the OFFSETs from its nearest kept ancestor (exclusive) down to it,
+///   metres, in the file's axes; position channels of kept non-root joints must equal their OFFSET (within
+///   [`POSITION_CHANNEL_TOL_M`], else an error);
+/// - rotation 0 = `U ·` world rotation of the kept root, where `U` is [`BvhUp::to_y_up`]; rotation of kept joint
+///   `c` = `world_from_edge(parent'(c))^-1 · world(bvh_parent(c))`, i.e. the local rotation of `c`'s parent joint
+///   with the rotations of dropped joints in between composed in (identity for bones hanging directly under the
+///   root);
+/// - root positions: `U ·` the kept root's world position in metres (all position channels of it and its
+///   ancestors);
 /// - quaternion signs: `w >= 0` in the first frame, then `dot(q(t), q(t-1)) >= 0` (as `python/modi_py/dataset.py`);
 /// - contacts: the official heuristic (contact unless the foot moved ≥ 0.05 × its bone length between frames
 ///   `t-1` and `t+1`; first and last frame in contact).
 ///
-/// Exact (FK of the result = the file's joint positions) when the dropped joints between kept ones have zero
-/// OFFSET (dummies, e.g. the official layout's `Spine2_Neck`) or no rotation.
-pub fn bvh_to_motion(bvh: &Bvh, opts: &BvhImportOptions) -> Result<(Skeleton, Motion)> {
-    let unit = opts.unit.metres_per_unit(bvh);
+/// Exact (FK of the result = `U ·` the file's joint positions) when the dropped joints between kept ones have
+/// zero OFFSET (dummies) or no rotation; [`BvhReport::max_position_change_m`] measures it.
+pub fn bvh_convert(bvh: &Bvh, opts: &BvhImportOptions) -> Result<BvhConversion> {
+    let unit_kind = opts.unit.resolve(bvh);
+    let unit = unit_kind.metres();
     if !(unit.is_finite() && unit > 0.0) {
         return Err(MotionError::Invalid(format!("unit must be > 0 metres, found {unit}")));
     }
+    let (guessed_up, evidence, from_rest) = BvhUp::guess_explained(bvh);
+    let up = match opts.up {
+        BvhUp::Auto => guessed_up,
+        u => u,
+    };
+    let up_rot = up.to_y_up();
     let tol_units = POSITION_CHANNEL_TOL_M / unit;
-    let jasper: Option<Vec<String>> = crate::skeleton::JASPER_JOINTS
-        .iter()
-        .all(|n| bvh.joint_index(n).is_some())
-        .then(|| crate::skeleton::JASPER_JOINTS.iter().map(|s| s.to_string()).collect());
-    let keep: Vec<usize> = match opts.joints.as_ref().or(jasper.as_ref()) {
+    let is_joint = |j: usize| !bvh.joints[j].end_site || bvh.joints[j].named;
+    let mut ground_projection_roots = Vec::new();
+    let keep: Vec<usize> = match opts.joints.as_ref() {
         None => {
             // skip ground-projection roots: while the root has a single JOINT child whose position channels are
             // animated, that child becomes the root (its world transform includes the dropped root's)
@@ -539,14 +909,18 @@ pub fn bvh_to_motion(bvh: &Bvh, opts: &BvhImportOptions) -> Result<(Skeleton, Mo
                 let ch: Vec<usize> =
                     (root + 1..bvh.joints.len()).filter(|&c| bvh.joints[c].parent == Some(root) && !bvh.joints[c].end_site).collect();
                 if ch.len() == 1 && bvh.position_channel_deviation(ch[0]) > tol_units {
+                    ground_projection_roots.push(bvh.joints[root].name.clone());
                     root = ch[0];
                 } else {
                     break;
                 }
             }
+            let mut in_keep = vec![false; bvh.joints.len()];
+            in_keep[root] = true;
             let mut keep = vec![root];
             for j in root + 1..bvh.joints.len() {
-                if !bvh.joints[j].end_site && bvh.joints[j].parent.is_some_and(|p| keep.contains(&p)) {
+                if is_joint(j) && bvh.joints[j].parent.is_some_and(|p| in_keep[p]) {
+                    in_keep[j] = true;
                     keep.push(j);
                 }
             }
@@ -629,7 +1003,7 @@ pub fn bvh_to_motion(bvh: &Bvh, opts: &BvhImportOptions) -> Result<(Skeleton, Mo
     }
     let fps = opts.fps.unwrap_or(bvh.fps() as f32);
     let skeleton = Skeleton::new(
-        names,
+        names.clone(),
         parents.clone(),
         offsets.iter().map(|o| (*o * unit).as_vec3()).collect(),
         fps,
@@ -643,17 +1017,17 @@ pub fn bvh_to_motion(bvh: &Bvh, opts: &BvhImportOptions) -> Result<(Skeleton, Mo
         let (p, r) = bvh.world(t);
         for (i, &j) in keep.iter().enumerate() {
             if i == 0 {
-                wfe[0] = r[j];
-                rotations.push(r[j].normalize().as_quat());
+                wfe[0] = up_rot * r[j];
+                rotations.push(wfe[0].normalize().as_quat());
                 continue;
             }
             let bp = bvh.joints[j].parent.expect("non-root kept joint has a parent");
-            let w = r[bp];
+            let w = up_rot * r[bp];
             let q = wfe[parents[i] as usize].inverse() * w;
             wfe[i] = w;
             rotations.push(q.normalize().as_quat());
         }
-        root_positions.push((p[root] * unit).as_vec3());
+        root_positions.push((up_rot * (p[root] * unit)).as_vec3());
     }
     // sign convention of the trainer's dataset: w >= 0 in the first frame, then sign continuity over time
     for t in 0..bvh.frames {
@@ -667,7 +1041,58 @@ pub fn bvh_to_motion(bvh: &Bvh, opts: &BvhImportOptions) -> Result<(Skeleton, Mo
     }
     let mut motion = Motion::new(rotations, root_positions, Vec::new(), skeleton.foot_joints.len())?;
     motion.contacts = official_contacts(&skeleton, &motion)?;
-    Ok((skeleton, motion))
+    // the report: what was left out, and how far the kept joints are from the file's own world positions
+    let file_joints: Vec<usize> = (0..bvh.joints.len()).filter(|&j| is_joint(j)).collect();
+    let dropped: Vec<usize> = file_joints.iter().copied().filter(|&j| new_index[j] == usize::MAX).collect();
+    // a dropped joint keeps its position when it sits at a zero OFFSET from a kept (or such) joint
+    let mut coincides = vec![false; bvh.joints.len()];
+    for j in 0..bvh.joints.len() {
+        coincides[j] = new_index[j] != usize::MAX
+            || (bvh.joints[j].offset.length() * unit <= 1e-9
+                && bvh.position_channel_deviation(j) * unit <= 1e-9
+                && bvh.joints[j].parent.is_some_and(|p| coincides[p]));
+    }
+    let (mut max_change, mut worst) = (0.0f64, 0usize);
+    let mut pos = vec![DVec3::ZERO; n];
+    let mut wq = vec![DQuat::IDENTITY; n];
+    for t in 0..motion.frames {
+        let (p, _) = bvh.world(t);
+        for i in 0..n {
+            let q = motion.rotations[t * n + i].as_dquat();
+            if i == 0 {
+                wq[0] = q;
+                pos[0] = motion.root_positions[t].as_dvec3();
+            } else {
+                let par = skeleton.parents[i] as usize;
+                wq[i] = wq[par] * q;
+                pos[i] = pos[par] + wq[i] * skeleton.offsets_m[i].as_dvec3();
+            }
+            let d = (pos[i] - up_rot * (p[keep[i]] * unit)).length();
+            if d > max_change {
+                (max_change, worst) = (d, i);
+            }
+        }
+    }
+    let name = |j: &usize| bvh.joints[*j].name.clone();
+    let report = BvhReport {
+        unit: unit_kind,
+        metres_per_unit: unit,
+        unit_guessed: opts.unit == BvhUnit::AutoHumanoid,
+        rest_extent_m: BvhUnit::rest_extent(bvh) * unit,
+        up,
+        up_guessed: opts.up == BvhUp::Auto,
+        extent_yz_m: (evidence.0 * unit, evidence.1 * unit),
+        up_from_rest_pose: from_rest,
+        file_joints: file_joints.iter().map(name).collect(),
+        kept: names,
+        dropped: dropped.iter().map(name).collect(),
+        ground_projection_roots,
+        lost: dropped.iter().filter(|&&j| !coincides[j]).map(name).collect(),
+        reordered: keep.windows(2).any(|w| w[0] > w[1]),
+        max_position_change_m: max_change,
+        worst_joint: skeleton.joint_names[worst].clone(),
+    };
+    Ok(BvhConversion { skeleton, motion, report })
 }
 
 /// Contact labels by the official heuristic (reference §2.1), `(T, F)` 0/1: a foot is in contact at frame `t`

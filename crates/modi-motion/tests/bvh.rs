@@ -5,7 +5,9 @@ mod common;
 
 use common::*;
 use glam::{DMat3, DVec3, Vec3};
-use modi_motion::bvh::{Bvh, BvhImportOptions, BvhLayout, BvhUnit, BvhWriteOptions, bvh_string, bvh_to_motion, write_bvh};
+use modi_motion::bvh::{
+    Bvh, BvhImportOptions, BvhLayout, BvhUnit, BvhUp, BvhWriteOptions, bvh_convert, bvh_string, bvh_to_motion, select_joints, write_bvh,
+};
 use modi_motion::skeleton::{JASPER_JOINTS, JASPER_OFFSETS_CM};
 use modi_motion::{BranchMode, MotionError, Skeleton, fk_positions};
 
@@ -13,8 +15,10 @@ const TOL_M: f32 = 1e-4;
 
 fn reimport(text: &str, skel: &Skeleton, unit: BvhUnit) -> (Skeleton, modi_motion::Motion) {
     let bvh = Bvh::parse(text, "roundtrip.bvh").unwrap();
+    // the writer's files are +Y up; random motions may lie in any direction, so the up axis is not guessed
     let opts = BvhImportOptions {
         unit,
+        up: BvhUp::Y,
         joints: Some(skel.joint_names.clone()),
         feet: skel.foot_joints.iter().map(|&f| skel.joint_names[f].clone()).collect(),
         fps: None,
@@ -216,7 +220,7 @@ fn parser_variants_match_hand_fk() {
         assert!(err < 1e-6, "joint-space FK vs hand matrices: {err} cm");
         // conversion to the edge representation (cm -> m), optionally dropping the dummy
         let names: Vec<String> = js.iter().map(|j| j.name.to_string()).filter(|n| !(drop && n == "z")).collect();
-        let opts = BvhImportOptions { unit: BvhUnit::Centimetres, joints: Some(names.clone()), feet: vec!["f".into()], fps: None };
+        let opts = BvhImportOptions { unit: BvhUnit::Centimetres, up: BvhUp::Y, joints: Some(names.clone()), feet: vec!["f".into()], fps: None };
         let (s, m) = bvh_to_motion(&bvh, &opts).unwrap();
         assert_eq!(s.joint_names, names);
         assert!((s.fps - 30.0).abs() < 1e-3);
@@ -319,7 +323,7 @@ fn malformed_bvh_errors_name_file_and_line() {
         assert!(e.contains(path) && e.contains(what), "{e}");
     }
     // End Sites can be selected by their generated name
-    let (s, _) = bvh_to_motion(&bvh, &BvhImportOptions { joints: Some(vec!["r".into(), "a".into(), "a_end".into()]), feet: vec!["a_end".into()], unit: BvhUnit::Metres, fps: None }).unwrap();
+    let (s, _) = bvh_to_motion(&bvh, &BvhImportOptions { joints: Some(vec!["r".into(), "a".into(), "a_end".into()]), feet: vec!["a_end".into()], unit: BvhUnit::Metres, up: BvhUp::Y, fps: None }).unwrap();
     assert_eq!(s.joint_names, ["r", "a", "a_end"]);
     assert!((s.fps - 2.0).abs() < 1e-6);
 }
@@ -349,17 +353,24 @@ fn fixtures_parse_convert_and_export() {
         let bvh = Bvh::read(&path).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(bvh.frames, frames, "{name}");
         assert_eq!(bvh.joints.iter().filter(|j| !j.end_site).count(), joints, "{name}");
-        let (s, m) = bvh_to_motion(&bvh, &BvhImportOptions { unit: BvhUnit::Centimetres, ..Default::default() }).unwrap();
+        let conv = bvh_convert(&bvh, &BvhImportOptions { unit: BvhUnit::Centimetres, ..Default::default() }).unwrap();
+        let (s, m) = (conv.skeleton, conv.motion);
+        assert_eq!(conv.report.up, BvhUp::Y, "{name}: every fixture is Y-up ({:?})", conv.report);
         // edge FK == the file's own FK (every joint kept, except Bandai's ground projection `joint_Root`)
         let fk = fk_positions(&s, &m).unwrap();
         let kept: Vec<usize> = s.joint_names.iter().map(|n| bvh.joint_index(n).unwrap()).collect();
-        // Bandai drops its ground projection joint_Root; the official MoDi file gets the 20-joint Jasper selection
+        // Bandai drops its ground projection joint_Root (reported); the official MoDi file keeps its 6 dummies and
+        // its 5 named End Sites (Head, hands, feet): no automatic Jasper selection
         let want = match name {
             n if n.starts_with("NC_bandai") => joints - 1,
-            n if n.starts_with("modi_") => 20,
+            n if n.starts_with("modi_") => joints + 5,
             _ => joints,
         };
         assert_eq!(kept.len(), want, "{name}");
+        assert!(kept.windows(2).all(|w| w[0] < w[1]), "{name}: file order");
+        let gp: Vec<&str> = conv.report.ground_projection_roots.iter().map(String::as_str).collect();
+        assert_eq!(gp, if name.starts_with("NC_bandai") { vec!["joint_Root"] } else { vec![] }, "{name}");
+        assert_eq!(conv.report.dropped.len(), gp.len(), "{name}: {:?}", conv.report.dropped);
         let mut e = 0.0f32;
         for t in 0..frames {
             let (p, _) = bvh.world(t);
@@ -367,9 +378,15 @@ fn fixtures_parse_convert_and_export() {
                 e = e.max((fk[t * s.len() + i] - (p[j] * 0.01).as_vec3()).length());
             }
         }
-        println!("{name}: edge FK vs file FK {e:.2e} m, auto unit {} m", BvhUnit::AutoHumanoid.metres_per_unit(&bvh));
+        println!(
+            "{name}: {} joints, edge FK vs file FK {e:.2e} m (report {:.2e} m), auto unit {} m",
+            kept.len(),
+            conv.report.max_position_change_m,
+            BvhUnit::AutoHumanoid.metres_per_unit(&bvh)
+        );
         // Bandai's non-root position channels equal the OFFSETs up to rounding of the file
-        assert!(e <= TOL_M, "{name}: {e}");
+        assert!(e <= 1e-5, "{name}: {e}");
+        assert!((conv.report.max_position_change_m - e as f64).abs() < 2e-6, "{name}: report {:?} vs {e}", conv.report.max_position_change_m);
         // export as glTF (validated below) and as generic BVH, and read that back
         let glb = out.path().join(name.replace(".bvh", ".glb"));
         modi_motion::write_gltf(&glb, &s, &[modi_motion::Clip { name, motion: &m }], &Default::default()).unwrap();
@@ -385,16 +402,23 @@ fn fixtures_parse_convert_and_export() {
     let all: Vec<String> = bandai.joints.iter().filter(|j| !j.end_site).map(|j| j.name.clone()).collect();
     let e = bvh_to_motion(&bandai, &BvhImportOptions { joints: Some(all), ..Default::default() }).unwrap_err();
     assert!(e.to_string().contains("\"Hips\" has animated position channels"), "{e}");
-    // the official MoDi file: select the 20 Jasper joints (dummies dropped, End Sites Head / hands / feet kept)
+    // the official MoDi file: map onto the 20 Jasper joints explicitly (dummies dropped, End Sites Head / hands /
+    // feet kept); the report lists the 6 dummies, loses nothing and moves nothing
     let bvh = Bvh::read(&fx.join("modi_generated_mixamo_30441.bvh")).unwrap();
     let opts = BvhImportOptions {
         unit: BvhUnit::Centimetres,
-        joints: Some(JASPER_JOINTS.iter().map(|s| s.to_string()).collect()),
         feet: vec!["LeftFoot".into(), "RightFoot".into()],
         fps: Some(30.0),
+        ..Default::default()
     };
-    let (s, m) = bvh_to_motion(&bvh, &opts).unwrap();
+    let jasper: Vec<String> = JASPER_JOINTS.iter().map(|s| s.to_string()).collect();
+    let (s, m, rep) = select_joints(&bvh, &jasper, &opts).unwrap();
     assert!(s.is_jasper());
+    let dummies: Vec<String> = bvh.joints.iter().filter(|j| !j.end_site && !JASPER_JOINTS.contains(&j.name.as_str())).map(|j| j.name.clone()).collect();
+    assert_eq!(dummies.len(), 6);
+    assert_eq!(rep.dropped, dummies);
+    assert!(rep.lost.is_empty() && rep.is_lossless(), "{rep:?}");
+    println!("official fixture -> Jasper: dropped {:?}, max position change {:.2e} m", rep.dropped, rep.max_position_change_m);
     for (o, want) in s.offsets_m.iter().zip(JASPER_OFFSETS_CM).skip(1) {
         assert!((*o - Vec3::from_array(want) * 0.01).length() < 1e-7);
     }
@@ -496,7 +520,8 @@ fn random_skeletons_round_trip_through_bvh_and_gltf() {
             assert_eq!(s2.parents, s.parents, "seed {seed}");
             worst_bvh = worst_bvh.max(max_dist(&fk, &fk_positions(&s2, &m2).unwrap()));
         }
-        let opts = modi_motion::GltfOptions { anim_only: seed % 2 == 0, ..Default::default() };
+        // the clip where it is (no floor placement), on the default standing rest pose: world positions unchanged
+        let opts = modi_motion::GltfOptions { anim_only: seed % 2 == 0, ground: modi_motion::Ground::Raw, ..Default::default() };
         let bytes = modi_motion::gltf_bytes(&s, &[modi_motion::Clip { name: "c", motion: &m }], &opts, modi_motion::GltfFormat::Glb).unwrap();
         worst_gltf = worst_gltf.max(gltf_world_error(&bytes, &s, &m, &fk));
         let path = dir.path().join(format!("random_{seed}.glb"));
@@ -588,7 +613,13 @@ fn bandai_conversion_matches_the_python_dataset() {
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let names: Vec<String> = v["names"].as_array().unwrap().iter().map(|x| x.as_str().unwrap().to_string()).collect();
     let bvh = Bvh::read(&path).unwrap();
-    let opts = BvhImportOptions { unit: BvhUnit::Centimetres, joints: Some(names.clone()), feet: vec!["Foot_L".into(), "Foot_R".into()], fps: None };
+    let opts = BvhImportOptions {
+        unit: BvhUnit::Centimetres,
+        up: BvhUp::Y,
+        joints: Some(names.clone()),
+        feet: vec!["Foot_L".into(), "Foot_R".into()],
+        fps: None,
+    };
     let (s, m) = bvh_to_motion(&bvh, &opts).unwrap();
     let py_parents: Vec<i32> = v["parents"].as_array().unwrap().iter().map(|x| x.as_i64().unwrap() as i32).collect();
     assert_eq!(s.parents, py_parents);
@@ -611,4 +642,340 @@ fn bandai_conversion_matches_the_python_dataset() {
     }
     println!("Bandai vs python dataset: quaternion {eq:.2e}, root {ep:.2e} m, contacts {ec}");
     assert!(eq < 1e-5 && ep < 1e-6 && ec == 0.0, "quat {eq}, root {ep}, contacts {ec}");
+}
+
+// ---- conversion without silent loss (issue 11) ----
+
+/// Rest-pose world positions (sum of offsets along the chain) of a skeleton, metres.
+fn rest_positions(s: &Skeleton) -> Vec<Vec3> {
+    let mut p = vec![Vec3::ZERO; s.len()];
+    for i in 1..s.len() {
+        p[i] = p[s.parents[i] as usize] + s.offsets_m[i];
+    }
+    p
+}
+
+/// Largest bounding-box extent of points.
+fn extent(p: &[Vec3]) -> f32 {
+    let lo = p.iter().fold(Vec3::splat(f32::INFINITY), |a, b| a.min(*b));
+    let hi = p.iter().fold(Vec3::splat(f32::NEG_INFINITY), |a, b| a.max(*b));
+    (hi - lo).max_element()
+}
+
+/// The ROOT / JOINT names of a BVH text, read line by line (independent of the parser).
+fn joint_lines(text: &str) -> Vec<String> {
+    text.lines()
+        .filter_map(|l| {
+            let mut w = l.split_whitespace();
+            match w.next() {
+                Some("ROOT") | Some("JOINT") => Some(w.collect::<Vec<_>>().join(" ")),
+                _ => None,
+            }
+        })
+        .collect()
+}
+
+#[test]
+fn bom_cr_only_and_tab_keywords_parse_to_the_same_motion() {
+    let js = variant_joints(&[]);
+    let (plain, oracle) = variant(&js, 9, false, "\t", 4242);
+    let base = Bvh::parse(&plain, "plain.bvh").unwrap();
+    let names: Vec<String> = js.iter().map(|j| j.name.to_string()).collect();
+    let opts = BvhImportOptions { unit: BvhUnit::Centimetres, up: BvhUp::Y, ..Default::default() };
+    let (s0, m0) = bvh_to_motion(&base, &opts).unwrap();
+    assert_eq!(s0.joint_names, names, "every joint in file order");
+    // the plain file's motion is right (against hand-written matrices), so equal motions below are right too
+    let fk = fk_positions(&s0, &m0).unwrap();
+    let mut e = 0.0f32;
+    for t in 0..9 {
+        for i in 0..names.len() {
+            e = e.max((fk[t * names.len() + i] - (oracle[t][i] * 0.01).as_vec3()).length());
+        }
+    }
+    assert!(e < 1e-5, "plain file FK vs hand FK {e}");
+    let tabbed = plain.replace("Frame Time:", "Frame\tTime:").replace("Frames: ", "Frames:\t");
+    let variants = [
+        ("BOM", format!("\u{feff}{plain}")),
+        ("CR only", plain.replace('\n', "\r")),
+        ("CRLF", plain.replace('\n', "\r\n")),
+        ("Frame<TAB>Time, Frames:<TAB>", tabbed.clone()),
+        ("spaces, tab before the colon, upper case", plain.replace("Frame Time:", "FRAME   TIME\t:")),
+        ("all at once", format!("\u{feff}{}", tabbed.replace('\n', "\r"))),
+    ];
+    for (what, text) in variants {
+        assert_ne!(text, plain);
+        let b = Bvh::parse(&text, "v.bvh").unwrap_or_else(|e| panic!("{what}: {e}"));
+        assert_eq!(b, base, "{what}: same joints, lines, channels and values");
+        let (s, m) = bvh_to_motion(&b, &opts).unwrap();
+        assert_eq!(s.joint_names, s0.joint_names, "{what}");
+        assert_eq!(s.offsets_m, s0.offsets_m, "{what}");
+        assert_eq!(m.rotations, m0.rotations, "{what}");
+        assert_eq!(m.root_positions, m0.root_positions, "{what}");
+        assert!((b.frame_time - 0.0333333).abs() < 1e-12, "{what}");
+    }
+    // the BOM is only skipped at the start; in the middle it stays an error
+    let (_, msg) = bvh_err(&plain.replacen("ROOT", "\u{feff}ROOT", 1));
+    assert!(msg.contains("unexpected"), "{msg}");
+}
+
+#[test]
+fn missing_or_repeated_offset_is_an_error_naming_joint_and_line() {
+    // GOOD: line 2 ROOT r, 4 its OFFSET, 6 JOINT a, 8 its OFFSET, 10 End Site, 12 its OFFSET
+    let no_a = GOOD.replace("    OFFSET 0 1 0\n    CHANNELS", "    CHANNELS");
+    let (line, msg) = bvh_err(&no_a);
+    assert_eq!(msg, "joint \"a\" (line 6) has no OFFSET");
+    assert_eq!(line, 13, "reported where joint a closes");
+    let no_root = GOOD.replace("  OFFSET 0 0 0\n", "");
+    let (line, msg) = bvh_err(&no_root);
+    assert_eq!((line, msg.as_str()), (14, "joint \"r\" (line 2) has no OFFSET"));
+    let no_end = GOOD.replace("      OFFSET 0 1 0\n", "");
+    let (_, msg) = bvh_err(&no_end);
+    assert_eq!(msg, "End Site \"a_end\" (line 10) has no OFFSET");
+    let twice = GOOD.replace("    OFFSET 0 1 0\n    CHANNELS", "    OFFSET 0 1 0\n    OFFSET 0 2 0\n    CHANNELS");
+    let (line, msg) = bvh_err(&twice);
+    assert_eq!((line, msg.as_str()), (9, "joint \"a\" (line 6) has a second OFFSET"));
+    let e = MotionError::Bvh { file: "bad.bvh".into(), line: 13, msg: "joint \"a\" (line 6) has no OFFSET".into() };
+    assert_eq!(e.to_string(), "bad.bvh:13: joint \"a\" (line 6) has no OFFSET");
+}
+
+#[test]
+fn cmu_file_keeps_every_joint_in_file_order_and_its_world_positions() {
+    let Some(dir) = data_dir() else {
+        eprintln!("MODI_DATA_DIR not set: skipping the CMU every-joint test");
+        return;
+    };
+    let path = dir.join("fixtures/cmu_01_01_jump_30fps_120f.bvh");
+    let text = std::fs::read_to_string(&path).unwrap();
+    let want = joint_lines(&text);
+    assert_eq!(want.len(), 31, "ROOT/JOINT lines of the file");
+    let bvh = Bvh::read(&path).unwrap();
+    let conv = bvh_convert(&bvh, &BvhImportOptions::default()).unwrap();
+    assert_eq!(conv.skeleton.joint_names, want);
+    let r = &conv.report;
+    assert_eq!((r.unit, r.up), (BvhUnit::Custom(modi_motion::bvh::CMU_UNIT_M), BvhUp::Y), "{r:?}");
+    assert!(r.dropped.is_empty() && r.lost.is_empty() && !r.reordered && r.is_lossless(), "{r:?}");
+    assert_eq!(r.file_joints, want);
+    // FK of the conversion == the file's own world positions
+    let fk = fk_positions(&conv.skeleton, &conv.motion).unwrap();
+    let n = want.len();
+    let mut e = 0.0f64;
+    for t in 0..bvh.frames {
+        let (p, _) = bvh.world(t);
+        for (i, name) in want.iter().enumerate() {
+            let w = p[bvh.joint_index(name).unwrap()] * r.metres_per_unit;
+            e = e.max((fk[t * n + i].as_dvec3() - w).length());
+        }
+    }
+    println!("CMU 01_01: {n} joints in file order, FK vs Bvh::world {e:.2e} m");
+    assert!(e <= 1e-5, "{e}");
+    println!("{}", r.messages("cmu.bvh").join("\n"));
+    assert!(r.messages("cmu.bvh")[0].starts_with("cmu.bvh: unit auto -> CMU unit (0.056444 m) (rest-pose extent 1.47 m)"), "{:?}", r.messages("x"));
+
+    // mapping onto a subset is an explicit, reported step: LowerBack has a zero OFFSET (dropping it is exact),
+    // Spine does not (dropping it straightens the back: the upper body moves)
+    let sel: Vec<String> = want.iter().filter(|n| *n != "LowerBack").cloned().collect();
+    let (s, m, rep) = select_joints(&bvh, &sel, &BvhImportOptions::default()).unwrap();
+    assert_eq!(s.joint_names, sel);
+    assert_eq!(rep.dropped, ["LowerBack"]);
+    assert!(rep.lost.is_empty() && rep.is_lossless(), "{rep:?}");
+    let measured = |s: &Skeleton, m: &modi_motion::Motion| {
+        let fk = fk_positions(s, m).unwrap();
+        let mut e = 0.0f64;
+        for t in 0..bvh.frames {
+            let (p, _) = bvh.world(t);
+            for (i, name) in s.joint_names.iter().enumerate() {
+                e = e.max((fk[t * s.len() + i].as_dvec3() - p[bvh.joint_index(name).unwrap()] * CMU).length());
+            }
+        }
+        e
+    };
+    const CMU: f64 = modi_motion::bvh::CMU_UNIT_M;
+    assert!(measured(&s, &m) <= 1e-5);
+    let sel: Vec<String> = want.iter().filter(|n| *n != "Spine").cloned().collect();
+    let (s, m, rep) = select_joints(&bvh, &sel, &BvhImportOptions::default()).unwrap();
+    let e = measured(&s, &m);
+    println!("CMU without Spine: report {:.4} m at {}, measured {e:.4} m", rep.max_position_change_m, rep.worst_joint);
+    assert_eq!(rep.dropped, ["Spine"]);
+    assert_eq!(rep.lost, ["Spine"]);
+    assert!(!rep.is_lossless());
+    assert!(e > 1e-3, "dropping a rotating bone moves the joints above it ({e} m)");
+    assert!((rep.max_position_change_m - e).abs() < 1e-5, "report {} vs measured {e}", rep.max_position_change_m);
+    // the joint that moved most is above the dropped bone (Spine1 or below it); the legs did not move
+    let mut j = s.joint_index(&rep.worst_joint).unwrap() as i32;
+    while j >= 0 && s.joint_names[j as usize] != "Spine1" {
+        j = s.parents[j as usize];
+    }
+    assert!(j >= 0, "{} is not above Spine", rep.worst_joint);
+    // reordering is reported too
+    // the spine subtree (LowerBack ..) before the legs (LHipJoint ..), both below Hips
+    let lower_back = want.iter().position(|n| n == "LowerBack").unwrap();
+    let sel: Vec<String> = [&want[..1], &want[lower_back..], &want[1..lower_back]].concat();
+    let (_, _, rep) = select_joints(&bvh, &sel, &BvhImportOptions::default()).unwrap();
+    assert!(rep.reordered && rep.dropped.is_empty() && rep.is_lossless(), "{rep:?}");
+}
+
+/// Jasper's proportions scaled to `height` m (head to feet), optionally with other names (generic layout).
+fn humanoid(height: f32, rename: bool) -> Skeleton {
+    let j = Skeleton::jasper();
+    let p = rest_positions(&j);
+    let (lo, hi) = p.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), q| (a.min(q.y), b.max(q.y)));
+    let k = height / (hi - lo);
+    let names = if rename { j.joint_names.iter().map(|n| format!("c_{n}")).collect() } else { j.joint_names.clone() };
+    Skeleton::new(names, j.parents.clone(), j.offsets_m.iter().map(|o| *o * k).collect(), 30.0, j.foot_joints.clone()).unwrap()
+}
+
+/// Largest distance between the rest positions of `a`'s joints and the same-named joints of `b` (root-relative).
+fn rest_error(a: &Skeleton, b: &Skeleton) -> (f32, f32) {
+    let (pa, pb) = (rest_positions(a), rest_positions(b));
+    let mut e = 0.0f32;
+    let mut same = Vec::new();
+    for (i, n) in a.joint_names.iter().enumerate() {
+        let j = b.joint_index(n).unwrap_or_else(|| panic!("{n} missing"));
+        e = e.max((pa[i] - pb[j]).length());
+        same.push(pb[j]);
+    }
+    (e, extent(&same) / extent(&pa))
+}
+
+#[test]
+fn bvh_round_trips_keep_size_and_joint_count() {
+    let mut lines = Vec::new();
+    for h in [0.5f32, 0.75, 1.0, 1.1, 1.27, 1.5, 1.7, 2.0, 2.5] {
+        for rename in [false, true] {
+            let s = humanoid(h, rename);
+            let m = random_motion(&s, 6, (h * 100.0) as u64);
+            // written in centimetres, read back with every option on auto
+            let text = bvh_string(&s, &m, &BvhWriteOptions::default()).unwrap();
+            let c1 = bvh_convert(&Bvh::parse(&text, "a.bvh").unwrap(), &BvhImportOptions::default()).unwrap();
+            assert_eq!((c1.report.unit, c1.report.up), (BvhUnit::Centimetres, BvhUp::Y), "{h} m: {:?}", c1.report);
+            let (e, ratio) = rest_error(&s, &c1.skeleton);
+            assert!(e <= 1e-6 * h && (ratio - 1.0).abs() <= 1e-6, "{h} m: rest error {e}, size ratio {ratio}");
+            // every joint of the file came back: the 20 + the 6 zero-offset dummies the writer put at the branching
+            // Hips and Spine2 (official layout: always, leaves as named End Sites; generic: the children differ)
+            assert_eq!(c1.skeleton.joint_names, c1.report.file_joints);
+            assert_eq!(c1.skeleton.len(), 26, "{h} m");
+            let fk_err = {
+                let (fa, fb) = (fk_positions(&s, &m).unwrap(), fk_positions(&c1.skeleton, &c1.motion).unwrap());
+                let mut e = 0.0f32;
+                for t in 0..m.frames {
+                    for (i, n) in s.joint_names.iter().enumerate() {
+                        e = e.max((fa[t * s.len() + i] - fb[t * c1.skeleton.len() + c1.skeleton.joint_index(n).unwrap()]).length());
+                    }
+                }
+                e
+            };
+            assert!(fk_err <= TOL_M, "{h} m: FK {fk_err}");
+            // BVH -> motion -> BVH -> motion: the same joints, the same size, the same BVH joints
+            let text2 = bvh_string(&c1.skeleton, &c1.motion, &BvhWriteOptions::default()).unwrap();
+            let c2 = bvh_convert(&Bvh::parse(&text2, "b.bvh").unwrap(), &BvhImportOptions::default()).unwrap();
+            assert_eq!(c2.skeleton.joint_names, c1.skeleton.joint_names, "{h} m");
+            let (e2, ratio2) = rest_error(&c1.skeleton, &c2.skeleton);
+            assert!(e2 <= 1e-6 * h && (ratio2 - 1.0).abs() <= 1e-6, "{h} m: second trip {e2}, {ratio2}");
+            let text3 = bvh_string(&c2.skeleton, &c2.motion, &BvhWriteOptions::default()).unwrap();
+            assert_eq!(joint_lines(&text3), joint_lines(&text2), "{h} m");
+            lines.push(format!(
+                "{h:.2} m {}: {} joints, size ratio - 1 = {:.1e} then {:.1e}, rest error {e:.1e} m",
+                if rename { "generic " } else { "official" },
+                c1.skeleton.len(),
+                ratio - 1.0,
+                ratio2 - 1.0
+            ));
+        }
+    }
+    println!("{}", lines.join("\n"));
+    // the issue's case: a 1.1 m skeleton in a metres file, read with --unit m, written (cm) and read with auto
+    let s = humanoid(1.1, true);
+    let m = random_motion(&s, 4, 11);
+    let metres = bvh_string(&s, &m, &BvhWriteOptions { unit_m: 1.0, ..Default::default() }).unwrap();
+    let bvh = Bvh::parse(&metres, "m.bvh").unwrap();
+    assert_eq!(BvhUnit::guess(&bvh), BvhUnit::Metres);
+    let c1 = bvh_convert(&bvh, &BvhImportOptions { unit: BvhUnit::Metres, ..Default::default() }).unwrap();
+    let cm = bvh_string(&c1.skeleton, &c1.motion, &BvhWriteOptions::default()).unwrap();
+    let c2 = bvh_convert(&Bvh::parse(&cm, "cm.bvh").unwrap(), &BvhImportOptions::default()).unwrap();
+    let (e, ratio) = rest_error(&s, &c2.skeleton);
+    println!("1.1 m read in m, written in cm, read with auto: unit {:?}, size ratio - 1 = {:.1e}", c2.report.unit, ratio - 1.0);
+    assert_eq!(c2.report.unit, BvhUnit::Centimetres);
+    assert!(e <= 1.1e-6 && (ratio - 1.0).abs() <= 1e-6, "{e} {ratio}");
+    // millimetres are recognised; inches are not guessed (documented): an adult in inches reads as cm
+    let mm = bvh_string(&s, &m, &BvhWriteOptions { unit_m: 0.001, ..Default::default() }).unwrap();
+    assert_eq!(BvhUnit::guess(&Bvh::parse(&mm, "mm.bvh").unwrap()), BvhUnit::Millimetres);
+    let inch = bvh_string(&humanoid(1.7, true), &m, &BvhWriteOptions { unit_m: 0.0254, ..Default::default() }).unwrap();
+    let inch = Bvh::parse(&inch, "in.bvh").unwrap();
+    assert_eq!(BvhUnit::guess(&inch), BvhUnit::Centimetres);
+    let c = bvh_convert(&inch, &BvhImportOptions { unit: BvhUnit::Inches, ..Default::default() }).unwrap();
+    let (e, _) = rest_error(&humanoid(1.7, true), &c.skeleton);
+    assert!(e < 2e-6, "--unit in: {e}");
+}
+
+#[test]
+fn z_up_files_stand_up_exactly() {
+    use std::f32::consts::FRAC_PI_2;
+    // a Y-up character made Z-up: offsets, rotations (conjugated) and root rotated by +90° about X
+    let s = Skeleton::jasper();
+    let m = random_motion(&s, 12, 99);
+    let a = glam::Quat::from_rotation_x(FRAC_PI_2);
+    let sz = Skeleton::new(s.joint_names.clone(), s.parents.clone(), s.offsets_m.iter().map(|o| a * *o).collect(), s.fps, s.foot_joints.clone()).unwrap();
+    let mz = modi_motion::Motion::new(
+        m.rotations.iter().map(|q| (a * *q * a.inverse()).normalize()).collect(),
+        m.root_positions.iter().map(|p| a * *p).collect(),
+        m.contacts.clone(),
+        s.foot_joints.len(),
+    )
+    .unwrap();
+    let text = bvh_string(&sz, &mz, &BvhWriteOptions::default()).unwrap();
+    let bvh = Bvh::parse(&text, "z.bvh").unwrap();
+    let conv = bvh_convert(&bvh, &BvhImportOptions::default()).unwrap();
+    let r = &conv.report;
+    assert_eq!((r.up, r.up_guessed, r.up_from_rest_pose), (BvhUp::Z, true, true), "{r:?}");
+    println!("{}", r.messages("z.bvh").join("\n"));
+    // oracle: the file's own world positions turned by hand, (x, y, z) -> (x, z, -y): +Z up becomes +Y up and
+    // the Z-up front (-Y) becomes +Z
+    let fk = fk_positions(&conv.skeleton, &conv.motion).unwrap();
+    let n = conv.skeleton.len();
+    let mut e = 0.0f64;
+    for t in 0..bvh.frames {
+        let (p, _) = bvh.world(t);
+        for (i, name) in conv.skeleton.joint_names.iter().enumerate() {
+            let w = p[bvh.joint_index(name).unwrap()] * 0.01;
+            e = e.max((fk[t * n + i].as_dvec3() - DVec3::new(w.x, w.z, -w.y)).length());
+        }
+    }
+    println!("Z-up file -> +Y up: FK vs hand-rotated file FK {e:.2e} m");
+    assert!(e <= 1e-5, "{e}");
+    // which is the original Y-up motion again
+    let f0 = fk_positions(&s, &m).unwrap();
+    let mut e0 = 0.0f32;
+    for t in 0..m.frames {
+        for (i, name) in s.joint_names.iter().enumerate() {
+            e0 = e0.max((f0[t * 20 + i] - fk[t * n + conv.skeleton.joint_index(name).unwrap()]).length());
+        }
+    }
+    assert!(e0 <= TOL_M, "{e0}");
+    // the character in its rest pose (identity rotations) stands along +Z in the file and along +Y after
+    let still = modi_motion::Motion::new(vec![glam::Quat::IDENTITY; 40], vec![Vec3::new(0.0, 0.0, 0.9); 2], vec![1.0; 4], 2).unwrap();
+    let sbvh = Bvh::parse(&bvh_string(&sz, &still, &BvhWriteOptions::default()).unwrap(), "still.bvh").unwrap();
+    let (ps, _) = sbvh.world(0);
+    let (fh, fp) = (ps[sbvh.joint_index("Head").unwrap()], ps[0]);
+    assert!(fh.z - fp.z > 40.0 && (fh.y - fp.y).abs() < 5.0, "the file stands along +Z: head - hips = {:?} cm", fh - fp);
+    let st = bvh_convert(&sbvh, &BvhImportOptions::default()).unwrap();
+    let fs = fk_positions(&st.skeleton, &st.motion).unwrap();
+    let d = fs[st.skeleton.joint_index("Head").unwrap()] - fs[0];
+    println!("standing rest pose after the conversion: head - hips = {d:?} m");
+    assert!(d.y > 0.4 && d.z.abs() < 0.05, "stands along +Y: {d:?}");
+    let head = conv.skeleton.joint_index("Head").unwrap();
+    let y = bvh_convert(&bvh, &BvhImportOptions { up: BvhUp::Y, ..Default::default() }).unwrap();
+    assert_eq!((y.report.up, y.report.up_guessed), (BvhUp::Y, false));
+    let fy = fk_positions(&y.skeleton, &y.motion).unwrap();
+    let (p0, _) = bvh.world(0);
+    let w = p0[bvh.joint_index("Head").unwrap()] * 0.01;
+    assert!((fy[head].as_dvec3() - w).length() < 1e-5, "--up y keeps the file's axes");
+    // and an explicit --up z on a Y-up file rotates it the same way (no guessing involved)
+    let yfile = Bvh::parse(&bvh_string(&s, &m, &BvhWriteOptions::default()).unwrap(), "y.bvh").unwrap();
+    assert_eq!(BvhUp::guess(&yfile), BvhUp::Y);
+    let forced = bvh_convert(&yfile, &BvhImportOptions { up: BvhUp::Z, ..Default::default() }).unwrap();
+    let ff = fk_positions(&forced.skeleton, &forced.motion).unwrap();
+    let (py, _) = yfile.world(3);
+    let w = py[yfile.joint_index("Head").unwrap()] * 0.01;
+    let got = ff[3 * forced.skeleton.len() + forced.skeleton.joint_index("Head").unwrap()].as_dvec3();
+    assert!((got - DVec3::new(w.x, w.z, -w.y)).length() < 1e-5);
 }
