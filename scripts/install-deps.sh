@@ -24,11 +24,12 @@ if [ ${#need_apt[@]} -gt 0 ]; then
 fi
 
 # Blender's own glTF / BVH importers check that the exports (and their standing bind pose) import as written
-if ! command -v blender >/dev/null 2>&1; then
-  echo "install-deps: apt-get install blender"
+# (its glTF importer needs Debian's python3-numpy, which --no-install-recommends leaves out)
+if ! command -v blender >/dev/null 2>&1 || ! dpkg -s python3-numpy >/dev/null 2>&1; then
+  echo "install-deps: apt-get install blender python3-numpy"
   export DEBIAN_FRONTEND=noninteractive
   [ ${#need_apt[@]} -gt 0 ] || apt-get update -qq
-  apt-get install -y -qq --no-install-recommends blender >/dev/null
+  apt-get install -y -qq --no-install-recommends blender python3-numpy >/dev/null
 fi
 
 if ! command -v cargo >/dev/null 2>&1; then

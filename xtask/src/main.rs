@@ -6,6 +6,7 @@
 //! pass by skipping silently; it then runs the suites with `CI=1`, the tests' own "tool required" mode.
 //! `cargo xtask test --allow-skips` runs without the missing tools (their tests skip loudly) and says which.
 //! The real-data tests run only when `MODI_DATA_DIR` points at the shared data (licensed, not in the repository).
+//! `cargo xtask fuzz --minutes N [TARGET]` runs the coverage-guided fuzz targets of `fuzz/` (nightly + cargo-fuzz).
 
 use std::path::Path;
 use std::process::{Command, ExitCode};
@@ -60,7 +61,8 @@ fn tools(root: &Path) -> Vec<Tool> {
         Tool {
             name: "blender (glTF and BVH importers)",
             needed_by: "Blender import check of the exports and their bind pose",
-            present: succeeds("blender", &["-b", "--factory-startup", "--version"], root),
+            present: succeeds("blender", &["-b", "--factory-startup", "--version"], root)
+                && succeeds("sh", &["-c", "dpkg -s python3-numpy || test -d /usr/lib/python3/dist-packages/numpy"], root),
         },
         Tool { name: "python3 with torch, numpy, safetensors, pytest", needed_by: "Python suites, importer and trainer cross-checks", present: succeeds("python3", &["-c", "import torch, numpy, safetensors, pytest"], root) },
     ]
@@ -111,14 +113,58 @@ fn test(root: &Path, allow_skips: bool) -> ExitCode {
     }
 }
 
+/// The fuzz targets of `fuzz/` and the longest input each gets (the model seed is a 230 kB model).
+const FUZZ_TARGETS: [(&str, usize); 4] = [("model_file", 262_144), ("npy_file", 4096), ("bvh_file", 16_384), ("rig_file", 16_384)];
+
+/// `cargo xtask fuzz --minutes N [TARGET]`: runs each fuzz target (or one) for N minutes with cargo-fuzz on nightly,
+/// growing `fuzz/corpus/<target>` (kept in the repository; `crates/modi/tests/fuzz_corpus.rs` replays it in the
+/// normal test run). A crash leaves its input in `fuzz/artifacts/<target>/` and fails the command.
+fn fuzz(root: &Path, minutes: u64, only: Option<&str>) -> ExitCode {
+    if !succeeds("cargo", &["+nightly", "fuzz", "--version"], root) {
+        eprintln!("xtask: fuzzing needs nightly Rust and cargo-fuzz: `rustup toolchain install nightly && cargo install cargo-fuzz`");
+        return ExitCode::FAILURE;
+    }
+    let mut results = Vec::new();
+    for (target, max_len) in FUZZ_TARGETS {
+        if only.is_some_and(|t| t != target) {
+            continue;
+        }
+        let corpus = root.join("fuzz/corpus").join(target);
+        let ok = run(
+            &format!("fuzz {target} for {minutes} min"),
+            Command::new("cargo").current_dir(root.join("fuzz")).args(["+nightly", "fuzz", "run", target]).arg(&corpus).args([
+                "--",
+                &format!("-max_total_time={}", minutes * 60),
+                &format!("-max_len={max_len}"),
+                "-rss_limit_mb=4096",
+                "-print_final_stats=1",
+            ]),
+        );
+        results.push((target, ok));
+    }
+    if results.is_empty() {
+        eprintln!("xtask: unknown fuzz target {only:?}; targets: {:?}", FUZZ_TARGETS.map(|t| t.0));
+        return ExitCode::from(2);
+    }
+    eprintln!("xtask: fuzz summary ({minutes} min each)");
+    for (t, ok) in &results {
+        eprintln!("  {t:<12} {}", if *ok { "no crash" } else { "CRASH or failure: see fuzz/artifacts" });
+    }
+    if results.iter().all(|r| r.1) { ExitCode::SUCCESS } else { ExitCode::FAILURE }
+}
+
 fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     match args.iter().map(String::as_str).collect::<Vec<_>>().as_slice() {
         ["test"] => test(&root, false),
         ["test", "--allow-skips"] => test(&root, true),
+        ["fuzz", "--minutes", m, rest @ ..] if m.parse::<u64>().is_ok() && rest.len() <= 1 => {
+            fuzz(&root, m.parse().unwrap_or(10), rest.first().copied())
+        }
         _ => {
             eprintln!("usage: cargo xtask test [--allow-skips]    (Rust workspace tests, then Python tests)");
+            eprintln!("       cargo xtask fuzz --minutes N [TARGET]  (coverage-guided fuzzing, nightly + cargo-fuzz)");
             ExitCode::from(2)
         }
     }

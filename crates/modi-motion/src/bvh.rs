@@ -23,6 +23,7 @@
 use crate::error::{MotionError, Result};
 use crate::io::write_atomic;
 use crate::motion::Motion;
+use crate::pose::{Ground, RestPose};
 use crate::rig::{BranchMode, Rig};
 use crate::skeleton::Skeleton;
 use glam::{DQuat, DVec3, EulerRot, Vec3};
@@ -1134,19 +1135,32 @@ pub struct BvhWriteOptions {
     pub unit_m: f64,
     /// Dummy policy of the generic layout (default Auto; the official layout always uses dummies).
     pub branch_mode: BranchMode,
+    /// Rest pose of the written hierarchy (default: the standing T-pose of [`crate::pose`], OFFSETs pointing up the
+    /// spine, out along the arms and down the legs, the motion re-expressed relative to it, exactly).
+    pub rest: RestPose,
+    /// Floor placement (default: the clip's lowest foot joint at y = 0, see [`crate::pose`]).
+    pub ground: Ground,
 }
 
 impl Default for BvhWriteOptions {
     fn default() -> Self {
-        BvhWriteOptions { layout: BvhLayout::Auto, unit_m: 0.01, branch_mode: BranchMode::Auto }
+        BvhWriteOptions {
+            layout: BvhLayout::Auto,
+            unit_m: 0.01,
+            branch_mode: BranchMode::Auto,
+            rest: RestPose::default(),
+            ground: Ground::default(),
+        }
     }
 }
 
-/// Write `motion` as BVH text (see the module doc for the layouts). Euler channels are ZYX
-/// (`R = Rz · Ry · Rx`), degrees; positions in `unit_m`; Frame Time = 1 / fps.
+/// Write `motion` as BVH text (see the module doc for the layouts), in the world frame of `opts.rest` /
+/// `opts.ground`. Euler channels are ZYX (`R = Rz · Ry · Rx`), degrees; positions in `unit_m`; Frame Time = 1 / fps.
 pub fn bvh_string(skeleton: &Skeleton, motion: &Motion, opts: &BvhWriteOptions) -> Result<String> {
     skeleton.validate()?;
     motion.validate(skeleton)?;
+    let (world_skeleton, world) = crate::pose::to_world(skeleton, &[motion], opts.rest, opts.ground)?;
+    let (skeleton, motion) = (&world_skeleton, &world[0]);
     if !(opts.unit_m.is_finite() && opts.unit_m > 0.0) {
         return Err(MotionError::Invalid(format!("unit_m must be > 0, found {}", opts.unit_m)));
     }

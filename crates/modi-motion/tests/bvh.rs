@@ -9,7 +9,7 @@ use modi_motion::bvh::{
     Bvh, BvhImportOptions, BvhLayout, BvhUnit, BvhUp, BvhWriteOptions, bvh_convert, bvh_string, bvh_to_motion, select_joints, write_bvh,
 };
 use modi_motion::skeleton::{JASPER_JOINTS, JASPER_OFFSETS_CM};
-use modi_motion::{BranchMode, MotionError, Skeleton, fk_positions};
+use modi_motion::{BranchMode, Ground, MotionError, RestPose, Skeleton, fk_positions};
 
 const TOL_M: f32 = 1e-4;
 
@@ -71,7 +71,8 @@ fn generic_layout_round_trip_with_dummies_and_units() {
         (0.01, BvhUnit::Centimetres, BranchMode::Always, "cm_always.bvh"),
     ] {
         let path = dir.path().join(name);
-        let opts = BvhWriteOptions { layout: BvhLayout::Generic, unit_m, branch_mode: mode };
+        // the skeleton's own rest and the clip where it is: offsets and FK compare with the source directly
+        let opts = BvhWriteOptions { layout: BvhLayout::Generic, unit_m, branch_mode: mode, rest: RestPose::Raw, ground: Ground::Raw };
         write_bvh(&path, &s, &m, &opts).unwrap();
         let bvh = Bvh::read(&path).unwrap();
         // dummies for the branching joint b (children c, d differ) and the root (children a, e differ)
@@ -89,7 +90,7 @@ fn generic_layout_round_trip_with_dummies_and_units() {
         }
     }
     // FirstChild is lossy when children differ: the round trip must NOT be exact (the test can fail)
-    let opts = BvhWriteOptions { layout: BvhLayout::Generic, unit_m: 0.01, branch_mode: BranchMode::FirstChild };
+    let opts = BvhWriteOptions { layout: BvhLayout::Generic, unit_m: 0.01, branch_mode: BranchMode::FirstChild, rest: RestPose::Raw, ground: Ground::Raw };
     let text = bvh_string(&s, &m, &opts).unwrap();
     let (s2, m2) = reimport(&text, &s, BvhUnit::Centimetres);
     let e = max_dist(&fk_positions(&s, &m).unwrap(), &fk_positions(&s2, &m2).unwrap());
@@ -515,7 +516,8 @@ fn random_skeletons_round_trip_through_bvh_and_gltf() {
         let m = random_motion(&s, 3 + (seed as usize % 9), 2000 + seed);
         let fk = fk_positions(&s, &m).unwrap();
         for mode in [BranchMode::Auto, BranchMode::Always] {
-            let text = bvh_string(&s, &m, &BvhWriteOptions { layout: BvhLayout::Generic, unit_m: 0.01, branch_mode: mode }).unwrap();
+            let opts = BvhWriteOptions { layout: BvhLayout::Generic, unit_m: 0.01, branch_mode: mode, ground: Ground::Raw, ..Default::default() };
+            let text = bvh_string(&s, &m, &opts).unwrap();
             let (s2, m2) = reimport(&text, &s, BvhUnit::Centimetres);
             assert_eq!(s2.parents, s.parents, "seed {seed}");
             worst_bvh = worst_bvh.max(max_dist(&fk, &fk_positions(&s2, &m2).unwrap()));

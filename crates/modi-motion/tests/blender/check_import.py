@@ -2,10 +2,12 @@
 
 Usage: blender -b --factory-startup --python check_import.py -- EXPECTED.json
 EXPECTED.json: {"files": [{"path": ..., "kind": "bvh"|"gltf", "scale": metres per file unit, "fps": fps,
-                 "positions": {joint name: [[x, y, z] per frame]} (metres, Y up)}]}
+                 "positions": {joint name: [[x, y, z] per frame]} (metres, Y up),
+                 "rest": {joint name: [x, y, z]} (optional: the bind pose's joint positions)}]}
 For every file: import it into an empty scene with Blender's own importers, evaluate every frame and print one JSON
 line {"path", "max_err_m", "joints"} comparing the world head position of each bone (or empty) named like a joint
-with the expected position mapped to Blender's Z-up frame, (x, y, z) -> (x, -z, y).
+with the expected position mapped to Blender's Z-up frame, (x, y, z) -> (x, -z, y); with "rest", also the largest
+distance of the armature's rest-pose bone heads from the expected bind pose ("rest_err_m" over "rest_joints").
 """
 import builtins
 import json
@@ -67,5 +69,13 @@ for f in spec["files"]:
                 err = max(err, (g() - Vector((x, -z, y))).length)
         if best is None or err < best[0]:
             best = (err, used, missing, start)
+    # the rest (bind) pose Blender built: bone heads in rest position
+    rest_err, rest_used = 0.0, 0
+    for name, (x, y, z) in f.get("rest", {}).items():
+        for ob in scene.objects:
+            if ob.type == "ARMATURE" and name in ob.data.bones:
+                rest_err = max(rest_err, (ob.matrix_world @ ob.data.bones[name].head_local - Vector((x, -z, y))).length)
+                rest_used += 1
     print("MODI_RESULT " + json.dumps({"path": f["path"], "max_err_m": best[0], "joints": best[1],
-                                       "missing": best[2], "first_frame": best[3]}), flush=True)
+                                       "missing": best[2], "first_frame": best[3],
+                                       "rest_err_m": rest_err, "rest_joints": rest_used}), flush=True)

@@ -37,6 +37,48 @@ pub struct WriteArgs {
     /// glTF: all motions in one file, one animation each.
     #[arg(long)]
     pub one_file: bool,
+    #[command(flatten)]
+    pub world: WorldArgs,
+}
+
+/// Where exported characters stand.
+#[derive(Args, Clone, Copy)]
+pub struct WorldArgs {
+    /// Floor placement: lowest-foot lifts each clip so its lowest foot joint touches y = 0; raw keeps the decoded
+    /// root (hips start at y = 0, feet below the floor).
+    #[arg(long, value_enum, default_value_t = GroundArg::LowestFoot)]
+    pub ground: GroundArg,
+    /// Rest (bind) pose of glTF / BVH skeletons: standing is a T-pose facing +Z with the animation relative to it;
+    /// raw keeps the data's offsets with identity rest rotations (for Bandai: bones along local X).
+    #[arg(long, value_enum, default_value_t = RestArg::Standing)]
+    pub rest: RestArg,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum GroundArg {
+    LowestFoot,
+    Raw,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum RestArg {
+    Standing,
+    Raw,
+}
+
+impl WorldArgs {
+    fn ground(self) -> mm::Ground {
+        match self.ground {
+            GroundArg::LowestFoot => mm::Ground::LowestFoot,
+            GroundArg::Raw => mm::Ground::Raw,
+        }
+    }
+    fn rest(self) -> mm::RestPose {
+        match self.rest {
+            RestArg::Standing => mm::RestPose::Standing,
+            RestArg::Raw => mm::RestPose::Raw,
+        }
+    }
 }
 
 #[derive(Args, Clone)]
@@ -49,7 +91,13 @@ pub struct ModelArgs {
 }
 
 fn gltf_options(w: &WriteArgs) -> GltfOptions {
-    GltfOptions { name_prefix: w.prefix.clone(), anim_only: w.anim_only, ..GltfOptions::default() }
+    GltfOptions {
+        name_prefix: w.prefix.clone(),
+        anim_only: w.anim_only,
+        rest: w.world.rest(),
+        ground: w.world.ground(),
+        ..GltfOptions::default()
+    }
 }
 
 /// Writes named motions in the chosen format; returns the paths written.
@@ -95,7 +143,7 @@ fn write_motions(w: &WriteArgs, meta: &ModelMeta, raw: &[f32], wplus: &[f32], na
         Format::Bvh => {
             for (n, m) in names.iter().zip(&motions) {
                 let p = w.out_dir.join(format!("{n}.bvh"));
-                stage_bvh(&mut out, &p, &skeleton, m)?;
+                stage_bvh(&mut out, &p, &skeleton, m, w.world)?;
                 written.push(p);
             }
         }
@@ -105,8 +153,9 @@ fn write_motions(w: &WriteArgs, meta: &ModelMeta, raw: &[f32], wplus: &[f32], na
     Ok(written)
 }
 
-fn stage_bvh(out: &mut modi::core::io::AtomicBatch, p: &Path, skeleton: &Skeleton, m: &Motion) -> Result<()> {
-    let text = mm::bvh::bvh_string(skeleton, m, &mm::bvh::BvhWriteOptions::default())?;
+fn stage_bvh(out: &mut modi::core::io::AtomicBatch, p: &Path, skeleton: &Skeleton, m: &Motion, world: WorldArgs) -> Result<()> {
+    let opts = mm::bvh::BvhWriteOptions { rest: world.rest(), ground: world.ground(), ..Default::default() };
+    let text = mm::bvh::bvh_string(skeleton, m, &opts)?;
     out.stage(p, text.as_bytes()).with_context(|| format!("cannot write {}", p.display()))
 }
 
@@ -322,7 +371,8 @@ pub enum ExportFormat {
     Glb,
     Gltf,
     Bvh,
-    /// World joint positions (B, T, J, 3) in metres, .npy.
+    /// World joint positions (B, T, J, 3) in metres, .npy, and beside it OUT.joints.json: the joint names of the
+    /// J axis in order, their parents, fps, unit and up axis.
     Positions,
 }
 
@@ -339,25 +389,171 @@ pub struct ExportArgs {
     /// Output file (for bvh with B > 1: NAME_k.bvh).
     #[arg(long)]
     pub out: PathBuf,
+    /// glTF: nodes and animation only (no preview mesh).
     #[arg(long)]
     pub anim_only: bool,
+    /// glTF: prefix for node names, e.g. "mixamorig:".
     #[arg(long, default_value = "")]
     pub prefix: String,
+    /// Put the motion on this character (.glb with a skin): writes the character with the motion added as
+    /// animations; joints are paired by humanoid roles (Mixamo, VRM, Unity, Unreal, Bandai, CMU names and generic
+    /// chains), the pairing is printed. Needs --format glb.
+    #[arg(long)]
+    pub rig: Option<PathBuf>,
+    /// With --rig: JSON object {"rig joint": "motion joint or role (e.g. leftUpperArm)" | null} overriding the
+    /// automatic pairing (null leaves a rig joint at rest).
+    #[arg(long, requires = "rig")]
+    pub map: Option<PathBuf>,
+    /// With --rig: remove the character's own animations (default: keep them beside the new ones).
+    #[arg(long, requires = "rig")]
+    pub drop_animations: bool,
+    #[command(flatten)]
+    pub world: WorldArgs,
     /// BVH input: foot joint names (for contact labels), comma separated.
     #[arg(long, value_delimiter = ',')]
     pub feet: Vec<String>,
+    /// BVH input: length unit of the file (auto guesses from the rest pose's size and prints the choice).
+    #[arg(long, value_enum, default_value_t = UnitArg::Auto)]
+    pub unit: UnitArg,
+    /// BVH input: up axis of the file; z files are stood up (-90° about X) to +Y up (auto prints the choice).
+    #[arg(long, value_enum, default_value_t = UpArg::Auto)]
+    pub up: UpArg,
+}
+
+/// Length unit of a BVH input (`--unit`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum UnitArg {
+    /// Guess from the rest pose's size (m, cm or mm when that gives 0.4 to 2.7 m, else the closest to 1.7 m of
+    /// those and the CMU unit; inches are never guessed); the choice is printed.
+    Auto,
+    M,
+    Cm,
+    Mm,
+    In,
+}
+
+impl From<UnitArg> for mm::bvh::BvhUnit {
+    fn from(u: UnitArg) -> Self {
+        use mm::bvh::BvhUnit as U;
+        match u {
+            UnitArg::Auto => U::AutoHumanoid,
+            UnitArg::M => U::Metres,
+            UnitArg::Cm => U::Centimetres,
+            UnitArg::Mm => U::Millimetres,
+            UnitArg::In => U::Inches,
+        }
+    }
+}
+
+/// Up axis of a BVH input (`--up`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum UpArg {
+    /// Z when the joints span further along Z than along Y (median over the clip); the choice is printed.
+    Auto,
+    Y,
+    /// Stand the character up: rotate -90° about X (+Z up becomes +Y up, facing -Y becomes facing +Z).
+    Z,
+}
+
+impl From<UpArg> for mm::bvh::BvhUp {
+    fn from(u: UpArg) -> Self {
+        match u {
+            UpArg::Auto => mm::bvh::BvhUp::Auto,
+            UpArg::Y => mm::bvh::BvhUp::Y,
+            UpArg::Z => mm::bvh::BvhUp::Z,
+        }
+    }
+}
+
+/// How [`read_motions`] reads a .bvh input.
+pub struct BvhRead<'a> {
+    /// Foot joint names (contact labels).
+    pub feet: &'a [String],
+    pub unit: UnitArg,
+    pub up: UpArg,
 }
 
 /// Reads motions from a raw .npy (with a model) or a .bvh.
-fn read_motions(input: &Path, model: Option<&Path>, feet: &[String]) -> Result<(Skeleton, Vec<Motion>)> {
+///
+/// A .bvh keeps every joint in file order (`bvh::bvh_convert`); what was guessed (unit, up axis) or dropped is
+/// printed on stderr. One mapping is made, and printed, because it is exact: the zero-offset dummies that the
+/// official layout and `bvh_string` add at branching joints are dropped again, onto a MoDi skeleton whose joints
+/// the file holds (the --model's, else the official 20-joint one or the embedded default model's; in its order)
+/// or else onto the file's joints without its `Parent_Child` dummies. A mapping that would move or lose joints
+/// is never made here; the message says so.
+fn read_motions(input: &Path, model: Option<&Path>, how: &BvhRead) -> Result<(Skeleton, Vec<Motion>)> {
     let is_bvh = input.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case("bvh"));
     // conversion errors say what is wrong with the content; prefix them with the file they came from
     let named = |e: mm::MotionError| anyhow::anyhow!("{}: {e}", input.display());
     if is_bvh {
         let bvh = mm::bvh::Bvh::read(input)?;
-        let opts = mm::bvh::BvhImportOptions { feet: feet.to_vec(), ..Default::default() };
-        let (sk, m) = mm::bvh::bvh_to_motion(&bvh, &opts).map_err(named)?;
-        return Ok((sk, vec![m]));
+        let file = input.display().to_string();
+        let opts = mm::bvh::BvhImportOptions { feet: how.feet.to_vec(), unit: how.unit.into(), up: how.up.into(), ..Default::default() };
+        let full = mm::bvh::bvh_convert(&bvh, &opts).map_err(named)?;
+        for line in full.report.messages(&file) {
+            eprintln!("{line}");
+        }
+        let n = full.skeleton.len();
+        // MoDi skeletons to map back onto when exact: the --model's, else the official one and the default model's
+        // (joints, feet unless --feet, description)
+        let mut targets: Vec<(Vec<String>, Vec<String>, String)> = Vec::new();
+        match model {
+            Some(p) => {
+                let sk = load_model(Some(p))?.meta.skeleton;
+                targets.push((sk.joint_names, sk.foot_joints, format!("the skeleton of model {}", p.display())));
+            }
+            None => {
+                let j = Skeleton::jasper();
+                let feet = j.foot_joints.iter().map(|&f| j.joint_names[f].clone()).collect();
+                targets.push((j.joint_names, feet, "the official MoDi skeleton".into()));
+                if let Ok(m) = modi::default_model() {
+                    let sk = m.meta.skeleton;
+                    targets.push((sk.joint_names, sk.foot_joints, "the default model's skeleton".into()));
+                }
+            }
+        }
+        // a writer's dummy: a zero-offset joint named `Parent_Child` (or `Parent_Child.001`) above its one child
+        let is_dummy = |name: &String| {
+            let Some(j) = bvh.joint_index(name) else { return false };
+            let (jt, kids) = (&bvh.joints[j], bvh.joints.iter().filter(|c| c.parent == Some(j)).collect::<Vec<_>>());
+            let (Some(p), [c]) = (jt.parent, kids.as_slice()) else { return false };
+            let base = format!("{}_{}", bvh.joints[p].name, c.name);
+            jt.offset == glam::DVec3::ZERO && (*name == base || name.strip_prefix(&base).is_some_and(|r| r.starts_with('.')))
+        };
+        let without: Vec<String> = full.skeleton.joint_names.iter().filter(|j| !is_dummy(j)).cloned().collect();
+        targets.push((without, Vec::new(), "the file's joints without its zero-offset Parent_Child dummies".into()));
+        for (names, feet, what) in targets {
+            if names.len() >= n || !names.iter().all(|j| bvh.joint_index(j).is_some()) {
+                continue;
+            }
+            // the target skeleton's feet (contact labels, floor placement) unless --feet names others
+            let opts = mm::bvh::BvhImportOptions { feet: if how.feet.is_empty() { feet } else { how.feet.to_vec() }, ..opts.clone() };
+            match mm::bvh::select_joints(&bvh, &names, &opts) {
+                Ok((sk, m, rep)) if rep.is_lossless() => {
+                    eprintln!(
+                        "{file}: mapped onto {what} ({} joints, feet {}): dropped {} zero-offset joint(s) ({}), max position change {:.1e} m",
+                        sk.len(),
+                        opts.feet.join(", "),
+                        rep.dropped.len(),
+                        rep.dropped.join(", "),
+                        rep.max_position_change_m
+                    );
+                    return Ok((sk, vec![m]));
+                }
+                Ok((_, _, rep)) => eprintln!(
+                    "{file}: holds the {} joints of {what}, but mapping onto them would lose {} joint position(s) and move joints by up to {:.2e} m (at {}): not mapped",
+                    names.len(),
+                    rep.lost.len(),
+                    rep.max_position_change_m,
+                    rep.worst_joint
+                ),
+                Err(e) => eprintln!("{file}: not mapped onto {what}: {e}"),
+            }
+        }
+        if full.report.dropped.is_empty() {
+            eprintln!("{file}: kept all {n} joints in file order");
+        }
+        return Ok((full.skeleton, vec![full.motion]));
     }
     let model = load_model(model)?;
     let arr = npy::read(input)?;
@@ -378,14 +574,23 @@ pub fn refuse_overwriting_input(input: &Path, output: &Path) -> Result<()> {
 
 pub fn export(a: ExportArgs) -> Result<()> {
     refuse_overwriting_input(&a.input, &a.out)?;
-    let (skeleton, motions) = read_motions(&a.input, a.model.as_deref(), &a.feet)?;
+    let (skeleton, motions) = read_motions(&a.input, a.model.as_deref(), &BvhRead { feet: &a.feet, unit: a.unit, up: a.up })?;
     let stem = a.out.file_stem().map(|s| s.to_string_lossy().to_string()).unwrap_or_else(|| "motion".into());
+    if let Some(rig) = &a.rig {
+        return export_onto_rig(&a, rig, &skeleton, &motions, &stem);
+    }
     match a.format {
         ExportFormat::Glb | ExportFormat::Gltf => {
             let fmt = if a.format == ExportFormat::Glb { GltfFormat::Glb } else { GltfFormat::Gltf };
             let names: Vec<String> = (0..motions.len()).map(|k| format!("{stem}_{k}")).collect();
             let clips: Vec<Clip> = names.iter().zip(&motions).map(|(n, m)| Clip { name: n, motion: m }).collect();
-            let opts = GltfOptions { name_prefix: a.prefix.clone(), anim_only: a.anim_only, ..Default::default() };
+            let opts = GltfOptions {
+                name_prefix: a.prefix.clone(),
+                anim_only: a.anim_only,
+                rest: a.world.rest(),
+                ground: a.world.ground(),
+                ..Default::default()
+            };
             let bytes = mm::gltf_bytes(&skeleton, &clips, &opts, fmt)?;
             modi::core::io::write_atomic(&a.out, &bytes).with_context(|| format!("cannot write {}", a.out.display()))?;
             report(&[a.out.clone()]);
@@ -396,7 +601,7 @@ pub fn export(a: ExportArgs) -> Result<()> {
             for (k, m) in motions.iter().enumerate() {
                 let p = if motions.len() == 1 { a.out.clone() } else { a.out.with_file_name(format!("{stem}_{k}.bvh")) };
                 refuse_overwriting_input(&a.input, &p)?;
-                stage_bvh(&mut out, &p, &skeleton, m)?;
+                stage_bvh(&mut out, &p, &skeleton, m, a.world)?;
                 written.push(p);
             }
             out.commit().with_context(|| format!("cannot move the outputs of {} into place", a.out.display()))?;
@@ -406,15 +611,58 @@ pub fn export(a: ExportArgs) -> Result<()> {
             let t = motions[0].frames;
             let j = skeleton.joint_names.len();
             let mut data = Vec::with_capacity(motions.len() * t * j * 3);
+            let refs: Vec<&Motion> = motions.iter().collect();
+            let (skeleton, motions) = mm::pose::to_world(&skeleton, &refs, mm::RestPose::Raw, a.world.ground())?;
             for m in &motions {
                 for p in mm::fk_positions(&skeleton, m)? {
                     data.extend_from_slice(&p.to_array());
                 }
             }
-            npy::write(&a.out, &[motions.len(), t, j, 3], &data)?;
-            report(&[a.out.clone()]);
+            // OUT.joints.json names the joint axis: {"joints": [names], "parents": [index, -1 for the root],
+            // "fps": f, "unit": "m", "up": "+Y", "shape": [B, T, J, 3]}; both files are written or neither
+            let names_path = a.out.with_extension("joints.json");
+            refuse_overwriting_input(&a.input, &names_path)?;
+            let names = serde_json::json!({
+                "joints": skeleton.joint_names,
+                "parents": skeleton.parents,
+                "fps": skeleton.fps,
+                "unit": "m",
+                "up": "+Y",
+                "shape": [motions.len(), t, j, 3],
+            });
+            let text = serde_json::to_string_pretty(&names)? + "\n";
+            let mut out = modi::core::io::AtomicBatch::new();
+            npy::stage(&mut out, &a.out, &[motions.len(), t, j, 3], &data)?;
+            out.stage(&names_path, text.as_bytes()).with_context(|| format!("cannot write {}", names_path.display()))?;
+            out.commit().with_context(|| format!("cannot move {} and {} into place", a.out.display(), names_path.display()))?;
+            report(&[a.out.clone(), names_path]);
         }
     }
+    Ok(())
+}
+
+/// `export --rig`: the motions as animations of the user's character.
+fn export_onto_rig(a: &ExportArgs, rig: &Path, skeleton: &Skeleton, motions: &[Motion], stem: &str) -> Result<()> {
+    if a.format != ExportFormat::Glb {
+        bail!("--rig writes the character as a .glb: use --format glb");
+    }
+    refuse_overwriting_input(rig, &a.out)?;
+    let bytes = modi::core::io::read_input(rig, mm::retarget::MAX_RIG_FILE_BYTES)
+        .with_context(|| format!("cannot read the rig {}", rig.display()))?;
+    let mut opts = mm::retarget::RetargetOptions { drop_existing_animations: a.drop_animations, ..Default::default() };
+    if let Some(map) = &a.map {
+        let text = modi::core::io::read_input(map, 16 << 20).with_context(|| format!("cannot read the map {}", map.display()))?;
+        let text = String::from_utf8(text).map_err(|_| anyhow::anyhow!("{}: not UTF-8 text", map.display()))?;
+        opts.map = mm::retarget::parse_map(&text, &map.display().to_string())?;
+    }
+    let names: Vec<String> = (0..motions.len()).map(|k| format!("{stem}_{k}")).collect();
+    let clips: Vec<Clip> = names.iter().zip(motions).map(|(n, m)| Clip { name: n, motion: m }).collect();
+    let (out, summary) = mm::retarget::retarget_glb(&bytes, &rig.display().to_string(), skeleton, &clips, &opts)?;
+    for line in summary.lines() {
+        eprintln!("{line}");
+    }
+    modi::core::io::write_atomic(&a.out, &out).with_context(|| format!("cannot write {}", a.out.display()))?;
+    report(&[a.out.clone()]);
     Ok(())
 }
 
@@ -442,11 +690,17 @@ pub struct RenderArgs {
     /// Camera elevation, degrees.
     #[arg(long, default_value_t = 15.0)]
     pub elevation: f32,
+    /// BVH input: length unit of the file (auto guesses from the rest pose's size and prints the choice).
+    #[arg(long, value_enum, default_value_t = UnitArg::Auto)]
+    pub unit: UnitArg,
+    /// BVH input: up axis of the file; z files are stood up (-90° about X) to +Y up (auto prints the choice).
+    #[arg(long, value_enum, default_value_t = UpArg::Auto)]
+    pub up: UpArg,
 }
 
 pub fn render(a: RenderArgs) -> Result<()> {
     let (skeleton, motions) = match &a.input {
-        Some(p) => read_motions(p, a.model.model.as_deref(), &[])?,
+        Some(p) => read_motions(p, a.model.model.as_deref(), &BvhRead { feet: &[], unit: a.unit, up: a.up })?,
         None => {
             let model = load_model(a.model.model.as_deref())?;
             let meta = model.meta.clone();
@@ -473,11 +727,17 @@ pub struct StatsArgs {
     /// Feet (for .bvh input), comma separated.
     #[arg(long, value_delimiter = ',')]
     pub feet: Vec<String>,
+    /// BVH input: length unit of the file (auto guesses from the rest pose's size and prints the choice).
+    #[arg(long, value_enum, default_value_t = UnitArg::Auto)]
+    pub unit: UnitArg,
+    /// BVH input: up axis of the file; z files are stood up (-90° about X) to +Y up (auto prints the choice).
+    #[arg(long, value_enum, default_value_t = UpArg::Auto)]
+    pub up: UpArg,
 }
 
 pub fn stats(a: StatsArgs) -> Result<()> {
     let (skeleton, motions) = match (&a.file, a.sample) {
-        (Some(p), None) => read_motions(p, a.model.model.as_deref(), &a.feet)?,
+        (Some(p), None) => read_motions(p, a.model.model.as_deref(), &BvhRead { feet: &a.feet, unit: a.unit, up: a.up })?,
         (None, Some(n)) if n > 0 => {
             let model = load_model(a.model.model.as_deref())?;
             let meta = model.meta.clone();
@@ -494,17 +754,26 @@ pub fn stats(a: StatsArgs) -> Result<()> {
         opts.foot_height_m, opts.foot_speed_mps
     );
     outln!("{:>5} {:>10} {:>10} {:>12} {:>12} {:>10} {:>10}", "clip", "foot-skate", "contact-ok", "jerk m/s^3", "bone-drift m", "non-unit q", "sign-flips");
-    let mut sums = [0.0f64; 3];
+    // means over the clips that have a value: "n/a" (no feet known) and "-" (too short for jerk) are not zeros
+    let (mut skate, mut contact, mut jerks) = (0.0f64, Vec::new(), Vec::new());
     for (i, m) in motions.iter().enumerate() {
         let s = mm::stats::motion_stats(&skeleton, m, &opts)?;
-        let ca = s.contact_agreement.map(|v| format!("{v:.3}")).unwrap_or_else(|| "-".into());
+        let ca = s.contact_agreement.map(|v| format!("{v:.3}")).unwrap_or_else(|| "n/a".into());
         let jerk = s.mean_jerk_mps3.map(|v| format!("{v:.2}")).unwrap_or_else(|| "-".into());
         outln!("{i:>5} {:>10.3} {ca:>10} {jerk:>12} {:>12.2e} {:>10} {:>10}", s.foot_skating_ratio, s.bone_length_drift_m, s.non_unit_quats, s.quat_sign_flips);
-        sums[0] += s.foot_skating_ratio as f64;
-        sums[1] += s.contact_agreement.unwrap_or(0.0) as f64;
-        sums[2] += s.mean_jerk_mps3.unwrap_or(0.0) as f64;
+        skate += s.foot_skating_ratio as f64;
+        contact.extend(s.contact_agreement.map(f64::from));
+        jerks.extend(s.mean_jerk_mps3.map(f64::from));
     }
-    let n = motions.len() as f64;
-    outln!("mean: foot-skate {:.3}, contact agreement {:.3}, jerk {:.2} m/s^3 over {} clip(s)", sums[0] / n, sums[1] / n, sums[2] / n, motions.len());
+    let mean = |v: &[f64], digits: usize| {
+        if v.is_empty() { "n/a".to_string() } else { format!("{:.digits$}", v.iter().sum::<f64>() / v.len() as f64) }
+    };
+    let contact_mean = if contact.is_empty() { "n/a (no feet known; give --feet)".to_string() } else { mean(&contact, 3) };
+    outln!(
+        "mean: foot-skate {:.3}, contact agreement {contact_mean}, jerk {} m/s^3 over {} clip(s)",
+        skate / motions.len() as f64,
+        mean(&jerks, 2),
+        motions.len()
+    );
     Ok(())
 }
