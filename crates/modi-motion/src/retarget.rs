@@ -3,7 +3,8 @@
 //!
 //! How (all in the rig's scene space, +Y up, whatever its nodes' units and up-axis transforms):
 //! 1. **Joints.** The rig's joints are the nodes of its skins. Both skeletons get humanoid roles
-//!    ([`crate::humanoid::classify`]); rig joints and motion joints with the same role are paired. An explicit map
+//!    ([`crate::humanoid::classify`]; a VRM file's own humanoid bone map, VRM 0.x or 1.0, takes precedence); rig
+//!    joints and motion joints with the same role are paired. An explicit map
 //!    (`rig joint name -> motion joint name | role name | null`) overrides or adds pairs. Torso chains of different
 //!    lengths (spine, chest, upper chest) are matched end to end, so the rig's top torso joint follows the motion's.
 //! 2. **Rest poses.** The motion is put into its standing T-pose frame ([`crate::pose`]); for the rig,
@@ -235,6 +236,28 @@ fn world_rotation(m: &Mat4) -> Quat {
     m.to_scale_rotation_translation().1.normalize()
 }
 
+/// The humanoid bone map of a VRM file (`.vrm` is a `.glb`): VRM 1.0 `extensions.VRMC_vrm.humanoid.humanBones`
+/// (`{"hips": {"node": 3}, ...}`) or VRM 0.x `extensions.VRM.humanoid.humanBones` (`[{"bone": "hips", "node": 3}]`);
+/// bones outside [`HumanBone`] (fingers, eyes, jaw) are left out.
+fn vrm_bones(json: &Value) -> Vec<(usize, HumanBone)> {
+    let ext = &json["extensions"];
+    let mut out = Vec::new();
+    if let Some(map) = ext["VRMC_vrm"]["humanoid"]["humanBones"].as_object() {
+        for (name, v) in map {
+            if let (Some(b), Some(n)) = (HumanBone::from_name(name), v["node"].as_u64()) {
+                out.push((n as usize, b));
+            }
+        }
+    } else if let Some(list) = ext["VRM"]["humanoid"]["humanBones"].as_array() {
+        for v in list {
+            if let (Some(b), Some(n)) = (v["bone"].as_str().and_then(HumanBone::from_name), v["node"].as_u64()) {
+                out.push((n as usize, b));
+            }
+        }
+    }
+    out
+}
+
 /// Leg length (upper leg -> lower leg -> foot) of a skeleton given joint positions and roles; the left side, else
 /// the right.
 fn leg_length(roles: &[Option<HumanBone>], pos: &dyn Fn(usize) -> Vec3) -> Option<f32> {
@@ -331,7 +354,21 @@ impl Retargeter {
             })
             .collect();
         let joint_names: Vec<String> = joints.iter().map(|&i| nodes.names[i].clone()).collect();
-        let rig_roles = classify(&joint_names, &joint_parent);
+        let mut rig_roles = classify(&joint_names, &joint_parent);
+        // a VRM file names its humanoid bones itself: that map wins over the names
+        let vrm = vrm_bones(&json);
+        if !vrm.is_empty() {
+            for r in rig_roles.iter_mut() {
+                if r.is_some_and(|r| vrm.iter().any(|(_, b)| *b == r)) {
+                    *r = None;
+                }
+            }
+            for (node, bone) in vrm {
+                if let Some(&k) = slot.get(&node) {
+                    rig_roles[k] = Some(bone);
+                }
+            }
+        }
         let rest_world = nodes.world(&nodes.r, &nodes.t);
         let rest_pos: Vec<Vec3> = joints.iter().map(|&i| rest_world[i].w_axis.truncate()).collect();
         let bones: Vec<Vec3> =

@@ -435,3 +435,50 @@ fn damaged_rigs_give_errors_not_panics() {
     }
     println!("damaged rigs: {ok} retargeted, {errs} refused with a message, 0 panics of 3000");
 }
+
+/// A VRM humanoid map (VRM 1.0 and 0.x) pairs a rig whose joint names say nothing (`bone_0`..): the result equals
+/// the retarget of the same rig with Mixamo names.
+#[test]
+fn vrm_humanoid_map_pairs_unnamed_joints() {
+    let sk = Skeleton::jasper();
+    let m = jasper_motion(20, 9);
+    let rig = mixamo_cm_rig(10.0);
+    let (reference, _) = retarget_glb(&rig, "mixamo.glb", &sk, &[Clip { name: "c", motion: &m }], &RetargetOptions::default()).unwrap();
+    let (json, bin) = split_glb(&rig);
+    for version in ["1.0", "0.x"] {
+        let mut j = json.clone();
+        let roles = classify(&sk.joint_names, &sk.parents);
+        let mut bones_1 = serde_json::Map::new();
+        let mut bones_0 = Vec::new();
+        for node in j["nodes"].as_array_mut().unwrap().iter_mut() {
+            let name = node["name"].as_str().unwrap_or("").to_string();
+            if let Some(joint) = name.strip_prefix("mixamorig:") {
+                let idx = sk.joint_index(joint).unwrap();
+                node["name"] = json!(format!("bone_{idx}"));
+            }
+        }
+        for (i, node) in json["nodes"].as_array().unwrap().iter().enumerate() {
+            if let Some(joint) = node["name"].as_str().and_then(|n| n.strip_prefix("mixamorig:")) {
+                let role = roles[sk.joint_index(joint).unwrap()].unwrap().name();
+                bones_1.insert(role.to_string(), json!({"node": i}));
+                bones_0.push(json!({"bone": role, "node": i}));
+            }
+        }
+        j["extensions"] = if version == "1.0" {
+            json!({"VRMC_vrm": {"specVersion": "1.0", "humanoid": {"humanBones": bones_1}}})
+        } else {
+            json!({"VRM": {"humanoid": {"humanBones": bones_0}}})
+        };
+        let vrm = join_glb(&j, &bin);
+        // without the map the same rig pairs nothing
+        let mut plain = j.clone();
+        plain.as_object_mut().unwrap().remove("extensions");
+        let r = retarget_glb(&join_glb(&plain, &bin), "plain.glb", &sk, &[Clip { name: "c", motion: &m }], &RetargetOptions::default());
+        assert!(r.is_err_and(|e| e.to_string().contains("no rig joint could be paired")), "without the map nothing pairs");
+        let (out, report) = retarget_glb(&vrm, "rig.vrm", &sk, &[Clip { name: "c", motion: &m }], &RetargetOptions::default()).unwrap();
+        assert_eq!(report.pairs.len(), 20, "VRM {version}");
+        let (a, b) = (split_glb(&out).1, split_glb(&reference).1);
+        assert_eq!(a, b, "VRM {version}: the same animation data as with Mixamo names");
+        println!("VRM {version}: 20 pairs from the humanoid map, animation identical to the Mixamo-named rig's");
+    }
+}
