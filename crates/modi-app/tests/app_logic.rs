@@ -109,8 +109,9 @@ fn worker_latents_match_generator_oracle() {
     let want = oracle.generate(&Request { latents: Latents::WPlus(wp), batch: 1, truncation: None, sub_motions: false }).unwrap();
     let e3 = max_abs_diff(&got.tensor, &want.motion);
     assert!(e3 <= 1e-6, "W+ rows: err {e3}");
-    // decoded motion / FK are those of modi-motion on the returned tensor
-    let m = info.codec.decode(&got.tensor, 1, info.frames()).unwrap().remove(0);
+    // decoded motion / FK are those of modi-motion on the returned tensor, placed on the floor like every export
+    let mut m = info.codec.decode(&got.tensor, 1, info.frames()).unwrap().remove(0);
+    modi_motion::pose::place_on_ground(&info.skeleton, &mut m).unwrap();
     assert_eq!(got.positions, modi_motion::fk_positions(&info.skeleton, &m).unwrap());
     assert_eq!(got.motion, m);
     assert_eq!(got.positions.len(), info.frames() * 20);
