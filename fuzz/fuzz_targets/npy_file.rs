@@ -1,0 +1,6 @@
+//! Fuzz target `npy_file`: see `bodies.rs`.
+#![no_main]
+
+include!("bodies.rs");
+
+libfuzzer_sys::fuzz_target!(|data: &[u8]| npy_file(data));
