@@ -26,12 +26,19 @@ fn reimport(text: &str, skel: &Skeleton, unit: BvhUnit) -> (Skeleton, modi_motio
     bvh_to_motion(&bvh, &opts).unwrap()
 }
 
+/// Writer options that keep the skeleton's own rest pose and the clip where it is, so that what is read back
+/// compares with the source directly (the standing rest and the floor placement are tested in gltf_export.rs,
+/// retarget.rs and blender_import.rs).
+fn as_is() -> BvhWriteOptions {
+    BvhWriteOptions { rest: RestPose::Raw, ground: Ground::Raw, ..Default::default() }
+}
+
 #[test]
 fn official_layout_round_trip() {
     let s = Skeleton::jasper();
     // a generated-like motion whose Spine2 children and under-root edges all differ
     let m = random_motion(&s, 32, 21);
-    let text = bvh_string(&s, &m, &BvhWriteOptions::default()).unwrap();
+    let text = bvh_string(&s, &m, &as_is()).unwrap();
     // the official hierarchy: 21 JOINTs with the 6 dummies and 5 named End Sites (reference §2.4)
     let bvh = Bvh::parse(&text, "x.bvh").unwrap();
     let joints: Vec<&str> = bvh.joints.iter().filter(|j| !j.end_site).map(|j| j.name.as_str()).collect();
@@ -392,7 +399,7 @@ fn fixtures_parse_convert_and_export() {
         let glb = out.path().join(name.replace(".bvh", ".glb"));
         modi_motion::write_gltf(&glb, &s, &[modi_motion::Clip { name, motion: &m }], &Default::default()).unwrap();
         glbs.push(glb);
-        let text = bvh_string(&s, &m, &BvhWriteOptions::default()).unwrap();
+        let text = bvh_string(&s, &m, &as_is()).unwrap();
         let (s2, m2) = reimport(&text, &s, BvhUnit::Centimetres);
         let e2 = max_dist(&fk, &fk_positions(&s2, &m2).unwrap());
         assert!(e2 <= TOL_M, "{name}: re-export round trip {e2}");
@@ -434,7 +441,7 @@ fn fixtures_parse_convert_and_export() {
     println!("official MoDi fixture -> 20-joint edges: FK error {e:.2e} m");
     assert!(e <= TOL_M);
     // official re-export reproduces the fixture's hierarchy text (names, channels, End Sites) and its motion
-    let text = bvh_string(&s, &m, &BvhWriteOptions::default()).unwrap();
+    let text = bvh_string(&s, &m, &as_is()).unwrap();
     let again = Bvh::parse(&text, "re.bvh").unwrap();
     let names = |b: &Bvh| b.joints.iter().map(|j| (j.name.clone(), j.channels.clone(), j.end_site)).collect::<Vec<_>>();
     assert_eq!(names(&again), names(&bvh));
@@ -473,8 +480,8 @@ fn written_bvh_matches_the_python_reader() {
     let bs = branchy_skeleton();
     let cases = [
         // (the python reader rejects the official layout's `End Site #name: X` comments, so the generic layout here)
-        ("jasper_generic.bvh", js.clone(), random_motion(&js, 20, 31), BvhWriteOptions { layout: BvhLayout::Generic, ..Default::default() }),
-        ("branchy_generic_m.bvh", bs.clone(), random_motion(&bs, 20, 32), BvhWriteOptions { unit_m: 1.0, ..Default::default() }),
+        ("jasper_generic.bvh", js.clone(), random_motion(&js, 20, 31), BvhWriteOptions { layout: BvhLayout::Generic, ..as_is() }),
+        ("branchy_generic_m.bvh", bs.clone(), random_motion(&bs, 20, 32), BvhWriteOptions { unit_m: 1.0, ..as_is() }),
     ];
     for (name, skel, motion, opts) in cases {
         let path = dir.path().join(name);
@@ -847,7 +854,7 @@ fn bvh_round_trips_keep_size_and_joint_count() {
             let s = humanoid(h, rename);
             let m = random_motion(&s, 6, (h * 100.0) as u64);
             // written in centimetres, read back with every option on auto
-            let text = bvh_string(&s, &m, &BvhWriteOptions::default()).unwrap();
+            let text = bvh_string(&s, &m, &as_is()).unwrap();
             let c1 = bvh_convert(&Bvh::parse(&text, "a.bvh").unwrap(), &BvhImportOptions::default()).unwrap();
             assert_eq!((c1.report.unit, c1.report.up), (BvhUnit::Centimetres, BvhUp::Y), "{h} m: {:?}", c1.report);
             let (e, ratio) = rest_error(&s, &c1.skeleton);
@@ -868,12 +875,12 @@ fn bvh_round_trips_keep_size_and_joint_count() {
             };
             assert!(fk_err <= TOL_M, "{h} m: FK {fk_err}");
             // BVH -> motion -> BVH -> motion: the same joints, the same size, the same BVH joints
-            let text2 = bvh_string(&c1.skeleton, &c1.motion, &BvhWriteOptions::default()).unwrap();
+            let text2 = bvh_string(&c1.skeleton, &c1.motion, &as_is()).unwrap();
             let c2 = bvh_convert(&Bvh::parse(&text2, "b.bvh").unwrap(), &BvhImportOptions::default()).unwrap();
             assert_eq!(c2.skeleton.joint_names, c1.skeleton.joint_names, "{h} m");
             let (e2, ratio2) = rest_error(&c1.skeleton, &c2.skeleton);
             assert!(e2 <= 1e-6 * h && (ratio2 - 1.0).abs() <= 1e-6, "{h} m: second trip {e2}, {ratio2}");
-            let text3 = bvh_string(&c2.skeleton, &c2.motion, &BvhWriteOptions::default()).unwrap();
+            let text3 = bvh_string(&c2.skeleton, &c2.motion, &as_is()).unwrap();
             assert_eq!(joint_lines(&text3), joint_lines(&text2), "{h} m");
             lines.push(format!(
                 "{h:.2} m {}: {} joints, size ratio - 1 = {:.1e} then {:.1e}, rest error {e:.1e} m",
@@ -888,20 +895,20 @@ fn bvh_round_trips_keep_size_and_joint_count() {
     // the case: a 1.1 m skeleton in a metres file, read with --unit m, written (cm) and read with auto
     let s = humanoid(1.1, true);
     let m = random_motion(&s, 4, 11);
-    let metres = bvh_string(&s, &m, &BvhWriteOptions { unit_m: 1.0, ..Default::default() }).unwrap();
+    let metres = bvh_string(&s, &m, &BvhWriteOptions { unit_m: 1.0, ..as_is() }).unwrap();
     let bvh = Bvh::parse(&metres, "m.bvh").unwrap();
     assert_eq!(BvhUnit::guess(&bvh), BvhUnit::Metres);
     let c1 = bvh_convert(&bvh, &BvhImportOptions { unit: BvhUnit::Metres, ..Default::default() }).unwrap();
-    let cm = bvh_string(&c1.skeleton, &c1.motion, &BvhWriteOptions::default()).unwrap();
+    let cm = bvh_string(&c1.skeleton, &c1.motion, &as_is()).unwrap();
     let c2 = bvh_convert(&Bvh::parse(&cm, "cm.bvh").unwrap(), &BvhImportOptions::default()).unwrap();
     let (e, ratio) = rest_error(&s, &c2.skeleton);
     println!("1.1 m read in m, written in cm, read with auto: unit {:?}, size ratio - 1 = {:.1e}", c2.report.unit, ratio - 1.0);
     assert_eq!(c2.report.unit, BvhUnit::Centimetres);
     assert!(e <= 1.1e-6 && (ratio - 1.0).abs() <= 1e-6, "{e} {ratio}");
     // millimetres are recognised; inches are not guessed (documented): an adult in inches reads as cm
-    let mm = bvh_string(&s, &m, &BvhWriteOptions { unit_m: 0.001, ..Default::default() }).unwrap();
+    let mm = bvh_string(&s, &m, &BvhWriteOptions { unit_m: 0.001, ..as_is() }).unwrap();
     assert_eq!(BvhUnit::guess(&Bvh::parse(&mm, "mm.bvh").unwrap()), BvhUnit::Millimetres);
-    let inch = bvh_string(&humanoid(1.7, true), &m, &BvhWriteOptions { unit_m: 0.0254, ..Default::default() }).unwrap();
+    let inch = bvh_string(&humanoid(1.7, true), &m, &BvhWriteOptions { unit_m: 0.0254, ..as_is() }).unwrap();
     let inch = Bvh::parse(&inch, "in.bvh").unwrap();
     assert_eq!(BvhUnit::guess(&inch), BvhUnit::Centimetres);
     let c = bvh_convert(&inch, &BvhImportOptions { unit: BvhUnit::Inches, ..Default::default() }).unwrap();
@@ -924,7 +931,7 @@ fn z_up_files_stand_up_exactly() {
         s.foot_joints.len(),
     )
     .unwrap();
-    let text = bvh_string(&sz, &mz, &BvhWriteOptions::default()).unwrap();
+    let text = bvh_string(&sz, &mz, &as_is()).unwrap();
     let bvh = Bvh::parse(&text, "z.bvh").unwrap();
     let conv = bvh_convert(&bvh, &BvhImportOptions::default()).unwrap();
     let r = &conv.report;
@@ -955,7 +962,7 @@ fn z_up_files_stand_up_exactly() {
     assert!(e0 <= TOL_M, "{e0}");
     // the character in its rest pose (identity rotations) stands along +Z in the file and along +Y after
     let still = modi_motion::Motion::new(vec![glam::Quat::IDENTITY; 40], vec![Vec3::new(0.0, 0.0, 0.9); 2], vec![1.0; 4], 2).unwrap();
-    let sbvh = Bvh::parse(&bvh_string(&sz, &still, &BvhWriteOptions::default()).unwrap(), "still.bvh").unwrap();
+    let sbvh = Bvh::parse(&bvh_string(&sz, &still, &as_is()).unwrap(), "still.bvh").unwrap();
     let (ps, _) = sbvh.world(0);
     let (fh, fp) = (ps[sbvh.joint_index("Head").unwrap()], ps[0]);
     assert!(fh.z - fp.z > 40.0 && (fh.y - fp.y).abs() < 5.0, "the file stands along +Z: head - hips = {:?} cm", fh - fp);
@@ -972,7 +979,7 @@ fn z_up_files_stand_up_exactly() {
     let w = p0[bvh.joint_index("Head").unwrap()] * 0.01;
     assert!((fy[head].as_dvec3() - w).length() < 1e-5, "--up y keeps the file's axes");
     // and an explicit --up z on a Y-up file rotates it the same way (no guessing involved)
-    let yfile = Bvh::parse(&bvh_string(&s, &m, &BvhWriteOptions::default()).unwrap(), "y.bvh").unwrap();
+    let yfile = Bvh::parse(&bvh_string(&s, &m, &as_is()).unwrap(), "y.bvh").unwrap();
     assert_eq!(BvhUp::guess(&yfile), BvhUp::Y);
     let forced = bvh_convert(&yfile, &BvhImportOptions { up: BvhUp::Z, ..Default::default() }).unwrap();
     let ff = fk_positions(&forced.skeleton, &forced.motion).unwrap();
