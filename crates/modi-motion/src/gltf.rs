@@ -138,10 +138,10 @@ pub fn crowd_position(k: usize, n: usize, spacing_m: f32) -> Vec3 {
 }
 
 /// Binary buffer + bufferView/accessor tables.
-struct Buf {
-    data: Vec<u8>,
-    views: Vec<Value>,
-    accessors: Vec<Value>,
+pub(crate) struct Buf {
+    pub data: Vec<u8>,
+    pub views: Vec<Value>,
+    pub accessors: Vec<Value>,
 }
 
 const FLOAT: u32 = 5126;
@@ -165,7 +165,7 @@ impl Buf {
     }
 
     /// Float accessor of `count` elements of `comps` components (`ty` = "SCALAR", "VEC3", ...).
-    fn floats(&mut self, vals: &[f32], comps: usize, ty: &str, target: Option<u32>, minmax: bool) -> usize {
+    pub(crate) fn floats(&mut self, vals: &[f32], comps: usize, ty: &str, target: Option<u32>, minmax: bool) -> usize {
         let bytes: Vec<u8> = vals.iter().flat_map(|v| v.to_le_bytes()).collect();
         let view = self.view(&bytes, target);
         let count = vals.len() / comps;

@@ -677,31 +677,14 @@ impl Retargeter {
         let (mut json, mut bin) = (self.json.clone(), self.bin.clone());
         let (joints, partner, file) = (&self.joints, &self.partner, self.file.as_str());
         let fps = self.src.fps;
-        let mut accessors = json["accessors"].as_array().cloned().unwrap_or_default();
-        let mut views = json["bufferViews"].as_array().cloned().unwrap_or_default();
+        // new data goes to the end of the file's own buffer, after its views and accessors
+        let mut buf = crate::gltf::Buf {
+            data: std::mem::take(&mut bin),
+            views: json["bufferViews"].as_array().cloned().unwrap_or_default(),
+            accessors: json["accessors"].as_array().cloned().unwrap_or_default(),
+        };
         let mut animations =
             if self.drop_existing_animations { Vec::new() } else { json["animations"].as_array().cloned().unwrap_or_default() };
-        let mut push_floats = |vals: &[f32], comps: usize, ty: &str, minmax: bool, bin: &mut Vec<u8>| -> usize {
-            while bin.len() % 4 != 0 {
-                bin.push(0);
-            }
-            let offset = bin.len();
-            bin.extend(vals.iter().flat_map(|v| v.to_le_bytes()));
-            views.push(json!({"buffer": 0, "byteOffset": offset, "byteLength": vals.len() * 4}));
-            let mut a = json!({"bufferView": views.len() - 1, "componentType": 5126, "count": vals.len() / comps, "type": ty});
-            if minmax {
-                let mut mn = vec![f32::INFINITY; comps];
-                let mut mx = vec![f32::NEG_INFINITY; comps];
-                for (i, v) in vals.iter().enumerate() {
-                    mn[i % comps] = mn[i % comps].min(*v);
-                    mx[i % comps] = mx[i % comps].max(*v);
-                }
-                a["min"] = json!(mn);
-                a["max"] = json!(mx);
-            }
-            accessors.push(a);
-            accessors.len() - 1
-        };
         let (mut ee_sum, mut ee_max, mut ee_count) = (0.0f64, 0.0f32, 0usize);
         let (mut slide_src, mut slide_dst, mut slide_count) = (0.0f64, 0.0f64, 0usize);
         let mut names_written = Vec::new();
@@ -719,7 +702,7 @@ impl Retargeter {
             slide_count += rc.slide.2;
             // channels: rotations of paired joints, translations of translated ones
             let times: Vec<f32> = (0..frames).map(|t| t as f32 / fps).collect();
-            let input = push_floats(&times, 1, "SCALAR", true, &mut bin);
+            let input = buf.floats(&times, 1, "SCALAR", None, true);
             let (mut samplers, mut channels) = (Vec::new(), Vec::new());
             for (k, &i) in joints.iter().enumerate() {
                 if partner[k].is_none() {
@@ -732,12 +715,12 @@ impl Retargeter {
                     prev = q;
                     vals.extend_from_slice(&[q.x, q.y, q.z, q.w]);
                 }
-                let out = push_floats(&vals, 4, "VEC4", false, &mut bin);
+                let out = buf.floats(&vals, 4, "VEC4", None, false);
                 samplers.push(json!({"input": input, "output": out, "interpolation": "LINEAR"}));
                 channels.push(json!({"sampler": samplers.len() - 1, "target": {"node": i, "path": "rotation"}}));
                 if self.translated[k] {
                     let vals: Vec<f32> = trs[i].iter().flat_map(|p| p.to_array()).collect();
-                    let out = push_floats(&vals, 3, "VEC3", false, &mut bin);
+                    let out = buf.floats(&vals, 3, "VEC3", None, false);
                     samplers.push(json!({"input": input, "output": out, "interpolation": "LINEAR"}));
                     channels.push(json!({"sampler": samplers.len() - 1, "target": {"node": i, "path": "translation"}}));
                 }
@@ -758,6 +741,7 @@ impl Retargeter {
                 }
             }
         }
+        let crate::gltf::Buf { data: mut bin, views, accessors } = buf;
         while bin.len() % 4 != 0 {
             bin.push(0);
         }
