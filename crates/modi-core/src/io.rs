@@ -1,11 +1,35 @@
 //! File I/O rules: atomic writes (never a half-written output file) and bounded reads (never an unbounded
-//! allocation from an input path).
+//! allocation from an input path). Every temporary file that exists is also listed process-wide, so that an
+//! interrupted program can remove them ([`remove_temporary_files`], called by the CLI's Ctrl-C handler).
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 
 static TMP_COUNTER: AtomicU64 = AtomicU64::new(0);
+
+/// Temporary files of this process that exist now (created, not yet renamed or removed).
+static TEMPORARIES: std::sync::Mutex<Vec<PathBuf>> = std::sync::Mutex::new(Vec::new());
+
+fn temporaries() -> std::sync::MutexGuard<'static, Vec<PathBuf>> {
+    TEMPORARIES.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
+fn forget_temporary(tmp: &Path) {
+    temporaries().retain(|p| p != tmp);
+}
+
+/// Removes every temporary file this process has staged and not yet renamed into place; returns how many. For an
+/// interrupt handler (the process is about to exit): the targets stay untouched, so an interrupted command leaves
+/// neither a partial output nor a `.NAME.tmp-PID-N` file behind.
+pub fn remove_temporary_files() -> usize {
+    let mut list = temporaries();
+    let n = list.len();
+    for p in list.drain(..) {
+        let _ = std::fs::remove_file(p);
+    }
+    n
+}
 
 /// Writes `bytes` to `path` atomically: a temporary file `.NAME.tmp-PID-N` in the same folder (unique per process
 /// and call, so concurrent writers never share one), flushed to disk, then renamed into place. On error the
@@ -48,6 +72,7 @@ impl AtomicBatch {
         let name = target.file_name().ok_or_else(|| invalid("has no file name".into()))?;
         let n = TMP_COUNTER.fetch_add(1, Ordering::Relaxed);
         let tmp = dir.join(format!(".{}.tmp-{}-{n}", name.to_string_lossy(), std::process::id()));
+        temporaries().push(tmp.clone());
         let result = (|| {
             let mut f = std::fs::File::create(&tmp)?;
             f.write_all(bytes)?;
@@ -60,6 +85,7 @@ impl AtomicBatch {
             }
             Err(e) => {
                 let _ = std::fs::remove_file(&tmp);
+                forget_temporary(&tmp);
                 Err(e)
             }
         }
@@ -77,6 +103,7 @@ impl AtomicBatch {
             if result.is_err() {
                 let _ = std::fs::remove_file(tmp);
             }
+            forget_temporary(tmp);
         }
         result
     }
@@ -85,7 +112,8 @@ impl AtomicBatch {
 impl Drop for AtomicBatch {
     fn drop(&mut self) {
         for (tmp, _) in self.staged.drain(..) {
-            let _ = std::fs::remove_file(tmp);
+            let _ = std::fs::remove_file(&tmp);
+            forget_temporary(&tmp);
         }
     }
 }

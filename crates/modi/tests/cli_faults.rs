@@ -200,3 +200,43 @@ fn conversion_errors_name_the_input_file() {
     expect_refused(d, &["export", "--input", "empty.bvh", "--format", "glb", "--out", "o.glb"], "empty.bvh", "at least one frame", &["empty.bvh"]);
     expect_refused(d, &["export", "--input", "empty.bvh", "--feet", "nope", "--format", "glb", "--out", "o.glb"], "empty.bvh", "nope", &["empty.bvh"]);
 }
+
+/// Ctrl-C during a many-file export: the process exits with 130, removes its staged temporary files and leaves no
+/// output (the batch renames only when every file is written).
+#[test]
+fn interrupted_export_leaves_no_temporary_files() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let m = small_model();
+    let (code, err) = modi_in(d, &["generate", "--model", &m, "--backend", "cpu", "--count", "3000", "--seed", "1", "--out", "raw.npy"]);
+    assert_eq!(code, 0, "{err}");
+    let out = d.join("out");
+    std::fs::create_dir(&out).unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_modi"))
+        .current_dir(d)
+        .args(["export", "--model", &m, "--input", "raw.npy", "--format", "bvh", "--out", "out/clip.bvh"])
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // wait until the export is staging files, then interrupt it
+    let t0 = std::time::Instant::now();
+    let staging = loop {
+        let n = std::fs::read_dir(&out).unwrap().count();
+        if n >= 5 {
+            break n;
+        }
+        if child.try_wait().unwrap().is_some() || t0.elapsed() > std::time::Duration::from_secs(120) {
+            panic!("the export ended before it could be interrupted");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    };
+    let ok = Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap().success();
+    assert!(ok, "kill -INT");
+    let result = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&result.stderr);
+    let left: Vec<String> = std::fs::read_dir(&out).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into()).collect();
+    println!("interrupted with {staging}+ files staged: exit {:?}, {stderr}", result.status.code());
+    assert_eq!(result.status.code(), Some(130), "{stderr}");
+    assert!(stderr.contains("interrupted: removed"), "{stderr}");
+    assert!(left.is_empty(), "left behind: {:?}", &left[..left.len().min(5)]);
+}

@@ -85,8 +85,22 @@ fn ensure_runtime_dir() {
     }
 }
 
+/// Ctrl-C / SIGTERM / SIGHUP: remove the temporary files of outputs not yet in place, then exit 130 (the shell's
+/// code for an interrupt). Nothing partial is left: targets are only ever replaced by a finished rename.
+fn exit_cleanly_on_interrupt() {
+    let installed = ctrlc::set_handler(|| {
+        let n = modi::core::io::remove_temporary_files();
+        eprintln!("interrupted: removed {n} temporary file(s), no output was written");
+        std::process::exit(130);
+    });
+    if let Err(e) = installed {
+        eprintln!("warning: no interrupt handler ({e}); an interrupted run may leave .NAME.tmp-PID-N files");
+    }
+}
+
 fn main() -> std::process::ExitCode {
     ensure_runtime_dir();
+    exit_cleanly_on_interrupt();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Info(a) => engine_cmds::info(a),
