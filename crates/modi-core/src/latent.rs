@@ -63,8 +63,21 @@ pub enum GenerateError {
     InjectIndex { index: usize, n_latent: usize },
     #[error("batch size must be at least 1")]
     EmptyBatch,
+    /// A failure of the GPU backend; the source is the backend's own typed error (`modi_gpu::GpuError`: no
+    /// adapter, device request, out of memory, validation, ...), so callers can downcast it:
+    /// `e.gpu_error().and_then(|g| g.downcast_ref::<modi_gpu::GpuError>())`.
     #[error("GPU backend: {0}")]
-    Gpu(String),
+    Gpu(#[source] Box<dyn std::error::Error + Send + Sync + 'static>),
+}
+
+impl GenerateError {
+    /// The GPU backend's error behind a [`GenerateError::Gpu`], for downcasting to its concrete type.
+    pub fn gpu_error(&self) -> Option<&(dyn std::error::Error + Send + Sync + 'static)> {
+        match self {
+            GenerateError::Gpu(e) => Some(e.as_ref()),
+            _ => None,
+        }
+    }
 }
 
 /// A generator backend (CPU or GPU). The GPU backend reads back once per call.

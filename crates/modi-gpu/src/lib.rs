@@ -67,7 +67,7 @@ pub enum GpuError {
 
 impl From<GpuError> for GenerateError {
     fn from(e: GpuError) -> Self {
-        GenerateError::Gpu(e.to_string())
+        GenerateError::Gpu(Box::new(e))
     }
 }
 

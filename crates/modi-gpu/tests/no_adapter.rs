@@ -18,6 +18,11 @@ fn missing_adapter_is_a_clear_error_and_cpu_still_works() {
             let msg = e.to_string();
             println!("{msg}");
             assert!(msg.contains("DX12") && msg.contains("WGPU_BACKEND") && msg.contains("CPU backend"), "{msg}");
+            // through the backend-neutral error the kind is still there: callers can tell "no adapter" apart
+            let ge: modi_core::latent::GenerateError = e.into();
+            let back = ge.gpu_error().and_then(|g| g.downcast_ref::<GpuError>());
+            assert!(matches!(back, Some(GpuError::NoAdapter { .. })), "{ge}");
+            assert!(ge.to_string().starts_with("GPU backend: no GPU adapter found"), "{ge}");
         }
         Err(e) => panic!("expected NoAdapter, got {e}"),
         Ok(g) => panic!("expected no adapter for WGPU_BACKEND=dx12, got {:?}", g.adapter_info()),
