@@ -86,7 +86,8 @@ fn test(root: &Path, allow_skips: bool) -> ExitCode {
     }
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
     let mut rust_cmd = Command::new(&cargo);
-    rust_cmd.current_dir(root).args(["test", "--workspace", "--exclude", "xtask"]);
+    // --no-fail-fast: one failing test binary must not hide the results of the others
+    rust_cmd.current_dir(root).args(["test", "--workspace", "--exclude", "xtask", "--no-fail-fast"]);
     let mut py_cmd = Command::new("python3");
     py_cmd.current_dir(root).args(["-m", "pytest", "-q", "python/tests"]);
     if missing.is_empty() {
