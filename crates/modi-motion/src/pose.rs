@@ -69,11 +69,6 @@ pub fn place_on_ground(skeleton: &Skeleton, motion: &mut Motion) -> Result<f32> 
     Ok(-low)
 }
 
-/// Rotation taking `from` to `to` (both unit length) by the shortest arc.
-fn arc(from: Vec3, to: Vec3) -> Quat {
-    Quat::from_rotation_arc(from, to)
-}
-
 /// Rotation `R` with `R·a_s ∥ a_t` exactly and `R·b_s` as close to `b_t` as the first allows (TRIAD); `None` when
 /// a pair is (nearly) parallel.
 fn triad(a_s: Vec3, b_s: Vec3, a_t: Vec3, b_t: Vec3) -> Option<Quat> {
@@ -133,12 +128,12 @@ pub fn t_pose_corrections(parents: &[i32], roles: &[Option<HumanBone>], bones: &
             [] => up,
             [g] => {
                 let (s, t) = (groups[*g].0.normalize(), groups[*g].1.normalize());
-                (arc((up * s).normalize(), t) * up).normalize()
+                (Quat::from_rotation_arc((up * s).normalize(), t) * up).normalize()
             }
             [a, b, ..] => triad(groups[*a].0, groups[*b].0, groups[*a].1.normalize(), groups[*b].1.normalize())
                 .unwrap_or_else(|| {
                     let (s, t) = (groups[*a].0.normalize(), groups[*a].1.normalize());
-                    (arc((up * s).normalize(), t) * up).normalize()
+                    (Quat::from_rotation_arc((up * s).normalize(), t) * up).normalize()
                 }),
         };
     }

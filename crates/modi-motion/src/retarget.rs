@@ -495,6 +495,17 @@ impl Retargeter {
                     && partner[k].is_some()
             })
             .collect();
+        // a paired joint below a singular transform (e.g. a zero scale) cannot be posed: refuse the rig now
+        for k in (0..joints.len()).filter(|&k| partner[k].is_some()) {
+            let above = nodes.parent[joints[k]].map(|p| rest_world[p]).unwrap_or(Mat4::IDENTITY);
+            let det = above.determinant();
+            if !(det.is_finite() && det.abs() > 1e-30) {
+                return Err(bad(
+                    file,
+                    format!("joint {:?} sits below a node with a zero or non-finite scale (determinant {det}): it cannot be posed", joint_names[k]),
+                ));
+            }
+        }
         let src_children = src.children();
         Ok(Retargeter {
             json,
@@ -646,33 +657,10 @@ impl Retargeter {
     }
 
     /// The rig file with `clips` (named motions on the skeleton of [`Retargeter::new`]) added as animations, and the
-    /// report. Errors (instead of writing NaN) when the rig has a degenerate transform, e.g. a zero scale above a
-    /// joint.
+    /// report. Errors (instead of writing NaN) when a pose comes out non-finite.
     pub fn write_glb(&self, clips: &[crate::gltf::Clip]) -> Result<(Vec<u8>, RetargetReport)> {
         if clips.is_empty() {
             return Err(MotionError::Invalid("retarget needs at least one clip".into()));
-        }
-        // the nodes whose world transform is singular cannot be posed
-        for (k, &i) in self.joints.iter().enumerate() {
-            if self.partner[k].is_some() {
-                let mut p = self.nodes.parent[i];
-                let mut m = Mat4::IDENTITY;
-                let mut chain = vec![i];
-                while let Some(q) = p {
-                    chain.push(q);
-                    p = self.nodes.parent[q];
-                }
-                for &q in chain.iter().rev().skip(1) {
-                    m *= Mat4::from_scale_rotation_translation(self.nodes.s[q], self.nodes.r[q], self.nodes.t[q]);
-                }
-                let det = m.determinant();
-                if !(det.is_finite() && det.abs() > 1e-30) {
-                    return Err(bad(
-                        &self.file,
-                        format!("joint {:?} sits below a node with a zero or non-finite scale (determinant {det}): it cannot be posed", self.joint_names[k]),
-                    ));
-                }
-            }
         }
         let (mut json, mut bin) = (self.json.clone(), self.bin.clone());
         let (joints, partner, file) = (&self.joints, &self.partner, self.file.as_str());

@@ -34,22 +34,8 @@ fn round_trip_error(l: &Loaded, anim: usize, skel: &Skeleton, m: &Motion, prefix
 /// Inverse bind matrices are the inverses of the rest-pose world transforms; weights sum to 1.
 fn check_skins(l: &Loaded) {
     let doc = &l.doc;
-    let n = doc.nodes().count();
-    let mut parent = vec![None; n];
-    for node in doc.nodes() {
-        for c in node.children() {
-            parent[c.index()] = Some(node.index());
-        }
-    }
-    let local: Vec<Mat4> = doc.nodes().map(|nd| Mat4::from_cols_array_2d(&nd.transform().matrix())).collect();
-    let world = |mut i: usize| {
-        let mut m = local[i];
-        while let Some(p) = parent[i] {
-            m = local[p] * m;
-            i = p;
-        }
-        m
-    };
+    let rest = rest_world_matrices(doc);
+    let world = |i: usize| rest[i];
     let mut skins = 0;
     for skin in doc.skins() {
         skins += 1;

@@ -10,7 +10,7 @@
 mod common;
 
 use common::*;
-use glam::{Mat4, Quat, Vec3};
+use glam::{Quat, Vec3};
 use modi_motion::humanoid::{HumanBone, classify};
 use modi_motion::pose::{ground_offset, to_world};
 use modi_motion::retarget::{RetargetOptions, retarget_glb};
@@ -55,25 +55,7 @@ fn rest_world(l: &Loaded) -> std::collections::HashMap<String, Vec3> {
 
 /// Rest-pose world position of every node, by index.
 fn rest_world_nodes(l: &Loaded) -> Vec<Vec3> {
-    let doc = &l.doc;
-    let n = doc.nodes().count();
-    let mut parent = vec![None; n];
-    for node in doc.nodes() {
-        for c in node.children() {
-            parent[c.index()] = Some(node.index());
-        }
-    }
-    let local: Vec<Mat4> = doc.nodes().map(|nd| Mat4::from_cols_array_2d(&nd.transform().matrix())).collect();
-    doc.nodes()
-        .map(|nd| {
-            let (mut m, mut i) = (local[nd.index()], nd.index());
-            while let Some(p) = parent[i] {
-                m = local[p] * m;
-                i = p;
-            }
-            m.w_axis.truncate()
-        })
-        .collect()
+    rest_world_matrices(&l.doc).iter().map(|m| m.w_axis.truncate()).collect()
 }
 
 /// A smooth Jasper motion: every joint swings sinusoidally around a walking-like pose, the root moves forward.
@@ -137,22 +119,8 @@ fn mixamo_cm_rig(a_pose_deg: f32) -> Vec<u8> {
     json.as_object_mut().unwrap().remove("animations");
     // the bind matrices of the new rest pose
     let l = Loaded { doc: gltf::Gltf::from_slice(&join_glb(&json, &bin)).unwrap().document, buf: bin.clone() };
-    let n = l.doc.nodes().count();
-    let mut parent = vec![None; n];
-    for node in l.doc.nodes() {
-        for c in node.children() {
-            parent[c.index()] = Some(node.index());
-        }
-    }
-    let local: Vec<Mat4> = l.doc.nodes().map(|nd| Mat4::from_cols_array_2d(&nd.transform().matrix())).collect();
-    let world = |mut i: usize| {
-        let mut m = local[i];
-        while let Some(p) = parent[i] {
-            m = local[p] * m;
-            i = p;
-        }
-        m
-    };
+    let rest = rest_world_matrices(&l.doc);
+    let world = |i: usize| rest[i];
     let skin = &json["skins"][0];
     let acc = &json["accessors"][skin["inverseBindMatrices"].as_u64().unwrap() as usize];
     let view = &json["bufferViews"][acc["bufferView"].as_u64().unwrap() as usize];

@@ -356,3 +356,25 @@ fn sample_nodes(l: &Loaded, rot: &HashMap<usize, Vec<Quat>>, tr: &HashMap<usize,
     out
 }
 
+
+/// Rest-pose world matrix of every node of a glTF (node TRS / matrix, no animation), by node index.
+pub fn rest_world_matrices(doc: &gltf::Document) -> Vec<Mat4> {
+    let n = doc.nodes().count();
+    let mut parent = vec![None; n];
+    for node in doc.nodes() {
+        for c in node.children() {
+            parent[c.index()] = Some(node.index());
+        }
+    }
+    let local: Vec<Mat4> = doc.nodes().map(|nd| Mat4::from_cols_array_2d(&nd.transform().matrix())).collect();
+    (0..n)
+        .map(|mut i| {
+            let mut m = local[i];
+            while let Some(p) = parent[i] {
+                m = local[p] * m;
+                i = p;
+            }
+            m
+        })
+        .collect()
+}
