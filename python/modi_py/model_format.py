@@ -10,6 +10,19 @@ File: one `.safetensors` with float32 tensors and `__metadata__["modi"] = json.d
 - `mapping(tensors, meta, z)`: z (B, 512) -> w (B, 512); `make_wplus(...)`: truncation and style mixing to W+
   (B, n_latent, 512); `forward_gathered(tensors, meta, wplus)`: W+ -> output (B, 4, J, T) (normalised space) and the
   per-level sub-motions, implemented directly on the gathered edge weights (float32 or float64).
+
+Encoder (optional, version 2, MODEL_FORMAT.md §6):
+- `make_encoder_meta(...)`: the `"encoder"` metadata object; `with_encoder(tensors, meta, enc_tensors, enc_meta)`:
+  a generator model plus an encoder section (version 2); `encoder_tensor_shapes(meta)`, `encoder_edges(...)`.
+- `check_model` also validates an encoder section (names, shapes, nothing extra, n_latent == the generator's,
+  finite values; a version-1 file cannot have one).
+- `parse_mask(spec)` / `frame_keep(spec, T)`: the frame masks `none | prefix:K | inbetween:K` (reference §11).
+- `encode_gathered(tensors, meta, x, mask=None, trace=None, dtype=None)`: normalised motion (B, 4, J, T) ->
+  W+ (B, n_latent, latent_dim), written directly from §6 on the gathered weights (the oracle for the encoder).
+
+Versions: readers accept 1 and 2. Writers emit the lowest version that holds the content: a generator-only file is
+version 1 (so generator files stay byte-identical to those written before the encoder existed and readable by
+version-1 readers), a file with an encoder is version 2 (`with_encoder`).
 """
 
 from __future__ import annotations
@@ -28,11 +41,16 @@ from .hierarchy import build_hierarchy, levels_to_json
 __all__ = [
     "FORMAT", "VERSION", "LayerSpec", "write_model", "read_model", "make_meta", "layer_specs", "layer_spec",
     "edges", "n_latent_for_levels", "tensor_shapes", "check_model", "unpool_matrix_np", "mapping", "make_wplus",
-    "mean_latent", "forward_gathered", "ModelFormatError",
+    "mean_latent", "forward_gathered", "ModelFormatError", "VERSIONS", "GENERATOR_VERSION", "make_encoder_meta",
+    "with_encoder", "encoder_tensor_shapes", "encoder_edges", "encoder_levels", "parse_mask", "frame_keep",
+    "encode_gathered", "MASK_KINDS",
 ]
 
 FORMAT = "modi-model"
-VERSION = 1
+VERSION = 2  # the newest version (adds the optional encoder section)
+VERSIONS = (1, 2)  # every version the readers accept
+GENERATOR_VERSION = 1  # what a generator-only file is written as (see the module doc)
+MASK_KINDS = ("none", "prefix", "inbetween", "mixed")
 N_CHANNELS = 4  # quaternion (w, x, y, z) per entity
 LR_MUL = 0.01  # mapping-network EqualLinear lr multiplier
 
@@ -145,7 +163,7 @@ def make_meta(*, name: str, joint_names: list, parents: list, offsets, offset_un
     if mean.shape != (J, N_CHANNELS) or std.shape != (J, N_CHANNELS):
         raise ModelFormatError(f"mean/std must be entity-major ({J}, 4), found {mean.shape} / {std.shape}")
     return {
-        "format": FORMAT, "version": VERSION, "name": str(name),
+        "format": FORMAT, "version": GENERATOR_VERSION, "name": str(name),
         "latent_dim": int(latent_dim), "mapping_layers": int(mapping_layers),
         "n_latent": n_latent_for_levels(len(levels)),
         "levels": levels_to_json(levels, channels, frames),
@@ -232,7 +250,7 @@ def unpool_matrix_np(meta: dict, level: int) -> np.ndarray:
 
 
 def tensor_shapes(meta: dict) -> dict:
-    """Expected tensor name -> shape for the metadata."""
+    """Expected tensor name -> shape for the metadata (including the `encoder.*` tensors when it has an encoder)."""
     D = int(meta["latent_dim"])
     out = {}
     for k in range(int(meta["mapping_layers"])):
@@ -245,6 +263,8 @@ def tensor_shapes(meta: dict) -> dict:
         out[f"{s.name}.modulation.bias"] = (s.in_channels,)
         out[f"{s.name}.weight"] = (len(edges(meta, s)), s.U, s.out_channels, s.in_channels)
         out[f"{s.name}.bias"] = (s.out_channels,)
+    if meta.get("encoder") is not None:
+        out.update(encoder_tensor_shapes(meta))
     return out
 
 
@@ -259,8 +279,11 @@ def check_model(tensors: dict, meta: dict) -> list:
         return probs
     if meta["format"] != FORMAT:
         probs.append(f"metadata.format: expected '{FORMAT}', found {meta['format']!r}")
-    if meta["version"] != VERSION:
-        probs.append(f"metadata.version: expected {VERSION}, found {meta['version']!r}")
+    if meta["version"] not in VERSIONS:
+        probs.append(f"metadata.version: expected one of {list(VERSIONS)}, found {meta['version']!r}")
+    has_encoder = meta.get("encoder") is not None
+    if has_encoder and meta["version"] == 1:
+        probs.append("metadata.encoder: a version-1 file cannot have an encoder section (write version 2)")
     sk = meta["skeleton"]
     try:
         names = sk["joint_names"]
@@ -291,6 +314,10 @@ def check_model(tensors: dict, meta: dict) -> list:
         probs.append(f"metadata.skeleton.offsets: expected {len(names)} rows, found {len(sk.get('offsets', []))}")
     if probs:
         return probs
+    if has_encoder:
+        probs += _check_encoder_meta(meta)
+        if probs:
+            return probs
     shapes = tensor_shapes(meta)
     for k, shp in shapes.items():
         if k not in tensors:
@@ -300,6 +327,10 @@ def check_model(tensors: dict, meta: dict) -> list:
     for k in tensors:
         if k not in shapes:
             probs.append(f"tensor '{k}': unexpected name")
+    for k in shapes:
+        if k.startswith("encoder.") and k in tensors and tuple(tensors[k].shape) == shapes[k]:
+            if not np.all(np.isfinite(np.asarray(tensors[k]))):
+                probs.append(f"tensor '{k}': contains NaN or infinity")
     return probs
 
 
@@ -457,3 +488,249 @@ def forward_gathered(tensors: dict, meta: dict, wplus, trace: Optional[dict] = N
         if trace is not None:
             trace[f"{s.name}.output"] = x
     return skip, subs
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Encoder section (MODEL_FORMAT.md §6)
+# ---------------------------------------------------------------------------------------------------------------
+
+def parse_mask(spec) -> tuple:
+    """A frame-mask spec -> (kind, K): None / "none" -> ("none", 0); "prefix:K" / "inbetween:K" -> (kind, K) with
+    K >= 1; "mixed" -> ("mixed", 0) (a training option: a random mask per sample, see `train_encoder`)."""
+    if spec is None:
+        return "none", 0
+    s = str(spec).strip()
+    if s in ("none", "mixed"):
+        return s, 0
+    kind, sep, k = s.partition(":")
+    if kind in ("prefix", "inbetween") and sep and k.isdigit() and int(k) >= 1:
+        return kind, int(k)
+    raise ValueError(f"frame mask {spec!r}: expected none, prefix:K, inbetween:K or mixed (K an integer >= 1)")
+
+
+def frame_keep(spec, T: int) -> np.ndarray:
+    """Per-frame keep factors (T,) float64 of a mask spec (reference §11): prefix:K keeps frames 0..K-1,
+    inbetween:K keeps 0..K-1 and T-K..T-1, none keeps all; 1 = kept, 0 = set to 0 (the dataset mean)."""
+    kind, k = parse_mask(spec)
+    if kind == "mixed":
+        raise ValueError("frame_keep: 'mixed' is a random per-sample mask (training only)")
+    keep = np.ones(T)
+    if kind == "prefix":
+        keep[k:] = 0
+    elif kind == "inbetween":
+        keep[:] = 0
+        keep[:min(k, T)] = 1
+        keep[max(T - k, 0):] = 1
+    return keep
+
+
+def make_encoder_meta(*, channels: list, stop_level: int, keep_convs: int, hidden: int, n_latent: int,
+                      training: Optional[dict] = None) -> dict:
+    """The metadata `"encoder"` object of §6. channels: per level coarse -> fine; stop_level S (official
+    latent_rec_idx = L - S); keep_convs per residual block (official 1); hidden: the predictor's first width;
+    n_latent: W+ rows (== the generator's). training: informational {iterations, mask, data, notes, ...}."""
+    tr = {"iterations": 0, "mask": "none", "notes": ""}
+    tr.update(training or {})
+    parse_mask(tr["mask"])
+    return {"channels": [int(c) for c in channels], "stop_level": int(stop_level), "keep_convs": int(keep_convs),
+            "hidden": int(hidden), "n_latent": int(n_latent), "training": tr}
+
+
+def with_encoder(tensors: dict, meta: dict, enc_tensors: dict, enc_meta: dict) -> tuple:
+    """A generator model (tensors, meta) plus an encoder section: returns (tensors, meta) of a version-2 file (the
+    generator's tensors and metadata unchanged, any previous `encoder.*` tensors replaced). Raises ModelFormatError
+    listing every problem of the result."""
+    t = {k: v for k, v in tensors.items() if not k.startswith("encoder.")}
+    t.update(enc_tensors)
+    m = json.loads(json.dumps(meta))
+    m["version"] = 2
+    m["encoder"] = json.loads(json.dumps(enc_meta))
+    probs = check_model(t, m)
+    if probs:
+        raise ModelFormatError("model with encoder: " + "; ".join(probs))
+    return t, m
+
+
+def encoder_levels(meta: dict) -> list:
+    """The residual-block levels of the encoder, in execution order: L-1, L-2, ..., stop_level+1 (each block goes
+    from level l to l-1)."""
+    L = len(meta["levels"])
+    return list(range(L - 1, int(meta["encoder"]["stop_level"]), -1))
+
+
+def encoder_edges(meta: dict, kind: str, level: int) -> list:
+    """Edges [(out entity, in entity), ...] of an encoder conv, in weight-row order (§6):
+    'from_motion' (j, j) at `level`; 'keep' (j, i) for i in levels[level].neighbours[j]; 'down' (c, f) for coarse
+    c ascending and f in levels[level].pool[c] in list order; 'skip' (c, last entry of levels[level].pool[c])."""
+    lv = meta["levels"][level]
+    if kind == "from_motion":
+        return [(j, j) for j in range(lv["entities"])]
+    if kind == "keep":
+        return [(j, i) for j, nb in enumerate(lv["neighbours"]) for i in nb]
+    if kind == "down":
+        return [(c, f) for c, g in enumerate(lv["pool"]) for f in g]
+    if kind == "skip":
+        return [(c, g[-1]) for c, g in enumerate(lv["pool"])]
+    raise ValueError(f"unknown encoder conv kind {kind!r}")
+
+
+def encoder_tensor_shapes(meta: dict) -> dict:
+    """Expected `encoder.*` tensor name -> shape for a metadata object with an encoder section (§6)."""
+    enc = meta["encoder"]
+    C = [int(c) for c in enc["channels"]]
+    L = len(meta["levels"])
+    J = [int(lv["entities"]) for lv in meta["levels"]]
+    T = [int(lv["frames"]) for lv in meta["levels"]]
+    S, K, H = int(enc["stop_level"]), int(enc["keep_convs"]), int(enc["hidden"])
+    D, nl = int(meta["latent_dim"]), int(enc["n_latent"])
+    out = {"encoder.from_motion.weight": (J[L - 1], 1, C[L - 1], N_CHANNELS),
+           "encoder.from_motion.bias": (C[L - 1],)}
+    for l in encoder_levels(meta):
+        for k in range(K):
+            out[f"encoder.down.{l}.keep.{k}.weight"] = (len(encoder_edges(meta, "keep", l)), 3, C[l], C[l])
+            out[f"encoder.down.{l}.keep.{k}.bias"] = (C[l],)
+        out[f"encoder.down.{l}.conv.weight"] = (len(encoder_edges(meta, "down", l)), 3, C[l - 1], C[l])
+        out[f"encoder.down.{l}.conv.bias"] = (C[l - 1],)
+        out[f"encoder.down.{l}.skip.weight"] = (J[l - 1], 1, C[l - 1], C[l])
+    out["encoder.predictor.0.weight"] = (H, C[S] * J[S] * T[S])
+    out["encoder.predictor.0.bias"] = (H,)
+    out["encoder.predictor.1.weight"] = (nl * D, H)
+    out["encoder.predictor.1.bias"] = (nl * D,)
+    return out
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _check_encoder_meta(meta: dict) -> list:
+    """Problems of the metadata `"encoder"` object (the generator part already checked)."""
+    enc = meta["encoder"]
+    if not isinstance(enc, dict):
+        return [f"metadata.encoder: expected an object or null, found {type(enc).__name__}"]
+    probs = []
+    L = len(meta["levels"])
+    for k in ("channels", "stop_level", "keep_convs", "hidden", "n_latent"):
+        if k not in enc:
+            probs.append(f"metadata.encoder: missing key '{k}'")
+    if probs:
+        return probs
+    ch = enc["channels"]
+    if not (isinstance(ch, list) and len(ch) == L and all(_is_int(c) and c >= 1 for c in ch)):
+        probs.append(f"metadata.encoder.channels: expected {L} integers >= 1 (one per level), found {ch!r}")
+    if not (_is_int(enc["stop_level"]) and 0 <= enc["stop_level"] <= L - 1):
+        probs.append(f"metadata.encoder.stop_level: expected an integer in [0, {L - 1}], found {enc['stop_level']!r}")
+    if not (_is_int(enc["keep_convs"]) and enc["keep_convs"] >= 0):
+        probs.append(f"metadata.encoder.keep_convs: expected an integer >= 0, found {enc['keep_convs']!r}")
+    if not (_is_int(enc["hidden"]) and enc["hidden"] >= 1):
+        probs.append(f"metadata.encoder.hidden: expected an integer >= 1, found {enc['hidden']!r}")
+    if enc["n_latent"] != meta["n_latent"]:
+        probs.append(f"metadata.encoder.n_latent: expected {meta['n_latent']} (the generator's n_latent), "
+                     f"found {enc['n_latent']!r}")
+    tr = enc.get("training")
+    if tr is not None:
+        if not isinstance(tr, dict):
+            probs.append(f"metadata.encoder.training: expected an object, found {type(tr).__name__}")
+        elif "mask" in tr:
+            try:
+                parse_mask(tr["mask"])
+            except ValueError as e:
+                probs.append(f"metadata.encoder.training.mask: {e}")
+    return probs
+
+
+def _blur_down(z, pad: int):
+    """D blur [1,3,3,1]/8 along time with zero padding (pad, pad): pad 2 -> b[n] = (z[n-2] + 3 z[n-1] + 3 z[n] +
+    z[n+1]) / 8, n = 0..T (length T+1); pad 1 -> b[n] = (z[n-1] + 3 z[n] + 3 z[n+1] + z[n+2]) / 8, n = 0..T-2."""
+    import torch.nn.functional as F
+    zp = F.pad(z, (pad, pad))
+    n = zp.shape[-1] - 3
+    return (zp[..., 0:n] + 3 * zp[..., 1:n + 1] + 3 * zp[..., 2:n + 2] + zp[..., 3:n + 3]) / 8
+
+
+def encode_gathered(tensors: dict, meta: dict, x, mask=None, trace: Optional[dict] = None, dtype=None):
+    """Encoder forward on our format (MODEL_FORMAT.md §6): normalised motion x (B, 4, J_L, T_L) -> W+
+    (B, n_latent, latent_dim), computed edge by edge on the gathered (E, U, O, C) weights.
+
+    mask: None / "none" / "prefix:K" / "inbetween:K" (reference §11), or per-frame keep factors (T,) or (B, T)
+    multiplied into x. dtype defaults to x's dtype (float64 for references). trace: optional dict filled with
+    `input` (the masked input), `from_motion.output`, `down.{l}.keep.{k}.output`, `down.{l}.conv.output` (main
+    path after bias + lrelu), `down.{l}.skip.output`, `down.{l}.output` ((main + skip)/√2), all (B, C, J, T) at
+    their level, `flat` (B, C·J·T), `predictor.0.output` (B, hidden) and `wplus`.
+    """
+    import torch
+    if meta.get("encoder") is None:
+        raise ValueError("encode_gathered: the model has no encoder section")
+    enc = meta["encoder"]
+    x = torch.as_tensor(x)
+    dtype = dtype or (x.dtype if x.dtype.is_floating_point else torch.float32)
+    x = x.to(dtype)
+    dev = x.device
+    L = len(meta["levels"])
+    J, T = meta["levels"][L - 1]["entities"], meta["levels"][L - 1]["frames"]
+    if x.ndim != 4 or tuple(x.shape[1:]) != (N_CHANNELS, J, T):
+        raise ValueError(f"encode_gathered: x must be (B, 4, {J}, {T}), found {tuple(x.shape)}")
+    B = x.shape[0]
+    if mask is not None:
+        if isinstance(mask, str):
+            keep = torch.as_tensor(frame_keep(mask, T), dtype=dtype, device=dev)
+        else:
+            keep = torch.as_tensor(mask, device=dev).to(dtype)
+        keep = keep.reshape(-1, 1, 1, T) if keep.ndim == 2 else keep.reshape(1, 1, 1, T)
+        x = x * keep
+    Tn = lambda n: _t(tensors, n, dtype, dev)  # noqa: E731
+
+    def put(name, v):
+        if trace is not None:
+            trace[name] = v
+
+    def conv(name, kind, level, h):
+        """One gathered conv at `level` (input entities), returning (B, O, J_out, T_out) before bias."""
+        e = torch.tensor(encoder_edges(meta, kind, level), dtype=torch.long, device=dev).reshape(-1, 2)
+        W = Tn(f"{name}.weight")  # (E, U, O, C)
+        E, U, O, _ = W.shape
+        if kind == "down":
+            hb = _blur_down(h, 2)  # (B, C, J, T+1)
+            Tout = h.shape[-1] // 2
+            taps = [hb[..., u:u + 2 * Tout - 1:2] for u in range(U)]
+        elif kind == "skip":
+            hb = _blur_down(h, 1)  # (B, C, J, T-1)
+            Tout = h.shape[-1] // 2
+            taps = [hb[..., 0:2 * Tout - 1:2]]
+        else:
+            Tout = h.shape[-1]
+            p = U // 2
+            hp = torch.nn.functional.pad(h, (p, p))
+            taps = [hp[..., u:u + Tout] for u in range(U)]
+        n_out = meta["levels"][level - 1 if kind in ("down", "skip") else level]["entities"]
+        acc = 0
+        for u in range(U):
+            acc = acc + torch.einsum("eoc,bcet->beot", W[:, u], taps[u][:, :, e[:, 1], :])
+        y = h.new_zeros(B, n_out, O, Tout).index_add_(1, e[:, 0], acc)
+        return y.transpose(1, 2)
+
+    def act(y, name):
+        return _lrelu(y + Tn(f"{name}.bias")[None, :, None, None])
+
+    put("input", x)
+    h = act(conv("encoder.from_motion", "from_motion", L - 1, x), "encoder.from_motion")
+    put("from_motion.output", h)
+    for l in encoder_levels(meta):
+        m = h
+        for k in range(int(enc["keep_convs"])):
+            m = act(conv(f"encoder.down.{l}.keep.{k}", "keep", l, m), f"encoder.down.{l}.keep.{k}")
+            put(f"down.{l}.keep.{k}.output", m)
+        m = act(conv(f"encoder.down.{l}.conv", "down", l, m), f"encoder.down.{l}.conv")
+        s = conv(f"encoder.down.{l}.skip", "skip", l, h)
+        h = (m + s) / math.sqrt(2.0)
+        put(f"down.{l}.conv.output", m)
+        put(f"down.{l}.skip.output", s)
+        put(f"down.{l}.output", h)
+    flat = h.reshape(B, -1)
+    put("flat", flat)
+    p = _lrelu(flat @ Tn("encoder.predictor.0.weight").T + Tn("encoder.predictor.0.bias"))
+    put("predictor.0.output", p)
+    wp = (p @ Tn("encoder.predictor.1.weight").T + Tn("encoder.predictor.1.bias")).reshape(
+        B, int(enc["n_latent"]), int(meta["latent_dim"]))
+    put("wplus", wp)
+    return wp

@@ -12,6 +12,13 @@ L1-normalised skeleton unpool.
 `official_to_modi(state_dict, ...)` converts an official state dict into OUR format (docs/MODEL_FORMAT.md): bakes
 `weight·mask·scale`, gathers it on the edges and pre-scales the EqualLinear and modulation weights.
 
+Encoder (reference §4.1-4.2, §5.3, §11): `OfficialEncoder` is the official `Discriminator` class as
+`train_encoder.py` builds it (n_inplace_conv = 1, latent_rec_idx 4, a `latent_predictor`), with the official key
+names and shapes (dense masked `EqualConv` weights (O, C, Ja, Jb, U) + mask + scale, upfirdn blur kernels, ResBlocks
+(main + skip)/sqrt2, EqualLinear predictor); `apply_frame_mask` is the prefix / in-between frame mask of §11;
+`official_encoder_to_modi(state_dict, meta)` converts its state dict into OUR `encoder.*` tensors and the
+metadata `"encoder"` object (MODEL_FORMAT.md §6).
+
 Sizes of the published model: `OFFICIAL_CHANNELS = [256, 128, 64, 64, 32]`, `OFFICIAL_FRAMES = [4, 8, 16, 32, 64]`.
 """
 
@@ -30,7 +37,8 @@ from .hierarchy import build_hierarchy
 from . import model_format as mf
 
 __all__ = ["OFFICIAL_CHANNELS", "OFFICIAL_FRAMES", "OfficialGenerator", "official_to_modi", "official_layer_prefix",
-           "perturb_", "expected_masks"]
+           "perturb_", "expected_masks", "OfficialEncoder", "apply_frame_mask", "perturb_encoder_",
+           "official_encoder_to_modi", "encoder_official_keys"]
 
 OFFICIAL_CHANNELS = [256, 128, 64, 64, 32]
 OFFICIAL_FRAMES = [4, 8, 16, 32, 64]
@@ -376,3 +384,354 @@ def official_to_modi(state_dict: dict, *, joint_names: list, parents: list, offs
     if probs:
         raise ValueError("conversion produced an invalid model: " + "; ".join(probs))
     return tensors, meta
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Encoder: the official `Discriminator` class as `train_encoder.py` builds it (reference §4.1, §4.2, §5.3, §11)
+# ---------------------------------------------------------------------------------------------------------------
+
+def apply_frame_mask(x, prefix: Optional[int] = None, inbetween: Optional[int] = None):
+    """The encoder's frame mask (reference §11), on a normalised motion x (B, C, J, T) -> (B, C, J, T).
+
+    prefix K keeps frames 0..K-1; inbetween K keeps frames 0..K-1 and T-K..T-1; every other frame is set to 0 in
+    all channels of all entities (0 = the dataset mean in raw space). With neither, x is returned unchanged.
+    K >= 1; a K that covers the whole clip keeps everything.
+    """
+    if prefix is not None and inbetween is not None:
+        raise ValueError("apply_frame_mask: give prefix or inbetween, not both")
+    if prefix is None and inbetween is None:
+        return x
+    k = int(prefix if prefix is not None else inbetween)
+    if k < 1:
+        raise ValueError(f"apply_frame_mask: K must be >= 1, found {k}")
+    T = x.shape[-1]
+    keep = torch.zeros(T, dtype=torch.bool, device=x.device)
+    keep[:min(k, T)] = True
+    if inbetween is not None:
+        keep[max(T - k, 0):] = True
+    return torch.where(keep, x, torch.zeros_like(x))
+
+
+class DBlur(nn.Module):
+    """Blur before a downsampling conv of D (official `Blur`, no up/down factor): kernel [1,3,3,1]/8 stored as
+    (1, 4) under `.kernel`, upfirdn pad (pad0, pad1): (..., T) -> (..., T + pad0 + pad1 - 3)."""
+
+    def __init__(self, pad: tuple):
+        super().__init__()
+        k = torch.tensor(BLUR)[None, :]
+        self.register_buffer("kernel", k / k.sum())
+        self.pad = pad
+
+    def forward(self, x):
+        return _upfirdn_time(x, self.kernel, 1, self.pad[0], self.pad[1])
+
+
+class EqualConv(nn.Module):
+    """Official skeleton-aware EqualConv of D (no modulation, no demod): weight/mask (O, C, Ja, Jb, U), scale
+    (1, 1, Ja, 1, 1) = 1/sqrt(C * |mask row a| * U). Ja = output entities, Jb = input entities; mask[.., a, b, :] = 1
+    for b in affectors[a]. Forward: the dense masked conv `y[b,o,a,t] = Σ Ŵ[o,c,a,i,u] x[b,c,i,stride·t+u-pad]`
+    as ONE conv2d over the whole (entity, time) plane, x (B, C, Jb, T) -> (B, O, Ja, T')."""
+
+    def __init__(self, in_channel, out_channel, kernel_size, affectors: list, ja: int, jb: int, stride: int = 1,
+                 padding: int = None):
+        super().__init__()
+        self.out_channel, self.ja, self.jb, self.kernel_size, self.stride = out_channel, ja, jb, kernel_size, stride
+        self.padding = kernel_size // 2 if padding is None else padding
+        self.weight = nn.Parameter(torch.randn(out_channel, in_channel, ja, jb, kernel_size))
+        mask = torch.zeros_like(self.weight)
+        for a, bs in enumerate(affectors):
+            mask[:, :, a, bs, :] = 1
+        self.mask = nn.Parameter(mask, requires_grad=False)
+        fan_in = mask.sum([1, 3, 4], keepdim=True)[:1]  # (1, 1, Ja, 1, 1)
+        self.scale = nn.Parameter(1 / fan_in ** 0.5, requires_grad=False)
+
+    def effective(self):
+        """Ŵ = weight · mask · scale, (O, C, Ja, Jb, U)."""
+        return self.weight * self.mask * self.scale
+
+    def forward(self, x):
+        W = self.effective()
+        O, C, Ja, Jb, U = W.shape
+        k = W.permute(0, 2, 1, 3, 4).reshape(O * Ja, C, Jb, U)  # output channel o * Ja + a
+        y = F.conv2d(x, k.to(x.dtype), stride=(1, self.stride), padding=(0, self.padding))  # (B, O*Ja, 1, T')
+        return y.view(x.shape[0], O, Ja, y.shape[-1])
+
+
+def _d_conv_layer(in_channel, out_channel, kernel_size, affectors, ja, jb, downsample=False, activate=True):
+    """Official D `ConvLayer` as an nn.Sequential: [Blur] + EqualConv + [FusedLeakyReLU(bias)], so the keys are
+    `.0.weight`/`.1.bias` (keep) or `.0.kernel`/`.1.weight`/`.2.bias` (downsample, blur pad (2,2) for U=3, (1,1)
+    for U=1, then a stride-2 valid conv)."""
+    layers = []
+    if downsample:
+        p = (4 - 2) + (kernel_size - 1)
+        layers.append(DBlur(((p + 1) // 2, p // 2)))
+        layers.append(EqualConv(in_channel, out_channel, kernel_size, affectors, ja, jb, stride=2, padding=0))
+    else:
+        layers.append(EqualConv(in_channel, out_channel, kernel_size, affectors, ja, jb))
+    if activate:
+        layers.append(FusedLeakyReLU(out_channel))
+    return nn.Sequential(*layers)
+
+
+class DResBlock(nn.Module):
+    """Official D `ResBlock` from level l (fine, J_f entities) to l-1 (coarse, J_c): `convs` = n_inplace keep
+    ConvLayers (C_in -> C_in, U=3, neighbours) + a downsampling ConvLayer (C_in -> C_out, U=3, pool_dist_1);
+    `skip` = downsampling U=1 conv (pool_dist_0 = the last fine entity of each group), no bias, no activation;
+    forward (B, C_in, J_f, T) -> (main + skip)/sqrt(2) (B, C_out, J_c, T/2)."""
+
+    def __init__(self, in_channel, out_channel, fine, n_coarse: int, n_inplace: int = 1):
+        super().__init__()
+        Jf = fine.entities
+        self.n_inplace = n_inplace
+        self.convs = nn.Sequential(
+            *[_d_conv_layer(in_channel, in_channel, 3, fine.neighbours, Jf, Jf) for _ in range(n_inplace)],
+            _d_conv_layer(in_channel, out_channel, 3, fine.pool, n_coarse, Jf, downsample=True))
+        self.skip = _d_conv_layer(in_channel, out_channel, 1, [[g[-1]] for g in fine.pool], n_coarse, Jf,
+                                  downsample=True, activate=False)
+
+    def forward(self, x, trace: Optional[dict] = None, name: str = ""):
+        out = x
+        for k in range(self.n_inplace):
+            out = self.convs[k](out)
+            if trace is not None:
+                trace[f"{name}.keep.{k}.output"] = out
+        out = self.convs[self.n_inplace](out)
+        skip = self.skip(x)
+        res = (out + skip) / math.sqrt(2)
+        if trace is not None:
+            trace[f"{name}.conv.output"] = out
+            trace[f"{name}.skip.output"] = skip
+            trace[f"{name}.output"] = res
+        return res
+
+
+class LatentPredictor(nn.Module):
+    """Official `latent_predictor`: linear1 EqualLinear(in -> hidden, fused lrelu), linear2 EqualLinear(hidden ->
+    n_latent * latent), both lr_mul 1."""
+
+    def __init__(self, in_dim: int, hidden: int, out_dim: int):
+        super().__init__()
+        self.linear1 = EqualLinear(in_dim, hidden, activation="fused_lrelu")
+        self.linear2 = EqualLinear(hidden, out_dim)
+
+    def forward(self, x, trace: Optional[dict] = None):
+        h = self.linear1(x)
+        if trace is not None:
+            trace["predictor.0.output"] = h
+        return self.linear2(h)
+
+
+class OfficialEncoder(nn.Module):
+    """The official `Discriminator` class as `train_encoder.py` builds it (reference §4.2): n_inplace_conv = 1,
+    `latent_rec_idx` (default 4) and `n_latent_predict` = n_latent, with the official key names and shapes:
+
+    `convs.0.{0.weight,0.mask,0.scale,1.bias}` (U=1 ConvLayer 4 -> C[L-1] at level L-1); `convs.N` (N = 1..L-1) the
+    ResBlock from level L-N to L-N-1 (`convs.N.convs.0.*` keep, `convs.N.convs.1.0.kernel` blur,
+    `convs.N.convs.1.1.*` down conv, `convs.N.convs.1.2.bias`, `convs.N.skip.0.kernel`, `convs.N.skip.1.*`);
+    `final_conv.{0.*,1.bias}` (level 0, C[0]+1 -> C[0]); `final_linear.{0,1}.{weight,bias}`;
+    `latent_predictor.linear{1,2}.{weight,bias}`.
+
+    parents, feet: the finest skeleton; channels, frames: per level coarse -> fine (channels may differ from G's);
+    latent: W row size D; n_latent: W+ rows; hidden: linear1 width (official 7168 = n_latent * latent).
+    forward(x (B, 4, J_L, T_L) normalised) -> W+ (B, n_latent, latent). Only convs.0..latent_rec_idx-1 and the
+    predictor affect W+; the tail (the last ResBlocks, minibatch stddev, final_conv, final_linear) is built (its
+    parameters are in the state dict, as in the official file) but not computed. Initialised like the official code
+    (randn weights, zero biases); `perturb_encoder_` gives the biases random values.
+    """
+
+    def __init__(self, parents: list, feet: list, channels: list = OFFICIAL_CHANNELS,
+                 frames: list = OFFICIAL_FRAMES, latent: int = 512, n_latent: Optional[int] = None,
+                 latent_rec_idx: int = 4, hidden: Optional[int] = None, n_inplace_conv: int = 1):
+        super().__init__()
+        self.levels = build_hierarchy(parents, feet)
+        L = len(self.levels)
+        if len(channels) != L or len(frames) != L:
+            raise ValueError(f"skeleton gives {L} levels; channels {len(channels)}, frames {len(frames)}")
+        if not 1 <= latent_rec_idx <= L:
+            raise ValueError(f"latent_rec_idx must be in [1, {L}], found {latent_rec_idx}")
+        self.channels, self.frames = list(channels), list(frames)
+        self.latent = latent
+        self.n_latent = n_latent if n_latent is not None else mf.n_latent_for_levels(L)
+        self.hidden = hidden if hidden is not None else self.n_latent * latent
+        self.latent_rec_idx = latent_rec_idx
+        self.stop_level = L - latent_rec_idx
+        J = [lv.entities for lv in self.levels]
+        C = self.channels
+        self.convs = nn.ModuleList([_d_conv_layer(4, C[-1], 1, [[j] for j in range(J[-1])], J[-1], J[-1])])
+        for l in range(L - 1, 0, -1):
+            self.convs.append(DResBlock(C[l], C[l - 1], self.levels[l], J[l - 1], n_inplace_conv))
+        self.final_conv = _d_conv_layer(C[0] + 1, C[0], 3, self.levels[0].neighbours, J[0], J[0])
+        self.final_linear = nn.Sequential(EqualLinear(C[0] * J[0] * frames[0], C[0], activation="fused_lrelu"),
+                                          EqualLinear(C[0], 1))
+        S = self.stop_level
+        self.latent_predictor = LatentPredictor(C[S] * J[S] * frames[S], self.hidden, self.n_latent * latent)
+
+    def forward(self, x, trace: Optional[dict] = None):
+        """x (B, 4, J_L, T_L) (already masked, see `apply_frame_mask`) -> W+ (B, n_latent, latent). trace: optional
+        dict of intermediates under OUR names (MODEL_FORMAT.md §6): from_motion.output, down.{l}.keep.{k}.output,
+        down.{l}.conv.output, down.{l}.skip.output, down.{l}.output, flat, predictor.0.output."""
+        L = len(self.levels)
+        out = self.convs[0](x)
+        if trace is not None:
+            trace["from_motion.output"] = out
+        for n in range(1, self.latent_rec_idx):
+            out = self.convs[n](out, trace, f"down.{L - n}")
+        flat = out.reshape(out.shape[0], -1)  # (C, J, T) row-major
+        if trace is not None:
+            trace["flat"] = flat
+        return self.latent_predictor(flat, trace).view(x.shape[0], self.n_latent, self.latent)
+
+    def encode(self, x, prefix: Optional[int] = None, inbetween: Optional[int] = None, trace=None):
+        """W+ of a motion under the frame mask of reference §11: forward(apply_frame_mask(x, prefix, inbetween))."""
+        return self(apply_frame_mask(x, prefix, inbetween), trace)
+
+
+def perturb_encoder_(model: nn.Module, seed: int, bias_scale: float = 0.3) -> nn.Module:
+    """Give every bias of an encoder random values N(0, bias_scale²) (goldens and tests exercise them), in place."""
+    g = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for name, p in model.named_parameters():
+            if name.endswith("bias"):
+                p.copy_(bias_scale * torch.randn(p.shape, generator=g))
+    return model
+
+
+def encoder_official_keys(levels: list, channels: list, frames: list, n_inplace: int, hidden: int,
+                          n_latent: int, latent: int, stop_level: int) -> dict:
+    """Official encoder key -> (shape, entity mask affectors or None): every key `OfficialEncoder.state_dict()`
+    holds, for this hierarchy and these sizes (used to verify a converted state dict)."""
+    L = len(levels)
+    J = [lv.entities for lv in levels]
+    C = list(channels)
+    out = {}
+
+    def conv(prefix, O, Ci, aff, ja, jb, U):
+        out[f"{prefix}.weight"] = ((O, Ci, ja, jb, U), aff)
+        out[f"{prefix}.mask"] = ((O, Ci, ja, jb, U), aff)
+        out[f"{prefix}.scale"] = ((1, 1, ja, 1, 1), aff)
+
+    conv("convs.0.0", C[-1], 4, [[j] for j in range(J[-1])], J[-1], J[-1], 1)
+    out["convs.0.1.bias"] = ((C[-1],), None)
+    for n, l in enumerate(range(L - 1, 0, -1), start=1):
+        for k in range(n_inplace):
+            conv(f"convs.{n}.convs.{k}.0", C[l], C[l], levels[l].neighbours, J[l], J[l], 3)
+            out[f"convs.{n}.convs.{k}.1.bias"] = ((C[l],), None)
+        out[f"convs.{n}.convs.{n_inplace}.0.kernel"] = ((1, 4), None)
+        conv(f"convs.{n}.convs.{n_inplace}.1", C[l - 1], C[l], levels[l].pool, J[l - 1], J[l], 3)
+        out[f"convs.{n}.convs.{n_inplace}.2.bias"] = ((C[l - 1],), None)
+        out[f"convs.{n}.skip.0.kernel"] = ((1, 4), None)
+        conv(f"convs.{n}.skip.1", C[l - 1], C[l], [[g[-1]] for g in levels[l].pool], J[l - 1], J[l], 1)
+    conv("final_conv.0", C[0], C[0] + 1, levels[0].neighbours, J[0], J[0], 3)
+    out["final_conv.1.bias"] = ((C[0],), None)
+    out["final_linear.0.weight"] = ((C[0], C[0] * J[0] * frames[0]), None)
+    out["final_linear.0.bias"] = ((C[0],), None)
+    out["final_linear.1.weight"] = ((1, C[0]), None)
+    out["final_linear.1.bias"] = ((1,), None)
+    S = stop_level
+    out["latent_predictor.linear1.weight"] = ((hidden, C[S] * J[S] * frames[S]), None)
+    out["latent_predictor.linear1.bias"] = ((hidden,), None)
+    out["latent_predictor.linear2.weight"] = ((n_latent * latent, hidden), None)
+    out["latent_predictor.linear2.bias"] = ((n_latent * latent,), None)
+    return out
+
+
+def official_encoder_to_modi(state_dict: dict, meta: dict, *, latent_rec_idx: Optional[int] = None,
+                             training: Optional[dict] = None, dtype=np.float32) -> tuple:
+    """Convert an official encoder state dict (`train_encoder.py`'s 'e') into OUR `encoder.*` tensors and the
+    metadata `"encoder"` object (MODEL_FORMAT.md §6), for the generator described by `meta` (its levels, frames,
+    latent_dim and n_latent). Returns (tensors: name -> np array of `dtype`, encoder meta dict).
+
+    The structure is read from the WEIGHT NAMES and SHAPES (not from the checkpoint's args, whose n_inplace_conv
+    is the generator's 2): keep convs per block = index of the block's blur kernel, channels from the conv weights,
+    hidden from linear1, stop level from linear1's input size (or `latent_rec_idx` when given; it must agree).
+    Every key and shape is checked (nothing missing, nothing extra), and every mask, scale and blur kernel against
+    the hierarchy. Raises ValueError naming the key, expected vs found.
+    """
+    sd = {k: (v.detach().cpu().double() if torch.is_tensor(v) else torch.as_tensor(v).double())
+          for k, v in state_dict.items()}
+    levels = build_hierarchy(meta["skeleton"]["parents"],
+                             [meta["skeleton"]["joint_names"].index(n) for n in meta["skeleton"]["foot_joints"]])
+    L = len(levels)
+    J = [lv.entities for lv in levels]
+    frames = [int(lv["frames"]) for lv in meta["levels"]]
+    D, n_latent = int(meta["latent_dim"]), int(meta["n_latent"])
+    need = ["convs.0.0.weight", "latent_predictor.linear1.weight", "latent_predictor.linear2.weight"]
+    for k in need:
+        if k not in sd:
+            hint = (" (this looks like a discriminator: ResBlocks with 2 keep convs and no latent_predictor)"
+                    if k.startswith("latent_predictor") and "convs.1.convs.2.0.kernel" in sd else "")
+            raise ValueError(f"encoder state dict: key '{k}' missing{hint}")
+    n_inplace = next((k for k in range(8) if f"convs.1.convs.{k}.0.kernel" in sd), None)
+    if n_inplace is None:
+        raise ValueError("encoder state dict: no blur kernel 'convs.1.convs.K.0.kernel' for K < 8")
+    C = [0] * L
+    C[-1] = int(sd["convs.0.0.weight"].shape[0])
+    for n, l in enumerate(range(L - 1, 0, -1), start=1):
+        k = f"convs.{n}.convs.{n_inplace}.1.weight"
+        if k not in sd:
+            raise ValueError(f"encoder state dict: key '{k}' missing")
+        C[l - 1] = int(sd[k].shape[0])
+    hidden, in_dim = (int(v) for v in sd["latent_predictor.linear1.weight"].shape)
+    fits = [s for s in range(L) if C[s] * J[s] * frames[s] == in_dim]
+    if latent_rec_idx is not None:
+        S = L - int(latent_rec_idx)
+        if S not in fits:
+            raise ValueError(f"latent_predictor.linear1.weight: input size {in_dim}, but latent_rec_idx "
+                             f"{latent_rec_idx} stops at level {S} with C*J*T = "
+                             f"{C[S] * J[S] * frames[S] if 0 <= S < L else 'n/a'}")
+    elif len(fits) != 1:
+        raise ValueError(f"latent_predictor.linear1.weight: input size {in_dim} matches levels {fits}; "
+                         "give latent_rec_idx")
+    else:
+        S = fits[0]
+    exp = encoder_official_keys(levels, C, frames, n_inplace, hidden, n_latent, D, S)
+    probs = [f"'{k}' missing (expected shape {shp})" for k, (shp, _) in exp.items() if k not in sd]
+    probs += [f"'{k}' expected shape {shp}, found {tuple(sd[k].shape)}" for k, (shp, _) in exp.items()
+              if k in sd and tuple(sd[k].shape) != shp]
+    probs += [f"'{k}' unexpected" for k in sd if k not in exp]
+    if probs:
+        raise ValueError("encoder state dict: " + "; ".join(probs))
+    blur = torch.tensor(BLUR, dtype=torch.float64) / 8
+    for k, (shp, aff) in exp.items():
+        if k.endswith(".kernel") and not torch.allclose(sd[k].reshape(-1), blur, atol=1e-6):
+            raise ValueError(f"{k}: expected {blur.tolist()}, found {sd[k].reshape(-1).tolist()}")
+        if k.endswith(".mask"):
+            m = torch.zeros(shp[2], shp[3], dtype=torch.float64)
+            for a, bs in enumerate(aff):
+                m[a, bs] = 1
+            if not torch.equal(sd[k], m[None, None, :, :, None].expand(shp)):
+                raise ValueError(f"{k} does not match the skeleton hierarchy (expected entity mask "
+                                 f"{m.int().tolist()})")
+            fan = shp[1] * m.sum(1) * shp[4]
+            sc = sd[k[:-len("mask")] + "scale"].reshape(-1)
+            if not torch.allclose(sc, 1 / fan.sqrt(), rtol=1e-5, atol=0):
+                raise ValueError(f"{k[:-len('mask')]}scale: expected 1/sqrt(C * |mask row| * U) = "
+                                 f"{(1 / fan.sqrt()).tolist()}, found {sc.tolist()}")
+    bad = [k for k, v in sd.items() if not torch.isfinite(v).all()]
+    if bad:
+        raise ValueError(f"encoder state dict: non-finite values in {bad}")
+
+    def gathered(prefix, edge_list):  # (O, C, Ja, Jb, U) -> (E, U, O, C), edges (a, b) = (out, in)
+        eff = sd[f"{prefix}.weight"] * sd[f"{prefix}.mask"] * sd[f"{prefix}.scale"]
+        return torch.stack([eff[:, :, a, b, :].permute(2, 0, 1) for a, b in edge_list])
+
+    out = {"encoder.from_motion.weight": gathered("convs.0.0", [(j, j) for j in range(J[-1])]),
+           "encoder.from_motion.bias": sd["convs.0.1.bias"]}
+    for n, l in enumerate(range(L - 1, S, -1), start=1):
+        lv = levels[l]
+        for k in range(n_inplace):
+            out[f"encoder.down.{l}.keep.{k}.weight"] = gathered(
+                f"convs.{n}.convs.{k}.0", [(j, i) for j, nb in enumerate(lv.neighbours) for i in nb])
+            out[f"encoder.down.{l}.keep.{k}.bias"] = sd[f"convs.{n}.convs.{k}.1.bias"]
+        out[f"encoder.down.{l}.conv.weight"] = gathered(
+            f"convs.{n}.convs.{n_inplace}.1", [(c, f) for c, g in enumerate(lv.pool) for f in g])
+        out[f"encoder.down.{l}.conv.bias"] = sd[f"convs.{n}.convs.{n_inplace}.2.bias"]
+        out[f"encoder.down.{l}.skip.weight"] = gathered(f"convs.{n}.skip.1",
+                                                        [(c, g[-1]) for c, g in enumerate(lv.pool)])
+    out["encoder.predictor.0.weight"] = sd["latent_predictor.linear1.weight"] / math.sqrt(in_dim)
+    out["encoder.predictor.0.bias"] = sd["latent_predictor.linear1.bias"]
+    out["encoder.predictor.1.weight"] = sd["latent_predictor.linear2.weight"] / math.sqrt(hidden)
+    out["encoder.predictor.1.bias"] = sd["latent_predictor.linear2.bias"]
+    enc_meta = mf.make_encoder_meta(channels=C, stop_level=S, keep_convs=n_inplace, hidden=hidden,
+                                    n_latent=n_latent, training=training)
+    return {k: v.numpy().astype(dtype) for k, v in out.items()}, enc_meta
