@@ -7,7 +7,7 @@ unpickling (e.g. `Motion.Quaternions`) are replaced by a stub that keeps their s
 only an allow-list of globals (`RestrictedUnpickler`): a crafted file that names any other callable is refused.
 
     python3 import_official.py --ckpt CKPT.pt --data edge_rot_data.npy --out MODEL.safetensors [--fps 30]
-                               [--name NAME] [--feet LeftFoot,RightFoot] [--key g_ema]
+                               [--name NAME] [--feet LeftFoot,RightFoot] [--key g_ema] [--encoder E.pt]
 
 What it does:
 1. `torch.load(ckpt, map_location='cpu', weights_only=False)` (zip or legacy serialisation), reads `args` and checks
@@ -20,7 +20,14 @@ What it does:
    unpool matrices and FIR kernels against the hierarchy.
 4. Converts: effective weights `weight·mask·scale` gathered on the layer edges as (E, U, O, C), EqualLinear weights
    × 0.01/√512 and biases × 0.01, modulation weights × 1/√512; mean/std (1, J, 4, 1) -> entity-major (J, 4).
-5. Writes the safetensors file by hand (8-byte LE header length, JSON header with F32 dtype/shape/data_offsets and
+5. With `--encoder E.pt` (an official `train_encoder.py` checkpoint {'e', 'e_optim', 'args'}): reads the encoder's
+   structure from its weight names and shapes (keep convs per block, channels, predictor width, stop level; the
+   file's args say n_inplace_conv = 2, inherited from the generator, but the encoder is built with 1), checks every
+   key and shape, mask, scale and blur kernel against the hierarchy and its latent size and W+ rows against the
+   generator, converts it to the `encoder.*` tensors of MODEL_FORMAT.md §6 (effective weights gathered on the
+   edges, EqualLinear weights × 1/√in) and writes generator + encoder into one file (metadata version 2). Without
+   it the output is a generator-only file (version 1), as before.
+6. Writes the safetensors file by hand (8-byte LE header length, JSON header with F32 dtype/shape/data_offsets and
    `__metadata__` {"modi": JSON}, raw little-endian bytes), atomically (temp file in the same folder + rename).
 
 Exit status: 0 on success, 2 on any error (message on stderr names the file, key, expected vs found).
@@ -282,7 +289,9 @@ def _pickle_module():
     return m
 
 
-def load_checkpoint(path):
+def load_checkpoint(path, keys="g_ema, args, mean_joints, std_joints"):
+    """torch.load of an official file through `RestrictedUnpickler`; `keys` names what the dict should hold (for
+    the error message)."""
     import torch
     if not os.path.isfile(path):
         raise ConvertError(f"{path}: checkpoint file not found")
@@ -291,8 +300,7 @@ def load_checkpoint(path):
     except Exception as e:
         raise ConvertError(f"{path}: cannot read as a PyTorch checkpoint ({type(e).__name__}: {e})") from e
     if not isinstance(ckpt, dict):
-        raise ConvertError(f"{path}: expected a dict with keys g_ema, args, mean_joints, std_joints; found "
-                           f"{type(ckpt).__name__}")
+        raise ConvertError(f"{path}: expected a dict with keys {keys}; found {type(ckpt).__name__}")
     return ckpt
 
 
@@ -500,6 +508,191 @@ def convert(ckpt_path, data_path, fps=30.0, name=None, feet_names=SUPPORTED_FEET
     return tensors, meta
 
 
+# ---------------------------------------------------------------------------------------------------------------
+# Encoder (official train_encoder.py checkpoint; MODEL_FORMAT.md §6; same rules as the package's reference converter)
+# ---------------------------------------------------------------------------------------------------------------
+
+BLUR_DOWN = (0.125, 0.375, 0.375, 0.125)
+
+
+def encoder_expected(levels, channels, frames, keep_convs, hidden, out_dim, stop_level):
+    """Official encoder key -> (shape, entity-mask affectors or None), for every key of the official
+    Discriminator-as-encoder state dict (reference §4.1, §4.2, §5.3)."""
+    L = len(levels)
+    J = [lv["entities"] for lv in levels]
+    C = channels
+    exp = {}
+
+    def conv(prefix, O, Ci, aff, ja, jb, U):
+        exp[f"{prefix}.weight"] = exp[f"{prefix}.mask"] = ((O, Ci, ja, jb, U), aff)
+        exp[f"{prefix}.scale"] = ((1, 1, ja, 1, 1), None)
+
+    conv("convs.0.0", C[-1], 4, [[j] for j in range(J[-1])], J[-1], J[-1], 1)
+    exp["convs.0.1.bias"] = ((C[-1],), None)
+    for n, l in enumerate(range(L - 1, 0, -1), start=1):
+        pool = levels[l]["pool"]
+        for k in range(keep_convs):
+            conv(f"convs.{n}.convs.{k}.0", C[l], C[l], levels[l]["neighbours"], J[l], J[l], 3)
+            exp[f"convs.{n}.convs.{k}.1.bias"] = ((C[l],), None)
+        exp[f"convs.{n}.convs.{keep_convs}.0.kernel"] = ((1, 4), None)
+        conv(f"convs.{n}.convs.{keep_convs}.1", C[l - 1], C[l], pool, J[l - 1], J[l], 3)
+        exp[f"convs.{n}.convs.{keep_convs}.2.bias"] = ((C[l - 1],), None)
+        exp[f"convs.{n}.skip.0.kernel"] = ((1, 4), None)
+        conv(f"convs.{n}.skip.1", C[l - 1], C[l], [[g[-1]] for g in pool], J[l - 1], J[l], 1)
+    conv("final_conv.0", C[0], C[0] + 1, levels[0]["neighbours"], J[0], J[0], 3)
+    exp["final_conv.1.bias"] = ((C[0],), None)
+    exp["final_linear.0.weight"] = ((C[0], C[0] * J[0] * frames[0]), None)
+    exp["final_linear.0.bias"] = ((C[0],), None)
+    exp["final_linear.1.weight"] = ((1, C[0]), None)
+    exp["final_linear.1.bias"] = ((1,), None)
+    S = stop_level
+    exp["latent_predictor.linear1.weight"] = ((hidden, C[S] * J[S] * frames[S]), None)
+    exp["latent_predictor.linear1.bias"] = ((hidden,), None)
+    exp["latent_predictor.linear2.weight"] = ((out_dim, hidden), None)
+    exp["latent_predictor.linear2.bias"] = ((out_dim,), None)
+    return exp
+
+
+def _arg(args, k, default=None):
+    if isinstance(args, dict):
+        return args.get(k, default)
+    return getattr(args, k, default)
+
+
+def _mask_of_n_frames(n):
+    """train_encoder.py --n_frames: 0 = inversion (no mask), K > 0 = prefix of K frames, K < 0 = in-between."""
+    try:
+        n = int(n or 0)
+    except (TypeError, ValueError):
+        return "none"
+    return "none" if n == 0 else (f"prefix:{n}" if n > 0 else f"inbetween:{-n}")
+
+
+def convert_encoder(enc_path, levels, frames, latent, n_latent):
+    """Official encoder checkpoint -> (tensors `encoder.*`: name -> float64 np array, the metadata "encoder"
+    object), for the generator with these levels (MODEL_FORMAT.md dicts), frames, latent size and W+ rows."""
+    import numpy as np
+    ckpt = load_checkpoint(enc_path, keys="e, e_optim, args (an official train_encoder.py checkpoint)")
+    if "e" not in ckpt:
+        kind = ""
+        if "g_ema" in ckpt or "d" in ckpt:
+            kind = (": this is a generator/discriminator checkpoint of train.py (give it as --ckpt), not an "
+                    "encoder checkpoint of train_encoder.py")
+        raise ConvertError(f"{enc_path}: key 'e' is missing (found keys {sorted(ckpt)}){kind}")
+    sd = ckpt["e"]
+    if not isinstance(sd, dict):
+        raise ConvertError(f"{enc_path}: 'e' must be a state dict, found {type(sd).__name__}")
+    sd = {k: _np(v) for k, v in sd.items()}
+    args = ckpt.get("args")
+    L = len(levels)
+    J = [lv["entities"] for lv in levels]
+    pre = f"{enc_path}: e"
+    if "latent_predictor.linear1.weight" not in sd or "latent_predictor.linear2.weight" not in sd:
+        what = ""
+        if "convs.1.convs.2.0.kernel" in sd or "final_linear.1.weight" in sd:
+            what = (": this is a discriminator state dict (no latent_predictor), not an encoder of "
+                    "train_encoder.py")
+        k = "latent_predictor.linear1.weight" if "latent_predictor.linear1.weight" not in sd else \
+            "latent_predictor.linear2.weight"
+        raise ConvertError(f"{pre}: key '{k}' missing{what}")
+    a_latent = _arg(args, "latent")
+    if a_latent is not None and int(a_latent) != latent:
+        raise ConvertError(f"{enc_path}: args.latent: expected {latent} (the generator's latent size), "
+                           f"found {a_latent}")
+    keep = next((k for k in range(8) if f"convs.1.convs.{k}.0.kernel" in sd), None)
+    if keep is None:
+        raise ConvertError(f"{pre}: no blur kernel 'convs.1.convs.K.0.kernel' (K < 8) in the first residual block: "
+                           f"not an official encoder of this {L}-level skeleton")
+    C = [0] * L
+    first = ["convs.0.0.weight"] + [f"convs.{n}.convs.{keep}.1.weight" for n in range(1, L)]
+    bad = [f"'{k}' ({'missing' if k not in sd else 'found shape ' + str(tuple(sd[k].shape))}, expected 5-D)"
+           for k in first if k not in sd or sd[k].ndim != 5]
+    if bad:
+        raise ConvertError(f"{pre}: the {L}-level encoder of this skeleton needs: " + "; ".join(bad))
+    C[-1] = int(sd["convs.0.0.weight"].shape[0])
+    for n, l in enumerate(range(L - 1, 0, -1), start=1):
+        C[l - 1] = int(sd[f"convs.{n}.convs.{keep}.1.weight"].shape[0])
+    w1, w2 = sd["latent_predictor.linear1.weight"], sd["latent_predictor.linear2.weight"]
+    if w1.ndim != 2 or w2.ndim != 2:
+        raise ConvertError(f"{pre}: latent_predictor weights must be 2-D, found {w1.shape} and {w2.shape}")
+    hidden, in_dim = (int(v) for v in w1.shape)
+    if int(w2.shape[0]) != n_latent * latent:
+        raise ConvertError(f"{pre}: 'latent_predictor.linear2.weight' expected shape ({n_latent * latent}, "
+                           f"{hidden}) (the generator's n_latent {n_latent} x latent {latent}), found "
+                           f"{tuple(w2.shape)}")
+    fits = [s for s in range(L) if C[s] * J[s] * frames[s] == in_dim]
+    idx = _arg(args, "encoder_latent_rec_idx")
+    if idx is not None:
+        S = L - int(idx)
+        if S not in fits:
+            exp_in = C[S] * J[S] * frames[S] if 0 <= S < L else "n/a"
+            raise ConvertError(f"{pre}: 'latent_predictor.linear1.weight' expected input size {exp_in} "
+                               f"(args.encoder_latent_rec_idx {idx} -> level {S}: C*J*T), found {in_dim}")
+    elif len(fits) != 1:
+        raise ConvertError(f"{pre}: 'latent_predictor.linear1.weight' input size {in_dim} fits levels {fits} "
+                           "(C*J*T) and args.encoder_latent_rec_idx is missing")
+    else:
+        S = fits[0]
+    exp = encoder_expected(levels, C, frames, keep, hidden, n_latent * latent, S)
+    probs = [f"'{k}' missing (expected shape {shp})" for k, (shp, _) in exp.items() if k not in sd]
+    probs += [f"'{k}' expected shape {shp}, found {tuple(sd[k].shape)}" for k, (shp, _) in exp.items()
+              if k in sd and tuple(sd[k].shape) != shp]
+    probs += [f"'{k}' unexpected (not part of the official encoder)" for k in sd if k not in exp]
+    if probs:
+        raise ConvertError(f"{pre} does not match the generator's skeleton (J per level {J}) and the encoder "
+                           f"channels {C} read from its weights: " + "; ".join(probs))
+    for k, (shp, aff) in exp.items():
+        if not np.all(np.isfinite(sd[k])):
+            raise ConvertError(f"{pre}.{k}: contains NaN or infinity")
+        if k.endswith(".kernel") and not np.allclose(sd[k].reshape(-1), BLUR_DOWN, atol=1e-6):
+            raise ConvertError(f"{pre}.{k}: expected {list(BLUR_DOWN)}, found {sd[k].reshape(-1).tolist()}")
+        if k.endswith(".mask"):
+            m = np.zeros(shp[2:4])
+            for a, bs in enumerate(aff):
+                m[a, bs] = 1
+            if not np.array_equal(sd[k], np.broadcast_to(m[None, None, :, :, None], shp)):
+                raise ConvertError(f"{pre}.{k} does not match the pooling hierarchy (expected entity mask "
+                                   f"{m.astype(int).tolist()})")
+            sk = k[:-len("mask")] + "scale"
+            want = 1 / np.sqrt(shp[1] * m.sum(1) * shp[4])
+            if not np.allclose(sd[sk].reshape(-1), want, rtol=1e-5, atol=0):
+                raise ConvertError(f"{pre}.{sk}: expected 1/sqrt(C * |mask row| * U) = {want.tolist()}, found "
+                                   f"{sd[sk].reshape(-1).tolist()}")
+
+    def gathered(prefix, edges):  # (O, C, Ja, Jb, U) -> (E, U, O, C) on edges (a, b) = (output, input)
+        eff = sd[f"{prefix}.weight"].astype(np.float64) * sd[f"{prefix}.mask"] * sd[f"{prefix}.scale"]
+        e = np.array(edges).reshape(-1, 2)
+        return eff[:, :, e[:, 0], e[:, 1], :].transpose(2, 3, 0, 1)
+
+    out = {"encoder.from_motion.weight": gathered("convs.0.0", [(j, j) for j in range(J[-1])]),
+           "encoder.from_motion.bias": sd["convs.0.1.bias"]}
+    for n, l in enumerate(range(L - 1, S, -1), start=1):
+        lv = levels[l]
+        for k in range(keep):
+            out[f"encoder.down.{l}.keep.{k}.weight"] = gathered(
+                f"convs.{n}.convs.{k}.0", [(j, i) for j, nb in enumerate(lv["neighbours"]) for i in nb])
+            out[f"encoder.down.{l}.keep.{k}.bias"] = sd[f"convs.{n}.convs.{k}.1.bias"]
+        out[f"encoder.down.{l}.conv.weight"] = gathered(
+            f"convs.{n}.convs.{keep}.1", [(c, f) for c, g in enumerate(lv["pool"]) for f in g])
+        out[f"encoder.down.{l}.conv.bias"] = sd[f"convs.{n}.convs.{keep}.2.bias"]
+        out[f"encoder.down.{l}.skip.weight"] = gathered(f"convs.{n}.skip.1",
+                                                        [(c, g[-1]) for c, g in enumerate(lv["pool"])])
+    out["encoder.predictor.0.weight"] = w1.astype(np.float64) / math.sqrt(in_dim)
+    out["encoder.predictor.0.bias"] = sd["latent_predictor.linear1.bias"]
+    out["encoder.predictor.1.weight"] = w2.astype(np.float64) / math.sqrt(hidden)
+    out["encoder.predictor.1.bias"] = sd["latent_predictor.linear2.bias"]
+    stem = os.path.splitext(os.path.basename(enc_path))[0]
+    existing = _arg(args, "ckpt_existing")
+    meta = {"channels": C, "stop_level": S, "keep_convs": keep, "hidden": hidden, "n_latent": n_latent,
+            "training": {"iterations": int(stem) if stem.isdigit() else 0,
+                         "mask": _mask_of_n_frames(_arg(args, "n_frames", 0)),
+                         "data": "official MoDi training data",
+                         "notes": f"imported by import_official.py from {os.path.basename(enc_path)} (official "
+                                  f"train_encoder.py, latent_rec_idx {L - S}"
+                                  + (f", generator {os.path.basename(str(existing))}" if existing else "") + ")"}}
+    return out, meta
+
+
 def write_safetensors(path, tensors, metadata):
     """Write a safetensors file by hand (F32 only), atomically."""
     import numpy as np
@@ -542,9 +735,12 @@ def main(argv=None):
     ap.add_argument("--name", default=None, help="model name (default: checkpoint file stem)")
     ap.add_argument("--feet", default=",".join(SUPPORTED_FEET), help="foot joint names (default LeftFoot,RightFoot)")
     ap.add_argument("--key", default="g_ema", help="generator state dict key in the checkpoint (default g_ema)")
+    ap.add_argument("--encoder", default=None, metavar="E.pt",
+                    help="also import this official train_encoder.py checkpoint as the file's encoder section "
+                         "(metadata version 2)")
     a = ap.parse_args(argv)
     try:
-        import numpy  # noqa: F401
+        import numpy as np
         import torch  # noqa: F401
     except ImportError:
         print("error: import_official.py needs PyTorch and NumPy to read official checkpoints. Install them with:",
@@ -556,6 +752,13 @@ def main(argv=None):
             raise ConvertError(f"--fps must be a positive number, found {a.fps}")
         feet = [f.strip() for f in a.feet.split(",") if f.strip()]
         tensors, meta = convert(a.ckpt, a.data, fps=a.fps, name=a.name, feet_names=feet, key=a.key)
+        if a.encoder is not None:
+            levels = [{k: v for k, v in lv.items() if k not in ("channels", "frames")} for lv in meta["levels"]]
+            frames = [lv["frames"] for lv in meta["levels"]]
+            enc_t, enc_meta = convert_encoder(a.encoder, levels, frames, meta["latent_dim"], meta["n_latent"])
+            tensors.update({k: np.ascontiguousarray(v, dtype=np.float32) for k, v in enc_t.items()})
+            meta["version"] = 2
+            meta["encoder"] = enc_meta
         out_dir = os.path.dirname(os.path.abspath(a.out))
         if not os.path.isdir(out_dir):
             raise ConvertError(f"{a.out}: output folder {out_dir} does not exist")
@@ -568,7 +771,9 @@ def main(argv=None):
         return EXIT_ERROR
     n = sum(int(t.size) for t in tensors.values())
     print(f"wrote {a.out}: {len(tensors)} tensors, {n} floats, J per level "
-          f"{[lv['entities'] for lv in meta['levels']]}, channels {[lv['channels'] for lv in meta['levels']]}")
+          f"{[lv['entities'] for lv in meta['levels']]}, channels {[lv['channels'] for lv in meta['levels']]}"
+          + (f"; encoder channels {meta['encoder']['channels']}, stop level {meta['encoder']['stop_level']}, "
+             f"hidden {meta['encoder']['hidden']}" if a.encoder is not None else ""))
     return 0
 
 

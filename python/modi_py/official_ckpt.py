@@ -9,11 +9,21 @@
   with rot_edge_no_root (T, J-1, 4), rot_root (T, 4), pos_root (T, 3), offsets_no_root (J-1, 3), offset_root (3),
   parents_with_root (J), names_with_root (J). Optionally the rotations are pickled as `Motion.Quaternions` objects
   (as the official preprocessing may do) and the names carry the `mixamorig:` prefix.
+- `write_official_encoder_checkpoint(path, ...)`: the official `train_encoder.py` file {'e', 'e_optim', 'args'}:
+  'e' the state dict of `reference.OfficialEncoder` (the Discriminator class with n_inplace_conv = 1 and a
+  latent_predictor), 'e_optim' a real Adam state dict (one step taken, lr 0.002·16/17, betas (0, 0.99^(16/17))),
+  'args' an argparse.Namespace carrying the published quirk n_inplace_conv = 2 (inherited from the generator's
+  options although the encoder is built with 1), encoder_latent_rec_idx 4, n_latent_predict 14, n_frames 0,
+  ckpt_existing, the loss weights. Zip or legacy serialisation.
+- `write_encoder_case(out_dir, legacy=False)` (also `python3 -m modi_py.official_ckpt encoder-case OUT_DIR
+  [--legacy]`, for the Rust CLI's import test): OUT_DIR/{G.pt, E.pt, edge_rot_data.npy, x.npy, wplus.npy,
+  wplus_prefix16.npy, wplus_inbetween16.npy, case.json}; the W+ computed by the official-layout encoder in float64.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 import types
@@ -22,10 +32,12 @@ import numpy as np
 import torch
 
 from .hierarchy import JASPER_FEET, JASPER_NAMES, JASPER_OFFSETS_CM, JASPER_PARENTS, build_hierarchy
-from .reference import OFFICIAL_CHANNELS, OFFICIAL_FRAMES, OfficialGenerator, perturb_
+from .reference import (OFFICIAL_CHANNELS, OFFICIAL_FRAMES, OfficialEncoder, OfficialGenerator,
+                        apply_frame_mask, perturb_, perturb_encoder_)
 
 __all__ = ["official_args", "discriminator_state", "write_official_checkpoint", "write_edge_rot_data",
-           "make_official_checkpoint"]
+           "make_official_checkpoint", "official_encoder_args", "make_official_encoder_checkpoint",
+           "write_official_encoder_checkpoint", "write_encoder_case", "ENCODER_CASE"]
 
 
 def official_args(path: str = "./data/edge_rot_data.npy", **overrides) -> argparse.Namespace:
@@ -186,3 +198,125 @@ def write_edge_rot_data(path: str, *, names=JASPER_NAMES, parents=JASPER_PARENTS
                 else:
                     sys.modules[k] = v
     return clips
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Encoder checkpoints (train_encoder.py)
+# ---------------------------------------------------------------------------------------------------------------
+
+def official_encoder_args(ckpt_existing: str = "checkpoint/079999.pt", **overrides) -> argparse.Namespace:
+    """The `args` of an official train_encoder.py run (reference §4.2, §4.4, §5.3): the generator's options (with
+    the published quirk n_inplace_conv = 2) plus the encoder's; overrides replace any of them."""
+    a = vars(official_args()).copy()
+    a.update(encoder_latent_rec_idx=4, n_latent_predict=14, n_frames=0, ckpt_existing=ckpt_existing,
+             lambda_rec=10.0, lambda_pos=1.0, lambda_contact=1000.0, lambda_global_pos=20.0, lambda_disc=0.0,
+             lambda_foot=0.0, lambda_reg=0.0, use_local_pos=1, noise_level=0.0, lr=0.002, batch=16, iter=80000,
+             model_name="encoder")
+    a.update(overrides)
+    return argparse.Namespace(**a)
+
+
+def make_official_encoder_checkpoint(*, parents=JASPER_PARENTS, feet=JASPER_FEET, channels=OFFICIAL_CHANNELS,
+                                     frames=OFFICIAL_FRAMES, latent: int = 512, n_latent: int = None,
+                                     hidden: int = None, latent_rec_idx: int = 4, seed: int = 0,
+                                     args_overrides: dict = None):
+    """Build an official encoder checkpoint dict; returns (ckpt, encoder module (float32, random weights, random
+    biases))."""
+    torch.manual_seed(seed)
+    enc = perturb_encoder_(OfficialEncoder(parents, feet, channels, frames, latent=latent, n_latent=n_latent,
+                                           latent_rec_idx=latent_rec_idx, hidden=hidden), seed + 1)
+    params = list(enc.parameters())  # the official optimiser takes encoder.parameters(), masks/scales included
+    opt = torch.optim.Adam(params, lr=0.002 * 16 / 17, betas=(0.0, 0.99 ** (16 / 17)))
+    g = torch.Generator().manual_seed(seed + 2)
+    snapshot = {k: v.clone() for k, v in enc.state_dict().items()}
+    for p in params:
+        if p.requires_grad:
+            p.grad = torch.randn(p.shape, generator=g)
+    opt.step()  # a real state (exp_avg, exp_avg_sq, step) for the trainable tensors
+    enc.load_state_dict(snapshot)  # keep the weights the W+ references are computed with
+    over = dict(encoder_latent_rec_idx=latent_rec_idx, n_latent_predict=enc.n_latent, latent=latent)
+    over.update(args_overrides or {})
+    ckpt = {"e": enc.state_dict(), "e_optim": opt.state_dict(), "args": official_encoder_args(**over)}
+    return ckpt, enc
+
+
+def write_official_encoder_checkpoint(path: str, *, legacy: bool = False, ckpt: dict = None, **kwargs):
+    """Write an official train_encoder.py checkpoint (zip, or legacy with legacy=True). Returns (ckpt dict, encoder
+    module or None when `ckpt` is given)."""
+    enc = None
+    if ckpt is None:
+        ckpt, enc = make_official_encoder_checkpoint(**kwargs)
+    torch.save(ckpt, path, _use_new_zipfile_serialization=not legacy)
+    return ckpt, enc
+
+
+#: The CLI import case: Jasper topology, generator and encoder channels [16, 8, 8, 8, 4], latent 512 (the official
+#: generator checkpoint size the importer expects), n_latent 14, a small predictor, B = 4.
+ENCODER_CASE = dict(channels=[16, 8, 8, 8, 4], latent=512, hidden=64, batch=4, g_seed=31, e_seed=37, x_seed=41,
+                    mask_k=16)
+
+
+def _save_npy(path: str, a: np.ndarray) -> None:
+    tmp = path + ".tmp.npy"
+    np.save(tmp, np.ascontiguousarray(a, dtype=np.float32))
+    os.replace(tmp, path)
+
+
+def write_encoder_case(out_dir: str, legacy: bool = False) -> dict:
+    """Write the files of the Rust CLI's encoder-import test into out_dir (created if missing):
+    G.pt (official generator checkpoint), E.pt (official encoder checkpoint; legacy serialisation for both with
+    legacy=True), edge_rot_data.npy (Jasper topology, `mixamorig:` names, `Motion.Quaternions` objects),
+    x.npy (B=4, 4, 23, 64) float32 normalised input ~ N(0, 1), wplus.npy / wplus_prefix16.npy /
+    wplus_inbetween16.npy (B, 14, 512) float32 = the official-layout encoder in float64 on x (no mask, prefix 16,
+    in-between 16), case.json (sizes, seeds, file list). Returns the case.json object."""
+    c = ENCODER_CASE
+    os.makedirs(out_dir, exist_ok=True)
+    g_ckpt, _ = make_official_checkpoint(channels=c["channels"], seed=c["g_seed"])
+    torch.save(g_ckpt, os.path.join(out_dir, "G.pt"), _use_new_zipfile_serialization=not legacy)
+    e_ckpt, enc = make_official_encoder_checkpoint(channels=c["channels"], latent=c["latent"], hidden=c["hidden"],
+                                                   seed=c["e_seed"], args_overrides={"ckpt_existing": "G.pt"})
+    torch.save(e_ckpt, os.path.join(out_dir, "E.pt"), _use_new_zipfile_serialization=not legacy)
+    write_edge_rot_data(os.path.join(out_dir, "edge_rot_data.npy"), mixamo_prefix=True, quaternion_objects=True)
+    J = enc.levels[-1].entities
+    T = enc.frames[-1]
+    x = torch.randn(c["batch"], 4, J, T, generator=torch.Generator().manual_seed(c["x_seed"])).float()
+    _save_npy(os.path.join(out_dir, "x.npy"), x.numpy())
+    e64 = enc.double()
+    outs = {}
+    with torch.no_grad():
+        for tag, kw in (("wplus", {}), (f"wplus_prefix{c['mask_k']}", {"prefix": c["mask_k"]}),
+                        (f"wplus_inbetween{c['mask_k']}", {"inbetween": c["mask_k"]})):
+            outs[tag] = e64(apply_frame_mask(x.double(), **kw))
+            _save_npy(os.path.join(out_dir, f"{tag}.npy"), outs[tag].numpy())
+    info = {"description": "encoder import case for the Rust CLI test (modi_py.official_ckpt encoder-case)",
+            "legacy_serialisation": bool(legacy), "skeleton": "jasper", "generator_channels": c["channels"],
+            "encoder_channels": c["channels"], "latent": c["latent"], "n_latent": enc.n_latent,
+            "hidden": c["hidden"], "latent_rec_idx": enc.latent_rec_idx, "batch": c["batch"],
+            "input_shape": list(x.shape), "wplus_shape": list(outs["wplus"].shape),
+            "masks": {"wplus": "none", f"wplus_prefix{c['mask_k']}": f"prefix:{c['mask_k']}",
+                      f"wplus_inbetween{c['mask_k']}": f"inbetween:{c['mask_k']}"},
+            "wplus_max_abs": float(outs["wplus"].abs().max()),
+            "seeds": {k: c[k] for k in ("g_seed", "e_seed", "x_seed")},
+            "files": ["G.pt", "E.pt", "edge_rot_data.npy", "x.npy"] + [f"{k}.npy" for k in outs] + ["case.json"]}
+    with open(os.path.join(out_dir, "case.json.tmp"), "w") as f:
+        json.dump(info, f, indent=1)
+        f.write("\n")
+    os.replace(os.path.join(out_dir, "case.json.tmp"), os.path.join(out_dir, "case.json"))
+    return info
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description="Write official-format MoDi test files.")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    e = sub.add_parser("encoder-case", help="G.pt, E.pt, edge_rot_data.npy, x.npy and the W+ references")
+    e.add_argument("out_dir")
+    e.add_argument("--legacy", action="store_true", help="legacy (non-zip) torch serialisation for G.pt and E.pt")
+    a = ap.parse_args(argv)
+    torch.set_num_threads(1)
+    info = write_encoder_case(a.out_dir, legacy=a.legacy)
+    print(f"wrote {', '.join(info['files'])} to {a.out_dir}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
