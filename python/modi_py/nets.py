@@ -11,6 +11,10 @@ N(0, 1) / lr_mul) and multiplied in the forward pass by
 `Generator.export_tensors()` bakes these scales into the MODEL_FORMAT tensors, so the exported file's forward equals
 `Generator.forward` up to float rounding.
 
+`Encoder` is the MoDi encoder E (reference §4.2: the D trunk with one keep conv per residual block, run down to a
+stop level, then a two-layer EqualLinear predictor to W+), built from the same EdgeConv / ConvLayer / ResBlock
+pieces; `Encoder.export_tensors()` gives the `encoder.*` tensors of MODEL_FORMAT.md §6.
+
 Shapes: motions are (B, C, J, T) (channels, entities, frames); latents z / w are (B, 512); W+ is (B, n_latent, 512).
 """
 from __future__ import annotations
@@ -389,6 +393,102 @@ class Discriminator(nn.Module):
         s = y.view(g, -1, 1, J, C, T)
         s = torch.sqrt(s.var(0, unbiased=False) + 1e-8).mean([2, 3, 4], keepdim=True).squeeze(2)  # (B/g,1,1,1)
         return s.repeat(g, J, 1, T)
+
+
+class Encoder(nn.Module):
+    """MoDi encoder E (reference §4.2, MODEL_FORMAT.md §6) in the gathered layout, trainable.
+
+    levels (coarse -> fine, hierarchy.build_hierarchy), channels per level (may differ from G's), frames per level;
+    latent D and n_latent: the W+ shape of the generator it inverts; stop_level S: residual blocks run from level
+    L-1 down to S (official latent_rec_idx = L - S, 4 -> S = 1 for 5 levels); keep_convs per block (official 1);
+    hidden: the predictor's first width (official n_latent * latent = 7168).
+    forward(x (B, 4, J_L, T_L) normalised, mask) -> W+ (B, n_latent, D).
+    """
+
+    def __init__(self, levels: list[Level], channels: list[int], frames: list[int], latent: int = 512,
+                 n_latent: int | None = None, stop_level: int = 1, keep_convs: int = 1, hidden: int | None = None):
+        super().__init__()
+        L = len(levels)
+        if not (len(channels) == L == len(frames)):
+            raise ValueError(f"{L} levels; channels {len(channels)}, frames {len(frames)}")
+        if not 0 <= stop_level <= L - 1:
+            raise ValueError(f"stop_level must be in [0, {L - 1}], found {stop_level}")
+        C = list(channels)
+        self.levels, self.channels, self.frames = levels, C, list(frames)
+        self.latent = latent
+        self.n_latent = n_latent if n_latent is not None else 3 * (L - 1) + 2
+        self.hidden = hidden if hidden is not None else self.n_latent * latent
+        self.stop_level, self.keep_convs = stop_level, keep_convs
+        self.block_levels = list(range(L - 1, stop_level, -1))  # block at level l goes l -> l-1
+        self.first = ConvLayer(_keep_conv(4, C[-1], 1, levels[-1].neighbours), C[-1])
+        self.blocks = nn.ModuleList([ResBlock(C[l], C[l - 1], levels[l], keep_convs) for l in self.block_levels])
+        S = stop_level
+        self.in_dim = C[S] * levels[S].entities * frames[S]
+        self.predictor = nn.ModuleList([EqualLinear(self.in_dim, self.hidden, activate=True),
+                                        EqualLinear(self.hidden, self.n_latent * latent)])
+
+    @classmethod
+    def from_meta(cls, meta: dict, levels: list[Level]) -> "Encoder":
+        """An (uninitialised) encoder with the structure of a model file's `"encoder"` section."""
+        enc = meta["encoder"]
+        return cls(levels, enc["channels"], [lv["frames"] for lv in meta["levels"]], int(meta["latent_dim"]),
+                   int(enc["n_latent"]), int(enc["stop_level"]), int(enc["keep_convs"]), int(enc["hidden"]))
+
+    def forward(self, x: torch.Tensor, mask=None) -> torch.Tensor:
+        """x (B, 4, J_L, T_L) normalised -> W+ (B, n_latent, latent). mask: None, a spec 'prefix:K' / 'inbetween:K'
+        / 'none' (reference §11), or keep factors (T,) / (B, T) multiplied into x (0 = the frame is hidden)."""
+        if mask is not None:
+            if isinstance(mask, str):
+                from .model_format import frame_keep
+                mask = torch.as_tensor(frame_keep(mask, x.shape[-1]), dtype=x.dtype, device=x.device)
+            keep = torch.as_tensor(mask, device=x.device).to(x.dtype)
+            x = x * (keep.view(-1, 1, 1, x.shape[-1]) if keep.dim() == 2 else keep.view(1, 1, 1, -1))
+        y = self.first(x.transpose(1, 2))  # internal layout (B, J, C, T)
+        for b in self.blocks:
+            y = b(y)
+        flat = y.transpose(1, 2).flatten(1)  # official (C, J, T) order
+        return self.predictor[1](self.predictor[0](flat)).view(x.shape[0], self.n_latent, self.latent)
+
+    def meta_section(self, training: dict | None = None) -> dict:
+        """The metadata `"encoder"` object of this encoder (MODEL_FORMAT.md §6)."""
+        from .model_format import make_encoder_meta
+        return make_encoder_meta(channels=self.channels, stop_level=self.stop_level, keep_convs=self.keep_convs,
+                                 hidden=self.hidden, n_latent=self.n_latent, training=training)
+
+    def _named_convs(self):
+        """(our tensor prefix, ConvLayer) for every conv, in MODEL_FORMAT.md §6 order."""
+        out = [("encoder.from_motion", self.first)]
+        for l, b in zip(self.block_levels, self.blocks):
+            out += [(f"encoder.down.{l}.keep.{k}", c) for k, c in enumerate(b.keeps)]
+            out += [(f"encoder.down.{l}.conv", b.down), (f"encoder.down.{l}.skip", b.skip)]
+        return out
+
+    @torch.no_grad()
+    def export_tensors(self, dtype: torch.dtype = torch.float32) -> dict[str, torch.Tensor]:
+        """The `encoder.*` tensors of MODEL_FORMAT.md §6 (scales baked in; conv weights (E, U, O, C))."""
+        t: dict[str, torch.Tensor] = {}
+        for name, layer in self._named_convs():
+            t[f"{name}.weight"] = layer.conv.effective_weight()
+            if layer.bias is not None:
+                t[f"{name}.bias"] = layer.bias
+        for k, lin in enumerate(self.predictor):
+            t[f"encoder.predictor.{k}.weight"], t[f"encoder.predictor.{k}.bias"] = lin.effective()
+        return {k: v.detach().to(dtype).contiguous().clone() for k, v in t.items()}
+
+    @torch.no_grad()
+    def load_export_tensors(self, t: dict) -> None:
+        """Inverse of `export_tensors` (divides the baked scales out; exact up to one float rounding per value)."""
+        dt = self.predictor[0].weight.dtype
+
+        def get(name):
+            return torch.as_tensor(t[name]).to(dt)
+        for name, layer in self._named_convs():
+            layer.conv.weight.copy_(get(f"{name}.weight") / layer.conv.scale.view(-1, 1, 1, 1).to(dt))
+            if layer.bias is not None:
+                layer.bias.copy_(get(f"{name}.bias"))
+        for k, lin in enumerate(self.predictor):
+            lin.weight.copy_(get(f"encoder.predictor.{k}.weight") / lin.scale)
+            lin.bias.copy_(get(f"encoder.predictor.{k}.bias") / lin.lr_mul)
 
 
 def ancestors(parents: list[int], joints: list[int]) -> list[int]:
