@@ -13,6 +13,15 @@ Writes:
 - model_bandai_tiny.safetensors + forward_bandai_tiny(_layers).safetensors: the same for the Bandai skeleton (19 joints,
   J = 22 at the finest level), channels [8, 4, 4, 4, 2], latent 64.
 
+- encoder goldens (MODEL_FORMAT.md §6): model_bandai_tiny_encoder.safetensors = the model_bandai_tiny generator
+  (same tensors) + the encoder section converted from a random OFFICIAL-layout encoder (`reference.OfficialEncoder`,
+  channels [8, 4, 4, 4, 2], hidden 32, random biases), and encode_bandai_tiny.safetensors: the input (B = 3, random
+  N(0, 1), normalised), per-stage intermediates and W+ without a mask, with prefix:16 and with inbetween:16,
+  computed with the official-layout encoder in float64 and stored as float32; model_small_encoder.safetensors +
+  encode_small.safetensors: the same for Jasper with a SEPARATE smaller generator (model_small's config with
+  latent 64 instead of 128, so that generator + encoder stay below 1 MiB) and encoder channels [16, 8, 8, 6, 4]
+  (deliberately not the generator's), hidden 32.
+
 The latent size is 128/64 rather than 512 so that each file stays below 1 MiB (8 mapping layers of 512 x 512
 floats alone are 8 MiB); nothing in the format or the math depends on 512. Every file is written atomically and
 checked to be < 1 MiB. Everything is deterministic (fixed seeds, CPU).
@@ -39,6 +48,12 @@ SMALL = dict(tag="small", names=H.JASPER_NAMES, parents=H.JASPER_PARENTS, offset
              feet=["LeftFoot", "RightFoot"], channels=[16, 8, 8, 8, 4], latent=128, seed=1234)
 BANDAI_TINY = dict(tag="bandai_tiny", names=H.BANDAI_NAMES, parents=H.BANDAI_PARENTS, offsets=None,
                    feet=["Foot_L", "Foot_R"], channels=[8, 4, 4, 4, 2], latent=64, seed=4321)
+#: the Jasper generator of the encoder golden: model_small's config with latent 64 (128 would make generator +
+#: encoder exceed 1 MiB)
+SMALL_FOR_ENCODER = dict(SMALL, tag="small_encoder", latent=64)
+ENC_BANDAI_TINY = dict(tag="bandai_tiny", gen=BANDAI_TINY, channels=[8, 4, 4, 4, 2], hidden=32, seed=777)
+ENC_SMALL = dict(tag="small", gen=SMALL_FOR_ENCODER, channels=[16, 8, 8, 6, 4], hidden=32, seed=888)
+ENC_MASK_K = 16
 FRAMES = [4, 8, 16, 32, 64]
 BATCH = 3
 PSI = 0.7
@@ -154,6 +169,70 @@ def write_case(cfg: dict, out_dir: str) -> dict:
             "sizes": sizes, "n_tensors": len(arrays)}
 
 
+def build_encoder_case(ecfg: dict):
+    """Returns (e64 official-layout encoder in float64, tensors + meta of the generator-with-encoder model file)."""
+    cfg = ecfg["gen"]
+    _, tensors, meta = build_case(cfg)
+    torch.manual_seed(ecfg["seed"])
+    feet_idx = sorted(cfg["names"].index(f) for f in cfg["feet"])
+    enc = R.OfficialEncoder(cfg["parents"], feet_idx, ecfg["channels"], FRAMES, latent=cfg["latent"],
+                            hidden=ecfg["hidden"])
+    R.perturb_encoder_(enc, ecfg["seed"] + 1)
+    enc_t, enc_meta = R.official_encoder_to_modi(
+        enc.state_dict(), meta,
+        training={"iterations": 0, "mask": "none", "data": "none (random weights)",
+                  "notes": f"modi_py.make_goldens: random official-layout encoder, seed {ecfg['seed']}"})
+    tensors, meta = mf.with_encoder(tensors, meta, enc_t, enc_meta)
+    return enc.double(), tensors, meta
+
+
+def encode_case(e64, meta, seed: int) -> dict:
+    """The encoder golden tensors (float64 torch): input, intermediates (no mask), wplus, wplus_prefix16,
+    wplus_inbetween16."""
+    lv = meta["levels"][-1]
+    x = np.random.RandomState(seed).randn(BATCH, 4, lv["entities"], lv["frames"]).astype(np.float32)
+    x = torch.from_numpy(x).double()  # the stored float32 values, exactly
+    out = {"input": x}
+    trace = {}
+    with torch.no_grad():
+        out["wplus"] = e64(x, trace=trace)
+        out.update(trace)
+        out[f"wplus_prefix{ENC_MASK_K}"] = e64.encode(x, prefix=ENC_MASK_K)
+        out[f"wplus_inbetween{ENC_MASK_K}"] = e64.encode(x, inbetween=ENC_MASK_K)
+    return out
+
+
+def write_encoder_case(ecfg: dict, out_dir: str) -> dict:
+    """Write model_{tag}_encoder.safetensors (generator + encoder, version 2) and encode_{tag}.safetensors.
+    Returns a summary (our gathered encoder's error vs the goldens, sizes)."""
+    e64, tensors, meta = build_encoder_case(ecfg)
+    gold = encode_case(e64, meta, ecfg["seed"] + 2)
+    tag = ecfg["tag"]
+    model_p = os.path.join(out_dir, f"model_{tag}_encoder.safetensors")
+    enc_p = os.path.join(out_dir, f"encode_{tag}.safetensors")
+    mf.write_model(model_p, tensors, meta)
+    arrays = {k: np.ascontiguousarray(v.numpy().astype(np.float32)) for k, v in gold.items()}
+    desc = (f"MoDi encoder golden for {os.path.basename(model_p)}, B={BATCH}, official-layout encoder in float64 "
+            "stored as float32; see tests/golden/README.md")
+    md = {"golden": json.dumps({"description": desc, "model": os.path.basename(model_p), "batch": BATCH,
+                                "input_seed": ecfg["seed"] + 2, "masks": {"wplus": "none",
+                                f"wplus_prefix{ENC_MASK_K}": f"prefix:{ENC_MASK_K}",
+                                f"wplus_inbetween{ENC_MASK_K}": f"inbetween:{ENC_MASK_K}"}}, sort_keys=True)}
+    _save_atomic(enc_p, arrays, md)
+    errs = {}
+    with torch.no_grad():
+        for k, mask in (("wplus", None), (f"wplus_prefix{ENC_MASK_K}", f"prefix:{ENC_MASK_K}"),
+                        (f"wplus_inbetween{ENC_MASK_K}", f"inbetween:{ENC_MASK_K}")):
+            ours = mf.encode_gathered(tensors, meta, gold["input"], mask=mask, dtype=torch.float64)
+            errs[k] = (ours - gold[k]).abs().max().item()
+    sizes = {p: os.path.getsize(p) for p in (model_p, enc_p)}
+    for p, sz in sizes.items():
+        if sz >= MAX_BYTES:
+            raise RuntimeError(f"{p} is {sz} bytes, over the 1 MiB golden limit")
+    return {"model": model_p, "encode": enc_p, "gathered_vs_reference_err": errs, "sizes": sizes,
+            "n_tensors": len(arrays)}
+
+
 def main(argv=None) -> int:
     here = os.path.dirname(os.path.abspath(__file__))
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -176,6 +255,13 @@ def main(argv=None) -> int:
             print(f"wrote {s[k]} ({s['sizes'][s[k]]} bytes)")
         print(f"  {s['n_tensors']} golden tensors; our gathered forward (float64 on the float32 file) vs the "
               f"official-layout reference: max abs err {s['gathered_vs_reference_err']:.2e}")
+    for ecfg in (ENC_BANDAI_TINY, ENC_SMALL):
+        s = write_encoder_case(ecfg, out)
+        for k in ("model", "encode"):
+            print(f"wrote {s[k]} ({s['sizes'][s[k]]} bytes)")
+        errs = ", ".join(f"{k} {v:.2e}" for k, v in s["gathered_vs_reference_err"].items())
+        print(f"  {s['n_tensors']} golden tensors; our gathered encoder (float64 on the float32 file) vs the "
+              f"official-layout reference: max abs err {errs}")
     return 0
 
 
