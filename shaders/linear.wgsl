@@ -3,7 +3,8 @@
 // (norm(x)·W = inv · (x·W)); act (flag bit 1) is lrelu 0.2 × √2.
 // Also used for the first conv, whose input is the learned constant: conv1(s ⊙ const) = s · K with K (C, O·J·T)
 // precomputed at load time, so y (B, O·J·T) = s (B, C) · K (x rows strided within the styles buffer).
-// Each invocation computes a 4-row × 4-column block; K and N are multiples of 4.
+// Each invocation computes a 4-row × 4-column block; K and N are multiples of 4. A layer too large for one storage
+// binding (the encoder's predictor) runs as column pieces, each writing its columns of y through y_stride4/y_offset4.
 
 struct Params {
     rows: u32,
@@ -12,8 +13,8 @@ struct Params {
     flags: u32,
     x_stride4: u32,  // vec4s between rows of x
     x_offset4: u32,  // vec4s before row 0 of x
-    _p0: u32,
-    _p1: u32,
+    y_stride4: u32, // vec4s between rows of y (0: n/4); lets column pieces of one layer share an output
+    y_offset4: u32, // vec4s before column 0 of y
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
@@ -56,7 +57,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         if ((p.flags & 2u) != 0u) {
             o = act(o);
         }
-        y[col] = o;
+        y[p.y_offset4 + col] = o;
         return;
     }
     let last = p.rows - 1u;
@@ -100,8 +101,10 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         o2 = act(o2);
         o3 = act(o3);
     }
-    y[r0 * nb + col] = o0;
-    if (r0 + 1u < p.rows) { y[(r0 + 1u) * nb + col] = o1; }
-    if (r0 + 2u < p.rows) { y[(r0 + 2u) * nb + col] = o2; }
-    if (r0 + 3u < p.rows) { y[(r0 + 3u) * nb + col] = o3; }
+    let ys = select(nb, p.y_stride4, p.y_stride4 != 0u);
+    let yc = p.y_offset4 + col;
+    y[r0 * ys + yc] = o0;
+    if (r0 + 1u < p.rows) { y[(r0 + 1u) * ys + yc] = o1; }
+    if (r0 + 2u < p.rows) { y[(r0 + 2u) * ys + yc] = o2; }
+    if (r0 + 3u < p.rows) { y[(r0 + 3u) * ys + yc] = o3; }
 }

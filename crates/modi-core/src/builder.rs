@@ -78,6 +78,7 @@ pub fn meta_for(skeleton: SkeletonMeta, channels: &[usize], coarsest_frames: usi
         skeleton,
         normalisation: Normalisation { mean: vec![[0.0; 4]; j], std: vec![[1.0; 4]; j] },
         provenance: Default::default(),
+        encoder: None,
     })
 }
 
@@ -109,5 +110,43 @@ pub fn random_model(meta: ModelMeta, seed: u64) -> Model {
             }
         })
         .collect();
-    Model { meta, mapping, constant, layers }
+    Model { meta, mapping, constant, layers, encoder: None }
+}
+
+/// Adds a random encoder (MODEL_FORMAT.md §6) to `model`: conv weights N(0, 1/fan_in), biases N(0, 0.1), predictor
+/// weights N(0, 1/in). `channels` per level coarse → fine; the official encoder is `stop_level` 1, 1 keep conv and
+/// `hidden` = n_latent · latent_dim.
+pub fn add_random_encoder(model: &mut Model, channels: Vec<usize>, stop_level: usize, hidden: usize, seed: u64) {
+    use crate::encoder::{Encoder, EncoderMeta, SkelConvWeights, flat_size, skel_conv_edges, skel_conv_specs};
+    let mut rng = SplitMix64::new(seed);
+    let mut normal = |n: usize, scale: f32| -> Vec<f32> { (0..n).map(|_| rng.next_normal() as f32 * scale).collect() };
+    let enc_meta = EncoderMeta {
+        channels,
+        stop_level,
+        keep_convs: 1,
+        hidden,
+        n_latent: model.meta.n_latent,
+        training: Default::default(),
+    };
+    let convs = skel_conv_specs(&model.meta, &enc_meta)
+        .into_iter()
+        .map(|spec| {
+            let edges = skel_conv_edges(&model.meta, &spec);
+            let fan_in = (spec.in_channels * spec.kernel * 3) as f32;
+            SkelConvWeights {
+                weight: normal(edges.len() * spec.kernel * spec.out_channels * spec.in_channels, 1.0 / fan_in.sqrt()),
+                bias: if spec.has_bias() { normal(spec.out_channels, 0.1) } else { Vec::new() },
+                edges,
+                spec,
+            }
+        })
+        .collect();
+    let flat = flat_size(&model.meta, &enc_meta);
+    let out = enc_meta.n_latent * model.meta.latent_dim;
+    let predictor = [
+        LinearWeights { weight: normal(hidden * flat, 1.0 / (flat as f32).sqrt()), bias: normal(hidden, 0.1) },
+        LinearWeights { weight: normal(out * hidden, 1.0 / (hidden as f32).sqrt()), bias: normal(out, 0.1) },
+    ];
+    model.meta.encoder = Some(enc_meta.clone());
+    model.encoder = Some(Encoder { meta: enc_meta, convs, predictor });
 }

@@ -63,6 +63,10 @@ pub enum GenerateError {
     InjectIndex { index: usize, n_latent: usize },
     #[error("batch size must be at least 1")]
     EmptyBatch,
+    #[error("this model has no encoder (docs/MODEL_FORMAT.md §6): import one with `modi import-official --encoder E.pt` or train one with `python3 -m modi_py.train_encoder`")]
+    NoEncoder,
+    #[error("frame mask {mask} does not fit a {frames}-frame motion (prefix:K needs 1 <= K <= frames, inbetween:K needs 1 <= 2K <= frames)")]
+    Mask { mask: String, frames: usize },
     /// A failure of the GPU backend; the source is the backend's own typed error (`modi_gpu::GpuError`: no
     /// adapter, device request, out of memory, validation, ...), so callers can downcast it:
     /// `e.gpu_error().and_then(|g| g.downcast_ref::<modi_gpu::GpuError>())`.
@@ -88,6 +92,38 @@ pub trait Backend {
     fn map(&mut self, z: &[f32], batch: usize) -> Result<Vec<f32>, GenerateError>;
     /// Full generation.
     fn generate(&mut self, request: &Request) -> Result<Synthesis, GenerateError>;
+    /// Encoder: normalised motion `(B, 4, J, T)` → W+ `(B, n_latent, latent_dim)`, after zeroing the frames `mask`
+    /// drops ([`GenerateError::NoEncoder`] for a model without one).
+    fn encode(&mut self, motion: &[f32], batch: usize, mask: crate::encoder::FrameMask) -> Result<Vec<f32>, GenerateError>;
+}
+
+/// Validates an encode request: the model has an encoder, `motion` is `(batch, 4, J, T)` and finite, the mask fits T.
+pub fn validate_encode(
+    meta: &crate::meta::ModelMeta,
+    motion: &[f32],
+    batch: usize,
+    mask: crate::encoder::FrameMask,
+) -> Result<(), GenerateError> {
+    use crate::encoder::FrameMask;
+    if meta.encoder.is_none() {
+        return Err(GenerateError::NoEncoder);
+    }
+    if batch == 0 {
+        return Err(GenerateError::EmptyBatch);
+    }
+    let [c, j, t] = meta.motion_shape();
+    let per = c * j * t;
+    let expected = batch.checked_mul(per).ok_or(GenerateError::Shape { what: "motion".into(), expected: usize::MAX, found: motion.len() })?;
+    check_input("motion", motion, expected)?;
+    let fits = match mask {
+        FrameMask::None => true,
+        FrameMask::Prefix(k) => (1..=t).contains(&k),
+        FrameMask::Inbetween(k) => k >= 1 && k.checked_mul(2).is_some_and(|k2| k2 <= t),
+    };
+    if !fits {
+        return Err(GenerateError::Mask { mask: mask.label(), frames: t });
+    }
+    Ok(())
 }
 
 /// Checks a slice's length and values.

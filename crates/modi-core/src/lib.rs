@@ -8,6 +8,7 @@
 pub mod hierarchy;
 pub mod builder;
 pub mod cpu;
+pub mod encoder;
 pub mod io;
 pub mod latent;
 pub mod meta;
@@ -16,4 +17,5 @@ pub mod rng;
 
 pub use hierarchy::{LevelTopology, build_hierarchy};
 pub use meta::{LayerKind, LayerSpec, ModelMeta};
+pub use encoder::{Encoder, EncoderMeta, FrameMask};
 pub use model::{Model, ModelError};

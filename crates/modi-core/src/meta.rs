@@ -7,8 +7,10 @@ use crate::hierarchy::LevelTopology;
 
 /// The format name written in every model file.
 pub const FORMAT_NAME: &str = "modi-model";
-/// The format version this crate reads and writes.
-pub const FORMAT_VERSION: u32 = 1;
+/// The format version this crate writes (2 added the optional encoder section, MODEL_FORMAT.md §6).
+pub const FORMAT_VERSION: u32 = 2;
+/// Every version this crate reads; a version-1 file has no encoder.
+pub const READABLE_VERSIONS: [u32; 2] = [1, 2];
 /// Channels per entity of the motion representation (a quaternion; velocity and contacts padded to 4).
 pub const MOTION_CHANNELS: usize = 4;
 
@@ -31,6 +33,9 @@ pub struct ModelMeta {
     pub normalisation: Normalisation,
     #[serde(default)]
     pub provenance: serde_json::Map<String, serde_json::Value>,
+    /// The optional encoder E (motion → W+), MODEL_FORMAT.md §6.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub encoder: Option<crate::encoder::EncoderMeta>,
 }
 
 /// One level: its size and its topology.

@@ -8,8 +8,9 @@ use std::path::Path;
 
 use safetensors::{Dtype, SafeTensors};
 
+use crate::encoder::{Encoder, SkelConvWeights, check_encoder_meta, expected_encoder_tensors, skel_conv_edges, skel_conv_specs};
 use crate::hierarchy::build_hierarchy;
-use crate::meta::{FORMAT_NAME, FORMAT_VERSION, LayerKind, LayerSpec, ModelMeta};
+use crate::meta::{FORMAT_NAME, FORMAT_VERSION, LayerKind, LayerSpec, ModelMeta, READABLE_VERSIONS};
 
 /// Errors of loading or saving a model file.
 #[derive(Debug, thiserror::Error)]
@@ -63,6 +64,8 @@ pub struct Model {
     pub constant: Vec<f32>,
     /// Layers in execution order.
     pub layers: Vec<LayerWeights>,
+    /// The encoder E (motion → W+), when the file has one (MODEL_FORMAT.md §6).
+    pub encoder: Option<Encoder>,
 }
 
 /// Expected shape of every tensor of a model described by `meta`.
@@ -83,6 +86,9 @@ pub fn expected_tensors(meta: &ModelMeta) -> BTreeMap<String, Vec<usize>> {
         t.insert(format!("{n}.bias"), vec![spec.out_channels]);
         t.insert(format!("{n}.modulation.weight"), vec![spec.in_channels, d]);
         t.insert(format!("{n}.modulation.bias"), vec![spec.in_channels]);
+    }
+    if let Some(enc) = &meta.encoder {
+        t.extend(expected_encoder_tensors(meta, enc));
     }
     t
 }
@@ -138,11 +144,16 @@ fn check_meta(meta: &ModelMeta, problems: &mut Vec<String>) {
     if sk.offsets.iter().flatten().any(|v| v.is_finite() && v.abs() > MAX_OFFSET) {
         problems.push(format!("skeleton: an offset component exceeds {MAX_OFFSET} {}", sk.offset_unit));
     }
-    if meta.format != FORMAT_NAME || meta.version != FORMAT_VERSION {
+    if meta.format != FORMAT_NAME || !READABLE_VERSIONS.contains(&meta.version) {
         problems.push(format!(
-            "metadata: format {:?} version {}, expected {FORMAT_NAME:?} version {FORMAT_VERSION}",
-            meta.format, meta.version
+            "metadata: format {:?} version {}, expected {FORMAT_NAME:?} version {}",
+            meta.format,
+            meta.version,
+            READABLE_VERSIONS.map(|v| v.to_string()).join(" or ")
         ));
+    }
+    if meta.version < 2 && meta.encoder.is_some() {
+        problems.push(format!("metadata: version {} cannot have an encoder section (version 2 added it)", meta.version));
     }
     if meta.latent_dim == 0 || meta.mapping_layers == 0 {
         problems.push(format!(
@@ -224,6 +235,9 @@ fn check_meta(meta: &ModelMeta, problems: &mut Vec<String>) {
                 }
             }
         }
+    }
+    if let Some(enc) = &meta.encoder {
+        check_encoder_meta(meta, enc, problems);
     }
     let j = meta.levels[n_levels - 1].topology.entities;
     let norm = &meta.normalisation;
@@ -330,7 +344,24 @@ impl Model {
                 }
             })
             .collect();
-        Ok(Model { meta, mapping, constant, layers })
+        let encoder = meta.encoder.clone().map(|enc_meta| {
+            let convs = skel_conv_specs(&meta, &enc_meta)
+                .into_iter()
+                .map(|spec| SkelConvWeights {
+                    edges: skel_conv_edges(&meta, &spec),
+                    weight: take(&format!("{}.weight", spec.name)),
+                    bias: if spec.has_bias() { take(&format!("{}.bias", spec.name)) } else { Vec::new() },
+                    spec,
+                })
+                .collect();
+            let mut linear = |k: usize| LinearWeights {
+                weight: take(&format!("encoder.predictor.{k}.weight")),
+                bias: take(&format!("encoder.predictor.{k}.bias")),
+            };
+            let predictor = [linear(0), linear(1)];
+            Encoder { meta: enc_meta, convs, predictor }
+        });
+        Ok(Model { meta, mapping, constant, layers, encoder })
     }
 
     /// Serialises the model as a modi-model safetensors file.
@@ -350,6 +381,20 @@ impl Model {
             tensors.push((format!("{n}.bias"), vec![s.out_channels], &l.bias));
             tensors.push((format!("{n}.modulation.weight"), vec![s.in_channels, d], &l.modulation_weight));
             tensors.push((format!("{n}.modulation.bias"), vec![s.in_channels], &l.modulation_bias));
+        }
+        if let Some(enc) = &self.encoder {
+            for c in &enc.convs {
+                let s = &c.spec;
+                tensors.push((format!("{}.weight", s.name), vec![c.edges.len(), s.kernel, s.out_channels, s.in_channels], &c.weight));
+                if s.has_bias() {
+                    tensors.push((format!("{}.bias", s.name), vec![s.out_channels], &c.bias));
+                }
+            }
+            for (k, p) in enc.predictor.iter().enumerate() {
+                let out = p.bias.len();
+                tensors.push((format!("encoder.predictor.{k}.weight"), vec![out, p.weight.len() / out.max(1)], &p.weight));
+                tensors.push((format!("encoder.predictor.{k}.bias"), vec![out], &p.bias));
+            }
         }
         let bytes: Vec<(String, Vec<usize>, Vec<u8>)> =
             tensors.into_iter().map(|(n, s, v)| (n, s, v.iter().flat_map(|x| x.to_le_bytes()).collect())).collect();
@@ -374,7 +419,7 @@ impl Model {
         self.layers.iter().filter(move |l| l.spec.kind == kind)
     }
 
-    /// Parameter count (floats) of the stored network.
+    /// Parameter count (floats) of the stored generator (the encoder's is `Encoder::parameter_count`).
     pub fn parameter_count(&self) -> usize {
         self.mapping.iter().map(|m| m.weight.len() + m.bias.len()).sum::<usize>()
             + self.constant.len()

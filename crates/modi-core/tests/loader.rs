@@ -101,3 +101,60 @@ fn metadata_that_contradicts_the_skeleton_is_rejected() {
     let bytes = rewrite(&m, |_, s, v| Some((s, v)), false, Some("{\"format\": 3".into()));
     assert!(matches!(Model::from_bytes(&bytes, "x").unwrap_err(), ModelError::BadMetadata { .. }));
 }
+
+fn with_encoder() -> Model {
+    let mut m = small();
+    modi_core::builder::add_random_encoder(&mut m, vec![8, 6, 6, 4, 4], 1, 12, 7);
+    m
+}
+
+#[test]
+fn encoder_section_round_trips_and_old_files_still_load() {
+    let m = with_encoder();
+    let back = Model::from_bytes(&m.to_bytes(), "enc.safetensors").unwrap();
+    assert_eq!(back.meta, m.meta);
+    assert_eq!(back.meta.version, 2);
+    let (a, b) = (back.encoder.as_ref().unwrap(), m.encoder.as_ref().unwrap());
+    assert_eq!(a.convs.len(), 1 + 3 * 3, "from_motion + 3 blocks of keep, skip, down");
+    for (x, y) in a.convs.iter().zip(&b.convs) {
+        assert_eq!((&x.spec, &x.edges, &x.weight, &x.bias), (&y.spec, &y.edges, &y.weight, &y.bias));
+    }
+    assert_eq!(a.predictor[1].weight, b.predictor[1].weight);
+    // A generator-only version-1 file (every model written before the encoder existed) loads.
+    let mut old = small();
+    old.meta.version = 1;
+    assert!(Model::from_bytes(&old.to_bytes(), "v1.safetensors").unwrap().encoder.is_none());
+    // ... but a version-1 file cannot carry an encoder.
+    let mut bad = with_encoder();
+    bad.meta.version = 1;
+    let err = Model::from_bytes(&bad.to_bytes(), "v1enc.safetensors").unwrap_err().to_string();
+    assert!(err.contains("v1enc.safetensors") && err.contains("version 1 cannot have an encoder"), "{err}");
+}
+
+#[test]
+fn encoder_problems_are_reported_by_name() {
+    let m = with_encoder();
+    // A missing encoder tensor and a wrong shape, both named.
+    let bytes = rewrite(
+        &m,
+        |name, shape, v| match name {
+            "encoder.down.3.skip.weight" => None,
+            "encoder.predictor.0.bias" => Some((vec![shape[0] + 1], vec![0.0; v.len() + 1])),
+            _ => Some((shape, v)),
+        },
+        false,
+        None,
+    );
+    let err = Model::from_bytes(&bytes, "e.safetensors").unwrap_err().to_string();
+    assert!(err.contains("tensor encoder.down.3.skip.weight: missing (expected shape [10, 1, 6, 4])"), "{err}");
+    assert!(err.contains("tensor encoder.predictor.0.bias: shape [13], expected [12]"), "{err}");
+    // Metadata numbers are bounded before anything is sized from them.
+    let mut meta = m.meta.clone();
+    let enc = meta.encoder.as_mut().unwrap();
+    enc.hidden = 1 << 40;
+    enc.n_latent = 3;
+    let bytes = rewrite(&m, |_, s, v| Some((s, v)), false, Some(serde_json::to_string(&meta).unwrap()));
+    let err = Model::from_bytes(&bytes, "e.safetensors").unwrap_err().to_string();
+    assert!(err.contains("encoder: hidden 1099511627776 must be in 1..=65536"), "{err}");
+    assert!(err.contains("encoder: n_latent 3 differs from the generator's n_latent 14"), "{err}");
+}

@@ -27,6 +27,7 @@
 //! z / w `(B, latent_dim)`, W+ `(B, n_latent, latent_dim)`, all f32, row-major.
 
 pub mod bench;
+mod encoder;
 mod pack;
 pub mod shaders;
 
@@ -81,6 +82,8 @@ struct Kernels {
     device: wgpu::Device,
     demod: wgpu::ComputePipeline,
     to_motion: wgpu::ComputePipeline,
+    /// The encoder's plain skeletal conv, compiled on first use.
+    skel_conv: std::sync::OnceLock<wgpu::ComputePipeline>,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -92,6 +95,7 @@ enum Kernel {
     Conv(usize),
     Demod,
     ToMotion,
+    SkelConv,
 }
 
 impl Kernels {
@@ -103,6 +107,7 @@ impl Kernels {
             Kernel::Conv(v) => self.conv[v].get_or_init(|| make_pipeline(&self.device, shaders::CONV[v].shader)),
             Kernel::Demod => &self.demod,
             Kernel::ToMotion => &self.to_motion,
+            Kernel::SkelConv => self.skel_conv.get_or_init(|| make_pipeline(&self.device, shaders::SKEL_CONV)),
         }
     }
 }
@@ -167,6 +172,10 @@ pub struct GpuGenerator {
     weights: Weights,
     plans: HashMap<usize, Plan>,
     chunk: usize,
+    /// The encoder's weights and plans, uploaded on the first encode.
+    encoder: Option<encoder::GpuEncoder>,
+    /// Test / experiment override of the predictor's weight piece size (bytes).
+    encoder_piece_bytes: Option<u64>,
 }
 
 fn f32_bytes(v: &[f32]) -> &[u8] {
@@ -216,6 +225,15 @@ fn uniform(device: &wgpu::Device, label: &str, words: &[u32]) -> wgpu::Buffer {
     device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
         label: Some(label),
         contents: bytemuck::cast_slice(&w),
+        usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+    })
+}
+
+/// A uniform block holding one `#[repr(C)]` parameter struct (typed twin of a WGSL `Params`).
+fn uniform_pod<T: bytemuck::Pod>(device: &wgpu::Device, label: &str, params: &T) -> wgpu::Buffer {
+    device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+        label: Some(label),
+        contents: bytemuck::bytes_of(params),
         usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
     })
 }
@@ -294,7 +312,19 @@ impl GpuGenerator {
                 return Err(GpuError::Unsupported(format!("layer {} needs {x} workgroups, above the limit {max_groups}", l.name)));
             }
         }
-        Ok(Self { device, queue, info, model: model.clone(), packed, kernels, weights, plans: HashMap::new(), chunk })
+        Ok(Self {
+            device,
+            queue,
+            info,
+            model: model.clone(),
+            packed,
+            kernels,
+            weights,
+            plans: HashMap::new(),
+            chunk,
+            encoder: None,
+            encoder_piece_bytes: None,
+        })
     }
 
     /// The adapter the generator runs on.
@@ -546,7 +576,7 @@ impl GpuGenerator {
         }
     }
 
-    fn encode(&self, pass: &mut wgpu::ComputePass<'_>, dispatches: &[Dispatch], y_override: Option<u32>) {
+    fn record_dispatches(&self, pass: &mut wgpu::ComputePass<'_>, dispatches: &[Dispatch], y_override: Option<u32>) {
         for d in dispatches {
             pass.set_pipeline(self.kernels.get(d.kernel));
             pass.set_bind_group(0, &d.bind, &[]);
@@ -723,8 +753,8 @@ impl GpuGenerator {
                     if map_mode {
                         g.encode_mapping(&mut pass, &plan.mapping, rows);
                     }
-                    g.encode(&mut pass, std::slice::from_ref(&plan.compose), None);
-                    g.encode(&mut pass, &plan.synth, None);
+                    g.record_dispatches(&mut pass, std::slice::from_ref(&plan.compose), None);
+                    g.record_dispatches(&mut pass, &plan.synth, None);
                 }
                 // Outputs: motion, W+, sub-motions, each region ordered by motion.
                 let last = plan.motions.last().expect("levels");
@@ -795,7 +825,7 @@ impl GpuGenerator {
                         if disp.label.starts_with("mapping.") {
                             self.encode_mapping(&mut pass, std::slice::from_ref(disp), batch);
                         } else {
-                            self.encode(&mut pass, std::slice::from_ref(disp), y);
+                            self.record_dispatches(&mut pass, std::slice::from_ref(disp), y);
                         }
                     }
                 }
@@ -984,7 +1014,7 @@ impl GpuGenerator {
         let mut enc = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("op") });
         {
             let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("op"), timestamp_writes: None });
-            self.encode(&mut pass, disp, None);
+            self.record_dispatches(&mut pass, disp, None);
         }
         let mut off = 0;
         for (buf, len) in outputs {
@@ -1128,6 +1158,7 @@ fn create_kernels(device: &wgpu::Device) -> Kernels {
         styles: make(shaders::STYLES),
         demod: make(shaders::DEMOD),
         to_motion: make(shaders::TO_MOTION),
+        skel_conv: std::sync::OnceLock::new(),
         conv: shaders::CONV.iter().map(|_| std::sync::OnceLock::new()).collect(),
         device: device.clone(),
     }
@@ -1183,5 +1214,13 @@ impl Backend for GpuGenerator {
             });
         }
         Ok(out)
+    }
+
+    fn encode(&mut self, motion: &[f32], batch: usize, mask: modi_core::FrameMask) -> Result<Vec<f32>, GenerateError> {
+        let wp = self.encode_motion(motion, batch, mask)?;
+        if let Some(index) = wp.iter().position(|v| !v.is_finite()) {
+            return Err(GenerateError::NonFinite { what: "encoded W+ (the motion's values overflow the encoder)".into(), index });
+        }
+        Ok(wp)
     }
 }

@@ -69,9 +69,13 @@ pub const DEMOD: Shader = shader!("demod.wgsl");
 /// To-motion layer with the upsampled, unpooled skip.
 pub const TO_MOTION: Shader = shader!("to_motion.wgsl");
 
+/// The encoder's plain skeletal conv (keep, from-motion, blur + stride-2 down conv, 1×1 skip; fused epilogue).
+pub const SKEL_CONV: Shader = shader!("skel_conv.wgsl");
+
 /// Every shader, in registry order.
 pub const ALL: &[Shader] = &[
     LINEAR,
+    SKEL_CONV,
     COMPOSE,
     STYLES,
     DEMOD,

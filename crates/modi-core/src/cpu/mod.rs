@@ -6,17 +6,20 @@
 //! kernel (AVX-512 / AVX2+FMA when the CPU has them) that reads the shifted rows in place — no im2col, no packing;
 //! small ones (B = 1 at coarse levels) go through im2col + `matrixmultiply`. The public API is `(B, C, J, T)`.
 
+pub mod encoder;
+
 use std::cell::RefCell;
 
 use rayon::prelude::*;
 
+use crate::encoder::FrameMask;
 use crate::latent::{
-    Backend, GenerateError, Latents, Request, Synthesis, compose_wplus, truncate_wplus, validate_request,
+    Backend, GenerateError, Latents, Request, Synthesis, compose_wplus, truncate_wplus, validate_encode, validate_request,
 };
 use crate::meta::{LayerKind, MOTION_CHANNELS};
 use crate::model::{LayerWeights, Model};
 
-const SQRT2: f32 = std::f32::consts::SQRT_2;
+pub(crate) const SQRT2: f32 = std::f32::consts::SQRT_2;
 /// Largest batch processed at once; larger requests are split (bounds memory to a few hundred MiB).
 pub const MAX_CHUNK: usize = 32;
 
@@ -56,7 +59,7 @@ pub fn gemm(m: usize, k: usize, n: usize, a: &[f32], b: &[f32], b_row_stride: us
 }
 
 /// `y (B, out) = lrelu(x (B, in) · wᵀ + bias) · √2` for `w (out, in)`; `activate` false skips the activation.
-fn linear(x: &[f32], w: &[f32], bias: &[f32], batch: usize, inp: usize, out: usize, activate: bool) -> Vec<f32> {
+pub(crate) fn linear(x: &[f32], w: &[f32], bias: &[f32], batch: usize, inp: usize, out: usize, activate: bool) -> Vec<f32> {
     let mut y = vec![0.0f32; batch * out];
     if batch <= 4 {
         // Matrix-vector: GEMM packing of the whole weight would cost more than the product.
@@ -375,6 +378,8 @@ pub struct CpuGenerator {
     /// The first layer only ever sees the learned constant, so its modulated conv is a linear map of the style:
     /// `pre_demod[b] = s[b] · const_response`, with `const_response` `(C0, J0·O0·T0)` (entity, channel, frame order).
     const_response: Vec<f32>,
+    /// The encoder, repacked, when the model has one.
+    encoder: Option<encoder::CpuEncoder>,
 }
 
 impl CpuGenerator {
@@ -386,7 +391,8 @@ impl CpuGenerator {
             .map(|l| pack(l, model.meta.levels[l.spec.level].topology.entities))
             .collect();
         let const_response = Self::constant_response(&model);
-        Self { model, packed, const_response }
+        let encoder = model.encoder.as_ref().map(|e| encoder::CpuEncoder::new(&model.meta, e));
+        Self { model, packed, const_response, encoder }
     }
 
     pub fn model(&self) -> &Model {
@@ -836,6 +842,17 @@ pub mod ops {
     }
 }
 
+impl CpuGenerator {
+    /// Like [`Backend::encode`], also returning every intermediate of the encoder in `(B, C, J, T)` layout by name
+    /// (see `encoder::CpuEncoder::encode`), for op-level parity tests.
+    pub fn encode_trace(&self, motion: &[f32], batch: usize, mask: FrameMask) -> Result<(Vec<f32>, Vec<(String, Vec<f32>)>), GenerateError> {
+        validate_encode(&self.model.meta, motion, batch, mask)?;
+        let mut trace = Vec::new();
+        let wp = self.encoder.as_ref().expect("validated").encode(motion, batch, mask, Some(&mut trace));
+        Ok((wp, trace))
+    }
+}
+
 impl Backend for CpuGenerator {
     fn name(&self) -> String {
         format!("cpu ({} threads)", rayon::current_num_threads())
@@ -887,5 +904,14 @@ impl Backend for CpuGenerator {
             Vec::new()
         };
         Ok(Synthesis { motion, wplus, sub_motions })
+    }
+
+    fn encode(&mut self, motion: &[f32], batch: usize, mask: FrameMask) -> Result<Vec<f32>, GenerateError> {
+        validate_encode(&self.model.meta, motion, batch, mask)?;
+        let wp = self.encoder.as_ref().expect("validated: the model has an encoder").encode(motion, batch, mask, None);
+        if let Some(index) = wp.iter().position(|v| !v.is_finite()) {
+            return Err(GenerateError::NonFinite { what: "encoded W+ (the motion's values overflow the encoder)".into(), index });
+        }
+        Ok(wp)
     }
 }
