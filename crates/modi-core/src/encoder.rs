@@ -137,8 +137,9 @@ impl FrameMask {
     }
 }
 
-/// The encoder's conv sequence in execution order: `from_motion`, then per block (level l = L−1 down to
-/// stop_level + 1) its keep convs, its skip and its down conv (the down conv adds the skip, so the skip runs first).
+/// The encoder's conv sequence in execution order: `from_motion`, then per residual block (level l = L−1 down to
+/// stop_level + 1) its skip (on the block's input), its keep convs and its down conv, which adds the skip:
+/// `h ← (down(keep(h)) + skip(h)) / √2`.
 pub fn skel_conv_specs(meta: &ModelMeta, enc: &EncoderMeta) -> Vec<SkelConvSpec> {
     let n = meta.levels.len();
     let mut specs = Vec::new();
@@ -161,6 +162,19 @@ pub fn skel_conv_specs(meta: &ModelMeta, enc: &EncoderMeta) -> Vec<SkelConvSpec>
         in_entities: ent(top),
     });
     for l in (enc.stop_level + 1..n).rev() {
+        let down = |kind, suffix: &str, kernel| SkelConvSpec {
+            name: format!("encoder.down.{l}.{suffix}"),
+            kind,
+            level: l,
+            in_channels: c(l),
+            out_channels: c(l - 1),
+            kernel,
+            in_frames: frames(l),
+            out_entities: ent(l - 1),
+            in_entities: ent(l),
+        };
+        // The skip reads the block's input, so it runs before the keep convs replace it.
+        specs.push(down(SkelConvKind::Skip, "skip", 1));
         for k in 0..enc.keep_convs {
             specs.push(SkelConvSpec {
                 name: format!("encoder.down.{l}.keep.{k}"),
@@ -174,19 +188,7 @@ pub fn skel_conv_specs(meta: &ModelMeta, enc: &EncoderMeta) -> Vec<SkelConvSpec>
                 in_entities: ent(l),
             });
         }
-        for (kind, suffix, kernel) in [(SkelConvKind::Skip, "skip", 1), (SkelConvKind::Down, "conv", 3)] {
-            specs.push(SkelConvSpec {
-                name: format!("encoder.down.{l}.{suffix}"),
-                kind,
-                level: l,
-                in_channels: c(l),
-                out_channels: c(l - 1),
-                kernel,
-                in_frames: frames(l),
-                out_entities: ent(l - 1),
-                in_entities: ent(l),
-            });
-        }
+        specs.push(down(SkelConvKind::Down, "conv", 3));
     }
     specs
 }

@@ -89,26 +89,26 @@ fn naive_encode(model: &Model, x: &[f32], batch: usize, mask: FrameMask) -> Vec<
         }
         y
     };
-    let mut skip = None;
-    for w in &enc.convs {
-        match w.spec.kind {
-            SkelConvKind::Skip => skip = Some(conv(&h, w)),
-            SkelConvKind::Down => {
-                let s = skip.take().unwrap();
-                let mut y = conv(&h, w);
-                for (yb, sb) in y.iter_mut().zip(&s) {
-                    for (yo, so) in yb.iter_mut().zip(sb) {
-                        for (yj, sj) in yo.iter_mut().zip(so) {
-                            for (v, r) in yj.iter_mut().zip(sj) {
-                                *v = (*v + r) / SQRT2;
-                            }
-                        }
+    let by_name = |n: String| enc.convs.iter().find(|c| c.spec.name == n).unwrap_or_else(|| panic!("no conv {n}"));
+    h = conv(&h, by_name("encoder.from_motion".into()));
+    for l in (enc.meta.stop_level + 1..meta.levels.len()).rev() {
+        // Residual block: (down(keep(h)) + skip(h)) / √2, the skip on the block's input.
+        let skip = conv(&h, by_name(format!("encoder.down.{l}.skip")));
+        let mut main = h;
+        for k in 0..enc.meta.keep_convs {
+            main = conv(&main, by_name(format!("encoder.down.{l}.keep.{k}")));
+        }
+        let mut y = conv(&main, by_name(format!("encoder.down.{l}.conv")));
+        for (yb, sb) in y.iter_mut().zip(&skip) {
+            for (yo, so) in yb.iter_mut().zip(sb) {
+                for (yj, sj) in yo.iter_mut().zip(so) {
+                    for (v, r) in yj.iter_mut().zip(sj) {
+                        *v = (*v + r) / SQRT2;
                     }
                 }
-                h = y;
             }
-            _ => h = conv(&h, w),
         }
+        h = y;
     }
     let [p0, p1] = &enc.predictor;
     let mut out = Vec::new();
@@ -222,4 +222,30 @@ fn encode_refuses_bad_requests() {
     plain.encoder = None;
     plain.meta.encoder = None;
     assert!(msg(CpuGenerator::new(plain).encode(&x, 1, FrameMask::None)).contains("no encoder"));
+}
+
+/// The GPU encoder against the PyTorch goldens of the official-layout reference (float64), all three masks.
+#[test]
+fn gpu_encoder_matches_pytorch_goldens() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/golden");
+    for (model_file, golden_file) in
+        [("model_small_encoder.safetensors", "encode_small.safetensors"), ("model_bandai_tiny_encoder.safetensors", "encode_bandai_tiny.safetensors")]
+    {
+        let m = Model::load(dir.join(model_file)).unwrap();
+        let Some(mut gpu) = common::generator(&m) else { return };
+        let bytes = std::fs::read(dir.join(golden_file)).unwrap();
+        let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+        let get = |n: &str| -> Vec<f32> {
+            st.tensor(n).unwrap().data().chunks_exact(4).map(|b| f32::from_le_bytes(b.try_into().unwrap())).collect()
+        };
+        let x = get("input");
+        let [c, j, t] = m.meta.motion_shape();
+        let batch = x.len() / (c * j * t);
+        for (mask, key) in [(FrameMask::None, "wplus"), (FrameMask::Prefix(16), "wplus_prefix16"), (FrameMask::Inbetween(16), "wplus_inbetween16")] {
+            let want: Vec<f64> = get(key).iter().map(|&v| v as f64).collect();
+            let (e, scale) = max_err(&gpu.encode(&x, batch, mask).unwrap(), &want);
+            println!("{golden_file} {key}: GPU vs PyTorch max abs {e:.2e} relative to scale {scale:.2}");
+            assert!(e <= 1e-4, "{golden_file} {key}: {e}");
+        }
+    }
 }
