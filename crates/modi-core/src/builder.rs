@@ -2,7 +2,7 @@
 //! channel table, and randomly initialised weights (for tests and benchmarks; trained weights come from files).
 
 use crate::hierarchy::{HierarchyError, build_hierarchy};
-use crate::meta::{FORMAT_NAME, FORMAT_VERSION, LevelMeta, ModelMeta, Normalisation, SkeletonMeta};
+use crate::meta::{FORMAT_NAME, FORMAT_VERSION, GENERATOR_ONLY_VERSION, LevelMeta, ModelMeta, Normalisation, SkeletonMeta};
 use crate::model::{LayerWeights, LinearWeights, Model};
 use crate::rng::SplitMix64;
 
@@ -69,7 +69,7 @@ pub fn meta_for(skeleton: SkeletonMeta, channels: &[usize], coarsest_frames: usi
         .collect();
     Ok(ModelMeta {
         format: FORMAT_NAME.into(),
-        version: FORMAT_VERSION,
+        version: GENERATOR_ONLY_VERSION,
         name: "random".into(),
         latent_dim,
         mapping_layers: 8,
@@ -147,6 +147,7 @@ pub fn add_random_encoder(model: &mut Model, channels: Vec<usize>, stop_level: u
         LinearWeights { weight: normal(hidden * flat, 1.0 / (flat as f32).sqrt()), bias: normal(hidden, 0.1) },
         LinearWeights { weight: normal(out * hidden, 1.0 / (hidden as f32).sqrt()), bias: normal(out, 0.1) },
     ];
+    model.meta.version = FORMAT_VERSION;
     model.meta.encoder = Some(enc_meta.clone());
     model.encoder = Some(Encoder { meta: enc_meta, convs, predictor });
 }

@@ -7,8 +7,11 @@ use crate::hierarchy::LevelTopology;
 
 /// The format name written in every model file.
 pub const FORMAT_NAME: &str = "modi-model";
-/// The format version this crate writes (2 added the optional encoder section, MODEL_FORMAT.md §6).
+/// The newest format version (2 added the optional encoder section, MODEL_FORMAT.md §6). Writers emit the
+/// lowest version that holds the file: 1 for a generator alone, 2 with an encoder (as the Python writers do).
 pub const FORMAT_VERSION: u32 = 2;
+/// The version of a generator-only file.
+pub const GENERATOR_ONLY_VERSION: u32 = 1;
 /// Every version this crate reads; a version-1 file has no encoder.
 pub const READABLE_VERSIONS: [u32; 2] = [1, 2];
 /// Channels per entity of the motion representation (a quaternion; velocity and contacts padded to 4).

@@ -3,7 +3,7 @@
 
 use modi_core::cpu::CpuGenerator;
 use modi_core::latent::{Backend, GenerateError, Latents, Request, Synthesis, Truncation};
-use modi_core::{Model, ModelMeta};
+use modi_core::{FrameMask, Model, ModelMeta};
 
 /// Seed of the project RNG stream used for the mean latent (the official code re-samples it unseeded each run).
 pub const MEAN_LATENT_SEED: u64 = 0x6D65_616E; // "mean"
@@ -75,6 +75,17 @@ impl Generator {
     /// Mapping network: z `(B, d)` → w `(B, d)`.
     pub fn map(&mut self, z: &[f32], batch: usize) -> Result<Vec<f32>, GeneratorError> {
         Ok(self.backend.map(z, batch)?)
+    }
+
+    /// Whether the model has an encoder (docs/MODEL_FORMAT.md §6).
+    pub fn has_encoder(&self) -> bool {
+        self.meta.encoder.is_some()
+    }
+
+    /// Encoder E: normalised motion `(B, 4, J, T)` (the layout `generate` returns) → W+ `(B, n_latent, latent_dim)`,
+    /// after zeroing the frames `mask` drops (reference §11). `G(E(x))` is `generate` on `Latents::WPlus` of it.
+    pub fn encode(&mut self, motion: &[f32], batch: usize, mask: FrameMask) -> Result<Vec<f32>, GeneratorError> {
+        Ok(self.backend.encode(motion, batch, mask)?)
     }
 
     /// Runs a request.

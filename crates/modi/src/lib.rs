@@ -19,7 +19,7 @@ pub mod npy;
 
 pub use generator::{BackendChoice, Generator, GeneratorError, MEAN_LATENT_SAMPLES, MEAN_LATENT_SEED};
 pub use modi_core::latent::{Backend, GenerateError, Latents, Mix, Request, Synthesis, Truncation};
-pub use modi_core::{Model, ModelError, ModelMeta, builder, hierarchy, meta, rng};
+pub use modi_core::{Encoder, EncoderMeta, FrameMask, Model, ModelError, ModelMeta, builder, encoder, hierarchy, meta, rng};
 pub use modi_core as core;
 #[cfg(feature = "gpu")]
 pub use modi_gpu as gpu;

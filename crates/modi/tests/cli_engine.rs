@@ -150,3 +150,77 @@ np.save(out + '/expected.npy', y.numpy().astype(np.float32))
     assert!(!ok && code == 2 && err.contains("junk.pt"), "{err}");
     assert!(!dir.path().join("junk.safetensors").exists());
 }
+
+/// `import-official --encoder` on official-format checkpoints (`train.py` G + `train_encoder.py` E, zip and legacy
+/// serialisation, written by `modi_py.official_ckpt encoder-case` from the official-layout reference), then
+/// `modi encode` with no mask, `--prefix 16` and `--inbetween 16` on the CPU and on the GPU (lavapipe), against the
+/// official encoder's W+ computed in float64. Tolerance 1e-4 × max(1, |W+| max).
+#[test]
+fn import_official_encoder_then_encode_matches_the_official_encoder() {
+    let Some(py) = python_with_torch() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    for (kind, extra) in [("zip", None), ("legacy", Some("--legacy"))] {
+        let case = dir.path().join(kind);
+        let mut cmd = Command::new(&py);
+        cmd.env("PYTHONPATH", repo().join("python")).args(["-m", "modi_py.official_ckpt", "encoder-case", case.to_str().unwrap()]);
+        if let Some(e) = extra {
+            cmd.arg(e);
+        }
+        assert!(cmd.status().unwrap().success(), "{kind}: writing the encoder case failed");
+        let p = |f: &str| case.join(f).to_str().unwrap().to_string();
+        let model = p("M.safetensors");
+        let (ok, _, _, err) = modi(&["import-official", "--ckpt", &p("G.pt"), "--encoder", &p("E.pt"), "--data", &p("edge_rot_data.npy"), "--out", &model]);
+        assert!(ok, "{kind}: {err}");
+        assert!(err.contains("with the encoder of"), "{err}");
+        assert!(modi::Model::load(&model).unwrap().encoder.is_some());
+        for backend in ["cpu", "gpu"] {
+            for (flags, want) in [(vec![], "wplus.npy"), (vec!["--prefix", "16"], "wplus_prefix16.npy"), (vec!["--inbetween", "16"], "wplus_inbetween16.npy")] {
+                let out = p(&format!("got_{backend}_{want}"));
+                let x = p("x.npy");
+                let mut args = vec!["encode", "--model", &model, "--input", &x, "--backend", backend, "--out", &out];
+                args.extend(flags.iter());
+                let (ok, _, _, err) = modi(&args);
+                if !ok && backend == "gpu" && err.contains("no GPU adapter") && std::env::var_os("CI").is_none() {
+                    eprintln!("SKIPPED the GPU half of the encoder import test: {err}");
+                    break;
+                }
+                assert!(ok, "{kind} {backend} {flags:?}: {err}");
+                let got = modi::npy::read(Path::new(&out)).unwrap();
+                let expect = modi::npy::read(&case.join(want)).unwrap();
+                assert_eq!(got.shape, expect.shape);
+                let e = max_scaled_err(&got.data, &expect.data);
+                println!("import-official --encoder ({kind}) + encode --backend {backend} {flags:?} vs the official encoder (f64): {e:.2e} relative");
+                assert!(e <= 1e-4, "{kind} {backend} {flags:?}: {e}");
+            }
+        }
+    }
+}
+
+#[test]
+fn encode_refuses_bad_input_cleanly() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = |f: &str| dir.path().join(f).to_str().unwrap().to_string();
+    let plain = repo().join("tests/golden/model_small.safetensors");
+    let enc = repo().join("tests/golden/model_small_encoder.safetensors");
+    modi::npy::write(Path::new(&d("x.npy")), &[2, 4, 23, 64], &vec![0.1; 2 * 4 * 23 * 64]).unwrap();
+    modi::npy::write(Path::new(&d("bad.npy")), &[2, 4, 22, 64], &vec![0.1; 2 * 4 * 22 * 64]).unwrap();
+    let cases: [(Vec<String>, &str); 4] = [
+        (vec!["--model".into(), plain.to_str().unwrap().into(), "--input".into(), d("x.npy")], "has no encoder"),
+        (vec!["--model".into(), enc.to_str().unwrap().into(), "--input".into(), d("bad.npy")], "must have shape (B, 4, 23, 64)"),
+        (vec!["--model".into(), enc.to_str().unwrap().into(), "--input".into(), d("x.npy"), "--inbetween".into(), "40".into()], "does not fit a 64-frame motion"),
+        (vec!["--model".into(), enc.to_str().unwrap().into(), "--input".into(), d("missing.npy")], "missing.npy"),
+    ];
+    for (args, want) in cases {
+        let mut a: Vec<&str> = vec!["encode", "--backend", "cpu", "--out"];
+        let out = d("wp.npy");
+        a.push(&out);
+        a.extend(args.iter().map(String::as_str));
+        let (ok, code, _, err) = modi(&a);
+        assert!(!ok && code == 2, "{args:?}: exit {code}: {err}");
+        assert!(err.contains(want), "{args:?}: {err}");
+        assert!(!dir.path().join("wp.npy").exists(), "{args:?} left an output");
+    }
+    // --prefix and --inbetween exclude each other.
+    let (ok, code, _, _) = modi(&["encode", "--input", &d("x.npy"), "--prefix", "8", "--inbetween", "8", "--out", &d("wp.npy")]);
+    assert!(!ok && code == 2);
+}

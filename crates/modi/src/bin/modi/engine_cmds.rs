@@ -6,7 +6,7 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use modi::npy;
-use modi::{BackendChoice, Generator, Latents, Mix, Model, Request, Truncation};
+use modi::{BackendChoice, FrameMask, Generator, Latents, Mix, Model, Request, Truncation};
 
 /// Backend flag.
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -263,6 +263,72 @@ pub fn generate(a: GenerateArgs) -> Result<()> {
 }
 
 #[derive(Args)]
+pub struct EncodeArgs {
+    /// Model file with an encoder; the embedded default model when omitted.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Normalised motions (B, 4, J, T) float32 .npy, the layout `generate` writes.
+    #[arg(long)]
+    pub input: PathBuf,
+    /// Keep only frames 0..K-1 (prefix completion); the rest are zeroed in normalised space.
+    #[arg(long, group = "mask", value_parser = clap::value_parser!(u32).range(1..=65_536))]
+    pub prefix: Option<u32>,
+    /// Keep only the first and last K frames (in-betweening); the frames between are zeroed.
+    #[arg(long, group = "mask", value_parser = clap::value_parser!(u32).range(1..=32_768))]
+    pub inbetween: Option<u32>,
+    #[arg(long, value_enum, default_value_t = BackendArg::Auto)]
+    pub backend: BackendArg,
+    /// Output W+ (B, n_latent, latent) float32 .npy (feed it to `generate --wplus`).
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+pub fn encode(a: EncodeArgs) -> Result<()> {
+    crate::motion_cmds::refuse_overwriting_input(&a.input, &a.out)?;
+    let model = load_model(a.model.as_deref())?;
+    if model.encoder.is_none() {
+        bail!(
+            "{}: this model has no encoder (docs/MODEL_FORMAT.md §6); import one with `modi import-official --encoder E.pt` or train one with `python3 -m modi_py.train_encoder`",
+            a.model.as_deref().map_or("the default model".into(), |p| p.display().to_string())
+        );
+    }
+    let (d, n_latent) = (model.meta.latent_dim, model.meta.n_latent);
+    let [k, j, t] = model.meta.motion_shape();
+    let arr = npy::read(&a.input)?;
+    let batch = match arr.shape.as_slice() {
+        [b, kk, jj, tt] if (*kk, *jj, *tt) == (k, j, t) && *b > 0 => *b,
+        s => bail!("{}: the motions must have shape (B, {k}, {j}, {t}) (normalised, as `generate` writes), found {s:?}", a.input.display()),
+    };
+    let mask = match (a.prefix, a.inbetween) {
+        (Some(p), _) => FrameMask::Prefix(p as usize),
+        (_, Some(b)) => FrameMask::Inbetween(b as usize),
+        _ => FrameMask::None,
+    };
+    let dir = a.out.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    if !dir.is_dir() {
+        bail!("cannot write {}: folder {} does not exist", a.out.display(), dir.display());
+    }
+    let mut g = open_generator(model, a.backend)?;
+    let started = Instant::now();
+    let bar = (batch > 256).then(|| indicatif::ProgressBar::new(batch as u64));
+    let per = k * j * t;
+    let mut wplus = Vec::with_capacity(batch * n_latent * d);
+    for start in (0..batch).step_by(256) {
+        let n = (batch - start).min(256);
+        wplus.extend(g.encode(&arr.data[start * per..(start + n) * per], n, mask).with_context(|| format!("encoding {}", a.input.display()))?);
+        if let Some(b) = &bar {
+            b.inc(n as u64);
+        }
+    }
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+    npy::write(&a.out, &[batch, n_latent, d], &wplus)?;
+    eprintln!("encoded {batch} motions (mask {}) to W+ {} on {} in {:.1} ms", mask.label(), a.out.display(), g.backend_name(), started.elapsed().as_secs_f64() * 1e3);
+    Ok(())
+}
+
+#[derive(Args)]
 pub struct ImportArgs {
     /// Official checkpoint (torch.save dict with g_ema, args, mean_joints, std_joints).
     #[arg(long)]
@@ -273,6 +339,9 @@ pub struct ImportArgs {
     /// Output model file.
     #[arg(long)]
     pub out: PathBuf,
+    /// Official encoder checkpoint (train_encoder.py: {'e', 'e_optim', 'args'}) to store with the generator.
+    #[arg(long)]
+    pub encoder: Option<PathBuf>,
     /// Frames per second to record (the official data is 30 fps; its BVHs claim 24).
     #[arg(long, default_value_t = 30.0)]
     pub fps: f32,
@@ -285,7 +354,8 @@ pub struct ImportArgs {
 const IMPORT_SCRIPT: &str = include_str!("../../../../../python/modi_py/import_official.py");
 
 pub fn import_official(a: ImportArgs) -> Result<()> {
-    for (flag, p) in [("--ckpt", &a.ckpt), ("--data", &a.data)] {
+    for (flag, p) in [("--ckpt", Some(&a.ckpt)), ("--data", Some(&a.data)), ("--encoder", a.encoder.as_ref())] {
+        let Some(p) = p else { continue };
         if !p.is_file() {
             bail!("{flag} {}: no such file", p.display());
         }
@@ -293,15 +363,12 @@ pub fn import_official(a: ImportArgs) -> Result<()> {
     let dir = tempfile::tempdir().context("creating a temporary folder for the converter")?;
     let script = dir.path().join("import_official.py");
     std::fs::write(&script, IMPORT_SCRIPT).context("writing the converter script")?;
-    let status = std::process::Command::new(&a.python)
-        .arg(&script)
-        .arg("--ckpt")
-        .arg(&a.ckpt)
-        .arg("--data")
-        .arg(&a.data)
-        .arg("--out")
-        .arg(&a.out)
-        .args(["--fps", &a.fps.to_string()])
+    let mut cmd = std::process::Command::new(&a.python);
+    cmd.arg(&script).arg("--ckpt").arg(&a.ckpt).arg("--data").arg(&a.data).arg("--out").arg(&a.out).args(["--fps", &a.fps.to_string()]);
+    if let Some(e) = &a.encoder {
+        cmd.arg("--encoder").arg(e);
+    }
+    let status = cmd
         .status()
         .map_err(|e| anyhow::anyhow!("cannot run {:?} ({e}): the importer needs Python 3 with torch and numpy (pip install torch numpy)", a.python))?;
     if !status.success() {
@@ -310,6 +377,9 @@ pub fn import_official(a: ImportArgs) -> Result<()> {
     // Validate what Python wrote with the Rust loader before declaring success.
     let model = Model::load(&a.out).with_context(|| format!("the converted file {} does not load", a.out.display()))?;
     eprintln!("imported {} ({} parameters, {} joints) into {}", a.ckpt.display(), model.parameter_count(), model.meta.skeleton.joint_names.len(), a.out.display());
+    if let Some(e) = &model.encoder {
+        eprintln!("with the encoder of {} ({} parameters, predictor hidden {})", a.encoder.as_deref().unwrap_or(Path::new("?")).display(), e.parameter_count(), e.meta.hidden);
+    }
     Ok(())
 }
 

@@ -50,6 +50,8 @@ enum Command {
     Info(engine_cmds::InfoArgs),
     /// Generate raw normalised motions (B, 4, J, T) as .npy, plus the W+ latents used.
     Generate(engine_cmds::GenerateArgs),
+    /// Encode normalised motions (B, 4, J, T) .npy into W+ latents with the model's encoder (optionally masked).
+    Encode(engine_cmds::EncodeArgs),
     /// Convert an official MoDi training checkpoint (torch .pt) into a modi-model file (needs python3 + torch).
     ImportOfficial(engine_cmds::ImportArgs),
     /// Benchmark motions/s of the CPU and GPU backends (and the PyTorch reference) on the official-size network.
@@ -106,6 +108,7 @@ fn main() -> std::process::ExitCode {
         Command::Info(a) => engine_cmds::info(a),
         Command::Generate(a) => engine_cmds::generate(a),
         Command::ImportOfficial(a) => engine_cmds::import_official(a),
+        Command::Encode(a) => engine_cmds::encode(a),
         Command::Bench(a) => engine_cmds::bench(a),
         Command::Sample(a) => motion_cmds::sample(a),
         Command::Interpolate(a) => motion_cmds::interpolate(a),
