@@ -14,6 +14,7 @@
 //! ```
 
 pub mod generator;
+pub mod invert;
 pub mod motion;
 pub mod npy;
 

@@ -13,6 +13,7 @@ macro_rules! outln {
 }
 
 mod engine_cmds;
+mod invert_cmd;
 mod motion_cmds;
 
 /// Most motions one command generates: results are built in memory before they are written (100 000 motions of
@@ -52,6 +53,8 @@ enum Command {
     Generate(engine_cmds::GenerateArgs),
     /// Encode normalised motions (B, 4, J, T) .npy into W+ latents with the model's encoder (optionally masked).
     Encode(engine_cmds::EncodeArgs),
+    /// Invert a motion (BVH or normalised .npy) through the encoder: W+ = E(x), G(W+), windows stitched, with a report.
+    Invert(invert_cmd::InvertArgs),
     /// Convert an official MoDi training checkpoint (torch .pt) into a modi-model file (needs python3 + torch).
     ImportOfficial(engine_cmds::ImportArgs),
     /// Benchmark motions/s of the CPU and GPU backends (and the PyTorch reference) on the official-size network.
@@ -109,6 +112,7 @@ fn main() -> std::process::ExitCode {
         Command::Generate(a) => engine_cmds::generate(a),
         Command::ImportOfficial(a) => engine_cmds::import_official(a),
         Command::Encode(a) => engine_cmds::encode(a),
+        Command::Invert(a) => invert_cmd::invert(a),
         Command::Bench(a) => engine_cmds::bench(a),
         Command::Sample(a) => motion_cmds::sample(a),
         Command::Interpolate(a) => motion_cmds::interpolate(a),
