@@ -1,7 +1,7 @@
 //! `modi invert` end to end (issue 12, part 4), on `tests/golden/model_small_encoder.safetensors` (Jasper
 //! skeleton, random encoder, fps 30, T = 64): the files and their shapes, target.npy against the BVH's own FK,
 //! recon.npy against `generate --wplus`, the JSON report recomputed here, windowing / stitching of long and short
-//! clips, a CMU BVH retargeted by roles, and bad inputs (exit 2, file named, nothing written).
+//! clips, a CMU BVH retargeted (bone directions exact), and bad inputs (exit 2, file named, nothing written).
 //!
 //! BVH fixtures come from `$MODI_DATA_DIR/fixtures` (skipped loudly without it; a failure under CI).
 
@@ -306,7 +306,7 @@ fn short_clip_is_padded() {
 }
 
 #[test]
-fn cmu_bvh_is_retargeted_by_roles() {
+fn cmu_bvh_is_retargeted() {
     let Some(bvh) = fixture("cmu_01_01_jump_30fps_120f.bvh") else { return };
     let dir = tempfile::tempdir().unwrap();
     let (_, stderr) = ok(&["invert", "--model", &model_path(), "--input", s(&bvh), "--out-dir", s(dir.path()), "--format", "bvh", "--backend", "cpu"]);
@@ -400,4 +400,40 @@ fn bad_inputs_exit_2_name_the_file_and_write_nothing() {
     let err = run(&broken, &model_path(), "broken bvh");
     assert!(err.contains("broken.bvh"), "{err}");
     assert!(!out.exists(), "nothing written for bad inputs");
+}
+
+#[test]
+fn retarget_keeps_the_file_bone_directions() {
+    // library level: the CMU jump retargeted onto Jasper; every model bone below the root's children whose two
+    // ends are paired points exactly along the file's bone (FK of the file, Bvh::world), at every frame
+    let Some(bvh) = fixture("cmu_01_01_jump_30fps_120f.bvh") else { return };
+    let m = model();
+    let parsed = mm::bvh::Bvh::read(&bvh).unwrap();
+    let (motion, mapping) = modi::invert::motion_from_bvh(&m.meta, &parsed, "cmu", &Default::default()).unwrap();
+    assert_eq!(mapping.method, "retarget");
+    assert_eq!(motion.frames, 120);
+    let skeleton = mm::skeleton_of(&m.meta).unwrap();
+    let pos = mm::fk_positions(&skeleton, &motion).unwrap();
+    let n = skeleton.len();
+    let src: Vec<Option<usize>> =
+        mapping.pairs.iter().map(|p| p.source_joint.as_ref().map(|s| parsed.joint_index(s).unwrap())).collect();
+    let mut worst = 0.0f64;
+    let mut checked = 0;
+    for f in 0..motion.frames {
+        let (p, _) = parsed.world(f);
+        for i in 1..n {
+            let par = skeleton.parents[i] as usize;
+            if par == 0 {
+                continue;
+            }
+            let (Some(a), Some(b)) = (src[par], src[i]) else { continue };
+            let want = (p[b] - p[a]).normalize();
+            let got = (pos[f * n + i] - pos[f * n + par]).as_dvec3().normalize();
+            worst = worst.max(want.dot(got).clamp(-1.0, 1.0).acos().to_degrees());
+            checked += 1;
+        }
+    }
+    eprintln!("retarget bone directions: worst {worst:.4}° over {checked} bones x frames");
+    assert!(checked >= 120 * 12, "{checked}");
+    assert!(worst < 0.05, "bone directions within 0.05°, worst {worst}°");
 }
