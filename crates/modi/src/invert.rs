@@ -178,6 +178,9 @@ pub fn normalise_name(n: &str) -> String {
     tail.chars().filter(|c| c.is_ascii_alphanumeric()).map(|c| c.to_ascii_lowercase()).collect()
 }
 
+/// A model joint's source joint (index) and how it was paired.
+type Pairing = (Option<usize>, Option<PairedBy>);
+
 /// Pairs every model joint with a source joint (see the module doc); `source_is_joint` filters the candidates.
 fn pair_joints(
     model_names: &[String],
@@ -186,8 +189,8 @@ fn pair_joints(
     source_parents: &[i32],
     map: &HashMap<String, String>,
     file: &str,
-) -> Result<Vec<(Option<usize>, Option<PairedBy>)>, InvertError> {
-    let mut out: Vec<(Option<usize>, Option<PairedBy>)> = vec![(None, None); model_names.len()];
+) -> Result<Vec<Pairing>, InvertError> {
+    let mut out: Vec<Pairing> = vec![(None, None); model_names.len()];
     let mut used = vec![false; source_names.len()];
     for (m, s) in map {
         let Some(mi) = model_names.iter().position(|n| n == m) else {
@@ -202,7 +205,8 @@ fn pair_joints(
         out[mi] = (Some(si), Some(PairedBy::Map));
         used[si] = true;
     }
-    let rounds: [(PairedBy, &dyn Fn(&str, &str) -> bool); 2] =
+    type NameEq<'a> = &'a dyn Fn(&str, &str) -> bool;
+    let rounds: [(PairedBy, NameEq); 2] =
         [(PairedBy::Name, &|a, b| a == b), (PairedBy::NormalisedName, &|a, b| normalise_name(a) == normalise_name(b))];
     for (by, eq) in rounds {
         for (mi, mn) in model_names.iter().enumerate() {
