@@ -1,7 +1,9 @@
 """Benchmark of the PyTorch generators on CPU, for `modi bench`.
 
 `--impl official`: `reference.OfficialGenerator`, the official code's dense masked 5-D weights (conv3d path);
-`--impl gathered`: the trainer's `nets.Generator`, the same math over the sparse neighbour edges.
+`--impl gathered`: the trainer's `nets.Generator`, the same math over the sparse neighbour edges;
+`--impl encoder`: `reference.OfficialEncoder` (the official `Discriminator` as `train_encoder.py` builds it, dense
+masked weights) on normalised motions `(B, 4, 23, 64)`, predictor width `--hidden`.
 Prints one line per batch size: `batch B ms_per_call motions_per_s`. Usage:
 `python3 python/modi_py/bench_reference.py --impl official --channels 256,128,64,64,32 --batches 1,16,256 --seconds 3`.
 Uses all torch threads of the machine (torch default) and float32, no autograd.
@@ -27,11 +29,15 @@ def main(argv=None) -> None:
     ap.add_argument("--channels", default="256,128,64,64,32")
     ap.add_argument("--batches", default="1,16,256")
     ap.add_argument("--seconds", type=float, default=3.0)
-    ap.add_argument("--impl", choices=["official", "gathered"], default="official")
+    ap.add_argument("--impl", choices=["official", "gathered", "encoder"], default="official")
+    ap.add_argument("--hidden", type=int, default=7168, help="encoder predictor width (official 7168)")
     a = ap.parse_args(argv)
     channels = [int(c) for c in a.channels.split(",")]
     torch.manual_seed(0)
-    if a.impl == "official":
+    if a.impl == "encoder":
+        from modi_py.reference import OfficialEncoder
+        g = OfficialEncoder(JASPER_PARENTS, JASPER_FEET, channels, OFFICIAL_FRAMES, hidden=a.hidden).eval()
+    elif a.impl == "official":
         g = OfficialGenerator(JASPER_PARENTS, JASPER_FEET, channels, OFFICIAL_FRAMES).eval()
     else:
         from modi_py.hierarchy import build_hierarchy
@@ -39,12 +45,17 @@ def main(argv=None) -> None:
         g = Generator(build_hierarchy(JASPER_PARENTS, JASPER_FEET), channels, OFFICIAL_FRAMES).eval()
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads", flush=True)
     for b in (int(x) for x in a.batches.split(",")):
-        z = torch.randn(b, 512)
+        if a.impl == "encoder":
+            x = torch.randn(b, 4, g.levels[-1].entities, OFFICIAL_FRAMES[-1])
+            run = lambda: g(x)  # noqa: E731
+        else:
+            z = torch.randn(b, 512)
+            run = lambda: g([z])  # noqa: E731
         with torch.no_grad():
-            g([z])
+            run()
             calls, start = 0, time.perf_counter()
             while calls == 0 or time.perf_counter() - start < a.seconds:
-                g([z])
+                run()
                 calls += 1
         per = (time.perf_counter() - start) / calls
         print(f"batch {b} {per * 1e3:.3f} {b / per:.3f}", flush=True)

@@ -401,6 +401,10 @@ pub struct BenchArgs {
     /// Python interpreter for the PyTorch reference.
     #[arg(long, default_value = "python3")]
     pub python: String,
+    /// Also time the encoder (motion → W+): the model's own, or for the random network (or a model without one) a
+    /// random official-size encoder (channels 256/128/64/64/32, predictor 7168 wide, 107 M parameters).
+    #[arg(long)]
+    pub encode: bool,
 }
 
 /// Times `run(batch)` until `seconds` have passed (after one warm-up call); returns (ms per call, motions/s).
@@ -430,7 +434,15 @@ pub fn bench(a: BenchArgs) -> Result<()> {
         .and_then(|s| s.lines().find(|l| l.starts_with("model name")).map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string()))
         .unwrap_or_else(|| "unknown CPU".into());
     outln!("machine: {cpu_info}, {} threads", std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
+    let mut model = model;
+    if a.encode && model.encoder.is_none() {
+        let hidden = model.meta.n_latent * model.meta.latent_dim;
+        modi::builder::add_random_encoder(&mut model, modi::builder::OFFICIAL_CHANNELS.to_vec(), 1, hidden, 8);
+    }
     outln!("network: {} parameters, output {:?}", model.parameter_count(), model.meta.motion_shape());
+    if let Some(e) = model.encoder.as_ref().filter(|_| a.encode) {
+        outln!("encoder: {} parameters, channels {:?}, predictor hidden {}", e.parameter_count(), e.meta.channels, e.meta.hidden);
+    }
     outln!("{:<34} {:>6} {:>12} {:>12}", "backend", "batch", "ms/call", "motions/s");
     let d = model.meta.latent_dim;
     let mut rows: Vec<(String, usize, f64, f64)> = Vec::new();
@@ -455,6 +467,18 @@ pub fn bench(a: BenchArgs) -> Result<()> {
                     outln!("{name:<34} {b:>6} {ms:>12.2} {mps:>12.1}");
                     rows.push((name.clone(), b, ms, mps));
                 }
+                if a.encode {
+                    let [c, j, t] = model.meta.motion_shape();
+                    for &b in &a.batches {
+                        let x = modi::rng::z_for_seeds(3, b, c * j * t);
+                        let (ms, mps) = time_it(b, a.seconds, |b| {
+                            g.encode(&x, b, FrameMask::None)?;
+                            Ok(())
+                        })?;
+                        let label = format!("{name} encode");
+                        outln!("{label:<34} {b:>6} {ms:>12.2} {mps:>12.1}");
+                    }
+                }
             }
             "torch" | "torch-gathered" => {
                 let (imp, label) = if backend == "torch" { ("official", "pytorch official layout (cpu)") } else { ("gathered", "pytorch gathered (cpu)") };
@@ -465,6 +489,17 @@ pub fn bench(a: BenchArgs) -> Result<()> {
                         }
                     }
                     Err(e) => outln!("{label:<34} unavailable: {e:#}"),
+                }
+                if a.encode && backend == "torch" {
+                    let label = "pytorch official encoder (cpu)";
+                    match torch_bench(&a, &model, "encoder") {
+                        Ok(lines) => {
+                            for (b, ms, mps) in lines {
+                                outln!("{label:<34} {b:>6} {ms:>12.2} {mps:>12.1}");
+                            }
+                        }
+                        Err(e) => outln!("{label:<34} unavailable: {e:#}"),
+                    }
                 }
             }
             other => bail!("unknown backend {other:?} (expected cpu, gpu, torch, torch-gathered)"),
@@ -479,11 +514,18 @@ fn torch_bench(a: &BenchArgs, model: &Model, imp: &str) -> Result<Vec<(usize, f6
     if !script.exists() {
         bail!("{} not found (run from a source checkout)", script.display());
     }
-    let channels: Vec<String> = model.meta.levels.iter().map(|l| l.channels.to_string()).collect();
+    let mut channels: Vec<String> = model.meta.levels.iter().map(|l| l.channels.to_string()).collect();
+    let mut extra = Vec::new();
+    if imp == "encoder" {
+        let e = model.encoder.as_ref().context("no encoder to benchmark")?;
+        channels = e.meta.channels.iter().map(|c| c.to_string()).collect();
+        extra = vec!["--hidden".to_string(), e.meta.hidden.to_string()];
+    }
     let batches: Vec<String> = a.batches.iter().map(|b| b.to_string()).collect();
     let out = std::process::Command::new(&a.python)
         .arg(&script)
         .args(["--impl", imp, "--channels", &channels.join(","), "--batches", &batches.join(","), "--seconds", &a.seconds.to_string()])
+        .args(&extra)
         .output()
         .with_context(|| format!("running {}", a.python))?;
     if !out.status.success() {
