@@ -330,6 +330,7 @@ impl eframe::App for ModiApp {
                 Outgoing::Motion(j) => self.worker.submit(j),
                 Outgoing::Gallery(j) => self.worker.submit_gallery(j),
                 Outgoing::Model(m) => self.worker.load_model(m),
+                Outgoing::Invert(j) => self.worker.submit_invert(j),
             }
         }
         let now = Instant::now();

@@ -15,7 +15,7 @@ use crate::latent::{LatentSource, LatentSpec, next_random_seed};
 use crate::model_info::ModelInfo;
 use crate::playback::Playback;
 use crate::scene;
-use crate::worker::{GalleryJob, GalleryResult, ModelSource, MotionJob, MotionResult, Reply};
+use crate::worker::{GalleryJob, GalleryResult, InvertJob, ModelSource, MotionJob, MotionResult, Reply};
 
 /// Most undo steps kept.
 pub const UNDO_DEPTH: usize = 100;
@@ -33,6 +33,7 @@ pub enum Outgoing {
     Motion(MotionJob),
     Gallery(GalleryJob),
     Model(ModelSource),
+    Invert(InvertJob),
 }
 
 /// The motion on screen.
@@ -96,6 +97,8 @@ pub struct Paths {
     pub latent: String,
     /// A character to preview and export the motion on (`.glb` with a skin).
     pub rig: String,
+    /// A motion file to invert into latent A (`.bvh` or normalised `.npy`).
+    pub invert: String,
 }
 
 /// A loaded character rig: the retargeting onto it and the current motion on it.
@@ -161,7 +164,7 @@ impl AppState {
             camera: OrbitCamera::default(),
             gallery: Gallery { first_seed: seed, count: 9, result: None, pending: None },
             messages: Vec::new(),
-            paths: Paths { model: String::new(), export: "motion.glb".into(), latent: "latent.npy".into(), rig: String::new() },
+            paths: Paths { model: String::new(), export: "motion.glb".into(), latent: "latent.npy".into(), rig: String::new(), invert: String::new() },
             timings: Timings::default(),
             outbox: Vec::new(),
             rng: rng | 1,
@@ -317,6 +320,21 @@ impl AppState {
         }
     }
 
+    /// Inverts a motion file (`.bvh` or normalised `.npy`) with the model's encoder; the first window's W+ becomes
+    /// latent A (ψ set to 1), to scrub, mix and interpolate with samples.
+    pub fn invert_into_a(&mut self, path: &Path) {
+        let Some(m) = &self.model else {
+            self.error("no model loaded");
+            return;
+        };
+        if m.meta.encoder.is_none() {
+            self.error(format!("the model {} has no encoder: load a model file with one to invert motions", m.meta.name));
+            return;
+        }
+        self.info(format!("inverting {} ...", path.display()));
+        self.outbox.push(Outgoing::Invert(InvertJob { epoch: self.epoch, path: path.to_path_buf() }));
+    }
+
     /// Saves the W+ of the motion on screen (after truncation).
     pub fn save_latent(&mut self, path: &Path) {
         let (Some(m), Some(c)) = (&self.model, &self.current) else {
@@ -445,6 +463,23 @@ impl AppState {
                     rig.clip = rig.retargeter.animate(&r.motion).ok();
                 }
                 self.current = Some(Current { result: *r, roots, ground });
+            }
+            Reply::Inverted(r) => {
+                if r.epoch != self.epoch {
+                    return;
+                }
+                self.edit(|s| {
+                    s.a = LatentSource::WPlus(r.wplus.clone());
+                    s.psi = 1.0;
+                });
+                self.info(format!(
+                    "latent A = E({}) (first of {} windows; {}): normalised L2 {:.3}, mean joint error {:.0} mm",
+                    r.path.display(),
+                    r.windows,
+                    r.mapping_note,
+                    r.l2,
+                    r.mean_error_mm
+                ));
             }
             Reply::Gallery(g) => {
                 if g.epoch == self.epoch && self.gallery.pending == Some(g.id) {

@@ -49,6 +49,7 @@ enum Action {
     Export(PathBuf),
     SaveLatent(PathBuf),
     LoadLatent(PathBuf),
+    InvertIntoA(PathBuf),
     LoadRig(PathBuf),
     UnloadRig,
     ExportOnRig(PathBuf),
@@ -134,6 +135,7 @@ pub fn app_ui(ui: &mut egui::Ui, state: &mut AppState, view: &mut ViewOptions, g
             Action::Export(p) => state.export(&p),
             Action::SaveLatent(p) => state.save_latent(&p),
             Action::LoadLatent(p) => state.load_latent(&p),
+            Action::InvertIntoA(p) => state.invert_into_a(&p),
             Action::LoadRig(p) => state.load_rig(&p),
             Action::UnloadRig => state.unload_rig(),
             Action::ExportOnRig(p) => state.export_on_rig(&p),
@@ -541,6 +543,24 @@ fn info_panel(ui: &mut egui::Ui, state: &mut AppState, actions: &mut Vec<Action>
         }
     });
     latent_file_row(ui, state, actions);
+    ui.label("motion to invert (.bvh, normalised .npy)");
+    ui.horizontal(|ui| {
+        ui.add(egui::TextEdit::singleline(&mut state.paths.invert).desired_width(170.0).hint_text("path/to/mocap.bvh"));
+        if ui.button("browse").clicked() {
+            match pick_file(false, &[("BVH", &["bvh"]), ("NumPy", &["npy"])]) {
+                Some(p) => state.paths.invert = p.display().to_string(),
+                None => state.info(NO_FILE),
+            }
+        }
+    });
+    let has_encoder = state.model.as_ref().is_some_and(|m| m.meta.encoder.is_some());
+    let button = ui
+        .add_enabled(has_encoder, egui::Button::new("invert into A"))
+        .on_hover_text("E(x) of the motion's first window becomes latent A (G(E(x)) is shown); needs a model with an encoder")
+        .on_disabled_hover_text("this model has no encoder (docs/MODEL_FORMAT.md §6)");
+    if button.clicked() {
+        actions.push(Action::InvertIntoA(PathBuf::from(&state.paths.invert)));
+    }
 
     ui.separator();
     ui.heading("Motion statistics");

@@ -15,6 +15,7 @@ use std::time::{Duration, Instant};
 
 use glam::Vec3;
 use modi::{BackendChoice, Generator, Latents, Model, Request, Truncation};
+
 use modi_motion::Motion;
 use modi_motion::stats::{MotionStats, StatsOptions, motion_stats};
 
@@ -59,6 +60,30 @@ pub struct GalleryJob {
     pub psi: f32,
 }
 
+/// Invert a user's motion file (`.bvh`, or a normalised `.npy`) with the model's encoder, for latent slot A.
+#[derive(Clone, Debug)]
+pub struct InvertJob {
+    pub epoch: u64,
+    pub path: PathBuf,
+}
+
+/// The inversion of a motion file: the W+ of its first window and how well G(E(x)) reproduces it.
+#[derive(Clone, Debug)]
+pub struct InvertResult {
+    pub epoch: u64,
+    pub path: PathBuf,
+    /// W+ `(n_latent, latent_dim)` of the first window (frames 0..T of the file, resampled to the model's fps).
+    pub wplus: Vec<f32>,
+    /// Windows the whole file was cut into.
+    pub windows: usize,
+    /// Normalised RMS error of G(E(x)) on the first window.
+    pub l2: f64,
+    /// Mean joint position error over all windows, mm.
+    pub mean_error_mm: f64,
+    /// What the name mapping did (pairs, dropped joints), for the status line.
+    pub mapping_note: String,
+}
+
 /// A generated and decoded motion.
 #[derive(Clone, Debug)]
 pub struct MotionResult {
@@ -98,6 +123,7 @@ pub enum Reply {
     ModelLoaded { info: Box<ModelInfo>, epoch: u64, backend: String, note: Option<String> },
     Motion(Box<MotionResult>),
     Gallery(Box<GalleryResult>),
+    Inverted(Box<InvertResult>),
     /// A job failed; the previous state stays valid. `what` is the job ("loading model x.safetensors").
     Error { what: String, message: String },
 }
@@ -107,6 +133,7 @@ struct Slots {
     model: Option<ModelSource>,
     motion: Option<MotionJob>,
     gallery: Option<GalleryJob>,
+    invert: Option<InvertJob>,
     quit: bool,
 }
 
@@ -148,6 +175,11 @@ impl Worker {
     /// Queues a motion job, replacing one that has not started yet.
     pub fn submit(&self, job: MotionJob) {
         self.with_slots(|s| s.motion = Some(job));
+    }
+
+    /// Queues an inversion, replacing one that has not started yet.
+    pub fn submit_invert(&self, job: InvertJob) {
+        self.with_slots(|s| s.invert = Some(job));
     }
 
     /// Queues a gallery job, replacing one that has not started yet.
@@ -192,6 +224,7 @@ enum Task {
     Model(ModelSource),
     Motion(MotionJob),
     Gallery(GalleryJob),
+    Invert(InvertJob),
     Mean,
     Quit,
 }
@@ -208,6 +241,9 @@ fn run(shared: Arc<Shared>, plan: BackendPlan, tx: Sender<Reply>, notify: Box<dy
                 }
                 if let Some(m) = s.model.take() {
                     break Task::Model(m);
+                }
+                if let Some(j) = s.invert.take() {
+                    break Task::Invert(j);
                 }
                 if let Some(j) = s.motion.take() {
                     break Task::Motion(j);
@@ -251,6 +287,13 @@ fn run(shared: Arc<Shared>, plan: BackendPlan, tx: Sender<Reply>, notify: Box<dy
                 Some(e) if e.epoch == job.epoch => Some(match e.gallery(&job) {
                     Ok(r) => Reply::Gallery(Box::new(r)),
                     Err(message) => Reply::Error { what: "generating the gallery".into(), message },
+                }),
+                _ => None,
+            },
+            Task::Invert(job) => match engine.as_mut() {
+                Some(e) if e.epoch == job.epoch => Some(match e.invert(&job) {
+                    Ok(r) => Reply::Inverted(Box::new(r)),
+                    Err(message) => Reply::Error { what: format!("inverting {}", job.path.display()), message },
                 }),
                 _ => None,
             },
@@ -388,6 +431,40 @@ impl Engine {
             generate_ms,
             worker_ms: job.submitted.elapsed().as_secs_f64() * 1e3,
             submitted: job.submitted,
+        })
+    }
+
+    /// Reads the file onto the model's skeleton (by joint names / humanoid roles, resampled to the model's fps),
+    /// inverts it window by window (`modi::invert::invert`) and returns the first window's W+.
+    fn invert(&mut self, job: &InvertJob) -> Result<InvertResult, String> {
+        let meta = &self.info.meta;
+        if meta.encoder.is_none() {
+            return Err("this model has no encoder (docs/MODEL_FORMAT.md §6); load a model file with one".into());
+        }
+        let file = job.path.display().to_string();
+        let ext = job.path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
+        let (motion, note) = match ext.as_deref() {
+            Some("bvh") => {
+                let bvh = modi_motion::bvh::Bvh::read(&job.path).map_err(|e| e.to_string())?;
+                let (m, mapping) = modi::invert::motion_from_bvh(meta, &bvh, &file, &Default::default()).map_err(|e| e.to_string())?;
+                (m, format!("{} joints paired", mapping.pairs.len()))
+            }
+            Some("npy") => {
+                let arr = modi::npy::read(&job.path).map_err(|e| e.to_string())?;
+                (modi::invert::motion_from_normalised(meta, &arr.shape, &arr.data, &file).map_err(|e| e.to_string())?, "normalised motion".into())
+            }
+            _ => return Err(format!("{file}: expected a .bvh or a normalised .npy motion")),
+        };
+        let inv = modi::invert::invert(&mut self.generator, &motion, None, &mut |_, _| {}).map_err(|e| e.to_string())?;
+        let row = meta.n_latent * meta.latent_dim;
+        Ok(InvertResult {
+            epoch: job.epoch,
+            path: job.path.clone(),
+            wplus: inv.wplus[..row].to_vec(),
+            windows: inv.windows(),
+            l2: inv.window_l2[0],
+            mean_error_mm: inv.mean_error_mm(),
+            mapping_note: note,
         })
     }
 

@@ -173,6 +173,7 @@ fn pump(w: &Worker, state: &mut AppState, done: impl Fn(&AppState) -> bool) {
                 Outgoing::Motion(j) => w.submit(j),
                 Outgoing::Gallery(j) => w.submit_gallery(j),
                 Outgoing::Model(m) => w.load_model(m),
+                Outgoing::Invert(j) => w.submit_invert(j),
             }
         }
         if done(state) {
@@ -401,4 +402,46 @@ fn character_rig_previews_and_exports_the_motion() {
     let skeleton_caps = modi_app::scene::character(&skeleton, &vec![glam::Vec3::ZERO; n], &[], &modi_app::scene::bone_radii(&skeleton), &Default::default()).len();
     let rig_bones = rig.retargeter.joint_parents().iter().filter(|&&p| p >= 0).count();
     assert_eq!(scene.capsules.len(), skeleton_caps + rig_bones, "model capsules + one per rig bone");
+}
+
+/// "invert into A": the worker reads a motion file onto the model, inverts it with the model's encoder and latent A
+/// becomes the first window's W+: equal to `Generator::encode` of that window (the library's own target window),
+/// and the motion on screen is G(E(x)). A model without an encoder refuses with a message.
+#[test]
+fn invert_into_a_puts_the_encoders_wplus_into_latent_a() {
+    let golden = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/golden");
+    let model = modi::Model::load(golden.join("model_small_encoder.safetensors")).unwrap();
+    let meta = model.meta.clone();
+    let w = Worker::spawn(BackendPlan::Cpu { reason: "test".into() }, Box::new(|| {}));
+    let mut state = AppState::new(3);
+    w.load_model(ModelSource::Loaded(Box::new(model.clone()), "golden encoder model".into()));
+    pump(&w, &mut state, |s| s.current.is_some() && s.pending.is_none());
+    // A motion file: a generated sample of the model (normalised (1, 4, J, T)).
+    let mut oracle = Generator::new(model, BackendChoice::Cpu).unwrap();
+    let sample = oracle.sample_seeds(21, 1, None).unwrap();
+    let [c, j, t] = meta.motion_shape();
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("clip.npy");
+    modi::npy::write(&file, &[1, c, j, t], &sample.motion).unwrap();
+    state.invert_into_a(&file);
+    pump(&w, &mut state, |s| matches!(s.spec.a, LatentSource::WPlus(_)) && s.pending.is_none() && s.current.as_ref().is_some_and(|c| matches!(c.result.spec.a, LatentSource::WPlus(_))));
+    let LatentSource::WPlus(got) = &state.spec.a else { unreachable!() };
+    let motion = modi::invert::motion_from_normalised(&meta, &[1, c, j, t], &sample.motion, "clip.npy").unwrap();
+    let inv = modi::invert::invert(&mut oracle, &motion, None, &mut |_, _| {}).unwrap();
+    let want = oracle.encode(&inv.target[..c * j * t], 1, modi::FrameMask::None).unwrap();
+    let e = max_abs_diff(got, &want);
+    println!("app invert into A vs Generator::encode of the first window: max abs {e:.2e}; {}", state.messages.last().unwrap().text);
+    assert!(e <= 1e-6, "{e}");
+    assert_eq!(state.spec.psi, 1.0);
+    assert!(state.messages.last().unwrap().text.contains("latent A = E("), "{}", state.messages.last().unwrap().text);
+    // On screen: G(E(x)).
+    let shown = &state.current.as_ref().unwrap().result.tensor;
+    let recon = &inv.recon[..c * j * t];
+    assert!(max_abs_diff(shown, recon) <= 1e-5);
+    // A model without an encoder refuses before any job is queued.
+    let (_w2, mut plain) = ready();
+    plain.outbox.clear();
+    plain.invert_into_a(&file);
+    assert!(plain.outbox.is_empty());
+    assert!(plain.messages.last().unwrap().error && plain.messages.last().unwrap().text.contains("has no encoder"));
 }
