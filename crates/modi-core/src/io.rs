@@ -52,7 +52,14 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
 pub struct AtomicBatch {
     /// (temporary file, final path) of each staged file.
     staged: Vec<(PathBuf, PathBuf)>,
+    /// Files written incrementally ([`stage_stream`](Self::stage_stream)): index into `staged` and the open file.
+    streams: Vec<(usize, std::io::BufWriter<std::fs::File>)>,
 }
+
+/// A file of an [`AtomicBatch`] that is written piece by piece ([`AtomicBatch::append`]), so an output larger than
+/// memory never has to be held whole.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct StreamId(usize);
 
 impl AtomicBatch {
     pub fn new() -> Self {
@@ -91,9 +98,29 @@ impl AtomicBatch {
         }
     }
 
+    /// Opens a temporary file beside `path` to be written incrementally with [`append`](Self::append); like
+    /// [`stage`](Self::stage), `path` is untouched until `commit`, and a dropped batch removes it.
+    pub fn stage_stream(&mut self, path: &Path) -> std::io::Result<StreamId> {
+        self.stage(path, &[])?;
+        let index = self.staged.len() - 1;
+        let f = std::fs::OpenOptions::new().append(true).open(&self.staged[index].0)?;
+        self.streams.push((index, std::io::BufWriter::with_capacity(1 << 20, f)));
+        Ok(StreamId(self.streams.len() - 1))
+    }
+
+    /// Appends `bytes` to a streamed file.
+    pub fn append(&mut self, id: StreamId, bytes: &[u8]) -> std::io::Result<()> {
+        self.streams[id.0].1.write_all(bytes)
+    }
+
     /// Renames every staged file into place (renames within a folder; they fail only if the folder itself goes
-    /// away meanwhile, and then the remaining temporary files are removed).
+    /// away meanwhile, and then the remaining temporary files are removed). Streamed files are flushed and
+    /// fsync'ed first; a write error there fails the commit before anything is renamed.
     pub fn commit(mut self) -> std::io::Result<()> {
+        for (_, w) in std::mem::take(&mut self.streams) {
+            let f = w.into_inner().map_err(|e| e.into_error())?;
+            f.sync_all()?;
+        }
         let staged = std::mem::take(&mut self.staged);
         let mut result = Ok(());
         for (tmp, target) in &staged {
@@ -111,6 +138,7 @@ impl AtomicBatch {
 
 impl Drop for AtomicBatch {
     fn drop(&mut self) {
+        self.streams.clear();
         for (tmp, _) in self.staged.drain(..) {
             let _ = std::fs::remove_file(&tmp);
             forget_temporary(&tmp);

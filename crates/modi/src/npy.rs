@@ -28,6 +28,26 @@ pub struct Array {
     pub data: Vec<f32>,
 }
 
+/// The `.npy` version 1.0 header of a float32 array of `shape` (the data follows it, row-major little-endian).
+pub fn header_bytes(shape: &[usize]) -> Vec<u8> {
+    to_bytes(shape, &[])
+}
+
+/// Appends `data` to a streamed `.npy` file (after its [`header_bytes`]) as little-endian float32.
+pub fn append(batch: &mut modi_core::io::AtomicBatch, id: modi_core::io::StreamId, path: &Path, data: &[f32]) -> Result<(), NpyError> {
+    let bytes: Vec<u8> = data.iter().flat_map(|v| v.to_le_bytes()).collect();
+    batch.append(id, &bytes).map_err(|error| NpyError::Write { path: path.display().to_string(), error })
+}
+
+/// Opens a streamed `.npy` output of `shape` in an all-or-nothing batch: writes the header; the caller appends the
+/// data in row-major chunks with [`append`] (exactly `shape.product()` values), and the batch's commit puts it in place.
+pub fn stage_stream(batch: &mut modi_core::io::AtomicBatch, path: &Path, shape: &[usize]) -> Result<modi_core::io::StreamId, NpyError> {
+    let err = |error| NpyError::Write { path: path.display().to_string(), error };
+    let id = batch.stage_stream(path).map_err(err)?;
+    batch.append(id, &header_bytes(shape)).map_err(err)?;
+    Ok(id)
+}
+
 /// Serialises an array as `.npy` version 1.0.
 pub fn to_bytes(shape: &[usize], data: &[f32]) -> Vec<u8> {
     let dims: Vec<String> = shape.iter().map(|d| d.to_string()).collect();

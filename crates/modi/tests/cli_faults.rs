@@ -75,7 +75,7 @@ fn absurd_counts_are_refused_before_allocating() {
         vec!["sample", "--model", &m, "--count", &max, "--out-dir", "o"],
         vec!["sample", "--model", &m, "--count", "1000000000", "--out-dir", "o"],
         vec!["sample", "--model", &m, "--count", "1", "--crowd", "0", "--out-dir", "o"],
-        vec!["generate", "--model", &m, "--seed", "0", "--count", "1000000000", "--out", "o.npy"],
+        vec!["generate", "--model", &m, "--seed", "0", "--count", "1000000001", "--out", "o.npy"],
         vec!["interpolate", "--model", &m, "--from", "1", "--steps", &max, "--out-dir", "o"],
         vec!["stats", "--model", &m, "--sample", "1000000000"],
         vec!["bench", "--batches", "1000000000"],

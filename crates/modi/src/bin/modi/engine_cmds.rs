@@ -94,8 +94,9 @@ pub struct GenerateArgs {
     /// First seed of the project RNG (z for seeds N..N+count-1).
     #[arg(long, group = "source")]
     pub seed: Option<u64>,
-    /// Number of motions with --seed (at most crate::MAX_MOTIONS per call).
-    #[arg(long, default_value_t = 1, value_parser = crate::motions_in(1, crate::MAX_MOTIONS))]
+    /// Number of motions with --seed (at most crate::MAX_STREAMED_MOTIONS; written in chunks of 256, so memory
+    /// stays bounded whatever the count: disk space is the limit, ~28 KB per default-model motion with its W+).
+    #[arg(long, default_value_t = 1, value_parser = crate::motions_in(1, crate::MAX_STREAMED_MOTIONS))]
     pub count: usize,
     /// z latents (B, latent) float32 .npy.
     #[arg(long, group = "source")]
@@ -158,51 +159,47 @@ pub fn generate(a: GenerateArgs) -> Result<()> {
     let n_levels = model.meta.levels.len();
     let level_shapes: Vec<[usize; 3]> = model.meta.levels.iter().map(|l| [4, l.topology.entities, l.frames]).collect();
     let mut g = open_generator(model, a.backend)?;
+    // Latents come from files (held in memory, bounded by the .npy size limit) or from seeds (drawn per chunk, so
+    // memory stays bounded for any --count: the outputs are streamed to disk chunk by chunk).
     let (batch, first) = if let Some(p) = &a.z {
         let (b, z) = read_latents(p, d, "z")?;
-        (b, Latents::Z { z, mix: None })
+        (b, Some(Latents::Z { z, mix: None }))
     } else if let Some(p) = &a.w {
         let (b, w) = read_latents(p, d, "w")?;
-        (b, Latents::W { w, mix: None })
+        (b, Some(Latents::W { w, mix: None }))
     } else if let Some(p) = &a.wplus {
         let arr = npy::read(p)?;
         match arr.shape.as_slice() {
-            [b, r, k] if *r == n_latent && *k == d && *b > 0 => (*b, Latents::WPlus(arr.data)),
+            [b, r, k] if *r == n_latent && *k == d && *b > 0 => (*b, Some(Latents::WPlus(arr.data))),
             s => bail!("{}: W+ must have shape (B, {n_latent}, {d}), found {s:?}", p.display()),
         }
     } else {
-        let seed = a.seed.unwrap_or(0);
         if a.count == 0 {
             bail!("--count must be at least 1");
         }
-        crate::check_seed_range(seed, a.count)?;
-        (a.count, Latents::Z { z: g.z_for_seeds(seed, a.count), mix: None })
+        (a.count, None)
     };
-    let mix_other = if let Some(s) = a.mix_seed {
-        Some(g.z_for_seeds(s, batch))
-    } else if let Some(p) = &a.mix_z {
-        let (b, z2) = read_latents(p, d, "mixing z")?;
-        if b != batch {
-            bail!("{}: {b} mixing latents for {batch} motions", p.display());
+    let seed = a.seed.unwrap_or(0);
+    if first.is_none() {
+        crate::check_seed_range(seed, batch)?;
+    }
+    if let Some(s) = a.mix_seed {
+        crate::check_seed_range(s, batch)?;
+    }
+    let mix_rows = match &a.mix_z {
+        Some(p) => {
+            let (b, z2) = read_latents(p, d, "mixing z")?;
+            if b != batch {
+                bail!("{}: {b} mixing latents for {batch} motions", p.display());
+            }
+            Some(z2)
         }
-        Some(z2)
-    } else {
-        None
+        None => None,
     };
-    let latents = match (first, mix_other) {
-        (l, None) => l,
-        (Latents::WPlus(_), Some(_)) => bail!("style mixing needs --seed, --z or --w, not --wplus"),
-        (Latents::Z { z, .. }, Some(other)) => {
-            let inject_index = a.inject_index.unwrap_or(n_latent / 2);
-            Latents::Z { z, mix: Some(Mix { other, inject_index }) }
-        }
-        (Latents::W { w, .. }, Some(other)) => {
-            // A seed-drawn mixing latent is a z: map it so both styles live in W.
-            let other = g.map(&other, batch)?;
-            let inject_index = a.inject_index.unwrap_or(n_latent / 2);
-            Latents::W { w, mix: Some(Mix { other, inject_index }) }
-        }
-    };
+    if matches!(first, Some(Latents::WPlus(_))) && (a.mix_seed.is_some() || mix_rows.is_some()) {
+        bail!("style mixing needs --seed, --z or --w, not --wplus");
+    }
+    let inject_index = a.inject_index.unwrap_or(n_latent / 2);
     let truncation = match a.truncation {
         None => None,
         Some(psi) => {
@@ -220,25 +217,48 @@ pub fn generate(a: GenerateArgs) -> Result<()> {
             bail!("cannot write {}: folder {} does not exist", p.display(), dir.display());
         }
     }
+    // all outputs or none (a failure on OUT.w.npy must not leave OUT.npy behind); streamed in chunks
+    let mut out = modi::core::io::AtomicBatch::new();
+    let motion_path = a.out.clone();
+    let wplus_path = sibling(&a.out, ".w.npy");
+    let motion_id = npy::stage_stream(&mut out, &motion_path, &[batch, k, j, t])?;
+    let wplus_id = npy::stage_stream(&mut out, &wplus_path, &[batch, n_latent, d])?;
+    let mut sub_ids = Vec::new();
+    if a.sub_motions {
+        for (l, [kk, jl, tl]) in level_shapes.iter().enumerate().take(n_levels) {
+            let p = sibling(&a.out, &format!(".sub{l}.npy"));
+            sub_ids.push((npy::stage_stream(&mut out, &p, &[batch, *kk, *jl, *tl])?, p));
+        }
+    }
     let bar = (batch > 256).then(|| indicatif::ProgressBar::new(batch as u64));
     let chunk = 256;
-    let mut motion = Vec::with_capacity(batch * k * j * t);
-    let mut wplus = Vec::with_capacity(batch * n_latent * d);
-    let mut subs: Vec<Vec<f32>> = vec![Vec::new(); n_levels];
     let started = Instant::now();
     for start in (0..batch).step_by(chunk) {
         let n = chunk.min(batch - start);
         let rows = |v: &Vec<f32>, w: usize| v[start * w..(start + n) * w].to_vec();
-        let part = match &latents {
-            Latents::Z { z, mix } => Latents::Z { z: rows(z, d), mix: mix.as_ref().map(|m| Mix { other: rows(&m.other, d), inject_index: m.inject_index }) },
-            Latents::W { w, mix } => Latents::W { w: rows(w, d), mix: mix.as_ref().map(|m| Mix { other: rows(&m.other, d), inject_index: m.inject_index }) },
-            Latents::WPlus(wp) => Latents::WPlus(rows(wp, n_latent * d)),
+        let mix_other = match (&mix_rows, a.mix_seed) {
+            (Some(z2), _) => Some(rows(z2, d)),
+            (None, Some(s)) => Some(g.z_for_seeds(s + start as u64, n)),
+            (None, None) => None,
         };
-        let out = g.generate(&Request { latents: part, batch: n, truncation: truncation.clone(), sub_motions: a.sub_motions })?;
-        motion.extend_from_slice(&out.motion);
-        wplus.extend_from_slice(&out.wplus);
-        for (acc, s) in subs.iter_mut().zip(out.sub_motions) {
-            acc.extend_from_slice(&s);
+        let part = match &first {
+            None => Latents::Z { z: g.z_for_seeds(seed + start as u64, n), mix: mix_other.map(|other| Mix { other, inject_index }) },
+            Some(Latents::Z { z, .. }) => Latents::Z { z: rows(z, d), mix: mix_other.map(|other| Mix { other, inject_index }) },
+            Some(Latents::W { w, .. }) => {
+                // A seed-drawn or loaded mixing latent is a z: map it so both styles live in W.
+                let mix = match mix_other {
+                    Some(z2) => Some(Mix { other: g.map(&z2, n)?, inject_index }),
+                    None => None,
+                };
+                Latents::W { w: rows(w, d), mix }
+            }
+            Some(Latents::WPlus(wp)) => Latents::WPlus(rows(wp, n_latent * d)),
+        };
+        let res = g.generate(&Request { latents: part, batch: n, truncation: truncation.clone(), sub_motions: a.sub_motions })?;
+        npy::append(&mut out, motion_id, &motion_path, &res.motion)?;
+        npy::append(&mut out, wplus_id, &wplus_path, &res.wplus)?;
+        for ((id, p), s) in sub_ids.iter().zip(&res.sub_motions) {
+            npy::append(&mut out, *id, p, s)?;
         }
         if let Some(b) = &bar {
             b.inc(n as u64);
@@ -246,16 +266,6 @@ pub fn generate(a: GenerateArgs) -> Result<()> {
     }
     if let Some(b) = bar {
         b.finish_and_clear();
-    }
-    // all outputs or none (a failure on OUT.w.npy must not leave OUT.npy behind)
-    let mut out = modi::core::io::AtomicBatch::new();
-    npy::stage(&mut out, &a.out, &[batch, k, j, t], &motion)?;
-    npy::stage(&mut out, &sibling(&a.out, ".w.npy"), &[batch, n_latent, d], &wplus)?;
-    if a.sub_motions {
-        for (l, s) in subs.iter().enumerate() {
-            let [k, jl, tl] = level_shapes[l];
-            npy::stage(&mut out, &sibling(&a.out, &format!(".sub{l}.npy")), &[batch, k, jl, tl], s)?;
-        }
     }
     out.commit().with_context(|| format!("cannot move the outputs of {} into place", a.out.display()))?;
     eprintln!("wrote {} motions ({k}, {j}, {t}) to {} in {:.1} ms", batch, a.out.display(), started.elapsed().as_secs_f64() * 1e3);

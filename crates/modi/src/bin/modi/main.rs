@@ -19,6 +19,8 @@ mod motion_cmds;
 /// Most motions one command generates: results are built in memory before they are written (100 000 motions of
 /// the official size are 2.4 GB as float32), so larger runs are split over several calls (different --seed).
 pub const MAX_MOTIONS: u64 = 100_000;
+/// Most motions of `generate --count`, which streams its outputs to disk chunk by chunk (bounded memory).
+pub const MAX_STREAMED_MOTIONS: u64 = 1_000_000_000;
 
 /// Checks that seeds `seed .. seed + count` exist (no silent wrap past 2^64 - 1).
 pub fn check_seed_range(seed: u64, count: usize) -> anyhow::Result<()> {
