@@ -423,6 +423,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--out", default=None, help="output model file: the generator + the trained encoder")
     ap.add_argument("--ckpt", default=None, help="resumable checkpoint (default <out>.enc_ckpt.pt)")
     ap.add_argument("--fresh", action="store_true", help="ignore an existing --ckpt")
+    ap.add_argument("--init-from", default=None, metavar="MODEL",
+                    help="warm start: take E's weights from this model file's encoder (same channels and hidden), "
+                         "e.g. to adapt a shipped encoder to a further-trained generator; fresh Adam state")
     ap.add_argument("--hidden", type=int, default=None, help="predictor width (default n_latent*latent, official)")
     ap.add_argument("--channels", default=None, help="encoder channels coarse->fine (default: the generator's)")
     ap.add_argument("--iters", type=int, default=None, help="stop after this many total iterations")
@@ -476,9 +479,23 @@ def main(argv: list[str] | None = None) -> None:
     train_x = clips_for_model(data, meta, "train")
     G = load_generator(gen_tensors, meta)
     tr = EncoderTrainer(G, meta, train_x, cfg)
+    init_note = ""
     if ck:
         tr.load_state_dict(ck)
         print(f"resumed {ckpt} at step {tr.step_i}", file=sys.stderr)
+        init_note = ck.get("init_note", "")
+    elif a.init_from:
+        init_tensors, init_meta = read_model_checked(a.init_from)
+        enc = init_meta.get("encoder")
+        if not enc:
+            raise SystemExit(f"--init-from {a.init_from}: the file has no encoder")
+        for k in ("channels", "hidden", "stop_level", "keep_convs"):
+            if enc[k] != tr.cfg[k]:
+                raise SystemExit(f"--init-from {a.init_from}: encoder {k} = {enc[k]!r}, this run has {tr.cfg[k]!r}")
+        tr.E.load_export_tensors({k: v for k, v in init_tensors.items() if k.startswith("encoder.")})
+        prev = enc.get("training", {}).get("iterations", 0)
+        init_note = f"warm start from the encoder of {Path(a.init_from).name} ({prev} iterations)"
+        print(init_note, file=sys.stderr)
     log_dir = Path(a.log_dir) if a.log_dir else ckpt.parent
     stop_t = parse_stop_at(a.stop_at)
     stop = {"flag": False}
@@ -491,7 +508,7 @@ def main(argv: list[str] | None = None) -> None:
     n_params = sum(p.numel() for p in tr.E.parameters())
     print(f"encoder config {json.dumps(tr.cfg)}; {n_params} parameters; {len(train_x)} training clips; "
           f"generator {a.model}", file=sys.stderr)
-    extra = {"model": a.model, "model_sha256": model_hash}
+    extra = {"model": a.model, "model_sha256": model_hash, "init_note": init_note}
 
     def save_all():
         tr.save(ckpt, extra)
@@ -522,7 +539,8 @@ def main(argv: list[str] | None = None) -> None:
                 "data": f"{Path(a.data).name}: training split only ({len(train_x)} clips)",
                 "batch": tr.cfg["batch"], "weights": tr.cfg["weights"], "lr": tr.cfg["lr"],
                 "wall_time_s": round(tr.wall, 1),
-                "notes": "modi_py.train_encoder: official encoder losses against the frozen generator of this file"}
+                "notes": "modi_py.train_encoder: official encoder losses against the frozen generator of this file"
+                         + (f"; {init_note}" if init_note else "")}
     write_encoder_model(a.out, gen_tensors, gen_meta, tr.E, training)
     print(f"saved {ckpt} at step {tr.step_i}; wrote {a.out}", file=sys.stderr)
 

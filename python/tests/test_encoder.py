@@ -573,6 +573,20 @@ def test_train_encoder_cli(tmp_path, capsys):
     assert res["clips"] == 6 and {"rec_mse", "pos_global_mm", "pos_local_mm", "contact_accuracy"} <= set(res)
     with pytest.raises(SystemExit, match="has no encoder section"):
         TE.main(["--eval", "--model", model, "--data", str(cache)])
+    # --init-from: a fresh run starts from another file's encoder (0 iterations: exactly its weights).
+    out2, ck2 = str(tmp_path / "warm.safetensors"), str(tmp_path / "warm.pt")
+    TE.main(["--model", model, "--data", str(cache), "--out", out2, "--ckpt", ck2, "--hidden", "16", "--batch", "4",
+             "--threads", "1", "--mask", "inbetween:16", "--iters", "0", "--init-from", out])
+    assert "warm start from the encoder of m.safetensors (5 iterations)" in capsys.readouterr().err
+    t2, m2 = mf.read_model(out2)
+    t, _ = mf.read_model(out)  # the 5-iteration file it started from
+    enc_keys = [k for k in t if k.startswith("encoder.")]
+    worst = max(float(np.abs(t2[k] - t[k]).max()) for k in enc_keys)
+    print(f"\n--init-from round trip of the encoder tensors: max abs {worst:.1e}")
+    assert worst <= 1e-6 and "warm start" in m2["encoder"]["training"]["notes"]
+    with pytest.raises(SystemExit, match="encoder hidden = 16, this run has 8"):
+        TE.main(["--model", model, "--data", str(cache), "--out", str(tmp_path / "x.safetensors"), "--ckpt",
+                 str(tmp_path / "x.pt"), "--hidden", "8", "--iters", "0", "--init-from", out])
 
 
 # ---------------------------------------------------------------------------------------------------------------
