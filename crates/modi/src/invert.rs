@@ -594,6 +594,30 @@ pub fn stitch(windows: &[f32], starts: &[usize], rows: usize, t: usize, frames: 
 /// Most windows encoded and generated per backend call.
 pub const WINDOW_BATCH: usize = 64;
 
+/// Puts each joint's quaternions into the sign convention of the training data (`modi_py.dataset`): sign-continuous
+/// over time (consecutive frames have a non-negative dot product), and the whole sequence flipped so that its mean
+/// lies in the hemisphere of the model's normalisation mean for that entity. `q` and `−q` are the same rotation (FK
+/// is unchanged), but the normalised representation is not: a hip rotation stored with the other sign sits ~50
+/// standard deviations from the data and the encoder sees nonsense. `mean` is the model's `(J, 4)` (w, x, y, z) table.
+pub fn align_quaternion_signs(motion: &mut Motion, mean: &[[f32; 4]]) {
+    let e = motion.joints;
+    for j in 0..e.min(mean.len()) {
+        let mut sum = glam::Quat::from_xyzw(0.0, 0.0, 0.0, 0.0);
+        for t in 0..motion.frames {
+            if t > 0 && motion.rotations[t * e + j].dot(motion.rotations[(t - 1) * e + j]) < 0.0 {
+                motion.rotations[t * e + j] = -motion.rotations[t * e + j];
+            }
+            sum = sum + motion.rotations[t * e + j];
+        }
+        let [w, x, y, z] = mean[j];
+        if sum.dot(glam::Quat::from_xyzw(x, y, z, w)) < 0.0 {
+            for t in 0..motion.frames {
+                motion.rotations[t * e + j] = -motion.rotations[t * e + j];
+            }
+        }
+    }
+}
+
 /// Inverts `motion` (on the model's skeleton, at its fps, e.g. from [`motion_from_bvh`]): windows, normalises,
 /// encodes, regenerates, stitches and measures (module doc, steps 4–6). `hop` defaults to `T / 2` and must be
 /// `1..=T`; `progress(done, total)` is called after every batch of windows.
@@ -625,6 +649,8 @@ pub fn invert(generator: &mut Generator, motion: &Motion, hop: Option<usize>, pr
     } else {
         (motion.clone(), None)
     };
+    let mut padded = padded;
+    align_quaternion_signs(&mut padded, &meta.normalisation.mean);
     let starts = window_starts(padded.frames, t, hop);
     let valid_frames: Vec<usize> = starts.iter().map(|&s| frames.saturating_sub(s).min(t)).collect();
     let windows: Vec<Motion> = starts.iter().map(|&s| padded.slice(s, s + t)).collect::<mm::Result<_>>().map_err(named)?;
@@ -754,6 +780,27 @@ pub fn report_json(meta: &ModelMeta, inv: &Inversion, mapping: Option<&Mapping>)
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn quaternion_signs_follow_the_data_hemisphere_and_time() {
+        // joint 0 in the data's hemisphere (mean w < 0), joint 1 flipped at every other frame
+        let e = 2;
+        let q0 = glam::Quat::from_rotation_z(2.9); // w ≈ 0.12, z ≈ 0.99
+        let q1 = glam::Quat::from_rotation_x(0.3);
+        let frames = 6;
+        let mut rotations = Vec::new();
+        for t in 0..frames {
+            rotations.push(q0);
+            rotations.push(if t % 2 == 1 { -q1 } else { q1 });
+        }
+        let mut m = Motion { joints: e, frames, rotations, quat_norms: vec![1.0; e * frames], root_positions: vec![Vec3::ZERO; frames], contacts: Vec::new() };
+        let mean = [[-q0.w, -q0.x, -q0.y, -q0.z], [q1.w, q1.x, q1.y, q1.z]];
+        align_quaternion_signs(&mut m, &mean);
+        for t in 0..frames {
+            assert_eq!(m.rotations[t * e], -q0, "joint 0 flipped into the data hemisphere");
+            assert_eq!(m.rotations[t * e + 1], q1, "joint 1 made continuous, in the hemisphere of its mean");
+        }
+    }
 
     #[test]
     fn stitch_of_identical_windows_is_the_clip() {
