@@ -367,7 +367,7 @@ def test_committed_checkpoint_resumes_with_the_default_model():
     assert tr.step_i == ck["step"] and len(tr.history) == ck["step"]
     again = tr.G_ema.export_tensors()
     worst = max((again[k] - torch.as_tensor(v)).abs().max().item() / max(1e-12, float(np.abs(v).max()))
-                for k, v in tensors.items())
+                for k, v in tensors.items() if not k.startswith("encoder."))  # the encoder is not G_ema's
     print(f"G_ema rebuilt from the model file re-exports within {worst:.2g} relative")
     assert worst < 1e-6
 

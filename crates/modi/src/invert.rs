@@ -379,6 +379,8 @@ pub fn motion_from_bvh(meta: &ModelMeta, bvh: &mm::bvh::Bvh, file: &str, opts: &
     }
     let mut motion = motion;
     motion.contacts = mm::bvh::official_contacts(&model, &motion).map_err(named)?;
+    // the training data's quaternion sign convention (a normalised .npy input is already in it and is left alone)
+    align_quaternion_signs(&mut motion, &meta.normalisation.mean);
     let mapping = Mapping {
         method,
         pairs,
@@ -649,8 +651,6 @@ pub fn invert(generator: &mut Generator, motion: &Motion, hop: Option<usize>, pr
     } else {
         (motion.clone(), None)
     };
-    let mut padded = padded;
-    align_quaternion_signs(&mut padded, &meta.normalisation.mean);
     let starts = window_starts(padded.frames, t, hop);
     let valid_frames: Vec<usize> = starts.iter().map(|&s| frames.saturating_sub(s).min(t)).collect();
     let windows: Vec<Motion> = starts.iter().map(|&s| padded.slice(s, s + t)).collect::<mm::Result<_>>().map_err(named)?;
