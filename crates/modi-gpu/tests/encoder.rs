@@ -6,6 +6,7 @@
 //!
 //! Tolerance: max abs error ≤ 1e-4 relative to the reference's largest |W+| value (f32 accumulation over up to a
 //! few thousand terms).
+#![allow(clippy::needless_range_loop)] // the naive reference indexes like the formulas it spells out
 
 mod common;
 

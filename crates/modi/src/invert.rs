@@ -603,15 +603,14 @@ pub const WINDOW_BATCH: usize = 64;
 /// standard deviations from the data and the encoder sees nonsense. `mean` is the model's `(J, 4)` (w, x, y, z) table.
 pub fn align_quaternion_signs(motion: &mut Motion, mean: &[[f32; 4]]) {
     let e = motion.joints;
-    for j in 0..e.min(mean.len()) {
+    for (j, &[w, x, y, z]) in mean.iter().enumerate().take(e) {
         let mut sum = glam::Quat::from_xyzw(0.0, 0.0, 0.0, 0.0);
         for t in 0..motion.frames {
             if t > 0 && motion.rotations[t * e + j].dot(motion.rotations[(t - 1) * e + j]) < 0.0 {
                 motion.rotations[t * e + j] = -motion.rotations[t * e + j];
             }
-            sum = sum + motion.rotations[t * e + j];
+            sum += motion.rotations[t * e + j];
         }
-        let [w, x, y, z] = mean[j];
         if sum.dot(glam::Quat::from_xyzw(x, y, z, w)) < 0.0 {
             for t in 0..motion.frames {
                 motion.rotations[t * e + j] = -motion.rotations[t * e + j];

@@ -55,8 +55,11 @@ impl EncAct {
     }
 }
 
+/// Named intermediates of one encode, each in `(B, C, J, T)` layout (or `(B, n)` for flat vectors).
+pub type Trace = Vec<(String, Vec<f32>)>;
+
 /// Appends `v` to the trace entry `name` (chunks of one call concatenate along B).
-fn record_into(trace: &mut Option<&mut Vec<(String, Vec<f32>)>>, name: &str, v: Vec<f32>) {
+fn record_into(trace: &mut Option<&mut Trace>, name: &str, v: Vec<f32>) {
     if let Some(tr) = trace.as_deref_mut() {
         match tr.iter_mut().find(|(n, _)| n == name) {
             Some((_, acc)) => acc.extend(v),
@@ -209,7 +212,7 @@ impl CpuEncoder {
     /// of at most `MAX_CHUNK` motions. With `trace`, every intermediate is recorded in `(B, C, J, T)` layout under the
     /// golden files' names (`from_motion.output`, `down.{l}.keep.{k}.output`, `down.{l}.skip.output`,
     /// `down.{l}.conv.output`, `down.{l}.output`, `flat`, `predictor.0.output`).
-    pub fn encode(&self, motion: &[f32], batch: usize, mask: FrameMask, mut trace: Option<&mut Vec<(String, Vec<f32>)>>) -> Vec<f32> {
+    pub fn encode(&self, motion: &[f32], batch: usize, mask: FrameMask, mut trace: Option<&mut Trace>) -> Vec<f32> {
         let [c, j, t] = self.motion_shape;
         let per = c * j * t;
         let mut wplus = Vec::with_capacity(batch * self.out);
@@ -223,7 +226,7 @@ impl CpuEncoder {
         wplus
     }
 
-    fn encode_chunk(&self, x: &[f32], batch: usize, mut trace: Option<&mut Vec<(String, Vec<f32>)>>) -> Vec<f32> {
+    fn encode_chunk(&self, x: &[f32], batch: usize, mut trace: Option<&mut Trace>) -> Vec<f32> {
         let [_, j, t] = self.motion_shape;
         let tracing = trace.is_some();
         let mut record = |name: &str, a: &EncAct| record_into(&mut trace, name, a.to_bcjt());

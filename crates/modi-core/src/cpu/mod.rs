@@ -845,7 +845,7 @@ pub mod ops {
 impl CpuGenerator {
     /// Like [`Backend::encode`], also returning every intermediate of the encoder in `(B, C, J, T)` layout by name
     /// (see `encoder::CpuEncoder::encode`), for op-level parity tests.
-    pub fn encode_trace(&self, motion: &[f32], batch: usize, mask: FrameMask) -> Result<(Vec<f32>, Vec<(String, Vec<f32>)>), GenerateError> {
+    pub fn encode_trace(&self, motion: &[f32], batch: usize, mask: FrameMask) -> Result<(Vec<f32>, encoder::Trace), GenerateError> {
         validate_encode(&self.model.meta, motion, batch, mask)?;
         let mut trace = Vec::new();
         let wp = self.encoder.as_ref().expect("validated").encode(motion, batch, mask, Some(&mut trace));
