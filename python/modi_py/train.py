@@ -447,16 +447,23 @@ def export(ck: dict, path: Path, name: str = "bandai-small", extra_provenance: d
     write_model(str(path), G.export_tensors(), meta)
 
 
+def write_csv_atomic(rows: list[dict], keys: list[str], csv_path: Path) -> None:
+    """rows as CSV with the columns `keys` (others ignored), written to a temporary file and renamed into place."""
+    csv_path = Path(csv_path)
+    csv_path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = csv_path.with_name(f".{csv_path.name}.tmp{os.getpid()}")
+    with open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, keys, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+    os.replace(tmp, csv_path)
+
+
 def write_log(history: list[dict], csv_path: Path, png_path: Path | None) -> None:
     """CSV of the per-step losses (atomically) and, if png_path, a loss plot (matplotlib, Agg)."""
     if not history:
         return
-    tmp = csv_path.with_name(f".{csv_path.name}.tmp")
-    with open(tmp, "w", newline="") as f:
-        w = csv.DictWriter(f, LOG_KEYS, extrasaction="ignore")
-        w.writeheader()
-        w.writerows(history)
-    os.replace(tmp, csv_path)
+    write_csv_atomic(history, LOG_KEYS, csv_path)
     if png_path is None:
         return
     import matplotlib

@@ -291,14 +291,8 @@ def load_encoder_checkpoint(path: Path) -> dict:
 
 def write_log(history: list[dict], csv_path: Path) -> None:
     """The per-step losses as CSV (atomically)."""
-    csv_path = Path(csv_path)
-    csv_path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = csv_path.with_name(f".{csv_path.name}.tmp{os.getpid()}")
-    with open(tmp, "w", newline="") as f:
-        w = csv.DictWriter(f, LOG_KEYS, extrasaction="ignore")
-        w.writeheader()
-        w.writerows(history)
-    os.replace(tmp, csv_path)
+    from .train import write_csv_atomic
+    write_csv_atomic(history, LOG_KEYS, csv_path)
 
 
 def write_encoder_model(path: str, gen_tensors: dict, gen_meta: dict, E: Encoder, training: dict) -> None:

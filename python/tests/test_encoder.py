@@ -21,6 +21,7 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import run_importer_standalone
 
 torch = pytest.importorskip("torch")
 
@@ -307,15 +308,7 @@ def case_dirs(tmp_path_factory):
     return out
 
 
-def _run_standalone(tmp_path, *args, env_extra=None):
-    """Run a copy of the importer from a temp dir without modi_py on the path (as the Rust CLI does)."""
-    work = tmp_path / "cli"
-    work.mkdir(exist_ok=True)
-    shutil.copy(SCRIPT, work / "import_official.py")
-    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
-    env.update(env_extra or {})
-    return subprocess.run([sys.executable, "import_official.py", *args], cwd=work, env=env,
-                          capture_output=True, text=True, timeout=300)
+_run_standalone = run_importer_standalone
 
 
 @pytest.mark.parametrize("which", ["zip", "legacy"])

@@ -441,19 +441,10 @@ impl Engine {
         if meta.encoder.is_none() {
             return Err("this model has no encoder (docs/MODEL_FORMAT.md §6); load a model file with one".into());
         }
-        let file = job.path.display().to_string();
-        let ext = job.path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
-        let (motion, note) = match ext.as_deref() {
-            Some("bvh") => {
-                let bvh = modi_motion::bvh::Bvh::read(&job.path).map_err(|e| e.to_string())?;
-                let (m, mapping) = modi::invert::motion_from_bvh(meta, &bvh, &file, &Default::default()).map_err(|e| e.to_string())?;
-                (m, format!("{} joints paired", mapping.pairs.len()))
-            }
-            Some("npy") => {
-                let arr = modi::npy::read(&job.path).map_err(|e| e.to_string())?;
-                (modi::invert::motion_from_normalised(meta, &arr.shape, &arr.data, &file).map_err(|e| e.to_string())?, "normalised motion".into())
-            }
-            _ => return Err(format!("{file}: expected a .bvh or a normalised .npy motion")),
+        let (motion, mapping) = modi::invert::motion_from_file(meta, &job.path, &Default::default()).map_err(|e| e.to_string())?;
+        let note = match &mapping {
+            Some(m) => format!("{} joints paired", m.pairs.len()),
+            None => "normalised motion".into(),
         };
         let inv = modi::invert::invert(&mut self.generator, &motion, None, &mut |_, _| {}).map_err(|e| e.to_string())?;
         let row = meta.n_latent * meta.latent_dim;

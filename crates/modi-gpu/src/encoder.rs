@@ -253,7 +253,7 @@ impl GpuGenerator {
             let s = &c.spec;
             let out_len = batch * s.out_channels * s.out_entities * s.out_frames();
             let y = scratch(dev, &s.name, out_len);
-            let (mode, mut flags) = match s.kind {
+            let (mode, flags) = match s.kind {
                 SkelConvKind::FromMotion | SkelConvKind::Keep => (0, FLAG_BIAS_LRELU),
                 SkelConvKind::Down => (1, FLAG_BIAS_LRELU | FLAG_RESIDUAL),
                 SkelConvKind::Skip => (2, 0),
@@ -262,9 +262,6 @@ impl GpuGenerator {
                 SkelConvKind::Down => skip.take().expect("skip precedes its down conv"),
                 _ => self.weights.dummy.clone(),
             };
-            if s.kind != SkelConvKind::Down {
-                flags &= !FLAG_RESIDUAL;
-            }
             let params = SkelConvParams {
                 c: s.in_channels as u32,
                 o: s.out_channels as u32,

@@ -55,6 +55,11 @@ pub enum InvertError {
     },
     #[error(transparent)]
     Generator(#[from] GeneratorError),
+    /// Reading the input file (the message names it).
+    #[error(transparent)]
+    Read(MotionError),
+    #[error(transparent)]
+    Npy(#[from] crate::npy::NpyError),
     #[error("{0}")]
     Options(String),
 }
@@ -502,6 +507,48 @@ fn retarget(model: &Skeleton, src: &Skeleton, sm: &Motion, pair: &[Option<usize>
         }
     }
     Motion::new(rotations, root_positions, Vec::new(), model.foot_joints.len())
+}
+
+/// The motion files `invert` reads, by extension.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum MotionFile {
+    /// A BVH, mapped onto the model's skeleton ([`motion_from_bvh`]).
+    Bvh,
+    /// A normalised `(1, 4, J, N)` or `(4, J, N)` tensor on the model's skeleton ([`motion_from_normalised`]).
+    Npy,
+}
+
+impl MotionFile {
+    /// The kind of `path`; `.glb` / `.gltf` and other extensions are refused with what is supported.
+    pub fn of(path: &std::path::Path) -> Result<Self, InvertError> {
+        let file = path.display().to_string();
+        match path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref() {
+            Some("bvh") => Ok(MotionFile::Bvh),
+            Some("npy") => Ok(MotionFile::Npy),
+            Some("glb") | Some("gltf") => Err(InvertError::Input {
+                file,
+                msg: "reading animations from glTF is not supported yet; convert it to BVH (e.g. in Blender) or pass a normalised .npy".into(),
+            }),
+            _ => Err(InvertError::Input { file, msg: "unsupported input (supported: .bvh, or a normalised (1, 4, J, N) .npy)".into() }),
+        }
+    }
+}
+
+/// Reads a motion file onto the model's skeleton at its fps: a BVH through [`motion_from_bvh`] with `opts` (its
+/// [`Mapping`] is returned), or a normalised `.npy` through [`motion_from_normalised`] (already on the skeleton).
+pub fn motion_from_file(meta: &ModelMeta, path: &std::path::Path, opts: &MapOptions) -> Result<(Motion, Option<Mapping>), InvertError> {
+    let file = path.display().to_string();
+    match MotionFile::of(path)? {
+        MotionFile::Bvh => {
+            let bvh = mm::bvh::Bvh::read(path).map_err(InvertError::Read)?;
+            let (m, mapping) = motion_from_bvh(meta, &bvh, &file, opts)?;
+            Ok((m, Some(mapping)))
+        }
+        MotionFile::Npy => {
+            let arr = crate::npy::read(path)?;
+            Ok((motion_from_normalised(meta, &arr.shape, &arr.data, &file)?, None))
+        }
+    }
 }
 
 /// Resamples `m` from `from` fps to `to` fps: frame `k` is at source time `k · from / to` (slerp of rotations, lerp

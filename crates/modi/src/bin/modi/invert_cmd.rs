@@ -75,13 +75,8 @@ fn read_map(p: &Path) -> Result<HashMap<String, String>> {
 }
 
 pub fn invert(a: InvertArgs) -> Result<()> {
-    let ext = a.input.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase()).unwrap_or_default();
+    let kind = invert::MotionFile::of(&a.input)?;
     let file = a.input.display().to_string();
-    match ext.as_str() {
-        "bvh" | "npy" => {}
-        "glb" | "gltf" => bail!("{file}: reading animations from glTF is not supported yet; convert it to BVH (e.g. in Blender) or pass a normalised .npy"),
-        _ => bail!("{file}: unsupported input (supported: .bvh, or a normalised (1, 4, J, N) .npy)"),
-    }
     if !a.input.is_file() {
         bail!("{file}: no such file");
     }
@@ -123,29 +118,22 @@ pub fn invert(a: InvertArgs) -> Result<()> {
         }
     }
     // the input, mapped onto the model's skeleton at its fps
-    let (motion, mapping) = if ext == "bvh" {
-        let bvh = mm::bvh::Bvh::read(&a.input).with_context(|| format!("cannot read {file}"))?;
-        let opts = MapOptions {
-            map: match &a.map {
-                Some(p) => read_map(p)?,
-                None => HashMap::new(),
-            },
-            unit: a.unit.into(),
-            up: a.up.into(),
-            fps: a.fps.map(f64::from),
-        };
-        let (m, mapping) = invert::motion_from_bvh(&meta, &bvh, &file, &opts)?;
-        for line in &mapping.messages {
-            eprintln!("{line}");
-        }
-        (m, Some(mapping))
-    } else {
-        if a.map.is_some() {
-            bail!("--map applies to .bvh input; {file} is already on the model's skeleton");
-        }
-        let arr = npy::read(&a.input)?;
-        (invert::motion_from_normalised(&meta, &arr.shape, &arr.data, &file)?, None)
+    if a.map.is_some() && kind == invert::MotionFile::Npy {
+        bail!("--map applies to .bvh input; {file} is already on the model's skeleton");
+    }
+    let opts = MapOptions {
+        map: match &a.map {
+            Some(p) => read_map(p)?,
+            None => HashMap::new(),
+        },
+        unit: a.unit.into(),
+        up: a.up.into(),
+        fps: a.fps.map(f64::from),
     };
+    let (motion, mapping) = invert::motion_from_file(&meta, &a.input, &opts)?;
+    for line in mapping.iter().flat_map(|m| &m.messages) {
+        eprintln!("{line}");
+    }
     let mut g = open_generator(model, a.backend)?;
     let nw = invert::window_starts(motion.frames.max(t), t, a.hop.map_or((t / 2).max(1), |h| h as usize)).len();
     let bar = (nw > invert::WINDOW_BATCH).then(|| indicatif::ProgressBar::new(nw as u64));
