@@ -7,7 +7,9 @@
 randn/lr_mul, biases 0) and its forward follows the official code path: grouped conv3d with the entity-axis flip and
 padding trick (keep convs), grouped transposed conv3d with temporal stride 2 + upfirdn blur pad (1, 1) (up convs),
 data demodulation with the unbiased std and no epsilon, fused lrelu, ToXYZ with upfirdn upsample pad (2, 1) and the
-L1-normalised skeleton unpool.
+L1-normalised skeleton unpool. `fast=True` (or `set_fast`) runs the official `--conv3fast` path instead
+(SkeletonAwareFastConvTraits: the same weights as grouped conv2d / conv_transpose2d whose kernel height is the whole
+input entity axis), the official code's fastest CPU path and the baseline `modi bench` compares against.
 
 `official_to_modi(state_dict, ...)` converts an official state dict into OUR format (docs/MODEL_FORMAT.md): bakes
 `weight·mask·scale`, gathers it on the edges and pre-scales the EqualLinear and modulation weights.
@@ -148,6 +150,7 @@ class ModulatedConv(nn.Module):
         self.in_channel, self.out_channel, self.kernel_size = in_channel, out_channel, kernel_size
         self.upsample, self.demodulate = upsample, demodulate
         self.ja, self.jb = ja, jb
+        self.fast = False  # True: the `--conv3fast` conv2d path (same parameters and math); see OfficialGenerator
         if upsample:
             self.blur = Blur()
         self.weight = nn.Parameter(torch.randn(1, out_channel, in_channel, ja, jb, kernel_size))
@@ -169,6 +172,20 @@ class ModulatedConv(nn.Module):
         weight = self.scale * (self.weight * self.mask) * style  # (B, O, C, Ja, Jb, U)
         O, Ja, Jb, U = self.out_channel, self.ja, self.jb, self.kernel_size
         weight = weight.reshape(B * O, C, Ja, Jb, U)
+        if self.fast:
+            out = self._forward_fast(x, weight, B)
+        else:
+            out = self._forward_conv3(x, weight, B)
+        if self.demodulate:
+            if trace is not None:
+                trace[f"{name}.pre_demod"] = out
+            out = out / out.std((2, 3), keepdim=True)
+        return out
+
+    def _forward_conv3(self, x, weight, B):
+        """`--conv3` (SkeletonAwareConv3DTraits): grouped conv3d, the coarse/output entity axis as depth."""
+        _, C, J, T = x.shape
+        O, Ja, Jb, U = self.out_channel, self.ja, self.jb, self.kernel_size
         weight = torch.flip(weight, (2,))  # the official entity-axis flip (padding trick on the Ja axis)
         if self.upsample:
             inp = x.reshape(1, B * C, J, 1, T)  # coarse entity as depth
@@ -180,10 +197,25 @@ class ModulatedConv(nn.Module):
             inp = x.reshape(1, B * C, 1, J, T)
             out = F.conv3d(inp, weight, padding=(Ja - 1, 0, U // 2), groups=B)  # (1, B*O, Ja, 1, T)
             out = out.view(B, O, Ja, out.shape[-1])
-        if self.demodulate:
-            if trace is not None:
-                trace[f"{name}.pre_demod"] = out
-            out = out / out.std((2, 3), keepdim=True)
+        return out
+
+    def _forward_fast(self, x, weight, B):
+        """`--conv3fast` (SkeletonAwareFastConvTraits, the official fastest path): the same dense masked weights as
+        a grouped conv2d whose kernel spans every input entity, one output row per (O, Ja) pair (reference §3.0)."""
+        _, C, J, T = x.shape
+        O, Ja, Jb, U = self.out_channel, self.ja, self.jb, self.kernel_size
+        inp = x.reshape(1, B * C, J, T)
+        if self.upsample:
+            # (B*C, O, Ja=E_in, Jb=E_out, U) -> flip E_in -> (B*C, O*Jb, Ja, U); output height 1
+            wt = weight.view(B, O, C, Ja, Jb, U).transpose(1, 2).reshape(B * C, O, Ja, Jb, U)
+            wt = wt.flip(2).transpose(2, 3).flatten(1, 2)
+            out = F.conv_transpose2d(inp, wt, padding=(Ja - 1, 0), stride=(1, 2), groups=B)  # (1, B*O*Jb, 1, 2T+1)
+            out = self.blur(out.view(B, O, Jb, out.shape[-1]))
+        else:
+            # (B*O, C, Ja, Jb, U) -> (B*O*Ja, C, Jb, U); the kernel height is the whole input entity axis
+            wt = weight.transpose(1, 2).flatten(0, 1)
+            out = F.conv2d(inp, wt, padding=(0, U // 2), groups=B)  # (1, B*O*Ja, 1, T)
+            out = out.view(B, O, Ja, out.shape[-1])
         return out
 
 
@@ -251,7 +283,8 @@ class OfficialGenerator(nn.Module):
     """
 
     def __init__(self, parents: list, feet: list, channels: list = OFFICIAL_CHANNELS,
-                 frames: list = OFFICIAL_FRAMES, style_dim: int = 512, n_mlp: int = 8, lr_mlp: float = 0.01):
+                 frames: list = OFFICIAL_FRAMES, style_dim: int = 512, n_mlp: int = 8, lr_mlp: float = 0.01,
+                 fast: bool = False):
         super().__init__()
         self.levels = build_hierarchy(parents, feet)
         L = len(self.levels)
@@ -274,6 +307,15 @@ class OfficialGenerator(nn.Module):
                 self.convs.append(StyledConv(channels[l], channels[l], 3, style_dim, lv.neighbours, J[l], J[l]))
             self.to_xyzs.append(ToXYZ(channels[l], style_dim, J[l], skip_pool=lv.pool))
         self.n_latent = 3 * (L - 1) + 2
+        self.set_fast(fast)
+
+    def set_fast(self, fast: bool) -> "OfficialGenerator":
+        """Selects the official conv path of every modulated conv: False = `--conv3` (conv3d), True = `--conv3fast`
+        (conv2d over the whole input entity axis). Same parameters and outputs (to float32 rounding)."""
+        for m in self.modules():
+            if isinstance(m, ModulatedConv):
+                m.fast = fast
+        return self
 
     def mean_latent(self, z):
         """Truncation centre from given z samples (N, 512) -> (1, 512)."""

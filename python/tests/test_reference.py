@@ -243,6 +243,32 @@ def test_dense_official_equals_gathered_fp32(channels):
         assert a.shape == b.shape and rel_err(a, b) <= F32_NET_REL
 
 
+@pytest.mark.parametrize("skeleton", ["jasper", "bandai"])
+def test_conv3fast_path_equals_conv3_path(skeleton):
+    """The official `--conv3fast` conv2d path (the baseline `modi bench` times) computes what `--conv3` does, on
+    every sub-motion, with truncation and style mixing (reference §3.0: same parameters, outputs equal)."""
+    torch.manual_seed(3)
+    if skeleton == "jasper":
+        g = R.OfficialGenerator(H.JASPER_PARENTS, H.JASPER_FEET, R.OFFICIAL_CHANNELS)
+    else:
+        g = R.OfficialGenerator(H.BANDAI_PARENTS, H.BANDAI_FEET, SMALL)
+    R.perturb_(g, 4).eval()
+    gen = torch.Generator().manual_seed(11)
+    z1, z2, zm = (torch.randn(n, 512, generator=gen) for n in (3, 3, 64))
+    with torch.no_grad():
+        m = g.mean_latent(zm)
+        runs = {}
+        for fast in (False, True):
+            g.set_fast(fast)
+            plain, _ = g([z1], return_sub_motions=True)
+            mixed, _ = g([z1, z2], inject_index=5, truncation=0.7, truncation_latent=m)
+            runs[fast] = plain + [mixed]
+    worst = max(rel_err(b, a) for a, b in zip(runs[False], runs[True]))
+    print(f"\n{skeleton}: --conv3fast vs --conv3, worst relative error {worst:.2e} over {len(runs[True])} outputs")
+    assert all(a.shape == b.shape for a, b in zip(runs[False], runs[True]))
+    assert worst <= F32_NET_REL
+
+
 def test_dense_official_equals_gathered_fp64_per_layer():
     g = _model(SMALL, seed=3).double()
     tensors, meta = _convert(g, dtype=np.float64)
