@@ -12,6 +12,7 @@ macro_rules! outln {
     }};
 }
 
+mod bench_cmd;
 mod engine_cmds;
 mod invert_cmd;
 mod motion_cmds;
@@ -60,7 +61,7 @@ enum Command {
     /// Convert an official MoDi training checkpoint (torch .pt) into a modi-model file (needs python3 + torch).
     ImportOfficial(engine_cmds::ImportArgs),
     /// Benchmark motions/s of the CPU and GPU backends (and the PyTorch reference) on the official-size network.
-    Bench(engine_cmds::BenchArgs),
+    Bench(bench_cmd::BenchArgs),
     /// Sample motions from seeds and write glTF (skinned preview character), BVH or raw .npy.
     Sample(motion_cmds::SampleArgs),
     /// Interpolate between two seeds' latents (or toward the mean latent) in W or W+.
@@ -115,7 +116,7 @@ fn main() -> std::process::ExitCode {
         Command::ImportOfficial(a) => engine_cmds::import_official(a),
         Command::Encode(a) => engine_cmds::encode(a),
         Command::Invert(a) => invert_cmd::invert(a),
-        Command::Bench(a) => engine_cmds::bench(a),
+        Command::Bench(a) => bench_cmd::bench(a),
         Command::Sample(a) => motion_cmds::sample(a),
         Command::Interpolate(a) => motion_cmds::interpolate(a),
         Command::Mix(a) => motion_cmds::mix(a),
