@@ -67,6 +67,9 @@ pub enum GenerateError {
     NoEncoder,
     #[error("frame mask {mask} does not fit a {frames}-frame motion (prefix:K needs 1 <= K <= frames, inbetween:K needs 1 <= 2K <= frames)")]
     Mask { mask: String, frames: usize },
+    /// The requested CPU kernels cannot run on this CPU (e.g. `Isa::Avx512` on an AVX2-only machine).
+    #[error("{0}")]
+    Unsupported(String),
     /// A failure of the GPU backend; the source is the backend's own typed error (`modi_gpu::GpuError`: no
     /// adapter, device request, out of memory, validation, ...), so callers can downcast it:
     /// `e.gpu_error().and_then(|g| g.downcast_ref::<modi_gpu::GpuError>())`.

@@ -430,6 +430,24 @@ impl Model {
                 .sum::<usize>()
     }
 
+    /// Floating-point operations of one motion's forward pass over the sparse edges (2 per multiply-add): the
+    /// mapping network, every layer's style (modulation) and every convolution at its real frame count (an up
+    /// conv's transposed taps run at the coarse frames). Demodulation, bias and activation are not counted (< 1 %).
+    /// This is the count `modi bench` divides by time for GFLOP/s; masked-out zeros of the official dense layout
+    /// are not included.
+    pub fn flops_per_motion(&self) -> u64 {
+        let d = self.meta.latent_dim as u64;
+        let mut macs: u64 = self.mapping.iter().map(|m| m.weight.len() as u64).sum();
+        for l in &self.layers {
+            let s = &l.spec;
+            let frames = self.meta.levels[s.level].frames as u64;
+            let t = if s.kind == crate::meta::LayerKind::Up { frames / 2 } else { frames };
+            macs += (l.edges.len() * s.kernel * s.out_channels * s.in_channels) as u64 * t;
+            macs += s.in_channels as u64 * d;
+        }
+        2 * macs
+    }
+
     /// Output shape (4, J, T) of one motion.
     pub fn motion_shape(&self) -> [usize; 3] {
         self.meta.motion_shape()

@@ -8,7 +8,7 @@
 
 use std::collections::HashMap;
 
-use modi_core::cpu::{CpuGenerator, ops};
+use modi_core::cpu::{CpuGenerator, Isa, ops};
 use modi_core::latent::{Backend, Latents, Mix, Request, Truncation};
 use modi_core::meta::LayerKind;
 use modi_core::Model;
@@ -45,14 +45,25 @@ fn check(what: &str, got: &[f32], want: &[f32], worst: &mut f32) {
     *worst = worst.max(e / scale);
 }
 
+/// Every kernel instruction set this CPU supports (AVX-512, AVX2, portable) against the same goldens, so each path
+/// is tested on whichever machine runs the suite (an AVX2-only machine runs two of the three; the test prints them).
 fn run_golden(model_file: &str, forward_file: &str) {
+    let isas = Isa::supported();
+    println!("{model_file}: kernel paths {:?} (detected {:?})", isas, Isa::detect());
+    for isa in isas {
+        run_golden_with(model_file, forward_file, isa);
+    }
+}
+
+fn run_golden_with(model_file: &str, forward_file: &str, isa: Isa) {
     let model = Model::load(golden_dir().join(model_file)).unwrap();
     let mut g_t = load_tensors(forward_file);
     g_t.extend(load_tensors(&forward_file.replace(".safetensors", "_layers.safetensors")));
     let t = |n: &str| &g_t.get(n).unwrap_or_else(|| panic!("{forward_file}: tensor {n} missing")).1;
     let shape = |n: &str| &g_t[n].0;
     let batch = shape("z")[0];
-    let mut g = CpuGenerator::new(model.clone());
+    let mut g = CpuGenerator::with_isa(model.clone(), isa).unwrap();
+    assert_eq!(g.isa(), isa);
     let mut worst = 0.0f32;
     check("mapping w", &g.mapping(t("z"), batch).unwrap(), t("w"), &mut worst);
     for layer in &model.layers {
@@ -87,7 +98,7 @@ fn run_golden(model_file: &str, forward_file: &str) {
     let mix = Mix { other: t("mix.z2").clone(), inject_index: t("mix.inject_index")[0] as usize };
     let out = run(&mut g, Latents::Z { z: t("z").clone(), mix: Some(mix) }, None);
     check("style mixing", &out.motion, t("mix.output"), &mut worst);
-    println!("{model_file}: worst scaled max abs error {worst:.3e} (tolerance {TOL:.0e})");
+    println!("{model_file} [{}]: worst scaled max abs error {worst:.3e} (tolerance {TOL:.0e})", isa.name());
 }
 
 #[test]
@@ -116,4 +127,46 @@ fn public_entry_points_refuse_wrong_shapes() {
     assert!(g.mapping(&[0.1; 4], usize::MAX).is_err());
     let e = std::panic::catch_unwind(|| modi_core::cpu::gemm(2, 2, 2, &[1.0; 3], &[1.0; 4], 2, &mut [0.0; 4], 0.0));
     assert!(e.is_err(), "gemm must refuse an `a` shorter than m x k");
+}
+
+/// At official size every supported kernel path gives the same motions as the portable one (itself checked against
+/// PyTorch above) for batches that use the small-batch kernel (1), the direct kernel (5) and several chunks (40);
+/// kernel paths this CPU lacks are refused by name.
+#[test]
+fn every_kernel_path_agrees_at_official_size() {
+    use modi_core::builder::{OFFICIAL_CHANNELS, jasper_skeleton, meta_for, random_model};
+    let model = random_model(meta_for(jasper_skeleton(), &OFFICIAL_CHANNELS, 4, 512).unwrap(), 11);
+    let d = model.meta.latent_dim;
+    let mut reference = CpuGenerator::with_isa(model.clone(), Isa::Portable).unwrap();
+    for isa in Isa::ALL {
+        if !isa.is_supported() {
+            let e = CpuGenerator::with_isa(model.clone(), isa).err().expect("unsupported ISA refused").to_string();
+            assert!(e.contains(isa.name()) && e.contains("portable"), "{e}");
+            println!("{}: not supported here, refused: {e}", isa.name());
+            continue;
+        }
+        let mut g = CpuGenerator::with_isa(model.clone(), isa).unwrap();
+        for batch in [1usize, 5, 40] {
+            let z = modi_core::rng::z_for_seeds(3, batch, d);
+            let req = Request { latents: Latents::Z { z, mix: None }, batch, truncation: None, sub_motions: true };
+            let (a, b) = (g.generate(&req).unwrap(), reference.generate(&req).unwrap());
+            let mut worst = 0.0f32;
+            for (x, y) in a.sub_motions.iter().chain([&a.motion]).zip(b.sub_motions.iter().chain([&b.motion])) {
+                let scale = y.iter().fold(1.0f32, |m, v| m.max(v.abs()));
+                worst = worst.max(max_abs(x, y) / scale);
+            }
+            println!("{} vs portable, B = {batch}: worst relative error {worst:.2e}", isa.name());
+            assert!(worst <= 1e-5, "{}: B = {batch}: {worst}", isa.name());
+        }
+    }
+}
+
+/// The FLOP count `modi bench` divides by equals an independent count from the official dense layout: PyTorch's
+/// `OfficialGenerator` masks (non-zeros × frames, up convs at the coarse frames) + modulation + mapping weights, x2
+/// (computed once with python/modi_py/reference.py at official size, Jasper skeleton: 217 620 480).
+#[test]
+fn flops_per_motion_matches_the_official_mask_count() {
+    use modi_core::builder::{OFFICIAL_CHANNELS, jasper_skeleton, meta_for, random_model};
+    let model = random_model(meta_for(jasper_skeleton(), &OFFICIAL_CHANNELS, 4, 512).unwrap(), 1);
+    assert_eq!(model.flops_per_motion(), 217_620_480);
 }

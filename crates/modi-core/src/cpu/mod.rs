@@ -5,6 +5,10 @@
 //! on both sides, so a temporal tap is a plain offset: convolutions with many columns run a register-tiled direct
 //! kernel (AVX-512 / AVX2+FMA when the CPU has them) that reads the shifted rows in place — no im2col, no packing;
 //! small ones (B = 1 at coarse levels) go through im2col + `matrixmultiply`. The public API is `(B, C, J, T)`.
+//!
+//! The instruction set of the hand-written kernels is an explicit [`Isa`]: detected once by [`CpuGenerator::new`],
+//! or chosen with [`CpuGenerator::with_isa`] (so every path the machine supports can be tested and benchmarked, not
+//! only the one it prefers).
 
 pub mod encoder;
 
@@ -25,6 +29,68 @@ pub const MAX_CHUNK: usize = 32;
 
 thread_local! {
     static SCRATCH: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
+}
+
+/// Instruction set of the hand-written CPU kernels (the GEMMs of `matrixmultiply` choose their own).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Isa {
+    /// x86-64 AVX-512F + FMA: 16-float vectors, 32 registers (direct kernel and 64/32-channel small-batch tiles).
+    Avx512,
+    /// x86-64 AVX2 + FMA: 8-float vectors, 16 registers (direct kernel and 16-channel small-batch tiles).
+    Avx2,
+    /// Plain Rust (whatever the compiler vectorises for the target's baseline, no FMA on x86-64).
+    Portable,
+}
+
+impl Isa {
+    /// Every variant, fastest first.
+    pub const ALL: [Isa; 3] = [Isa::Avx512, Isa::Avx2, Isa::Portable];
+
+    /// Whether this CPU can run the kernels of `self`.
+    pub fn is_supported(self) -> bool {
+        match self {
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx512 => is_x86_feature_detected!("avx512f") && is_x86_feature_detected!("fma"),
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2 => is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma"),
+            #[cfg(not(target_arch = "x86_64"))]
+            Isa::Avx512 | Isa::Avx2 => false,
+            Isa::Portable => true,
+        }
+    }
+
+    /// The fastest variant this CPU supports.
+    pub fn detect() -> Isa {
+        Isa::ALL.into_iter().find(|i| i.is_supported()).unwrap_or(Isa::Portable)
+    }
+
+    /// Every variant this CPU supports, fastest first (always ends with `Portable`).
+    pub fn supported() -> Vec<Isa> {
+        Isa::ALL.into_iter().filter(|i| i.is_supported()).collect()
+    }
+
+    /// Lower-case name: `avx512`, `avx2`, `portable` (what [`Isa::from_name`] reads).
+    pub fn name(self) -> &'static str {
+        match self {
+            Isa::Avx512 => "avx512",
+            Isa::Avx2 => "avx2",
+            Isa::Portable => "portable",
+        }
+    }
+
+    /// Parses [`Isa::name`]'s form.
+    pub fn from_name(name: &str) -> Option<Isa> {
+        Isa::ALL.into_iter().find(|i| i.name() == name)
+    }
+
+    /// Output channels per tile of the small-batch kernel for `rows` output rows (0: that kernel does not apply).
+    fn small_tile(self, rows: usize) -> usize {
+        let widths: &[usize] = match self {
+            Isa::Avx2 => &[16],
+            Isa::Avx512 | Isa::Portable => &[64, 32],
+        };
+        widths.iter().copied().find(|&w| rows % w == 0).unwrap_or(0)
+    }
 }
 
 /// `c = a · b` for row-major `a (m, k)`, `b (k, n)`, `c (m, n)`; `beta` 0 overwrites, 1 accumulates.
@@ -137,7 +203,7 @@ struct PackedEntity {
     small_to: usize,
 }
 
-fn pack(layer: &LayerWeights, entities: usize) -> PackedLayer {
+fn pack(layer: &LayerWeights, entities: usize, isa: Isa) -> PackedLayer {
     let s = &layer.spec;
     let (u_n, o_n, c_n) = (s.kernel, s.out_channels, s.in_channels);
     let block = u_n * o_n * c_n;
@@ -174,7 +240,7 @@ fn pack(layer: &LayerWeights, entities: usize) -> PackedLayer {
                 }
             }
         }
-        let small_to = if rows % 64 == 0 { 64 } else if rows % 32 == 0 { 32 } else { 0 };
+        let small_to = isa.small_tile(rows);
         let mut w_small = Vec::new();
         if small_to > 0 {
             w_small = vec![0.0f32; rows * k];
@@ -280,19 +346,17 @@ fn direct_conv_portable(w_tiles: &[f32], offs: &[usize], x: &[f32], o_n: usize, 
     direct_conv_body!(w_tiles, offs, x, o_n, y, r, n_cols, |a: f32, b: f32, c: f32| c + a * b)
 }
 
-fn direct_conv(w_tiles: &[f32], offs: &[usize], x: &[f32], o_n: usize, y: &mut [f32], r: usize, n_cols: usize) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if is_x86_feature_detected!("avx512f") && is_x86_feature_detected!("fma") {
-            // SAFETY: the CPU supports the enabled features (checked just above).
-            return unsafe { direct_conv_avx512(w_tiles, offs, x, o_n, y, r, n_cols) };
-        }
-        if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
-            // SAFETY: as above.
-            return unsafe { direct_conv_avx2(w_tiles, offs, x, o_n, y, r, n_cols) };
-        }
+#[allow(clippy::too_many_arguments)]
+fn direct_conv(isa: Isa, w_tiles: &[f32], offs: &[usize], x: &[f32], o_n: usize, y: &mut [f32], r: usize, n_cols: usize) {
+    match isa {
+        // SAFETY: a CpuGenerator only holds an `isa` whose `is_supported()` was true (checked in `with_isa`).
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx512 => unsafe { direct_conv_avx512(w_tiles, offs, x, o_n, y, r, n_cols) },
+        // SAFETY: as above.
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx2 => unsafe { direct_conv_avx2(w_tiles, offs, x, o_n, y, r, n_cols) },
+        _ => direct_conv_portable(w_tiles, offs, x, o_n, y, r, n_cols),
     }
-    direct_conv_portable(w_tiles, offs, x, o_n, y, r, n_cols)
 }
 
 /// Frames per tile of the small-batch kernel.
@@ -328,37 +392,43 @@ macro_rules! small_conv_body {
 }
 
 macro_rules! small_conv_fns {
-    ($name:ident, $to:expr) => {
+    ($name:ident, $to:expr, $features:literal) => {
         #[cfg(target_arch = "x86_64")]
-        #[target_feature(enable = "avx512f,fma")]
+        #[target_feature(enable = $features)]
         fn $name(w: &[f32], offs: &[usize], x: &[f32], o_n: usize, y: &mut [f32], r: usize, frames: &[usize]) {
             small_conv_body!($to, w, offs, x, o_n, y, r, frames, |a: f32, b: f32, c: f32| a.mul_add(b, c))
         }
     };
 }
-small_conv_fns!(small_conv_avx512_64, 64);
-small_conv_fns!(small_conv_avx512_32, 32);
+small_conv_fns!(small_conv_avx512_64, 64, "avx512f,fma");
+small_conv_fns!(small_conv_avx512_32, 32, "avx512f,fma");
+// 16 channels x TP frames = 8 ymm accumulators: fits AVX2's 16 registers with the weights and the broadcast.
+small_conv_fns!(small_conv_avx2_16, 16, "avx2,fma");
 
+#[allow(clippy::too_many_arguments)]
 fn small_conv_portable(to: usize, w: &[f32], offs: &[usize], x: &[f32], o_n: usize, y: &mut [f32], r: usize, frames: &[usize]) {
-    if to == 64 {
-        small_conv_body!(64, w, offs, x, o_n, y, r, frames, |a: f32, b: f32, c: f32| c + a * b)
-    } else {
-        small_conv_body!(32, w, offs, x, o_n, y, r, frames, |a: f32, b: f32, c: f32| c + a * b)
+    match to {
+        64 => small_conv_body!(64, w, offs, x, o_n, y, r, frames, |a: f32, b: f32, c: f32| c + a * b),
+        32 => small_conv_body!(32, w, offs, x, o_n, y, r, frames, |a: f32, b: f32, c: f32| c + a * b),
+        _ => small_conv_body!(16, w, offs, x, o_n, y, r, frames, |a: f32, b: f32, c: f32| c + a * b),
     }
 }
 
+/// Runs the small-batch kernel for tiles of `to` channels, as packed by `pack` for the same `isa`.
 #[allow(clippy::too_many_arguments)]
-fn small_conv(to: usize, w: &[f32], offs: &[usize], x: &[f32], o_n: usize, y: &mut [f32], r: usize, frames: &[usize]) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if is_x86_feature_detected!("avx512f") && is_x86_feature_detected!("fma") {
-            // SAFETY: the CPU supports the enabled features (checked just above).
-            return unsafe {
-                if to == 64 { small_conv_avx512_64(w, offs, x, o_n, y, r, frames) } else { small_conv_avx512_32(w, offs, x, o_n, y, r, frames) }
-            };
-        }
+fn small_conv(isa: Isa, to: usize, w: &[f32], offs: &[usize], x: &[f32], o_n: usize, y: &mut [f32], r: usize, frames: &[usize]) {
+    match (isa, to) {
+        // SAFETY: a CpuGenerator only holds an `isa` whose `is_supported()` was true (checked in `with_isa`).
+        #[cfg(target_arch = "x86_64")]
+        (Isa::Avx512, 64) => unsafe { small_conv_avx512_64(w, offs, x, o_n, y, r, frames) },
+        // SAFETY: as above.
+        #[cfg(target_arch = "x86_64")]
+        (Isa::Avx512, 32) => unsafe { small_conv_avx512_32(w, offs, x, o_n, y, r, frames) },
+        // SAFETY: as above.
+        #[cfg(target_arch = "x86_64")]
+        (Isa::Avx2, 16) => unsafe { small_conv_avx2_16(w, offs, x, o_n, y, r, frames) },
+        _ => small_conv_portable(to, w, offs, x, o_n, y, r, frames),
     }
-    small_conv_portable(to, w, offs, x, o_n, y, r, frames)
 }
 
 /// Row indices of every sample frame, padded to a multiple of TP by repeating the last one.
@@ -380,19 +450,42 @@ pub struct CpuGenerator {
     const_response: Vec<f32>,
     /// The encoder, repacked, when the model has one.
     encoder: Option<encoder::CpuEncoder>,
+    /// Instruction set of the hand-written kernels (supported by this CPU).
+    isa: Isa,
 }
 
 impl CpuGenerator {
-    /// Repacks the model's weights for the CPU kernels.
+    /// Repacks the model's weights for the CPU kernels of the fastest instruction set this CPU has.
     pub fn new(model: Model) -> Self {
+        Self::build(model, Isa::detect())
+    }
+
+    /// Like [`CpuGenerator::new`] with the kernels of `isa`; an error if this CPU cannot run them.
+    pub fn with_isa(model: Model, isa: Isa) -> Result<Self, GenerateError> {
+        if !isa.is_supported() {
+            return Err(GenerateError::Unsupported(format!(
+                "this CPU cannot run the {} kernels (it supports: {})",
+                isa.name(),
+                Isa::supported().iter().map(|i| i.name()).collect::<Vec<_>>().join(", ")
+            )));
+        }
+        Ok(Self::build(model, isa))
+    }
+
+    fn build(model: Model, isa: Isa) -> Self {
         let packed = model
             .layers
             .iter()
-            .map(|l| pack(l, model.meta.levels[l.spec.level].topology.entities))
+            .map(|l| pack(l, model.meta.levels[l.spec.level].topology.entities, isa))
             .collect();
         let const_response = Self::constant_response(&model);
         let encoder = model.encoder.as_ref().map(|e| encoder::CpuEncoder::new(&model.meta, e));
-        Self { model, packed, const_response, encoder }
+        Self { model, packed, const_response, encoder, isa }
+    }
+
+    /// The instruction set the kernels run with.
+    pub fn isa(&self) -> Isa {
+        self.isa
     }
 
     pub fn model(&self) -> &Model {
@@ -583,9 +676,9 @@ impl CpuGenerator {
                 }
             }
             if n_cols >= DIRECT_MIN_COLUMNS && !pe.w_tiles.is_empty() {
-                direct_conv(&pe.w_tiles, &offs, &xs.data, o_n, yj, r, n_cols);
+                direct_conv(self.isa, &pe.w_tiles, &offs, &xs.data, o_n, yj, r, n_cols);
             } else if pe.small_to > 0 {
-                small_conv(pe.small_to, &pe.w_small, &offs, &xs.data, o_n, yj, r, &frames);
+                small_conv(self.isa, pe.small_to, &pe.w_small, &offs, &xs.data, o_n, yj, r, &frames);
             } else {
                 let k = offs.len();
                 SCRATCH.with(|cell| {
@@ -642,7 +735,7 @@ impl CpuGenerator {
                 let col = &mut rest[..col_len];
                 if pe.small_to > 0 && Act::padded_columns(batch, tc) < DIRECT_MIN_COLUMNS {
                     let offs: Vec<usize> = pe.inputs.iter().flat_map(|&i| (0..c_n).map(move |c| (i * c_n + c) * rc + 1)).collect();
-                    small_conv(pe.small_to, &pe.w_small, &offs, &xs.data, u_n * o_n, p, rc, &frames);
+                    small_conv(self.isa, pe.small_to, &pe.w_small, &offs, &xs.data, u_n * o_n, p, rc, &frames);
                 } else if pe.inputs.len() == 1 {
                     let i = pe.inputs[0];
                     gemm(u_n * o_n, k, rc, &pe.w, &xs.data[i * c_n * rc..(i + 1) * c_n * rc], rc, p, 0.0);
@@ -855,7 +948,7 @@ impl CpuGenerator {
 
 impl Backend for CpuGenerator {
     fn name(&self) -> String {
-        format!("cpu ({} threads)", rayon::current_num_threads())
+        format!("cpu ({}, {} threads)", self.isa.name(), rayon::current_num_threads())
     }
 
     fn map(&mut self, z: &[f32], batch: usize) -> Result<Vec<f32>, GenerateError> {

@@ -1,11 +1,14 @@
-//! `modi bench`: motions/s and latency of every backend on one network, beside the official code's PyTorch paths,
-//! with the machine (CPU model, ISA, threads) printed with every table.
+//! `modi bench`: motions/s and latency of every backend on one network, beside the official code's two PyTorch
+//! paths (`--conv3fast`, its fastest, and `--conv3`), in interleaved rounds (medians reported), with the machine
+//! (CPU model, ISA, threads) printed with every table; `--machine` adds this machine's memory bandwidth and FMA peak
+//! and the floors they put under the numbers.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
+use modi::core::cpu::{CpuGenerator, Isa};
 use modi::{BackendChoice, FrameMask, Generator, Latents, Model, Request};
 
 use crate::engine_cmds::load_model;
@@ -15,27 +18,39 @@ pub struct BenchArgs {
     /// Batch sizes to measure (each 1..=65536).
     #[arg(long, value_delimiter = ',', default_value = "1,16,256", value_parser = crate::motions_in(1, 65_536))]
     pub batches: Vec<usize>,
-    /// Minimum measuring time per (backend, batch), seconds.
+    /// Minimum measuring time per (backend, batch) and round, seconds.
     #[arg(long, default_value_t = 3.0)]
     pub seconds: f64,
-    /// Backends to measure.
-    /// (torch = the official dense-weight layout in PyTorch, torch-gathered = PyTorch over the neighbour edges)
-    #[arg(long, value_delimiter = ',', default_value = "cpu,gpu,torch,torch-gathered")]
+    /// Interleaved rounds over all backends; the table reports the median of the rounds (1..=15).
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..=15))]
+    pub rounds: u32,
+    /// Backends to measure: cpu (this crate, the fastest kernel ISA of this CPU), gpu (wgpu), torch-fast (the
+    /// official `--conv3fast` path in PyTorch: the official code's fastest), torch (the official `--conv3` path),
+    /// torch-gathered (PyTorch over the neighbour edges, the trainer's network).
+    #[arg(long, value_delimiter = ',', default_value = "cpu,gpu,torch-fast,torch,torch-gathered")]
     pub backends: Vec<String>,
+    /// CPU kernel instruction sets to time as extra `cpu` rows: `all` (every one this CPU supports) or a list of
+    /// avx512, avx2, portable. Without it only the detected (fastest) one runs.
+    #[arg(long, value_delimiter = ',')]
+    pub cpu_isa: Vec<String>,
     /// Benchmark this model file instead of a random official-size network (channels 256/128/64/64/32, Jasper).
     #[arg(long)]
     pub model: Option<PathBuf>,
-    /// Python interpreter for the PyTorch reference.
+    /// Python interpreter for the PyTorch rows.
     #[arg(long, default_value = "python3")]
     pub python: String,
     /// Also time the encoder (motion → W+): the model's own, or for the random network (or a model without one) a
     /// random official-size encoder (channels 256/128/64/64/32, predictor 7168 wide, 107 M parameters).
     #[arg(long)]
     pub encode: bool,
+    /// Also measure this machine's memory bandwidth (read and copy of 512 MiB) and FMA peak (all threads), and print
+    /// the B = 1 floor (weights / read bandwidth) and the fraction of peak of the largest batch.
+    #[arg(long)]
+    pub machine: bool,
 }
 
-/// Times `run(batch)` until `seconds` have passed (after one warm-up call); returns (ms per call, motions/s).
-fn time_it(batch: usize, seconds: f64, mut run: impl FnMut(usize) -> Result<()>) -> Result<(f64, f64)> {
+/// Times `run(batch)` until `seconds` have passed (after one warm-up call); returns ms per call.
+fn time_it(batch: usize, seconds: f64, mut run: impl FnMut(usize) -> Result<()>) -> Result<f64> {
     run(batch)?;
     let start = Instant::now();
     let mut calls = 0usize;
@@ -43,12 +58,38 @@ fn time_it(batch: usize, seconds: f64, mut run: impl FnMut(usize) -> Result<()>)
         run(batch)?;
         calls += 1;
     }
-    let per_call = start.elapsed().as_secs_f64() / calls as f64;
-    Ok((per_call * 1e3, batch as f64 / per_call))
+    Ok(start.elapsed().as_secs_f64() / calls as f64 * 1e3)
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(|a, b| a.total_cmp(b));
+    let n = v.len();
+    if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) }
+}
+
+/// The CPU model name, the kernel ISA this CPU runs, and the thread count.
+pub fn machine_line() -> String {
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| s.lines().find(|l| l.starts_with("model name")).map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string()))
+        .unwrap_or_else(|| std::env::consts::ARCH.to_string());
+    let isas: Vec<&str> = Isa::supported().iter().map(|i| i.name()).collect();
+    format!(
+        "machine: {cpu}; kernel ISA {} (supported: {}); {} threads",
+        Isa::detect().name(),
+        isas.join(", "),
+        std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
+    )
+}
+
+/// One row source of the table.
+enum Source {
+    Engine { label: String, generator: Generator, encode: bool },
+    Torch { label: String, implementation: &'static str },
 }
 
 pub fn bench(a: BenchArgs) -> Result<()> {
-    let model = match &a.model {
+    let mut model = match &a.model {
         Some(p) => load_model(Some(p))?,
         None => modi::builder::random_model(
             modi::builder::meta_for(modi::builder::jasper_skeleton(), &modi::builder::OFFICIAL_CHANNELS, 4, 512)
@@ -56,87 +97,198 @@ pub fn bench(a: BenchArgs) -> Result<()> {
             7,
         ),
     };
-    let cpu_info = std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|s| s.lines().find(|l| l.starts_with("model name")).map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string()))
-        .unwrap_or_else(|| "unknown CPU".into());
-    outln!("machine: {cpu_info}, {} threads", std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
-    let mut model = model;
+    outln!("{}", machine_line());
     if a.encode && model.encoder.is_none() {
         let hidden = model.meta.n_latent * model.meta.latent_dim;
         modi::builder::add_random_encoder(&mut model, modi::builder::OFFICIAL_CHANNELS.to_vec(), 1, hidden, 8);
     }
-    outln!("network: {} parameters, output {:?}", model.parameter_count(), model.meta.motion_shape());
+    let flops = model.flops_per_motion();
+    outln!(
+        "network: {} parameters ({:.1} MB of f32 weights), {:.1} MFLOP per motion, output {:?}",
+        model.parameter_count(),
+        model.parameter_count() as f64 * 4e-6,
+        flops as f64 * 1e-6,
+        model.meta.motion_shape()
+    );
     if let Some(e) = model.encoder.as_ref().filter(|_| a.encode) {
         outln!("encoder: {} parameters, channels {:?}, predictor hidden {}", e.parameter_count(), e.meta.channels, e.meta.hidden);
     }
-    outln!("{:<34} {:>6} {:>12} {:>12}", "backend", "batch", "ms/call", "motions/s");
+    let sources = build_sources(&a, &model)?;
     let d = model.meta.latent_dim;
-    let mut rows: Vec<(String, usize, f64, f64)> = Vec::new();
-    for backend in &a.backends {
-        match backend.as_str() {
-            "cpu" | "gpu" => {
-                let choice = if backend == "cpu" { BackendChoice::Cpu } else { BackendChoice::Gpu };
-                let mut g = match Generator::new(model.clone(), choice) {
-                    Ok(g) => g,
-                    Err(e) => {
-                        outln!("{backend:<34} unavailable: {e}");
-                        continue;
-                    }
-                };
-                let name = g.backend_name();
-                for &b in &a.batches {
-                    let z = modi::rng::z_for_seeds(1, b, d);
-                    let (ms, mps) = time_it(b, a.seconds, |b| {
-                        g.generate(&Request { latents: Latents::Z { z: z.clone(), mix: None }, batch: b, truncation: None, sub_motions: false })?;
-                        Ok(())
-                    })?;
-                    outln!("{name:<34} {b:>6} {ms:>12.2} {mps:>12.1}");
-                    rows.push((name.clone(), b, ms, mps));
-                }
-                if a.encode {
-                    let [c, j, t] = model.meta.motion_shape();
-                    for &b in &a.batches {
-                        let x = modi::rng::z_for_seeds(3, b, c * j * t);
-                        let (ms, mps) = time_it(b, a.seconds, |b| {
-                            g.encode(&x, b, FrameMask::None)?;
-                            Ok(())
-                        })?;
-                        let label = format!("{name} encode");
-                        outln!("{label:<34} {b:>6} {ms:>12.2} {mps:>12.1}");
-                    }
-                }
+    let [c, j, t] = model.meta.motion_shape();
+    // samples[(source index, batch index)] = ms per call, one per round
+    let mut samples = vec![vec![Vec::new(); a.batches.len()]; sources.len()];
+    let mut unavailable: Vec<Option<String>> = vec![None; sources.len()];
+    let mut sources = sources;
+    for round in 0..a.rounds {
+        eprintln!("round {}/{}", round + 1, a.rounds);
+        for (si, source) in sources.iter_mut().enumerate() {
+            if unavailable[si].is_some() {
+                continue;
             }
-            "torch" | "torch-gathered" => {
-                let (imp, label) = if backend == "torch" { ("official", "pytorch official layout (cpu)") } else { ("gathered", "pytorch gathered (cpu)") };
-                match torch_bench(&a, &model, imp) {
-                    Ok(lines) => {
-                        for (b, ms, mps) in lines {
-                            outln!("{label:<34} {b:>6} {ms:>12.2} {mps:>12.1}");
-                        }
+            match source {
+                Source::Engine { generator, encode, .. } => {
+                    for (bi, &b) in a.batches.iter().enumerate() {
+                        let ms = if *encode {
+                            let x = modi::rng::z_for_seeds(3, b, c * j * t);
+                            time_it(b, a.seconds, |b| {
+                                generator.encode(&x, b, FrameMask::None)?;
+                                Ok(())
+                            })?
+                        } else {
+                            let z = modi::rng::z_for_seeds(1, b, d);
+                            time_it(b, a.seconds, |b| {
+                                let latents = Latents::Z { z: z.clone(), mix: None };
+                                generator.generate(&Request { latents, batch: b, truncation: None, sub_motions: false })?;
+                                Ok(())
+                            })?
+                        };
+                        samples[si][bi].push(ms);
                     }
-                    Err(e) => outln!("{label:<34} unavailable: {e:#}"),
                 }
-                if a.encode && backend == "torch" {
-                    let label = "pytorch official encoder (cpu)";
-                    match torch_bench(&a, &model, "encoder") {
-                        Ok(lines) => {
-                            for (b, ms, mps) in lines {
-                                outln!("{label:<34} {b:>6} {ms:>12.2} {mps:>12.1}");
+                Source::Torch { implementation, .. } => match torch_bench(&a, &model, implementation) {
+                    Ok(lines) => {
+                        for (b, ms) in lines {
+                            if let Some(bi) = a.batches.iter().position(|&x| x == b) {
+                                samples[si][bi].push(ms);
                             }
                         }
-                        Err(e) => outln!("{label:<34} unavailable: {e:#}"),
                     }
+                    Err(e) => unavailable[si] = Some(format!("{e:#}")),
+                },
+            }
+        }
+    }
+    outln!("{:<40} {:>6} {:>12} {:>12}   (median of {} rounds)", "backend", "batch", "ms/call", "motions/s", a.rounds);
+    let mut medians = vec![vec![None; a.batches.len()]; sources.len()];
+    for (si, source) in sources.iter().enumerate() {
+        let label = match source {
+            Source::Engine { label, .. } | Source::Torch { label, .. } => label,
+        };
+        if let Some(why) = &unavailable[si] {
+            outln!("{label:<40} unavailable: {why}");
+            continue;
+        }
+        for (bi, &b) in a.batches.iter().enumerate() {
+            if samples[si][bi].is_empty() {
+                continue;
+            }
+            let ms = median(&mut samples[si][bi]);
+            medians[si][bi] = Some(ms);
+            outln!("{label:<40} {b:>6} {ms:>12.2} {:>12.1}", b as f64 * 1e3 / ms);
+        }
+    }
+    // Ratios against the fastest official path at each batch size.
+    let official: Vec<usize> = sources.iter().enumerate().filter(|(_, s)| matches!(s, Source::Torch { implementation, .. } if implementation.starts_with("official"))).map(|(i, _)| i).collect();
+    if !official.is_empty() {
+        for (si, source) in sources.iter().enumerate() {
+            let Source::Engine { label, encode: false, .. } = source else { continue };
+            let mut parts = Vec::new();
+            for (bi, &b) in a.batches.iter().enumerate() {
+                let best = official.iter().filter_map(|&oi| medians[oi][bi].map(|ms| (ms, oi))).min_by(|x, y| x.0.total_cmp(&y.0));
+                if let (Some(ms), Some((best_ms, oi))) = (medians[si][bi], best) {
+                    let Source::Torch { implementation, .. } = &sources[oi] else { unreachable!() };
+                    let path = if *implementation == "official-fast" { "--conv3fast" } else { "--conv3" };
+                    parts.push(format!("B = {b}: {:.1}x (vs {path})", best_ms / ms));
                 }
             }
-            other => bail!("unknown backend {other:?} (expected cpu, gpu, torch, torch-gathered)"),
+            if !parts.is_empty() {
+                outln!("{label} vs the fastest official path: {}", parts.join(", "));
+            }
+        }
+    }
+    if a.machine {
+        let roof = measure_machine();
+        outln!(
+            "memory bandwidth: read {:.1} GB/s, copy {:.1} GB/s (512 MiB, all threads); FMA peak {:.1} GFLOP/s ({} kernel, {} threads)",
+            roof.read_gbs, roof.copy_gbs, roof.peak_gflops, roof.fma_kernel, roof.threads
+        );
+        let weights = model.parameter_count() as f64 * 4.0;
+        outln!("B = 1 floor: {:.1} MB of weights / {:.1} GB/s = {:.2} ms per motion", weights * 1e-6, roof.read_gbs, weights / roof.read_gbs * 1e-6);
+        for (si, source) in sources.iter().enumerate() {
+            let Source::Engine { label, encode: false, .. } = source else { continue };
+            for (bi, &b) in a.batches.iter().enumerate() {
+                if let Some(ms) = medians[si][bi] {
+                    let gflops = flops as f64 * b as f64 / ms * 1e-6;
+                    let floor = if b == 1 { format!(", {:.2}x the bandwidth floor", ms / (weights / roof.read_gbs * 1e-6)) } else { String::new() };
+                    outln!("{label} B = {b}: {gflops:.1} GFLOP/s = {:.0} % of the FMA peak{floor}", 100.0 * gflops / roof.peak_gflops);
+                }
+            }
         }
     }
     Ok(())
 }
 
-/// Runs `python/modi_py/bench_reference.py` (the official dense-weight layout re-implemented in PyTorch).
-fn torch_bench(a: &BenchArgs, model: &Model, imp: &str) -> Result<Vec<(usize, f64, f64)>> {
+/// Which engine a `cpu`/`gpu` row runs.
+#[derive(Clone, Copy)]
+enum EngineKind {
+    Cpu(Isa),
+    Gpu,
+}
+
+fn engine(model: &Model, kind: EngineKind) -> Result<Generator> {
+    Ok(match kind {
+        EngineKind::Cpu(isa) => Generator::with_backend(model.meta.clone(), Box::new(CpuGenerator::with_isa(model.clone(), isa)?)),
+        EngineKind::Gpu => Generator::new(model.clone(), BackendChoice::Gpu)?,
+    })
+}
+
+fn build_sources(a: &BenchArgs, model: &Model) -> Result<Vec<Source>> {
+    let mut cpu_isas: Vec<Isa> = Vec::new();
+    for name in &a.cpu_isa {
+        if name == "all" {
+            cpu_isas.extend(Isa::supported());
+        } else {
+            let isa = Isa::from_name(name).with_context(|| format!("--cpu-isa: unknown {name:?} (expected all, avx512, avx2, portable)"))?;
+            if !isa.is_supported() {
+                bail!("--cpu-isa {name}: this CPU cannot run it (supported: {})", Isa::supported().iter().map(|i| i.name()).collect::<Vec<_>>().join(", "));
+            }
+            cpu_isas.push(isa);
+        }
+    }
+    if cpu_isas.is_empty() {
+        cpu_isas.push(Isa::detect());
+    }
+    let mut sources = Vec::new();
+    let mut engines = Vec::new();
+    for backend in &a.backends {
+        match backend.as_str() {
+            "cpu" => engines.extend(cpu_isas.iter().map(|&i| EngineKind::Cpu(i))),
+            "gpu" => engines.push(EngineKind::Gpu),
+            "torch-fast" | "torch" | "torch-gathered" => {}
+            other => bail!("unknown backend {other:?} (expected cpu, gpu, torch-fast, torch, torch-gathered)"),
+        }
+    }
+    for encode in [false, true] {
+        if encode && !a.encode {
+            break;
+        }
+        for &kind in &engines {
+            match engine(model, kind) {
+                Ok(generator) => {
+                    let name = generator.backend_name();
+                    let label = if encode { format!("{name} encode") } else { name };
+                    sources.push(Source::Engine { label, generator, encode });
+                }
+                Err(e) => outln!("{:<40} unavailable: {e:#}", if matches!(kind, EngineKind::Gpu) { "gpu" } else { "cpu" }),
+            }
+        }
+        for backend in &a.backends {
+            let (label, implementation) = match (backend.as_str(), encode) {
+                ("torch-fast", false) => ("pytorch official --conv3fast (cpu)", "official-fast"),
+                ("torch", false) => ("pytorch official --conv3 (cpu)", "official"),
+                ("torch-gathered", false) => ("pytorch gathered (cpu)", "gathered"),
+                ("torch", true) => ("pytorch official encoder (cpu)", "encoder"),
+                _ => continue,
+            };
+            sources.push(Source::Torch { label: label.into(), implementation });
+        }
+    }
+    Ok(sources)
+}
+
+/// Runs `python/modi_py/bench_reference.py` once over all batch sizes; returns (batch, ms per call).
+fn torch_bench(a: &BenchArgs, model: &Model, imp: &str) -> Result<Vec<(usize, f64)>> {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../python/modi_py/bench_reference.py");
     if !script.exists() {
         bail!("{} not found (run from a source checkout)", script.display());
@@ -163,8 +315,144 @@ fn torch_bench(a: &BenchArgs, model: &Model, imp: &str) -> Result<Vec<(usize, f6
     for line in text.lines().filter(|l| l.starts_with("batch ")) {
         let f: Vec<&str> = line.split_whitespace().collect();
         if f.len() >= 4 {
-            rows.push((f[1].parse()?, f[2].parse()?, f[3].parse()?));
+            rows.push((f[1].parse()?, f[2].parse()?));
         }
     }
     Ok(rows)
+}
+
+/// This machine's roofline: sustained memory bandwidth and FMA throughput, all threads.
+struct Roofline {
+    read_gbs: f64,
+    copy_gbs: f64,
+    peak_gflops: f64,
+    fma_kernel: &'static str,
+    threads: usize,
+}
+
+fn measure_machine() -> Roofline {
+    let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    // 512 MiB source + destination, split in one contiguous part per thread; best of 3 passes.
+    let n = 128 << 20;
+    let src: Vec<f32> = (0..n).map(|i| (i % 1024) as f32).collect();
+    let mut dst = vec![0.0f32; n];
+    let part = n.div_ceil(threads);
+    let mut best_read = f64::MAX;
+    let mut best_copy = f64::MAX;
+    for _ in 0..3 {
+        let t0 = Instant::now();
+        let sums: Vec<f32> = std::thread::scope(|s| {
+            let handles: Vec<_> = src.chunks(part).map(|c| s.spawn(move || read_sum(c))).collect();
+            handles.into_iter().map(|h| h.join().expect("read thread")).collect()
+        });
+        std::hint::black_box(sums);
+        best_read = best_read.min(t0.elapsed().as_secs_f64());
+        let t0 = Instant::now();
+        std::thread::scope(|s| {
+            for (d, c) in dst.chunks_mut(part).zip(src.chunks(part)) {
+                s.spawn(move || d.copy_from_slice(c));
+            }
+        });
+        std::hint::black_box(&dst);
+        best_copy = best_copy.min(t0.elapsed().as_secs_f64());
+    }
+    let bytes = (n * 4) as f64;
+    let (kernel, fma): (&'static str, fn(u64) -> f32) = fma_kernel();
+    // Every thread runs blocks of the FMA kernel for ~0.5 s; best of 3 (iterations counted, so a slow build ends).
+    let mut best_rate = 0.0f64;
+    for _ in 0..3 {
+        let t0 = Instant::now();
+        let iters: u64 = std::thread::scope(|s| {
+            let hs: Vec<_> = (0..threads)
+                .map(|_| {
+                    s.spawn(move || {
+                        let (mut done, block) = (0u64, 200_000u64);
+                        while t0.elapsed().as_secs_f64() < 0.5 {
+                            std::hint::black_box(fma(block));
+                            done += block;
+                        }
+                        done
+                    })
+                })
+                .collect();
+            hs.into_iter().map(|h| h.join().expect("fma thread")).sum()
+        });
+        best_rate = best_rate.max(iters as f64 / t0.elapsed().as_secs_f64());
+    }
+    let lanes = match kernel {
+        "avx512" => 16.0,
+        "avx2" => 8.0,
+        _ => 4.0,
+    };
+    Roofline {
+        read_gbs: bytes / best_read * 1e-9,
+        copy_gbs: 2.0 * bytes / best_copy * 1e-9,
+        peak_gflops: best_rate * FMA_CHAINS as f64 * lanes * 2.0 * 1e-9,
+        fma_kernel: kernel,
+        threads,
+    }
+}
+
+/// Sum of `x` over 16 independent lanes (vectorisable: the compiler may not reorder one f32 sum).
+fn read_sum(x: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 16];
+    let chunks = x.chunks_exact(16);
+    let tail: f32 = chunks.remainder().iter().sum();
+    for q in chunks {
+        for (a, v) in acc.iter_mut().zip(q) {
+            *a += v;
+        }
+    }
+    acc.iter().sum::<f32>() + tail
+}
+
+/// Independent FMA chains per thread (enough to cover 4-cycle latency on 2 ports, within 16 vector registers).
+const FMA_CHAINS: usize = 12;
+
+macro_rules! fma_body {
+    ($lanes:expr, $iters:ident, $fma:expr) => {{
+        let mut acc = [[1.0f32; $lanes]; FMA_CHAINS];
+        let (m, c) = (std::hint::black_box(0.999_999f32), std::hint::black_box(1e-7f32));
+        for _ in 0..$iters {
+            for chain in acc.iter_mut() {
+                for v in chain.iter_mut() {
+                    *v = $fma(*v, m, c);
+                }
+            }
+        }
+        acc.iter().flatten().sum::<f32>()
+    }};
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,fma")]
+fn fma_avx512(iters: u64) -> f32 {
+    fma_body!(16, iters, |a: f32, b: f32, c: f32| a.mul_add(b, c))
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn fma_avx2(iters: u64) -> f32 {
+    fma_body!(8, iters, |a: f32, b: f32, c: f32| a.mul_add(b, c))
+}
+
+fn fma_portable(iters: u64) -> f32 {
+    // no FMA instruction guaranteed: a multiply and an add (f32::mul_add would be a libm call)
+    fma_body!(4, iters, |a: f32, b: f32, c: f32| a * b + c)
+}
+
+/// The widest FMA kernel this CPU runs, as a safe function pointer.
+fn fma_kernel() -> (&'static str, fn(u64) -> f32) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if Isa::Avx512.is_supported() {
+            // SAFETY: AVX-512F and FMA are present (checked just above).
+            return ("avx512", |n| unsafe { fma_avx512(n) });
+        }
+        if Isa::Avx2.is_supported() {
+            // SAFETY: AVX2 and FMA are present (checked just above).
+            return ("avx2", |n| unsafe { fma_avx2(n) });
+        }
+    }
+    ("portable", fma_portable)
 }
