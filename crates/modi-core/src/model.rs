@@ -431,21 +431,23 @@ impl Model {
     }
 
     /// Floating-point operations of one motion's forward pass over the sparse edges (2 per multiply-add): the
-    /// mapping network, every layer's style (modulation) and every convolution at its real frame count (an up
-    /// conv's transposed taps run at the coarse frames). Demodulation, bias and activation are not counted (< 1 %).
-    /// This is the count `modi bench` divides by time for GFLOP/s; masked-out zeros of the official dense layout
-    /// are not included.
+    /// mapping network plus every layer's [`Model::layer_flops`]. Demodulation, bias and activation are not counted
+    /// (< 1 %). This is the count `modi bench` divides by time for GFLOP/s; masked-out zeros of the official dense
+    /// layout are not included.
     pub fn flops_per_motion(&self) -> u64 {
-        let d = self.meta.latent_dim as u64;
-        let mut macs: u64 = self.mapping.iter().map(|m| m.weight.len() as u64).sum();
-        for l in &self.layers {
-            let s = &l.spec;
-            let frames = self.meta.levels[s.level].frames as u64;
-            let t = if s.kind == crate::meta::LayerKind::Up { frames / 2 } else { frames };
-            macs += (l.edges.len() * s.kernel * s.out_channels * s.in_channels) as u64 * t;
-            macs += s.in_channels as u64 * d;
-        }
-        2 * macs
+        let mapping: u64 = self.mapping.iter().map(|m| m.weight.len() as u64).sum();
+        2 * mapping + (0..self.layers.len()).map(|i| self.layer_flops(i)).sum::<u64>()
+    }
+
+    /// Floating-point operations of layer `index` (of `layers`) for one motion: its style (modulation linear) and
+    /// its convolution at the real frame count (an up conv's transposed taps run at the coarse frames).
+    pub fn layer_flops(&self, index: usize) -> u64 {
+        let l = &self.layers[index];
+        let s = &l.spec;
+        let frames = self.meta.levels[s.level].frames as u64;
+        let t = if s.kind == crate::meta::LayerKind::Up { frames / 2 } else { frames };
+        let conv = (l.edges.len() * s.kernel * s.out_channels * s.in_channels) as u64 * t;
+        2 * (conv + (s.in_channels * self.meta.latent_dim) as u64)
     }
 
     /// Output shape (4, J, T) of one motion.

@@ -15,7 +15,7 @@ fn bench_reports_machine_kernel_paths_official_baseline_and_roofline() {
         .args(["bench", "--model"])
         .arg(&model)
         .args(["--batches", "1,3", "--seconds", "0.01", "--rounds", "3", "--backends", "cpu,torch-fast,torch"])
-        .args(["--cpu-isa", "all", "--machine"])
+        .args(["--cpu-isa", "all", "--machine", "--profile"])
         .output()
         .unwrap();
     let text = String::from_utf8_lossy(&out.stdout);
@@ -46,6 +46,14 @@ fn bench_reports_machine_kernel_paths_official_baseline_and_roofline() {
     assert!(numbers.iter().filter(|&&x| x > 0.0).count() >= 3, "{roof}");
     assert!(text.lines().any(|l| l.starts_with("B = 1 floor: ")));
     assert!(text.lines().any(|l| l.contains("% of the FMA peak")));
+    // --profile: one block per kernel path and batch, one line per level of the model (5 for the small golden model)
+    for isa in Isa::supported() {
+        let head = format!("profile cpu ({}) B = 1: ", isa.name());
+        let at = text.lines().position(|l| l.starts_with(&head)).unwrap_or_else(|| panic!("no {head}"));
+        let levels: Vec<&str> = text.lines().skip(at + 1).take_while(|l| l.starts_with("  level ")).collect();
+        assert_eq!(levels.len(), 5, "{levels:?}");
+        assert!(levels.iter().all(|l| l.contains("GFLOP/s") && l.contains("% of peak")), "{levels:?}");
+    }
 }
 
 #[test]

@@ -601,10 +601,23 @@ impl CpuGenerator {
         let meta = &self.model.meta;
         let expected = batch.saturating_mul(meta.n_latent * meta.latent_dim);
         crate::latent::check_input("W+", wplus, expected)?;
-        Ok(self.synthesize_unchecked(wplus, batch))
+        Ok(self.synthesize_unchecked(wplus, batch, None))
     }
 
-    fn synthesize_unchecked(&self, wplus: &[f32], batch: usize) -> Vec<Vec<f32>> {
+    /// Wall time of every layer (style + convolution, index = `model.layers`) of one synthesis of `batch` W+
+    /// `(B, n_latent, latent_dim)` (B ≤ [`MAX_CHUNK`], one chunk), for profiling; the motions are discarded.
+    pub fn profile_layers(&self, wplus: &[f32], batch: usize) -> Result<Vec<std::time::Duration>, GenerateError> {
+        let meta = &self.model.meta;
+        if batch == 0 || batch > MAX_CHUNK {
+            return Err(GenerateError::Shape { what: "profiled batch (1..=MAX_CHUNK)".into(), expected: MAX_CHUNK, found: batch });
+        }
+        crate::latent::check_input("W+", wplus, batch * meta.n_latent * meta.latent_dim)?;
+        let mut times = Vec::with_capacity(self.model.layers.len());
+        self.synthesize_unchecked(wplus, batch, Some(&mut times));
+        Ok(times)
+    }
+
+    fn synthesize_unchecked(&self, wplus: &[f32], batch: usize, mut times: Option<&mut Vec<std::time::Duration>>) -> Vec<Vec<f32>> {
         let meta = &self.model.meta;
         let mut levels_out: Vec<Vec<f32>> = Vec::new();
         let l0 = &meta.levels[0];
@@ -623,6 +636,7 @@ impl CpuGenerator {
         }
         let mut skip: Option<Act> = None;
         for (index, (layer, packed)) in self.model.layers.iter().zip(&self.packed).enumerate() {
+            let started = std::time::Instant::now();
             let s = self.style(layer, wplus, batch);
             match layer.spec.kind {
                 LayerKind::Keep if index == 0 => x = self.first_layer(&s, batch),
@@ -633,6 +647,9 @@ impl CpuGenerator {
                     levels_out.push(to_bcjt(&out));
                     skip = Some(out);
                 }
+            }
+            if let Some(t) = times.as_deref_mut() {
+                t.push(started.elapsed());
             }
         }
         levels_out
@@ -981,7 +998,7 @@ impl Backend for CpuGenerator {
         let row = n_latent * d;
         for start in (0..b).step_by(MAX_CHUNK) {
             let end = (start + MAX_CHUNK).min(b);
-            let outs = self.synthesize_unchecked(&wplus[start * row..end * row], end - start);
+            let outs = self.synthesize_unchecked(&wplus[start * row..end * row], end - start, None);
             for (acc, o) in levels.iter_mut().zip(outs) {
                 acc.extend_from_slice(&o);
             }

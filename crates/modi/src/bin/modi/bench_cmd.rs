@@ -47,6 +47,10 @@ pub struct BenchArgs {
     /// the B = 1 floor (weights / read bandwidth) and the fraction of peak of the largest batch.
     #[arg(long)]
     pub machine: bool,
+    /// Also time every layer of the CPU backend (each `--cpu-isa`) at each batch size up to 32 and print
+    /// milliseconds and GFLOP/s per level (and the fraction of the FMA peak with `--machine`).
+    #[arg(long)]
+    pub profile: bool,
 }
 
 /// Times `run(batch)` until `seconds` have passed (after one warm-up call); returns ms per call.
@@ -197,8 +201,8 @@ pub fn bench(a: BenchArgs) -> Result<()> {
             }
         }
     }
-    if a.machine {
-        let roof = measure_machine();
+    let roof = a.machine.then(measure_machine);
+    if let Some(roof) = &roof {
         outln!(
             "memory bandwidth: read {:.1} GB/s, copy {:.1} GB/s (512 MiB, all threads); FMA peak {:.1} GFLOP/s ({} kernel, {} threads)",
             roof.read_gbs, roof.copy_gbs, roof.peak_gflops, roof.fma_kernel, roof.threads
@@ -213,6 +217,54 @@ pub fn bench(a: BenchArgs) -> Result<()> {
                     let floor = if b == 1 { format!(", {:.2}x the bandwidth floor", ms / (weights / roof.read_gbs * 1e-6)) } else { String::new() };
                     outln!("{label} B = {b}: {gflops:.1} GFLOP/s = {:.0} % of the FMA peak{floor}", 100.0 * gflops / roof.peak_gflops);
                 }
+            }
+        }
+    }
+    if a.profile && a.backends.iter().any(|b| b == "cpu") {
+        profile(&a, &model, roof.as_ref().map(|r| r.peak_gflops))?;
+    }
+    Ok(())
+}
+
+/// Per-level time and GFLOP/s of the CPU backend: each layer's best of 5 syntheses, summed by output level.
+fn profile(a: &BenchArgs, model: &Model, peak_gflops: Option<f64>) -> Result<()> {
+    let meta = &model.meta;
+    for isa in cpu_isas(a)? {
+        let cpu = CpuGenerator::with_isa(model.clone(), isa)?;
+        for &b in a.batches.iter().filter(|&&b| b <= modi::core::cpu::MAX_CHUNK) {
+            let d = meta.latent_dim;
+            let w = cpu.mapping(&modi::rng::z_for_seeds(1, b, d), b)?;
+            let wplus: Vec<f32> = w.chunks(d).flat_map(|row| row.repeat(meta.n_latent)).collect();
+            let mut best = vec![f64::MAX; model.layers.len()];
+            for _ in 0..5 {
+                for (best, t) in best.iter_mut().zip(cpu.profile_layers(&wplus, b)?) {
+                    *best = best.min(t.as_secs_f64());
+                }
+            }
+            let total: f64 = best.iter().sum();
+            outln!(
+                "profile cpu ({}) B = {b}: {:.2} ms over {} layers (level 0's first conv is precomputed as a linear map of its style, so its nominal GFLOP/s can exceed the peak)",
+                isa.name(),
+                total * 1e3,
+                best.len()
+            );
+            for level in 0..meta.levels.len() {
+                let idx: Vec<usize> = (0..model.layers.len()).filter(|&i| model.layers[i].spec.level == level).collect();
+                let secs: f64 = idx.iter().map(|&i| best[i]).sum();
+                let flops: u64 = idx.iter().map(|&i| model.layer_flops(i)).sum();
+                let gflops = flops as f64 * b as f64 / secs * 1e-9;
+                let of_peak = peak_gflops.map(|p| format!(" = {:.0} % of peak", 100.0 * gflops / p)).unwrap_or_default();
+                let lv = &meta.levels[level];
+                outln!(
+                    "  level {level} ({} entities x {} frames, {} channels, {} layers): {:>8.3} ms {:>5.1} % {:>7.1} GFLOP/s{of_peak}",
+                    lv.topology.entities,
+                    lv.frames,
+                    lv.channels,
+                    idx.len(),
+                    secs * 1e3,
+                    100.0 * secs / total,
+                    gflops
+                );
             }
         }
     }
@@ -233,7 +285,8 @@ fn engine(model: &Model, kind: EngineKind) -> Result<Generator> {
     })
 }
 
-fn build_sources(a: &BenchArgs, model: &Model) -> Result<Vec<Source>> {
+/// The `--cpu-isa` list (the detected one when empty), each checked against this CPU.
+fn cpu_isas(a: &BenchArgs) -> Result<Vec<Isa>> {
     let mut cpu_isas: Vec<Isa> = Vec::new();
     for name in &a.cpu_isa {
         if name == "all" {
@@ -249,6 +302,11 @@ fn build_sources(a: &BenchArgs, model: &Model) -> Result<Vec<Source>> {
     if cpu_isas.is_empty() {
         cpu_isas.push(Isa::detect());
     }
+    Ok(cpu_isas)
+}
+
+fn build_sources(a: &BenchArgs, model: &Model) -> Result<Vec<Source>> {
+    let cpu_isas = cpu_isas(a)?;
     let mut sources = Vec::new();
     let mut engines = Vec::new();
     for backend in &a.backends {
