@@ -90,18 +90,27 @@ fn header_value<'a>(header: &'a str, key: &str) -> Option<&'a str> {
     }
 }
 
-/// Parses `.npy` bytes; `path` names the file in errors. Rejects non-float32, Fortran order and NaN/inf.
-pub fn from_bytes(bytes: &[u8], path: &str) -> Result<Array, NpyError> {
+/// Length of the `.npy` preamble and header (where the data starts) from the file's first 12 bytes (fewer for a
+/// short file); `path` names the file in errors.
+pub fn header_len(first: &[u8], path: &str) -> Result<usize, NpyError> {
     let fmt = |reason: &str| NpyError::Format { path: path.into(), reason: reason.into() };
-    if bytes.len() < 10 || &bytes[..6] != b"\x93NUMPY" {
+    if first.len() < 10 || &first[..6] != b"\x93NUMPY" {
         return Err(fmt("missing the \\x93NUMPY magic"));
     }
-    let (hlen, start) = match bytes[6] {
-        1 => (u16::from_le_bytes([bytes[8], bytes[9]]) as usize, 10),
-        2 | 3 if bytes.len() >= 12 => (u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize, 12),
-        v => return Err(fmt(&format!("unsupported format version {v}"))),
-    };
-    let header = bytes.get(start..start + hlen).ok_or_else(|| fmt("truncated header"))?;
+    match first[6] {
+        1 => Ok(10 + u16::from_le_bytes([first[8], first[9]]) as usize),
+        2 | 3 if first.len() >= 12 => Ok(12 + u32::from_le_bytes([first[8], first[9], first[10], first[11]]) as usize),
+        v => Err(fmt(&format!("unsupported format version {v}"))),
+    }
+}
+
+/// Parses the header of `.npy` bytes (at least [`header_len`] of them): the shape of its float32 C-order array and
+/// where the data starts. The data itself is not checked (see [`from_bytes`]).
+pub fn parse_header(bytes: &[u8], path: &str) -> Result<(Vec<usize>, usize), NpyError> {
+    let fmt = |reason: &str| NpyError::Format { path: path.into(), reason: reason.into() };
+    let end = header_len(bytes, path)?;
+    let start = if bytes[6] == 1 { 10 } else { 12 };
+    let header = bytes.get(start..end).ok_or_else(|| fmt("truncated header"))?;
     let header = std::str::from_utf8(header).map_err(|_| fmt("header is not text"))?;
     let descr = header_value(header, "descr").ok_or_else(|| fmt("header lacks 'descr'"))?.trim_matches('\'');
     if descr != "<f4" && descr != "=f4" {
@@ -118,7 +127,15 @@ pub fn from_bytes(bytes: &[u8], path: &str) -> Result<Array, NpyError> {
         .filter(|s| !s.is_empty())
         .map(|s| s.parse::<usize>().map_err(|_| fmt(&format!("bad shape {shape_txt}"))))
         .collect::<Result<_, _>>()?;
-    let body = &bytes[start + hlen..];
+    Ok((shape, end))
+}
+
+/// Parses `.npy` bytes; `path` names the file in errors. Rejects non-float32, Fortran order and NaN/inf.
+pub fn from_bytes(bytes: &[u8], path: &str) -> Result<Array, NpyError> {
+    let fmt = |reason: &str| NpyError::Format { path: path.into(), reason: reason.into() };
+    let (shape, start) = parse_header(bytes, path)?;
+    let shape_txt = format!("{shape:?}");
+    let body = &bytes[start..];
     let count = shape.iter().try_fold(1usize, |n, &d| n.checked_mul(d)).filter(|n| n.checked_mul(4).is_some());
     let Some(count) = count else {
         return Err(fmt(&format!("shape {shape_txt} has more elements than fit in memory ({} data bytes found)", body.len())));

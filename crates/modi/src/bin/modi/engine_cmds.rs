@@ -96,8 +96,21 @@ pub struct GenerateArgs {
     pub seed: Option<u64>,
     /// Number of motions with --seed (at most crate::MAX_STREAMED_MOTIONS; written in chunks of 256, so memory
     /// stays bounded whatever the count: disk space is the limit, ~28 KB per default-model motion with its W+).
-    #[arg(long, default_value_t = 1, value_parser = crate::motions_in(1, crate::MAX_STREAMED_MOTIONS))]
+    #[arg(long, default_value_t = 1, value_parser = crate::motions_in(1, crate::MAX_STREAMED_MOTIONS), conflicts_with = "seeds")]
     pub count: usize,
+    /// Seed range A..B, half-open: seeds A, A+1, ..., B-1 (`--seeds 0..1000` = `--seed 0 --count 1000`, the same
+    /// numbers), at most 10^9 seeds; also writes the seed record OUT.seeds.json (model fingerprint, seeds, shapes,
+    /// settings) that `modi merge` reads. Empty ranges (B <= A), A..=B and seeds past 2^64-1 are refused.
+    #[arg(long, group = "source", value_parser = crate::shard_cmds::parse_seed_range)]
+    pub seeds: Option<crate::shard_cmds::SeedRange>,
+    /// With --seeds: only shard I of N (0 <= I < N <= 10^6), a contiguous slice of the range cut on blocks of 256
+    /// seeds from A (shard I takes blocks floor(I*K/N)..floor((I+1)*K/N) of the K blocks; with N > K some shards are
+    /// empty and write empty arrays). Each motion is computed in the same 256-seed batch as in one run over the
+    /// range, so `modi merge` of the N shards equals that run byte for byte (same backend and CPU type). The shard
+    /// writes OUT's name with its slice inserted, so one command line serves every task of a job array:
+    /// --out parts/gen.npy --shard 3/8 writes parts/gen.<first>-<end>.npy, .w.npy and .seeds.json (docs/scaling.md).
+    #[arg(long, requires = "seeds", value_parser = crate::shard_cmds::parse_shard)]
+    pub shard: Option<crate::shard_cmds::Shard>,
     /// z latents (B, latent) float32 .npy.
     #[arg(long, group = "source")]
     pub z: Option<PathBuf>,
@@ -108,16 +121,17 @@ pub struct GenerateArgs {
     #[arg(long, group = "source")]
     pub wplus: Option<PathBuf>,
     /// Truncation psi (1 = none).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true, value_parser = crate::psi)]
     pub truncation: Option<f32>,
     /// Mean latent (latent,) or (1, latent) .npy for truncation; default: computed from 4096 project-RNG samples.
     #[arg(long, requires = "truncation")]
     pub mean_latent: Option<PathBuf>,
-    /// Style mixing: second latents from seeds N2.. (rows from the inject index on).
+    /// Style mixing: second latents from seeds N2.. (rows from the inject index on; with --seeds A..B, seed A+k is
+    /// mixed with seed N2+k in every shard).
     #[arg(long, group = "mix")]
     pub mix_seed: Option<u64>,
-    /// Style mixing: second z latents (B, latent) .npy.
-    #[arg(long, group = "mix")]
+    /// Style mixing: second z latents (B, latent) .npy (not with --seeds: use --mix-seed).
+    #[arg(long, group = "mix", conflicts_with = "seeds")]
     pub mix_z: Option<PathBuf>,
     /// First W+ row taken from the mixing latent (1..n_latent-1); default: n_latent / 2.
     #[arg(long)]
@@ -147,13 +161,33 @@ fn read_latents(path: &Path, d: usize, what: &str) -> Result<(usize, Vec<f32>)> 
     }
 }
 
-pub fn generate(a: GenerateArgs) -> Result<()> {
+pub fn generate(mut a: GenerateArgs) -> Result<()> {
+    // --seeds A..B [--shard I/N]: this run's slice of the range, and where it writes
+    let seeded = match a.seeds {
+        Some(range) => {
+            if a.out.extension().is_none_or(|e| e != "npy") {
+                bail!("--out {}: with --seeds the output must be named NAME.npy (NAME.w.npy and NAME.seeds.json go beside it)", a.out.display());
+            }
+            if range.len() > crate::MAX_STREAMED_MOTIONS {
+                bail!("--seeds {range}: {} seeds, more than the {} one range may hold", range.len(), crate::MAX_STREAMED_MOTIONS);
+            }
+            let slice = crate::shard_cmds::shard_slice(range, a.shard.unwrap_or(crate::shard_cmds::Shard::WHOLE));
+            a.out = crate::shard_cmds::shard_output(&a.out, a.shard, slice);
+            Some((range, slice))
+        }
+        None => None,
+    };
+    let record_path = sibling(&a.out, ".seeds.json");
     for input in [&a.z, &a.w, &a.wplus, &a.mix_z, &a.mean_latent].into_iter().flatten() {
-        for output in [a.out.clone(), sibling(&a.out, ".w.npy")] {
+        for output in [a.out.clone(), sibling(&a.out, ".w.npy"), record_path.clone()] {
             crate::motion_cmds::refuse_overwriting_input(input, &output)?;
         }
     }
-    let model = load_model(a.model.as_deref())?;
+    let (model, fingerprint) = match seeded {
+        Some(_) => crate::shard_cmds::load_model_fingerprinted(a.model.as_deref())?,
+        None => (load_model(a.model.as_deref())?, String::new()),
+    };
+    let model_name = model.meta.name.clone();
     let (d, n_latent) = (model.meta.latent_dim, model.meta.n_latent);
     let [k, j, t] = model.meta.motion_shape();
     let n_levels = model.meta.levels.len();
@@ -173,17 +207,30 @@ pub fn generate(a: GenerateArgs) -> Result<()> {
             [b, r, k] if *r == n_latent && *k == d && *b > 0 => (*b, Some(Latents::WPlus(arr.data))),
             s => bail!("{}: W+ must have shape (B, {n_latent}, {d}), found {s:?}", p.display()),
         }
+    } else if let Some((_, slice)) = seeded {
+        (slice.len() as usize, None)
     } else {
         if a.count == 0 {
             bail!("--count must be at least 1");
         }
         (a.count, None)
     };
-    let seed = a.seed.unwrap_or(0);
+    let seed = match seeded {
+        Some((_, slice)) => slice.first,
+        None => a.seed.unwrap_or(0),
+    };
     if first.is_none() {
         crate::check_seed_range(seed, batch)?;
     }
-    if let Some(s) = a.mix_seed {
+    // with --seeds, seed A+k mixes with --mix-seed + k whichever shard computes it
+    let mix_seed = match (a.mix_seed, seeded) {
+        (Some(s), Some((range, slice))) => {
+            crate::check_seed_range(s, range.len() as usize)?;
+            Some(s + (slice.first - range.first))
+        }
+        (s, _) => s,
+    };
+    if let Some(s) = mix_seed {
         crate::check_seed_range(s, batch)?;
     }
     let mix_rows = match &a.mix_z {
@@ -196,7 +243,7 @@ pub fn generate(a: GenerateArgs) -> Result<()> {
         }
         None => None,
     };
-    if matches!(first, Some(Latents::WPlus(_))) && (a.mix_seed.is_some() || mix_rows.is_some()) {
+    if matches!(first, Some(Latents::WPlus(_))) && (mix_seed.is_some() || mix_rows.is_some()) {
         bail!("style mixing needs --seed, --z or --w, not --wplus");
     }
     let inject_index = a.inject_index.unwrap_or(n_latent / 2);
@@ -210,8 +257,33 @@ pub fn generate(a: GenerateArgs) -> Result<()> {
             Some(Truncation { psi, mean })
         }
     };
+    // the seed record of a --seeds run (docs/scaling.md): what `modi merge` checks before concatenating shards
+    let record = match seeded {
+        None => None,
+        Some((range, slice)) => {
+            let mut arrays = vec![(".npy".to_string(), vec![k, j, t]), (".w.npy".to_string(), vec![n_latent, d])];
+            if a.sub_motions {
+                arrays.extend(level_shapes.iter().enumerate().map(|(l, s)| (format!(".sub{l}.npy"), s.to_vec())));
+            }
+            let mean_origin = match &a.mean_latent {
+                Some(p) => crate::shard_cmds::fnv1a64(&modi::core::io::read_input(p, npy::MAX_NPY_FILE_BYTES).with_context(|| format!("cannot read {}", p.display()))?),
+                None => "computed".to_string(),
+            };
+            Some(crate::shard_cmds::SeedRecord {
+                model_name,
+                model_fingerprint: fingerprint,
+                seeds: slice,
+                range,
+                shard: a.shard.unwrap_or(crate::shard_cmds::Shard::WHOLE),
+                arrays,
+                truncation: truncation.as_ref().map(|t| (t.psi, mean_origin)),
+                mix: a.mix_seed.map(|s| (s.wrapping_sub(range.first), inject_index)),
+                backend: g.backend_name(),
+            })
+        }
+    };
     // Probe the output paths before the work.
-    for p in [a.out.clone(), sibling(&a.out, ".w.npy")] {
+    for p in [a.out.clone(), sibling(&a.out, ".w.npy"), record_path.clone()] {
         let dir = p.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
         if !dir.is_dir() {
             bail!("cannot write {}: folder {} does not exist", p.display(), dir.display());
@@ -231,12 +303,14 @@ pub fn generate(a: GenerateArgs) -> Result<()> {
         }
     }
     let bar = (batch > 256).then(|| indicatif::ProgressBar::new(batch as u64));
-    let chunk = 256;
+    // batches of 256 from the first seed: shards start on these boundaries (shard_cmds::SEED_BLOCK), so a motion's
+    // batch, and with it its numbers, is the same however a --seeds range is split
+    let chunk = crate::shard_cmds::SEED_BLOCK as usize;
     let started = Instant::now();
     for start in (0..batch).step_by(chunk) {
         let n = chunk.min(batch - start);
         let rows = |v: &Vec<f32>, w: usize| v[start * w..(start + n) * w].to_vec();
-        let mix_other = match (&mix_rows, a.mix_seed) {
+        let mix_other = match (&mix_rows, mix_seed) {
             (Some(z2), _) => Some(rows(z2, d)),
             (None, Some(s)) => Some(g.z_for_seeds(s + start as u64, n)),
             (None, None) => None,
@@ -267,8 +341,21 @@ pub fn generate(a: GenerateArgs) -> Result<()> {
     if let Some(b) = bar {
         b.finish_and_clear();
     }
+    if let Some(r) = &record {
+        out.stage(&record_path, r.to_json().as_bytes()).with_context(|| format!("cannot write {}", record_path.display()))?;
+        if batch == 0 {
+            eprintln!("shard {}/{} of --seeds {} holds no seeds (the range has fewer 256-seed blocks than shards): writing empty arrays", r.shard.index, r.shard.count, r.range);
+        }
+    }
     out.commit().with_context(|| format!("cannot move the outputs of {} into place", a.out.display()))?;
     eprintln!("wrote {} motions ({k}, {j}, {t}) to {} in {:.1} ms", batch, a.out.display(), started.elapsed().as_secs_f64() * 1e3);
+    if let Some(r) = &record {
+        // a shard's file names depend on its slice: tell the job script which files it wrote
+        for (suffix, _) in &r.arrays {
+            outln!("{}", sibling(&a.out, suffix).display());
+        }
+        outln!("{}", record_path.display());
+    }
     Ok(())
 }
 

@@ -194,8 +194,6 @@ pub fn invert(a: InvertArgs) -> Result<()> {
         l2.join(", "),
         inv.mean_error_mm()
     );
-    for p in &outputs {
-        outln!("{}", p.display());
-    }
+    crate::motion_cmds::list_written(&outputs);
     Ok(())
 }

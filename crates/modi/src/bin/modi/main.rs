@@ -1,13 +1,16 @@
 //! `modi`: the headless MoDi command line (generate raw motions, inspect and import models, benchmark, export).
 
-/// Like `println!`, but a closed stdout (`modi info | head`) ends the program quietly instead of panicking.
+/// Like `println!`, but a closed stdout (`modi info | head`) ends the program quietly instead of panicking, and
+/// any other write error (a full disk, `> /dev/full`) ends it with exit code 2 and a message, never silently.
 macro_rules! outln {
     ($($t:tt)*) => {{
         use std::io::Write as _;
-        if let Err(e) = writeln!(std::io::stdout(), $($t)*) {
+        if let Err(e) = writeln!(std::io::stdout(), $($t)*).and_then(|()| std::io::stdout().flush()) {
             if e.kind() == std::io::ErrorKind::BrokenPipe {
                 std::process::exit(0);
             }
+            eprintln!("error: cannot write to stdout: {e}");
+            std::process::exit(2);
         }
     }};
 }
@@ -16,6 +19,7 @@ mod bench_cmd;
 mod engine_cmds;
 mod invert_cmd;
 mod motion_cmds;
+mod shard_cmds;
 
 /// Most motions one command generates: results are built in memory before they are written (100 000 motions of
 /// the official size are 2.4 GB as float32), so larger runs are split over several calls (different --seed).
@@ -38,6 +42,19 @@ pub fn motions_in(lo: u64, hi: u64) -> clap::builder::RangedU64ValueParser<usize
     clap::builder::RangedU64ValueParser::<usize>::new().range(lo..=hi)
 }
 
+/// Largest |psi| of `--truncation`: far beyond any useful extrapolation (StyleGAN uses 0..1, sometimes up to 2); a
+/// psi of 1e38 once ran and failed later with "generated motion contains NaN or infinity", naming no option.
+pub const MAX_ABS_PSI: f32 = 100.0;
+
+/// clap parser of a truncation psi: a finite number in -MAX_ABS_PSI..=MAX_ABS_PSI.
+pub fn psi(s: &str) -> Result<f32, String> {
+    let v: f32 = s.trim().parse().map_err(|_| format!("{s:?} is not a number"))?;
+    if !v.is_finite() || v.abs() > MAX_ABS_PSI {
+        return Err(format!("{s} is not a finite number in -{MAX_ABS_PSI}..={MAX_ABS_PSI}"));
+    }
+    Ok(v)
+}
+
 use clap::{Parser, Subcommand};
 
 /// MoDi motion synthesis: sample, inspect and export skeleton-aware generated motion.
@@ -54,6 +71,8 @@ enum Command {
     Info(engine_cmds::InfoArgs),
     /// Generate raw normalised motions (B, 4, J, T) as .npy, plus the W+ latents used.
     Generate(engine_cmds::GenerateArgs),
+    /// Concatenate the shard outputs of `generate --seeds A..B --shard I/N` in seed order (docs/scaling.md).
+    Merge(shard_cmds::MergeArgs),
     /// Encode normalised motions (B, 4, J, T) .npy into W+ latents with the model's encoder (optionally masked).
     Encode(engine_cmds::EncodeArgs),
     /// Invert a motion (BVH or normalised .npy) through the encoder: W+ = E(x), G(W+), windows stitched, with a report.
@@ -98,7 +117,10 @@ fn ensure_runtime_dir() {
 fn exit_cleanly_on_interrupt() {
     let installed = ctrlc::set_handler(|| {
         let n = modi::core::io::remove_temporary_files();
-        eprintln!("interrupted: removed {n} temporary file(s), no output was written");
+        match modi::core::io::committed_files() {
+            0 => eprintln!("interrupted: removed {n} temporary file(s), no output was written"),
+            k => eprintln!("interrupted: removed {n} temporary file(s); {k} file(s) already complete were kept"),
+        }
         std::process::exit(130);
     });
     if let Err(e) = installed {
@@ -114,6 +136,7 @@ fn main() -> std::process::ExitCode {
         Command::Info(a) => engine_cmds::info(a),
         Command::Generate(a) => engine_cmds::generate(a),
         Command::ImportOfficial(a) => engine_cmds::import_official(a),
+        Command::Merge(a) => shard_cmds::merge(a),
         Command::Encode(a) => engine_cmds::encode(a),
         Command::Invert(a) => invert_cmd::invert(a),
         Command::Bench(a) => bench_cmd::bench(a),

@@ -103,17 +103,31 @@ fn gltf_options(w: &WriteArgs) -> GltfOptions {
 /// Writes named motions in the chosen format; returns the paths written.
 fn write_motions(w: &WriteArgs, meta: &ModelMeta, raw: &[f32], wplus: &[f32], names: &[String], stem: &str) -> Result<Vec<PathBuf>> {
     std::fs::create_dir_all(&w.out_dir).with_context(|| format!("cannot create output folder {}", w.out_dir.display()))?;
-    let b = names.len();
-    let mut written = Vec::new();
     // every file of the command or none: staged as temporary files, renamed into place at the end
     let mut out = modi::core::io::AtomicBatch::new();
+    let written = stage_motions(&mut out, w, meta, raw, wplus, names, stem)?;
+    out.commit().with_context(|| format!("cannot move the outputs into {}", w.out_dir.display()))?;
+    Ok(written)
+}
+
+/// Stages named motions in the chosen format in `out` (the caller commits); returns the paths staged.
+fn stage_motions(
+    out: &mut modi::core::io::AtomicBatch,
+    w: &WriteArgs,
+    meta: &ModelMeta,
+    raw: &[f32],
+    wplus: &[f32],
+    names: &[String],
+    stem: &str,
+) -> Result<Vec<PathBuf>> {
+    let b = names.len();
+    let mut written = Vec::new();
     if w.format == Format::Npy {
         let [k, j, t] = meta.motion_shape();
         let p = w.out_dir.join(format!("{stem}.npy"));
-        npy::stage(&mut out, &p, &[b, k, j, t], raw)?;
+        npy::stage(out, &p, &[b, k, j, t], raw)?;
         let pw = w.out_dir.join(format!("{stem}.w.npy"));
-        npy::stage(&mut out, &pw, &[b, meta.n_latent, meta.latent_dim], wplus)?;
-        out.commit().with_context(|| format!("cannot move the outputs into {}", w.out_dir.display()))?;
+        npy::stage(out, &pw, &[b, meta.n_latent, meta.latent_dim], wplus)?;
         written.extend([p, pw]);
         return Ok(written);
     }
@@ -143,13 +157,12 @@ fn write_motions(w: &WriteArgs, meta: &ModelMeta, raw: &[f32], wplus: &[f32], na
         Format::Bvh => {
             for (n, m) in names.iter().zip(&motions) {
                 let p = w.out_dir.join(format!("{n}.bvh"));
-                stage_bvh(&mut out, &p, &skeleton, m, w.world)?;
+                stage_bvh(out, &p, &skeleton, m, w.world)?;
                 written.push(p);
             }
         }
         Format::Npy => unreachable!("handled above"),
     }
-    out.commit().with_context(|| format!("cannot move the outputs into {}", w.out_dir.display()))?;
     Ok(written)
 }
 
@@ -159,11 +172,27 @@ fn stage_bvh(out: &mut modi::core::io::AtomicBatch, p: &Path, skeleton: &Skeleto
     out.stage(p, text.as_bytes()).with_context(|| format!("cannot write {}", p.display()))
 }
 
+/// Lists the files written on stdout. They are complete and in place by now: a stdout that cannot be written
+/// (`> /dev/full`) is a warning here, not a failure of the command (a closed pipe ends quietly, as everywhere).
 fn report(written: &[PathBuf]) {
-    for p in written {
-        outln!("{}", p.display());
-    }
+    list_written(written);
     eprintln!("wrote {} file(s)", written.len());
+}
+
+/// The paths of [`report`], one a line on stdout, without the count.
+pub fn list_written(written: &[PathBuf]) {
+    use std::io::Write as _;
+    let mut stdout = std::io::stdout().lock();
+    for p in written {
+        match writeln!(stdout, "{}", p.display()).and_then(|()| stdout.flush()) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => break,
+            Err(e) => {
+                eprintln!("warning: cannot list the written files on stdout: {e}");
+                break;
+            }
+        }
+    }
 }
 
 #[derive(Args)]
@@ -178,8 +207,19 @@ pub struct SampleArgs {
     /// First seed (motion k uses seed + k, or the k-th active seed with --no-idle).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Seed range A..B, half-open (seeds A..B-1), instead of --seed/--count: one file per seed, modi_<seed>.<ext>
+    /// (glb, gltf or bvh), so the shards of a range write disjoint files and merging them is copying their folders
+    /// together. Generated and written in batches of 256 seeds (memory bounded); at most crate::MAX_MOTIONS seeds
+    /// per call (split larger ranges with --shard). With --no-idle the idle seeds of the range are left out (no
+    /// substitutes). For .npy output use `modi generate --seeds`.
+    #[arg(long, value_parser = crate::shard_cmds::parse_seed_range, conflicts_with_all = ["count", "seed", "crowd", "one_file"])]
+    pub seeds: Option<crate::shard_cmds::SeedRange>,
+    /// With --seeds: only shard I of N (0 <= I < N), the same contiguous slice `generate --seeds --shard` takes
+    /// (blocks of 256 seeds from A; docs/scaling.md); the shards' files together are exactly one run's.
+    #[arg(long, requires = "seeds", value_parser = crate::shard_cmds::parse_shard)]
+    pub shard: Option<crate::shard_cmds::Shard>,
     /// Truncation psi toward the mean latent (1 = none).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true, value_parser = crate::psi)]
     pub truncation: Option<f32>,
     /// Keep only motions that move (official --no_idle: std of the root-velocity norm > 0.7, normalised units);
     /// tries up to 5x as many seeds.
@@ -214,7 +254,64 @@ fn truncation_for(g: &mut modi::Generator, psi: Option<f32>) -> Result<Option<Tr
     })
 }
 
+/// `sample --seeds A..B [--shard I/N]`: the slice's motions in 256-seed batches, each batch's files staged at once
+/// (memory holds one batch), all renamed into place at the end (the shard's files all or none).
+fn sample_range(a: &SampleArgs, range: crate::shard_cmds::SeedRange) -> Result<()> {
+    use crate::shard_cmds::{SEED_BLOCK, Shard, shard_slice};
+    if a.write.format == Format::Npy {
+        bail!("--seeds with --format npy: use `modi generate --seeds {range} [--shard I/N] --out NAME.npy`, which streams the same arrays with the seed record `modi merge` reads");
+    }
+    let shard = a.shard.unwrap_or(Shard::WHOLE);
+    let slice = shard_slice(range, shard);
+    if slice.len() > crate::MAX_MOTIONS {
+        bail!(
+            "--seeds {range}: {} seeds in one call, more than {}; split the range with --shard I/N, N >= {}",
+            slice.len(),
+            crate::MAX_MOTIONS,
+            range.len().div_ceil(crate::MAX_MOTIONS)
+        );
+    }
+    let model = load_model(a.model.model.as_deref())?;
+    let meta = model.meta.clone();
+    let mut g = open_generator(model, a.model.backend)?;
+    let truncation = truncation_for(&mut g, a.truncation)?;
+    let (per, row, d) = (meta.motion_shape().iter().product::<usize>(), meta.n_latent * meta.latent_dim, meta.latent_dim);
+    std::fs::create_dir_all(&a.write.out_dir).with_context(|| format!("cannot create output folder {}", a.write.out_dir.display()))?;
+    let mut out = modi::core::io::AtomicBatch::new();
+    let (mut written, mut idle) = (Vec::new(), 0u64);
+    let bar = indicatif::ProgressBar::new(slice.len());
+    // batches of 256 counted from A, as `generate --seeds`: the same numbers however the range is split
+    let mut start = slice.first;
+    while start < slice.end {
+        let n = (slice.end - start).min(SEED_BLOCK) as usize;
+        let z = modi::rng::z_for_seeds(start, n, d);
+        let res = g.generate(&Request { latents: Latents::Z { z, mix: None }, batch: n, truncation: truncation.clone(), sub_motions: false })?;
+        let keep: Vec<usize> = (0..n).filter(|&i| !a.no_idle || mm_is_active(&meta, &res.motion[i * per..(i + 1) * per])).collect();
+        idle += (n - keep.len()) as u64;
+        let pick = |v: &[f32], w: usize| -> Vec<f32> { keep.iter().flat_map(|&i| v[i * w..(i + 1) * w].iter().copied()).collect() };
+        let names: Vec<String> = keep.iter().map(|&i| format!("modi_{}", start + i as u64)).collect();
+        if !names.is_empty() {
+            written.extend(stage_motions(&mut out, &a.write, &meta, &pick(&res.motion, per), &pick(&res.wplus, row), &names, "samples")?);
+        }
+        bar.inc(n as u64);
+        start += n as u64;
+    }
+    bar.finish_and_clear();
+    out.commit().with_context(|| format!("cannot move the outputs into {}", a.write.out_dir.display()))?;
+    report(&written);
+    if a.shard.is_some() {
+        eprintln!("shard {}/{} of --seeds {range}: seeds {slice}", shard.index, shard.count);
+    }
+    if a.no_idle {
+        eprintln!("--no-idle: left out {idle} idle seed(s) of {}", slice.len());
+    }
+    Ok(())
+}
+
 pub fn sample(a: SampleArgs) -> Result<()> {
+    if let Some(range) = a.seeds {
+        return sample_range(&a, range);
+    }
     if a.count == 0 {
         bail!("--count must be at least 1");
     }
@@ -236,13 +333,21 @@ pub fn sample(a: SampleArgs) -> Result<()> {
     let pick = |v: &[f32], w: usize, idx: &[usize]| -> Vec<f32> { idx.iter().flat_map(|&i| v[i * w..(i + 1) * w].iter().copied()).collect() };
     let (main, crowd) = keep.split_at(a.count);
     let names: Vec<String> = main.iter().map(|&i| format!("modi_{}", seeds[i])).collect();
-    let mut written = write_motions(&a.write, &meta, &pick(&raw, per, main), &pick(&wplus, row, main), &names, "samples")?;
-    if a.crowd.is_some() {
-        let (skeleton, motions) = mm::decode(&meta, &pick(&raw, per, crowd), crowd.len())?;
-        let p = a.write.out_dir.join("crowd.glb");
-        mm::write_crowd_gltf(&p, &skeleton, &motions, "crowd", &gltf_options(&a.write))?;
-        written.push(p);
+    if a.crowd.is_none() {
+        report(&write_motions(&a.write, &meta, &pick(&raw, per, main), &pick(&wplus, row, main), &names, "samples")?);
+        return Ok(());
     }
+    // the crowd scene is staged in the same batch as the clips: all of them or none (a full disk while writing
+    // crowd.glb once left the clips behind)
+    std::fs::create_dir_all(&a.write.out_dir).with_context(|| format!("cannot create output folder {}", a.write.out_dir.display()))?;
+    let mut out = modi::core::io::AtomicBatch::new();
+    let mut written = stage_motions(&mut out, &a.write, &meta, &pick(&raw, per, main), &pick(&wplus, row, main), &names, "samples")?;
+    let (skeleton, motions) = mm::decode(&meta, &pick(&raw, per, crowd), crowd.len())?;
+    let p = a.write.out_dir.join("crowd.glb");
+    let bytes = mm::crowd_gltf_bytes(&skeleton, &motions, "crowd", &gltf_options(&a.write), GltfFormat::Glb)?;
+    out.stage(&p, &bytes).with_context(|| format!("cannot write {}", p.display()))?;
+    written.push(p);
+    out.commit().with_context(|| format!("cannot move the outputs into {}", a.write.out_dir.display()))?;
     report(&written);
     Ok(())
 }
@@ -343,7 +448,7 @@ pub struct MixArgs {
     /// First W+ row taken from --fine (1..n_latent-1).
     #[arg(long, default_value_t = 7)]
     pub inject_index: usize,
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true, value_parser = crate::psi)]
     pub truncation: Option<f32>,
 }
 
@@ -573,6 +678,10 @@ pub fn refuse_overwriting_input(input: &Path, output: &Path) -> Result<()> {
 }
 
 pub fn export(a: ExportArgs) -> Result<()> {
+    // `--out /` or `--out dir/` once wrote motion_K.bvh into that folder: --out names a file
+    if a.out.file_name().is_none() || a.out.as_os_str().as_encoded_bytes().ends_with(b"/") || a.out.is_dir() {
+        bail!("--out {}: names a folder, not an output file", a.out.display());
+    }
     refuse_overwriting_input(&a.input, &a.out)?;
     let (skeleton, motions) = read_motions(&a.input, a.model.as_deref(), &BvhRead { feet: &a.feet, unit: a.unit, up: a.up })?;
     let stem = a.out.file_stem().map(|s| s.to_string_lossy().to_string()).unwrap_or_else(|| "motion".into());
@@ -685,10 +794,10 @@ pub struct RenderArgs {
     #[arg(long, default_value_t = 8)]
     pub columns: usize,
     /// Camera azimuth around +Y, degrees.
-    #[arg(long, default_value_t = 30.0)]
+    #[arg(long, default_value_t = 30.0, allow_negative_numbers = true)]
     pub azimuth: f32,
     /// Camera elevation, degrees.
-    #[arg(long, default_value_t = 15.0)]
+    #[arg(long, default_value_t = 15.0, allow_negative_numbers = true)]
     pub elevation: f32,
     /// BVH input: length unit of the file (auto guesses from the rest pose's size and prints the choice).
     #[arg(long, value_enum, default_value_t = UnitArg::Auto)]
