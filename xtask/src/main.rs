@@ -7,6 +7,8 @@
 //! `cargo xtask test --allow-skips` runs without the missing tools (their tests skip loudly) and says which.
 //! The real-data tests run only when `MODI_DATA_DIR` points at the shared data (licensed, not in the repository).
 //! `cargo xtask fuzz --minutes N [TARGET]` runs the coverage-guided fuzz targets of `fuzz/` (nightly + cargo-fuzz).
+//! `cargo xtask faults [--cases N] [--seed S]` runs the full fault campaign (`crates/modi/tests/fault_campaign.rs`)
+//! and prints its category table.
 
 use std::path::Path;
 use std::process::{Command, ExitCode};
@@ -154,6 +156,36 @@ fn fuzz(root: &Path, minutes: u64, only: Option<&str>) -> ExitCode {
     if results.iter().all(|r| r.1) { ExitCode::SUCCESS } else { ExitCode::FAILURE }
 }
 
+/// `cargo xtask faults [--cases N] [--seed S]`: the fault campaign with N generated cases (default 2 300) from seed
+/// S (default 14), through the same test the normal run samples 280 cases of.
+fn faults(root: &Path, cases: u64, seed: u64) -> ExitCode {
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let ok = run(
+        &format!("fault campaign, {cases} cases, seed {seed}"),
+        Command::new(&cargo)
+            .current_dir(root)
+            .args(["test", "-p", "modi", "--test", "fault_campaign", "--", "--nocapture"])
+            .env("MODI_FAULT_CASES", cases.to_string())
+            .env("MODI_FAULT_SEED", seed.to_string()),
+    );
+    if ok { ExitCode::SUCCESS } else { ExitCode::FAILURE }
+}
+
+/// Parses `[--cases N] [--seed S]` in any order.
+fn fault_options(rest: &[&str]) -> Option<(u64, u64)> {
+    let (mut cases, mut seed) = (2300, 14);
+    let mut it = rest.iter();
+    while let Some(flag) = it.next() {
+        let v: u64 = it.next()?.parse().ok()?;
+        match *flag {
+            "--cases" => cases = v,
+            "--seed" => seed = v,
+            _ => return None,
+        }
+    }
+    Some((cases, seed))
+}
+
 fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
@@ -163,8 +195,13 @@ fn main() -> ExitCode {
         ["fuzz", "--minutes", m, rest @ ..] if m.parse::<u64>().is_ok() && rest.len() <= 1 => {
             fuzz(&root, m.parse().unwrap_or(10), rest.first().copied())
         }
+        ["faults", rest @ ..] if fault_options(rest).is_some() => {
+            let (cases, seed) = fault_options(rest).unwrap_or((2300, 14));
+            faults(&root, cases, seed)
+        }
         _ => {
             eprintln!("usage: cargo xtask test [--allow-skips]    (Rust workspace tests, then Python tests)");
+            eprintln!("       cargo xtask faults [--cases N] [--seed S]  (the full fault campaign, default 2300 cases, seed 14)");
             eprintln!("       cargo xtask fuzz --minutes N [TARGET]  (coverage-guided fuzzing, nightly + cargo-fuzz)");
             ExitCode::from(2)
         }

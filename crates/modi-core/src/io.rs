@@ -22,14 +22,28 @@ fn forget_temporary(tmp: &Path) {
 /// Removes every temporary file this process has staged and not yet renamed into place; returns how many. For an
 /// interrupt handler (the process is about to exit): the targets stay untouched, so an interrupted command leaves
 /// neither a partial output nor a `.NAME.tmp-PID-N` file behind.
+///
+/// The list stays locked afterwards, for good: a thread that is about to create a temporary file or to rename a
+/// batch into place waits (creating a file and listing it, and renaming a whole batch, each happen under the lock),
+/// so no temporary file can appear after the removal and no batch can be half renamed. Call it only right before
+/// the process exits.
 pub fn remove_temporary_files() -> usize {
     let mut list = temporaries();
     let n = list.len();
     for p in list.drain(..) {
         let _ = std::fs::remove_file(p);
     }
+    std::mem::forget(list);
     n
 }
+
+/// Number of files renamed into place by this process so far (an interrupt handler reports whether outputs
+/// were already complete).
+pub fn committed_files() -> usize {
+    COMMITTED.load(Ordering::SeqCst)
+}
+
+static COMMITTED: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
 
 /// Writes `bytes` to `path` atomically: a temporary file `.NAME.tmp-PID-N` in the same folder (unique per process
 /// and call, so concurrent writers never share one), flushed to disk, then renamed into place. On error the
@@ -79,12 +93,17 @@ impl AtomicBatch {
         let name = target.file_name().ok_or_else(|| invalid("has no file name".into()))?;
         let n = TMP_COUNTER.fetch_add(1, Ordering::Relaxed);
         let tmp = dir.join(format!(".{}.tmp-{}-{n}", name.to_string_lossy(), std::process::id()));
-        temporaries().push(tmp.clone());
-        let result = (|| {
-            let mut f = std::fs::File::create(&tmp)?;
+        // listed and created under the lock: an interrupt handler removes it, or it does not exist yet and is
+        // never created (the handler keeps the lock until the process exits)
+        let created = {
+            let mut list = temporaries();
+            list.push(tmp.clone());
+            std::fs::File::create(&tmp)
+        };
+        let result = created.and_then(|mut f| {
             f.write_all(bytes)?;
             f.sync_all()
-        })();
+        });
         match result {
             Ok(()) => {
                 self.staged.push((tmp, target));
@@ -123,14 +142,20 @@ impl AtomicBatch {
         }
         let staged = std::mem::take(&mut self.staged);
         let mut result = Ok(());
+        // the whole batch is renamed under the lock of the temporaries list: an interrupt handler runs before
+        // (and removes every temporary file) or after (every file is in place), never in between
+        let mut list = temporaries();
         for (tmp, target) in &staged {
             if result.is_ok() {
                 result = std::fs::rename(tmp, target);
+                if result.is_ok() {
+                    COMMITTED.fetch_add(1, Ordering::SeqCst);
+                }
             }
             if result.is_err() {
                 let _ = std::fs::remove_file(tmp);
             }
-            forget_temporary(tmp);
+            list.retain(|p| p != tmp);
         }
         result
     }
@@ -184,7 +209,20 @@ pub fn same_file(a: &Path, b: &Path) -> bool {
 /// path.
 pub fn read_input(path: &Path, limit: u64) -> std::io::Result<Vec<u8>> {
     use std::io::Read;
-    let file = std::fs::File::open(path)?;
+    // a FIFO without a writer would block a plain open forever: look before opening (and, on Unix, open without
+    // blocking, so one swapped in meanwhile cannot block either; the check below refuses it)
+    let meta = std::fs::metadata(path)?;
+    if !meta.is_file() {
+        return Err(invalid(format!("is {}", not_regular(&meta))));
+    }
+    let mut options = std::fs::OpenOptions::new();
+    options.read(true);
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::OpenOptionsExt;
+        options.custom_flags(libc::O_NONBLOCK);
+    }
+    let file = options.open(path)?;
     let meta = file.metadata()?;
     if !meta.is_file() {
         return Err(invalid(format!("is {}", not_regular(&meta))));
@@ -270,6 +308,11 @@ mod tests {
         #[cfg(unix)]
         {
             let e = read_input(Path::new("/dev/zero"), 1 << 40).unwrap_err().to_string();
+            assert!(e.contains("not a regular file"), "{e}");
+            // a FIFO without a writer: refused at once (a plain open would block forever)
+            let fifo = dir.join("pipe");
+            assert!(std::process::Command::new("mkfifo").arg(&fifo).status().unwrap().success());
+            let e = read_input(&fifo, 100).unwrap_err().to_string();
             assert!(e.contains("not a regular file"), "{e}");
         }
         std::fs::remove_dir_all(&dir).unwrap();

@@ -59,6 +59,9 @@ pub enum GenerateError {
     Shape { what: String, expected: usize, found: usize },
     #[error("{what} contains NaN or infinity (first at index {index})")]
     NonFinite { what: String, index: usize },
+    /// A latent value far outside any latent space ([`MAX_ABS_LATENT`]): it would overflow the network.
+    #[error("{what}: value {value:e} at index {index} is beyond ±{limit:e} (latents are of order 1)")]
+    OutOfRange { what: String, index: usize, value: f32, limit: f32 },
     #[error("inject index {index} out of range 1..{n_latent}")]
     InjectIndex { index: usize, n_latent: usize },
     #[error("batch size must be at least 1")]
@@ -140,6 +143,20 @@ pub fn check_input(what: &str, values: &[f32], expected: usize) -> Result<(), Ge
     Ok(())
 }
 
+/// Largest |value| a latent (z, w, W+, a mixing or mean latent) may hold. z is standard normal and the mapped w and
+/// encoded W+ are of order 1–10; a value of 3.4e38 once overflowed the network and was reported as a demodulation
+/// divide-by-zero far from its cause.
+pub const MAX_ABS_LATENT: f32 = 1e4;
+
+/// [`check_input`] for latents: also every |value| ≤ [`MAX_ABS_LATENT`].
+pub fn check_latent(what: &str, values: &[f32], expected: usize) -> Result<(), GenerateError> {
+    check_input(what, values, expected)?;
+    if let Some(index) = values.iter().position(|v| v.abs() > MAX_ABS_LATENT) {
+        return Err(GenerateError::OutOfRange { what: what.into(), index, value: values[index], limit: MAX_ABS_LATENT });
+    }
+    Ok(())
+}
+
 /// Validates a request's shapes and values for a model with `latent_dim` and `n_latent`.
 pub fn validate_request(req: &Request, latent_dim: usize, n_latent: usize) -> Result<(), GenerateError> {
     if req.batch == 0 {
@@ -148,7 +165,7 @@ pub fn validate_request(req: &Request, latent_dim: usize, n_latent: usize) -> Re
     let b = req.batch;
     let check_mix = |mix: &Option<Mix>, what: &str| -> Result<(), GenerateError> {
         if let Some(m) = mix {
-            check_input(what, &m.other, b * latent_dim)?;
+            check_latent(what, &m.other, b * latent_dim)?;
             if m.inject_index == 0 || m.inject_index >= n_latent {
                 return Err(GenerateError::InjectIndex { index: m.inject_index, n_latent });
             }
@@ -157,17 +174,17 @@ pub fn validate_request(req: &Request, latent_dim: usize, n_latent: usize) -> Re
     };
     match &req.latents {
         Latents::Z { z, mix } => {
-            check_input("z", z, b * latent_dim)?;
+            check_latent("z", z, b * latent_dim)?;
             check_mix(mix, "mixing z")?;
         }
         Latents::W { w, mix } => {
-            check_input("w", w, b * latent_dim)?;
+            check_latent("w", w, b * latent_dim)?;
             check_mix(mix, "mixing w")?;
         }
-        Latents::WPlus(wp) => check_input("W+", wp, b * n_latent * latent_dim)?,
+        Latents::WPlus(wp) => check_latent("W+", wp, b * n_latent * latent_dim)?,
     }
     if let Some(t) = &req.truncation {
-        check_input("mean latent", &t.mean, latent_dim)?;
+        check_latent("mean latent", &t.mean, latent_dim)?;
         if !t.psi.is_finite() {
             return Err(GenerateError::NonFinite { what: "truncation psi".into(), index: 0 });
         }

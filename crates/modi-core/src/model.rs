@@ -108,6 +108,9 @@ pub mod meta_limits {
     pub const FPS_RANGE: (f32, f32) = (1.0, 1000.0);
     /// Largest |offset| component in the skeleton's unit (1e6 cm = 10 km).
     pub const MAX_OFFSET: f32 = 1e6;
+    /// Largest |mean| and std of the normalisation tables (a std of 1.8e19 once overflowed a decoded quaternion's
+    /// norm to infinity, an error far from the file).
+    pub const MAX_NORMALISATION: f32 = 1e6;
 }
 
 fn check_meta(meta: &ModelMeta, problems: &mut Vec<String>) {
@@ -248,11 +251,11 @@ fn check_meta(meta: &ModelMeta, problems: &mut Vec<String>) {
             norm.std.len()
         ));
     }
-    if norm.mean.iter().flatten().any(|v| !v.is_finite()) {
-        problems.push("normalisation: mean contains NaN or infinity".into());
+    if norm.mean.iter().flatten().any(|v| !(v.is_finite() && v.abs() <= MAX_NORMALISATION)) {
+        problems.push(format!("normalisation: mean must be finite and within ±{MAX_NORMALISATION:e} everywhere"));
     }
-    if norm.std.iter().flatten().any(|v| !(v.is_finite() && *v > 0.0)) {
-        problems.push("normalisation: std must be finite and > 0 everywhere".into());
+    if norm.std.iter().flatten().any(|v| !(v.is_finite() && *v > 0.0 && *v <= MAX_NORMALISATION)) {
+        problems.push(format!("normalisation: std must be finite, > 0 and at most {MAX_NORMALISATION:e} everywhere"));
     }
 }
 

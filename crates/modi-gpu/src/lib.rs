@@ -1200,7 +1200,7 @@ impl Backend for GpuGenerator {
         if batch == 0 {
             return Err(GenerateError::EmptyBatch);
         }
-        modi_core::latent::check_input("z", z, batch * self.model.meta.latent_dim)?;
+        modi_core::latent::check_latent("z", z, batch * self.model.meta.latent_dim)?;
         Ok(self.run_mapping(z, batch)?)
     }
 

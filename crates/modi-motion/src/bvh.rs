@@ -112,6 +112,10 @@ struct Tok<'a> {
 /// MB).
 pub const MAX_BVH_FILE_BYTES: u64 = 1 << 30;
 
+/// Most joints (End Sites included) a BVH file may have: real skeletons have tens to a few hundred; a chain of
+/// 100 000 joints once kept the importer busy for minutes (work that grows faster than the joint count).
+pub const MAX_BVH_JOINTS: usize = 4096;
+
 /// An input token for an error message: quoted, cut to 40 characters (a 10 MB token must not be echoed whole).
 fn shown(token: &str) -> String {
     const MAX: usize = 40;
@@ -216,6 +220,9 @@ impl Bvh {
                     return Err(err(line, format!("{kw} without a name")));
                 }
                 let name = name_parts.join(" ");
+                if joints.len() >= MAX_BVH_JOINTS {
+                    return Err(err(line, format!("more than {MAX_BVH_JOINTS} joints (End Sites included); not a skeleton this importer takes")));
+                }
                 let parent = stack.last().copied();
                 if let Some(p) = parent
                     && joints[p].end_site {
@@ -246,6 +253,9 @@ impl Bvh {
                 let Some(&parent) = stack.last() else {
                     return Err(err(line, "End Site outside of a joint".into()));
                 };
+                if joints.len() >= MAX_BVH_JOINTS {
+                    return Err(err(line, format!("more than {MAX_BVH_JOINTS} joints (End Sites included); not a skeleton this importer takes")));
+                }
                 let comment = lines[line - 1].1.trim_start_matches(['#', '/']).trim();
                 let (name, named) = match comment.strip_prefix("name:") {
                     Some(n) if !n.trim().is_empty() => (n.trim().to_string(), true),
@@ -999,7 +1009,11 @@ pub fn bvh_convert(bvh: &Bvh, opts: &BvhImportOptions) -> Result<BvhConversion> 
         let i = names
             .iter()
             .position(|n| n == f)
-            .ok_or_else(|| MotionError::Invalid(format!("foot joint {f:?} is not among the selected joints")))?;
+            .ok_or_else(|| {
+                let listed: Vec<String> = names.iter().take(24).map(|n| shown(n)).collect();
+                let more = if names.len() > listed.len() { format!(", ... ({} in all)", names.len()) } else { String::new() };
+                MotionError::Invalid(format!("feet: foot joint {} is not among the selected joints ({}{more})", shown(f), listed.join(", ")))
+            })?;
         feet.push(i);
     }
     let fps = opts.fps.unwrap_or(bvh.fps() as f32);

@@ -555,7 +555,7 @@ impl CpuGenerator {
 
     /// Mapping network on z `(B, d)` → w `(B, d)`: PixelNorm, then the EqualLinear layers.
     pub fn mapping(&self, z: &[f32], batch: usize) -> Result<Vec<f32>, GenerateError> {
-        crate::latent::check_input("z", z, batch.saturating_mul(self.model.meta.latent_dim))?;
+        crate::latent::check_latent("z", z, batch.saturating_mul(self.model.meta.latent_dim))?;
         Ok(self.mapping_unchecked(z, batch))
     }
 
@@ -600,7 +600,7 @@ impl CpuGenerator {
     pub fn synthesize(&self, wplus: &[f32], batch: usize) -> Result<Vec<Vec<f32>>, GenerateError> {
         let meta = &self.model.meta;
         let expected = batch.saturating_mul(meta.n_latent * meta.latent_dim);
-        crate::latent::check_input("W+", wplus, expected)?;
+        crate::latent::check_latent("W+", wplus, expected)?;
         Ok(self.synthesize_unchecked(wplus, batch, None))
     }
 
@@ -611,7 +611,7 @@ impl CpuGenerator {
         if batch == 0 || batch > MAX_CHUNK {
             return Err(GenerateError::Shape { what: "profiled batch (1..=MAX_CHUNK)".into(), expected: MAX_CHUNK, found: batch });
         }
-        crate::latent::check_input("W+", wplus, batch * meta.n_latent * meta.latent_dim)?;
+        crate::latent::check_latent("W+", wplus, batch * meta.n_latent * meta.latent_dim)?;
         let mut times = Vec::with_capacity(self.model.layers.len());
         self.synthesize_unchecked(wplus, batch, Some(&mut times));
         Ok(times)

@@ -36,6 +36,10 @@ pub struct BenchArgs {
     /// Benchmark this model file instead of a random official-size network (channels 256/128/64/64/32, Jasper).
     #[arg(long)]
     pub model: Option<PathBuf>,
+    /// Largest batch the PyTorch rows run (the official path holds one modulated weight copy per sample: about
+    /// 10 GB at B = 256 for the official size).
+    #[arg(long, default_value_t = 256)]
+    pub torch_max_batch: usize,
     /// Python interpreter for the PyTorch rows.
     #[arg(long, default_value = "python3")]
     pub python: String,
@@ -358,7 +362,10 @@ fn torch_bench(a: &BenchArgs, model: &Model, imp: &str) -> Result<Vec<(usize, f6
         channels = e.meta.channels.iter().map(|c| c.to_string()).collect();
         extra = vec!["--hidden".to_string(), e.meta.hidden.to_string()];
     }
-    let batches: Vec<String> = a.batches.iter().map(|b| b.to_string()).collect();
+    let batches: Vec<String> = a.batches.iter().filter(|&&b| b <= a.torch_max_batch).map(|b| b.to_string()).collect();
+    if batches.is_empty() {
+        bail!("every batch is above --torch-max-batch {}", a.torch_max_batch);
+    }
     let out = std::process::Command::new(&a.python)
         .arg(&script)
         .args(["--impl", imp, "--channels", &channels.join(","), "--batches", &batches.join(","), "--seconds", &a.seconds.to_string()])

@@ -154,11 +154,22 @@ fn sibling(out: &Path, suffix: &str) -> PathBuf {
 /// Reads a latent .npy whose shape must be (B, d) (or (d) for one row); returns (rows, values).
 fn read_latents(path: &Path, d: usize, what: &str) -> Result<(usize, Vec<f32>)> {
     let a = npy::read(path)?;
-    match a.shape.as_slice() {
-        [n, k] if *k == d && *n > 0 => Ok((*n, a.data)),
-        [k] if *k == d => Ok((1, a.data)),
+    let rows = match a.shape.as_slice() {
+        [n, k] if *k == d && *n > 0 => *n,
+        [k] if *k == d => 1,
         s => bail!("{}: {what} must have shape (B, {d}), found {s:?}", path.display()),
+    };
+    check_latent_values(path, what, &a.data)?;
+    Ok((rows, a.data))
+}
+
+/// Refuses a latent file holding a value beyond ±`MAX_ABS_LATENT` (it would overflow the network), naming the file.
+pub fn check_latent_values(path: &Path, what: &str, data: &[f32]) -> Result<()> {
+    let limit = modi::core::latent::MAX_ABS_LATENT;
+    if let Some(i) = data.iter().position(|v| v.abs() > limit) {
+        bail!("{}: {what} value {:e} at index {i} is beyond ±{limit:e} (latents are of order 1: is this a latent file?)", path.display(), data[i]);
     }
+    Ok(())
 }
 
 pub fn generate(mut a: GenerateArgs) -> Result<()> {
@@ -204,7 +215,10 @@ pub fn generate(mut a: GenerateArgs) -> Result<()> {
     } else if let Some(p) = &a.wplus {
         let arr = npy::read(p)?;
         match arr.shape.as_slice() {
-            [b, r, k] if *r == n_latent && *k == d && *b > 0 => (*b, Some(Latents::WPlus(arr.data))),
+            [b, r, k] if *r == n_latent && *k == d && *b > 0 => {
+                check_latent_values(p, "W+", &arr.data)?;
+                (*b, Some(Latents::WPlus(arr.data)))
+            }
             s => bail!("{}: W+ must have shape (B, {n_latent}, {d}), found {s:?}", p.display()),
         }
     } else if let Some((_, slice)) = seeded {

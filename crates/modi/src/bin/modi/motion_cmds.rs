@@ -394,7 +394,10 @@ fn read_one_wplus(p: &Path, meta: &ModelMeta) -> Result<Vec<f32>> {
     let a = npy::read(p)?;
     let (r, d) = (meta.n_latent, meta.latent_dim);
     match a.shape.as_slice() {
-        [1, rr, dd] | [rr, dd] if *rr == r && *dd == d => Ok(a.data[..r * d].to_vec()),
+        [1, rr, dd] | [rr, dd] if *rr == r && *dd == d => {
+            crate::engine_cmds::check_latent_values(p, "W+", &a.data)?;
+            Ok(a.data[..r * d].to_vec())
+        }
         s => bail!("{}: expected a W+ of shape (1, {r}, {d}), found {s:?}", p.display()),
     }
 }
