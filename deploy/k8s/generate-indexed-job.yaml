@@ -6,7 +6,7 @@
 #   kubectl apply -f deploy/k8s/merge-job.yaml
 #
 # Every pod writes parts/gen.<first>-<end>.npy (+ .w.npy, .seeds.json) on the shared volume: no collisions, and a
-# retried pod rewrites its own files all or nothing. crates/modi/tests/cli_shard.rs runs this command for every
+# retried pod rewrites its own files all or nothing. crates/modi-cli/tests/cli_shard.rs runs this command for every
 # index locally and checks the merge.
 apiVersion: batch/v1
 kind: Job

@@ -7,7 +7,7 @@
 # Every task runs the same command; `--shard I/N` picks its slice of --seeds (cut on 256-seed blocks) and inserts
 # it into the file names (parts/gen.<first>-<end>.npy, .w.npy, .seeds.json), so the tasks never collide. A task
 # that fails can be rerun alone (sbatch --array=<I> ...): its outputs are written all or nothing.
-# crates/modi/tests/cli_shard.rs runs this file's command for every task locally and checks the merge.
+# crates/modi-cli/tests/cli_shard.rs runs this file's command for every task locally and checks the merge.
 #SBATCH --job-name=modi-generate
 #SBATCH --array=0-7
 #SBATCH --cpus-per-task=8

@@ -7,7 +7,7 @@
 //! `cargo xtask test --allow-skips` runs without the missing tools (their tests skip loudly) and says which.
 //! The real-data tests run only when `MODI_DATA_DIR` points at the shared data (licensed, not in the repository).
 //! `cargo xtask fuzz --minutes N [TARGET]` runs the coverage-guided fuzz targets of `fuzz/` (nightly + cargo-fuzz).
-//! `cargo xtask faults [--cases N] [--seed S]` runs the full fault campaign (`crates/modi/tests/fault_campaign.rs`)
+//! `cargo xtask faults [--cases N] [--seed S]` runs the full fault campaign (`crates/modi-cli/tests/fault_campaign.rs`)
 //! and prints its category table.
 
 use std::path::Path;
@@ -164,7 +164,7 @@ fn faults(root: &Path, cases: u64, seed: u64) -> ExitCode {
         &format!("fault campaign, {cases} cases, seed {seed}"),
         Command::new(&cargo)
             .current_dir(root)
-            .args(["test", "-p", "modi", "--test", "fault_campaign", "--", "--nocapture"])
+            .args(["test", "-p", "modi-cli", "--test", "fault_campaign", "--", "--nocapture"])
             .env("MODI_FAULT_CASES", cases.to_string())
             .env("MODI_FAULT_SEED", seed.to_string()),
     );

@@ -462,7 +462,7 @@ pub struct ImportArgs {
 }
 
 /// The self-contained converter (stdlib + torch + numpy), embedded so the installed binary needs no source tree.
-const IMPORT_SCRIPT: &str = include_str!("../../../../../python/modi_py/import_official.py");
+const IMPORT_SCRIPT: &str = include_str!("../../../python/modi_py/import_official.py");
 
 pub fn import_official(a: ImportArgs) -> Result<()> {
     for (flag, p) in [("--ckpt", Some(&a.ckpt)), ("--data", Some(&a.data)), ("--encoder", a.encoder.as_ref())] {
