@@ -1,4 +1,4 @@
-// W+ composition (reference §3.5): style mixing at an inject index and truncation w' = mean + psi (w - mean).
+// W+ composition (spec §3.5): style mixing at an inject index and truncation w' = mean + psi (w - mean).
 // mode 0: src holds w rows (2B, d): rows [0, B) the first latent, [B, 2B) the mixing latent; W+ row r of motion b
 //         takes w1[b] for r < inject and w2[b] otherwise (inject = n_latent when there is no mixing).
 // mode 1: src is a full W+ (B, n_latent, d), truncated row-wise.

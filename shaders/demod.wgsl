@@ -1,4 +1,4 @@
-// Data demodulation fused with the scaler's blur, the bias and the leaky ReLU (MODEL_FORMAT.md §4, reference §3.2):
+// Data demodulation fused with the scaler's blur, the bias and the leaky ReLU (MODEL_FORMAT.md §4, spec §3.2):
 // out[b,o] = lrelu_0.2(y[b,o] / std(y[b,o]) + bias[o]) · √2, std unbiased over the J·T values, no epsilon,
 // computed in two passes (mean, then squared deviations) for accuracy.
 // mode 0: y is the keep conv's output (B, O, J, T).

@@ -1,4 +1,4 @@
-// To-motion layer (MODEL_FORMAT.md §4, reference §3.4):
+// To-motion layer (MODEL_FORMAT.md §4, spec §3.4):
 // out[b,k,j,t] = Σ_c W[j,c,k] · s[b,c] · x[b,c,j,t] + bias[k] + Σ_{(c, m) ∈ unpool(j)} m · up(skip)[b,k,c,t],
 // up: u[2t] = .25 x[t-1] + .75 x[t], u[2t+1] = .75 x[t] + .25 x[t+1] (zero outside); no demod, no activation.
 // Each invocation computes the 4 motion channels × 4 frames of one (b, j); b = workgroup_id.y.

@@ -1,6 +1,6 @@
 """Bandai Namco motion dataset -> MoDi edge-rotation clips (numpy only).
 
-Representation (reference §1.1/§1.2, §2.1), per clip, tensor (4 channels, J = 22 entities, 64 frames):
+Representation (spec §1.1/§1.2, §2.1), per clip, tensor (4 channels, J = 22 entities, 64 frames):
 - entities 0..18: the 19 joints of `hierarchy.BANDAI_NAMES` (Hips root, Toes dropped). Entity 0 is the root world
   rotation (the Hips world rotation, which already includes `joint_Root`'s transform). Entity i > 0 is the edge
   (parent(i) -> i) and stores the LOCAL rotation of its parent joint; edges directly under the root (Spine, UpperLeg_L,
@@ -9,7 +9,7 @@ Representation (reference §1.1/§1.2, §2.1), per clip, tensor (4 channels, J =
 - entity 19: root (Hips) world position in cm, first frame of the clip subtracted, as a velocity
   v[0] = 0, v[t] = p[t] - p[t-1] (cm / frame, world axes, Y up), padded with a 0 4th channel.
 - entities 20, 21: foot contact of Foot_L, Foot_R in channel 0 (channels 1..3 = 0), the official velocity heuristic
-  (reference §2.1): contact = 1 unless the foot moved >= 0.05 x |foot OFFSET| (0.05 x 40.99 cm = 2.05 cm) between
+  (spec §2.1): contact = 1 unless the foot moved >= 0.05 x |foot OFFSET| (0.05 x 40.99 cm = 2.05 cm) between
   frames t-1 and t+1; first and last frame of a file are 1. Computed on the whole file, then cut.
 - Clips: 64 frames, stride 32, cut from each file (files shorter than 64 frames are skipped, reported).
 - Normalisation: mean/std per (entity, channel) over all training clips x frames, population std clipped >= 1e-9;
@@ -91,7 +91,7 @@ def hemisphere_align(q: np.ndarray, ref: np.ndarray) -> np.ndarray:
 
 
 def edge_fk(quats: np.ndarray, root_pos: np.ndarray, offsets: np.ndarray, parents: list[int]) -> np.ndarray:
-    """Edge forward kinematics (reference §2.3). quats (..., J, 4) (normalised here), root_pos (..., 3),
+    """Edge forward kinematics (spec §2.3). quats (..., J, 4) (normalised here), root_pos (..., 3),
     offsets (J, 3) -> joint positions (..., J, 3), same units as offsets/root_pos."""
     R = quat_to_mat(quats)
     Rw = [None] * len(parents)

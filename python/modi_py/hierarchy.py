@@ -1,7 +1,7 @@
 """Skeleton pooling hierarchy and neighbour lists of the official MoDi code.
 
-Re-implements `motion_class.StaticData.calculate_all_pooling_levels` (reference §1.4) with the global-position and
-foot-contact entities, and `utils/traits.neighbors_by_distance` (reference §1.5), written from the spec.
+Re-implements `motion_class.StaticData.calculate_all_pooling_levels` (spec §1.4) with the global-position and
+foot-contact entities, and `utils/traits.neighbors_by_distance` (spec §1.5), written from the spec.
 
 Entities of a level, in order: the skeletal entities (entity i = the edge whose child joint is i, entity 0 = root
 rotation), then one global-position entity, then one foot-contact entity per foot entity of the level.
@@ -32,7 +32,7 @@ __all__ = [
 # Skeleton constants
 # ---------------------------------------------------------------------------------------------------------------
 
-#: The Jasper (Mixamo) skeleton of the published model, reference §1.3 (20 joints, entity i = edge into joint i).
+#: The Jasper (Mixamo) skeleton of the published model, spec §1.3 (20 joints, entity i = edge into joint i).
 JASPER_NAMES = [
     "Hips", "Spine", "Spine1", "Spine2", "Neck", "Head",
     "LeftShoulder", "LeftArm", "LeftForeArm", "LeftHand",
@@ -42,7 +42,7 @@ JASPER_NAMES = [
 JASPER_PARENTS = [-1, 0, 1, 2, 3, 4, 3, 6, 7, 8, 3, 10, 11, 12, 0, 14, 15, 0, 17, 18]
 #: Foot entities (LeftFoot, RightFoot).
 JASPER_FEET = [16, 19]
-#: Offsets in cm of joint i relative to its parent (reference §1.3, from a generated BVH; root offset 0).
+#: Offsets in cm of joint i relative to its parent (spec §1.3, from a generated BVH; root offset 0).
 #: The right arm is the mirrored left arm (x negated).
 JASPER_OFFSETS_CM = [
     [0.0, 0.0, 0.0],
@@ -75,7 +75,7 @@ class Level:
     global_position_entity: index of the global-position entity (== len(skeletal_parents)).
     contact_entities: one contact entity per foot entity, after the global-position entity.
     foot_entities: the skeletal entity carrying each contact, same order (ascending).
-    neighbours: distance-1 neighbour list per entity, self first (reference §1.5 order).
+    neighbours: distance-1 neighbour list per entity, self first (spec §1.5 order).
     pool: for level > 0, for each entity of the coarser level l-1, its entities at this level; None for level 0.
     """
 
@@ -93,7 +93,7 @@ class Level:
 
 
 # ---------------------------------------------------------------------------------------------------------------
-# Skeletal pooling (reference §1.4, steps 1-6)
+# Skeletal pooling (spec §1.4, steps 1-6)
 # ---------------------------------------------------------------------------------------------------------------
 
 def _check_parents(parents: list) -> list:

@@ -15,7 +15,7 @@ What it does:
    conv3fast, not joints_pool, n_inplace_conv 2, quaternion rotations, axis_up 1 (Y up).
 2. Reads the topology from `edge_rot_data.npy[0]` (names_with_root without `mixamorig:` prefixes, parents_with_root,
    offset_root + offsets_no_root in cm; feet LeftFoot/RightFoot by default) and rebuilds the pooling hierarchy
-   (reference §1.4-1.5, a copy of `modi_py/hierarchy.py`).
+   (spec §1.4-1.5, a copy of `modi_py/hierarchy.py`).
 3. Checks every `g_ema` key name and shape against that hierarchy and the checkpoint's channels, and the masks,
    unpool matrices and FIR kernels against the hierarchy.
 4. Converts: effective weights `weight·mask·scale` gathered on the layer edges as (E, U, O, C), EqualLinear weights
@@ -377,7 +377,7 @@ def read_topology(path, feet_names):
 
 
 def check_args(args, path):
-    """Reject unsupported training configurations (reference §3.0, §5.1)."""
+    """Reject unsupported training configurations (spec §3.0, §5.1)."""
     if args is None:
         raise ConvertError(f"{path}: key 'args' is missing (the training options are needed)")
     get = lambda k, d=None: getattr(args, k, args.get(k, d) if isinstance(args, dict) else d)  # noqa: E731
@@ -517,7 +517,7 @@ BLUR_DOWN = (0.125, 0.375, 0.375, 0.125)
 
 def encoder_expected(levels, channels, frames, keep_convs, hidden, out_dim, stop_level):
     """Official encoder key -> (shape, entity-mask affectors or None), for every key of the official
-    Discriminator-as-encoder state dict (reference §4.1, §4.2, §5.3)."""
+    Discriminator-as-encoder state dict (spec §4.1, §4.2, §5.3)."""
     L = len(levels)
     J = [lv["entities"] for lv in levels]
     C = channels

@@ -16,7 +16,7 @@ Encoder (optional, version 2, MODEL_FORMAT.md §6):
   a generator model plus an encoder section (version 2); `encoder_tensor_shapes(meta)`, `encoder_edges(...)`.
 - `check_model` also validates an encoder section (names, shapes, nothing extra, n_latent == the generator's,
   finite values; a version-1 file cannot have one).
-- `parse_mask(spec)` / `frame_keep(spec, T)`: the frame masks `none | prefix:K | inbetween:K` (reference §11).
+- `parse_mask(spec)` / `frame_keep(spec, T)`: the frame masks `none | prefix:K | inbetween:K` (spec §11).
 - `encode_gathered(tensors, meta, x, mask=None, trace=None, dtype=None)`: normalised motion (B, 4, J, T) ->
   W+ (B, n_latent, latent_dim), written directly from §6 on the gathered weights (the oracle for the encoder).
 
@@ -509,7 +509,7 @@ def parse_mask(spec) -> tuple:
 
 
 def frame_keep(spec, T: int) -> np.ndarray:
-    """Per-frame keep factors (T,) float64 of a mask spec (reference §11): prefix:K keeps frames 0..K-1,
+    """Per-frame keep factors (T,) float64 of a mask spec (spec §11): prefix:K keeps frames 0..K-1,
     inbetween:K keeps 0..K-1 and T-K..T-1, none keeps all; 1 = kept, 0 = set to 0 (the dataset mean)."""
     kind, k = parse_mask(spec)
     if kind == "mixed":
@@ -652,7 +652,7 @@ def encode_gathered(tensors: dict, meta: dict, x, mask=None, trace: Optional[dic
     """Encoder forward on our format (MODEL_FORMAT.md §6): normalised motion x (B, 4, J_L, T_L) -> W+
     (B, n_latent, latent_dim), computed edge by edge on the gathered (E, U, O, C) weights.
 
-    mask: None / "none" / "prefix:K" / "inbetween:K" (reference §11), or per-frame keep factors (T,) or (B, T)
+    mask: None / "none" / "prefix:K" / "inbetween:K" (spec §11), or per-frame keep factors (T,) or (B, T)
     multiplied into x. dtype defaults to x's dtype (float64 for references). trace: optional dict filled with
     `input` (the masked input), `from_motion.output`, `down.{l}.keep.{k}.output`, `down.{l}.conv.output` (main
     path after bias + lrelu), `down.{l}.skip.output`, `down.{l}.output` ((main + skip)/√2), all (B, C, J, T) at

@@ -1,6 +1,6 @@
 """MoDi generator and discriminator computed directly in the gathered (edge-list) layout of docs/MODEL_FORMAT.md.
 
-Math follows reference §3 (generator) and §4.1 (discriminator) exactly, but instead of dense masked 5-D weights every
+Math follows spec §3 (generator) and §4.1 (discriminator) exactly, but instead of dense masked 5-D weights every
 skeletal conv stores one (U, O, C) kernel per (output entity, input entity) edge: raw weight (E, U, O, C). The
 equalised learning rate of the official code is kept: the raw parameters are initialised N(0, 1) (EqualLinear:
 N(0, 1) / lr_mul) and multiplied in the forward pass by
@@ -11,7 +11,7 @@ N(0, 1) / lr_mul) and multiplied in the forward pass by
 `Generator.export_tensors()` bakes these scales into the MODEL_FORMAT tensors, so the exported file's forward equals
 `Generator.forward` up to float rounding.
 
-`Encoder` is the MoDi encoder E (reference §4.2: the D trunk with one keep conv per residual block, run down to a
+`Encoder` is the MoDi encoder E (spec §4.2: the D trunk with one keep conv per residual block, run down to a
 stop level, then a two-layer EqualLinear predictor to W+), built from the same EdgeConv / ConvLayer / ResBlock
 pieces; `Encoder.export_tensors()` gives the `encoder.*` tensors of MODEL_FORMAT.md §6.
 
@@ -218,7 +218,7 @@ def _k(name: str) -> str:
 
 
 class Generator(nn.Module):
-    """MoDi generator (reference §3) on `levels` (coarse -> fine, from hierarchy.build_hierarchy).
+    """MoDi generator (spec §3) on `levels` (coarse -> fine, from hierarchy.build_hierarchy).
 
     channels: per level, coarse -> fine (official [256,128,64,64,32]); frames: per level ([4,8,16,32,64]).
     forward(styles) takes a list of one or two z (B, 512) (mixing), or W+ via `synthesis`; output (B, 4, J, T_L)."""
@@ -358,7 +358,7 @@ class ResBlock(nn.Module):
 
 
 class Discriminator(nn.Module):
-    """Skeleton-aware discriminator (reference §4.1), gathered. Input (B, 4, J_L, T_L) -> logits (B, 1)."""
+    """Skeleton-aware discriminator (spec §4.1), gathered. Input (B, 4, J_L, T_L) -> logits (B, 1)."""
 
     def __init__(self, levels: list[Level], channels: list[int], frames: list[int], n_inplace: int = 2,
                  stddev_group: int = 4):
@@ -396,7 +396,7 @@ class Discriminator(nn.Module):
 
 
 class Encoder(nn.Module):
-    """MoDi encoder E (reference §4.2, MODEL_FORMAT.md §6) in the gathered layout, trainable.
+    """MoDi encoder E (spec §4.2, MODEL_FORMAT.md §6) in the gathered layout, trainable.
 
     levels (coarse -> fine, hierarchy.build_hierarchy), channels per level (may differ from G's), frames per level;
     latent D and n_latent: the W+ shape of the generator it inverts; stop_level S: residual blocks run from level
@@ -436,7 +436,7 @@ class Encoder(nn.Module):
 
     def forward(self, x: torch.Tensor, mask=None) -> torch.Tensor:
         """x (B, 4, J_L, T_L) normalised -> W+ (B, n_latent, latent). mask: None, a spec 'prefix:K' / 'inbetween:K'
-        / 'none' (reference §11), or keep factors (T,) / (B, T) multiplied into x (0 = the frame is hidden)."""
+        / 'none' (spec §11), or keep factors (T,) / (B, T) multiplied into x (0 = the frame is hidden)."""
         if mask is not None:
             if isinstance(mask, str):
                 from .model_format import frame_keep
@@ -503,7 +503,7 @@ def ancestors(parents: list[int], joints: list[int]) -> list[int]:
 
 def edge_fk_torch(quats: torch.Tensor, root_pos: torch.Tensor, offsets: torch.Tensor,
                   parents: list[int], only: list[int] | None = None) -> torch.Tensor:
-    """Edge FK (reference §2.3) in torch. quats (B, J, T, 4) (normalised here), root_pos (B, T, 3),
+    """Edge FK (spec §2.3) in torch. quats (B, J, T, 4) (normalised here), root_pos (B, T, 3),
     offsets (J, 3) -> joint positions (B, J, T, 3) in the offsets' unit. With `only` (joint list), returns just those
     joints (B, len(only), T, 3), computing only them and their ancestors."""
     need = ancestors(parents, only) if only is not None else list(range(len(parents)))

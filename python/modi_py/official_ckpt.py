@@ -1,4 +1,4 @@
-"""Writers of OFFICIAL-FORMAT MoDi files, for the importer's tests (reference §5.1-5.3).
+"""Writers of OFFICIAL-FORMAT MoDi files, for the importer's tests (spec §5.1-5.3).
 
 - `write_official_checkpoint(path, ...)`: a `torch.save` dict {'g_ema', 'g', 'd', 'g_optim', 'd_optim', 'args',
   'mean_joints', 'std_joints'} with the official key names/shapes (G from `reference.OfficialGenerator`, D built to
@@ -41,7 +41,7 @@ __all__ = ["official_args", "discriminator_state", "write_official_checkpoint", 
 
 
 def official_args(path: str = "./data/edge_rot_data.npy", **overrides) -> argparse.Namespace:
-    """The training `args` of the published configuration (reference §3.0, §5.1), with overrides."""
+    """The training `args` of the published configuration (spec §3.0, §5.1), with overrides."""
     a = dict(skeleton=True, entity="Edge", glob_pos=True, joints_pool=False, conv3=True, conv3fast=False,
              foot=True, normalize=True, axis_up=1, use_velocity=True, rotation_repr="quaternion", latent=512,
              n_mlp=8, n_inplace_conv=2, n_frames_dataset=64, channel_multiplier=2, path=path, character="jasper",
@@ -63,7 +63,7 @@ def _conv_entry(sd: dict, prefix: str, O: int, C: int, affectors: list, ja: int,
 
 
 def discriminator_state(parents: list, feet: list, channels: list, frames: list, seed: int = 0) -> dict:
-    """A random official Discriminator state dict (n_inplace_conv = 2), key layout of reference §4.1/§5.3."""
+    """A random official Discriminator state dict (n_inplace_conv = 2), key layout of spec §4.1/§5.3."""
     g = torch.Generator().manual_seed(seed)
     levels = build_hierarchy(parents, feet)
     L = len(levels)
@@ -205,7 +205,7 @@ def write_edge_rot_data(path: str, *, names=JASPER_NAMES, parents=JASPER_PARENTS
 # ---------------------------------------------------------------------------------------------------------------
 
 def official_encoder_args(ckpt_existing: str = "checkpoint/079999.pt", **overrides) -> argparse.Namespace:
-    """The `args` of an official train_encoder.py run (reference §4.2, §4.4, §5.3): the generator's options (with
+    """The `args` of an official train_encoder.py run (spec §4.2, §4.4, §5.3): the generator's options (with
     the published quirk n_inplace_conv = 2) plus the encoder's; overrides replace any of them."""
     a = vars(official_args()).copy()
     a.update(encoder_latent_rec_idx=4, n_latent_predict=14, n_frames=0, ckpt_existing=ckpt_existing,

@@ -1,4 +1,4 @@
-"""Independent PyTorch re-implementation of the OFFICIAL MoDi generator (reference §3, §5.2), written from the spec.
+"""Independent PyTorch re-implementation of the OFFICIAL MoDi generator (spec §3, §5.2), written from the spec.
 
 `OfficialGenerator` holds the official parameters with the official state_dict key names and shapes: dense masked
 5-D conv weights `(1, O, C, Ja, Jb, U)` with `mask` and `scale`, `modulation.{weight,bias}`, `activate.bias`,
@@ -14,7 +14,7 @@ input entity axis), the official code's fastest CPU path and the baseline `modi 
 `official_to_modi(state_dict, ...)` converts an official state dict into OUR format (docs/MODEL_FORMAT.md): bakes
 `weight·mask·scale`, gathers it on the edges and pre-scales the EqualLinear and modulation weights.
 
-Encoder (reference §4.1-4.2, §5.3, §11): `OfficialEncoder` is the official `Discriminator` class as
+Encoder (spec §4.1-4.2, §5.3, §11): `OfficialEncoder` is the official `Discriminator` class as
 `train_encoder.py` builds it (n_inplace_conv = 1, latent_rec_idx 4, a `latent_predictor`), with the official key
 names and shapes (dense masked `EqualConv` weights (O, C, Ja, Jb, U) + mask + scale, upfirdn blur kernels, ResBlocks
 (main + skip)/sqrt2, EqualLinear predictor); `apply_frame_mask` is the prefix / in-between frame mask of §11;
@@ -201,7 +201,7 @@ class ModulatedConv(nn.Module):
 
     def _forward_fast(self, x, weight, B):
         """`--conv3fast` (SkeletonAwareFastConvTraits, the official fastest path): the same dense masked weights as
-        a grouped conv2d whose kernel spans every input entity, one output row per (O, Ja) pair (reference §3.0)."""
+        a grouped conv2d whose kernel spans every input entity, one output row per (O, Ja) pair (spec §3.0)."""
         _, C, J, T = x.shape
         O, Ja, Jb, U = self.out_channel, self.ja, self.jb, self.kernel_size
         inp = x.reshape(1, B * C, J, T)
@@ -429,11 +429,11 @@ def official_to_modi(state_dict: dict, *, joint_names: list, parents: list, offs
 
 
 # ---------------------------------------------------------------------------------------------------------------
-# Encoder: the official `Discriminator` class as `train_encoder.py` builds it (reference §4.1, §4.2, §5.3, §11)
+# Encoder: the official `Discriminator` class as `train_encoder.py` builds it (spec §4.1, §4.2, §5.3, §11)
 # ---------------------------------------------------------------------------------------------------------------
 
 def apply_frame_mask(x, prefix: Optional[int] = None, inbetween: Optional[int] = None):
-    """The encoder's frame mask (reference §11), on a normalised motion x (B, C, J, T) -> (B, C, J, T).
+    """The encoder's frame mask (spec §11), on a normalised motion x (B, C, J, T) -> (B, C, J, T).
 
     prefix K keeps frames 0..K-1; inbetween K keeps frames 0..K-1 and T-K..T-1; every other frame is set to 0 in
     all channels of all entities (0 = the dataset mean in raw space). With neither, x is returned unchanged.
@@ -564,7 +564,7 @@ class LatentPredictor(nn.Module):
 
 
 class OfficialEncoder(nn.Module):
-    """The official `Discriminator` class as `train_encoder.py` builds it (reference §4.2): n_inplace_conv = 1,
+    """The official `Discriminator` class as `train_encoder.py` builds it (spec §4.2): n_inplace_conv = 1,
     `latent_rec_idx` (default 4) and `n_latent_predict` = n_latent, with the official key names and shapes:
 
     `convs.0.{0.weight,0.mask,0.scale,1.bias}` (U=1 ConvLayer 4 -> C[L-1] at level L-1); `convs.N` (N = 1..L-1) the
@@ -624,7 +624,7 @@ class OfficialEncoder(nn.Module):
         return self.latent_predictor(flat, trace).view(x.shape[0], self.n_latent, self.latent)
 
     def encode(self, x, prefix: Optional[int] = None, inbetween: Optional[int] = None, trace=None):
-        """W+ of a motion under the frame mask of reference §11: forward(apply_frame_mask(x, prefix, inbetween))."""
+        """W+ of a motion under the frame mask of spec §11: forward(apply_frame_mask(x, prefix, inbetween))."""
         return self(apply_frame_mask(x, prefix, inbetween), trace)
 
 

@@ -1,6 +1,6 @@
 """MoDi GAN trainer (CPU or CUDA), resumable, on the prepared Bandai clips (`modi_py.dataset`).
 
-Losses and schedule follow the official `train.py` (reference §4.3):
+Losses and schedule follow the official `train.py` (spec §4.3):
 - D: softplus(-D(real)) + softplus(D(fake)); lazy R1 (gamma 10) every 16 steps: (10/2) * 16 * mean_b sum (dD/dx)^2.
 - G: softplus(-D(G(z))) + 1 * contact consistency (v2: mean(c_hat[..,1:] * |p_foot(t+1) - p_foot(t)|), foot
   positions in cm from edge-FK of the un-normalised output, c_hat = sigmoid(12 (x_c - 0.5)))

@@ -5,7 +5,7 @@
         [--mask none|prefix:K|inbetween:K|mixed] [--batch 16] [--threads N] [--stop-at HH:MM] [--ckpt enc_ckpt.pt]
     python3 -m modi_py.train_encoder --eval --model M.safetensors --data runs/data [--mask prefix:16] [--json J]
 
-Training (the official `train_encoder.py` defaults, reference §4.2 and §4.4):
+Training (the official `train_encoder.py` defaults, spec §4.2 and §4.4):
 - E is the official encoder (the D trunk with one keep conv per residual block down to level 1 = official
   latent_rec_idx 4, then EqualLinear(C·J·T -> hidden, lrelu) and EqualLinear(hidden -> n_latent·latent)), in the
   gathered layout of `nets.Encoder`; its channels default to the generator's.
@@ -21,7 +21,7 @@ Training (the official `train_encoder.py` defaults, reference §4.2 and §4.4):
     c the real 0/1 labels), computed from the logits (the numerically stable form of the same BCE);
   - L_glob = 20 · (MSE on the global-position entity + MSE on the root-rotation entity), normalised space.
 - Adam lr 0.002·16/17, betas (0, 0.99^(16/17)), batch 16.
-- Masks (the INTENDED behaviour of reference §11, which the official code breaks at HEAD): `none` (inversion),
+- Masks (the INTENDED behaviour of spec §11, which the official code breaks at HEAD): `none` (inversion),
   `prefix:K` (frames 0..K-1 kept), `inbetween:K` (first and last K kept), `mixed` (per sample: none, prefix with K
   uniform in [T/8, 3T/4], or in-between with K uniform in [T/8, 3T/8], each with probability 1/3). Hidden frames are
   0 (the dataset mean) in all channels of all entities.
@@ -153,7 +153,7 @@ def mask_keep(spec: str, B: int, T: int, gen: torch.Generator | None = None) -> 
 
 
 class EncoderLosses:
-    """The official encoder losses (reference §4.4) for one model's tables and skeleton.
+    """The official encoder losses (spec §4.4) for one model's tables and skeleton.
 
     __call__(rec, x) with rec = G(E(mask(x))) and x the full motion, both (B, 4, J, T) normalised ->
     dict rec, pos, contact, glob (unweighted means) and loss (weighted sum)."""

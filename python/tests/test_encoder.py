@@ -105,7 +105,7 @@ def test_frame_mask_semantics():
 # ---------------------------------------------------------------------------------------------------------------
 
 def test_official_encoder_keys_and_shapes():
-    """The published configuration's key layout (reference §4.1-4.2, §5.3) with n_inplace_conv = 1; hidden is
+    """The published configuration's key layout (spec §4.1-4.2, §5.3) with n_inplace_conv = 1; hidden is
     kept small here (the official 7168 only changes the two predictor shapes)."""
     e = R.OfficialEncoder(H.JASPER_PARENTS, H.JASPER_FEET, hidden=16)
     sd = e.state_dict()

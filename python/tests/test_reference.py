@@ -1,4 +1,4 @@
-"""Tests of the reference side: hierarchy (vs the verified Jasper table of reference §1.4-1.5), RNG (vs published
+"""Tests of the reference side: hierarchy (vs the verified Jasper table of spec §1.4-1.5), RNG (vs published
 SplitMix64 values), model format round trip, and official dense forward == our gathered forward."""
 
 import json
@@ -15,7 +15,7 @@ from modi_py import rng
 # hierarchy
 # ---------------------------------------------------------------------------------------------------------------
 
-# reference §1.4 "Jasper result [verified]": pool map in row L = children at level L+1 (coarse -> finer level)
+# spec §1.4 "Jasper result [verified]": pool map in row L = children at level L+1 (coarse -> finer level)
 JASPER_TABLE = {
     "entities": [4, 5, 10, 12, 23],
     "parents": [[-1, 0], [-1, 0, 1], [-1, 0, 1, 1, 1, 0, 0], [-1, 0, 1, 1, 3, 1, 5, 0, 0], H.JASPER_PARENTS],
@@ -46,7 +46,7 @@ def _chain(j, p, c, extra=()):
     return [j, p] + ([c] if c is not None else []) + list(extra)
 
 
-# reference §1.5, finest level
+# spec §1.5, finest level
 JASPER_NEIGHBOURS_FINE = {
     0: [0, 1, 14, 17, 20], 1: [1, 0, 2, 20], 2: [2, 1, 3], 3: [3, 2, 4, 6, 10], 4: [4, 3, 5], 5: [5, 4],
     6: _chain(6, 3, 7), 7: _chain(7, 6, 8), 8: _chain(8, 7, 9), 9: [9, 8],
@@ -196,7 +196,7 @@ def _model(channels, seed=0):
 def test_official_state_dict_keys_and_shapes():
     g = R.OfficialGenerator(H.JASPER_PARENTS, H.JASPER_FEET)
     sd = g.state_dict()
-    assert len(sd) == 137  # reference §5.2
+    assert len(sd) == 137  # spec §5.2
     expect = {
         "style.1.weight": (512, 512), "style.8.bias": (512,), "input.input": (1, 256, 4, 4),
         "conv1.conv.weight": (1, 256, 256, 4, 4, 3), "conv1.conv.mask": (1, 256, 256, 4, 4, 3),
@@ -246,7 +246,7 @@ def test_dense_official_equals_gathered_fp32(channels):
 @pytest.mark.parametrize("skeleton", ["jasper", "bandai"])
 def test_conv3fast_path_equals_conv3_path(skeleton):
     """The official `--conv3fast` conv2d path (the baseline `modi bench` times) computes what `--conv3` does, on
-    every sub-motion, with truncation and style mixing (reference §3.0: same parameters, outputs equal)."""
+    every sub-motion, with truncation and style mixing (spec §3.0: same parameters, outputs equal)."""
     torch.manual_seed(3)
     if skeleton == "jasper":
         g = R.OfficialGenerator(H.JASPER_PARENTS, H.JASPER_FEET, R.OFFICIAL_CHANNELS)

@@ -3,7 +3,7 @@
 Oracles:
 - `model_format.forward_gathered` (written independently from docs/MODEL_FORMAT.md by the reference side) on the
   exported tensors vs our training Generator (float64: <= 1e-10 relative; float32 G_ema export: <= 1e-4 abs);
-- a dense masked implementation of the D convs written here from reference §4.1 (dense (O, C, Ja, Jb, U) weight
+- a dense masked implementation of the D convs written here from spec §4.1 (dense (O, C, Ja, Jb, U) weight
   with the official mask/scale), vs the gathered D layers (float64, <= 1e-10);
 - resume: the parameters after k more steps from a saved checkpoint equal those of the uninterrupted run exactly.
 Synthetic data keeps the test self-contained (< 1 min on 2 cores).
@@ -85,7 +85,7 @@ def test_generator_equals_forward_gathered_float64():
 
 
 def _dense_conv_ref(conv: EdgeConv, x: torch.Tensor, J_out: int) -> torch.Tensor:
-    """Dense masked official-style conv (reference §3.2/§4.1) built from the gathered edges: weight Wd (O, C, Ja, Jb, U)
+    """Dense masked official-style conv (spec §3.2/§4.1) built from the gathered edges: weight Wd (O, C, Ja, Jb, U)
     with Wd[o, c, j_out, i_in, u] = gathered[e, u, o, c]. x (B, C, J_in, T) -> (B, O, J_out, T')."""
     W = conv.effective_weight()
     E, U, O, C = W.shape

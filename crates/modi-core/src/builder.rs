@@ -9,7 +9,7 @@ use crate::rng::SplitMix64;
 /// Channels per level of the published model, coarse → fine.
 pub const OFFICIAL_CHANNELS: [usize; 5] = [256, 128, 64, 64, 32];
 
-/// The official 20-joint Mixamo "Jasper" skeleton (reference §1.3), offsets in cm.
+/// The official 20-joint Mixamo "Jasper" skeleton (spec §1.3), offsets in cm.
 pub fn jasper_skeleton() -> SkeletonMeta {
     let names = [
         "Hips", "Spine", "Spine1", "Spine2", "Neck", "Head", "LeftShoulder", "LeftArm", "LeftForeArm", "LeftHand",

@@ -1,5 +1,5 @@
 //! The MoDi encoder E (motion → W+) as stored in a model file: its metadata, its fixed sequence of plain skeletal
-//! convolutions, their weights, and the input frame masks (docs/MODEL_FORMAT.md §6, reference §4.2 and §11).
+//! convolutions, their weights, and the input frame masks (docs/MODEL_FORMAT.md §6, spec §4.2 and §11).
 //!
 //! E is the official `Discriminator` trunk with one keep conv per residual block, run from the finest level down to
 //! `stop_level`, then a two-layer EqualLinear predictor: normalised motion `(B, 4, J_L, T_L)` →
@@ -90,7 +90,7 @@ impl SkelConvSpec {
     }
 }
 
-/// An input frame mask, applied to the normalised motion before encoding (reference §11): the masked frames are set
+/// An input frame mask, applied to the normalised motion before encoding (spec §11): the masked frames are set
 /// to 0 (the dataset mean) in every channel of every entity.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum FrameMask {

@@ -1,7 +1,7 @@
 //! Skeleton hierarchy of MoDi: pooling levels and neighbour lists computed from a skeleton's parents and feet.
 //!
 //! This is the algorithm of the official `StaticData.calculate_all_pooling_levels` and
-//! `traits.neighbors_by_distance` (reference §1.4–1.5), including the global-position entity and one foot-contact
+//! `traits.neighbors_by_distance` (spec §1.4–1.5), including the global-position entity and one foot-contact
 //! entity per foot at every level. `python/modi_py/hierarchy.py` implements the same algorithm; a test checks both give
 //! identical lists. Entities of a level are ordered: skeletal entities (entity `i` is the edge whose child joint is
 //! `i`, entity 0 the root pseudo-edge), then the global-position entity, then the contacts.
@@ -99,7 +99,7 @@ fn pool_once(parents: &[i32]) -> (Vec<i32>, Vec<Vec<usize>>) {
     (coarse_parents, pool)
 }
 
-/// Distance-1 neighbour lists with the global-position and contact entities (reference §1.5).
+/// Distance-1 neighbour lists with the global-position and contact entities (spec §1.5).
 fn neighbour_lists(parents: &[i32], feet: &[usize]) -> Vec<Vec<usize>> {
     let n = parents.len();
     let glob = n;
@@ -197,7 +197,7 @@ pub fn build_hierarchy(parents: &[i32], feet: &[usize]) -> Result<Vec<LevelTopol
 mod tests {
     use super::*;
 
-    /// Jasper parents and feet (reference §1.3).
+    /// Jasper parents and feet (spec §1.3).
     pub const JASPER: [i32; 20] = [-1, 0, 1, 2, 3, 4, 3, 6, 7, 8, 3, 10, 11, 12, 0, 14, 15, 0, 17, 18];
 
     #[test]

@@ -1,5 +1,5 @@
 //! Latent requests shared by every backend: z / w / W+ inputs, style mixing at an inject index, and truncation
-//! toward a mean latent (reference §3.5), plus the [`Backend`] trait the CPU and GPU generators implement.
+//! toward a mean latent (spec §3.5), plus the [`Backend`] trait the CPU and GPU generators implement.
 //!
 //! Shapes: z and w are `(B, latent_dim)`, W+ is `(B, n_latent, latent_dim)`, all row-major f32.
 

@@ -15,7 +15,7 @@
 //! reads back at the same size for characters 0.4 to 2.7 m tall.
 //!
 //! Writing has two layouts: [`BvhLayout::Official`] reproduces the official MoDi export for the 20-joint Jasper
-//! skeleton (reference §2.4: 6 zero-offset dummies `Parent_Child` at the branching joints, rotations moved to the
+//! skeleton (spec §2.4: 6 zero-offset dummies `Parent_Child` at the branching joints, rotations moved to the
 //! parents, leaves as `End Site #name: Leaf`, ZYX channels, root `Xposition Yposition Zposition Zrotation Yrotation
 //! Xrotation`); [`BvhLayout::Generic`] writes any skeleton with dummies only where needed (see [`BranchMode`]) and
 //! every joint kept as a JOINT (leaves get a short End Site). Frame Time = 1 / fps. Both are exact (dummies).
@@ -733,7 +733,7 @@ pub struct BvhImportOptions {
     /// root may move in the edge representation; its transform is composed into the new root, so every kept
     /// joint stays exact, but the dropped root's own trajectory is not kept.
     pub joints: Option<Vec<String>>,
-    /// Names of the foot joints (must be kept); their contact labels use the official heuristic (reference §2.1).
+    /// Names of the foot joints (must be kept); their contact labels use the official heuristic (spec §2.1).
     pub feet: Vec<String>,
     /// Frame rate of the result; `None` = 1 / Frame Time.
     pub fps: Option<f32>,
@@ -1110,7 +1110,7 @@ pub fn bvh_convert(bvh: &Bvh, opts: &BvhImportOptions) -> Result<BvhConversion> 
     Ok(BvhConversion { skeleton, motion, report })
 }
 
-/// Contact labels by the official heuristic (reference §2.1), `(T, F)` 0/1: a foot is in contact at frame `t`
+/// Contact labels by the official heuristic (spec §2.1), `(T, F)` 0/1: a foot is in contact at frame `t`
 /// unless `|p(t+1) - p(t-1)| >= 0.05 · |offset(foot)|`; the first and last frames are in contact.
 pub fn official_contacts(skeleton: &Skeleton, motion: &Motion) -> Result<Vec<f32>> {
     let pos = crate::fk::fk_positions(skeleton, motion)?;

@@ -1,4 +1,4 @@
-//! Forward kinematics in the official MoDi edge semantics (reference §2.3):
+//! Forward kinematics in the official MoDi edge semantics (spec §2.3):
 //! `world_from_edge[0] = q[0]`, `world_from_edge[i] = world_from_edge[parent(i)] * q[i]`,
 //! `position[0] = root_position`, `position[i] = position[parent(i)] + world_from_edge[i] * offset[i]`.
 //! `world_from_edge[i]` is the world rotation of joint `parent(i)`'s frame as seen by the bone towards `i`

@@ -2,7 +2,7 @@
 //!
 //! Model tensors are **normalised `(B, 4, J, T)` float32 in C order, channel-major**: element `[b][k][j][t]` is at
 //! `((b * 4 + k) * J + j) * T + t`. Un-normalising is `raw[b][k][j][t] = x * std[j][k] + mean[j][k]` with the
-//! entity-major `(J, 4)` tables of the model file. Decoding (reference §2.2) then reads:
+//! entity-major `(J, 4)` tables of the model file. Decoding (spec §2.2) then reads:
 //! - entities `0..joints`: quaternions `(w, x, y, z)`, normalised here (the raw norm is kept in
 //!   [`Motion::quat_norms`] for statistics);
 //! - entity `joints`: the root velocity `(vx, vy, vz, 0)` in model units per frame; the root position is the
@@ -287,7 +287,7 @@ impl MotionCodec {
 
     /// Encode motions (all with the same frame count `T`) into a normalised `(B, 4, J, T)` channel-major tensor,
     /// the inverse of [`decode`](Self::decode): the root velocity is `v[0] = 0, v[t] = p[t] - p[t-1]` in model units
-    /// (the official data convention, reference §2.1: the first frame's position is dropped), contacts go to
+    /// (the official data convention, spec §2.1: the first frame's position is dropped), contacts go to
     /// channel 0 of the contact entities, all other channels are 0 before normalisation.
     pub fn encode(&self, motions: &[Motion]) -> Result<Vec<f32>> {
         let jn = self.layout.entities();

@@ -6,7 +6,7 @@
 //! the node of `p` gets it as its local rotation. When they differ (possible in generated data, and at the root when
 //! under-root edges differ) one dummy node `P_C` with zero translation is inserted between `p` and each
 //! child `c`; the dummy gets `q[c]`, the node of `p` gets identity (the root: `q[0]`). This is the official BVH
-//! layout (reference §2.4), and it makes exports exact.
+//! layout (spec §2.4), and it makes exports exact.
 
 use crate::motion::Motion;
 use crate::skeleton::Skeleton;

@@ -44,7 +44,7 @@ impl EntityLayout {
     }
 }
 
-/// The 20 joints of the official MoDi Mixamo ("Jasper") skeleton, reference §1.3, in entity order.
+/// The 20 joints of the official MoDi Mixamo ("Jasper") skeleton, spec §1.3, in entity order.
 pub const JASPER_JOINTS: [&str; 20] = [
     "Hips", "Spine", "Spine1", "Spine2", "Neck", "Head", "LeftShoulder", "LeftArm", "LeftForeArm", "LeftHand",
     "RightShoulder", "RightArm", "RightForeArm", "RightHand", "LeftUpLeg", "LeftLeg", "LeftFoot", "RightUpLeg",

@@ -39,7 +39,7 @@ fn official_layout_round_trip() {
     // a generated-like motion whose Spine2 children and under-root edges all differ
     let m = random_motion(&s, 32, 21);
     let text = bvh_string(&s, &m, &as_is()).unwrap();
-    // the official hierarchy: 21 JOINTs with the 6 dummies and 5 named End Sites (reference §2.4)
+    // the official hierarchy: 21 JOINTs with the 6 dummies and 5 named End Sites (spec §2.4)
     let bvh = Bvh::parse(&text, "x.bvh").unwrap();
     let joints: Vec<&str> = bvh.joints.iter().filter(|j| !j.end_site).map(|j| j.name.as_str()).collect();
     assert_eq!(

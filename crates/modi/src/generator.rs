@@ -83,7 +83,7 @@ impl Generator {
     }
 
     /// Encoder E: normalised motion `(B, 4, J, T)` (the layout `generate` returns) → W+ `(B, n_latent, latent_dim)`,
-    /// after zeroing the frames `mask` drops (reference §11). `G(E(x))` is `generate` on `Latents::WPlus` of it.
+    /// after zeroing the frames `mask` drops (spec §11). `G(E(x))` is `generate` on `Latents::WPlus` of it.
     pub fn encode(&mut self, motion: &[f32], batch: usize, mask: FrameMask) -> Result<Vec<f32>, GeneratorError> {
         Ok(self.backend.encode(motion, batch, mask)?)
     }

@@ -1,5 +1,5 @@
 //! Inversion of a user's motion through the encoder: `x → E(x) = W+ → G(W+)` (MoDi's encoder applications,
-//! reference §11), over a clip of any length.
+//! spec §11), over a clip of any length.
 //!
 //! Steps ([`motion_from_bvh`] / [`motion_from_normalised`], then [`invert`]):
 //! 1. **Mapping onto the model's skeleton** ([`motion_from_bvh`]). Every model joint is paired with a joint of the
@@ -16,7 +16,7 @@
 //!    root's children. Unpaired model joints follow their parent (identity local rotation) and are reported. The
 //!    root trajectory is scaled by the leg-length ratio (model leg / file leg).
 //! 2. **Frame rate**: the motion is resampled to the model's fps (slerp / lerp at `t · fps_in / fps_model`).
-//! 3. **Contacts**: recomputed on the model skeleton by the official heuristic (reference §2.1).
+//! 3. **Contacts**: recomputed on the model skeleton by the official heuristic (spec §2.1).
 //! 4. **Windows** ([`window_starts`]): windows of the model's `T` frames every `hop` frames (default `T / 2`), the
 //!    last one aligned to the clip's end. A clip shorter than `T` is padded to `T` by repeating its last frame
 //!    (zero root velocity), and [`Inversion::padded_from`] says so.

@@ -493,7 +493,7 @@ impl CpuGenerator {
     }
 
     /// `K[c][(j, o, t)] = Σ_{e=(j,i), u} W[e,u,o,c] · const[c][i][t+u−1]` for the first layer (a keep conv on the
-    /// constant input), so that its pre-demod output is `s · K` (reference §3.2: the style scales input channels).
+    /// constant input), so that its pre-demod output is `s · K` (spec §3.2: the style scales input channels).
     fn constant_response(model: &Model) -> Vec<f32> {
         let layer = &model.layers[0];
         let spec = &layer.spec;
