@@ -12,50 +12,8 @@ use std::collections::HashMap;
 use modi_core::encoder::{Encoder, FrameMask, SkelConvKind, SkelConvSpec, flat_size};
 use modi_core::latent::{GenerateError, validate_encode};
 
+use crate::params::{FLAG_BIAS_LRELU, FLAG_RESIDUAL, LINEAR_LRELU, LinearParams, SkelConvParams};
 use crate::{Dispatch, GpuError, GpuGenerator, Kernel, div_ceil, scratch, storage_f32, storage_u32, uniform_pod};
-
-/// Uniform block of `skel_conv.wgsl` (field for field its `Params`).
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub(crate) struct SkelConvParams {
-    pub c: u32,
-    pub o: u32,
-    pub o4: u32,
-    pub j_in: u32,
-    pub j_out: u32,
-    pub t_in: u32,
-    pub t_out: u32,
-    pub u: u32,
-    /// 0 keep / from-motion, 1 down (blur pad 2 + stride 2), 2 skip (blur pad 1 + stride 2).
-    pub mode: u32,
-    /// bit 0: bias + leaky ReLU; bit 1: residual `(y + res) / √2`.
-    pub flags: u32,
-    pub edge_base: u32,
-    pub _pad: u32,
-}
-
-/// `skel_conv.wgsl` flag: add the bias and apply leaky ReLU · √2.
-pub(crate) const FLAG_BIAS_LRELU: u32 = 1;
-/// `skel_conv.wgsl` flag: `(y + res) / √2`.
-pub(crate) const FLAG_RESIDUAL: u32 = 2;
-
-/// Uniform block of `linear.wgsl`.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub(crate) struct LinearParams {
-    pub rows: u32,
-    pub k: u32,
-    pub n: u32,
-    /// bit 0: PixelNorm of x; bit 1: leaky ReLU · √2.
-    pub flags: u32,
-    pub x_stride4: u32,
-    pub x_offset4: u32,
-    pub y_stride4: u32,
-    pub y_offset4: u32,
-}
-
-/// `linear.wgsl` flag: leaky ReLU · √2.
-pub(crate) const LINEAR_LRELU: u32 = 2;
 
 struct ConvBuffers {
     spec: SkelConvSpec,

@@ -29,6 +29,7 @@
 pub mod bench;
 mod encoder;
 mod pack;
+mod params;
 pub mod shaders;
 
 use std::collections::HashMap;
@@ -40,6 +41,10 @@ use modi_core::Model;
 use wgpu::util::DeviceExt;
 
 use pack::{PackedLayer, PackedModel};
+use params::{
+    COMPOSE_FROM_W, COMPOSE_FROM_WPLUS, ComposeParams, ConvParams, DEMOD_FULL, DEMOD_KEEP, DEMOD_RAW, DEMOD_UP, DemodParams, LinearParams,
+    StylesParams, ToMotionParams, mapping_params,
+};
 
 /// Largest number of motions processed by one pass through the network; larger batches are split into chunks
 /// (inside the same submission).
@@ -216,19 +221,6 @@ fn scratch(device: &wgpu::Device, label: &str, floats: usize) -> wgpu::Buffer {
     })
 }
 
-/// A uniform parameter block of u32 words (padded to a multiple of 4 words).
-fn uniform(device: &wgpu::Device, label: &str, words: &[u32]) -> wgpu::Buffer {
-    let mut w = words.to_vec();
-    while !w.len().is_multiple_of(4) || w.is_empty() {
-        w.push(0);
-    }
-    device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-        label: Some(label),
-        contents: bytemuck::cast_slice(&w),
-        usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-    })
-}
-
 /// A uniform block holding one `#[repr(C)]` parameter struct (typed twin of a WGSL `Params`).
 fn uniform_pod<T: bytemuck::Pod>(device: &wgpu::Device, label: &str, params: &T) -> wgpu::Buffer {
     device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
@@ -236,11 +228,6 @@ fn uniform_pod<T: bytemuck::Pod>(device: &wgpu::Device, label: &str, params: &T)
         contents: bytemuck::bytes_of(params),
         usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
     })
-}
-
-/// Parameters of mapping layer `k` for `rows` rows of size `d` (PixelNorm on layer 0, leaky ReLU everywhere).
-fn map_words(rows: usize, d: usize, k: usize) -> [u32; 8] {
-    [rows as u32, d as u32, d as u32, if k == 0 { 3 } else { 2 }, (d / 4) as u32, 0, 0, 0]
 }
 
 fn div_ceil(a: usize, b: usize) -> usize {
@@ -383,20 +370,21 @@ impl GpuGenerator {
                 let t = if up { l.t_in } else { l.t_out };
                 let variant = force_variant.unwrap_or_else(|| conv_variant(up, t, l.o, l.j_out, batch));
                 let (tb, ob) = (shaders::CONV[variant].frames, shaders::CONV[variant].channels);
-                let params = uniform(
+                let params = uniform_pod(
                     &self.device,
                     &l.name,
-                    &[
-                        l.c as u32,
-                        (l.o / 4) as u32,
-                        l.j_out as u32,
-                        l.j_in as u32,
-                        t as u32,
-                        (t / tb) as u32,
-                        x_bstride as u32,
-                        s_stride as u32,
-                        s_offset as u32,
-                    ],
+                    &ConvParams {
+                        c: l.c as u32,
+                        o4: (l.o / 4) as u32,
+                        j_out: l.j_out as u32,
+                        j_in: l.j_in as u32,
+                        t: t as u32,
+                        tblocks: (t / tb) as u32,
+                        x_bstride: x_bstride as u32,
+                        s_stride: s_stride as u32,
+                        s_offset: s_offset as u32,
+                        ..Default::default()
+                    },
                 );
                 let kernel = Kernel::Conv(variant);
                 let threads = if up { 3 } else { 1 } * l.o / ob * l.j_out * t / tb;
@@ -406,10 +394,19 @@ impl GpuGenerator {
                     bind: self.bind(kernel, &[&params, x, s, &wb.weight, &wb.table, pre]),
                     groups: (div_ceil(threads, 64) as u32, b),
                 });
-                let dp = uniform(
+                let dp = uniform_pod(
                     &self.device,
                     "demod",
-                    &[l.o as u32, l.j_out as u32, l.t_out as u32, up as u32, demod_flags, b, l.o_real as u32],
+                    &DemodParams {
+                        o: l.o as u32,
+                        j: l.j_out as u32,
+                        t: l.t_out as u32,
+                        mode: if up { DEMOD_UP } else { DEMOD_KEEP },
+                        flags: demod_flags,
+                        batch: b,
+                        o_real: l.o_real as u32,
+                        _p2: 0,
+                    },
                 );
                 v.push(Dispatch {
                     label: format!("{} (demod)", l.name),
@@ -426,20 +423,21 @@ impl GpuGenerator {
                     (0, 0)
                 };
                 let has_skip = skip.is_some() && l.level > 0;
-                let params = uniform(
+                let params = uniform_pod(
                     &self.device,
                     &l.name,
-                    &[
-                        l.c as u32,
-                        l.j_out as u32,
-                        l.t_out as u32,
-                        (l.t_out / 4) as u32,
-                        s_stride as u32,
-                        s_offset as u32,
-                        has_skip as u32,
-                        jc as u32,
-                        tc as u32,
-                    ],
+                    &ToMotionParams {
+                        c: l.c as u32,
+                        j: l.j_out as u32,
+                        t: l.t_out as u32,
+                        t4: (l.t_out / 4) as u32,
+                        s_stride: s_stride as u32,
+                        s_offset: s_offset as u32,
+                        has_skip: has_skip as u32,
+                        jc: jc as u32,
+                        tc: tc as u32,
+                        ..Default::default()
+                    },
                 );
                 let skip_buf = if has_skip { skip.expect("checked") } else { &self.weights.dummy };
                 v.push(Dispatch {
@@ -485,7 +483,7 @@ impl GpuGenerator {
         // Mapping, layer by layer: z -> m1 -> m2 -> ... -> latent_in. (A single fused dispatch keeping the rows in
         // workgroup memory was measured 1.4-2x slower on lavapipe: its workgroup-memory loads are slow.)
         let layers = p.mapping.len();
-        let map_params: Vec<wgpu::Buffer> = (0..layers).map(|k| uniform(dev, "mapping", &map_words(batch, d, k))).collect();
+        let map_params: Vec<wgpu::Buffer> = (0..layers).map(|k| uniform_pod(dev, "mapping", &mapping_params(batch, d, k))).collect();
         let mut mapping = Vec::new();
         for k in 0..layers {
             let src = if k == 0 { &z } else if (k - 1) % 2 == 0 { &m1 } else { &m2 };
@@ -498,7 +496,11 @@ impl GpuGenerator {
                 groups: (div_ceil(d / 4, 64) as u32, 0), // y set per call from the row count
             });
         }
-        let compose_params = uniform(dev, "compose", &[batch as u32, n as u32, (d / 4) as u32, 0, n as u32, 0, 0, 0]);
+        let compose_params = uniform_pod(
+            dev,
+            "compose",
+            &ComposeParams { batch: batch as u32, n_latent: n as u32, d4: (d / 4) as u32, mode: COMPOSE_FROM_W, inject: n as u32, ..Default::default() },
+        );
         let compose = Dispatch {
             label: "compose".into(),
             kernel: Kernel::Compose,
@@ -507,7 +509,11 @@ impl GpuGenerator {
         };
 
         let mut synth = Vec::new();
-        let sp = uniform(dev, "styles", &[batch as u32, n as u32, (d / 4) as u32, (p.s_total / 4) as u32]);
+        let sp = uniform_pod(
+            dev,
+            "styles",
+            &StylesParams { batch: batch as u32, n_latent: n as u32, d4: (d / 4) as u32, s4: (p.s_total / 4) as u32 },
+        );
         synth.push(Dispatch {
             label: "styles".into(),
             kernel: Kernel::Styles,
@@ -529,22 +535,33 @@ impl GpuGenerator {
                 LayerKind::Keep if cur.is_none() => {
                     // conv1 on the constant: pre = s · K (linear.wgsl), then demod.
                     let nk = l.o * l.j_out * l.t_out;
-                    let words = [batch as u32, l.c as u32, nk as u32, 0, (p.s_total / 4) as u32, (l.s_offset / 4) as u32, 0, 0];
-                    let lp = uniform(dev, "conv1", &words);
+                    let lp = uniform_pod(
+                        dev,
+                        "conv1",
+                        &LinearParams {
+                            rows: batch as u32,
+                            k: l.c as u32,
+                            n: nk as u32,
+                            flags: 0,
+                            x_stride4: (p.s_total / 4) as u32,
+                            x_offset4: (l.s_offset / 4) as u32,
+                            ..Default::default()
+                        },
+                    );
                     synth.push(Dispatch {
                         label: format!("{} (s·K)", l.name),
                         kernel: Kernel::Linear,
                         bind: self.bind(Kernel::Linear, &[&lp, &styles, &self.weights.conv1_k, &self.weights.conv1_zero, &pre]),
                         groups: (div_ceil(nk / 4, 64) as u32, div_ceil(batch, 4) as u32),
                     });
-                    let mut ds = self.layer_dispatches(li, batch, x, bstride, &styles, p.s_total, l.s_offset, &pre, &act_a, None, 1, None);
+                    let mut ds = self.layer_dispatches(li, batch, x, bstride, &styles, p.s_total, l.s_offset, &pre, &act_a, None, DEMOD_FULL, None);
                     synth.push(ds.pop().expect("demod dispatch"));
                     cur = Some(false);
                 }
                 LayerKind::Keep | LayerKind::Up => {
                     let next = !cur.unwrap_or(true);
                     let out = if next { &act_b } else { &act_a };
-                    synth.extend(self.layer_dispatches(li, batch, x, bstride, &styles, p.s_total, l.s_offset, &pre, out, None, 1, None));
+                    synth.extend(self.layer_dispatches(li, batch, x, bstride, &styles, p.s_total, l.s_offset, &pre, out, None, DEMOD_FULL, None));
                     cur = Some(next);
                 }
                 LayerKind::ToMotion => {
@@ -733,11 +750,19 @@ impl GpuGenerator {
                 debug_assert_eq!(plan.batch, cb);
                 let rows = if second { 2 * cb } else { cb };
                 for (k, pbuf) in plan.map_params.iter().enumerate() {
-                    g.queue.write_buffer(pbuf, 0, bytemuck::cast_slice(&map_words(rows, d, k)));
+                    g.queue.write_buffer(pbuf, 0, bytemuck::bytes_of(&mapping_params(rows, d, k)));
                 }
-                let cp: [u32; 8] =
-                    [cb as u32, n as u32, (d / 4) as u32, wplus_mode as u32, inject as u32, truncate, psi.to_bits(), 0];
-                g.queue.write_buffer(&plan.compose_params, 0, bytemuck::cast_slice(&cp));
+                let cp = ComposeParams {
+                    batch: cb as u32,
+                    n_latent: n as u32,
+                    d4: (d / 4) as u32,
+                    mode: if wplus_mode { COMPOSE_FROM_WPLUS } else { COMPOSE_FROM_W },
+                    inject: inject as u32,
+                    truncate,
+                    psi,
+                    _pad: 0,
+                };
+                g.queue.write_buffer(&plan.compose_params, 0, bytemuck::bytes_of(&cp));
                 let fb = 4u64;
                 if wplus_mode {
                     enc.copy_buffer_to_buffer(&upload_buf, (start * n * d) as u64 * fb, &plan.latent_in, 0, (cb * n * d) as u64 * fb);
@@ -860,7 +885,7 @@ impl GpuGenerator {
             for &cb in &sizes {
                 let plan = &g.plans[&cb];
                 for (k, pbuf) in plan.map_params.iter().enumerate() {
-                    g.queue.write_buffer(pbuf, 0, bytemuck::cast_slice(&map_words(cb, d, k)));
+                    g.queue.write_buffer(pbuf, 0, bytemuck::bytes_of(&mapping_params(cb, d, k)));
                 }
                 enc.copy_buffer_to_buffer(&upload, (start * d * 4) as u64, &plan.z, 0, (cb * d * 4) as u64);
                 {
@@ -903,7 +928,11 @@ impl GpuGenerator {
         let all = self.scoped(|g| {
             let wp = storage_f32(&g.device, "op wplus", wplus);
             let s = scratch(&g.device, "op styles", batch * s_total);
-            let sp = uniform(&g.device, "styles", &[batch as u32, n as u32, (d / 4) as u32, (s_total / 4) as u32]);
+            let sp = uniform_pod(
+                &g.device,
+                "styles",
+                &StylesParams { batch: batch as u32, n_latent: n as u32, d4: (d / 4) as u32, s4: (s_total / 4) as u32 },
+            );
             let w = &g.weights;
             let disp = Dispatch {
                 label: "styles".into(),
@@ -959,9 +988,9 @@ impl GpuGenerator {
             let pre = scratch(&g.device, "op pre", batch * pre_floats(&l));
             let raw = scratch(&g.device, "op raw", batch * out_len);
             let out = scratch(&g.device, "op out", batch * out_len);
-            let mut disp = g.layer_dispatches(li, batch, &x, in_len, &s, l.c, 0, &pre, &out, None, 1, variant);
+            let mut disp = g.layer_dispatches(li, batch, &x, in_len, &s, l.c, 0, &pre, &out, None, DEMOD_FULL, variant);
             // A second demod pass in raw mode gives the pre-demod tensor (for up: after the blur).
-            let raw_pass = g.layer_dispatches(li, batch, &x, in_len, &s, l.c, 0, &pre, &raw, None, 0, variant);
+            let raw_pass = g.layer_dispatches(li, batch, &x, in_len, &s, l.c, 0, &pre, &raw, None, DEMOD_RAW, variant);
             disp.push(raw_pass.into_iter().nth(1).expect("demod dispatch"));
             let mut r = g.run_ops(&disp, &[(&raw, batch * out_len), (&out, batch * out_len)])?;
             let o = r.pop().expect("two outputs");
@@ -1002,7 +1031,7 @@ impl GpuGenerator {
             let s = storage_f32(&g.device, "op s", &style);
             let sk = skip.map(|v| storage_f32(&g.device, "op skip", v));
             let out = scratch(&g.device, "op out", batch * out_len);
-            let disp = g.layer_dispatches(li, batch, &x, in_len, &s, l.c, 0, &g.weights.dummy, &out, sk.as_ref(), 1, None);
+            let disp = g.layer_dispatches(li, batch, &x, in_len, &s, l.c, 0, &g.weights.dummy, &out, sk.as_ref(), DEMOD_FULL, None);
             g.run_ops(&disp, &[(&out, batch * out_len)]).map(|mut v| v.remove(0))
         })
     }
