@@ -36,6 +36,8 @@ pub enum HierarchyError {
     BadFoot(usize),
     #[error("skeleton needs at least 3 joints, found {0}")]
     TooSmall(usize),
+    #[error("foot joint indices must be distinct and ascending (contact k belongs to the k-th smallest foot, as in the official code), found {0:?}")]
+    UnsortedFeet(Vec<usize>),
 }
 
 /// One level of skeletal pooling: coarse parents and, for each coarse skeletal entity, its fine skeletal entities.
@@ -145,6 +147,9 @@ pub fn build_hierarchy(parents: &[i32], feet: &[usize]) -> Result<Vec<LevelTopol
     if let Some(&f) = feet.iter().find(|&&f| f == 0 || f >= parents.len()) {
         return Err(HierarchyError::BadFoot(f));
     }
+    if feet.windows(2).any(|w| w[0] >= w[1]) {
+        return Err(HierarchyError::UnsortedFeet(feet.to_vec()));
+    }
     // Fine to coarse: (parents, feet, skeletal pool map into the finer level).
     let mut skel: Vec<(Vec<i32>, Vec<usize>, Option<Vec<Vec<usize>>>)> = vec![(parents.to_vec(), feet.to_vec(), None)];
     while skel.last().expect("non-empty").0.len() > 2 {
@@ -158,6 +163,9 @@ pub fn build_hierarchy(parents: &[i32], feet: &[usize]) -> Result<Vec<LevelTopol
                 }
             }
         }
+        // ascending, as the official `StaticData.foot_indexes` (and python/modi_py/hierarchy.py): pooling can put a
+        // later fine foot into an earlier coarse entity
+        coarse_feet.sort_unstable();
         let last = skel.len() - 1;
         skel[last].2 = Some(pool);
         skel.push((coarse_parents, coarse_feet, None));
@@ -199,6 +207,22 @@ mod tests {
 
     /// Jasper parents and feet (spec §1.3).
     pub const JASPER: [i32; 20] = [-1, 0, 1, 2, 3, 4, 3, 6, 7, 8, 3, 10, 11, 12, 0, 14, 15, 0, 17, 18];
+
+    #[test]
+    fn feet_stay_ascending_at_every_level() {
+        // expected: python/modi_py/hierarchy.py (coarse -> fine), which follows the official ascending
+        // `foot_indexes`; fine feet [1, 2] of the first skeleton once came out as [2, 1] one level up
+        let cases: [(&[i32], &[usize], &[&[usize]]); 2] = [
+            (&[-1, 0, 0, 2, 1], &[1, 2], &[&[1], &[1, 2], &[1, 2]]),
+            (&[-1, 0, 1, 0, 3, 0, 5, 2], &[2, 4, 6], &[&[1], &[1, 2, 3], &[2, 4, 6]]),
+        ];
+        for (parents, feet, want) in cases {
+            let got: Vec<Vec<usize>> = build_hierarchy(parents, feet).unwrap().into_iter().map(|l| l.foot_entities).collect();
+            assert_eq!(got, want.iter().map(|w| w.to_vec()).collect::<Vec<_>>(), "{parents:?} feet {feet:?}");
+        }
+        assert!(matches!(build_hierarchy(&[-1, 0, 1, 0, 3], &[4, 2]), Err(HierarchyError::UnsortedFeet(_))));
+        assert!(matches!(build_hierarchy(&[-1, 0, 1, 0, 3], &[2, 2]), Err(HierarchyError::UnsortedFeet(_))));
+    }
 
     #[test]
     fn jasper_matches_the_verified_table() {
