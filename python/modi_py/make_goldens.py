@@ -59,6 +59,7 @@ BATCH = 3
 PSI = 0.7
 INJECT = 5
 Z_SEED, Z2_SEED, MEAN_SEED, MEAN_COUNT = 7, 100, 1000, 256
+ROWS_SEED = 500  # z of the all-rows-differ W+ case: seeds 500 .. 500 + B * n_latent - 1
 
 
 def _bandai_offsets(parents) -> np.ndarray:
@@ -109,6 +110,14 @@ def forward_case(g64, meta) -> dict:
         m_out, _ = g64([z, z2], inject_index=INJECT)
         out.update({"mix.z2": z2, "mix.inject_index": torch.tensor([float(INJECT)], dtype=torch.float64),
                     "mix.output": m_out})
+        # a W+ whose rows all differ (each the mapping of its own z): tells which row each layer reads; with the
+        # values of every sub-motion (coarse -> fine)
+        n = meta["n_latent"]
+        zr = torch.from_numpy(rng.z_for_seeds(ROWS_SEED, BATCH * n, D)).double()
+        wp = g64.style(zr).reshape(BATCH, n, D)
+        subs, _ = g64([wp], input_is_latent=True, return_sub_motions=True)
+        out.update({"rows.wplus": wp, "rows.output": subs[-1]})
+        out.update({f"rows.sub.{l}": m for l, m in enumerate(subs)})
     return out
 
 
@@ -154,13 +163,15 @@ def write_case(cfg: dict, out_dir: str) -> dict:
     # one metadata key only: safetensors serialises the metadata map in hash order (bytes would not be stable)
     md = {"golden": json.dumps({"description": desc, "model": os.path.basename(model_p), "batch": BATCH,
                                 "psi": PSI, "inject_index": INJECT, "z_seed": Z_SEED, "z2_seed": Z2_SEED,
+                                "rows_seed": ROWS_SEED,
                                 "mean_latent_seeds": [MEAN_SEED, MEAN_COUNT]}, sort_keys=True)}
     _save_atomic(fwd_p, {k: v for k, v in arrays.items() if not _is_layer_tensor(k)}, md)
     _save_atomic(lay_p, {k: v for k, v in arrays.items() if _is_layer_tensor(k)}, md)
     # sanity: our gathered forward on the stored float32 model (in float64) reproduces the goldens
     with torch.no_grad():
         ours, _ = mf.forward_gathered(tensors, meta, gold["wplus"], dtype=torch.float64)
-    err = (ours - gold["output"]).abs().max().item()
+        ours_rows, _ = mf.forward_gathered(tensors, meta, gold["rows.wplus"], dtype=torch.float64)
+    err = max((ours - gold["output"]).abs().max().item(), (ours_rows - gold["rows.output"]).abs().max().item())
     sizes = {p: os.path.getsize(p) for p in (model_p, fwd_p, lay_p)}
     for p, s in sizes.items():
         if s >= MAX_BYTES:

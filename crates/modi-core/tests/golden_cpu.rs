@@ -90,6 +90,16 @@ fn run_golden_with(model_file: &str, forward_file: &str, isa: Isa) {
     check("full network from z", &full.motion, t("output"), &mut worst);
     check("W+ used", &full.wplus, t("wplus"), &mut worst);
     assert_eq!(full.sub_motions.len(), model.meta.levels.len());
+    for (l, sub) in full.sub_motions.iter().enumerate() {
+        check(&format!("sub-motion {l}"), sub, t(&format!("to_motion.{l}.output")), &mut worst);
+    }
+    // a W+ whose 14 rows all differ: a layer reading the wrong row cannot pass
+    let rows = run(&mut g, Latents::WPlus(t("rows.wplus").clone()), None);
+    check("distinct W+ rows: output", &rows.motion, t("rows.output"), &mut worst);
+    for (l, sub) in rows.sub_motions.iter().enumerate() {
+        check(&format!("distinct W+ rows: sub-motion {l}"), sub, t(&format!("rows.sub.{l}")), &mut worst);
+    }
+    assert!(max_abs(t("rows.output"), t("output")) > 0.1, "the distinct-rows case differs from the broadcast one");
     let from_wplus = run(&mut g, Latents::WPlus(t("wplus").clone()), None);
     check("full network from W+", &from_wplus.motion, t("output"), &mut worst);
     let trunc = Truncation { psi: t("trunc.psi")[0], mean: t("trunc.mean_latent").clone() };

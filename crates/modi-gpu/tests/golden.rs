@@ -76,6 +76,13 @@ fn check_tag(tag: &str) {
     }
     let e = common::max_rel(&syn.wplus, &get(&f, "wplus"));
     assert!(e <= 1e-4, "{tag} wplus: rel error {e}");
+    // A W+ whose rows all differ: a layer reading the wrong row cannot pass.
+    let req = Request { latents: Latents::WPlus(get(&f, "rows.wplus")), batch: b, truncation: None, sub_motions: true };
+    let rows = gpu.generate(&req).unwrap();
+    out_check("rows.output", &rows.motion, &get(&f, "rows.output"));
+    for (l, sub) in rows.sub_motions.iter().enumerate() {
+        out_check(&format!("rows.sub.{l}"), sub, &get(&f, &format!("rows.sub.{l}")));
+    }
     // Truncation and mixing.
     let trunc = Truncation { psi: get(&f, "trunc.psi")[0], mean: get(&f, "trunc.mean_latent") };
     let req = Request { latents: Latents::Z { z: z.clone(), mix: None }, batch: b, truncation: Some(trunc), sub_motions: false };
