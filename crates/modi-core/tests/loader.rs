@@ -96,7 +96,7 @@ fn metadata_that_contradicts_the_skeleton_is_rejected() {
     let err = Model::from_bytes(&bytes, "meta.safetensors").unwrap_err();
     let text = err.to_string();
     assert!(text.contains("levels[2]: topology differs"), "{text}");
-    assert!(text.contains("normalisation: std must be finite and > 0"), "{text}");
+    assert!(text.contains("normalisation: std must be finite, > 0 and at most 1e6"), "{text}");
     assert!(text.contains("n_latent is 13, expected 3 * (levels - 1) + 2 = 14"), "{text}");
     let bytes = rewrite(&m, |_, s, v| Some((s, v)), false, Some("{\"format\": 3".into()));
     assert!(matches!(Model::from_bytes(&bytes, "x").unwrap_err(), ModelError::BadMetadata { .. }));
