@@ -97,7 +97,7 @@ pub struct Paths {
     pub latent: String,
     /// A character to preview and export the motion on (`.glb` with a skin).
     pub rig: String,
-    /// A motion file to invert into latent A (`.bvh` or normalised `.npy`).
+    /// A motion file to invert into latent A (`.bvh`, `.glb` with an animation, or normalised `.npy`).
     pub invert: String,
 }
 
@@ -320,7 +320,7 @@ impl AppState {
         }
     }
 
-    /// Inverts a motion file (`.bvh` or normalised `.npy`) with the model's encoder; the first window's W+ becomes
+    /// Inverts a motion file (`.bvh`, `.glb` (its first animation) or normalised `.npy`) with the model's encoder; the first window's W+ becomes
     /// latent A (ψ set to 1), to scrub, mix and interpolate with samples.
     pub fn invert_into_a(&mut self, path: &Path) {
         let Some(m) = &self.model else {

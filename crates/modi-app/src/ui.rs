@@ -543,11 +543,11 @@ fn info_panel(ui: &mut egui::Ui, state: &mut AppState, actions: &mut Vec<Action>
         }
     });
     latent_file_row(ui, state, actions);
-    ui.label("motion to invert (.bvh, normalised .npy)");
+    ui.label("motion to invert (.bvh, .glb, normalised .npy)");
     ui.horizontal(|ui| {
         ui.add(egui::TextEdit::singleline(&mut state.paths.invert).desired_width(170.0).hint_text("path/to/mocap.bvh"));
         if ui.button("browse").clicked() {
-            match pick_file(false, &[("BVH", &["bvh"]), ("NumPy", &["npy"])]) {
+            match pick_file(false, &[("BVH", &["bvh"]), ("glTF binary (first animation)", &["glb"]), ("NumPy", &["npy"])]) {
                 Some(p) => state.paths.invert = p.display().to_string(),
                 None => state.info(NO_FILE),
             }

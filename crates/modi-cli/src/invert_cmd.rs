@@ -29,12 +29,12 @@ pub struct InvertArgs {
     /// Model file with an encoder; the embedded default model when omitted.
     #[arg(long)]
     pub model: Option<PathBuf>,
-    /// The motion: a .bvh (any skeleton: mapped onto the model's by joint names / humanoid roles), or a normalised
-    /// (1, 4, J, N) / (4, J, N) float32 .npy on the model's skeleton at its fps (any N >= 1). .glb animations are
-    /// not read yet.
+    /// The motion: a .bvh or a .glb with an animation (any skeleton: mapped onto the model's by joint names /
+    /// humanoid roles; a .glb is sampled at the model's fps in its scene space, metres, +Y up), or a normalised
+    /// (1, 4, J, N) / (4, J, N) float32 .npy on the model's skeleton at its fps (any N >= 1).
     #[arg(long)]
     pub input: PathBuf,
-    /// JSON object {"model joint": "file joint"} overriding the automatic pairing of a .bvh input.
+    /// JSON object {"model joint": "file joint"} overriding the automatic pairing of a .bvh / .glb input.
     #[arg(long)]
     pub map: Option<PathBuf>,
     /// Output folder (created if missing): STEM.wplus.npy, STEM.target.npy, STEM.recon.npy, the reconstruction
@@ -44,18 +44,22 @@ pub struct InvertArgs {
     /// Format of the stitched reconstruction.
     #[arg(long, value_enum, default_value_t = InvertFormat::Glb)]
     pub format: InvertFormat,
+    /// .glb input: the animation to read, by name or index (default: the first; the file's list is printed).
+    #[arg(long, value_name = "NAME|INDEX")]
+    pub animation: Option<String>,
     /// Frame rate of the .bvh input, overriding its Frame Time (official MoDi BVHs are 30 fps but claim 24).
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..=10_000))]
     pub fps: Option<u32>,
     /// Frames between window starts (1..=T; default T / 2).
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..=65_536))]
     pub hop: Option<u32>,
-    /// BVH input: length unit of the file (auto guesses from the rest pose's size and prints the choice).
+    /// Length unit of the input (auto: a .bvh's is guessed from its rest pose's size and printed; a .glb is in metres).
     #[arg(long, value_enum, default_value_t = UnitArg::Auto)]
     pub unit: UnitArg,
-    /// BVH input: up axis of the file (auto prints the choice).
+    /// Up axis of the input (auto: a .bvh's is guessed and printed; a .glb is +Y up).
     #[arg(long, value_enum, default_value_t = UpArg::Auto)]
     pub up: UpArg,
+    /// Where the encoder and the generator run (auto: a hardware GPU if there is one, else the CPU).
     #[arg(long, value_enum, default_value_t = BackendArg::Auto)]
     pub backend: BackendArg,
     #[command(flatten)]
@@ -119,7 +123,10 @@ pub fn invert(a: InvertArgs) -> Result<()> {
     }
     // the input, mapped onto the model's skeleton at its fps
     if a.map.is_some() && kind == invert::MotionFile::Npy {
-        bail!("--map applies to .bvh input; {file} is already on the model's skeleton");
+        bail!("--map applies to .bvh / .glb input; {file} is already on the model's skeleton");
+    }
+    if a.animation.is_some() && kind != invert::MotionFile::Glb {
+        bail!("--animation applies to .glb input; {file} is not a .glb");
     }
     let opts = MapOptions {
         map: match &a.map {
@@ -129,6 +136,7 @@ pub fn invert(a: InvertArgs) -> Result<()> {
         unit: a.unit.into(),
         up: a.up.into(),
         fps: a.fps.map(f64::from),
+        animation: a.animation.clone(),
     };
     let (motion, mapping) = invert::motion_from_file(&meta, &a.input, &opts)?;
     for line in mapping.iter().flat_map(|m| &m.messages) {

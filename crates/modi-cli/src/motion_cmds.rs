@@ -492,6 +492,7 @@ pub struct ExportArgs {
     /// Raw generator output (B, 4, J, T) .npy, or a .bvh file.
     #[arg(long)]
     pub input: PathBuf,
+    /// Output format.
     #[arg(long, value_enum)]
     pub format: ExportFormat,
     /// Output file (for bvh with B > 1: NAME_k.bvh).

@@ -1,7 +1,8 @@
 //! `modi invert` end to end (issue 12, part 4), on `tests/golden/model_small_encoder.safetensors` (Jasper
 //! skeleton, random encoder, fps 30, T = 64): the files and their shapes, target.npy against the BVH's own FK,
 //! recon.npy against `generate --wplus`, the JSON report recomputed here, windowing / stitching of long and short
-//! clips, a CMU BVH retargeted (bone directions exact), and bad inputs (exit 2, file named, nothing written).
+//! clips, a CMU BVH retargeted (bone directions exact), glTF animations (our own export read back to the motion's
+//! FK; a real character's clip chosen by name), and bad inputs (exit 2, file named, nothing written).
 //!
 //! BVH fixtures come from `$MODI_DATA_DIR/fixtures` (skipped loudly without it; a failure under CI).
 
@@ -374,11 +375,15 @@ fn bad_inputs_exit_2_name_the_file_and_write_nothing() {
     std::fs::write(&txt, "hello").unwrap();
     let err = run(&txt, &model_path(), "txt");
     assert!(err.contains("motion.txt") && err.contains("unsupported"), "{err}");
-    // glTF animations are not read yet: said so
+    // a truncated .glb, and a .gltf (JSON with separate buffers, not read)
     let glb = dir.path().join("char.glb");
     std::fs::write(&glb, b"glTF").unwrap();
     let err = run(&glb, &model_path(), "glb");
-    assert!(err.contains("char.glb") && err.contains("not supported"), "{err}");
+    assert!(err.contains("char.glb") && err.contains("version"), "{err}");
+    let gltf = dir.path().join("char.gltf");
+    std::fs::write(&gltf, b"{}").unwrap();
+    let err = run(&gltf, &model_path(), "gltf");
+    assert!(err.contains("char.gltf") && err.contains("binary glTF (.glb)"), "{err}");
     // wrong npy shape (J = 5)
     let bad = dir.path().join("bad.npy");
     npy::write(&bad, &[1, k, 5, t], &vec![0.0; k * 5 * t]).unwrap();
@@ -436,4 +441,90 @@ fn retarget_keeps_the_file_bone_directions() {
     eprintln!("retarget bone directions: worst {worst:.4}° over {checked} bones x frames");
     assert!(checked >= 120 * 12, "{checked}");
     assert!(worst < 0.05, "bone directions within 0.05°, worst {worst}°");
+}
+
+#[test]
+fn glb_animations_are_read_and_inverted() {
+    let m = model();
+    let [_, _, t] = m.meta.motion_shape();
+    let dir = tempfile::tempdir().unwrap();
+    // a generated motion exported as a skinned glb, read back by `invert`: with the data's rest pose (--rest raw)
+    // the rotations are read by name, exactly; with the default standing T-pose the rest poses differ, so the
+    // clip is retargeted bone by bone (bone directions exact)
+    // a smooth motion in the data's convention (identity rotations on the bones under the root, as the training
+    // data and real mocap; the retargeting keeps that convention)
+    let skeleton = mm::skeleton_of(&m.meta).unwrap();
+    let codec = mm::codec_of(&m.meta, &skeleton).unwrap();
+    let (mut rot, mut root) = (Vec::new(), Vec::new());
+    for f in 0..t {
+        let ph = f as f32 * 0.15;
+        for i in 0..skeleton.len() {
+            let a = 0.3 * (ph + i as f32).sin();
+            let under_root = skeleton.parents[i] == 0;
+            rot.push(if under_root { glam::Quat::IDENTITY } else { glam::Quat::from_euler(glam::EulerRot::XYZ, a, 0.5 * a, 0.2 * a) });
+        }
+        root.push(glam::Vec3::new(0.1 * ph.sin(), 0.9 + 0.02 * ph.cos(), 0.03 * f as f32));
+    }
+    let motion = Motion::new(rot, root, Vec::new(), skeleton.foot_joints.len()).unwrap();
+    let g = dir.path().join("gen.npy");
+    let [k, j, _] = m.meta.motion_shape();
+    npy::write(&g, &[1, k, j, t], &codec.encode(&[motion]).unwrap()).unwrap();
+    let src = npy::read(&g).unwrap();
+    let (skeleton, ms) = mm::decode(&m.meta, &src.data, 1).unwrap();
+    let n = skeleton.len();
+    for (rest, method, tol_mm) in [("raw", "names", 1.0f32), ("standing", "retarget", 1.0)] {
+        // the oracle: FK of the generated motion in the export's world frame (exporter's own `to_world`)
+        let pose = if rest == "raw" { mm::RestPose::Raw } else { mm::RestPose::Standing };
+        let (wsk, wm) = mm::pose::to_world(&skeleton, &[&ms[0]], pose, mm::Ground::LowestFoot).unwrap();
+        let ps = mm::fk_positions(&wsk, &wm[0]).unwrap();
+        let glb = dir.path().join(format!("gen_{rest}.glb"));
+        ok(&["export", "--model", &model_path(), "--input", s(&g), "--format", "glb", "--rest", rest, "--out", s(&glb)]);
+        let out = dir.path().join(format!("out_{rest}"));
+        let (_, stderr) = ok(&["invert", "--model", &model_path(), "--input", s(&glb), "--out-dir", s(&out), "--format", "npy", "--backend", "cpu"]);
+        eprintln!("{stderr}");
+        assert!(stderr.contains("sampled at 30 fps to 64 frames"), "{stderr}");
+        let stem = format!("gen_{rest}");
+        let r = report(&out, &stem);
+        assert_eq!(r["mapping"]["method"], method, "--rest {rest}");
+        assert_eq!(r["frames"], 64);
+        // relative to the first root position (a window's decoded root starts at the origin)
+        let target = npy::read(&out.join(format!("{stem}.target.npy"))).unwrap();
+        let (_, mt) = mm::decode(&m.meta, &target.data, 1).unwrap();
+        let pt = mm::fk_positions(&skeleton, &mt[0]).unwrap();
+        let mut worst = 0.0f32;
+        for f in 0..t {
+            for i in 0..n {
+                worst = worst.max(((ps[f * n + i] - ps[0]) - (pt[f * n + i] - pt[0])).length());
+            }
+        }
+        eprintln!("--rest {rest}: glb read back ({method}) vs the generated motion's FK: worst {:.3} mm", worst * 1e3);
+        assert!(worst * 1e3 < tol_mm, "--rest {rest}: the glb reads back to the generated motion within {tol_mm} mm, worst {:.3} mm", worst * 1e3);
+        check_report_numbers(&out, &stem);
+        check_recon_is_generate(&out, &stem);
+    }
+
+    // a real character's clip, chosen by name; wrong choices exit 2 naming the file
+    let Some(rigs) = fixture("../rigs/RobotExpressive.glb") else { return };
+    let out = dir.path().join("robot");
+    let (_, stderr) = ok(&[
+        "invert", "--model", &model_path(), "--input", s(&rigs), "--animation", "Walking", "--out-dir", s(&out), "--format", "bvh", "--backend", "cpu",
+    ]);
+    eprintln!("{stderr}");
+    assert!(stderr.contains("read \"Walking\""), "{stderr}");
+    let r = report(&out, "RobotExpressive");
+    assert_eq!(r["mapping"]["method"], "retarget");
+    let paired = r["mapping"]["pairs"].as_array().unwrap().iter().filter(|p| !p["source"].is_null()).count();
+    assert!(paired >= 14, "most joints of the model find a robot partner: {}", r["mapping"]["pairs"]);
+    check_report_numbers(&out, "RobotExpressive");
+    let bad_out = dir.path().join("bad");
+    let (code, _, err) = modi(&["invert", "--model", &model_path(), "--input", s(&rigs), "--animation", "Moonwalk", "--out-dir", s(&bad_out)]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("RobotExpressive.glb") && err.contains("no animation \"Moonwalk\"") && err.contains("\"Walking\""), "{err}");
+    let (code, _, err) = modi(&["invert", "--model", &model_path(), "--input", s(&rigs), "--fps", "24", "--out-dir", s(&bad_out)]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("--fps"), "{err}");
+    let (code, _, err) = modi(&["invert", "--model", &model_path(), "--input", s(&g), "--animation", "Walking", "--out-dir", s(&bad_out)]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("--animation applies to .glb"), "{err}");
+    assert!(!bad_out.exists(), "nothing written for bad choices");
 }

@@ -7,6 +7,7 @@
 //!   labels `(T, F)`) and [`MotionCodec`] decoding / encoding normalised `(B, 4, J, T)` channel-major tensors.
 //! - [`fk`]: forward kinematics in the official edge semantics.
 //! - [`gltf`]: glTF 2.0 export (skinned capsule preview or animation only, several clips, crowds).
+//! - [`gltf_anim`]: a glTF animation (`.glb`) read as a [`bvh::Bvh`] in the file's joints (for `invert`).
 //! - [`bvh`]: BVH parsing, writing (official MoDi layout and a generic one) and conversion to the edge
 //!   representation.
 //! - [`pose`]: the world frame of exports: characters on the floor ([`Ground`]) and a standing rest pose
@@ -22,6 +23,7 @@ pub mod bvh;
 pub mod error;
 pub mod fk;
 pub mod gltf;
+pub mod gltf_anim;
 pub mod humanoid;
 pub mod io;
 pub mod motion;

@@ -110,16 +110,16 @@ impl RetargetReport {
 }
 
 /// A parsed binary glTF: its JSON and BIN chunk.
-struct Glb {
-    json: Value,
-    bin: Vec<u8>,
+pub(crate) struct Glb {
+    pub(crate) json: Value,
+    pub(crate) bin: Vec<u8>,
 }
 
-fn bad(file: &str, msg: impl std::fmt::Display) -> MotionError {
+pub(crate) fn bad(file: &str, msg: impl std::fmt::Display) -> MotionError {
     MotionError::Invalid(format!("{file}: {msg}"))
 }
 
-fn parse_glb(bytes: &[u8], file: &str) -> Result<Glb> {
+pub(crate) fn parse_glb(bytes: &[u8], file: &str) -> Result<Glb> {
     let u32_at = |o: usize| -> Option<u32> { bytes.get(o..o + 4).map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]])) };
     if u32_at(0) != Some(0x4654_6C67) {
         return Err(bad(file, "not a binary glTF (.glb): the file does not start with the magic \"glTF\""));
@@ -150,18 +150,18 @@ fn parse_glb(bytes: &[u8], file: &str) -> Result<Glb> {
 }
 
 /// The rig's node tree at rest.
-struct RigNodes {
-    names: Vec<String>,
-    parent: Vec<Option<usize>>,
+pub(crate) struct RigNodes {
+    pub(crate) names: Vec<String>,
+    pub(crate) parent: Vec<Option<usize>>,
     /// Rest local TRS.
-    t: Vec<Vec3>,
-    r: Vec<Quat>,
-    s: Vec<Vec3>,
+    pub(crate) t: Vec<Vec3>,
+    pub(crate) r: Vec<Quat>,
+    pub(crate) s: Vec<Vec3>,
     /// Nodes in parents-before-children order.
-    order: Vec<usize>,
+    pub(crate) order: Vec<usize>,
 }
 
-fn read_nodes(json: &Value, file: &str) -> Result<RigNodes> {
+pub(crate) fn read_nodes(json: &Value, file: &str) -> Result<RigNodes> {
     let nodes = json["nodes"].as_array().ok_or_else(|| bad(file, "no nodes"))?;
     let n = nodes.len();
     let mut parent = vec![None; n];

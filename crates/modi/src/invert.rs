@@ -6,7 +6,8 @@
 //!    file, in this order: an explicit map (`model joint -> file joint`), the same name, the same name after
 //!    normalising (case, a `prefix:` such as `mixamorig:`, non-alphanumerics), then the same humanoid role
 //!    ([`crate::motion::humanoid::classify`]: Mixamo, CMU, Bandai, Unity/Unreal/VRM-style names). When every model
-//!    joint is paired *by name*, the file is read onto those joints with [`bvh::select_joints`] (exact: rotations of
+//!    joint is paired *by name* and the file's rest pose has the model's bone directions (within 1°), the file is
+//!    read onto those joints with [`bvh::select_joints`] (exact: rotations of
 //!    zero-offset dummies such as the official layout's `Spine2_Neck` are composed in). Otherwise the motion is
 //!    retargeted bone by bone: model bone `p → i` gets the world rotation of the file joint paired with `p`, after
 //!    a rest-pose correction that turns the model bone onto the file's rest chain `pair(p) → pair(i)`, and then the
@@ -127,13 +128,16 @@ pub struct MapOptions {
     /// Length unit / up axis of the file.
     pub unit: mm::bvh::BvhUnit,
     pub up: mm::bvh::BvhUp,
-    /// The file's frame rate, overriding its Frame Time (e.g. 30 for official MoDi BVHs that claim 24).
+    /// The file's frame rate, overriding its Frame Time (e.g. 30 for official MoDi BVHs that claim 24). BVH only:
+    /// a glTF animation is sampled at the model's fps.
     pub fps: Option<f64>,
+    /// The animation of a `.glb` input, by name or index (`None` = the first).
+    pub animation: Option<String>,
 }
 
 impl Default for MapOptions {
     fn default() -> Self {
-        MapOptions { map: HashMap::new(), unit: mm::bvh::BvhUnit::AutoHumanoid, up: mm::bvh::BvhUp::Auto, fps: None }
+        MapOptions { map: HashMap::new(), unit: mm::bvh::BvhUnit::AutoHumanoid, up: mm::bvh::BvhUp::Auto, fps: None, animation: None }
     }
 }
 
@@ -307,14 +311,29 @@ pub fn motion_from_bvh(meta: &ModelMeta, bvh: &mm::bvh::Bvh, file: &str, opts: &
     let used: Vec<&String> = pairs.iter().filter_map(|p| p.source_joint.as_ref()).collect();
     let unused: Vec<String> = file_names.iter().filter(|n| !used.contains(n)).cloned().collect();
     let n = model.len();
-    let (method, motion, mapping_err, src_leg) = if all_by_name {
+    // reading rotations by name is exact only when the file's rest pose is the model's (same bone directions at
+    // identity rotations); a file with another rest pose (e.g. a standing T-pose export) is retargeted instead
+    let by_names = if all_by_name {
         let names: Vec<String> = pairs.iter().map(|p| p.source_joint.clone().unwrap()).collect();
-        let (sel_sk, sel_m, rep) = mm::bvh::select_joints(bvh, &names, &imp).map_err(named)?;
+        let (sel_sk, sel_m, _) = mm::bvh::select_joints(bvh, &names, &imp).map_err(named)?;
+        let (worst_deg, at) = rest_direction_difference(&model.offsets_m, &sel_sk.offsets_m);
+        if worst_deg <= REST_POSE_TOLERANCE_DEG {
+            Some((sel_sk, sel_m))
+        } else {
+            messages.push(format!(
+                "{file}: the file's rest pose differs from the model's (bone into {} off by {worst_deg:.1}°): retargeted bone by bone instead of reading rotations by name",
+                model.joint_names[at]
+            ));
+            None
+        }
+    } else {
+        None
+    };
+    let (method, motion, mapping_err, src_leg) = if let Some((sel_sk, sel_m)) = by_names {
         let leg = model.foot_joints.first().and_then(|&f| chain_length(&sel_sk.offsets_m, &sel_sk.parents, 0, f));
         // the file's own offsets may differ from the model's: measure on the model skeleton, relative to the root
         let m = Motion::new(sel_m.rotations.clone(), sel_m.root_positions.clone(), Vec::new(), model.foot_joints.len()).map_err(named)?;
         let err = relative_error(&model, &m, &sel_sk, &sel_m, &(0..n).map(Some).collect::<Vec<_>>()).map_err(named)?;
-        let _ = rep;
         ("names", m, err, leg)
     } else {
         let src_idx: Vec<Option<usize>> = pairs
@@ -398,6 +417,26 @@ pub fn motion_from_bvh(meta: &ModelMeta, bvh: &mm::bvh::Bvh, file: &str, opts: &
     };
     Ok((motion, mapping))
 }
+
+/// Largest angle (degrees) between the rest bone directions of two skeletons with the same joints (offsets in
+/// their parents' frames at identity rotations), and the joint where it is; bones shorter than 1 mm are skipped.
+fn rest_direction_difference(a: &[Vec3], b: &[Vec3]) -> (f64, usize) {
+    let mut worst = (0.0f64, 0usize);
+    for (j, (x, y)) in a.iter().zip(b).enumerate().skip(1) {
+        let (x, y) = (x.as_dvec3(), y.as_dvec3());
+        if x.length() < 1e-3 || y.length() < 1e-3 {
+            continue;
+        }
+        let deg = x.angle_between(y).to_degrees();
+        if deg > worst.0 {
+            worst = (deg, j);
+        }
+    }
+    worst
+}
+
+/// Largest rest bone-direction difference (degrees) for which a file paired by names is read rotation by rotation.
+const REST_POSE_TOLERANCE_DEG: f64 = 1.0;
 
 /// Largest distance between FK positions of `m` on `model` and of `sm` on `src` at the paired joints, both relative
 /// to their root, over all frames.
@@ -514,22 +553,30 @@ fn retarget(model: &Skeleton, src: &Skeleton, sm: &Motion, pair: &[Option<usize>
 pub enum MotionFile {
     /// A BVH, mapped onto the model's skeleton ([`motion_from_bvh`]).
     Bvh,
+    /// A binary glTF: one of its animations read as a BVH ([`mm::gltf_anim::read_glb_animation`], sampled at the
+    /// model's fps, metres, +Y up), then mapped like a BVH.
+    Glb,
     /// A normalised `(1, 4, J, N)` or `(4, J, N)` tensor on the model's skeleton ([`motion_from_normalised`]).
     Npy,
 }
 
 impl MotionFile {
-    /// The kind of `path`; `.glb` / `.gltf` and other extensions are refused with what is supported.
+    /// The kind of `path`; `.gltf` (JSON with separate buffers) and other extensions are refused with what is
+    /// supported.
     pub fn of(path: &std::path::Path) -> Result<Self, InvertError> {
         let file = path.display().to_string();
         match path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref() {
             Some("bvh") => Ok(MotionFile::Bvh),
             Some("npy") => Ok(MotionFile::Npy),
-            Some("glb") | Some("gltf") => Err(InvertError::Input {
+            Some("glb") => Ok(MotionFile::Glb),
+            Some("gltf") => Err(InvertError::Input {
                 file,
-                msg: "reading animations from glTF is not supported yet; convert it to BVH (e.g. in Blender) or pass a normalised .npy".into(),
+                msg: "a .gltf (JSON + separate buffers) is not read; save it as binary glTF (.glb), e.g. with Blender or gltf-transform".into(),
             }),
-            _ => Err(InvertError::Input { file, msg: "unsupported input (supported: .bvh, or a normalised (1, 4, J, N) .npy)".into() }),
+            _ => Err(InvertError::Input {
+                file,
+                msg: "unsupported input (supported: .bvh, .glb with an animation, or a normalised (1, 4, J, N) .npy)".into(),
+            }),
         }
     }
 }
@@ -544,11 +591,41 @@ pub fn motion_from_file(meta: &ModelMeta, path: &std::path::Path, opts: &MapOpti
             let (m, mapping) = motion_from_bvh(meta, &bvh, &file, opts)?;
             Ok((m, Some(mapping)))
         }
+        MotionFile::Glb => {
+            let bytes = mm::io::read_input(path, mm::retarget::MAX_RIG_FILE_BYTES).map_err(InvertError::Read)?;
+            let (m, mapping) = motion_from_glb(meta, &bytes, &file, opts)?;
+            Ok((m, Some(mapping)))
+        }
         MotionFile::Npy => {
             let arr = crate::npy::read(path)?;
             Ok((motion_from_normalised(meta, &arr.shape, &arr.data, &file)?, None))
         }
     }
+}
+
+/// A `.glb`'s animation (`opts.animation`) mapped onto the model's skeleton: read at the model's fps with
+/// [`mm::gltf_anim::read_glb_animation`] (scene space: metres, +Y up, unless `opts` says otherwise), then
+/// [`motion_from_bvh`]. The reader's messages come first in the [`Mapping`]'s.
+pub fn motion_from_glb(meta: &ModelMeta, bytes: &[u8], file: &str, opts: &MapOptions) -> Result<(Motion, Mapping), InvertError> {
+    if let Some(f) = opts.fps {
+        return Err(InvertError::Options(format!("--fps {f} applies to .bvh input; a glTF animation is sampled at the model's fps")));
+    }
+    let fps = meta.skeleton.fps as f64;
+    let anim = mm::gltf_anim::read_glb_animation(bytes, file, fps, opts.animation.as_deref())
+        .map_err(|source| InvertError::Motion { file: file.into(), source })?;
+    let mut o = opts.clone();
+    if o.unit == mm::bvh::BvhUnit::AutoHumanoid {
+        o.unit = mm::bvh::BvhUnit::Metres;
+    }
+    if o.up == mm::bvh::BvhUp::Auto {
+        o.up = mm::bvh::BvhUp::Y;
+    }
+    o.fps = Some(fps);
+    let (m, mut mapping) = motion_from_bvh(meta, &anim.bvh, file, &o)?;
+    let mut messages = anim.messages;
+    messages.append(&mut mapping.messages);
+    mapping.messages = messages;
+    Ok((m, mapping))
 }
 
 /// Resamples `m` from `from` fps to `to` fps: frame `k` is at source time `k · from / to` (slerp of rotations, lerp
