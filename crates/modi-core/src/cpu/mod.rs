@@ -128,12 +128,26 @@ pub fn gemm(m: usize, k: usize, n: usize, a: &[f32], b: &[f32], b_row_stride: us
 pub(crate) fn linear(x: &[f32], w: &[f32], bias: &[f32], batch: usize, inp: usize, out: usize, activate: bool) -> Vec<f32> {
     let mut y = vec![0.0f32; batch * out];
     if batch <= 4 {
-        // Matrix-vector: GEMM packing of the whole weight would cost more than the product.
+        // Matrix-vector: GEMM packing of the whole weight would cost more than the product. Output rows are split
+        // over the threads when the weight is large (a 512 x 512 mapping layer is 1 MiB: memory-bound on one core).
+        const ROWS_PER_TASK: usize = 64;
+        let row = |xb: &[f32], o: usize| -> f32 {
+            let t = dot(xb, &w[o * inp..(o + 1) * inp]) + bias[o];
+            if activate { if t < 0.0 { 0.2 * t * SQRT2 } else { t * SQRT2 } } else { t }
+        };
         for b in 0..batch {
             let xb = &x[b * inp..(b + 1) * inp];
-            for (o, v) in y[b * out..(b + 1) * out].iter_mut().enumerate() {
-                let t = dot(xb, &w[o * inp..(o + 1) * inp]) + bias[o];
-                *v = if activate { if t < 0.0 { 0.2 * t * SQRT2 } else { t * SQRT2 } } else { t };
+            let yb = &mut y[b * out..(b + 1) * out];
+            if out * inp >= 1 << 16 {
+                yb.par_chunks_mut(ROWS_PER_TASK).enumerate().for_each(|(c, ys)| {
+                    for (i, v) in ys.iter_mut().enumerate() {
+                        *v = row(xb, c * ROWS_PER_TASK + i);
+                    }
+                });
+            } else {
+                for (o, v) in yb.iter_mut().enumerate() {
+                    *v = row(xb, o);
+                }
             }
         }
         return y;
