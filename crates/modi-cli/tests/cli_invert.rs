@@ -136,6 +136,12 @@ fn procedural_input(frames: usize) -> Vec<f32> {
     let m = model();
     let skeleton = mm::skeleton_of(&m.meta).unwrap();
     let codec = mm::codec_of(&m.meta, &skeleton).unwrap();
+    codec.encode(&[procedural_motion(&skeleton, frames, false)]).unwrap()
+}
+
+/// A smooth procedural motion on `skeleton`; with `identity_under_root` the bones under the root keep identity
+/// rotations (the data's convention, as the training data and real mocap).
+fn procedural_motion(skeleton: &mm::Skeleton, frames: usize, identity_under_root: bool) -> Motion {
     let n = skeleton.len();
     let mut rot = Vec::new();
     let mut root = Vec::new();
@@ -143,12 +149,12 @@ fn procedural_input(frames: usize) -> Vec<f32> {
         let ph = t as f32 * 0.15;
         for i in 0..n {
             let a = 0.3 * (ph + i as f32).sin();
-            rot.push(glam::Quat::from_euler(glam::EulerRot::XYZ, a, 0.5 * a, 0.2 * a));
+            let keep = identity_under_root && skeleton.parents[i] == 0;
+            rot.push(if keep { glam::Quat::IDENTITY } else { glam::Quat::from_euler(glam::EulerRot::XYZ, a, 0.5 * a, 0.2 * a) });
         }
         root.push(glam::Vec3::new(0.1 * ph.sin(), 0.9 + 0.02 * ph.cos(), 0.03 * t as f32));
     }
-    let motion = Motion::new(rot, root, Vec::new(), skeleton.foot_joints.len()).unwrap();
-    codec.encode(&[motion]).unwrap()
+    Motion::new(rot, root, Vec::new(), skeleton.foot_joints.len()).unwrap()
 }
 
 #[test]
@@ -451,21 +457,10 @@ fn glb_animations_are_read_and_inverted() {
     // a generated motion exported as a skinned glb, read back by `invert`: with the data's rest pose (--rest raw)
     // the rotations are read by name, exactly; with the default standing T-pose the rest poses differ, so the
     // clip is retargeted bone by bone (bone directions exact)
-    // a smooth motion in the data's convention (identity rotations on the bones under the root, as the training
-    // data and real mocap; the retargeting keeps that convention)
+    // a smooth motion in the data's convention (identity under the root; the retargeting keeps that convention)
     let skeleton = mm::skeleton_of(&m.meta).unwrap();
     let codec = mm::codec_of(&m.meta, &skeleton).unwrap();
-    let (mut rot, mut root) = (Vec::new(), Vec::new());
-    for f in 0..t {
-        let ph = f as f32 * 0.15;
-        for i in 0..skeleton.len() {
-            let a = 0.3 * (ph + i as f32).sin();
-            let under_root = skeleton.parents[i] == 0;
-            rot.push(if under_root { glam::Quat::IDENTITY } else { glam::Quat::from_euler(glam::EulerRot::XYZ, a, 0.5 * a, 0.2 * a) });
-        }
-        root.push(glam::Vec3::new(0.1 * ph.sin(), 0.9 + 0.02 * ph.cos(), 0.03 * f as f32));
-    }
-    let motion = Motion::new(rot, root, Vec::new(), skeleton.foot_joints.len()).unwrap();
+    let motion = procedural_motion(&skeleton, t, true);
     let g = dir.path().join("gen.npy");
     let [k, j, _] = m.meta.motion_shape();
     npy::write(&g, &[1, k, j, t], &codec.encode(&[motion]).unwrap()).unwrap();
