@@ -456,7 +456,8 @@ pub fn read_glb_animation(bytes: &[u8], file: &str, fps: f64, pick: Option<&str>
         let w = world(&t, &r, &s);
         for (k, &i) in joints.iter().enumerate() {
             let (p, q, sc) = decompose(&w[i]);
-            let (lo, hi) = (sc.min_element().abs(), sc.max_element().abs());
+            let sc = sc.abs();
+            let (lo, hi) = (sc.min_element(), sc.max_element());
             worst_skew = worst_skew.max(if hi > 0.0 { 1.0 - lo / hi } else { 1.0 });
             pos.push(p);
             rel.push((q * rest[k].1.inverse()).normalize());
