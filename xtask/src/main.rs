@@ -9,6 +9,10 @@
 //! `cargo xtask fuzz --minutes N [TARGET]` runs the coverage-guided fuzz targets of `fuzz/` (nightly + cargo-fuzz).
 //! `cargo xtask faults [--cases N] [--seed S]` runs the full fault campaign (`crates/modi-cli/tests/fault_campaign.rs`)
 //! and prints its category table.
+//! `cargo xtask codegen [--check]` writes (or checks) the generated conv shaders of `shaders/generated/` ([`codegen`]);
+//! `cargo xtask test` runs the check first and fails when they are stale.
+
+mod codegen;
 
 use std::path::Path;
 use std::process::{Command, ExitCode};
@@ -70,7 +74,37 @@ fn tools(root: &Path) -> Vec<Tool> {
     ]
 }
 
+/// `cargo xtask codegen`: rewrites `shaders/generated/`; with `check`, only reports files that differ and fails.
+fn codegen_cmd(root: &Path, check: bool) -> ExitCode {
+    if check {
+        let problems = codegen::stale(root);
+        if problems.is_empty() {
+            eprintln!("xtask: {} is up to date ({} generated shaders)", codegen::GENERATED_DIR, codegen::VARIANTS.len());
+            return ExitCode::SUCCESS;
+        }
+        for (file, what) in &problems {
+            eprintln!("xtask: {}/{file} {what}", codegen::GENERATED_DIR);
+        }
+        eprintln!("xtask: generated shaders are stale: run `cargo xtask codegen`");
+        return ExitCode::FAILURE;
+    }
+    match codegen::write(root) {
+        Ok(n) => {
+            eprintln!("xtask: wrote {n} files to {}", codegen::GENERATED_DIR);
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("xtask: writing {} failed: {e}", codegen::GENERATED_DIR);
+            ExitCode::FAILURE
+        }
+    }
+}
+
 fn test(root: &Path, allow_skips: bool) -> ExitCode {
+    let generated_ok = codegen::stale(root).is_empty();
+    if !generated_ok {
+        codegen_cmd(root, true);
+    }
     let tools = tools(root);
     eprintln!("xtask: tools the suites need:");
     for t in &tools {
@@ -98,8 +132,11 @@ fn test(root: &Path, allow_skips: bool) -> ExitCode {
         py_cmd.env("CI", "1");
     }
     let rust = run("rust tests", &mut rust_cmd);
+    let xtask_cmd = run("xtask unit tests", Command::new(&cargo).current_dir(root).args(["test", "-p", "xtask"]));
     let python = run("python tests", &mut py_cmd);
     eprintln!("xtask: summary");
+    eprintln!("  generated shaders:    {}", if generated_ok { "up to date" } else { "STALE (run `cargo xtask codegen`)" });
+    eprintln!("  xtask unit tests:     {}", if xtask_cmd { "passed" } else { "FAILED" });
     eprintln!("  rust workspace tests: {}", if rust { "passed" } else { "FAILED" });
     eprintln!("  python tests:         {}", if python { "passed" } else { "FAILED" });
     for t in &missing {
@@ -108,7 +145,7 @@ fn test(root: &Path, allow_skips: bool) -> ExitCode {
     if data.is_none() {
         eprintln!("  skipped: real-data tests (MODI_DATA_DIR unset)");
     }
-    if rust && python {
+    if rust && python && generated_ok && xtask_cmd {
         eprintln!("xtask: all test suites passed");
         ExitCode::SUCCESS
     } else {
@@ -192,6 +229,8 @@ fn main() -> ExitCode {
     match args.iter().map(String::as_str).collect::<Vec<_>>().as_slice() {
         ["test"] => test(&root, false),
         ["test", "--allow-skips"] => test(&root, true),
+        ["codegen"] => codegen_cmd(&root, false),
+        ["codegen", "--check"] => codegen_cmd(&root, true),
         ["fuzz", "--minutes", m, rest @ ..] if m.parse::<u64>().is_ok() && rest.len() <= 1 => {
             fuzz(&root, m.parse().unwrap_or(10), rest.first().copied())
         }
@@ -201,6 +240,7 @@ fn main() -> ExitCode {
         }
         _ => {
             eprintln!("usage: cargo xtask test [--allow-skips]    (Rust workspace tests, then Python tests)");
+            eprintln!("       cargo xtask codegen [--check]  (write / check the generated shaders of shaders/generated/)");
             eprintln!("       cargo xtask faults [--cases N] [--seed S]  (the full fault campaign, default 2300 cases, seed 14)");
             eprintln!("       cargo xtask fuzz --minutes N [TARGET]  (coverage-guided fuzzing, nightly + cargo-fuzz)");
             ExitCode::from(2)

@@ -13,6 +13,9 @@ pub mod io;
 pub mod latent;
 pub mod meta;
 pub mod model;
+/// The plain f64 reference of the generator, the oracle of the backends' tests (feature `reference`).
+#[cfg(any(test, feature = "reference"))]
+pub mod reference;
 pub mod rng;
 
 pub use hierarchy::{LevelTopology, build_hierarchy};

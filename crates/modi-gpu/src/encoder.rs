@@ -12,15 +12,19 @@ use std::collections::HashMap;
 use modi_core::encoder::{Encoder, FrameMask, SkelConvKind, SkelConvSpec, flat_size};
 use modi_core::latent::{GenerateError, validate_encode};
 
-use crate::params::{FLAG_BIAS_LRELU, FLAG_RESIDUAL, LINEAR_LRELU, LinearParams, SkelConvParams};
-use crate::{Dispatch, GpuError, GpuGenerator, Kernel, div_ceil, scratch, storage_f32, storage_u32, uniform_pod};
+use crate::buffers::{scratch, storage_f32, storage_u32, uniform_pod};
+use crate::kernels::Dispatch;
+use crate::ops::skel_conv::up4;
+use crate::params::{LINEAR_LRELU, LinearParams};
+use crate::{GpuError, GpuGenerator, ops};
 
-struct ConvBuffers {
-    spec: SkelConvSpec,
-    weight: wgpu::Buffer,
-    table: wgpu::Buffer,
-    bias: wgpu::Buffer,
-    edge_base: u32,
+/// One encoder conv's weights on the device.
+pub(crate) struct EncoderConv {
+    pub(crate) spec: SkelConvSpec,
+    pub(crate) weight: wgpu::Buffer,
+    pub(crate) table: wgpu::Buffer,
+    pub(crate) bias: wgpu::Buffer,
+    pub(crate) edge_base: u32,
 }
 
 /// One column piece of a predictor layer: transposed weight `(K, n)` for output columns `n0 .. n0 + n`.
@@ -42,7 +46,7 @@ struct Plan {
 
 /// The encoder's device state.
 pub(crate) struct GpuEncoder {
-    convs: Vec<ConvBuffers>,
+    convs: Vec<EncoderConv>,
     /// `predictor[0]` (flat → hidden4, leaky ReLU), `predictor[1]` (hidden4 → n_latent·d).
     predictor: [Vec<LinearPiece>; 2],
     flat: usize,
@@ -50,11 +54,6 @@ pub(crate) struct GpuEncoder {
     hidden4: usize,
     out: usize,
     plans: HashMap<usize, Plan>,
-}
-
-/// Rounds up to a multiple of 4.
-fn up4(n: usize) -> usize {
-    n.div_ceil(4) * 4
 }
 
 /// Splits a linear `(out, in)` weight into transposed column pieces, each at most `max_bytes`; `out_pad` and
@@ -120,7 +119,7 @@ impl GpuEncoder {
                 }
                 let edge_base = table.len() as u32;
                 table.extend(order.iter().map(|&e| c.edges[e].1 as u32));
-                ConvBuffers {
+                EncoderConv {
                     spec: s.clone(),
                     weight: storage_f32(device, &s.name, &w),
                     table: storage_u32(device, &s.name, &table),
@@ -181,7 +180,7 @@ impl GpuGenerator {
             if !s.out_frames().is_multiple_of(4) {
                 return Err(GpuError::Unsupported(format!("{}: {} output frames, the GPU encoder needs a multiple of 4", s.name, s.out_frames())));
             }
-            let groups = div_ceil(s.out_entities * up4(s.out_channels) / 4 * s.out_frames() / 4, 64);
+            let groups = (s.out_entities * up4(s.out_channels) / 4 * s.out_frames() / 4).div_ceil(64);
             if groups > max_groups {
                 return Err(GpuError::Unsupported(format!("{} needs {groups} workgroups, above the limit {max_groups}", s.name)));
             }
@@ -211,37 +210,12 @@ impl GpuGenerator {
             let s = &c.spec;
             let out_len = batch * s.out_channels * s.out_entities * s.out_frames();
             let y = scratch(dev, &s.name, out_len);
-            let (mode, flags) = match s.kind {
-                SkelConvKind::FromMotion | SkelConvKind::Keep => (0, FLAG_BIAS_LRELU),
-                SkelConvKind::Down => (1, FLAG_BIAS_LRELU | FLAG_RESIDUAL),
-                SkelConvKind::Skip => (2, 0),
-            };
             let res = match s.kind {
                 SkelConvKind::Down => skip.take().expect("skip precedes its down conv"),
                 _ => self.weights.dummy.clone(),
             };
-            let params = SkelConvParams {
-                c: s.in_channels as u32,
-                o: s.out_channels as u32,
-                o4: up4(s.out_channels) as u32,
-                j_in: s.in_entities as u32,
-                j_out: s.out_entities as u32,
-                t_in: s.in_frames as u32,
-                t_out: s.out_frames() as u32,
-                u: s.kernel as u32,
-                mode,
-                flags,
-                edge_base: c.edge_base,
-                _pad: 0,
-            };
-            let pb = uniform_pod(dev, &s.name, &params);
-            let bias = if s.has_bias() { &c.bias } else { &self.weights.dummy };
-            dispatches.push(Dispatch {
-                label: format!("{} ({:?})", s.name, s.kind),
-                kernel: Kernel::SkelConv,
-                bind: self.bind(Kernel::SkelConv, &[&pb, &cur, &c.weight, &c.table, bias, &res, &y]),
-                groups: (div_ceil(s.out_entities * up4(s.out_channels) / 4 * s.out_frames() / 4, 64) as u32, batch as u32),
-            });
+            let (disp, pb) = ops::skel_conv::dispatch(self, c, batch, &cur, &res, &y);
+            dispatches.push(disp);
             buffers.push(pb);
             buffers.push(res);
             if s.kind == SkelConvKind::Skip {
@@ -268,12 +242,8 @@ impl GpuGenerator {
                     y_offset4: (piece.n0 / 4) as u32,
                 };
                 let pb = uniform_pod(dev, "encoder.predictor", &params);
-                dispatches.push(Dispatch {
-                    label: format!("encoder.predictor.{layer}[{}..{}]", piece.n0, piece.n0 + piece.n),
-                    kernel: Kernel::Linear,
-                    bind: self.bind(Kernel::Linear, &[&pb, src, &piece.wt, &piece.bias, dst]),
-                    groups: (div_ceil(piece.n / 4, 64) as u32, div_ceil(batch, 4) as u32),
-                });
+                let label = format!("encoder.predictor.{layer}[{}..{}]", piece.n0, piece.n0 + piece.n);
+                dispatches.push(ops::linear::dispatch(self, label, &pb, [src, &piece.wt, &piece.bias, dst], piece.n, batch));
                 buffers.push(pb);
             }
         }

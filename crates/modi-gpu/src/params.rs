@@ -253,7 +253,7 @@ mod tests {
         };
         let mut checked = Vec::new();
         for s in crate::shaders::ALL {
-            let stem = s.file.trim_end_matches(".wgsl");
+            let stem = s.file.trim_start_matches("generated/").trim_end_matches(".wgsl");
             let Some((fields, size)) = rust(stem) else { panic!("{}: no typed parameter struct in params.rs", s.file) };
             let (wgsl, span) = wgsl_params(s.source, s.file);
             let wgsl: Vec<(&str, usize)> = wgsl.iter().map(|(n, o)| (n.as_str(), *o)).collect();

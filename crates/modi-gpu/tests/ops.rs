@@ -1,5 +1,9 @@
-//! GPU vs CPU (`modi_core::cpu::ops`, the oracle) for every op, on random small models: proptest over the batch size,
-//! the channel counts and the skeleton (the Jasper topology and a small custom one).
+//! Every op of the generator on three implementations: the GPU (`GpuGenerator::op_*`), the CPU backend
+//! (`modi_core::cpu::ops`, same contracts and op boundaries) and the plain f64 reference (`modi_core::reference`), on
+//! random small models: proptest over the batch size, the channel counts and the skeleton (the Jasper topology and a
+//! small custom one). Ops: styles, keep conv (pre-demod and after demod), up conv (its tap products alone, then
+//! after overlap-add + blur and after demod), to-motion with skip. A whole GPU forward is also checked against the
+//! reference.
 //!
 //! Tolerances: normalised outputs (after demod / to-motion) max abs ≤ 1e-4; pre-demod tensors (unnormalised) and
 //! styles max abs ≤ 1e-4 relative to the reference's largest magnitude.
@@ -10,6 +14,7 @@ use modi_core::builder::{jasper_skeleton, meta_for, random_model};
 use modi_core::cpu::{CpuGenerator, ops};
 use modi_core::meta::{LayerKind, MOTION_CHANNELS, SkeletonMeta};
 use modi_core::Model;
+use modi_core::reference;
 use proptest::prelude::*;
 
 /// A 9-joint skeleton: a spine with two legs of two bones and one arm.
@@ -35,6 +40,14 @@ struct Worst {
     out: f32,
     pre: f32,
     style: f32,
+    taps: f32,
+    /// The CPU backend against the reference (relative to max(1, |want|)).
+    cpu_ref: f32,
+}
+
+/// `max|got − want| / max(1, max|want|)`.
+fn rel1(got: &[f32], want: &[f32]) -> f32 {
+    common::max_abs(got, want) / want.iter().fold(1.0f32, |m, v| m.max(v.abs()))
 }
 
 fn check_model(model: &Model, batch: usize, seed: u64, worst: &mut Worst) {
@@ -50,6 +63,10 @@ fn check_model(model: &Model, batch: usize, seed: u64, worst: &mut Worst) {
         let got_s = gpu.op_style(name, &wplus, batch).unwrap();
         let es = common::max_rel(&got_s, &want_s);
         assert!(es <= 1e-4, "{name}: style rel error {es}");
+        let ref_s = reference::style(model, layer, &wplus, batch);
+        let er = rel1(&want_s, &ref_s).max(rel1(&got_s, &ref_s));
+        assert!(er <= 1e-4, "{name}: style vs the reference {er}");
+        worst.cpu_ref = worst.cpu_ref.max(er);
         worst.style = worst.style.max(es);
         // Styles near 1 with spread, as in trained models.
         let style: Vec<f32> = common::normals(seed + 1 + li as u64, batch * spec.in_channels).iter().map(|v| 1.0 + 0.5 * v).collect();
@@ -62,6 +79,20 @@ fn check_model(model: &Model, batch: usize, seed: u64, worst: &mut Worst) {
                 let (got_pre, got_out) = gpu.op_conv(name, &input, &style, batch).unwrap();
                 let ep = common::max_rel(&got_pre, &want_pre);
                 let eo = common::max_abs(&got_out, &want_out);
+                let (ref_pre, ref_out) = reference::conv(model, layer, &input, false, &style, batch);
+                let er = [rel1(&want_pre, &ref_pre), rel1(&got_pre, &ref_pre), rel1(&want_out, &ref_out), rel1(&got_out, &ref_out)]
+                    .into_iter()
+                    .fold(0.0f32, f32::max);
+                assert!(er <= 1e-4, "{name} (B={batch}): CPU or GPU vs the reference {er}");
+                worst.cpu_ref = worst.cpu_ref.max(er);
+                if spec.kind == LayerKind::Up {
+                    let want_t = ops::up_taps(&cpu, name, &input, &style, batch).unwrap();
+                    let got_t = gpu.op_up_taps(name, &input, &style, batch).unwrap();
+                    let ref_t = reference::up_taps(model, layer, &input, &style, batch);
+                    let et = common::max_rel(&got_t, &want_t).max(rel1(&want_t, &ref_t)).max(rel1(&got_t, &ref_t));
+                    assert!(et <= 1e-4, "{name} (B={batch}): up taps error {et} (GPU vs CPU vs reference)");
+                    worst.taps = worst.taps.max(et);
+                }
                 assert!(ep <= 1e-4, "{name} (B={batch}): pre-demod rel error {ep}");
                 assert!(eo <= 1e-4, "{name} (B={batch}): output abs error {eo}");
                 worst.pre = worst.pre.max(ep);
@@ -77,6 +108,10 @@ fn check_model(model: &Model, batch: usize, seed: u64, worst: &mut Worst) {
                 let want = ops::to_motion(&cpu, name, &input, &style, skip.as_deref(), batch).unwrap();
                 let got = gpu.op_to_motion(name, &input, &style, skip.as_deref(), batch).unwrap();
                 let e = common::max_abs(&got, &want);
+                let want_ref = reference::to_motion(model, layer, &input, &style, skip.as_deref(), batch);
+                let er = rel1(&want, &want_ref).max(rel1(&got, &want_ref));
+                assert!(er <= 1e-4, "{name} (B={batch}): to-motion vs the reference {er}");
+                worst.cpu_ref = worst.cpu_ref.max(er);
                 assert!(e <= 1e-4, "{name} (B={batch}): to-motion abs error {e}");
                 worst.out = worst.out.max(e);
             }
@@ -91,11 +126,12 @@ proptest! {
                                 seed in 0u64..1000) {
         for (label, skeleton) in [("jasper", jasper_skeleton()), ("custom 9-joint", custom_skeleton())] {
             let model = model_for(skeleton, base, 32, seed);
-            let mut worst = Worst { out: 0.0, pre: 0.0, style: 0.0 };
+            let mut worst = Worst { out: 0.0, pre: 0.0, style: 0.0, taps: 0.0, cpu_ref: 0.0 };
             check_model(&model, batch, seed, &mut worst);
-            println!("B={batch} base channels {base} {label} skeleton ({} levels): max abs output error {:.2e}, \
-                      max rel pre-demod {:.2e}, max rel style {:.2e} (tolerance 1e-4)",
-                     model.meta.levels.len(), worst.out, worst.pre, worst.style);
+            println!("B={batch} base channels {base} {label} skeleton ({} levels): GPU vs CPU max abs output error {:.2e}, \
+                      max rel pre-demod {:.2e}, max rel style {:.2e}, up taps {:.2e}; CPU and GPU vs the f64 reference {:.2e} \
+                      (tolerance 1e-4)",
+                     model.meta.levels.len(), worst.out, worst.pre, worst.style, worst.taps, worst.cpu_ref);
         }
     }
 }
@@ -147,4 +183,23 @@ fn every_conv_kernel_variant_matches_the_cpu() {
         assert!(u, "variant {} was not exercised", modi_gpu::shaders::CONV[v].shader.file);
     }
     println!("all {} conv variants: max abs output error {worst:.2e} (tolerance 1e-4)", used.len());
+}
+
+#[test]
+fn a_whole_gpu_forward_matches_the_reference() {
+    let model = random_model(meta_for(jasper_skeleton(), &[16, 16, 8, 8, 8], 4, 32).unwrap(), 9);
+    let Some(mut gpu) = common::generator(&model) else { return };
+    let (n, d) = (model.meta.n_latent, model.meta.latent_dim);
+    let batch = 2;
+    // 14 distinct W+ rows, so a layer reading the wrong row cannot pass.
+    let wplus = common::normals(3, batch * n * d);
+    let want = reference::synthesize(&model, &wplus, batch);
+    let req = modi_core::latent::Request { latents: modi_core::latent::Latents::WPlus(wplus), batch, truncation: None, sub_motions: true };
+    let got = modi_core::latent::Backend::generate(&mut gpu, &req).unwrap();
+    let mut worst = rel1(&got.motion, want.last().unwrap());
+    for (g, w) in got.sub_motions.iter().zip(&want) {
+        worst = worst.max(rel1(g, w));
+    }
+    println!("GPU forward vs the f64 reference (B={batch}, distinct W+ rows, every level): {worst:.2e} (tolerance 1e-4)");
+    assert!(worst <= 1e-4, "GPU forward vs the reference: {worst}");
 }

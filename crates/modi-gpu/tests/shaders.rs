@@ -1,12 +1,14 @@
-//! CPU-only checks of the WGSL sources: every file in `shaders/` parses and validates with naga, stays within the
-//! WebGPU default limits (workgroup size, storage buffers per stage, workgroup memory), and the set of files on disk
-//! equals the crate's shader registry.
+//! CPU-only checks of the WGSL sources: every compute shader in `shaders/` parses and validates with naga and stays
+//! within the WebGPU default limits (workgroup size, storage buffers per stage, workgroup memory); the app's render
+//! shader validates with its vertex/fragment entry points; the set of files on disk (sub-folders included) equals the
+//! crate's shader registry. Whether `shaders/generated/` is up to date is `cargo xtask codegen --check`'s job (run
+//! by `cargo xtask test`).
 
 use std::collections::BTreeSet;
 use std::path::PathBuf;
 
 fn shader_dir() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shaders")
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("shaders")
 }
 
 #[test]
@@ -40,43 +42,56 @@ fn every_shader_validates_with_naga_within_default_limits() {
     }
 }
 
-#[test]
-fn registry_matches_the_files_on_disk() {
-    let on_disk: BTreeSet<String> = std::fs::read_dir(shader_dir())
-        .expect("shaders/ folder")
-        .filter_map(|e| e.ok())
-        .map(|e| e.file_name().to_string_lossy().into_owned())
-        .filter(|n| n.ends_with(".wgsl"))
-        .collect();
-    let registered: BTreeSet<String> = modi_gpu::shaders::ALL.iter().map(|s| s.file.to_string()).collect();
-    assert_eq!(registered.len(), modi_gpu::shaders::ALL.len(), "a shader is registered twice");
-    assert_eq!(on_disk, registered, "shaders/ on disk vs the registry in crates/modi-gpu/src/shaders.rs");
-    for s in modi_gpu::shaders::ALL {
-        let disk = std::fs::read_to_string(shader_dir().join(s.file)).expect("read shader");
-        assert_eq!(disk, s.source, "{}: embedded source differs from the file (rebuild)", s.file);
+/// Every `.wgsl` below `dir`, as paths relative to it with `/` separators.
+fn wgsl_files(dir: &std::path::Path, prefix: &str, out: &mut BTreeSet<String>) {
+    for e in std::fs::read_dir(dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display())).flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        let path = e.path();
+        if path.is_dir() {
+            wgsl_files(&path, &format!("{prefix}{name}/"), out);
+        } else if name.ends_with(".wgsl") {
+            out.insert(format!("{prefix}{name}"));
+        }
     }
 }
 
 #[test]
-fn generated_conv_shaders_match_their_generator() {
-    let out = tempfile::tempdir().expect("temp dir");
-    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("gen/gen_conv_shaders.py");
-    let status = match std::process::Command::new("python3").arg(&script).arg(out.path()).output() {
-        Ok(o) => o,
-        Err(e) => {
-            eprintln!("\n!!!!!!!! SKIPPING generator check: python3 not runnable ({e})\n");
-            return;
+fn render_shaders_validate_with_their_entry_points() {
+    for s in modi_gpu::shaders::RENDER {
+        let module = naga::front::wgsl::parse_str(s.source)
+            .unwrap_or_else(|e| panic!("{}: {}", s.file, e.emit_to_string_with_path(s.source, s.file)));
+        let mut validator = naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::empty());
+        validator
+            .validate(&module)
+            .unwrap_or_else(|e| panic!("{}: {}", s.file, e.emit_to_string_with_path(s.source, s.file)));
+        for &(vs, fs) in s.pipelines {
+            for (entry, stage) in [(vs, naga::ShaderStage::Vertex), (fs, naga::ShaderStage::Fragment)] {
+                let ep = module.entry_points.iter().find(|e| e.name == entry).unwrap_or_else(|| panic!("{}: no entry {entry}", s.file));
+                assert_eq!(ep.stage, stage, "{}: {entry}", s.file);
+            }
         }
-    };
-    assert!(status.status.success(), "generator failed: {}", String::from_utf8_lossy(&status.stderr));
-    let mut n = 0;
-    for entry in std::fs::read_dir(out.path()).unwrap() {
-        let entry = entry.unwrap();
-        let name = entry.file_name().to_string_lossy().into_owned();
-        let want = std::fs::read_to_string(entry.path()).unwrap();
-        let have = std::fs::read_to_string(shader_dir().join(&name)).unwrap_or_default();
-        assert_eq!(have, want, "shaders/{name} differs from gen/gen_conv_shaders.py's output: rerun the generator");
-        n += 1;
+        assert_eq!(module.entry_points.len(), 2 * s.pipelines.len(), "{}: every entry point belongs to a registered pipeline", s.file);
+        println!("{}: ok ({} pipelines)", s.file, s.pipelines.len());
     }
-    assert_eq!(n, modi_gpu::shaders::CONV.len(), "the generator writes every conv variant");
+}
+
+#[test]
+fn registry_matches_the_files_on_disk() {
+    let mut on_disk = BTreeSet::new();
+    wgsl_files(&shader_dir(), "", &mut on_disk);
+    let sources: Vec<(&str, &str)> = modi_gpu::shaders::ALL
+        .iter()
+        .map(|s| (s.file, s.source))
+        .chain(modi_gpu::shaders::RENDER.iter().map(|s| (s.file, s.source)))
+        .collect();
+    let registered: BTreeSet<String> = sources.iter().map(|s| s.0.to_string()).collect();
+    assert_eq!(registered.len(), sources.len(), "a shader is registered twice");
+    assert_eq!(on_disk, registered, "shaders/ on disk vs the registry in crates/modi-gpu/src/shaders.rs");
+    for (file, source) in sources {
+        let disk = std::fs::read_to_string(shader_dir().join(file)).expect("read shader");
+        assert_eq!(disk, source, "{file}: embedded source differs from the file (rebuild)");
+    }
+    let generated = on_disk.iter().filter(|f| f.starts_with("generated/")).count();
+    assert_eq!(generated, modi_gpu::shaders::CONV.len(), "shaders/generated/ holds exactly the registered conv variants");
+    println!("{} shaders registered ({generated} generated, {} render)", registered.len(), modi_gpu::shaders::RENDER.len());
 }

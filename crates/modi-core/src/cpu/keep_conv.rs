@@ -1,0 +1,144 @@
+//! Modulated skeletal keep conv (`conv1`, `convs.N`, U = 3; GPU twin `shaders/generated/keep_conv_t*_o*.wgsl`),
+//! pre-demodulation: `y[b,o,j,t] = Σ_{e=(j,i)} Σ_u Σ_c W[e,c,u,o] · s[b,c] · x[b,c,i,t+u−1]`, and conv1 on the learned
+//! constant as `s · K`. [`super::demod`] finishes both.
+
+use rayon::prelude::*;
+
+use super::act::{Act, zero_row_pads};
+use super::demod::demod_bias_lrelu;
+use super::gemm::gemm;
+use super::kernels::{DIRECT_MIN_COLUMNS, NB, PackedLayer, direct_conv, frame_indices, small_conv};
+use super::{CpuGenerator, SCRATCH};
+use crate::meta::LayerKind;
+use crate::model::{LayerWeights, Model};
+
+impl CpuGenerator {
+    /// `K[c][(j, o, t)] = Σ_{e=(j,i), u} W[e,u,o,c] · const[c][i][t+u−1]` for the first layer (a keep conv on the
+    /// constant input), so that its pre-demod output is `s · K` (spec §3.2: the style scales input channels).
+    pub(crate) fn constant_response(model: &Model) -> Vec<f32> {
+        let layer = &model.layers[0];
+        let spec = &layer.spec;
+        let l0 = &model.meta.levels[0];
+        let (c_n, o_n, u_n, j_n, t_n) = (spec.in_channels, spec.out_channels, spec.kernel, l0.topology.entities, l0.frames);
+        debug_assert_eq!(spec.kind, LayerKind::Keep);
+        let half = (u_n / 2) as isize;
+        let mut k = vec![0.0f32; c_n * j_n * o_n * t_n];
+        for (e, &(j, i)) in layer.edges.iter().enumerate() {
+            for u in 0..u_n {
+                for c in 0..c_n {
+                    let cst = &model.constant[(c * j_n + i) * t_n..(c * j_n + i + 1) * t_n];
+                    for o in 0..o_n {
+                        let w = layer.weight[((e * u_n + u) * o_n + o) * c_n + c];
+                        let dst = &mut k[((c * j_n + j) * o_n + o) * t_n..((c * j_n + j) * o_n + o + 1) * t_n];
+                        for (t, d) in dst.iter_mut().enumerate() {
+                            let src = t as isize + u as isize - half;
+                            if src >= 0 && (src as usize) < t_n {
+                                *d += w * cst[src as usize];
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        k
+    }
+
+    /// The first layer on the constant input: `s (B, C0) · K`, then demod + bias + lrelu.
+    pub(crate) fn first_layer(&self, s: &[f32], batch: usize) -> Act {
+        let layer = &self.model.layers[0];
+        let l0 = &self.model.meta.levels[0];
+        let (c_n, o_n, j_n, t_n) = (layer.spec.in_channels, layer.spec.out_channels, l0.topology.entities, l0.frames);
+        let n = j_n * o_n * t_n;
+        let mut pre = vec![0.0f32; batch * n];
+        if batch <= 4 {
+            // Vector-matrix: streaming K once per sample beats packing it for a GEMM.
+            for b in 0..batch {
+                let row = &mut pre[b * n..(b + 1) * n];
+                for c in 0..c_n {
+                    let sv = s[b * c_n + c];
+                    row.iter_mut().zip(&self.const_response[c * n..(c + 1) * n]).for_each(|(y, &k)| *y += sv * k);
+                }
+            }
+        } else {
+            gemm(batch, c_n, n, s, &self.const_response, n, &mut pre, 0.0);
+        }
+        let mut y = Act::zeros(o_n, j_n, t_n, batch);
+        let r = y.row();
+        for b in 0..batch {
+            for jo in 0..j_n * o_n {
+                let at = jo * r + y.at(b, 0);
+                y.data[at..at + t_n].copy_from_slice(&pre[b * n + jo * t_n..b * n + (jo + 1) * t_n]);
+            }
+        }
+        demod_bias_lrelu(&mut y, &layer.bias);
+        y
+    }
+
+    /// Scales the input channels by the style: `xs[j][c][b, ·] = s[b, c] · x[j][c][b, ·]` (pads stay zero).
+    pub(crate) fn modulate(x: &Act, s: &[f32]) -> Act {
+        let (c_n, t, batch, r) = (x.channels, x.frames, x.batch, x.row());
+        let mut xs = Act { data: x.data.clone(), ..*x };
+        xs.data.par_chunks_mut(r).enumerate().for_each(|(jc, row)| {
+            let c = jc % c_n;
+            for b in 0..batch {
+                let sv = s[b * c_n + c];
+                let at = 2 + b * (t + 2);
+                row[at..at + t].iter_mut().for_each(|v| *v *= sv);
+            }
+        });
+        xs
+    }
+
+    /// Keep conv (U = 3, or U = 1 for to-motion), zero padding in time: pre-demod output, then demod + bias + lrelu
+    /// when `finish`. Large column counts run the direct tiled kernel, small ones im2col + GEMM.
+    pub(crate) fn keep_conv(&self, layer: &LayerWeights, packed: &PackedLayer, x: &Act, s: &[f32], finish: bool) -> Act {
+        let spec = &layer.spec;
+        let (c_n, o_n, u_n) = (spec.in_channels, spec.out_channels, spec.kernel);
+        let xs = Self::modulate(x, s);
+        let r = x.row();
+        let n_cols = Act::padded_columns(x.batch, x.frames).div_ceil(NB) * NB;
+        let half = u_n / 2;
+        let mut y = Act::zeros(o_n, x.entities, x.frames, x.batch);
+        let frames = frame_indices(x.batch, x.frames);
+        y.data.par_chunks_mut(o_n * r).enumerate().for_each(|(j, yj)| {
+            let pe = &packed.per_entity[j];
+            // Row offsets: input entity i, channel c, tap u reads padded position p + u − half at 1 + p + u − half.
+            let mut offs = Vec::with_capacity(pe.inputs.len() * u_n * c_n);
+            for &i in &pe.inputs {
+                for u in 0..u_n {
+                    for c in 0..c_n {
+                        offs.push((i * c_n + c) * r + 1 + u - half);
+                    }
+                }
+            }
+            if n_cols >= DIRECT_MIN_COLUMNS && !pe.w_tiles.is_empty() {
+                direct_conv(self.isa, &pe.w_tiles, &offs, &xs.data, o_n, yj, r, n_cols);
+            } else if pe.small_to > 0 {
+                small_conv(self.isa, pe.small_to, &pe.w_small, &offs, &xs.data, o_n, yj, r, &frames);
+            } else {
+                let k = offs.len();
+                SCRATCH.with(|cell| {
+                    let mut col = cell.borrow_mut();
+                    if col.len() < k * n_cols {
+                        col.resize(k * n_cols, 0.0);
+                    }
+                    for (kk, &off) in offs.iter().enumerate() {
+                        col[kk * n_cols..(kk + 1) * n_cols].copy_from_slice(&xs.data[off..off + n_cols]);
+                    }
+                    // Output rows start at index 1 of each y row: write through a strided view.
+                    let mut tmp = vec![0.0f32; o_n * n_cols];
+                    gemm(o_n, k, n_cols, &pe.w, &col[..k * n_cols], n_cols, &mut tmp, 0.0);
+                    for o in 0..o_n {
+                        yj[o * r + 1..o * r + 1 + n_cols].copy_from_slice(&tmp[o * n_cols..(o + 1) * n_cols]);
+                    }
+                });
+            }
+            let t = x.frames;
+            yj.chunks_mut(r).for_each(|row| zero_row_pads(row, x.batch, t));
+        });
+        if finish {
+            demod_bias_lrelu(&mut y, &layer.bias);
+        }
+        y
+    }
+}

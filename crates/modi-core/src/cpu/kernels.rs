@@ -1,0 +1,225 @@
+//! The hand-written conv microkernels shared by the keep, up and to-motion convs: the register-tiled direct kernel
+//! (many columns) and the small-batch kernel vectorised over output channels, each in AVX-512, AVX2+FMA and portable
+//! form (chosen by [`Isa`]), and the weight packing they read.
+
+use super::Isa;
+use crate::meta::LayerKind;
+use crate::model::LayerWeights;
+
+/// Width (frames) of one output tile of the direct convolution kernel.
+pub(crate) const NB: usize = 32;
+/// Output channels of one tile of the direct convolution kernel.
+pub(crate) const OB: usize = 4;
+/// Below this many padded columns (B·(T+2)) a conv goes through im2col + GEMM instead of the direct kernel.
+pub(crate) const DIRECT_MIN_COLUMNS: usize = 64;
+
+/// A layer repacked for the CPU kernels.
+pub(crate) struct PackedLayer {
+    /// Per output entity: its input entities and the packed weights.
+    pub(crate) per_entity: Vec<PackedEntity>,
+}
+
+pub(crate) struct PackedEntity {
+    pub(crate) inputs: Vec<usize>,
+    /// Keep / to-motion: `(O, E_j·U·C)` row-major, column `(e·U + u)·C + c`. Up: `(U·O, E_f·C)`, row `u·O + o`.
+    pub(crate) w: Vec<f32>,
+    /// Keep / to-motion, for the direct kernel: `[O/OB][K][OB]` (the OB weights of one column contiguous).
+    pub(crate) w_tiles: Vec<f32>,
+    /// For the small-batch kernel: the rows of `w` tiled as `[rows/TO][K][TO]`, `TO = small_to` (0 = not available).
+    pub(crate) w_small: Vec<f32>,
+    pub(crate) small_to: usize,
+}
+
+pub(crate) fn pack(layer: &LayerWeights, entities: usize, isa: Isa) -> PackedLayer {
+    let s = &layer.spec;
+    let (u_n, o_n, c_n) = (s.kernel, s.out_channels, s.in_channels);
+    let block = u_n * o_n * c_n;
+    let mut per_entity = Vec::with_capacity(entities);
+    for j in 0..entities {
+        let edge_ids: Vec<usize> = (0..layer.edges.len()).filter(|&e| layer.edges[e].0 == j).collect();
+        let inputs: Vec<usize> = edge_ids.iter().map(|&e| layer.edges[e].1).collect();
+        let up = s.kind == LayerKind::Up;
+        let k = edge_ids.len() * if up { 1 } else { u_n } * c_n;
+        let rows = if up { u_n * o_n } else { o_n };
+        let mut w = vec![0.0f32; rows * k];
+        for (el, &e) in edge_ids.iter().enumerate() {
+            for u in 0..u_n {
+                for o in 0..o_n {
+                    for c in 0..c_n {
+                        let v = layer.weight[e * block + (u * o_n + o) * c_n + c];
+                        if up {
+                            w[(u * o_n + o) * k + el * c_n + c] = v;
+                        } else {
+                            w[o * k + (el * u_n + u) * c_n + c] = v;
+                        }
+                    }
+                }
+            }
+        }
+        let mut w_tiles = Vec::new();
+        if !up && o_n % OB == 0 {
+            w_tiles = vec![0.0f32; o_n * k];
+            for ob in 0..o_n / OB {
+                for kk in 0..k {
+                    for oo in 0..OB {
+                        w_tiles[(ob * k + kk) * OB + oo] = w[(ob * OB + oo) * k + kk];
+                    }
+                }
+            }
+        }
+        let small_to = isa.small_tile(rows);
+        let mut w_small = Vec::new();
+        if small_to > 0 {
+            w_small = vec![0.0f32; rows * k];
+            for ob in 0..rows / small_to {
+                for kk in 0..k {
+                    for oo in 0..small_to {
+                        w_small[(ob * k + kk) * small_to + oo] = w[(ob * small_to + oo) * k + kk];
+                    }
+                }
+            }
+        }
+        per_entity.push(PackedEntity { inputs, w, w_tiles, w_small, small_to });
+    }
+    PackedLayer { per_entity }
+}
+
+/// Direct convolution of one output entity: `y[o][1 + p] = Σ_k w[o][k] · x[offs[k] + p]` for padded positions
+/// `p < n_cols` (rounded up to NB), `o < o_n` (a multiple of OB). `w_tiles` is `[O/OB][K][OB]`.
+macro_rules! direct_conv_body {
+    ($w_tiles:ident, $offs:ident, $x:ident, $o_n:ident, $y:ident, $r:ident, $n_cols:ident, $fma:expr) => {{
+        let k = $offs.len();
+        for p0 in (0..$n_cols).step_by(NB) {
+            for ob in 0..$o_n / OB {
+                let mut acc = [[0.0f32; NB]; OB];
+                let wt = &$w_tiles[ob * k * OB..(ob + 1) * k * OB];
+                for (kk, &off) in $offs.iter().enumerate() {
+                    let xb: &[f32; NB] = $x[off + p0..off + p0 + NB].try_into().expect("tile in bounds");
+                    let wv: &[f32; OB] = wt[kk * OB..(kk + 1) * OB].try_into().expect("weights in bounds");
+                    for oo in 0..OB {
+                        let w = wv[oo];
+                        for t in 0..NB {
+                            acc[oo][t] = $fma(w, xb[t], acc[oo][t]);
+                        }
+                    }
+                }
+                for oo in 0..OB {
+                    let o = ob * OB + oo;
+                    $y[o * $r + 1 + p0..o * $r + 1 + p0 + NB].copy_from_slice(&acc[oo]);
+                }
+            }
+        }
+    }};
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,fma")]
+pub(crate) fn direct_conv_avx512(w_tiles: &[f32], offs: &[usize], x: &[f32], o_n: usize, y: &mut [f32], r: usize, n_cols: usize) {
+    direct_conv_body!(w_tiles, offs, x, o_n, y, r, n_cols, |a: f32, b: f32, c: f32| a.mul_add(b, c))
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+pub(crate) fn direct_conv_avx2(w_tiles: &[f32], offs: &[usize], x: &[f32], o_n: usize, y: &mut [f32], r: usize, n_cols: usize) {
+    direct_conv_body!(w_tiles, offs, x, o_n, y, r, n_cols, |a: f32, b: f32, c: f32| a.mul_add(b, c))
+}
+
+pub(crate) fn direct_conv_portable(w_tiles: &[f32], offs: &[usize], x: &[f32], o_n: usize, y: &mut [f32], r: usize, n_cols: usize) {
+    direct_conv_body!(w_tiles, offs, x, o_n, y, r, n_cols, |a: f32, b: f32, c: f32| c + a * b)
+}
+
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn direct_conv(isa: Isa, w_tiles: &[f32], offs: &[usize], x: &[f32], o_n: usize, y: &mut [f32], r: usize, n_cols: usize) {
+    match isa {
+        // SAFETY: a CpuGenerator only holds an `isa` whose `is_supported()` was true (checked in `with_isa`).
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx512 => unsafe { direct_conv_avx512(w_tiles, offs, x, o_n, y, r, n_cols) },
+        // SAFETY: as above.
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx2 => unsafe { direct_conv_avx2(w_tiles, offs, x, o_n, y, r, n_cols) },
+        _ => direct_conv_portable(w_tiles, offs, x, o_n, y, r, n_cols),
+    }
+}
+
+/// Frames per tile of the small-batch kernel.
+pub(crate) const TP: usize = 4;
+
+/// Small-batch convolution of one output entity, vectorised over output channels: for the sample-frame row indices
+/// `frames` (a multiple of TP long), `y[o][idx] = Σ_k w[o][k] · x[offs[k] + idx − 1]`. `w_small` is `[O/TO][K][TO]`.
+macro_rules! small_conv_body {
+    ($to:expr, $w_small:ident, $offs:ident, $x:ident, $o_n:ident, $y:ident, $r:ident, $frames:ident, $fma:expr) => {{
+        const TO: usize = $to;
+        let k = $offs.len();
+        for q in $frames.chunks_exact(TP) {
+            for ob in 0..$o_n / TO {
+                let mut acc = [[0.0f32; TO]; TP];
+                let wt = &$w_small[ob * k * TO..(ob + 1) * k * TO];
+                for (kk, &off) in $offs.iter().enumerate() {
+                    let wv: &[f32; TO] = wt[kk * TO..(kk + 1) * TO].try_into().expect("weights in bounds");
+                    for tp in 0..TP {
+                        let xv = $x[off + q[tp] - 1];
+                        for oo in 0..TO {
+                            acc[tp][oo] = $fma(wv[oo], xv, acc[tp][oo]);
+                        }
+                    }
+                }
+                for tp in 0..TP {
+                    for oo in 0..TO {
+                        $y[(ob * TO + oo) * $r + q[tp]] = acc[tp][oo];
+                    }
+                }
+            }
+        }
+    }};
+}
+
+macro_rules! small_conv_fns {
+    ($name:ident, $to:expr, $features:literal) => {
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = $features)]
+        fn $name(w: &[f32], offs: &[usize], x: &[f32], o_n: usize, y: &mut [f32], r: usize, frames: &[usize]) {
+            small_conv_body!($to, w, offs, x, o_n, y, r, frames, |a: f32, b: f32, c: f32| a.mul_add(b, c))
+        }
+    };
+}
+small_conv_fns!(small_conv_avx512_64, 64, "avx512f,fma");
+small_conv_fns!(small_conv_avx512_32, 32, "avx512f,fma");
+// 16 channels x TP frames = 8 ymm accumulators: fits AVX2's 16 registers with the weights and the broadcast.
+small_conv_fns!(small_conv_avx2_16, 16, "avx2,fma");
+
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn small_conv_portable(to: usize, w: &[f32], offs: &[usize], x: &[f32], o_n: usize, y: &mut [f32], r: usize, frames: &[usize]) {
+    match to {
+        64 => small_conv_body!(64, w, offs, x, o_n, y, r, frames, |a: f32, b: f32, c: f32| c + a * b),
+        32 => small_conv_body!(32, w, offs, x, o_n, y, r, frames, |a: f32, b: f32, c: f32| c + a * b),
+        _ => small_conv_body!(16, w, offs, x, o_n, y, r, frames, |a: f32, b: f32, c: f32| c + a * b),
+    }
+}
+
+/// Runs the small-batch kernel for tiles of `to` channels, as packed by `pack` for the same `isa`.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn small_conv(isa: Isa, to: usize, w: &[f32], offs: &[usize], x: &[f32], o_n: usize, y: &mut [f32], r: usize, frames: &[usize]) {
+    match (isa, to) {
+        // SAFETY: a CpuGenerator only holds an `isa` whose `is_supported()` was true (checked in `with_isa`).
+        #[cfg(target_arch = "x86_64")]
+        (Isa::Avx512, 64) => unsafe { small_conv_avx512_64(w, offs, x, o_n, y, r, frames) },
+        // SAFETY: as above.
+        #[cfg(target_arch = "x86_64")]
+        (Isa::Avx512, 32) => unsafe { small_conv_avx512_32(w, offs, x, o_n, y, r, frames) },
+        // SAFETY: as above.
+        #[cfg(target_arch = "x86_64")]
+        (Isa::Avx2, 16) => unsafe { small_conv_avx2_16(w, offs, x, o_n, y, r, frames) },
+        _ => small_conv_portable(to, w, offs, x, o_n, y, r, frames),
+    }
+}
+
+/// Row indices of every sample frame, padded to a multiple of TP by repeating the last one.
+pub(crate) fn frame_indices(batch: usize, t: usize) -> Vec<usize> {
+    let mut v: Vec<usize> = (0..batch).flat_map(|b| (0..t).map(move |f| 2 + b * (t + 2) + f)).collect();
+    let last = *v.last().expect("at least one frame");
+    while v.len() % TP != 0 {
+        v.push(last);
+    }
+    v
+}
+

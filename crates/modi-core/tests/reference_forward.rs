@@ -1,0 +1,96 @@
+//! The plain f64 reference (`modi_core::reference`, feature `reference`) as the oracle of the CPU backend.
+//!
+//! 1. The reference itself against the PyTorch goldens (`tests/golden/forward_*.safetensors`, the independent
+//!    re-implementation of the official dense-weight generator in float64): mapping and the full network from W+
+//!    with 14 distinct rows, every level's output.
+//! 2. Every kernel instruction set this CPU supports (`Isa::supported()`: AVX-512 / AVX2 / portable, each forced)
+//!    against the reference: on the golden models and on an official-size random network (channels 256/128/64/64/32,
+//!    Jasper, 64 frames), B = 2, distinct W+ rows; every sub-motion compared.
+//!
+//! Tolerance: `max|got − want| ≤ 1e-4 · max(1, max|want|)` (f32 against f64; printed errors are typically 1e-6).
+
+use std::collections::HashMap;
+
+use modi_core::Model;
+use modi_core::builder::{OFFICIAL_CHANNELS, jasper_skeleton, meta_for, random_model};
+use modi_core::cpu::{CpuGenerator, Isa};
+use modi_core::reference;
+
+fn golden_dir() -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/golden")
+}
+
+fn load_tensors(name: &str) -> HashMap<String, Vec<f32>> {
+    let p = golden_dir().join(name);
+    let bytes = std::fs::read(&p).unwrap_or_else(|e| panic!("golden {} missing: {e}", p.display()));
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    st.tensors().into_iter().map(|(n, v)| (n, v.data().chunks_exact(4).map(|b| f32::from_le_bytes(b.try_into().unwrap())).collect())).collect()
+}
+
+/// Relative max error `max|got − want| / max(1, max|want|)`.
+fn rel_err(got: &[f32], want: &[f32]) -> f32 {
+    assert_eq!(got.len(), want.len(), "length mismatch");
+    let e = got.iter().zip(want).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+    e / want.iter().fold(1.0f32, |m, v| m.max(v.abs()))
+}
+
+fn check(what: &str, got: &[f32], want: &[f32]) -> f32 {
+    let e = rel_err(got, want);
+    println!("{what:<58} max error {e:.2e} (relative to max(1, |want|); tolerance 1e-4)");
+    assert!(e <= 1e-4, "{what}: error {e} > 1e-4");
+    e
+}
+
+#[test]
+fn the_reference_matches_the_pytorch_goldens() {
+    for (model_file, forward_file) in [("model_small.safetensors", "forward_small.safetensors"), ("model_bandai_tiny.safetensors", "forward_bandai_tiny.safetensors")] {
+        let model = Model::load(golden_dir().join(model_file)).unwrap();
+        let t = load_tensors(forward_file);
+        let batch = t["z"].len() / model.meta.latent_dim;
+        let levels = reference::synthesize(&model, &t["rows.wplus"], batch);
+        check(&format!("{model_file}: reference output, distinct W+ rows"), levels.last().unwrap(), &t["rows.output"]);
+        for (l, sub) in levels.iter().enumerate() {
+            check(&format!("{model_file}: reference level {l}"), sub, &t[&format!("rows.sub.{l}")]);
+        }
+        let w = reference::mapping(&model, &t["z"], batch);
+        // The golden W+ from z without mixing or truncation is w broadcast over the rows.
+        let n = model.meta.n_latent;
+        let d = model.meta.latent_dim;
+        let first_rows: Vec<f32> = (0..batch).flat_map(|b| t["wplus"][b * n * d..b * n * d + d].iter().copied()).collect();
+        check(&format!("{model_file}: reference mapping"), &w, &first_rows);
+    }
+}
+
+fn every_isa_against_the_reference(label: &str, model: &Model, batch: usize, seed: u64) {
+    let (n, d) = (model.meta.n_latent, model.meta.latent_dim);
+    let wplus = modi_core::rng::z_for_seeds(seed, batch, n * d);
+    let want = reference::synthesize(model, &wplus, batch);
+    let z = modi_core::rng::z_for_seeds(seed + 1, batch, d);
+    let want_w = reference::mapping(model, &z, batch);
+    for isa in Isa::supported() {
+        let cpu = CpuGenerator::with_isa(model.clone(), isa).unwrap();
+        let got = cpu.synthesize(&wplus, batch).unwrap();
+        assert_eq!(got.len(), want.len(), "{label}: level count");
+        for (l, (g, w)) in got.iter().zip(&want).enumerate() {
+            check(&format!("{label}, {} kernels: level {l}", isa.name()), g, w);
+        }
+        check(&format!("{label}, {} kernels: mapping", isa.name()), &cpu.mapping(&z, batch).unwrap(), &want_w);
+    }
+}
+
+#[test]
+fn every_cpu_kernel_path_matches_the_reference_on_the_golden_models() {
+    println!("kernel paths on this CPU: {:?} (detected {:?})", Isa::supported(), Isa::detect());
+    for model_file in ["model_small.safetensors", "model_bandai_tiny.safetensors"] {
+        let model = Model::load(golden_dir().join(model_file)).unwrap();
+        for batch in [1, 3] {
+            every_isa_against_the_reference(&format!("{model_file}, B={batch}"), &model, batch, 11 + batch as u64);
+        }
+    }
+}
+
+#[test]
+fn every_cpu_kernel_path_matches_the_reference_at_official_size() {
+    let model = random_model(meta_for(jasper_skeleton(), &OFFICIAL_CHANNELS, 4, 512).unwrap(), 42);
+    every_isa_against_the_reference("official size (256/128/64/64/32), B=2", &model, 2, 5);
+}

@@ -1,0 +1,103 @@
+//! The compute pipelines (one per registered shader, conv variants and the encoder's kernel compiled on first use),
+//! the [`Dispatch`] record every op builder returns, and binding / recording of dispatches.
+
+use crate::{GpuGenerator, shaders};
+
+/// The compute pipelines, one per shader.
+pub(crate) struct Kernels {
+    pub(crate) linear: wgpu::ComputePipeline,
+    pub(crate) compose: wgpu::ComputePipeline,
+    pub(crate) styles: wgpu::ComputePipeline,
+    /// One per `shaders::CONV` variant, compiled on first use (CPU adapters take a while to compile the large ones).
+    pub(crate) conv: Vec<std::sync::OnceLock<wgpu::ComputePipeline>>,
+    pub(crate) device: wgpu::Device,
+    pub(crate) demod: wgpu::ComputePipeline,
+    pub(crate) to_motion: wgpu::ComputePipeline,
+    /// The encoder's plain skeletal conv, compiled on first use.
+    pub(crate) skel_conv: std::sync::OnceLock<wgpu::ComputePipeline>,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Kernel {
+    Linear,
+    Compose,
+    Styles,
+    /// Keep or up conv: index into `shaders::CONV`.
+    Conv(usize),
+    Demod,
+    ToMotion,
+    SkelConv,
+}
+
+impl Kernels {
+    pub(crate) fn get(&self, k: Kernel) -> &wgpu::ComputePipeline {
+        match k {
+            Kernel::Linear => &self.linear,
+            Kernel::Compose => &self.compose,
+            Kernel::Styles => &self.styles,
+            Kernel::Conv(v) => self.conv[v].get_or_init(|| make_pipeline(&self.device, shaders::CONV[v].shader)),
+            Kernel::Demod => &self.demod,
+            Kernel::ToMotion => &self.to_motion,
+            Kernel::SkelConv => self.skel_conv.get_or_init(|| make_pipeline(&self.device, shaders::SKEL_CONV)),
+        }
+    }
+}
+
+/// One recorded dispatch: kernel, bind group, workgroup counts.
+pub(crate) struct Dispatch {
+    /// What it computes, for profiles, e.g. `convs.4 (keep)`.
+    pub(crate) label: String,
+    pub(crate) kernel: Kernel,
+    pub(crate) bind: wgpu::BindGroup,
+    pub(crate) groups: (u32, u32),
+}
+
+pub(crate) fn make_pipeline(device: &wgpu::Device, s: shaders::Shader) -> wgpu::ComputePipeline {
+    let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+        label: Some(s.file),
+        source: wgpu::ShaderSource::Wgsl(s.source.into()),
+    });
+    device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+        label: Some(s.file),
+        layout: None,
+        module: &module,
+        entry_point: Some(s.entry),
+        compilation_options: Default::default(),
+        cache: None,
+    })
+}
+
+pub(crate) fn create_kernels(device: &wgpu::Device) -> Kernels {
+    let make = |s: shaders::Shader| make_pipeline(device, s);
+    Kernels {
+        linear: make(shaders::LINEAR),
+        compose: make(shaders::COMPOSE),
+        styles: make(shaders::STYLES),
+        demod: make(shaders::DEMOD),
+        to_motion: make(shaders::TO_MOTION),
+        skel_conv: std::sync::OnceLock::new(),
+        conv: shaders::CONV.iter().map(|_| std::sync::OnceLock::new()).collect(),
+        device: device.clone(),
+    }
+}
+
+impl GpuGenerator {
+    /// A bind group of `buffers` at bindings 0, 1, … of `kernel`'s layout.
+    pub(crate) fn bind(&self, kernel: Kernel, buffers: &[&wgpu::Buffer]) -> wgpu::BindGroup {
+        let layout = self.kernels.get(kernel).get_bind_group_layout(0);
+        let entries: Vec<wgpu::BindGroupEntry<'_>> = buffers
+            .iter()
+            .enumerate()
+            .map(|(i, b)| wgpu::BindGroupEntry { binding: i as u32, resource: b.as_entire_binding() })
+            .collect();
+        self.device.create_bind_group(&wgpu::BindGroupDescriptor { label: None, layout: &layout, entries: &entries })
+    }
+
+    pub(crate) fn record_dispatches(&self, pass: &mut wgpu::ComputePass<'_>, dispatches: &[Dispatch], y_override: Option<u32>) {
+        for d in dispatches {
+            pass.set_pipeline(self.kernels.get(d.kernel));
+            pass.set_bind_group(0, &d.bind, &[]);
+            pass.dispatch_workgroups(d.groups.0, y_override.unwrap_or(d.groups.1), 1);
+        }
+    }
+}

@@ -1,0 +1,35 @@
+//! The conv epilogue (`shaders/demod.wgsl`; CPU twin `modi_core::cpu::demod`): for up layers first
+//! `z[2t+u] += P[u][t]` (length 2T+1) and the [1,3,3,1]/4 blur, then data demodulation (each (b, o) map divided by
+//! its unbiased std over (J, T), no epsilon), bias and `lrelu_0.2 · √2`. `DEMOD_RAW` stops after the blur.
+
+use crate::GpuGenerator;
+use crate::buffers::uniform_pod;
+use crate::kernels::{Dispatch, Kernel};
+use crate::params::{DEMOD_KEEP, DEMOD_UP, DemodParams};
+
+/// The epilogue of keep or up layer `li`: `pre` (keep `(B, O, J, T)`, up `(B, 3, O, J, T/2)`) → `out` `(B, O, J, T)`;
+/// `flags` is `DEMOD_FULL` or `DEMOD_RAW`.
+pub(crate) fn dispatch(g: &GpuGenerator, li: usize, batch: usize, pre: &wgpu::Buffer, out: &wgpu::Buffer, flags: u32) -> Dispatch {
+    let l = &g.packed.layers[li];
+    let up = l.kind == modi_core::meta::LayerKind::Up;
+    let params = uniform_pod(
+        &g.device,
+        "demod",
+        &DemodParams {
+            o: l.o as u32,
+            j: l.j_out as u32,
+            t: l.t_out as u32,
+            mode: if up { DEMOD_UP } else { DEMOD_KEEP },
+            flags,
+            batch: batch as u32,
+            o_real: l.o_real as u32,
+            _p2: 0,
+        },
+    );
+    Dispatch {
+        label: format!("{} (demod)", l.name),
+        kernel: Kernel::Demod,
+        bind: g.bind(Kernel::Demod, &[&params, pre, &g.weights.layers[li].bias, out]),
+        groups: ((batch * l.o).div_ceil(64) as u32, 1),
+    }
+}

@@ -1,0 +1,62 @@
+//! EqualLinear rows (`shaders/linear.wgsl`; CPU twin `modi_core::cpu::linear`): `y = x Wᵀ + b` with optional
+//! PixelNorm of the input and fused leaky ReLU. Used by the mapping network (`style.N`), by conv1 on the learned
+//! constant (`s · K`, the constant folded into K at load time) and by the encoder's latent predictor.
+
+use crate::GpuGenerator;
+use crate::buffers::uniform_pod;
+use crate::kernels::{Dispatch, Kernel};
+use crate::params::{LinearParams, mapping_params};
+
+/// One linear dispatch over `rows` rows (`params.rows`); the y workgroup count is `⌈rows / 4⌉` (the mapping's is
+/// set per call from the request's row count, see [`crate::forward`]).
+pub(crate) fn dispatch(g: &GpuGenerator, label: String, params: &wgpu::Buffer, bufs: [&wgpu::Buffer; 4], n: usize, rows: usize) -> Dispatch {
+    let [x, w, b, y] = bufs;
+    Dispatch {
+        label,
+        kernel: Kernel::Linear,
+        bind: g.bind(Kernel::Linear, &[params, x, w, b, y]),
+        groups: ((n / 4).div_ceil(64) as u32, rows.div_ceil(4) as u32),
+    }
+}
+
+/// The mapping network for up to `2 · batch` rows: `z → m1 → m2 → … → latent_in`; returns the dispatches and their
+/// uniform blocks (rewritten per request with the row count).
+pub(crate) fn mapping(g: &GpuGenerator, batch: usize, z: &wgpu::Buffer, ping_pong: [&wgpu::Buffer; 2], latent_in: &wgpu::Buffer) -> (Vec<Dispatch>, Vec<wgpu::Buffer>) {
+    let d = g.packed.d;
+    let layers = g.packed.mapping.len();
+    let params: Vec<wgpu::Buffer> = (0..layers).map(|k| uniform_pod(&g.device, "mapping", &mapping_params(batch, d, k))).collect();
+    let [m1, m2] = ping_pong;
+    let dispatches = (0..layers)
+        .map(|k| {
+            let src = if k == 0 { z } else if (k - 1) % 2 == 0 { m1 } else { m2 };
+            let dst = if k + 1 == layers { latent_in } else if k % 2 == 0 { m1 } else { m2 };
+            let (wt, bias) = &g.weights.mapping[k];
+            dispatch(g, format!("mapping.{k}"), &params[k], [src, wt, bias, dst], d, 0)
+        })
+        .collect();
+    (dispatches, params)
+}
+
+/// conv1 on the learned constant, pre-demod: `pre (B, O·J0·T0) = s (B, C) · K`, reading layer 0's style columns of
+/// `styles` `(B, s_total)`; returns the dispatch and its uniform block.
+pub(crate) fn conv1(g: &GpuGenerator, batch: usize, styles: &wgpu::Buffer, pre: &wgpu::Buffer) -> (Dispatch, wgpu::Buffer) {
+    let p = &g.packed;
+    let l = &p.layers[0];
+    let nk = l.o * l.j_out * l.t_out;
+    let params = uniform_pod(
+        &g.device,
+        "conv1",
+        &LinearParams {
+            rows: batch as u32,
+            k: l.c as u32,
+            n: nk as u32,
+            flags: 0,
+            x_stride4: (p.s_total / 4) as u32,
+            x_offset4: (l.s_offset / 4) as u32,
+            ..Default::default()
+        },
+    );
+    let w = &g.weights;
+    let d = dispatch(g, format!("{} (s·K)", l.name), &params, [styles, &w.conv1_k, &w.conv1_zero, pre], nk, batch);
+    (d, params)
+}

@@ -1,0 +1,25 @@
+//! The styles of every modulated layer at once (`convs.N.conv.modulation`): `s[b, l] = w_{row(l)}[b] · Mᵀ + bias`
+//! (`shaders/styles.wgsl`; CPU twin `modi_core::cpu::styles`).
+
+use crate::GpuGenerator;
+use crate::buffers::uniform_pod;
+use crate::kernels::{Dispatch, Kernel};
+use crate::params::StylesParams;
+
+/// All layers' styles `(B, s_total)` into `out` from W+ `(B, n_latent, d)` in `wplus`; also returns the uniform block.
+pub(crate) fn dispatch(g: &GpuGenerator, batch: usize, wplus: &wgpu::Buffer, out: &wgpu::Buffer) -> (Dispatch, wgpu::Buffer) {
+    let p = &g.packed;
+    let params = uniform_pod(
+        &g.device,
+        "styles",
+        &StylesParams { batch: batch as u32, n_latent: p.n_latent as u32, d4: (p.d / 4) as u32, s4: (p.s_total / 4) as u32 },
+    );
+    let w = &g.weights;
+    let d = Dispatch {
+        label: "styles".into(),
+        kernel: Kernel::Styles,
+        bind: g.bind(Kernel::Styles, &[&params, wplus, &w.styles_mt, &w.styles_bias, &w.styles_rows, out]),
+        groups: ((p.s_total / 4).div_ceil(64) as u32, batch.div_ceil(4) as u32),
+    };
+    (d, params)
+}

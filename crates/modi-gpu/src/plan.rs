@@ -1,0 +1,141 @@
+//! The forward plan of one chunk size: every buffer, uniform block and bind group of the mapping, the W+
+//! composition and the synthesis network, built once by chaining the op builders of [`crate::ops`].
+
+use modi_core::meta::{LayerKind, MOTION_CHANNELS};
+
+use crate::buffers::scratch;
+use crate::kernels::Dispatch;
+use crate::pack::{PackedLayer, PackedModel};
+use crate::params::DEMOD_FULL;
+use crate::{GpuGenerator, ops};
+
+/// Buffers, parameters and bind groups for one chunk size.
+pub(crate) struct Plan {
+    pub(crate) batch: usize,
+    /// (2B, d) z rows (first latent, then the mixing latent).
+    pub(crate) z: wgpu::Buffer,
+    /// Mapping output / W-mode input `(2B, d)`, or W+-mode input `(B, n_latent, d)`.
+    pub(crate) latent_in: wgpu::Buffer,
+    /// (B, n_latent, d).
+    pub(crate) wplus: wgpu::Buffer,
+    /// Per level, the to-motion output (B, 4, J_l, T_l).
+    pub(crate) motions: Vec<wgpu::Buffer>,
+    pub(crate) map_params: Vec<wgpu::Buffer>,
+    pub(crate) compose_params: wgpu::Buffer,
+    pub(crate) mapping: Vec<Dispatch>,
+    pub(crate) compose: Dispatch,
+    pub(crate) synth: Vec<Dispatch>,
+}
+
+impl GpuGenerator {
+    /// Builds (once per chunk size) the buffers and bind groups of a full forward for `batch` motions.
+    pub(crate) fn make_plan(&self, batch: usize) -> Plan {
+        let meta = &self.model.meta;
+        let p = &self.packed;
+        let (d, n) = (p.d, p.n_latent);
+        let dev = &self.device;
+        let z = scratch(dev, "z", 2 * batch * d);
+        let m1 = scratch(dev, "map1", 2 * batch * d);
+        let m2 = scratch(dev, "map2", 2 * batch * d);
+        let latent_in = scratch(dev, "latent_in", batch * n * d);
+        let wplus = scratch(dev, "wplus", batch * n * d);
+        let styles = scratch(dev, "styles", batch * p.s_total);
+        let act_len = meta
+            .levels
+            .iter()
+            .zip(&p.level_channels)
+            .map(|(l, c)| c * l.topology.entities * l.frames)
+            .max()
+            .unwrap_or(0);
+        let act_a = scratch(dev, "act_a", batch * act_len);
+        let act_b = scratch(dev, "act_b", batch * act_len);
+        let pre = scratch(dev, "pre", batch * pre_floats_per_motion(p));
+        let motions: Vec<wgpu::Buffer> = meta
+            .levels
+            .iter()
+            .map(|l| scratch(dev, "motion", batch * MOTION_CHANNELS * l.topology.entities * l.frames))
+            .collect();
+
+        // Mapping, layer by layer: z -> m1 -> m2 -> ... -> latent_in. (A single fused dispatch keeping the rows in
+        // workgroup memory was measured 1.4-2x slower on lavapipe: its workgroup-memory loads are slow.)
+        let (mapping, map_params) = ops::linear::mapping(self, batch, &z, [&m1, &m2], &latent_in);
+        let (compose, compose_params) = ops::compose::dispatch(self, batch, &latent_in, &wplus);
+        let (styles_dispatch, _) = ops::styles::dispatch(self, batch, &wplus, &styles);
+        let mut synth = vec![styles_dispatch];
+        // Which buffer holds the current activation: None = the constant input.
+        let mut cur: Option<bool> = None; // Some(false) = act_a, Some(true) = act_b
+        for (li, l) in p.layers.iter().enumerate() {
+            let (x, x_bstride) = match cur {
+                None => (&self.weights.dummy, 0), // conv1 reads the constant through K
+                Some(false) => (&act_a, l.c * l.j_in * l.t_in),
+                Some(true) => (&act_b, l.c * l.j_in * l.t_in),
+            };
+            let input = ops::LayerInput { x, x_bstride, s: &styles, s_stride: p.s_total, s_offset: l.s_offset };
+            match l.kind {
+                LayerKind::Keep if cur.is_none() => {
+                    // conv1 on the constant: pre = s · K (linear.wgsl), then demod.
+                    synth.push(ops::linear::conv1(self, batch, &styles, &pre).0);
+                    synth.push(ops::demod::dispatch(self, li, batch, &pre, &act_a, DEMOD_FULL));
+                    cur = Some(false);
+                }
+                LayerKind::Keep | LayerKind::Up => {
+                    let next = !cur.unwrap_or(true);
+                    let out = if next { &act_b } else { &act_a };
+                    synth.extend(self.conv_layer(li, batch, input, &pre, out, DEMOD_FULL, None));
+                    cur = Some(next);
+                }
+                LayerKind::ToMotion => {
+                    let skip = if l.level > 0 { Some(&motions[l.level - 1]) } else { None };
+                    synth.push(ops::to_motion::dispatch(self, li, batch, input, skip, &motions[l.level]));
+                }
+            }
+        }
+        Plan { batch, z, latent_in, wplus, motions, map_params, compose_params, mapping, compose, synth }
+    }
+
+    pub(crate) fn ensure_plan(&mut self, batch: usize) {
+        if !self.plans.contains_key(&batch) {
+            let plan = self.make_plan(batch);
+            self.plans.insert(batch, plan);
+        }
+    }
+
+    /// The two dispatches of keep or up layer `li`: its conv from `input` into `pre`, then the epilogue into `out`
+    /// (`demod_flags`: `DEMOD_FULL`, or `DEMOD_RAW` for the pre-demod tensor).
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn conv_layer(
+        &self,
+        li: usize,
+        batch: usize,
+        input: ops::LayerInput<'_>,
+        pre: &wgpu::Buffer,
+        out: &wgpu::Buffer,
+        demod_flags: u32,
+        force_variant: Option<usize>,
+    ) -> [Dispatch; 2] {
+        let conv = match self.packed.layers[li].kind {
+            LayerKind::Up => ops::up_conv::dispatch(self, li, batch, input, pre, force_variant),
+            _ => ops::keep_conv::dispatch(self, li, batch, input, pre, force_variant),
+        };
+        [conv, ops::demod::dispatch(self, li, batch, pre, out, demod_flags)]
+    }
+}
+
+/// Floats of the `pre` scratch one motion needs for a layer: keep `O·J·T`, up `3·O·J_f·T_c`.
+pub(crate) fn pre_floats(l: &PackedLayer) -> usize {
+    match l.kind {
+        LayerKind::Keep => l.o * l.j_out * l.t_out,
+        LayerKind::Up => 3 * l.o * l.j_out * l.t_in,
+        LayerKind::ToMotion => 0,
+    }
+}
+
+pub(crate) fn pre_floats_per_motion(p: &PackedModel) -> usize {
+    p.layers.iter().map(pre_floats).max().unwrap_or(0)
+}
+
+/// The largest storage binding one motion needs, in floats.
+pub(crate) fn max_binding_floats_per_motion(meta: &modi_core::ModelMeta, p: &PackedModel) -> usize {
+    let act = meta.levels.iter().zip(&p.level_channels).map(|(l, c)| c * l.topology.entities * l.frames).max().unwrap_or(0);
+    [act, pre_floats_per_motion(p), p.n_latent * p.d, 2 * p.d, p.s_total].into_iter().max().unwrap_or(1)
+}
