@@ -38,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .atomic import atomic_path
 from .bvh import Bvh, BvhError, mat_to_quat, quat_to_mat, read_bvh, world_transforms
 
 CLIP_LEN = 64
@@ -289,12 +290,11 @@ def build(data_dir: Path, out_dir: Path, on_error: str = "skip", limit: int | No
              "max_position_channel_minus_offset_cm": max_dev, "version": CACHE_VERSION,
              "contact_fraction_train": float(raw_tr[:, 0, -2:].mean())}
     out = out_dir / "bandai_clips.npz"
-    tmp = out_dir / f".bandai_clips.tmp{os.getpid()}.npz"
-    np.savez(tmp, train=tr, heldout=ho, mean=mean, std=std, offsets=offsets, parents=np.array(parents),
-             names=np.array(names), train_files=np.array(src["train"]), heldout_files=np.array(src["heldout"]),
-             train_starts=np.array(starts["train"]), heldout_starts=np.array(starts["heldout"]),
-             fps=np.array(FPS), stats=np.array(json.dumps(stats)))
-    os.replace(tmp, out)
+    with atomic_path(out) as tmp:  # the temporary name ends in .npz, so np.savez keeps it as given
+        np.savez(tmp, train=tr, heldout=ho, mean=mean, std=std, offsets=offsets, parents=np.array(parents),
+                 names=np.array(names), train_files=np.array(src["train"]), heldout_files=np.array(src["heldout"]),
+                 train_starts=np.array(starts["train"]), heldout_starts=np.array(starts["heldout"]),
+                 fps=np.array(FPS), stats=np.array(json.dumps(stats)))
     if verbose:
         print(json.dumps({k: v for k, v in stats.items() if k != "skipped_reasons"}), file=sys.stderr)
     return out

@@ -28,11 +28,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 
 import numpy as np
+
+from .atomic import atomic_path, write_json
 
 GROUND_MARGIN_M = 0.03
 SKATE_SPEED_MS = 0.30
@@ -186,10 +187,9 @@ def contact_sheet(pos: np.ndarray, parents: list[int], path: Path, title: str, n
         ax.set_title(f"#{k}", fontsize=8)
     fig.suptitle(title)
     fig.tight_layout()
-    tmp = path.with_name(f".{path.stem}.tmp.png")
-    fig.savefig(tmp, dpi=80)
-    plt.close(fig)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=80, format="png")  # PNG whatever path's suffix (an explicit format: no name appended)
+        plt.close(fig)
 
 
 def evaluate(model: Path, data: dict, n: int = 512, seed: int = 0, n_ref: int = 512,
@@ -295,9 +295,7 @@ def main(argv: list[str] | None = None) -> None:
     print(format_table(res))
     print(json.dumps(res["memorisation"]))
     if a.json:
-        tmp = Path(a.json).with_name(f".{Path(a.json).name}.tmp")
-        tmp.write_text(json.dumps(res, indent=1) + "\n")
-        os.replace(tmp, a.json)
+        write_json(a.json, res, indent=1)
     if a.sheet:
         contact_sheet(pos_g, data["parents"], Path(a.sheet),
                       f"{Path(a.model).name}: 16 samples (seeds {a.seed}..{a.seed + 15}, psi {a.psi:g})")

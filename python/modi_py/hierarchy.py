@@ -16,11 +16,12 @@ Run `python3 -m modi_py.hierarchy` to print the Jasper and Bandai hierarchies, `
 
 from __future__ import annotations
 
-import json
 import os
 import sys
 from dataclasses import dataclass, asdict
 from typing import Optional
+
+from .atomic import write_json
 
 __all__ = [
     "Level", "build_hierarchy", "levels_to_json", "levels_from_json", "skeletal_levels", "unpool_matrix",
@@ -305,14 +306,6 @@ def hierarchy_golden(names: list, parents: list, feet: list) -> dict:
             "levels": levels_to_json(build_hierarchy(parents, feet))}
 
 
-def _write_json_atomic(path: str, obj) -> None:
-    tmp = path + ".tmp"
-    with open(tmp, "w") as f:
-        json.dump(obj, f, indent=1)
-        f.write("\n")
-    os.replace(tmp, path)
-
-
 def write_hierarchy_goldens(out_dir: str) -> list:
     """Write hierarchy_jasper.json and hierarchy_bandai.json into out_dir; returns the paths."""
     os.makedirs(out_dir, exist_ok=True)
@@ -320,7 +313,7 @@ def write_hierarchy_goldens(out_dir: str) -> list:
     for tag, names, parents, feet in (("jasper", JASPER_NAMES, JASPER_PARENTS, JASPER_FEET),
                                       ("bandai", BANDAI_NAMES, BANDAI_PARENTS, BANDAI_FEET)):
         p = os.path.join(out_dir, f"hierarchy_{tag}.json")
-        _write_json_atomic(p, hierarchy_golden(names, parents, feet))
+        write_json(p, hierarchy_golden(names, parents, feet), indent=1)
         paths.append(p)
     return paths
 

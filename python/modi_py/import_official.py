@@ -706,6 +706,9 @@ def write_safetensors(path, tensors, metadata):
     header["__metadata__"] = {k: str(v) for k, v in metadata.items()}
     hb = json.dumps(header, separators=(",", ":")).encode("utf-8")
     hb += b" " * ((8 - len(hb) % 8) % 8)
+    # Atomic write (temp file in the same folder, fsync, rename; removed on failure). The package's other writers
+    # share one implementation, atomic.py beside this file; this script keeps its own copy because it must stay
+    # self-contained (the Rust CLI embeds it and runs it alone from a temporary folder).
     d = os.path.dirname(os.path.abspath(path))
     fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".safetensors", dir=d)
     umask = os.umask(0)

@@ -32,12 +32,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import tempfile
 
 import numpy as np
 import torch
 
 from . import hierarchy as H
+from .atomic import atomic_path, write_json
 from . import model_format as mf
 from . import reference as R
 from . import rng
@@ -121,26 +121,10 @@ def forward_case(g64, meta) -> dict:
     return out
 
 
-def _chmod_default(path: str) -> None:
-    """mkstemp creates 0600 files; give the result the usual 0666 & ~umask permissions."""
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(path, 0o666 & ~umask)
-
-
 def _save_atomic(path: str, arrays: dict, metadata: dict) -> None:
     from safetensors.numpy import save_file
-    d = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".safetensors", dir=d)
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         save_file(arrays, tmp, metadata=metadata)
-        _chmod_default(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def _is_layer_tensor(name: str) -> bool:
@@ -255,10 +239,7 @@ def main(argv=None) -> int:
     for p in H.write_hierarchy_goldens(out):
         print("wrote", p)
     p = os.path.join(out, "rng.json")
-    with open(p + ".tmp", "w") as f:
-        json.dump(rng.rng_golden(), f, indent=1)
-        f.write("\n")
-    os.replace(p + ".tmp", p)
+    write_json(p, rng.rng_golden(), indent=1)
     print("wrote", p)
     for cfg in (SMALL, BANDAI_TINY):
         s = write_case(cfg, out)

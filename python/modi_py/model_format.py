@@ -29,13 +29,12 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from dataclasses import dataclass
 from typing import Optional
 
 import numpy as np
 
+from .atomic import atomic_path
 from .hierarchy import build_hierarchy, levels_to_json
 
 __all__ = [
@@ -63,13 +62,6 @@ class ModelFormatError(ValueError):
 # File I/O
 # ---------------------------------------------------------------------------------------------------------------
 
-def _chmod_default(path: str) -> None:
-    """mkstemp creates 0600 files; give the result the usual 0666 & ~umask permissions."""
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(path, 0o666 & ~umask)
-
-
 def write_model(path: str, tensors: dict, meta: dict) -> None:
     """Write `tensors` (name -> float32 array, C order) and `meta` (JSON object) to `path` atomically.
 
@@ -85,17 +77,8 @@ def write_model(path: str, tensors: dict, meta: dict) -> None:
             raise ModelFormatError(f"{path}: tensor '{name}' must be float32, found {a.dtype}")
         arrays[name] = np.ascontiguousarray(a)
     text = json.dumps(meta, allow_nan=False)
-    d = os.path.dirname(os.path.abspath(path)) or "."
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".safetensors", dir=d)
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         save_file(arrays, tmp, metadata={"modi": text})
-        _chmod_default(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def read_model(path: str) -> tuple:

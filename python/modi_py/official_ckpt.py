@@ -23,7 +23,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import types
@@ -31,6 +30,7 @@ import types
 import numpy as np
 import torch
 
+from .atomic import atomic_open, write_json
 from .hierarchy import JASPER_FEET, JASPER_NAMES, JASPER_OFFSETS_CM, JASPER_PARENTS, build_hierarchy
 from .reference import (OFFICIAL_CHANNELS, OFFICIAL_FRAMES, OfficialEncoder, OfficialGenerator,
                         apply_frame_mask, perturb_, perturb_encoder_)
@@ -185,9 +185,8 @@ def write_edge_rot_data(path: str, *, names=JASPER_NAMES, parents=JASPER_PARENTS
         pkg.Quaternions = mod
         sys.modules["Motion"], sys.modules["Motion.Quaternions"] = pkg, mod
     try:
-        tmp = path + ".tmp.npy"
-        np.save(tmp, arr, allow_pickle=True)
-        os.replace(tmp, path)
+        with atomic_open(path, "wb") as f:  # a file object: np.save appends no .npy to it
+            np.save(f, arr, allow_pickle=True)
     finally:
         if quaternion_objects:
             _Quaternions.__module__ = __name__
@@ -257,9 +256,8 @@ ENCODER_CASE = dict(channels=[16, 8, 8, 8, 4], latent=512, hidden=64, batch=4, g
 
 
 def _save_npy(path: str, a: np.ndarray) -> None:
-    tmp = path + ".tmp.npy"
-    np.save(tmp, np.ascontiguousarray(a, dtype=np.float32))
-    os.replace(tmp, path)
+    with atomic_open(path, "wb") as f:
+        np.save(f, np.ascontiguousarray(a, dtype=np.float32))
 
 
 def write_encoder_case(out_dir: str, legacy: bool = False) -> dict:
@@ -298,10 +296,7 @@ def write_encoder_case(out_dir: str, legacy: bool = False) -> dict:
             "wplus_max_abs": float(outs["wplus"].abs().max()),
             "seeds": {k: c[k] for k in ("g_seed", "e_seed", "x_seed")},
             "files": ["G.pt", "E.pt", "edge_rot_data.npy", "x.npy"] + [f"{k}.npy" for k in outs] + ["case.json"]}
-    with open(os.path.join(out_dir, "case.json.tmp"), "w") as f:
-        json.dump(info, f, indent=1)
-        f.write("\n")
-    os.replace(os.path.join(out_dir, "case.json.tmp"), os.path.join(out_dir, "case.json"))
+    write_json(os.path.join(out_dir, "case.json"), info, indent=1)
     return info
 
 

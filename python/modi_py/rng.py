@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import sys
 
 import numpy as np
@@ -75,11 +74,8 @@ def rng_golden() -> dict:
 
 if __name__ == "__main__":
     if len(sys.argv) == 3 and sys.argv[1] == "--write":
-        tmp = sys.argv[2] + ".tmp"
-        with open(tmp, "w") as f:
-            json.dump(rng_golden(), f, indent=1)
-            f.write("\n")
-        os.replace(tmp, sys.argv[2])
+        from .atomic import write_json
+        write_json(sys.argv[2], rng_golden(), indent=1)
         print("wrote", sys.argv[2])
     else:
         print(json.dumps(rng_golden(), indent=1))

@@ -49,6 +49,7 @@ import torch.distributed as dist
 import torch.nn.functional as F
 from torch.nn.parallel import DistributedDataParallel
 
+from .atomic import atomic_open, atomic_path
 from .hierarchy import build_hierarchy
 from .nets import Discriminator, Generator, decode_positions
 
@@ -319,9 +320,8 @@ class Trainer:
     def save(self, path: Path) -> None:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-        torch.save(self.state_dict(), tmp)
-        os.replace(tmp, path)
+        with atomic_path(path) as tmp:
+            torch.save(self.state_dict(), tmp)
 
 
 LOG8_LEVELS = 254  # codes 1..255 span [log2 min, log2 max] of one tensor's positive values; code 0 is exactly 0
@@ -381,9 +381,8 @@ def write_slim(ck: dict, model_path: str, slim_path: Path) -> None:
     slim_path.parent.mkdir(parents=True, exist_ok=True)
     csv_path = slim_path.parent / "train_log.csv"
     write_log(ck["history"], csv_path, None)
-    tmp = slim_path.with_name(f".{slim_path.name}.tmp{os.getpid()}")
-    torch.save(slim_checkpoint(ck, model_path, str(csv_path)), tmp)
-    os.replace(tmp, slim_path)
+    with atomic_path(slim_path) as tmp:
+        torch.save(slim_checkpoint(ck, model_path, str(csv_path)), tmp)
 
 
 LOG_KEYS = ["step", "time_s", "d", "g", "real_score", "fake_score", "r1", "path", "path_mean", "foot_contact",
@@ -451,12 +450,10 @@ def write_csv_atomic(rows: list[dict], keys: list[str], csv_path: Path) -> None:
     """rows as CSV with the columns `keys` (others ignored), written to a temporary file and renamed into place."""
     csv_path = Path(csv_path)
     csv_path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = csv_path.with_name(f".{csv_path.name}.tmp{os.getpid()}")
-    with open(tmp, "w", newline="") as f:
+    with atomic_open(csv_path, "w", newline="") as f:
         w = csv.DictWriter(f, keys, extrasaction="ignore")
         w.writeheader()
         w.writerows(rows)
-    os.replace(tmp, csv_path)
 
 
 def write_log(history: list[dict], csv_path: Path, png_path: Path | None) -> None:
@@ -497,10 +494,9 @@ def write_log(history: list[dict], csv_path: Path, png_path: Path | None) -> Non
             a.set_yscale("log")
     fig.suptitle(f"MoDi training, {steps[-1] + 1} iterations (moving average over 50)")
     fig.tight_layout()
-    tmpp = png_path.with_name(f".{png_path.stem}.tmp.png")
-    fig.savefig(tmpp, dpi=90)
-    plt.close(fig)
-    os.replace(tmpp, png_path)
+    with atomic_path(png_path) as tmpp:
+        fig.savefig(tmpp, dpi=90, format="png")  # PNG whatever png_path's suffix (an explicit format: no name appended)
+        plt.close(fig)
 
 
 def parse_stop_at(s: str | None) -> float | None:

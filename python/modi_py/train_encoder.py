@@ -56,6 +56,7 @@ import torch
 import torch.nn.functional as F
 
 from . import model_format as mf
+from .atomic import atomic_path, write_text
 from .hierarchy import Level, build_hierarchy
 from .nets import Encoder, Generator, edge_fk_torch
 
@@ -275,9 +276,8 @@ class EncoderTrainer:
     def save(self, path: Path, extra: dict | None = None) -> None:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-        torch.save(dict(self.state_dict(), **(extra or {})), tmp)
-        os.replace(tmp, path)
+        with atomic_path(path) as tmp:
+            torch.save(dict(self.state_dict(), **(extra or {})), tmp)
 
 
 def load_encoder_checkpoint(path: Path) -> dict:
@@ -400,10 +400,7 @@ def _run_eval(a) -> None:
     text = json.dumps(res, indent=1)
     print(text)
     if a.json:
-        tmp = a.json + ".tmp"
-        with open(tmp, "w") as f:
-            f.write(text + "\n")
-        os.replace(tmp, a.json)
+        write_text(a.json, text + "\n")
 
 
 def main(argv: list[str] | None = None) -> None:
