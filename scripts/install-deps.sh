@@ -37,6 +37,17 @@ if ! command -v cargo >/dev/null 2>&1; then
   exit 1
 fi
 
+# rustfmt and clippy for `cargo xtask lint` (part of `cargo xtask test`)
+if ! cargo fmt --version >/dev/null 2>&1 || ! cargo clippy --version >/dev/null 2>&1; then
+  if command -v rustup >/dev/null 2>&1; then
+    echo "install-deps: rustup component add rustfmt clippy"
+    rustup component add rustfmt clippy
+  else
+    echo "install-deps: cargo fmt / cargo clippy missing and no rustup to add them" >&2
+    exit 1
+  fi
+fi
+
 if ! python3 -c "import torch, numpy, safetensors, matplotlib, pytest" >/dev/null 2>&1; then
   echo "install-deps: pip install -r python/requirements.txt"
   python3 -m pip install -q -r python/requirements.txt

@@ -9,6 +9,7 @@
 //! `cargo xtask fuzz --minutes N [TARGET]` runs the coverage-guided fuzz targets of `fuzz/` (nightly + cargo-fuzz).
 //! `cargo xtask faults [--cases N] [--seed S]` runs the full fault campaign (`crates/modi-cli/tests/fault_campaign.rs`)
 //! and prints its category table.
+//! `cargo xtask lint` checks formatting, clippy (warnings denied) and module docs; `cargo xtask test` runs it too.
 //! `cargo xtask codegen [--check]` writes (or checks) the generated conv shaders of `shaders/generated/` ([`codegen`]);
 //! `cargo xtask test` runs the check first and fails when they are stale.
 
@@ -51,12 +52,16 @@ struct Tool {
 }
 
 fn tools(root: &Path) -> Vec<Tool> {
-    let lavapipe = ["/usr/share/vulkan/icd.d", "/etc/vulkan/icd.d", "/usr/local/share/vulkan/icd.d"].iter().any(|d| {
-        std::fs::read_dir(d).is_ok_and(|entries| entries.flatten().any(|e| e.file_name().to_string_lossy().starts_with("lvp_icd")))
-    });
+    let lavapipe = ["/usr/share/vulkan/icd.d", "/etc/vulkan/icd.d", "/usr/local/share/vulkan/icd.d"]
+        .iter()
+        .any(|d| std::fs::read_dir(d).is_ok_and(|entries| entries.flatten().any(|e| e.file_name().to_string_lossy().starts_with("lvp_icd"))));
     vec![
         Tool { name: "lavapipe (mesa-vulkan-drivers)", needed_by: "modi-gpu and modi-app GPU tests", present: lavapipe },
-        Tool { name: "Xvfb + xvfb-run", needed_by: "modi-app screenshot test", present: succeeds("sh", &["-c", "command -v Xvfb && command -v xvfb-run"], root) },
+        Tool {
+            name: "Xvfb + xvfb-run",
+            needed_by: "modi-app screenshot test",
+            present: succeeds("sh", &["-c", "command -v Xvfb && command -v xvfb-run"], root),
+        },
         Tool {
             name: "node + Khronos glTF validator + three.js (tests/gltf-validator)",
             needed_by: "glTF export validation and three.js playback",
@@ -70,8 +75,170 @@ fn tools(root: &Path) -> Vec<Tool> {
             present: succeeds("blender", &["-b", "--factory-startup", "--version"], root)
                 && succeeds("sh", &["-c", "dpkg -s python3-numpy || test -d /usr/lib/python3/dist-packages/numpy"], root),
         },
-        Tool { name: "python3 with torch, numpy, safetensors, pytest", needed_by: "Python suites, importer and trainer cross-checks", present: succeeds("python3", &["-c", "import torch, numpy, safetensors, pytest"], root) },
+        Tool {
+            name: "python3 with torch, numpy, safetensors, pytest",
+            needed_by: "Python suites, importer and trainer cross-checks",
+            present: succeeds("python3", &["-c", "import torch, numpy, safetensors, pytest"], root),
+        },
     ]
+}
+
+/// The `.rs` files of the workspace crates, `xtask/` and `fuzz/` (tracked or new), relative to `root`.
+fn rust_sources(root: &Path) -> Vec<std::path::PathBuf> {
+    fn walk(dir: &Path, out: &mut Vec<std::path::PathBuf>) {
+        let Ok(entries) = std::fs::read_dir(dir) else { return };
+        for e in entries.flatten() {
+            let p = e.path();
+            let name = e.file_name().to_string_lossy().into_owned();
+            if p.is_dir() && !p.is_symlink() && name != "target" && !name.starts_with('.') {
+                walk(&p, out);
+            } else if name.ends_with(".rs") {
+                out.push(p);
+            }
+        }
+    }
+    let mut out = Vec::new();
+    for d in ["crates", "xtask", "fuzz"] {
+        walk(&root.join(d), &mut out);
+    }
+    out.sort();
+    out
+}
+
+/// Rust files that do not open with a `//!` module doc. Fragments pulled in with `include!("…")` cannot carry one
+/// (an inner doc comment in the middle of the including file is an error) and are exempt.
+fn files_without_module_doc(root: &Path) -> Vec<String> {
+    let files = rust_sources(root);
+    let texts: Vec<String> = files.iter().map(|f| std::fs::read_to_string(f).unwrap_or_default()).collect();
+    let included = |name: &str| texts.iter().any(|t| t.contains(&format!("include!(\"{name}\")")));
+    files
+        .iter()
+        .zip(&texts)
+        .filter(|(f, text)| {
+            let name = f.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+            !text.trim_start().starts_with("//!") && !included(&name)
+        })
+        .map(|(f, _)| f.strip_prefix(root).unwrap_or(f).display().to_string())
+        .collect()
+}
+
+/// The library crates, which must package (`cargo package --list`) with everything they embed.
+const LIBRARY_CRATES: [&str; 4] = ["modi-core", "modi-gpu", "modi-motion", "modi"];
+
+/// Lexically resolves `rel` (with `..`) against `base`.
+fn normalize(base: &Path, rel: &str) -> std::path::PathBuf {
+    let mut out = base.to_path_buf();
+    for part in rel.split('/') {
+        match part {
+            "" | "." => {}
+            ".." => {
+                out.pop();
+            }
+            p => out.push(p),
+        }
+    }
+    out
+}
+
+/// Packaging problems of the library crates: `cargo package --list` fails, an `include_str!` / `include_bytes!`
+/// literal reaches outside its crate (it would not be in the package), or a shader of `shaders/` is missing from
+/// modi-gpu's package.
+fn packaging_problems(root: &Path) -> Vec<String> {
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let mut problems = Vec::new();
+    for krate in LIBRARY_CRATES {
+        let dir = root.join("crates").join(krate);
+        let listed = Command::new(&cargo).current_dir(root).args(["package", "--list", "--allow-dirty", "-p", krate]).output();
+        let list: Vec<String> = match listed {
+            Ok(o) if o.status.success() => String::from_utf8_lossy(&o.stdout).lines().map(str::to_string).collect(),
+            Ok(o) => {
+                problems.push(format!("{krate}: cargo package --list failed: {}", String::from_utf8_lossy(&o.stderr).trim()));
+                continue;
+            }
+            Err(e) => {
+                problems.push(format!("{krate}: cargo package --list could not start: {e}"));
+                continue;
+            }
+        };
+        for src in rust_sources(root).into_iter().filter(|f| f.starts_with(dir.join("src"))) {
+            let text = std::fs::read_to_string(&src).unwrap_or_default();
+            for mac in ["include_str!(\"", "include_bytes!(\"", "concat!(\""] {
+                for (at, _) in text.match_indices(mac) {
+                    let rest = &text[at + mac.len()..];
+                    let Some(end) = rest.find('"') else { continue };
+                    let target = normalize(src.parent().unwrap_or(&dir), &rest[..end]);
+                    if !target.starts_with(&dir) {
+                        problems.push(format!(
+                            "{}: {}\"{}\") reaches outside the crate",
+                            src.strip_prefix(root).unwrap_or(&src).display(),
+                            mac,
+                            &rest[..end]
+                        ));
+                    }
+                }
+            }
+        }
+        if krate == "modi-gpu" {
+            let mut shaders = Vec::new();
+            fn walk(dir: &Path, prefix: &str, out: &mut Vec<String>) {
+                for e in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+                    let name = e.file_name().to_string_lossy().into_owned();
+                    if e.path().is_dir() {
+                        walk(&e.path(), &format!("{prefix}{name}/"), out);
+                    } else if name.ends_with(".wgsl") {
+                        out.push(format!("{prefix}{name}"));
+                    }
+                }
+            }
+            walk(&root.join("shaders"), "shaders/", &mut shaders);
+            for s in shaders.iter().filter(|s| !list.contains(s)) {
+                problems.push(format!("modi-gpu: {s} is not in the package"));
+            }
+            if shaders.is_empty() {
+                problems.push("modi-gpu: no shaders found under shaders/".into());
+            }
+        }
+    }
+    problems
+}
+
+/// `cargo xtask lint`: rustfmt (the repository's `rustfmt.toml`), clippy on every target of the workspace with its
+/// `[workspace.lints]` and warnings denied, a `//!` doc on every module file, and packaging of the library crates
+/// ([`packaging_problems`]). Fails when any of them fails.
+fn lint(root: &Path) -> ExitCode {
+    if lint_passes(root) { ExitCode::SUCCESS } else { ExitCode::FAILURE }
+}
+
+fn lint_passes(root: &Path) -> bool {
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let fmt = run("rustfmt check", Command::new(&cargo).current_dir(root).args(["fmt", "--all", "--check"]));
+    let clippy = run("clippy", Command::new(&cargo).current_dir(root).args(["clippy", "--workspace", "--all-targets", "--", "-D", "warnings"]));
+    let packaging = packaging_problems(root);
+    for p in &packaging {
+        eprintln!("xtask: packaging: {p}");
+    }
+    let packages = packaging.is_empty();
+    let undocumented = files_without_module_doc(root);
+    for f in &undocumented {
+        eprintln!("xtask: {f}: no `//!` module doc at the top");
+    }
+    let docs = undocumented.is_empty();
+    eprintln!("xtask: lint summary");
+    eprintln!("  rustfmt:        {}", if fmt { "clean" } else { "FAILED (run `cargo fmt --all`)" });
+    eprintln!("  clippy:         {}", if clippy { "clean" } else { "FAILED" });
+    eprintln!(
+        "  packaging:      {}",
+        if packages {
+            format!("{} library crates list every file they embed", LIBRARY_CRATES.len())
+        } else {
+            format!("{} problem(s)", packaging.len())
+        }
+    );
+    eprintln!(
+        "  module docs:    {}",
+        if docs { format!("every file of {} has one", rust_sources(root).len()) } else { format!("{} file(s) without", undocumented.len()) }
+    );
+    fmt && clippy && docs && packages
 }
 
 /// `cargo xtask codegen`: rewrites `shaders/generated/`; with `check`, only reports files that differ and fails.
@@ -117,7 +284,10 @@ fn test(root: &Path, allow_skips: bool) -> ExitCode {
         None => eprintln!("  [off]   real-data tests: MODI_DATA_DIR is not set to a folder (they skip and say so)"),
     }
     if !missing.is_empty() && !allow_skips {
-        eprintln!("xtask: {} tool(s) missing, so their tests could not run; install them with `bash scripts/install-deps.sh`, or run `cargo xtask test --allow-skips` to skip those tests knowingly", missing.len());
+        eprintln!(
+            "xtask: {} tool(s) missing, so their tests could not run; install them with `bash scripts/install-deps.sh`, or run `cargo xtask test --allow-skips` to skip those tests knowingly",
+            missing.len()
+        );
         return ExitCode::FAILURE;
     }
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
@@ -131,12 +301,14 @@ fn test(root: &Path, allow_skips: bool) -> ExitCode {
         rust_cmd.env("CI", "1");
         py_cmd.env("CI", "1");
     }
+    let linted = lint_passes(root);
     let rust = run("rust tests", &mut rust_cmd);
     let xtask_cmd = run("xtask unit tests", Command::new(&cargo).current_dir(root).args(["test", "-p", "xtask"]));
     let python = run("python tests", &mut py_cmd);
     eprintln!("xtask: summary");
     eprintln!("  generated shaders:    {}", if generated_ok { "up to date" } else { "STALE (run `cargo xtask codegen`)" });
     eprintln!("  xtask unit tests:     {}", if xtask_cmd { "passed" } else { "FAILED" });
+    eprintln!("  lint (fmt, clippy, module docs): {}", if linted { "clean" } else { "FAILED (see `cargo xtask lint`)" });
     eprintln!("  rust workspace tests: {}", if rust { "passed" } else { "FAILED" });
     eprintln!("  python tests:         {}", if python { "passed" } else { "FAILED" });
     for t in &missing {
@@ -145,7 +317,7 @@ fn test(root: &Path, allow_skips: bool) -> ExitCode {
     if data.is_none() {
         eprintln!("  skipped: real-data tests (MODI_DATA_DIR unset)");
     }
-    if rust && python && generated_ok && xtask_cmd {
+    if rust && python && generated_ok && xtask_cmd && linted {
         eprintln!("xtask: all test suites passed");
         ExitCode::SUCCESS
     } else {
@@ -229,6 +401,7 @@ fn main() -> ExitCode {
     match args.iter().map(String::as_str).collect::<Vec<_>>().as_slice() {
         ["test"] => test(&root, false),
         ["test", "--allow-skips"] => test(&root, true),
+        ["lint"] => lint(&root),
         ["codegen"] => codegen_cmd(&root, false),
         ["codegen", "--check"] => codegen_cmd(&root, true),
         ["fuzz", "--minutes", m, rest @ ..] if m.parse::<u64>().is_ok() && rest.len() <= 1 => {
@@ -240,6 +413,7 @@ fn main() -> ExitCode {
         }
         _ => {
             eprintln!("usage: cargo xtask test [--allow-skips]    (Rust workspace tests, then Python tests)");
+            eprintln!("       cargo xtask lint             (rustfmt check, clippy -D warnings with the workspace lints, //! on every module)");
             eprintln!("       cargo xtask codegen [--check]  (write / check the generated shaders of shaders/generated/)");
             eprintln!("       cargo xtask faults [--cases N] [--seed S]  (the full fault campaign, default 2300 cases, seed 14)");
             eprintln!("       cargo xtask fuzz --minutes N [TARGET]  (coverage-guided fuzzing, nightly + cargo-fuzz)");

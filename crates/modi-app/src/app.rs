@@ -116,14 +116,16 @@ impl ModiApp {
                     BackendArg::Auto if !software => {
                         BackendPlan::Gpu { device: rs.device.clone(), queue: rs.queue.clone(), adapter: info.name.clone() }
                     }
-                    BackendArg::Auto if software => BackendPlan::Cpu {
-                        reason: format!("{} is a software rasteriser: the CPU generator is faster there", info.name),
-                    },
+                    BackendArg::Auto if software => {
+                        BackendPlan::Cpu { reason: format!("{} is a software rasteriser: the CPU generator is faster there", info.name) }
+                    }
                     _ => BackendPlan::Cpu { reason: "this build has no GPU generator (feature `gpu`)".into() },
                 };
                 (Gfx::Wgpu, renderer, plan)
             }
-            None => (Gfx::Painter, "glow (OpenGL), painter viewport".to_string(), BackendPlan::Cpu { reason: "glow renderer: no wgpu device".into() }),
+            None => {
+                (Gfx::Painter, "glow (OpenGL), painter viewport".to_string(), BackendPlan::Cpu { reason: "glow renderer: no wgpu device".into() })
+            }
         };
         eprintln!("modi-app: drawing with {renderer}");
         state.renderer = renderer;
@@ -177,7 +179,9 @@ impl ModiApp {
             let pose = scene::pose_at(&c.result.positions, m.skeleton.len(), self.state.playback.frame_f());
             let pts: Vec<[f32; 2]> = pose.iter().filter_map(|p| scene::project(vp, [x0, y0], [x1 - x0, y1 - y0], *p)).collect();
             if !pts.is_empty() {
-                let f = |i: usize, min: bool| pts.iter().map(|p| p[i]).fold(if min { f32::INFINITY } else { f32::NEG_INFINITY }, |a, b| if min { a.min(b) } else { a.max(b) });
+                let f = |i: usize, min: bool| {
+                    pts.iter().map(|p| p[i]).fold(if min { f32::INFINITY } else { f32::NEG_INFINITY }, |a, b| if min { a.min(b) } else { a.max(b) })
+                };
                 bbox = serde_json::json!([f(0, true), f(1, true), f(0, false), f(1, false)]);
             }
         }
@@ -232,10 +236,10 @@ impl ModiApp {
             }
             if self.script.screenshot.is_none() {
                 let rep = self.report(ctx);
-                if let Some(p) = &self.script.info_out {
-                    if let Err(e) = write_info(p, &rep) {
-                        return self.finish(ctx, Err(e));
-                    }
+                if let Some(p) = &self.script.info_out
+                    && let Err(e) = write_info(p, &rep)
+                {
+                    return self.finish(ctx, Err(e));
                 }
                 return self.finish(ctx, Ok(rep.to_string()));
             }
@@ -246,7 +250,11 @@ impl ModiApp {
             self.state.playback.time_s = t.clamp(0.0, self.state.playback.last_time());
         }
         // wait for the gallery too, so the screenshot shows the whole app
-        let frames_ok = if self.script.shot_time.is_some() { self.run.frames_with_motion >= 3 } else { self.run.frames_with_motion >= self.script.play_frames.max(3) };
+        let frames_ok = if self.script.shot_time.is_some() {
+            self.run.frames_with_motion >= 3
+        } else {
+            self.run.frames_with_motion >= self.script.play_frames.max(3)
+        };
         let ready = frames_ok && self.state.gallery.pending.is_none() && !self.state.busy();
         if !ready {
             return;

@@ -36,11 +36,10 @@ pub fn export_motion(path: &Path, info: &ModelInfo, motion: &Motion, tensor: &[f
     let fmt = ExportFormat::from_path(path)?;
     let with_path = |e: String| if e.contains(&path.display().to_string()) { e } else { format!("{}: {e}", path.display()) };
     match fmt {
-        ExportFormat::Gltf => write_gltf(path, &info.skeleton, &[Clip { name, motion }], &GltfOptions::default())
-            .map_err(|e| with_path(e.to_string())),
-        ExportFormat::Bvh => {
-            write_bvh(path, &info.skeleton, motion, &BvhWriteOptions::default()).map_err(|e| with_path(e.to_string()))
+        ExportFormat::Gltf => {
+            write_gltf(path, &info.skeleton, &[Clip { name, motion }], &GltfOptions::default()).map_err(|e| with_path(e.to_string()))
         }
+        ExportFormat::Bvh => write_bvh(path, &info.skeleton, motion, &BvhWriteOptions::default()).map_err(|e| with_path(e.to_string())),
         ExportFormat::Npy => {
             let [k, j, t] = info.meta.motion_shape();
             if tensor.len() != k * j * t {
@@ -67,10 +66,7 @@ pub fn load_latent(path: &Path, latent_dim: usize, n_latent: usize) -> Result<La
     match arr.shape.as_slice() {
         [x] | [1, x] if *x == d => Ok(LatentSource::Z(arr.data)),
         [r, x] | [1, r, x] if *r == n && *x == d => Ok(LatentSource::WPlus(arr.data)),
-        s => Err(format!(
-            "{}: latent shape {s:?}: expected a z ({d},) / (1, {d}) or a W+ ({n}, {d}) / (1, {n}, {d}) for this model",
-            path.display()
-        )),
+        s => Err(format!("{}: latent shape {s:?}: expected a z ({d},) / (1, {d}) or a W+ ({n}, {d}) / (1, {n}, {d}) for this model", path.display())),
     }
 }
 

@@ -107,10 +107,7 @@ impl LatentSpec {
                     return Err(format!("latent {name}: z has {} values, the model needs {latent_dim}", z.len()));
                 }
                 LatentSource::WPlus(w) if w.len() != n_latent * latent_dim => {
-                    return Err(format!(
-                        "latent {name}: W+ has {} values, the model needs {n_latent} x {latent_dim}",
-                        w.len()
-                    ));
+                    return Err(format!("latent {name}: W+ has {} values, the model needs {n_latent} x {latent_dim}", w.len()));
                 }
                 _ => {}
             }

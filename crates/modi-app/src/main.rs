@@ -140,9 +140,7 @@ fn main() -> Result<()> {
         let run = eframe::run_native(
             "modi-app",
             options,
-            Box::new(move |cc| {
-                Ok(Box::new(ModiApp::new(cc, Launch { model, startup_error, seed, psi, backend, script, result: res })))
-            }),
+            Box::new(move |cc| Ok(Box::new(ModiApp::new(cc, Launch { model, startup_error, seed, psi, backend, script, result: res })))),
         );
         match run {
             Ok(()) => break,

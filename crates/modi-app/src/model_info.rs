@@ -61,16 +61,10 @@ impl ModelInfo {
         let m = &self.meta;
         let mut out = Vec::new();
         for (l, lv) in m.levels.iter().enumerate() {
-            out.push(format!(
-                "level {l}: {} ch, {} frames, {} entities",
-                lv.channels, lv.frames, lv.topology.entities
-            ));
+            out.push(format!("level {l}: {} ch, {} frames, {} entities", lv.channels, lv.frames, lv.topology.entities));
         }
         for s in m.layer_specs() {
-            out.push(format!(
-                "{:<12} {:?} L{} {}->{} U={} row {}",
-                s.name, s.kind, s.level, s.in_channels, s.out_channels, s.kernel, s.latent_row
-            ));
+            out.push(format!("{:<12} {:?} L{} {}->{} U={} row {}", s.name, s.kind, s.level, s.in_channels, s.out_channels, s.kernel, s.latent_row));
         }
         out
     }

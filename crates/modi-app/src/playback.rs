@@ -77,14 +77,7 @@ impl Playback {
 
     /// "frame 12 / 64 · 0.40 s / 2.13 s @ 30 fps".
     pub fn counter(&self) -> String {
-        format!(
-            "frame {} / {} · {:.2} s / {:.2} s @ {} fps",
-            self.frame() + 1,
-            self.frames,
-            self.time_s,
-            self.duration(),
-            self.fps
-        )
+        format!("frame {} / {} · {:.2} s / {:.2} s @ {} fps", self.frame() + 1, self.frames, self.time_s, self.duration(), self.fps)
     }
 }
 

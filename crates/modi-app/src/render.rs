@@ -106,11 +106,7 @@ impl ViewportRenderer {
             entries: &[wgpu::BindGroupLayoutEntry {
                 binding: 0,
                 visibility: wgpu::ShaderStages::VERTEX_FRAGMENT,
-                ty: wgpu::BindingType::Buffer {
-                    ty: wgpu::BufferBindingType::Uniform,
-                    has_dynamic_offset: false,
-                    min_binding_size: None,
-                },
+                ty: wgpu::BindingType::Buffer { ty: wgpu::BufferBindingType::Uniform, has_dynamic_offset: false, min_binding_size: None },
                 count: None,
             }],
         });
@@ -214,12 +210,7 @@ impl ViewportRenderer {
             device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
                 label: Some("viewport blit"),
                 layout: Some(&blit_pl),
-                vertex: wgpu::VertexState {
-                    module: &module,
-                    entry_point: Some("vs_blit"),
-                    compilation_options: Default::default(),
-                    buffers: &[],
-                },
+                vertex: wgpu::VertexState { module: &module, entry_point: Some("vs_blit"), compilation_options: Default::default(), buffers: &[] },
                 primitive: Default::default(),
                 depth_stencil: None,
                 multisample: Default::default(),
@@ -303,12 +294,7 @@ impl ViewportRenderer {
         let att = wgpu::TextureUsages::RENDER_ATTACHMENT;
         let msaa = (self.samples > 1).then(|| tex("viewport msaa", COLOUR_FORMAT, self.samples, att).create_view(&Default::default()));
         let depth = tex("viewport depth", DEPTH_FORMAT, self.samples, att).create_view(&Default::default());
-        let resolve_tex = tex(
-            "viewport image",
-            COLOUR_FORMAT,
-            1,
-            att | wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_SRC,
-        );
+        let resolve_tex = tex("viewport image", COLOUR_FORMAT, 1, att | wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_SRC);
         let resolve = resolve_tex.create_view(&Default::default());
         let blit_bind = self.blit_pipeline.as_ref().map(|_| {
             device.create_bind_group(&wgpu::BindGroupDescriptor {

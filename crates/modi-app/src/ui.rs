@@ -267,7 +267,13 @@ fn gallery_panel(ui: &mut egui::Ui, state: &mut AppState, actions: &mut Vec<Acti
             let caps = scene::character(&m.skeleton, &pose, &contacts, &scene::bone_radii(&m.skeleton), &style);
             paint_capsules(&painter, rect, vp, &caps, 0.6);
             let label_col = if selected { Color32::YELLOW } else { Color32::LIGHT_GRAY };
-            painter.text(rect.left_bottom() + egui::vec2(4.0, -4.0), egui::Align2::LEFT_BOTTOM, format!("{}", g.seeds[k]), egui::FontId::monospace(11.0), label_col);
+            painter.text(
+                rect.left_bottom() + egui::vec2(4.0, -4.0),
+                egui::Align2::LEFT_BOTTOM,
+                format!("{}", g.seeds[k]),
+                egui::FontId::monospace(11.0),
+                label_col,
+            );
             if selected {
                 painter.rect_stroke(rect, 4.0, Stroke::new(2.0, Color32::YELLOW), egui::StrokeKind::Inside);
             } else if resp.hovered() {
@@ -334,14 +340,14 @@ pub fn build_scene(state: &AppState, view: &ViewOptions, aspect: f32) -> Scene {
         lines.extend(scene::trajectory(&c.roots, c.ground, frame, &style));
     }
     let mut capsules = scene::character(&m.skeleton, &pose, &contacts, &scene::bone_radii(&m.skeleton), &style);
-    if let Some(rig) = &state.rig {
-        if let Some(clip) = &rig.clip {
-            // the character rig walks beside the model's skeleton, 1.2 of its heights to the side
-            let parents = rig.retargeter.joint_parents();
-            let h = rig.retargeter.rig_height();
-            let rig_pose = scene::pose_at(&clip.joint_positions, parents.len(), frame_f);
-            capsules.extend(scene::rig_bones(parents, &rig_pose, Vec3::new(1.2 * h.max(1.0), 0.0, 0.0), 0.012 * h, &style));
-        }
+    if let Some(rig) = &state.rig
+        && let Some(clip) = &rig.clip
+    {
+        // the character rig walks beside the model's skeleton, 1.2 of its heights to the side
+        let parents = rig.retargeter.joint_parents();
+        let h = rig.retargeter.rig_height();
+        let rig_pose = scene::pose_at(&clip.joint_positions, parents.len(), frame_f);
+        capsules.extend(scene::rig_bones(parents, &rig_pose, Vec3::new(1.2 * h.max(1.0), 0.0, 0.0), 0.012 * h, &style));
     }
     Scene { uniforms: Uniforms::new(state.camera.view_proj(focus, aspect), state.camera.eye(focus)), capsules, lines, background: style.background }
 }
@@ -360,7 +366,10 @@ fn viewport(ui: &mut egui::Ui, state: &mut AppState, view: &mut ViewOptions, gfx
     let (rect, resp) = ui.allocate_exact_size(ui.available_size(), Sense::click_and_drag());
     view.last_viewport = Some(rect);
     let shift = ui.input(|i| i.modifiers.shift);
-    if resp.dragged_by(egui::PointerButton::Secondary) || resp.dragged_by(egui::PointerButton::Middle) || (shift && resp.dragged_by(egui::PointerButton::Primary)) {
+    if resp.dragged_by(egui::PointerButton::Secondary)
+        || resp.dragged_by(egui::PointerButton::Middle)
+        || (shift && resp.dragged_by(egui::PointerButton::Primary))
+    {
         let d = resp.drag_delta();
         state.camera.pan_by(d.x, d.y, rect.height());
     } else if resp.dragged_by(egui::PointerButton::Primary) {
@@ -442,7 +451,11 @@ fn timeline(ui: &mut egui::Ui, state: &mut AppState) {
                 for t in 0..frames {
                     if c.get(t * nf + f).is_some_and(|&v| v > 0.5) {
                         let x = rect.left() + t as f32 * fw;
-                        painter.rect_filled(Rect::from_min_max(Pos2::new(x, rect.top()), Pos2::new(x + fw, rect.bottom())), 0.0, Color32::from_rgb(220, 50, 50));
+                        painter.rect_filled(
+                            Rect::from_min_max(Pos2::new(x, rect.top()), Pos2::new(x + fw, rect.bottom())),
+                            0.0,
+                            Color32::from_rgb(220, 50, 50),
+                        );
                     }
                 }
             }
@@ -578,7 +591,10 @@ fn info_panel(ui: &mut egui::Ui, state: &mut AppState, actions: &mut Vec<Action>
                     ui.monospace(v);
                     ui.end_row();
                 };
-                row("foot skating", format!("{:.1} % ({} / {} low foot-frames)", s.foot_skating_ratio * 100.0, s.foot_skating_frames, s.foot_low_frames));
+                row(
+                    "foot skating",
+                    format!("{:.1} % ({} / {} low foot-frames)", s.foot_skating_ratio * 100.0, s.foot_skating_frames, s.foot_low_frames),
+                );
                 row("contact agreement", s.contact_agreement.map(|a| format!("{:.1} %", a * 100.0)).unwrap_or("-".into()));
                 row("mean jerk", s.mean_jerk_mps3.map(|j| format!("{j:.1} m/s³")).unwrap_or("-".into()));
                 row("bone-length drift", format!("{:.2e} m", s.bone_length_drift_m));

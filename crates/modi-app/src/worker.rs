@@ -120,12 +120,20 @@ pub struct GalleryResult {
 
 /// What the worker sends back.
 pub enum Reply {
-    ModelLoaded { info: Box<ModelInfo>, epoch: u64, backend: String, note: Option<String> },
+    ModelLoaded {
+        info: Box<ModelInfo>,
+        epoch: u64,
+        backend: String,
+        note: Option<String>,
+    },
     Motion(Box<MotionResult>),
     Gallery(Box<GalleryResult>),
     Inverted(Box<InvertResult>),
     /// A job failed; the previous state stays valid. `what` is the job ("loading model x.safetensors").
-    Error { what: String, message: String },
+    Error {
+        what: String,
+        message: String,
+    },
 }
 
 #[derive(Default)]
@@ -155,10 +163,8 @@ impl Worker {
         let shared = Arc::new(Shared { slots: Mutex::new(Slots::default()), cv: Condvar::new() });
         let (tx, rx) = channel();
         let s = shared.clone();
-        let handle = std::thread::Builder::new()
-            .name("modi-generator".into())
-            .spawn(move || run(s, plan, tx, notify))
-            .expect("spawning the generator thread");
+        let handle =
+            std::thread::Builder::new().name("modi-generator".into()).spawn(move || run(s, plan, tx, notify)).expect("spawning the generator thread");
         Worker { shared, rx, handle: Some(handle) }
     }
 
@@ -270,7 +276,14 @@ fn run(shared: Arc<Shared>, plan: BackendPlan, tx: Sender<Reply>, notify: Box<dy
                         let backend = generator.backend_name();
                         let reply = Reply::ModelLoaded { info: Box::new(info.clone()), epoch, backend, note };
                         let d = info.meta.latent_dim;
-                        engine = Some(Engine { generator, info, epoch, w_cache: HashMap::new(), mean_progress: Some((0, vec![0.0; d])), mean_ready: false });
+                        engine = Some(Engine {
+                            generator,
+                            info,
+                            epoch,
+                            w_cache: HashMap::new(),
+                            mean_progress: Some((0, vec![0.0; d])),
+                            mean_ready: false,
+                        });
                         Some(reply)
                     }
                     Err(message) => Some(Reply::Error { what, message }),
@@ -321,15 +334,13 @@ fn open(src: ModelSource, plan: &BackendPlan) -> Result<(Generator, ModelInfo, O
     match plan {
         BackendPlan::Cpu { reason } => Ok((cpu(model)?, info, Some(reason.clone()))),
         #[cfg(feature = "gpu")]
-        BackendPlan::Gpu { device, queue, adapter } => {
-            match modi_gpu::GpuGenerator::with_device(&model, device.clone(), queue.clone()) {
-                Ok(g) => {
-                    let meta = model.meta.clone();
-                    Ok((Generator::with_backend(meta, Box::new(g)), info, Some(format!("generator on the window's device ({adapter})"))))
-                }
-                Err(e) => Ok((cpu(model)?, info, Some(format!("GPU generator unavailable on {adapter} ({e}); using the CPU")))),
+        BackendPlan::Gpu { device, queue, adapter } => match modi_gpu::GpuGenerator::with_device(&model, device.clone(), queue.clone()) {
+            Ok(g) => {
+                let meta = model.meta.clone();
+                Ok((Generator::with_backend(meta, Box::new(g)), info, Some(format!("generator on the window's device ({adapter})"))))
             }
-        }
+            Err(e) => Ok((cpu(model)?, info, Some(format!("GPU generator unavailable on {adapter} ({e}); using the CPU")))),
+        },
     }
 }
 

@@ -359,7 +359,8 @@ fn character_rig_previews_and_exports_the_motion() {
     let dir = tempfile::tempdir().unwrap();
     let skeleton = state.model.as_ref().unwrap().skeleton.clone();
     let rig_path = dir.path().join("character.glb");
-    let still = modi_motion::Motion::new(vec![glam::Quat::IDENTITY; skeleton.len()], vec![glam::Vec3::ZERO], vec![], skeleton.foot_joints.len()).unwrap();
+    let still =
+        modi_motion::Motion::new(vec![glam::Quat::IDENTITY; skeleton.len()], vec![glam::Vec3::ZERO], vec![], skeleton.foot_joints.len()).unwrap();
     let opts = modi_motion::GltfOptions { name_prefix: "mixamorig:".into(), ..Default::default() };
     modi_motion::write_gltf(&rig_path, &skeleton, &[modi_motion::Clip { name: "bind", motion: &still }], &opts).unwrap();
     let bad = dir.path().join("not_a_rig.glb");
@@ -399,7 +400,8 @@ fn character_rig_previews_and_exports_the_motion() {
     // the scene shows the rig's bones beside the model's skeleton
     let scene = ui::build_scene(&state, &ViewOptions::default(), 1.5);
     let n = skeleton.len();
-    let skeleton_caps = modi_app::scene::character(&skeleton, &vec![glam::Vec3::ZERO; n], &[], &modi_app::scene::bone_radii(&skeleton), &Default::default()).len();
+    let skeleton_caps =
+        modi_app::scene::character(&skeleton, &vec![glam::Vec3::ZERO; n], &[], &modi_app::scene::bone_radii(&skeleton), &Default::default()).len();
     let rig_bones = rig.retargeter.joint_parents().iter().filter(|&&p| p >= 0).count();
     assert_eq!(scene.capsules.len(), skeleton_caps + rig_bones, "model capsules + one per rig bone");
 }
@@ -424,7 +426,11 @@ fn invert_into_a_puts_the_encoders_wplus_into_latent_a() {
     let file = dir.path().join("clip.npy");
     modi::npy::write(&file, &[1, c, j, t], &sample.motion).unwrap();
     state.invert_into_a(&file);
-    pump(&w, &mut state, |s| matches!(s.spec.a, LatentSource::WPlus(_)) && s.pending.is_none() && s.current.as_ref().is_some_and(|c| matches!(c.result.spec.a, LatentSource::WPlus(_))));
+    pump(&w, &mut state, |s| {
+        matches!(s.spec.a, LatentSource::WPlus(_))
+            && s.pending.is_none()
+            && s.current.as_ref().is_some_and(|c| matches!(c.result.spec.a, LatentSource::WPlus(_)))
+    });
     let LatentSource::WPlus(got) = &state.spec.a else { unreachable!() };
     let motion = modi::invert::motion_from_normalised(&meta, &[1, c, j, t], &sample.motion, "clip.npy").unwrap();
     let inv = modi::invert::invert(&mut oracle, &motion, None, &mut |_, _| {}).unwrap();

@@ -42,35 +42,43 @@ fn offscreen_scene_shows_character_contacts_and_grid() {
         background: style.background,
     };
     for samples in [4, 1] {
-    let px = render_offscreen(&device, &queue, &scene, [w, h], samples).unwrap();
-    assert_eq!(px.len(), (w * h * 4) as usize);
-    let at = |x: u32, y: u32| -> [u8; 4] {
-        let i = ((y * w + x) * 4) as usize;
-        [px[i], px[i + 1], px[i + 2], px[i + 3]]
-    };
-    let to_px = |p: Vec3| {
-        let s = scene::project(vp, [0.0, 0.0], [w as f32, h as f32], p).unwrap();
-        (s[0] as u32, s[1] as u32)
-    };
-    // 1. the top-left corner is sky: exactly the clear colour (0.13, 0.14, 0.17) -> (33, 36, 43) in Rgba8Unorm
-    let bg = style.background.map(|c| (c * 255.0).round() as u8);
-    assert_eq!(&at(2, 2)[..3], &bg[..3], "clear colour");
-    // 2. orange body pixels around the projected spine (joint 2) and the left upper leg (mid of 14-15)
-    let orange = |p: [u8; 4]| p[0] > 110 && p[0] as i32 - p[2] as i32 > 60 && p[1] > 50;
-    for j in [(2usize, 3usize), (14, 15)] {
-        let (x, y) = to_px((pose[j.0] + pose[j.1]) * 0.5);
-        let hits = (-2i32..=2).flat_map(|dx| (-2i32..=2).map(move |dy| (dx, dy))).filter(|(dx, dy)| orange(at((x as i32 + dx) as u32, (y as i32 + dy) as u32))).count();
-        assert!(hits >= 10, "bone {j:?} at ({x}, {y}): {hits} / 25 body pixels");
+        let px = render_offscreen(&device, &queue, &scene, [w, h], samples).unwrap();
+        assert_eq!(px.len(), (w * h * 4) as usize);
+        let at = |x: u32, y: u32| -> [u8; 4] {
+            let i = ((y * w + x) * 4) as usize;
+            [px[i], px[i + 1], px[i + 2], px[i + 3]]
+        };
+        let to_px = |p: Vec3| {
+            let s = scene::project(vp, [0.0, 0.0], [w as f32, h as f32], p).unwrap();
+            (s[0] as u32, s[1] as u32)
+        };
+        // 1. the top-left corner is sky: exactly the clear colour (0.13, 0.14, 0.17) -> (33, 36, 43) in Rgba8Unorm
+        let bg = style.background.map(|c| (c * 255.0).round() as u8);
+        assert_eq!(&at(2, 2)[..3], &bg[..3], "clear colour");
+        // 2. orange body pixels around the projected spine (joint 2) and the left upper leg (mid of 14-15)
+        let orange = |p: [u8; 4]| p[0] > 110 && p[0] as i32 - p[2] as i32 > 60 && p[1] > 50;
+        for j in [(2usize, 3usize), (14, 15)] {
+            let (x, y) = to_px((pose[j.0] + pose[j.1]) * 0.5);
+            let hits = (-2i32..=2)
+                .flat_map(|dx| (-2i32..=2).map(move |dy| (dx, dy)))
+                .filter(|(dx, dy)| orange(at((x as i32 + dx) as u32, (y as i32 + dy) as u32)))
+                .count();
+            assert!(hits >= 10, "bone {j:?} at ({x}, {y}): {hits} / 25 body pixels");
+        }
+        // 3. the left foot (contact) is red, the right foot (no contact) is orange
+        let red = |p: [u8; 4]| p[0] > 110 && p[1] < 80 && p[2] < 80;
+        let (lx, ly) = to_px(pose[16]);
+        let (rx, ry) = to_px(pose[19]);
+        assert!(red(at(lx, ly)), "left foot {:?}", at(lx, ly));
+        assert!(orange(at(rx, ry)) && !red(at(rx, ry)), "right foot {:?}", at(rx, ry));
+        // 4. some grid pixels (grey, lighter than the background) in the bottom rows
+        let grey = (0..w)
+            .filter(|&x| {
+                let p = at(x, h - 3);
+                p[0] > bg[0] + 10 && (p[0] as i32 - p[2] as i32).abs() < 20
+            })
+            .count();
+        assert!(grey > 0, "no grid line in the bottom rows");
+        eprintln!("offscreen render on {name}, {samples} sample(s): ok");
     }
-    // 3. the left foot (contact) is red, the right foot (no contact) is orange
-    let red = |p: [u8; 4]| p[0] > 110 && p[1] < 80 && p[2] < 80;
-    let (lx, ly) = to_px(pose[16]);
-    let (rx, ry) = to_px(pose[19]);
-    assert!(red(at(lx, ly)), "left foot {:?}", at(lx, ly));
-    assert!(orange(at(rx, ry)) && !red(at(rx, ry)), "right foot {:?}", at(rx, ry));
-    // 4. some grid pixels (grey, lighter than the background) in the bottom rows
-    let grey = (0..w).filter(|&x| { let p = at(x, h - 3); p[0] > bg[0] + 10 && (p[0] as i32 - p[2] as i32).abs() < 20 }).count();
-    assert!(grey > 0, "no grid line in the bottom rows");
-    eprintln!("offscreen render on {name}, {samples} sample(s): ok");
-}
 }

@@ -57,16 +57,10 @@ pub struct BenchArgs {
     pub profile: bool,
 }
 
-/// Times `run(batch)` until `seconds` have passed (after one warm-up call); returns ms per call.
+/// Times `run(batch)` until `seconds` have passed (after one warm-up call, `modi::core::bench::time_calls`); returns
+/// ms per call.
 fn time_it(batch: usize, seconds: f64, mut run: impl FnMut(usize) -> Result<()>) -> Result<f64> {
-    run(batch)?;
-    let start = Instant::now();
-    let mut calls = 0usize;
-    while calls == 0 || start.elapsed().as_secs_f64() < seconds {
-        run(batch)?;
-        calls += 1;
-    }
-    Ok(start.elapsed().as_secs_f64() / calls as f64 * 1e3)
+    Ok(modi::core::bench::time_calls(seconds, 1, || run(batch))?.seconds_per_call * 1e3)
 }
 
 fn median(v: &mut [f64]) -> f64 {
@@ -92,7 +86,7 @@ pub fn machine_line() -> String {
 
 /// One row source of the table.
 enum Source {
-    Engine { label: String, generator: Generator, encode: bool },
+    Engine { label: String, generator: Box<Generator>, encode: bool },
     Torch { label: String, implementation: &'static str },
 }
 
@@ -100,8 +94,7 @@ pub fn bench(a: BenchArgs) -> Result<()> {
     let mut model = match &a.model {
         Some(p) => load_model(Some(p))?,
         None => modi::builder::random_model(
-            modi::builder::meta_for(modi::builder::jasper_skeleton(), &modi::builder::OFFICIAL_CHANNELS, 4, 512)
-                .map_err(anyhow::Error::msg)?,
+            modi::builder::meta_for(modi::builder::jasper_skeleton(), &modi::builder::OFFICIAL_CHANNELS, 4, 512).map_err(anyhow::Error::msg)?,
             7,
         ),
     };
@@ -187,7 +180,12 @@ pub fn bench(a: BenchArgs) -> Result<()> {
         }
     }
     // Ratios against the fastest official path at each batch size.
-    let official: Vec<usize> = sources.iter().enumerate().filter(|(_, s)| matches!(s, Source::Torch { implementation, .. } if implementation.starts_with("official"))).map(|(i, _)| i).collect();
+    let official: Vec<usize> = sources
+        .iter()
+        .enumerate()
+        .filter(|(_, s)| matches!(s, Source::Torch { implementation, .. } if implementation.starts_with("official")))
+        .map(|(i, _)| i)
+        .collect();
     if !official.is_empty() {
         for (si, source) in sources.iter().enumerate() {
             let Source::Engine { label, encode: false, .. } = source else { continue };
@@ -209,7 +207,11 @@ pub fn bench(a: BenchArgs) -> Result<()> {
     if let Some(roof) = &roof {
         outln!(
             "memory bandwidth: read {:.1} GB/s, copy {:.1} GB/s (512 MiB, all threads); FMA peak {:.1} GFLOP/s ({} kernel, {} threads)",
-            roof.read_gbs, roof.copy_gbs, roof.peak_gflops, roof.fma_kernel, roof.threads
+            roof.read_gbs,
+            roof.copy_gbs,
+            roof.peak_gflops,
+            roof.fma_kernel,
+            roof.threads
         );
         let weights = model.parameter_count() as f64 * 4.0;
         outln!("B = 1 floor: {:.1} MB of weights / {:.1} GB/s = {:.2} ms per motion", weights * 1e-6, roof.read_gbs, weights / roof.read_gbs * 1e-6);
@@ -298,7 +300,10 @@ fn cpu_isas(a: &BenchArgs) -> Result<Vec<Isa>> {
         } else {
             let isa = Isa::from_name(name).with_context(|| format!("--cpu-isa: unknown {name:?} (expected all, avx512, avx2, portable)"))?;
             if !isa.is_supported() {
-                bail!("--cpu-isa {name}: this CPU cannot run it (supported: {})", Isa::supported().iter().map(|i| i.name()).collect::<Vec<_>>().join(", "));
+                bail!(
+                    "--cpu-isa {name}: this CPU cannot run it (supported: {})",
+                    Isa::supported().iter().map(|i| i.name()).collect::<Vec<_>>().join(", ")
+                );
             }
             cpu_isas.push(isa);
         }
@@ -330,7 +335,7 @@ fn build_sources(a: &BenchArgs, model: &Model) -> Result<Vec<Source>> {
                 Ok(generator) => {
                     let name = generator.backend_name();
                     let label = if encode { format!("{name} encode") } else { name };
-                    sources.push(Source::Engine { label, generator, encode });
+                    sources.push(Source::Engine { label, generator: Box::new(generator), encode });
                 }
                 Err(e) => outln!("{:<40} unavailable: {e:#}", if matches!(kind, EngineKind::Gpu) { "gpu" } else { "cpu" }),
             }

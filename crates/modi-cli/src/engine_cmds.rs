@@ -58,8 +58,14 @@ pub fn info(a: InfoArgs) -> Result<()> {
     outln!("parameters: {} ({:.1} MB as f32)", model.parameter_count(), model.parameter_count() as f64 * 4.0 / 1e6);
     outln!("latent: {} (mapping: PixelNorm + {} EqualLinear), W+ rows: {}", m.latent_dim, m.mapping_layers, m.n_latent);
     let [k, j, t] = m.motion_shape();
-    outln!("output: ({k}, {j}, {t}) per motion = {} joints + global position + {} foot contacts, {} frames at {} fps ({:.2} s)",
-        m.skeleton.joint_names.len(), m.skeleton.foot_joints.len(), t, m.skeleton.fps, t as f32 / m.skeleton.fps);
+    outln!(
+        "output: ({k}, {j}, {t}) per motion = {} joints + global position + {} foot contacts, {} frames at {} fps ({:.2} s)",
+        m.skeleton.joint_names.len(),
+        m.skeleton.foot_joints.len(),
+        t,
+        m.skeleton.fps,
+        t as f32 / m.skeleton.fps
+    );
     outln!("levels (coarse -> fine):");
     outln!("  {:>5} {:>8} {:>6} {:>8} {:>9}  skeletal parents", "level", "channels", "frames", "entities", "neighbour");
     for (l, lv) in m.levels.iter().enumerate() {
@@ -69,7 +75,17 @@ pub fn info(a: InfoArgs) -> Result<()> {
     outln!("layers:");
     for l in &model.layers {
         let s = &l.spec;
-        outln!("  {:<12} {:<9} level {} {:>4} -> {:<4} U={} edges={:<3} W+ row {}", s.name, format!("{:?}", s.kind), s.level, s.in_channels, s.out_channels, s.kernel, l.edges.len(), s.latent_row);
+        outln!(
+            "  {:<12} {:<9} level {} {:>4} -> {:<4} U={} edges={:<3} W+ row {}",
+            s.name,
+            format!("{:?}", s.kind),
+            s.level,
+            s.in_channels,
+            s.out_channels,
+            s.kernel,
+            l.edges.len(),
+            s.latent_row
+        );
     }
     let sk = &m.skeleton;
     outln!("skeleton: {} joints, offsets in {}, up axis {}, feet {:?}", sk.joint_names.len(), sk.offset_unit, sk.up_axis, sk.foot_joints);
@@ -280,7 +296,9 @@ pub fn generate(mut a: GenerateArgs) -> Result<()> {
                 arrays.extend(level_shapes.iter().enumerate().map(|(l, s)| (format!(".sub{l}.npy"), s.to_vec())));
             }
             let mean_origin = match &a.mean_latent {
-                Some(p) => crate::shard_cmds::fnv1a64(&modi::core::io::read_input(p, npy::MAX_NPY_FILE_BYTES).with_context(|| format!("cannot read {}", p.display()))?),
+                Some(p) => crate::shard_cmds::fnv1a64(
+                    &modi::core::io::read_input(p, npy::MAX_NPY_FILE_BYTES).with_context(|| format!("cannot read {}", p.display()))?,
+                ),
                 None => "computed".to_string(),
             };
             Some(crate::shard_cmds::SeedRecord {
@@ -358,7 +376,10 @@ pub fn generate(mut a: GenerateArgs) -> Result<()> {
     if let Some(r) = &record {
         out.stage(&record_path, r.to_json().as_bytes()).with_context(|| format!("cannot write {}", record_path.display()))?;
         if batch == 0 {
-            eprintln!("shard {}/{} of --seeds {} holds no seeds (the range has fewer 256-seed blocks than shards): writing empty arrays", r.shard.index, r.shard.count, r.range);
+            eprintln!(
+                "shard {}/{} of --seeds {} holds no seeds (the range has fewer 256-seed blocks than shards): writing empty arrays",
+                r.shard.index, r.shard.count, r.range
+            );
         }
     }
     out.commit().with_context(|| format!("cannot move the outputs of {} into place", a.out.display()))?;
@@ -435,7 +456,13 @@ pub fn encode(a: EncodeArgs) -> Result<()> {
         b.finish_and_clear();
     }
     npy::write(&a.out, &[batch, n_latent, d], &wplus)?;
-    eprintln!("encoded {batch} motions (mask {}) to W+ {} on {} in {:.1} ms", mask.label(), a.out.display(), g.backend_name(), started.elapsed().as_secs_f64() * 1e3);
+    eprintln!(
+        "encoded {batch} motions (mask {}) to W+ {} on {} in {:.1} ms",
+        mask.label(),
+        a.out.display(),
+        g.backend_name(),
+        started.elapsed().as_secs_f64() * 1e3
+    );
     Ok(())
 }
 
@@ -479,17 +506,28 @@ pub fn import_official(a: ImportArgs) -> Result<()> {
     if let Some(e) = &a.encoder {
         cmd.arg("--encoder").arg(e);
     }
-    let status = cmd
-        .status()
-        .map_err(|e| anyhow::anyhow!("cannot run {:?} ({e}): the importer needs Python 3 with torch and numpy (pip install torch numpy)", a.python))?;
+    let status = cmd.status().map_err(|e| {
+        anyhow::anyhow!("cannot run {:?} ({e}): the importer needs Python 3 with torch and numpy (pip install torch numpy)", a.python)
+    })?;
     if !status.success() {
         bail!("the converter failed (exit {}); nothing was written to {}", status.code().unwrap_or(-1), a.out.display());
     }
     // Validate what Python wrote with the Rust loader before declaring success.
     let model = Model::load(&a.out).with_context(|| format!("the converted file {} does not load", a.out.display()))?;
-    eprintln!("imported {} ({} parameters, {} joints) into {}", a.ckpt.display(), model.parameter_count(), model.meta.skeleton.joint_names.len(), a.out.display());
+    eprintln!(
+        "imported {} ({} parameters, {} joints) into {}",
+        a.ckpt.display(),
+        model.parameter_count(),
+        model.meta.skeleton.joint_names.len(),
+        a.out.display()
+    );
     if let Some(e) = &model.encoder {
-        eprintln!("with the encoder of {} ({} parameters, predictor hidden {})", a.encoder.as_deref().unwrap_or(Path::new("?")).display(), e.parameter_count(), e.meta.hidden);
+        eprintln!(
+            "with the encoder of {} ({} parameters, predictor hidden {})",
+            a.encoder.as_deref().unwrap_or(Path::new("?")).display(),
+            e.parameter_count(),
+            e.meta.hidden
+        );
     }
     Ok(())
 }

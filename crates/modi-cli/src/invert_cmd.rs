@@ -105,16 +105,11 @@ pub fn invert(a: InvertArgs) -> Result<()> {
         InvertFormat::Bvh => format!("{stem}.recon.bvh"),
         InvertFormat::Npy => format!("{stem}.recon_stitched.npy"),
     };
-    let outputs: Vec<PathBuf> = [
-        format!("{stem}.wplus.npy"),
-        format!("{stem}.target.npy"),
-        format!("{stem}.recon.npy"),
-        recon_name,
-        format!("{stem}.invert.json"),
-    ]
-    .iter()
-    .map(|n| d.join(n))
-    .collect();
+    let outputs: Vec<PathBuf> =
+        [format!("{stem}.wplus.npy"), format!("{stem}.target.npy"), format!("{stem}.recon.npy"), recon_name, format!("{stem}.invert.json")]
+            .iter()
+            .map(|n| d.join(n))
+            .collect();
     for o in &outputs {
         refuse_overwriting_input(&a.input, o)?;
         if let Some(m) = &a.map {

@@ -91,13 +91,7 @@ pub struct ModelArgs {
 }
 
 fn gltf_options(w: &WriteArgs) -> GltfOptions {
-    GltfOptions {
-        name_prefix: w.prefix.clone(),
-        anim_only: w.anim_only,
-        rest: w.world.rest(),
-        ground: w.world.ground(),
-        ..GltfOptions::default()
-    }
+    GltfOptions { name_prefix: w.prefix.clone(), anim_only: w.anim_only, rest: w.world.rest(), ground: w.world.ground(), ..GltfOptions::default() }
 }
 
 /// Writes named motions in the chosen format; returns the paths written.
@@ -238,7 +232,8 @@ fn generate_seeds(g: &mut modi::Generator, seeds: &[u64], truncation: &Option<Tr
     let d = g.model_meta().latent_dim;
     for chunk in seeds.chunks(64) {
         let z: Vec<f32> = chunk.iter().flat_map(|&s| modi::rng::normal_z(s, d)).collect();
-        let out = g.generate(&Request { latents: Latents::Z { z, mix: None }, batch: chunk.len(), truncation: truncation.clone(), sub_motions: false })?;
+        let out =
+            g.generate(&Request { latents: Latents::Z { z, mix: None }, batch: chunk.len(), truncation: truncation.clone(), sub_motions: false })?;
         raw.extend(out.motion);
         wplus.extend(out.wplus);
         bar.inc(chunk.len() as u64);
@@ -259,7 +254,9 @@ fn truncation_for(g: &mut modi::Generator, psi: Option<f32>) -> Result<Option<Tr
 fn sample_range(a: &SampleArgs, range: crate::shard_cmds::SeedRange) -> Result<()> {
     use crate::shard_cmds::{SEED_BLOCK, Shard, shard_slice};
     if a.write.format == Format::Npy {
-        bail!("--seeds with --format npy: use `modi generate --seeds {range} [--shard I/N] --out NAME.npy`, which streams the same arrays with the seed record `modi merge` reads");
+        bail!(
+            "--seeds with --format npy: use `modi generate --seeds {range} [--shard I/N] --out NAME.npy`, which streams the same arrays with the seed record `modi merge` reads"
+        );
     }
     let shard = a.shard.unwrap_or(Shard::WHOLE);
     let slice = shard_slice(range, shard);
@@ -462,7 +459,10 @@ pub fn mix(a: MixArgs) -> Result<()> {
     let truncation = truncation_for(&mut g, a.truncation)?;
     let d = meta.latent_dim;
     let req = Request {
-        latents: Latents::Z { z: modi::rng::normal_z(a.coarse, d), mix: Some(Mix { other: modi::rng::normal_z(a.fine, d), inject_index: a.inject_index }) },
+        latents: Latents::Z {
+            z: modi::rng::normal_z(a.coarse, d),
+            mix: Some(Mix { other: modi::rng::normal_z(a.fine, d), inject_index: a.inject_index }),
+        },
         batch: 1,
         truncation,
         sub_motions: false,
@@ -706,7 +706,7 @@ pub fn export(a: ExportArgs) -> Result<()> {
             };
             let bytes = mm::gltf_bytes(&skeleton, &clips, &opts, fmt)?;
             modi::core::io::write_atomic(&a.out, &bytes).with_context(|| format!("cannot write {}", a.out.display()))?;
-            report(&[a.out.clone()]);
+            report(std::slice::from_ref(&a.out));
         }
         ExportFormat::Bvh => {
             let mut written = Vec::new();
@@ -760,8 +760,8 @@ fn export_onto_rig(a: &ExportArgs, rig: &Path, skeleton: &Skeleton, motions: &[M
         bail!("--rig writes the character as a .glb: use --format glb");
     }
     refuse_overwriting_input(rig, &a.out)?;
-    let bytes = modi::core::io::read_input(rig, mm::retarget::MAX_RIG_FILE_BYTES)
-        .with_context(|| format!("cannot read the rig {}", rig.display()))?;
+    let bytes =
+        modi::core::io::read_input(rig, mm::retarget::MAX_RIG_FILE_BYTES).with_context(|| format!("cannot read the rig {}", rig.display()))?;
     let mut opts = mm::retarget::RetargetOptions { drop_existing_animations: a.drop_animations, ..Default::default() };
     if let Some(map) = &a.map {
         let text = modi::core::io::read_input(map, 16 << 20).with_context(|| format!("cannot read the map {}", map.display()))?;
@@ -775,7 +775,7 @@ fn export_onto_rig(a: &ExportArgs, rig: &Path, skeleton: &Skeleton, motions: &[M
         eprintln!("{line}");
     }
     modi::core::io::write_atomic(&a.out, &out).with_context(|| format!("cannot write {}", a.out.display()))?;
-    report(&[a.out.clone()]);
+    report(std::slice::from_ref(&a.out));
     Ok(())
 }
 
@@ -822,9 +822,10 @@ pub fn render(a: RenderArgs) -> Result<()> {
             mm::decode(&meta, &out.motion, 1)?
         }
     };
-    let opts = mm::render::RenderOptions { panels: a.panels, columns: a.columns, azimuth_deg: a.azimuth, elevation_deg: a.elevation, ..Default::default() };
+    let opts =
+        mm::render::RenderOptions { panels: a.panels, columns: a.columns, azimuth_deg: a.azimuth, elevation_deg: a.elevation, ..Default::default() };
     mm::render::render_png(&a.out, &skeleton, &motions[0], &opts)?;
-    report(&[a.out.clone()]);
+    report(std::slice::from_ref(&a.out));
     Ok(())
 }
 
@@ -864,16 +865,32 @@ pub fn stats(a: StatsArgs) -> Result<()> {
     let opts = mm::stats::StatsOptions::default();
     outln!(
         "thresholds: foot low below {} m above ground (lowest foot of the clip), skating faster than {} m/s horizontally",
-        opts.foot_height_m, opts.foot_speed_mps
+        opts.foot_height_m,
+        opts.foot_speed_mps
     );
-    outln!("{:>5} {:>10} {:>10} {:>12} {:>12} {:>10} {:>10}", "clip", "foot-skate", "contact-ok", "jerk m/s^3", "bone-drift m", "non-unit q", "sign-flips");
+    outln!(
+        "{:>5} {:>10} {:>10} {:>12} {:>12} {:>10} {:>10}",
+        "clip",
+        "foot-skate",
+        "contact-ok",
+        "jerk m/s^3",
+        "bone-drift m",
+        "non-unit q",
+        "sign-flips"
+    );
     // means over the clips that have a value: "n/a" (no feet known) and "-" (too short for jerk) are not zeros
     let (mut skate, mut contact, mut jerks) = (0.0f64, Vec::new(), Vec::new());
     for (i, m) in motions.iter().enumerate() {
         let s = mm::stats::motion_stats(&skeleton, m, &opts)?;
         let ca = s.contact_agreement.map(|v| format!("{v:.3}")).unwrap_or_else(|| "n/a".into());
         let jerk = s.mean_jerk_mps3.map(|v| format!("{v:.2}")).unwrap_or_else(|| "-".into());
-        outln!("{i:>5} {:>10.3} {ca:>10} {jerk:>12} {:>12.2e} {:>10} {:>10}", s.foot_skating_ratio, s.bone_length_drift_m, s.non_unit_quats, s.quat_sign_flips);
+        outln!(
+            "{i:>5} {:>10.3} {ca:>10} {jerk:>12} {:>12.2e} {:>10} {:>10}",
+            s.foot_skating_ratio,
+            s.bone_length_drift_m,
+            s.non_unit_quats,
+            s.quat_sign_flips
+        );
         skate += s.foot_skating_ratio as f64;
         contact.extend(s.contact_agreement.map(f64::from));
         jerks.extend(s.mean_jerk_mps3.map(f64::from));

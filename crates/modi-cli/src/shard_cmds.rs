@@ -50,25 +50,15 @@ impl std::fmt::Display for SeedRange {
 /// clap parser of `--seeds A..B` (half-open, non-empty).
 pub fn parse_seed_range(s: &str) -> Result<SeedRange, String> {
     let Some((a, b)) = s.split_once("..") else {
-        return Err(format!(
-            "{s:?} is not a seed range A..B (half-open: seeds A to B-1, e.g. 0..1000 for 1000 motions)"
-        ));
+        return Err(format!("{s:?} is not a seed range A..B (half-open: seeds A to B-1, e.g. 0..1000 for 1000 motions)"));
     };
     if b.starts_with('=') {
-        return Err(format!(
-            "{s:?}: inclusive ranges A..=B are not accepted; the range is half-open, write A..B+1"
-        ));
+        return Err(format!("{s:?}: inclusive ranges A..=B are not accepted; the range is half-open, write A..B+1"));
     }
-    let num = |t: &str, what: &str| {
-        t.trim()
-            .parse::<u64>()
-            .map_err(|e| format!("{s:?}: {what} {t:?} is not a seed in 0..={} ({e})", u64::MAX))
-    };
+    let num = |t: &str, what: &str| t.trim().parse::<u64>().map_err(|e| format!("{s:?}: {what} {t:?} is not a seed in 0..={} ({e})", u64::MAX));
     let (first, end) = (num(a, "first seed")?, num(b, "end")?);
     if end <= first {
-        return Err(format!(
-            "{s:?} is empty: the range A..B is half-open (seeds A to B-1), so B must be greater than A"
-        ));
+        return Err(format!("{s:?} is empty: the range A..B is half-open (seeds A to B-1), so B must be greater than A"));
     }
     Ok(SeedRange { first, end })
 }
@@ -87,23 +77,15 @@ impl Shard {
 /// clap parser of `--shard I/N` (0 <= I < N <= MAX_SHARDS).
 pub fn parse_shard(s: &str) -> Result<Shard, String> {
     let Some((i, n)) = s.split_once('/') else {
-        return Err(format!(
-            "{s:?} is not a shard I/N (0-based index I of N shards, e.g. 3/8)"
-        ));
+        return Err(format!("{s:?} is not a shard I/N (0-based index I of N shards, e.g. 3/8)"));
     };
-    let num = |t: &str, what: &str| {
-        t.trim()
-            .parse::<u64>()
-            .map_err(|e| format!("{s:?}: {what} {t:?} is not a number ({e})"))
-    };
+    let num = |t: &str, what: &str| t.trim().parse::<u64>().map_err(|e| format!("{s:?}: {what} {t:?} is not a number ({e})"));
     let (index, count) = (num(i, "index")?, num(n, "shard count")?);
     if count == 0 || count > MAX_SHARDS {
         return Err(format!("{s:?}: the shard count must be in 1..={MAX_SHARDS}"));
     }
     if index >= count {
-        return Err(format!(
-            "{s:?}: the index is 0-based, so it must be below the shard count ({index} >= {count})"
-        ));
+        return Err(format!("{s:?}: the index is 0-based, so it must be below the shard count ({index} >= {count})"));
     }
     Ok(Shard { index, count })
 }
@@ -118,18 +100,12 @@ pub fn shard_slice(range: SeedRange, shard: Shard) -> SeedRange {
         let b = i as u128 * blocks / shard.count as u128;
         range.first + (b * SEED_BLOCK as u128).min(len) as u64
     };
-    SeedRange {
-        first: cut(shard.index),
-        end: cut(shard.index + 1),
-    }
+    SeedRange { first: cut(shard.index), end: cut(shard.index + 1) }
 }
 
 /// `OUT` with `suffix` in place of its extension (`x.npy` → `x.w.npy`).
 pub fn sibling(out: &Path, suffix: &str) -> PathBuf {
-    let stem = out
-        .file_stem()
-        .map(|s| s.to_string_lossy().to_string())
-        .unwrap_or_default();
+    let stem = out.file_stem().map(|s| s.to_string_lossy().to_string()).unwrap_or_default();
     out.with_file_name(format!("{stem}{suffix}"))
 }
 
@@ -140,14 +116,8 @@ pub fn shard_output(out: &Path, shard: Option<Shard>, slice: SeedRange) -> PathB
     match shard {
         None => out.to_path_buf(),
         Some(_) => {
-            let stem = out
-                .file_stem()
-                .map(|s| s.to_string_lossy().to_string())
-                .unwrap_or_default();
-            let ext = out
-                .extension()
-                .map(|e| e.to_string_lossy().to_string())
-                .unwrap_or_else(|| "npy".into());
+            let stem = out.file_stem().map(|s| s.to_string_lossy().to_string()).unwrap_or_default();
+            let ext = out.extension().map(|e| e.to_string_lossy().to_string()).unwrap_or_else(|| "npy".into());
             out.with_file_name(format!("{stem}.{}-{}.{ext}", slice.first, slice.end))
         }
     }
@@ -168,8 +138,7 @@ pub fn load_model_fingerprinted(path: Option<&Path>) -> Result<(Model, String)> 
         Some(p) => {
             let bytes = modi::core::io::read_input(p, modi::core::model::MAX_MODEL_FILE_BYTES)
                 .with_context(|| format!("loading model {}: cannot read it", p.display()))?;
-            let model = Model::from_bytes(&bytes, &p.display().to_string())
-                .with_context(|| format!("loading model {}", p.display()))?;
+            let model = Model::from_bytes(&bytes, &p.display().to_string()).with_context(|| format!("loading model {}", p.display()))?;
             Ok((model, fnv1a64(&bytes)))
         }
         None => {
@@ -221,8 +190,7 @@ impl SeedRecord {
 
     /// Parses a record; errors name `file` and the field.
     pub fn from_json(text: &str, file: &str) -> Result<Self> {
-        let v: Value =
-            serde_json::from_str(text).with_context(|| format!("{file}: not a seed record (invalid JSON)"))?;
+        let v: Value = serde_json::from_str(text).with_context(|| format!("{file}: not a seed record (invalid JSON)"))?;
         let bad = |what: &str| anyhow::anyhow!("{file}: not a valid seed record of `modi generate --seeds` ({what})");
         if v["format"] != "modi-seeds" {
             return Err(bad("\"format\" is not \"modi-seeds\""));
@@ -230,20 +198,10 @@ impl SeedRecord {
         if v["version"] != 1 {
             return Err(bad("unsupported \"version\", expected 1"));
         }
-        let u = |x: &Value, what: &str| {
-            x.as_u64()
-                .ok_or_else(|| bad(&format!("{what} is not a non-negative integer")))
-        };
-        let s = |x: &Value, what: &str| {
-            x.as_str()
-                .map(str::to_string)
-                .ok_or_else(|| bad(&format!("{what} is not a string")))
-        };
+        let u = |x: &Value, what: &str| x.as_u64().ok_or_else(|| bad(&format!("{what} is not a non-negative integer")));
+        let s = |x: &Value, what: &str| x.as_str().map(str::to_string).ok_or_else(|| bad(&format!("{what} is not a string")));
         let range = |x: &Value, what: &str| -> Result<SeedRange> {
-            let (first, end) = (
-                u(&x["first"], &format!("{what}.first"))?,
-                u(&x["end"], &format!("{what}.end"))?,
-            );
+            let (first, end) = (u(&x["first"], &format!("{what}.first"))?, u(&x["end"], &format!("{what}.end"))?);
             if end < first {
                 return Err(bad(&format!("{what} ends before it starts")));
             }
@@ -253,14 +211,9 @@ impl SeedRecord {
         if u(&v["seeds"]["count"], "seeds.count")? != seeds.len() {
             return Err(bad("seeds.count is not seeds.end - seeds.first"));
         }
-        let shard = Shard {
-            index: u(&v["shard"]["index"], "shard.index")?,
-            count: u(&v["shard"]["count"], "shard.count")?,
-        };
+        let shard = Shard { index: u(&v["shard"]["index"], "shard.index")?, count: u(&v["shard"]["count"], "shard.count")? };
         if shard.count == 0 || shard.index >= shard.count || shard.count > MAX_SHARDS {
-            return Err(bad(
-                "shard.index must be below shard.count, which must be in 1..=1000000",
-            ));
+            return Err(bad("shard.index must be below shard.count, which must be in 1..=1000000"));
         }
         let mut arrays = Vec::new();
         for a in v["arrays"].as_array().ok_or_else(|| bad("\"arrays\" is not a list"))? {
@@ -268,13 +221,8 @@ impl SeedRecord {
             if !suffix.ends_with(".npy") || suffix.contains(['/', '\\']) {
                 return Err(bad(&format!("array suffix {suffix:?} is not a .npy file name suffix")));
             }
-            let shape = a["shape"]
-                .as_array()
-                .ok_or_else(|| bad("arrays[].shape is not a list"))?;
-            let shape: Vec<usize> = shape
-                .iter()
-                .map(|d| u(d, "arrays[].shape").map(|d| d as usize))
-                .collect::<Result<_>>()?;
+            let shape = a["shape"].as_array().ok_or_else(|| bad("arrays[].shape is not a list"))?;
+            let shape: Vec<usize> = shape.iter().map(|d| u(d, "arrays[].shape").map(|d| d as usize)).collect::<Result<_>>()?;
             arrays.push((suffix, shape));
         }
         if arrays.first().map(|(s, _)| s.as_str()) != Some(".npy") {
@@ -289,10 +237,7 @@ impl SeedRecord {
         };
         let mix = match &v["mix"] {
             Value::Null => None,
-            m => Some((
-                u(&m["seed_delta"], "mix.seed_delta")?,
-                u(&m["inject_index"], "mix.inject_index")? as usize,
-            )),
+            m => Some((u(&m["seed_delta"], "mix.seed_delta")?, u(&m["inject_index"], "mix.inject_index")? as usize)),
         };
         Ok(SeedRecord {
             model_name: s(&v["model"]["name"], "model.name")?,
@@ -340,26 +285,17 @@ fn find_shards(inputs: &[PathBuf]) -> Result<Vec<(PathBuf, PathBuf)>> {
             for e in std::fs::read_dir(p).with_context(|| format!("cannot list the folder {}", p.display()))? {
                 let e = e.with_context(|| format!("cannot list the folder {}", p.display()))?;
                 let name = e.file_name().to_string_lossy().to_string();
-                if let Some(stem) = name
-                    .strip_suffix(".seeds.json")
-                    .filter(|s| !s.is_empty() && !s.starts_with('.'))
-                {
+                if let Some(stem) = name.strip_suffix(".seeds.json").filter(|s| !s.is_empty() && !s.starts_with('.')) {
                     here.push((p.join(format!("{stem}.npy")), e.path()));
                 }
             }
             if here.is_empty() {
-                bail!(
-                    "{}: the folder holds no NAME.seeds.json shard records (outputs of `modi generate --seeds`)",
-                    p.display()
-                );
+                bail!("{}: the folder holds no NAME.seeds.json shard records (outputs of `modi generate --seeds`)", p.display());
             }
             here.sort();
             found.extend(here);
         } else {
-            let name = p
-                .file_name()
-                .map(|n| n.to_string_lossy().to_string())
-                .unwrap_or_default();
+            let name = p.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
             let (npy, record) = match name.strip_suffix(".seeds.json") {
                 Some(stem) => (p.with_file_name(format!("{stem}.npy")), p.clone()),
                 None => (p.clone(), sibling(p, ".seeds.json")),
@@ -398,8 +334,7 @@ fn open_array(path: &Path, rows: u64, shape: &[usize]) -> Result<(std::fs::File,
     let mut header = first[..got].to_vec();
     header.resize(hlen.max(got), 0);
     if hlen > got {
-        f.read_exact(&mut header[got..])
-            .with_context(|| format!("{name}: truncated .npy header"))?;
+        f.read_exact(&mut header[got..]).with_context(|| format!("{name}: truncated .npy header"))?;
     }
     let (found, start) = npy::parse_header(&header, &name)?;
     let mut want = vec![rows as usize];
@@ -407,37 +342,23 @@ fn open_array(path: &Path, rows: u64, shape: &[usize]) -> Result<(std::fs::File,
     if found != want {
         bail!("{name}: shape {found:?}, but its seed record says {want:?}");
     }
-    let elems = want
-        .iter()
-        .try_fold(1u64, |n, &d| n.checked_mul(d as u64))
-        .context("element count overflows")?;
-    let data = elems
-        .checked_mul(4)
-        .with_context(|| format!("{name}: shape {want:?} overflows"))?;
+    let elems = want.iter().try_fold(1u64, |n, &d| n.checked_mul(d as u64)).context("element count overflows")?;
+    let data = elems.checked_mul(4).with_context(|| format!("{name}: shape {want:?} overflows"))?;
     if meta.len() != start as u64 + data {
-        bail!(
-            "{name}: {} bytes, but a .npy of shape {want:?} has {} (truncated or extended file)",
-            meta.len(),
-            start as u64 + data
-        );
+        bail!("{name}: {} bytes, but a .npy of shape {want:?} has {} (truncated or extended file)", meta.len(), start as u64 + data);
     }
     use std::io::Seek as _;
-    f.seek(std::io::SeekFrom::Start(start as u64))
-        .with_context(|| format!("cannot read {name}"))?;
+    f.seek(std::io::SeekFrom::Start(start as u64)).with_context(|| format!("cannot read {name}"))?;
     Ok((f, data))
 }
 
 pub fn merge(a: MergeArgs) -> Result<()> {
     if a.out.extension().is_none_or(|e| e != "npy") {
-        bail!(
-            "--out {}: the merged output must be named NAME.npy (NAME.w.npy and NAME.seeds.json go beside it)",
-            a.out.display()
-        );
+        bail!("--out {}: the merged output must be named NAME.npy (NAME.w.npy and NAME.seeds.json go beside it)", a.out.display());
     }
     let mut shards = Vec::new();
     for (npy, record_path) in find_shards(&a.inputs)? {
-        let text = modi::core::io::read_input(&record_path, MAX_RECORD_BYTES)
-            .with_context(|| format!("cannot read {}", record_path.display()))?;
+        let text = modi::core::io::read_input(&record_path, MAX_RECORD_BYTES).with_context(|| format!("cannot read {}", record_path.display()))?;
         let text = String::from_utf8(text).map_err(|_| anyhow::anyhow!("{}: not UTF-8 text", record_path.display()))?;
         let record = SeedRecord::from_json(&text, &record_path.display().to_string())?;
         if record.seeds != shard_slice(record.range, record.shard) {
@@ -451,18 +372,10 @@ pub fn merge(a: MergeArgs) -> Result<()> {
                 shard_slice(record.range, record.shard)
             );
         }
-        shards.push(ShardFile {
-            npy,
-            record_path,
-            record,
-        });
+        shards.push(ShardFile { npy, record_path, record });
     }
     // one model, one shape, one set of settings
-    let (first_npy, first_record_path, r0) = (
-        shards[0].npy.clone(),
-        shards[0].record_path.clone(),
-        shards[0].record.clone(),
-    );
+    let (first_npy, first_record_path, r0) = (shards[0].npy.clone(), shards[0].record_path.clone(), shards[0].record.clone());
     for s in &shards[1..] {
         let r = &s.record;
         let what = if r.model_fingerprint != r0.model_fingerprint {
@@ -475,35 +388,16 @@ pub fn merge(a: MergeArgs) -> Result<()> {
                 r0.model_fingerprint
             ))
         } else if r.arrays != r0.arrays {
-            Some(format!(
-                "arrays {:?}, but {} has {:?}",
-                r.arrays,
-                first_npy.display(),
-                r0.arrays
-            ))
+            Some(format!("arrays {:?}, but {} has {:?}", r.arrays, first_npy.display(), r0.arrays))
         } else if r.truncation != r0.truncation {
-            Some(format!(
-                "truncation {}, but {} has {}",
-                truncation_label(&r.truncation),
-                first_npy.display(),
-                truncation_label(&r0.truncation)
-            ))
+            Some(format!("truncation {}, but {} has {}", truncation_label(&r.truncation), first_npy.display(), truncation_label(&r0.truncation)))
         } else if r.mix != r0.mix {
-            Some(format!(
-                "style mixing {}, but {} has {}",
-                mix_label(r.mix),
-                first_npy.display(),
-                mix_label(r0.mix)
-            ))
+            Some(format!("style mixing {}, but {} has {}", mix_label(r.mix), first_npy.display(), mix_label(r0.mix)))
         } else {
             None
         };
         if let Some(what) = what {
-            bail!(
-                "{}: cannot be merged with {}: it was generated with {what}",
-                s.npy.display(),
-                first_npy.display()
-            );
+            bail!("{}: cannot be merged with {}: it was generated with {what}", s.npy.display(), first_npy.display());
         }
     }
     let backends: std::collections::BTreeSet<&str> = shards.iter().map(|s| s.record.backend.as_str()).collect();
@@ -517,10 +411,7 @@ pub fn merge(a: MergeArgs) -> Result<()> {
     shards.sort_by_key(|s| (s.record.seeds.first, s.record.seeds.end));
     let full: Vec<&ShardFile> = shards.iter().filter(|s| s.record.seeds.len() > 0).collect();
     if full.is_empty() {
-        bail!(
-            "{}: every shard given is empty (no seeds): nothing to merge",
-            first_npy.display()
-        );
+        bail!("{}: every shard given is empty (no seeds): nothing to merge", first_npy.display());
     }
     for w in full.windows(2) {
         let (p, n) = (&w[0].record.seeds, &w[1].record.seeds);
@@ -545,44 +436,15 @@ pub fn merge(a: MergeArgs) -> Result<()> {
             );
         }
     }
-    let seeds = SeedRange {
-        first: full[0].record.seeds.first,
-        end: full[full.len() - 1].record.seeds.end,
-    };
+    let seeds = SeedRange { first: full[0].record.seeds.first, end: full[full.len() - 1].record.seeds.end };
     // shards of one run (same range, same shard count) must all be there
     let (range0, count0) = (r0.range, r0.shard.count);
-    if shards
-        .iter()
-        .all(|s| s.record.range == range0 && s.record.shard.count == count0)
-        && seeds != range0
-    {
+    if shards.iter().all(|s| s.record.range == range0 && s.record.shard.count == count0) && seeds != range0 {
         let have: std::collections::BTreeSet<u64> = shards.iter().map(|s| s.record.shard.index).collect();
         let missing: Vec<String> = (0..count0)
-            .filter(|i| {
-                !have.contains(i)
-                    && shard_slice(
-                        range0,
-                        Shard {
-                            index: *i,
-                            count: count0,
-                        },
-                    )
-                    .len()
-                        > 0
-            })
+            .filter(|i| !have.contains(i) && shard_slice(range0, Shard { index: *i, count: count0 }).len() > 0)
             .take(20)
-            .map(|i| {
-                format!(
-                    "{i}/{count0} (seeds {})",
-                    shard_slice(
-                        range0,
-                        Shard {
-                            index: i,
-                            count: count0
-                        }
-                    )
-                )
-            })
+            .map(|i| format!("{i}/{count0} (seeds {})", shard_slice(range0, Shard { index: i, count: count0 })))
             .collect();
         bail!(
             "the shards given cover seeds {seeds} of their range {range0}: missing shard(s) {} (from {})",
@@ -604,17 +466,9 @@ pub fn merge(a: MergeArgs) -> Result<()> {
             crate::motion_cmds::refuse_overwriting_input(&s.record_path, o)?;
         }
     }
-    let dir = a
-        .out
-        .parent()
-        .filter(|d| !d.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
+    let dir = a.out.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
     if !dir.is_dir() {
-        bail!(
-            "cannot write {}: folder {} does not exist",
-            a.out.display(),
-            dir.display()
-        );
+        bail!("cannot write {}: folder {} does not exist", a.out.display(), dir.display());
     }
     // check every array of every shard before writing anything
     let mut opened: Vec<Vec<(std::fs::File, u64, PathBuf)>> = Vec::new();
@@ -642,44 +496,23 @@ pub fn merge(a: MergeArgs) -> Result<()> {
             let mut at = 0u64;
             while left > 0 {
                 let take = (left as usize).min(COPY_BYTES);
-                f.read_exact(&mut buf[..take])
-                    .with_context(|| format!("cannot read {} (did it change meanwhile?)", p.display()))?;
-                if let Some(i) = buf[..take]
-                    .chunks_exact(4)
-                    .position(|b| !f32::from_le_bytes([b[0], b[1], b[2], b[3]]).is_finite())
-                {
-                    bail!(
-                        "{}: a NaN or infinite value at flat index {}",
-                        p.display(),
-                        at / 4 + i as u64
-                    );
+                f.read_exact(&mut buf[..take]).with_context(|| format!("cannot read {} (did it change meanwhile?)", p.display()))?;
+                if let Some(i) = buf[..take].chunks_exact(4).position(|b| !f32::from_le_bytes([b[0], b[1], b[2], b[3]]).is_finite()) {
+                    bail!("{}: a NaN or infinite value at flat index {}", p.display(), at / 4 + i as u64);
                 }
-                out.append(*id, &buf[..take])
-                    .with_context(|| format!("cannot write {}", out_p.display()))?;
+                out.append(*id, &buf[..take]).with_context(|| format!("cannot write {}", out_p.display()))?;
                 left -= take as u64;
                 at += take as u64;
             }
         }
     }
-    let merged = SeedRecord {
-        seeds,
-        range: seeds,
-        shard: Shard::WHOLE,
-        backend: backends_label(&shards),
-        ..r0
-    };
-    out.stage(&record_out, merged.to_json().as_bytes())
-        .with_context(|| format!("cannot write {}", record_out.display()))?;
-    out.commit()
-        .with_context(|| format!("cannot move the outputs of {} into place", a.out.display()))?;
+    let merged = SeedRecord { seeds, range: seeds, shard: Shard::WHOLE, backend: backends_label(&shards), ..r0 };
+    out.stage(&record_out, merged.to_json().as_bytes()).with_context(|| format!("cannot write {}", record_out.display()))?;
+    out.commit().with_context(|| format!("cannot move the outputs of {} into place", a.out.display()))?;
     for p in out_paths.iter().chain([&record_out]) {
         outln!("{}", p.display());
     }
-    eprintln!(
-        "merged {} shard(s), seeds {seeds} ({total} motions), into {}",
-        shards.len(),
-        a.out.display()
-    );
+    eprintln!("merged {} shard(s), seeds {seeds} ({total} motions), into {}", shards.len(), a.out.display());
     Ok(())
 }
 
@@ -709,10 +542,7 @@ mod tests {
     #[test]
     fn shards_cover_the_range_on_block_boundaries() {
         for (first, len) in [(0u64, 1u64), (5, 1284), (7, 256), (u64::MAX - 1000, 1000), (3, 10_000)] {
-            let range = SeedRange {
-                first,
-                end: first + len,
-            };
+            let range = SeedRange { first, end: first + len };
             for n in [1u64, 2, 3, 7, 64, 1000] {
                 let mut at = range.first;
                 for i in 0..n {
@@ -728,35 +558,14 @@ mod tests {
             }
         }
         // the example of docs/scaling.md
-        let s = shard_slice(
-            SeedRange {
-                first: 0,
-                end: 1_000_000,
-            },
-            Shard { index: 3, count: 8 },
-        );
-        assert_eq!(
-            s,
-            SeedRange {
-                first: 375_040,
-                end: 499_968
-            }
-        );
+        let s = shard_slice(SeedRange { first: 0, end: 1_000_000 }, Shard { index: 3, count: 8 });
+        assert_eq!(s, SeedRange { first: 375_040, end: 499_968 });
     }
 
     #[test]
     fn range_and_shard_syntax() {
         assert_eq!(parse_seed_range("3..10"), Ok(SeedRange { first: 3, end: 10 }));
-        for bad in [
-            "5..5",
-            "9..3",
-            "1..=5",
-            "0..18446744073709551616",
-            "-1..4",
-            "4",
-            "a..b",
-            "",
-        ] {
+        for bad in ["5..5", "9..3", "1..=5", "0..18446744073709551616", "-1..4", "4", "a..b", ""] {
             assert!(parse_seed_range(bad).is_err(), "{bad}");
         }
         assert_eq!(parse_shard("2/3"), Ok(Shard { index: 2, count: 3 }));
@@ -780,11 +589,6 @@ mod tests {
         };
         assert_eq!(SeedRecord::from_json(&r.to_json(), "r").unwrap(), r);
         assert_eq!(fnv1a64(b""), "fnv1a64:cbf29ce484222325");
-        assert!(
-            SeedRecord::from_json("{}", "x.seeds.json")
-                .unwrap_err()
-                .to_string()
-                .starts_with("x.seeds.json")
-        );
+        assert!(SeedRecord::from_json("{}", "x.seeds.json").unwrap_err().to_string().starts_with("x.seeds.json"));
     }
 }

@@ -155,7 +155,9 @@ fn bvh_to_bvh_round_trips_keep_joints_and_size() {
         let (e1, e2) = (shape_error(&n0, &p0, &na, &pa), shape_error(&n0, &p0, &nb, &pb));
         // size: the largest root-relative extent of the clip, before and after
         let ext = |p: &[Vec<[f32; 3]>]| {
-            p.iter().flat_map(|f| f.iter().map(move |q| ((q[0] - f[0][0]).powi(2) + (q[1] - f[0][1]).powi(2) + (q[2] - f[0][2]).powi(2)).sqrt())).fold(0.0f32, f32::max)
+            p.iter()
+                .flat_map(|f| f.iter().map(move |q| ((q[0] - f[0][0]).powi(2) + (q[1] - f[0][1]).powi(2) + (q[2] - f[0][2]).powi(2)).sqrt()))
+                .fold(0.0f32, f32::max)
         };
         let ratio = ext(&pb) / ext(&p0);
         println!("{name}: {} joints, BVH->BVH->BVH shape error {e1:.2e} / {e2:.2e} m, size ratio {ratio:.7}", n0.len());

@@ -42,7 +42,20 @@ fn generate_from_seeds_equals_pytorch_and_writes_latents() {
     let out = dir.path().join("m.npy");
     let m = repo().join("tests/golden/model_small.safetensors");
     // The golden's z is z_for_seeds(7, 3): seeds 7, 8, 9 of the project RNG.
-    let (ok, _, _, err) = modi(&["generate", "--model", m.to_str().unwrap(), "--seed", "7", "--count", "3", "--backend", "cpu", "--sub-motions", "--out", out.to_str().unwrap()]);
+    let (ok, _, _, err) = modi(&[
+        "generate",
+        "--model",
+        m.to_str().unwrap(),
+        "--seed",
+        "7",
+        "--count",
+        "3",
+        "--backend",
+        "cpu",
+        "--sub-motions",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
     assert!(ok, "{err}");
     assert!(err.contains("backend: cpu"), "{err}");
     let got = modi::npy::read(&out).unwrap();
@@ -56,11 +69,37 @@ fn generate_from_seeds_equals_pytorch_and_writes_latents() {
     assert_eq!(modi::npy::read(&dir.path().join("m.sub0.npy")).unwrap().shape, [3, 4, 4, 4]);
     // Feeding the written W+ back reproduces the motion exactly.
     let out2 = dir.path().join("again.npy");
-    let (ok, _, _, err) = modi(&["generate", "--model", m.to_str().unwrap(), "--wplus", dir.path().join("m.w.npy").to_str().unwrap(), "--backend", "cpu", "--out", out2.to_str().unwrap()]);
+    let (ok, _, _, err) = modi(&[
+        "generate",
+        "--model",
+        m.to_str().unwrap(),
+        "--wplus",
+        dir.path().join("m.w.npy").to_str().unwrap(),
+        "--backend",
+        "cpu",
+        "--out",
+        out2.to_str().unwrap(),
+    ]);
     assert!(ok, "{err}");
     assert_eq!(modi::npy::read(&out2).unwrap().data, got.data);
     // Style mixing and truncation match the goldens' cases.
-    let (ok, _, _, err) = modi(&["generate", "--model", m.to_str().unwrap(), "--seed", "7", "--count", "3", "--mix-seed", "100", "--inject-index", "5", "--backend", "cpu", "--out", out2.to_str().unwrap()]);
+    let (ok, _, _, err) = modi(&[
+        "generate",
+        "--model",
+        m.to_str().unwrap(),
+        "--seed",
+        "7",
+        "--count",
+        "3",
+        "--mix-seed",
+        "100",
+        "--inject-index",
+        "5",
+        "--backend",
+        "cpu",
+        "--out",
+        out2.to_str().unwrap(),
+    ]);
     assert!(ok, "{err}");
     let e = max_scaled_err(&modi::npy::read(&out2).unwrap().data, &golden_tensor("forward_small.safetensors", "mix.output"));
     assert!(e < 1e-4, "mixing error {e}");
@@ -133,7 +172,8 @@ np.save(out + '/expected.npy', y.numpy().astype(np.float32))
     let expected = modi::npy::read(&dir.path().join("expected.npy")).unwrap();
     for kind in ["zip", "legacy"] {
         let model = format!("{d}/{kind}.safetensors");
-        let (ok, _, _, err) = modi(&["import-official", "--ckpt", &format!("{d}/{kind}.pt"), "--data", &format!("{d}/edge_rot_data.npy"), "--out", &model]);
+        let (ok, _, _, err) =
+            modi(&["import-official", "--ckpt", &format!("{d}/{kind}.pt"), "--data", &format!("{d}/edge_rot_data.npy"), "--out", &model]);
         assert!(ok, "{kind}: {err}");
         let loaded = modi::Model::load(&model).unwrap();
         assert_eq!(loaded.meta.skeleton.joint_names[16], "LeftFoot", "mixamorig: prefix stripped");
@@ -146,7 +186,15 @@ np.save(out + '/expected.npy', y.numpy().astype(np.float32))
     }
     // A checkpoint that is not one.
     std::fs::write(dir.path().join("junk.pt"), b"not a checkpoint").unwrap();
-    let (ok, code, _, err) = modi(&["import-official", "--ckpt", &format!("{d}/junk.pt"), "--data", &format!("{d}/edge_rot_data.npy"), "--out", &format!("{d}/junk.safetensors")]);
+    let (ok, code, _, err) = modi(&[
+        "import-official",
+        "--ckpt",
+        &format!("{d}/junk.pt"),
+        "--data",
+        &format!("{d}/edge_rot_data.npy"),
+        "--out",
+        &format!("{d}/junk.safetensors"),
+    ]);
     assert!(!ok && code == 2 && err.contains("junk.pt"), "{err}");
     assert!(!dir.path().join("junk.safetensors").exists());
 }
@@ -169,12 +217,15 @@ fn import_official_encoder_then_encode_matches_the_official_encoder() {
         assert!(cmd.status().unwrap().success(), "{kind}: writing the encoder case failed");
         let p = |f: &str| case.join(f).to_str().unwrap().to_string();
         let model = p("M.safetensors");
-        let (ok, _, _, err) = modi(&["import-official", "--ckpt", &p("G.pt"), "--encoder", &p("E.pt"), "--data", &p("edge_rot_data.npy"), "--out", &model]);
+        let (ok, _, _, err) =
+            modi(&["import-official", "--ckpt", &p("G.pt"), "--encoder", &p("E.pt"), "--data", &p("edge_rot_data.npy"), "--out", &model]);
         assert!(ok, "{kind}: {err}");
         assert!(err.contains("with the encoder of"), "{err}");
         assert!(modi::Model::load(&model).unwrap().encoder.is_some());
         for backend in ["cpu", "gpu"] {
-            for (flags, want) in [(vec![], "wplus.npy"), (vec!["--prefix", "16"], "wplus_prefix16.npy"), (vec!["--inbetween", "16"], "wplus_inbetween16.npy")] {
+            for (flags, want) in
+                [(vec![], "wplus.npy"), (vec!["--prefix", "16"], "wplus_prefix16.npy"), (vec!["--inbetween", "16"], "wplus_inbetween16.npy")]
+            {
                 let out = p(&format!("got_{backend}_{want}"));
                 let x = p("x.npy");
                 let mut args = vec!["encode", "--model", &model, "--input", &x, "--backend", backend, "--out", &out];
@@ -207,7 +258,10 @@ fn encode_refuses_bad_input_cleanly() {
     let cases: [(Vec<String>, &str); 4] = [
         (vec!["--model".into(), plain.to_str().unwrap().into(), "--input".into(), d("x.npy")], "has no encoder"),
         (vec!["--model".into(), enc.to_str().unwrap().into(), "--input".into(), d("bad.npy")], "must have shape (B, 4, 23, 64)"),
-        (vec!["--model".into(), enc.to_str().unwrap().into(), "--input".into(), d("x.npy"), "--inbetween".into(), "40".into()], "does not fit a 64-frame motion"),
+        (
+            vec!["--model".into(), enc.to_str().unwrap().into(), "--input".into(), d("x.npy"), "--inbetween".into(), "40".into()],
+            "does not fit a 64-frame motion",
+        ),
         (vec!["--model".into(), enc.to_str().unwrap().into(), "--input".into(), d("missing.npy")], "missing.npy"),
     ];
     for (args, want) in cases {

@@ -60,9 +60,21 @@ fn npy_shape_that_overflows_is_refused_not_a_panic() {
     npy_header_only(&d.join("huge.npy"), "(4611686018427387904, 512)");
     let m = small_model();
     for flag in ["--z", "--w", "--wplus"] {
-        expect_refused(d, &["generate", "--model", &m, "--backend", "cpu", flag, "huge.npy", "--out", "o.npy"], "huge.npy", "more elements than fit", &["huge.npy"]);
+        expect_refused(
+            d,
+            &["generate", "--model", &m, "--backend", "cpu", flag, "huge.npy", "--out", "o.npy"],
+            "huge.npy",
+            "more elements than fit",
+            &["huge.npy"],
+        );
     }
-    expect_refused(d, &["export", "--input", "huge.npy", "--model", &m, "--format", "bvh", "--out", "o.bvh"], "huge.npy", "more elements than fit", &["huge.npy"]);
+    expect_refused(
+        d,
+        &["export", "--input", "huge.npy", "--model", &m, "--format", "bvh", "--out", "o.bvh"],
+        "huge.npy",
+        "more elements than fit",
+        &["huge.npy"],
+    );
 }
 
 #[test]
@@ -91,7 +103,13 @@ fn bvh_with_a_huge_frame_count_is_refused_without_allocating_it() {
     let d = dir.path();
     let huge = TWO_JOINT_BVH.replacen("Frames: 2", "Frames: 1000000000", 1);
     std::fs::write(d.join("huge.bvh"), huge).unwrap();
-    expect_refused(d, &["export", "--input", "huge.bvh", "--format", "glb", "--out", "o.glb"], "huge.bvh", "'Frames: 1000000000' but 2 frame rows", &["huge.bvh"]);
+    expect_refused(
+        d,
+        &["export", "--input", "huge.bvh", "--format", "glb", "--out", "o.glb"],
+        "huge.bvh",
+        "'Frames: 1000000000' but 2 frame rows",
+        &["huge.bvh"],
+    );
 }
 
 #[cfg(unix)]
@@ -103,7 +121,13 @@ fn devices_and_folders_as_inputs_are_refused_without_reading() {
     expect_refused(d, &["info", "/dev/zero"], "/dev/zero", "not a regular file", &[]);
     expect_refused(d, &["generate", "--model", "/dev/zero", "--seed", "0", "--out", "o.npy"], "/dev/zero", "not a regular file", &[]);
     expect_refused(d, &["generate", "--model", &m, "--backend", "cpu", "--z", "/dev/zero", "--out", "o.npy"], "/dev/zero", "not a regular file", &[]);
-    expect_refused(d, &["export", "--input", "/dev/zero", "--format", "bvh", "--model", &m, "--out", "o.bvh"], "/dev/zero", "not a regular file", &[]);
+    expect_refused(
+        d,
+        &["export", "--input", "/dev/zero", "--format", "bvh", "--model", &m, "--out", "o.bvh"],
+        "/dev/zero",
+        "not a regular file",
+        &[],
+    );
     std::fs::create_dir(d.join("folder.bvh")).unwrap();
     expect_refused(d, &["export", "--input", "folder.bvh", "--format", "glb", "--out", "o.glb"], "folder.bvh", "folder", &["folder.bvh"]);
 }
@@ -116,10 +140,9 @@ fn model_metadata_with_absurd_sizes_is_refused() {
     let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
     let header = std::str::from_utf8(&bytes[8..8 + n]).unwrap();
     // metadata is JSON inside the safetensors header's JSON: keys appear as \"key\": value
-    for (key, value, problem) in [
-        ("mapping_layers", "1000000000", "mapping_layers is 1000000000, at most 64"),
-        ("fps", "1e-45", "is outside 1 ..= 1000 frames per second"),
-    ] {
+    for (key, value, problem) in
+        [("mapping_layers", "1000000000", "mapping_layers is 1000000000, at most 64"), ("fps", "1e-45", "is outside 1 ..= 1000 frames per second")]
+    {
         let at = header.find(&format!("\\\"{key}\\\": ")).unwrap_or_else(|| panic!("the golden model's header has no {key}"));
         let start = at + key.len() + 6;
         let end = start + header[start..].find([',', '}']).unwrap();
@@ -140,12 +163,24 @@ fn multi_file_outputs_are_all_or_nothing() {
     let m = small_model();
     // OUT.w.npy cannot be written (a folder is in its place): OUT.npy must not appear either
     std::fs::create_dir(d.join("o.w.npy")).unwrap();
-    expect_refused(d, &["generate", "--model", &m, "--backend", "cpu", "--seed", "0", "--count", "2", "--out", "o.npy"], "o.w.npy", "folder", &["o.w.npy"]);
+    expect_refused(
+        d,
+        &["generate", "--model", &m, "--backend", "cpu", "--seed", "0", "--count", "2", "--out", "o.npy"],
+        "o.w.npy",
+        "folder",
+        &["o.w.npy"],
+    );
     // several BVH files from one export: the second cannot be written, so the first is not left behind
     let (code, err) = modi_in(d, &["generate", "--model", &m, "--backend", "cpu", "--seed", "0", "--count", "2", "--out", "two.npy"]);
     assert_eq!(code, 0, "{err}");
     std::fs::create_dir(d.join("x_1.bvh")).unwrap();
-    expect_refused(d, &["export", "--input", "two.npy", "--model", &m, "--format", "bvh", "--out", "x.bvh"], "x_1.bvh", "folder", &["o.w.npy", "two.npy", "two.w.npy", "x_1.bvh"]);
+    expect_refused(
+        d,
+        &["export", "--input", "two.npy", "--model", &m, "--format", "bvh", "--out", "x.bvh"],
+        "x_1.bvh",
+        "folder",
+        &["o.w.npy", "two.npy", "two.w.npy", "x_1.bvh"],
+    );
 }
 
 #[cfg(unix)]
@@ -159,8 +194,20 @@ fn special_files_and_inputs_are_never_replaced_by_outputs() {
     let before = std::fs::read(d.join("z.w.npy")).unwrap();
     let inputs = ["z.npy", "z.w.npy"];
     // the W+ input named as the output's sibling / the output itself
-    expect_refused(d, &["generate", "--model", &m, "--backend", "cpu", "--wplus", "z.w.npy", "--out", "z.npy"], "z.w.npy", "both an input and an output", &inputs);
-    expect_refused(d, &["generate", "--model", &m, "--backend", "cpu", "--wplus", "z.w.npy", "--out", "z.w.npy"], "z.w.npy", "both an input and an output", &inputs);
+    expect_refused(
+        d,
+        &["generate", "--model", &m, "--backend", "cpu", "--wplus", "z.w.npy", "--out", "z.npy"],
+        "z.w.npy",
+        "both an input and an output",
+        &inputs,
+    );
+    expect_refused(
+        d,
+        &["generate", "--model", &m, "--backend", "cpu", "--wplus", "z.w.npy", "--out", "z.w.npy"],
+        "z.w.npy",
+        "both an input and an output",
+        &inputs,
+    );
     assert_eq!(std::fs::read(d.join("z.w.npy")).unwrap(), before);
     // a BVH converted onto itself
     let (code, err) = modi_in(d, &["export", "--input", "z.npy", "--model", &m, "--format", "bvh", "--out", "a.bvh"]);
@@ -183,8 +230,20 @@ fn seeds_past_the_last_one_are_refused_not_wrapped() {
     let d = dir.path();
     let m = small_model();
     let max = u64::MAX.to_string();
-    expect_refused(d, &["generate", "--model", &m, "--backend", "cpu", "--seed", &max, "--count", "2", "--out", "o.npy"], "--seed", "runs past the last seed", &[]);
-    expect_refused(d, &["sample", "--model", &m, "--backend", "cpu", "--seed", &max, "--count", "2", "--format", "npy", "--out-dir", "o"], "--seed", "runs past the last seed", &[]);
+    expect_refused(
+        d,
+        &["generate", "--model", &m, "--backend", "cpu", "--seed", &max, "--count", "2", "--out", "o.npy"],
+        "--seed",
+        "runs past the last seed",
+        &[],
+    );
+    expect_refused(
+        d,
+        &["sample", "--model", &m, "--backend", "cpu", "--seed", &max, "--count", "2", "--format", "npy", "--out-dir", "o"],
+        "--seed",
+        "runs past the last seed",
+        &[],
+    );
     // the last seed itself is fine
     let (code, err) = modi_in(d, &["generate", "--model", &m, "--backend", "cpu", "--seed", &max, "--count", "1", "--out", "o.npy"]);
     assert_eq!(code, 0, "{err}");
@@ -198,7 +257,13 @@ fn conversion_errors_name_the_input_file() {
     std::fs::write(d.join("empty.bvh"), text).unwrap();
     // used to print only "a motion needs at least one frame"
     expect_refused(d, &["export", "--input", "empty.bvh", "--format", "glb", "--out", "o.glb"], "empty.bvh", "at least one frame", &["empty.bvh"]);
-    expect_refused(d, &["export", "--input", "empty.bvh", "--feet", "nope", "--format", "glb", "--out", "o.glb"], "empty.bvh", "nope", &["empty.bvh"]);
+    expect_refused(
+        d,
+        &["export", "--input", "empty.bvh", "--feet", "nope", "--format", "glb", "--out", "o.glb"],
+        "empty.bvh",
+        "nope",
+        &["empty.bvh"],
+    );
 }
 
 /// Ctrl-C during a many-file export: the process exits with 130, removes its staged temporary files and leaves no

@@ -163,7 +163,8 @@ fn jasper_bvh_files_target_recon_and_report() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("out");
     // the official BVHs are 30 fps data that claim 24: --fps 30 keeps the 64 frames as they are
-    let (stdout, stderr) = ok(&["invert", "--model", &model_path(), "--input", s(&bvh), "--out-dir", s(&out), "--format", "bvh", "--fps", "30", "--backend", "cpu"]);
+    let (stdout, stderr) =
+        ok(&["invert", "--model", &model_path(), "--input", s(&bvh), "--out-dir", s(&out), "--format", "bvh", "--fps", "30", "--backend", "cpu"]);
     eprintln!("{stderr}");
     let stem = "modi_generated_mixamo_30441";
     for ext in ["wplus.npy", "target.npy", "recon.npy", "recon.bvh", "invert.json"] {
@@ -218,7 +219,8 @@ fn jasper_bvh_files_target_recon_and_report() {
 fn jasper_bvh_at_its_claimed_24_fps_is_resampled() {
     let Some(bvh) = fixture("modi_generated_mixamo_30441.bvh") else { return };
     let dir = tempfile::tempdir().unwrap();
-    let (_, stderr) = ok(&["invert", "--model", &model_path(), "--input", s(&bvh), "--out-dir", s(dir.path()), "--format", "npy", "--backend", "cpu"]);
+    let (_, stderr) =
+        ok(&["invert", "--model", &model_path(), "--input", s(&bvh), "--out-dir", s(dir.path()), "--format", "npy", "--backend", "cpu"]);
     // 64 frames at 24 fps span 63/24 s: floor(63 * 30 / 24) + 1 = 79 frames at 30 fps
     assert!(stderr.contains("resampled 64 frames"), "{stderr}");
     let r = report(dir.path(), "modi_generated_mixamo_30441");
@@ -287,7 +289,8 @@ fn short_clip_is_padded() {
     let dir = tempfile::tempdir().unwrap();
     let inp = dir.path().join("short.npy");
     npy::write(&inp, &[k, j, frames], &input).unwrap();
-    let (_, stderr) = ok(&["invert", "--model", &model_path(), "--input", s(&inp), "--out-dir", s(dir.path()), "--format", "glb", "--backend", "cpu"]);
+    let (_, stderr) =
+        ok(&["invert", "--model", &model_path(), "--input", s(&inp), "--out-dir", s(dir.path()), "--format", "glb", "--backend", "cpu"]);
     assert!(stderr.contains("padded to 64"), "{stderr}");
     let r = report(dir.path(), "short");
     assert_eq!(r["padded_from"], 40);
@@ -316,7 +319,8 @@ fn short_clip_is_padded() {
 fn cmu_bvh_is_retargeted() {
     let Some(bvh) = fixture("cmu_01_01_jump_30fps_120f.bvh") else { return };
     let dir = tempfile::tempdir().unwrap();
-    let (_, stderr) = ok(&["invert", "--model", &model_path(), "--input", s(&bvh), "--out-dir", s(dir.path()), "--format", "bvh", "--backend", "cpu"]);
+    let (_, stderr) =
+        ok(&["invert", "--model", &model_path(), "--input", s(&bvh), "--out-dir", s(dir.path()), "--format", "bvh", "--backend", "cpu"]);
     eprintln!("{stderr}");
     let stem = "cmu_01_01_jump_30fps_120f";
     let r = report(dir.path(), stem);
@@ -426,8 +430,7 @@ fn retarget_keeps_the_file_bone_directions() {
     let skeleton = mm::skeleton_of(&m.meta).unwrap();
     let pos = mm::fk_positions(&skeleton, &motion).unwrap();
     let n = skeleton.len();
-    let src: Vec<Option<usize>> =
-        mapping.pairs.iter().map(|p| p.source_joint.as_ref().map(|s| parsed.joint_index(s).unwrap())).collect();
+    let src: Vec<Option<usize>> = mapping.pairs.iter().map(|p| p.source_joint.as_ref().map(|s| parsed.joint_index(s).unwrap())).collect();
     let mut worst = 0.0f64;
     let mut checked = 0;
     for f in 0..motion.frames {
@@ -502,7 +505,19 @@ fn glb_animations_are_read_and_inverted() {
     let Some(rigs) = fixture("../rigs/RobotExpressive.glb") else { return };
     let out = dir.path().join("robot");
     let (_, stderr) = ok(&[
-        "invert", "--model", &model_path(), "--input", s(&rigs), "--animation", "Walking", "--out-dir", s(&out), "--format", "bvh", "--backend", "cpu",
+        "invert",
+        "--model",
+        &model_path(),
+        "--input",
+        s(&rigs),
+        "--animation",
+        "Walking",
+        "--out-dir",
+        s(&out),
+        "--format",
+        "bvh",
+        "--backend",
+        "cpu",
     ]);
     eprintln!("{stderr}");
     assert!(stderr.contains("read \"Walking\""), "{stderr}");

@@ -43,13 +43,30 @@ fn sample_mix_interpolate_crowd_write_valid_gltf() {
     let (ok, out, err) = modi(&["sample", "--model", &m, "--count", "2", "--seed", "3", "--crowd", "4", "--backend", "cpu", "--out-dir", d]);
     assert!(ok, "{err}");
     assert_eq!(out.lines().count(), 3, "{out}");
-    let (ok, _, err) = modi(&["sample", "--model", &m, "--count", "3", "--one-file", "--anim-only", "--prefix", "mixamorig:", "--format", "gltf", "--backend", "cpu", "--out-dir", d]);
+    let (ok, _, err) = modi(&[
+        "sample",
+        "--model",
+        &m,
+        "--count",
+        "3",
+        "--one-file",
+        "--anim-only",
+        "--prefix",
+        "mixamorig:",
+        "--format",
+        "gltf",
+        "--backend",
+        "cpu",
+        "--out-dir",
+        d,
+    ]);
     assert!(ok, "{err}");
     let (ok, _, err) = modi(&["mix", "--model", &m, "--coarse", "1", "--fine", "2", "--inject-index", "5", "--backend", "cpu", "--out-dir", d]);
     assert!(ok, "{err}");
     let (ok, _, err) = modi(&["interpolate", "--model", &m, "--from", "1", "--steps", "3", "--one-file", "--backend", "cpu", "--out-dir", d]);
     assert!(ok, "{err}");
-    let mut files: Vec<PathBuf> = std::fs::read_dir(d).unwrap().map(|e| e.unwrap().path()).filter(|p| p.extension().is_some_and(|e| e == "glb" || e == "gltf")).collect();
+    let mut files: Vec<PathBuf> =
+        std::fs::read_dir(d).unwrap().map(|e| e.unwrap().path()).filter(|p| p.extension().is_some_and(|e| e == "glb" || e == "gltf")).collect();
     files.sort();
     assert_eq!(files.len(), 6, "{files:?}");
     // The multi-clip file has one animation per motion.
@@ -67,13 +84,25 @@ fn sampled_bvh_reimports_to_the_same_positions() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let m = model();
-    let (ok, _, err) = modi(&["sample", "--model", &m, "--count", "1", "--seed", "5", "--format", "bvh", "--backend", "cpu", "--out-dir", d.to_str().unwrap()]);
+    let (ok, _, err) =
+        modi(&["sample", "--model", &m, "--count", "1", "--seed", "5", "--format", "bvh", "--backend", "cpu", "--out-dir", d.to_str().unwrap()]);
     assert!(ok, "{err}");
     let (ok, _, err) = modi(&["generate", "--model", &m, "--seed", "5", "--backend", "cpu", "--out", d.join("raw.npy").to_str().unwrap()]);
     assert!(ok, "{err}");
-    let (ok, _, err) = modi(&["export", "--model", &m, "--input", d.join("raw.npy").to_str().unwrap(), "--format", "positions", "--out", d.join("p_model.npy").to_str().unwrap()]);
+    let (ok, _, err) = modi(&[
+        "export",
+        "--model",
+        &m,
+        "--input",
+        d.join("raw.npy").to_str().unwrap(),
+        "--format",
+        "positions",
+        "--out",
+        d.join("p_model.npy").to_str().unwrap(),
+    ]);
     assert!(ok, "{err}");
-    let (ok, _, err) = modi(&["export", "--input", d.join("modi_5.bvh").to_str().unwrap(), "--format", "positions", "--out", d.join("p_bvh.npy").to_str().unwrap()]);
+    let (ok, _, err) =
+        modi(&["export", "--input", d.join("modi_5.bvh").to_str().unwrap(), "--format", "positions", "--out", d.join("p_bvh.npy").to_str().unwrap()]);
     assert!(ok, "{err}");
     let a = modi::npy::read(&d.join("p_model.npy")).unwrap();
     let b = modi::npy::read(&d.join("p_bvh.npy")).unwrap();
@@ -91,12 +120,23 @@ fn motion_commands_reject_bad_input() {
     let m = model();
     // Raw motions of the wrong shape for the model.
     modi::npy::write(&d.join("bad.npy"), &[1, 4, 20, 64], &vec![0.1; 4 * 20 * 64]).unwrap();
-    let (ok, _, err) = modi(&["export", "--model", &m, "--input", d.join("bad.npy").to_str().unwrap(), "--format", "glb", "--out", d.join("x.glb").to_str().unwrap()]);
+    let (ok, _, err) = modi(&[
+        "export",
+        "--model",
+        &m,
+        "--input",
+        d.join("bad.npy").to_str().unwrap(),
+        "--format",
+        "glb",
+        "--out",
+        d.join("x.glb").to_str().unwrap(),
+    ]);
     assert!(!ok && err.contains("bad.npy") && err.contains("(B, 4, 23, 64)"), "{err}");
     // A malformed BVH: a motion row with a missing value.
     let bvh = "HIERARCHY\nROOT Hips\n{\n OFFSET 0 0 0\n CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n JOINT Leg\n {\n  OFFSET 0 -40 0\n  CHANNELS 3 Zrotation Xrotation Yrotation\n  End Site\n  {\n   OFFSET 0 -40 0\n  }\n }\n}\nMOTION\nFrames: 2\nFrame Time: 0.0333333\n0 90 0 0 0 0 0 0 0\n0 90 0 0 0 0 0 0\n";
     std::fs::write(d.join("broken.bvh"), bvh).unwrap();
-    let (ok, _, err) = modi(&["export", "--input", d.join("broken.bvh").to_str().unwrap(), "--format", "glb", "--out", d.join("y.glb").to_str().unwrap()]);
+    let (ok, _, err) =
+        modi(&["export", "--input", d.join("broken.bvh").to_str().unwrap(), "--format", "glb", "--out", d.join("y.glb").to_str().unwrap()]);
     assert!(!ok && err.contains("broken.bvh:20:") && err.contains("8 values"), "{err}");
     assert!(!d.join("x.glb").exists() && !d.join("y.glb").exists());
 }

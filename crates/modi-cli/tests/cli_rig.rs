@@ -36,13 +36,23 @@ fn export_onto_real_rigs() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let m = model();
-    let (ok, _, err) = modi(&["sample", "--model", &m, "--count", "2", "--seed", "11", "--format", "npy", "--backend", "cpu", "--out-dir", d.to_str().unwrap()]);
+    let (ok, _, err) =
+        modi(&["sample", "--model", &m, "--count", "2", "--seed", "11", "--format", "npy", "--backend", "cpu", "--out-dir", d.to_str().unwrap()]);
     assert!(ok, "{err}");
     for rig in ["CesiumMan.glb", "RobotExpressive.glb"] {
         let out = d.join(format!("on_{rig}"));
         let (ok, stdout, err) = modi(&[
-            "export", "--model", &m, "--input", d.join("samples.npy").to_str().unwrap(), "--rig", rigs.join(rig).to_str().unwrap(),
-            "--format", "glb", "--out", out.to_str().unwrap(),
+            "export",
+            "--model",
+            &m,
+            "--input",
+            d.join("samples.npy").to_str().unwrap(),
+            "--rig",
+            rigs.join(rig).to_str().unwrap(),
+            "--format",
+            "glb",
+            "--out",
+            out.to_str().unwrap(),
         ]);
         assert!(ok, "{rig}: {err}");
         println!("{rig}:\n{err}");
@@ -64,8 +74,20 @@ fn export_onto_real_rigs() {
     std::fs::write(&map, r#"{"Skeleton_neck_joint_2": null, "Skeleton_arm_joint_L__2_": "leftHand"}"#).unwrap();
     let out = d.join("cesium_mapped.glb");
     let (ok, _, err) = modi(&[
-        "export", "--model", &m, "--input", d.join("samples.npy").to_str().unwrap(), "--rig", rigs.join("CesiumMan.glb").to_str().unwrap(),
-        "--map", map.to_str().unwrap(), "--drop-animations", "--format", "glb", "--out", out.to_str().unwrap(),
+        "export",
+        "--model",
+        &m,
+        "--input",
+        d.join("samples.npy").to_str().unwrap(),
+        "--rig",
+        rigs.join("CesiumMan.glb").to_str().unwrap(),
+        "--map",
+        map.to_str().unwrap(),
+        "--drop-animations",
+        "--format",
+        "glb",
+        "--out",
+        out.to_str().unwrap(),
     ]);
     assert!(ok, "{err}");
     assert!(err.contains("rig joints at rest: Skeleton_neck_joint_2"), "{err}");
@@ -74,26 +96,66 @@ fn export_onto_real_rigs() {
     std::fs::write(&map, r#"{"no_such_joint": "leftHand"}"#).unwrap();
     let bad = d.join("bad.glb");
     let (ok, _, err) = modi(&[
-        "export", "--model", &m, "--input", d.join("samples.npy").to_str().unwrap(), "--rig", rigs.join("CesiumMan.glb").to_str().unwrap(),
-        "--map", map.to_str().unwrap(), "--format", "glb", "--out", bad.to_str().unwrap(),
+        "export",
+        "--model",
+        &m,
+        "--input",
+        d.join("samples.npy").to_str().unwrap(),
+        "--rig",
+        rigs.join("CesiumMan.glb").to_str().unwrap(),
+        "--map",
+        map.to_str().unwrap(),
+        "--format",
+        "glb",
+        "--out",
+        bad.to_str().unwrap(),
     ]);
     assert!(!ok && err.contains("no_such_joint") && err.contains("not a joint of this rig"), "{err}");
     std::fs::write(&map, r#"{"Skeleton_neck_joint_2": "tail"}"#).unwrap();
     let (ok, _, err) = modi(&[
-        "export", "--model", &m, "--input", d.join("samples.npy").to_str().unwrap(), "--rig", rigs.join("CesiumMan.glb").to_str().unwrap(),
-        "--map", map.to_str().unwrap(), "--format", "glb", "--out", bad.to_str().unwrap(),
+        "export",
+        "--model",
+        &m,
+        "--input",
+        d.join("samples.npy").to_str().unwrap(),
+        "--rig",
+        rigs.join("CesiumMan.glb").to_str().unwrap(),
+        "--map",
+        map.to_str().unwrap(),
+        "--format",
+        "glb",
+        "--out",
+        bad.to_str().unwrap(),
     ]);
     assert!(!ok && err.contains("\"tail\" is neither a motion joint"), "{err}");
     let (ok, _, err) = modi(&[
-        "export", "--model", &m, "--input", d.join("samples.npy").to_str().unwrap(), "--rig", rigs.join("CesiumMan.glb").to_str().unwrap(),
-        "--format", "bvh", "--out", bad.to_str().unwrap(),
+        "export",
+        "--model",
+        &m,
+        "--input",
+        d.join("samples.npy").to_str().unwrap(),
+        "--rig",
+        rigs.join("CesiumMan.glb").to_str().unwrap(),
+        "--format",
+        "bvh",
+        "--out",
+        bad.to_str().unwrap(),
     ]);
     assert!(!ok && err.contains("--format glb"), "{err}");
     let not_glb = d.join("not_a_rig.glb");
     std::fs::write(&not_glb, b"{\"asset\": {}}").unwrap();
     let (ok, _, err) = modi(&[
-        "export", "--model", &m, "--input", d.join("samples.npy").to_str().unwrap(), "--rig", not_glb.to_str().unwrap(),
-        "--format", "glb", "--out", bad.to_str().unwrap(),
+        "export",
+        "--model",
+        &m,
+        "--input",
+        d.join("samples.npy").to_str().unwrap(),
+        "--rig",
+        not_glb.to_str().unwrap(),
+        "--format",
+        "glb",
+        "--out",
+        bad.to_str().unwrap(),
     ]);
     assert!(!ok && err.contains("not_a_rig.glb") && err.contains("not a binary glTF"), "{err}");
     assert!(!bad.exists(), "no output on failure");
@@ -104,13 +166,23 @@ fn exported_positions_stand_on_the_floor() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let m = model();
-    let (ok, _, err) = modi(&["sample", "--model", &m, "--count", "3", "--seed", "2", "--format", "npy", "--backend", "cpu", "--out-dir", d.to_str().unwrap()]);
+    let (ok, _, err) =
+        modi(&["sample", "--model", &m, "--count", "3", "--seed", "2", "--format", "npy", "--backend", "cpu", "--out-dir", d.to_str().unwrap()]);
     assert!(ok, "{err}");
     let read = |ground: &str| {
         let p = d.join(format!("pos_{ground}.npy"));
         let (ok, _, err) = modi(&[
-            "export", "--model", &m, "--input", d.join("samples.npy").to_str().unwrap(), "--format", "positions", "--ground", ground,
-            "--out", p.to_str().unwrap(),
+            "export",
+            "--model",
+            &m,
+            "--input",
+            d.join("samples.npy").to_str().unwrap(),
+            "--format",
+            "positions",
+            "--ground",
+            ground,
+            "--out",
+            p.to_str().unwrap(),
         ]);
         assert!(ok, "{err}");
         modi::npy::read(&p).unwrap()
@@ -122,10 +194,7 @@ fn exported_positions_stand_on_the_floor() {
     let sk = modi::motion::skeleton_of(&model.meta).unwrap();
     for k in 0..b {
         let lowest = |a: &[f32]| {
-            (0..t)
-                .flat_map(|f| sk.foot_joints.iter().map(move |&fj| ((k * t + f) * j + fj) * 3 + 1))
-                .map(|i| a[i])
-                .fold(f32::INFINITY, f32::min)
+            (0..t).flat_map(|f| sk.foot_joints.iter().map(move |&fj| ((k * t + f) * j + fj) * 3 + 1)).map(|i| a[i]).fold(f32::INFINITY, f32::min)
         };
         let (low, low_raw) = (lowest(&floor.data), lowest(&raw.data));
         println!("motion {k}: lowest foot at y = {low:+.2e} m (raw decoded root: {low_raw:+.4} m)");

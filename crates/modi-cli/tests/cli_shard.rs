@@ -13,32 +13,17 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../..")
-        .canonicalize()
-        .unwrap()
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").canonicalize().unwrap()
 }
 
 fn small_model() -> String {
-    repo()
-        .join("tests/golden/model_small.safetensors")
-        .to_str()
-        .unwrap()
-        .to_string()
+    repo().join("tests/golden/model_small.safetensors").to_str().unwrap().to_string()
 }
 
 /// Runs `modi` in `dir`; returns (exit code, stdout, stderr).
 fn modi_in<S: AsRef<std::ffi::OsStr>>(dir: &Path, args: &[S]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_modi"))
-        .current_dir(dir)
-        .args(args)
-        .output()
-        .unwrap();
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into(),
-        String::from_utf8_lossy(&out.stderr).into(),
-    )
+    let out = Command::new(env!("CARGO_BIN_EXE_modi")).current_dir(dir).args(args).output().unwrap();
+    (out.status.code().unwrap_or(-1), String::from_utf8_lossy(&out.stdout).into(), String::from_utf8_lossy(&out.stderr).into())
 }
 
 fn modi_ok<S: AsRef<std::ffi::OsStr> + std::fmt::Debug>(dir: &Path, args: &[S]) -> String {
@@ -82,10 +67,7 @@ fn shell_words(line: &str) -> Vec<String> {
 fn extract_command(text: &str, sub: &str) -> Vec<String> {
     let joined = text.replace("\\\n", " ");
     let needle = format!("modi {sub} ");
-    let hits: Vec<&str> = joined
-        .lines()
-        .filter(|l| l.contains(&needle) && !l.trim_start().starts_with('#'))
-        .collect();
+    let hits: Vec<&str> = joined.lines().filter(|l| l.contains(&needle) && !l.trim_start().starts_with('#')).collect();
     assert_eq!(hits.len(), 1, "expected one `modi {sub}` command line, found {hits:?}");
     let cmd = &hits[0][hits[0].find(&needle).unwrap()..];
     let cmd = cmd.split("&&").next().unwrap().split(';').next().unwrap();
@@ -118,21 +100,14 @@ fn set_opt(words: &mut Vec<String>, flag: &str, value: &str) {
 }
 
 fn opt<'a>(words: &'a [String], flag: &str) -> &'a str {
-    let i = words
-        .iter()
-        .position(|w| w == flag)
-        .unwrap_or_else(|| panic!("no {flag} in {words:?}"));
+    let i = words.iter().position(|w| w == flag).unwrap_or_else(|| panic!("no {flag} in {words:?}"));
     &words[i + 1]
 }
 
 /// The value of a `key: value` line of a YAML file (the first one at any indentation).
 fn yaml_value(text: &str, key: &str) -> String {
     let prefix = format!("{key}:");
-    let line = text
-        .lines()
-        .map(str::trim)
-        .find(|l| l.starts_with(&prefix))
-        .unwrap_or_else(|| panic!("no `{key}:` in the YAML"));
+    let line = text.lines().map(str::trim).find(|l| l.starts_with(&prefix)).unwrap_or_else(|| panic!("no `{key}:` in the YAML"));
     line[prefix.len()..].split('#').next().unwrap().trim().to_string()
 }
 
@@ -140,48 +115,25 @@ fn yaml_value(text: &str, key: &str) -> String {
 fn max_abs_diff(a: &Path, b: &Path) -> f32 {
     let (x, y) = (modi::npy::read(a).unwrap(), modi::npy::read(b).unwrap());
     assert_eq!(x.shape, y.shape, "{} vs {}", a.display(), b.display());
-    x.data
-        .iter()
-        .zip(&y.data)
-        .map(|(p, q)| (p - q).abs())
-        .fold(0.0, f32::max)
+    x.data.iter().zip(&y.data).map(|(p, q)| (p - q).abs()).fold(0.0, f32::max)
 }
 
 /// One big run over `range`: OUT.npy, .w.npy, .seeds.json in `dir`.
 fn big_run(dir: &Path, range: &str) -> PathBuf {
     std::fs::create_dir_all(dir).unwrap();
     let out = dir.join("big.npy");
-    modi_ok(
-        dir,
-        &[
-            "generate",
-            "--model",
-            &small_model(),
-            "--backend",
-            "cpu",
-            "--seeds",
-            range,
-            "--out",
-            out.to_str().unwrap(),
-        ],
-    );
+    modi_ok(dir, &["generate", "--model", &small_model(), "--backend", "cpu", "--seeds", range, "--out", out.to_str().unwrap()]);
     out
 }
 
 /// The merged output equals the big run: motions and W+ byte for byte, and the same seed record.
 fn assert_same_as_big(merged: &Path, big: &Path, what: &str) {
-    let sib =
-        |p: &Path, suffix: &str| p.with_file_name(format!("{}{suffix}", p.file_stem().unwrap().to_string_lossy()));
+    let sib = |p: &Path, suffix: &str| p.with_file_name(format!("{}{suffix}", p.file_stem().unwrap().to_string_lossy()));
     for suffix in [".npy", ".w.npy", ".seeds.json"] {
         let (m, b) = (sib(merged, suffix), sib(big, suffix));
         let (mb, bb) = (std::fs::read(&m).unwrap(), std::fs::read(&b).unwrap());
         if suffix.ends_with(".npy") {
-            println!(
-                "{what}: {} vs one run: max abs difference {:e}, {} bytes",
-                m.display(),
-                max_abs_diff(&m, &b),
-                mb.len()
-            );
+            println!("{what}: {} vs one run: max abs difference {:e}, {} bytes", m.display(), max_abs_diff(&m, &b), mb.len());
         }
         assert!(mb == bb, "{what}: {} differs from {}", m.display(), b.display());
     }
@@ -201,10 +153,7 @@ fn deploy_examples_shard_and_merge_into_one_big_run() {
     let k8s_merge = std::fs::read_to_string(root.join("deploy/k8s/merge-job.yaml")).unwrap();
 
     // Slurm: `#SBATCH --array=0-N` (optionally with a %throttle) gives N+1 tasks
-    let array = slurm
-        .lines()
-        .find_map(|l| l.strip_prefix("#SBATCH --array="))
-        .expect("#SBATCH --array= line");
+    let array = slurm.lines().find_map(|l| l.strip_prefix("#SBATCH --array=")).expect("#SBATCH --array= line");
     let (lo, hi) = array.split('%').next().unwrap().split_once('-').expect("--array=0-N");
     assert_eq!(lo.trim(), "0", "task ids must start at 0 (they are the shard index)");
     let slurm_n: u64 = hi.trim().parse::<u64>().unwrap() + 1;
@@ -212,20 +161,10 @@ fn deploy_examples_shard_and_merge_into_one_big_run() {
     assert_eq!(yaml_value(&k8s, "completionMode"), "Indexed");
     let k8s_n: u64 = yaml_value(&k8s, "completions").parse().unwrap();
     let parallelism: u64 = yaml_value(&k8s, "parallelism").parse().unwrap();
-    assert!(
-        parallelism >= 1 && parallelism <= k8s_n,
-        "parallelism {parallelism} for {k8s_n} completions"
-    );
+    assert!(parallelism >= 1 && parallelism <= k8s_n, "parallelism {parallelism} for {k8s_n} completions");
 
     let cases = [
-        (
-            "slurm",
-            &slurm,
-            &slurm_merge,
-            slurm_n,
-            "SLURM_ARRAY_TASK_ID",
-            Some("SLURM_ARRAY_TASK_COUNT"),
-        ),
+        ("slurm", &slurm, &slurm_merge, slurm_n, "SLURM_ARRAY_TASK_ID", Some("SLURM_ARRAY_TASK_COUNT")),
         ("k8s", &k8s, &k8s_merge, k8s_n, "JOB_COMPLETION_INDEX", None),
     ];
     for (name, job, merge_job, n, index_var, count_var) in cases {
@@ -235,16 +174,9 @@ fn deploy_examples_shard_and_merge_into_one_big_run() {
         // the shard spec is the index variable over the shard count (the K8s example writes the count literally:
         // it must equal `completions`)
         let spec = opt(&template, "--shard").to_string();
-        assert!(
-            spec.contains(&format!("${index_var}")),
-            "{name}: --shard {spec} does not use ${index_var}"
-        );
+        assert!(spec.contains(&format!("${index_var}")), "{name}: --shard {spec} does not use ${index_var}");
         if count_var.is_none() {
-            assert_eq!(
-                spec.split('/').nth(1),
-                Some(n.to_string().as_str()),
-                "{name}: --shard {spec} vs completions: {n}"
-            );
+            assert_eq!(spec.split('/').nth(1), Some(n.to_string().as_str()), "{name}: --shard {spec} vs completions: {n}");
         }
         let out = opt(&template, "--out").to_string();
         std::fs::create_dir_all(cwd.join(Path::new(&out).parent().unwrap())).unwrap();
@@ -258,19 +190,11 @@ fn deploy_examples_shard_and_merge_into_one_big_run() {
             set_opt(&mut args, "--model", &small_model());
             set_opt(&mut args, "--backend", "cpu");
             let printed = modi_ok(&cwd, &args);
-            assert!(
-                printed.lines().any(|l| l.ends_with(".seeds.json")),
-                "{name} shard {i}/{n} did not list its record: {printed}"
-            );
+            assert!(printed.lines().any(|l| l.ends_with(".seeds.json")), "{name} shard {i}/{n} did not list its record: {printed}");
         }
         // the shards' file names never collide: 3 files per shard
         let parts = cwd.join(Path::new(&out).parent().unwrap());
-        assert_eq!(
-            std::fs::read_dir(&parts).unwrap().count() as u64,
-            3 * n,
-            "{name}: files in {}",
-            parts.display()
-        );
+        assert_eq!(std::fs::read_dir(&parts).unwrap().count() as u64, 3 * n, "{name}: files in {}", parts.display());
         let merge = extract_command(merge_job, "merge");
         let merged = opt(&merge, "--out").to_string();
         std::fs::create_dir_all(cwd.join(Path::new(&merged).parent().unwrap())).unwrap();
@@ -287,10 +211,7 @@ fn shard_seeds(dir: &Path) -> Vec<(u64, u64)> {
         .filter(|p| p.to_string_lossy().ends_with(".seeds.json"))
         .map(|p| {
             let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap();
-            (
-                v["seeds"]["first"].as_u64().unwrap(),
-                v["seeds"]["end"].as_u64().unwrap(),
-            )
+            (v["seeds"]["first"].as_u64().unwrap(), v["seeds"]["end"].as_u64().unwrap())
         })
         .collect();
     v.sort();
@@ -309,22 +230,7 @@ fn shard_split_is_identical_for_1_3_and_7_shards() {
         std::fs::create_dir_all(&parts).unwrap();
         for i in 0..n {
             let shard = format!("{i}/{n}");
-            modi_ok(
-                &parts,
-                &[
-                    "generate",
-                    "--model",
-                    &small_model(),
-                    "--backend",
-                    "cpu",
-                    "--seeds",
-                    &range,
-                    "--shard",
-                    &shard,
-                    "--out",
-                    "g.npy",
-                ],
-            );
+            modi_ok(&parts, &["generate", "--model", &small_model(), "--backend", "cpu", "--seeds", &range, "--shard", &shard, "--out", "g.npy"]);
         }
         // the union of the slices is exactly the range, in order, cut on 256-seed blocks
         let slices = shard_seeds(&parts);
@@ -332,10 +238,7 @@ fn shard_split_is_identical_for_1_3_and_7_shards() {
         let mut at = first;
         for &(a, b) in &slices {
             assert_eq!(a, at, "{n} shards: {slices:?}");
-            assert!(
-                b == end || (b - first) % 256 == 0,
-                "{n} shards: {slices:?} not cut on blocks"
-            );
+            assert!(b == end || (b - first) % 256 == 0, "{n} shards: {slices:?} not cut on blocks");
             at = b;
         }
         assert_eq!(at, end, "{n} shards: {slices:?}");
@@ -344,57 +247,21 @@ fn shard_split_is_identical_for_1_3_and_7_shards() {
             assert!(slices.iter().any(|(a, b)| a == b), "{slices:?}");
         }
         let merged = tmp.path().join(format!("merged{n}.npy"));
-        modi_ok(
-            tmp.path(),
-            &[
-                "merge".as_ref(),
-                "--out".as_ref(),
-                merged.as_os_str(),
-                parts.as_os_str(),
-            ],
-        );
+        modi_ok(tmp.path(), &["merge".as_ref(), "--out".as_ref(), merged.as_os_str(), parts.as_os_str()]);
         assert_same_as_big(&merged, &big, &format!("{n} shard(s)"));
     }
     // Why the blocks: the same seeds in other batches (here 1 and 3 seeds instead of one batch of 256) give other
     // last bits on the CPU backend. Reported, not asserted (a batch-invariant backend would make it 0).
     let d = tmp.path();
-    modi_ok(
-        d,
-        &[
-            "generate",
-            "--model",
-            &small_model(),
-            "--backend",
-            "cpu",
-            "--seed",
-            "5",
-            "--count",
-            "1",
-            "--out",
-            "one.npy",
-        ],
-    );
-    let (one, all) = (
-        modi::npy::read(&d.join("one.npy")).unwrap(),
-        modi::npy::read(&big).unwrap(),
-    );
-    let diff = one
-        .data
-        .iter()
-        .zip(&all.data)
-        .map(|(p, q)| (p - q).abs())
-        .fold(0.0f32, f32::max);
-    println!(
-        "seed 5 computed alone vs in its 256-seed batch: max abs difference {diff:e} (why shards are cut on blocks)"
-    );
+    modi_ok(d, &["generate", "--model", &small_model(), "--backend", "cpu", "--seed", "5", "--count", "1", "--out", "one.npy"]);
+    let (one, all) = (modi::npy::read(&d.join("one.npy")).unwrap(), modi::npy::read(&big).unwrap());
+    let diff = one.data.iter().zip(&all.data).map(|(p, q)| (p - q).abs()).fold(0.0f32, f32::max);
+    println!("seed 5 computed alone vs in its 256-seed batch: max abs difference {diff:e} (why shards are cut on blocks)");
 }
 
 /// Files in `dir` (sorted names).
 fn names(dir: &Path) -> Vec<String> {
-    let mut v: Vec<String> = std::fs::read_dir(dir)
-        .unwrap()
-        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-        .collect();
+    let mut v: Vec<String> = std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
     v.sort();
     v
 }
@@ -407,11 +274,7 @@ fn expect_refused(dir: &Path, args: &[&str], needles: &[&str]) {
     for n in needles {
         assert!(err.contains(n), "modi {args:?}: message lacks {n:?}: {err}");
     }
-    println!(
-        "refused as expected: modi {}\n  {}",
-        args.join(" "),
-        err.lines().find(|l| l.contains("error")).unwrap_or("")
-    );
+    println!("refused as expected: modi {}\n  {}", args.join(" "), err.lines().find(|l| l.contains("error")).unwrap_or(""));
 }
 
 #[test]
@@ -428,39 +291,19 @@ fn merge_refuses_gaps_overlaps_other_models_and_bad_specs() {
     // 0..600 is 3 blocks: shard 0/3 = 0..256, 1/3 = 256..512, 2/3 = 512..600
     run_gen("gap", &["--seeds", "0..600", "--shard", "0/3", "--out", "g.npy"]);
     run_gen("gap", &["--seeds", "0..600", "--shard", "2/3", "--out", "g.npy"]);
-    expect_refused(
-        d,
-        &["merge", "--out", "o.npy", "gap"],
-        &["missing", "256..512", "gap/g.0-256.npy", "gap/g.512-600.npy"],
-    );
+    expect_refused(d, &["merge", "--out", "o.npy", "gap"], &["missing", "256..512", "gap/g.0-256.npy", "gap/g.512-600.npy"]);
     // all shards there but the middle: the same range is incomplete at its end too when only 0/3 and 1/3 exist
     run_gen("tail", &["--seeds", "0..600", "--shard", "0/3", "--out", "g.npy"]);
     run_gen("tail", &["--seeds", "0..600", "--shard", "1/3", "--out", "g.npy"]);
-    expect_refused(
-        d,
-        &["merge", "--out", "o.npy", "tail"],
-        &["missing shard(s) 2/3 (seeds 512..600)"],
-    );
+    expect_refused(d, &["merge", "--out", "o.npy", "tail"], &["missing shard(s) 2/3 (seeds 512..600)"]);
     // separate ranges that leave a gap, and ranges that overlap
     run_gen("sep", &["--seeds", "0..256", "--out", "a.npy"]);
     run_gen("sep", &["--seeds", "300..400", "--out", "b.npy"]);
-    expect_refused(
-        d,
-        &["merge", "--out", "o.npy", "sep"],
-        &["seeds 256..300 are missing", "sep/a.npy", "sep/b.npy"],
-    );
+    expect_refused(d, &["merge", "--out", "o.npy", "sep"], &["seeds 256..300 are missing", "sep/a.npy", "sep/b.npy"]);
     run_gen("over", &["--seeds", "0..300", "--out", "a.npy"]);
     run_gen("over", &["--seeds", "256..400", "--out", "b.npy"]);
-    expect_refused(
-        d,
-        &["merge", "--out", "o.npy", "over"],
-        &["overlap at seeds 256..300", "over/a.npy", "over/b.npy"],
-    );
-    expect_refused(
-        d,
-        &["merge", "--out", "o.npy", "sep/a.npy", "sep/a.npy"],
-        &["overlap", "sep/a.npy"],
-    );
+    expect_refused(d, &["merge", "--out", "o.npy", "over"], &["overlap at seeds 256..300", "over/a.npy", "over/b.npy"]);
+    expect_refused(d, &["merge", "--out", "o.npy", "sep/a.npy", "sep/a.npy"], &["overlap", "sep/a.npy"]);
     // contiguous separate ranges are fine
     run_gen("ok", &["--seeds", "0..256", "--out", "a.npy"]);
     run_gen("ok", &["--seeds", "256..300", "--out", "b.npy"]);
@@ -474,152 +317,54 @@ fn merge_refuses_gaps_overlaps_other_models_and_bad_specs() {
     let other = d.join("other.safetensors").to_str().unwrap().to_string();
     run_gen("models", &["--seeds", "0..300", "--shard", "0/2", "--out", "g.npy"]);
     std::fs::create_dir_all(d.join("models")).unwrap();
-    modi_ok(
-        &d.join("models"),
-        &[
-            "generate",
-            "--model",
-            &other,
-            "--backend",
-            "cpu",
-            "--seeds",
-            "0..300",
-            "--shard",
-            "1/2",
-            "--out",
-            "g.npy",
-        ],
-    );
-    expect_refused(
-        d,
-        &["merge", "--out", "o.npy", "models"],
-        &["cannot be merged", "models/g.256-300.npy", "model"],
-    );
+    modi_ok(&d.join("models"), &["generate", "--model", &other, "--backend", "cpu", "--seeds", "0..300", "--shard", "1/2", "--out", "g.npy"]);
+    expect_refused(d, &["merge", "--out", "o.npy", "models"], &["cannot be merged", "models/g.256-300.npy", "model"]);
     let tiny = repo().join("tests/golden/model_bandai_tiny.safetensors");
     run_gen("arch", &["--seeds", "0..300", "--shard", "0/2", "--out", "g.npy"]);
     modi_ok(
         &d.join("arch"),
-        &[
-            "generate",
-            "--model",
-            tiny.to_str().unwrap(),
-            "--backend",
-            "cpu",
-            "--seeds",
-            "0..300",
-            "--shard",
-            "1/2",
-            "--out",
-            "g.npy",
-        ],
+        &["generate", "--model", tiny.to_str().unwrap(), "--backend", "cpu", "--seeds", "0..300", "--shard", "1/2", "--out", "g.npy"],
     );
     expect_refused(d, &["merge", "--out", "o.npy", "arch"], &["cannot be merged", "model"]);
     // other settings
     run_gen("trunc", &["--seeds", "0..300", "--shard", "0/2", "--out", "g.npy"]);
-    run_gen(
-        "trunc",
-        &[
-            "--seeds",
-            "0..300",
-            "--shard",
-            "1/2",
-            "--truncation",
-            "0.7",
-            "--out",
-            "g.npy",
-        ],
-    );
-    expect_refused(
-        d,
-        &["merge", "--out", "o.npy", "trunc"],
-        &["cannot be merged", "truncation"],
-    );
+    run_gen("trunc", &["--seeds", "0..300", "--shard", "1/2", "--truncation", "0.7", "--out", "g.npy"]);
+    expect_refused(d, &["merge", "--out", "o.npy", "trunc"], &["cannot be merged", "truncation"]);
     // a shard without its record, an edited record, a broken record, a truncated shard
     std::fs::create_dir_all(d.join("bare")).unwrap();
     std::fs::copy(d.join("ok/a.npy"), d.join("bare/a.npy")).unwrap();
-    expect_refused(
-        d,
-        &["merge", "--out", "o.npy", "bare/a.npy"],
-        &["bare/a.npy", "no seed record"],
-    );
+    expect_refused(d, &["merge", "--out", "o.npy", "bare/a.npy"], &["bare/a.npy", "no seed record"]);
     expect_refused(d, &["merge", "--out", "o.npy", "bare"], &["bare", "no NAME.seeds.json"]);
     run_gen("edit", &["--seeds", "0..600", "--shard", "1/3", "--out", "g.npy"]);
     let rec = d.join("edit/g.256-512.seeds.json");
     let text = std::fs::read_to_string(&rec).unwrap();
-    std::fs::write(
-        &rec,
-        text.replacen("\"first\": 256", "\"first\": 200", 1)
-            .replacen("\"count\": 256", "\"count\": 312", 1),
-    )
-    .unwrap();
-    expect_refused(
-        d,
-        &["merge", "--out", "o.npy", "edit"],
-        &["edit/g.256-512.seeds.json", "not shard 1/3"],
-    );
+    std::fs::write(&rec, text.replacen("\"first\": 256", "\"first\": 200", 1).replacen("\"count\": 256", "\"count\": 312", 1)).unwrap();
+    expect_refused(d, &["merge", "--out", "o.npy", "edit"], &["edit/g.256-512.seeds.json", "not shard 1/3"]);
     std::fs::write(&rec, "{\"format\": \"modi-seeds\"").unwrap();
-    expect_refused(
-        d,
-        &["merge", "--out", "o.npy", "edit"],
-        &["edit/g.256-512.seeds.json", "invalid JSON"],
-    );
+    expect_refused(d, &["merge", "--out", "o.npy", "edit"], &["edit/g.256-512.seeds.json", "invalid JSON"]);
     run_gen("cut", &["--seeds", "0..300", "--out", "a.npy"]);
-    let f = std::fs::OpenOptions::new()
-        .write(true)
-        .open(d.join("cut/a.w.npy"))
-        .unwrap();
+    let f = std::fs::OpenOptions::new().write(true).open(d.join("cut/a.w.npy")).unwrap();
     f.set_len(f.metadata().unwrap().len() - 4).unwrap();
-    expect_refused(
-        d,
-        &["merge", "--out", "o.npy", "cut"],
-        &["cut/a.w.npy", "truncated or extended"],
-    );
+    expect_refused(d, &["merge", "--out", "o.npy", "cut"], &["cut/a.w.npy", "truncated or extended"]);
     // the output may not be one of the inputs
-    expect_refused(
-        d,
-        &["merge", "--out", "ok/a.npy", "ok"],
-        &["both an input and an output"],
-    );
+    expect_refused(d, &["merge", "--out", "ok/a.npy", "ok"], &["both an input and an output"]);
     expect_refused(d, &["merge", "--out", "o.txt", "ok"], &["--out o.txt", "NAME.npy"]);
     // nothing was written by any refused merge
-    assert_eq!(
-        names(d)
-            .iter()
-            .filter(|n| n.starts_with("o.") || n.contains(".tmp-"))
-            .count(),
-        0,
-        "{:?}",
-        names(d)
-    );
-    assert_eq!(
-        names(&d.join("ok")),
-        ["a.npy", "a.seeds.json", "a.w.npy", "b.npy", "b.seeds.json", "b.w.npy"]
-    );
+    assert_eq!(names(d).iter().filter(|n| n.starts_with("o.") || n.contains(".tmp-")).count(), 0, "{:?}", names(d));
+    assert_eq!(names(&d.join("ok")), ["a.npy", "a.seeds.json", "a.w.npy", "b.npy", "b.seeds.json", "b.w.npy"]);
 
     // bad ranges and shard specs: exit 2 naming the option
     for (args, needles) in [
         (vec!["--seeds", "5..5"], vec!["--seeds", "empty"]),
         (vec!["--seeds", "9..3"], vec!["--seeds", "empty"]),
         (vec!["--seeds", "1..=5"], vec!["--seeds", "inclusive"]),
-        (
-            vec!["--seeds", "0..18446744073709551616"],
-            vec!["--seeds", "is not a seed"],
-        ),
+        (vec!["--seeds", "0..18446744073709551616"], vec!["--seeds", "is not a seed"]),
         (vec!["--seeds", "7"], vec!["--seeds", "not a seed range"]),
-        (
-            vec!["--seeds", "0..1000000001"],
-            vec!["--seeds 0..1000000001", "more than"],
-        ),
+        (vec!["--seeds", "0..1000000001"], vec!["--seeds 0..1000000001", "more than"]),
         (vec!["--seeds", "0..10", "--shard", "3/3"], vec!["--shard", "0-based"]),
-        (
-            vec!["--seeds", "0..10", "--shard", "0/0"],
-            vec!["--shard", "shard count"],
-        ),
+        (vec!["--seeds", "0..10", "--shard", "0/0"], vec!["--shard", "shard count"]),
         (vec!["--seeds", "0..10", "--shard", "2"], vec!["--shard", "not a shard"]),
-        (
-            vec!["--seeds", "0..10", "--shard", "a/b"],
-            vec!["--shard", "not a number"],
-        ),
+        (vec!["--seeds", "0..10", "--shard", "a/b"], vec!["--shard", "not a number"]),
         (vec!["--shard", "0/2"], vec!["--seeds"]),
         (vec!["--seeds", "0..10", "--count", "5"], vec!["--count", "--seeds"]),
         (vec!["--seeds", "0..10", "--seed", "5"], vec!["--seed", "--seeds"]),
@@ -628,30 +373,8 @@ fn merge_refuses_gaps_overlaps_other_models_and_bad_specs() {
         full.extend(args);
         expect_refused(d, &full, &needles);
     }
-    expect_refused(
-        d,
-        &[
-            "generate",
-            "--model",
-            &m,
-            "--backend",
-            "cpu",
-            "--seeds",
-            "0..10",
-            "--out",
-            "o.bin",
-        ],
-        &["--out o.bin", "NAME.npy"],
-    );
-    assert_eq!(
-        names(d)
-            .iter()
-            .filter(|n| n.starts_with("o.") || n.contains(".tmp-"))
-            .count(),
-        0,
-        "{:?}",
-        names(d)
-    );
+    expect_refused(d, &["generate", "--model", &m, "--backend", "cpu", "--seeds", "0..10", "--out", "o.bin"], &["--out o.bin", "NAME.npy"]);
+    assert_eq!(names(d).iter().filter(|n| n.starts_with("o.") || n.contains(".tmp-")).count(), 0, "{:?}", names(d));
 }
 
 #[test]
@@ -660,42 +383,10 @@ fn sample_shards_write_the_files_of_one_run() {
     let d = tmp.path();
     let m = small_model();
     // 3..600: 3 blocks (256, 256, 85), one per shard
-    modi_ok(
-        d,
-        &[
-            "sample",
-            "--model",
-            &m,
-            "--backend",
-            "cpu",
-            "--format",
-            "bvh",
-            "--seeds",
-            "3..600",
-            "--out-dir",
-            "whole",
-        ],
-    );
+    modi_ok(d, &["sample", "--model", &m, "--backend", "cpu", "--format", "bvh", "--seeds", "3..600", "--out-dir", "whole"]);
     for i in 0..3 {
         let shard = format!("{i}/3");
-        modi_ok(
-            d,
-            &[
-                "sample",
-                "--model",
-                &m,
-                "--backend",
-                "cpu",
-                "--format",
-                "bvh",
-                "--seeds",
-                "3..600",
-                "--shard",
-                &shard,
-                "--out-dir",
-                "shards",
-            ],
-        );
+        modi_ok(d, &["sample", "--model", &m, "--backend", "cpu", "--format", "bvh", "--seeds", "3..600", "--shard", &shard, "--out-dir", "shards"]);
     }
     let whole = names(&d.join("whole"));
     let mut want: Vec<String> = (3..600).map(|s| format!("modi_{s}.bvh")).collect();
@@ -703,32 +394,16 @@ fn sample_shards_write_the_files_of_one_run() {
     assert_eq!(whole, want, "one file per seed, named by the seed");
     assert_eq!(names(&d.join("shards")), whole);
     for n in &whole {
-        assert!(
-            std::fs::read(d.join("whole").join(n)).unwrap() == std::fs::read(d.join("shards").join(n)).unwrap(),
-            "{n} differs"
-        );
+        assert!(std::fs::read(d.join("whole").join(n)).unwrap() == std::fs::read(d.join("shards").join(n)).unwrap(), "{n} differs");
     }
-    println!(
-        "sample --seeds 3..600 in 3 shards: {} BVH files, identical to one run",
-        whole.len()
-    );
+    println!("sample --seeds 3..600 in 3 shards: {} BVH files, identical to one run", whole.len());
     for (extra, needles) in [
         (vec!["--count", "3"], vec!["--count", "--seeds"]),
         (vec!["--crowd", "3"], vec!["--crowd", "--seeds"]),
         (vec!["--one-file"], vec!["--one-file", "--seeds"]),
         (vec!["--format", "npy"], vec!["--format npy", "modi generate --seeds"]),
     ] {
-        let mut args = vec![
-            "sample",
-            "--model",
-            &m,
-            "--backend",
-            "cpu",
-            "--seeds",
-            "0..10",
-            "--out-dir",
-            "refused",
-        ];
+        let mut args = vec!["sample", "--model", &m, "--backend", "cpu", "--seeds", "0..10", "--out-dir", "refused"];
         args.extend(extra);
         expect_refused(d, &args, &needles);
     }
@@ -750,16 +425,8 @@ fn run_measured(dir: &Path, args: &[&str]) -> (i32, u64, String) {
     // SAFETY: waits for this child only, writing one status and one rusage.
     let pid = unsafe { libc::wait4(child.id() as libc::pid_t, &mut status, 0, &mut usage) };
     assert_eq!(pid, child.id() as libc::pid_t);
-    let code = if libc::WIFEXITED(status) {
-        libc::WEXITSTATUS(status)
-    } else {
-        -1
-    };
-    (
-        code,
-        usage.ru_maxrss as u64 * 1024,
-        std::fs::read_to_string(err_path).unwrap(),
-    )
+    let code = if libc::WIFEXITED(status) { libc::WEXITSTATUS(status) } else { -1 };
+    (code, usage.ru_maxrss as u64 * 1024, std::fs::read_to_string(err_path).unwrap())
 }
 
 #[test]
@@ -799,15 +466,8 @@ fn merge_memory_stays_bounded_for_large_shards() {
     }
     let (code, peak, err) = run_measured(d, &["merge", "--out", "all.npy", "s1.npy", "s0.npy"]);
     assert_eq!(code, 0, "{err}");
-    println!(
-        "merge of 2 shards ({:.0} MB of data): peak RSS {:.1} MB",
-        total as f64 / 1e6,
-        peak as f64 / 1e6
-    );
-    assert!(
-        peak < 64 << 20,
-        "merge peak RSS {peak} bytes for {total} bytes of shards"
-    );
+    println!("merge of 2 shards ({:.0} MB of data): peak RSS {:.1} MB", total as f64 / 1e6, peak as f64 / 1e6);
+    assert!(peak < 64 << 20, "merge peak RSS {peak} bytes for {total} bytes of shards");
     let all = modi::npy::read(&d.join("all.w.npy")).unwrap();
     assert_eq!(all.shape, [8704, rows, dim]);
     assert_eq!(

@@ -805,8 +805,26 @@ fn bvh_case(a: &Assets, r: &mut Rng) -> Case {
 fn args_case(a: &Assets, r: &mut Rng) -> Case {
     let (m, e) = (&a.m, &a.e);
     let ints: Vec<OsString> = [
-        "0", "-1", "18446744073709551615", "18446744073709551616", "9223372036854775808", "-9223372036854775809", "4294967296",
-        "1000000001", "100001", "1e3", "0x10", "1.5", "", " 1", "+1", "NaN", "inf", "\u{661}", "1_000", "--",
+        "0",
+        "-1",
+        "18446744073709551615",
+        "18446744073709551616",
+        "9223372036854775808",
+        "-9223372036854775809",
+        "4294967296",
+        "1000000001",
+        "100001",
+        "1e3",
+        "0x10",
+        "1.5",
+        "",
+        " 1",
+        "+1",
+        "NaN",
+        "inf",
+        "\u{661}",
+        "1_000",
+        "--",
     ]
     .iter()
     .map(OsString::from)
@@ -817,10 +835,8 @@ fn args_case(a: &Assets, r: &mut Rng) -> Case {
             .iter()
             .map(OsString::from)
             .collect();
-    let mut paths: Vec<OsString> = ["", ".", "..", "../", "nodir/o.npy", "/proc/o.npy", "/sys/o.npy", "o.npy/", " ", "-", "o\nnl.npy"]
-        .iter()
-        .map(OsString::from)
-        .collect();
+    let mut paths: Vec<OsString> =
+        ["", ".", "..", "../", "nodir/o.npy", "/proc/o.npy", "/sys/o.npy", "o.npy/", " ", "-", "o\nnl.npy"].iter().map(OsString::from).collect();
     paths.push(OsString::from("x".repeat(300) + ".npy"));
     paths.push(OsString::from(format!("{}/o.npy", "d".repeat(5000))));
     paths.push(OsString::from_vec(b"o\xff\xfe.npy".to_vec()));
@@ -854,7 +870,7 @@ fn args_case(a: &Assets, r: &mut Rng) -> Case {
         (format!("encode --model {e} --backend cpu --input base.npy --inbetween {{}} --out o.wp.npy"), "--inbetween", 0),
         (format!("invert --model {e} --backend cpu --input gen.bvh --fps {{}} --out-dir inv"), "--fps", 0),
         (format!("invert --model {e} --backend cpu --input gen.bvh --hop {{}} --out-dir inv"), "--hop", 0),
-        (format!("export --input gen.bvh --format {{}} --out o.glb"), "--format", 2),
+        ("export --input gen.bvh --format {} --out o.glb".to_string(), "--format", 2),
         ("export --input gen.bvh --format glb --out {}".into(), "--out", 2),
         (format!("export --input base.npy --model {m} --format bvh --out {{}}"), "--out", 2),
         ("export --input gen.bvh --format glb --feet {} --out o.glb".into(), "--feet", 2),
@@ -1029,12 +1045,29 @@ fn special_case(a: &Assets, r: &mut Rng) -> Case {
         7 | 8 => {
             // output == input, under several spellings: (command, the input, its bytes, an extra link to it)
             let bvh = a.bvhs[1].1.clone().into_bytes();
-            let cases: Vec<(String, &str, Vec<u8>, Option<(&str, Setup)>)> = vec![
+            // (command, the input, its bytes, an extra link to it)
+            type SameFileCase<'a> = (String, &'a str, Vec<u8>, Option<(&'a str, Setup)>);
+            let cases: Vec<SameFileCase> = vec![
                 ("export --input in.bvh --format bvh --out in.bvh".into(), "in.bvh", bvh.clone(), None),
                 ("export --input in.bvh --format bvh --out ./in.bvh".into(), "in.bvh", bvh.clone(), None),
-                ("export --input in.bvh --format bvh --out link.bvh".into(), "in.bvh", bvh.clone(), Some(("link.bvh", Setup::Symlink("in.bvh".into())))),
-                ("export --input in.bvh --format bvh --out hard.bvh".into(), "in.bvh", bvh.clone(), Some(("hard.bvh", Setup::Hardlink("in.bvh".into())))),
-                ("export --input link.bvh --format glb --out in.bvh".into(), "in.bvh", bvh.clone(), Some(("link.bvh", Setup::Symlink("in.bvh".into())))),
+                (
+                    "export --input in.bvh --format bvh --out link.bvh".into(),
+                    "in.bvh",
+                    bvh.clone(),
+                    Some(("link.bvh", Setup::Symlink("in.bvh".into()))),
+                ),
+                (
+                    "export --input in.bvh --format bvh --out hard.bvh".into(),
+                    "in.bvh",
+                    bvh.clone(),
+                    Some(("hard.bvh", Setup::Hardlink("in.bvh".into()))),
+                ),
+                (
+                    "export --input link.bvh --format glb --out in.bvh".into(),
+                    "in.bvh",
+                    bvh.clone(),
+                    Some(("link.bvh", Setup::Symlink("in.bvh".into()))),
+                ),
                 ("export --input in.joints.json --format positions --out in.npy".into(), "in.joints.json", bvh.clone(), None),
                 (format!("export --input in.npy --model {m} --format positions --out in.npy"), "in.npy", a.motions.clone(), None),
                 (format!("export --input in.npy --model {m} --format bvh --out in.bvh"), "in.npy", a.motions.clone(), None),
@@ -1042,7 +1075,12 @@ fn special_case(a: &Assets, r: &mut Rng) -> Case {
                 (format!("generate --model {m} --backend cpu --wplus in.w.npy --out in.npy"), "in.w.npy", a.wplus.clone(), None),
                 (format!("generate --model {m} --backend cpu --z in.npy --out ../w/in.npy"), "in.npy", a.z.clone(), None),
                 (format!("encode --model {e} --backend cpu --input in.npy --out in.npy"), "in.npy", a.motions.clone(), None),
-                (format!("invert --model {e} --backend cpu --input in.target.npy --format npy --out-dir ."), "in.target.npy", a.motions.clone(), None),
+                (
+                    format!("invert --model {e} --backend cpu --input in.target.npy --format npy --out-dir ."),
+                    "in.target.npy",
+                    a.motions.clone(),
+                    None,
+                ),
             ];
             let (line, input, bytes, extra) = r.pick(&cases).clone();
             let mut c = Case::new(Cat::Special, format!("output is the input; {line}"), args(&line), &[input]).input(input, bytes);
@@ -1053,18 +1091,21 @@ fn special_case(a: &Assets, r: &mut Rng) -> Case {
             c
         }
         _ => {
-            let (line, sink) = r
-                .pick(&[
-                    ("info {}", Stdout::DevFull),
-                    ("stats --model {} --backend cpu --sample 2", Stdout::DevFull),
-                    ("stats gen.bvh", Stdout::DevFull),
-                    ("info {}", Stdout::ClosedPipe),
-                    ("stats --model {} --backend cpu --sample 2", Stdout::ClosedPipe),
-                    ("export --input gen.bvh --format glb --out o.glb", Stdout::DevFull),
-                    ("export --input gen.bvh --format glb --out o.glb", Stdout::ClosedPipe),
-                ])
-                .clone();
-            let mut c = base(Case::new(Cat::Special, format!("stdout is {}; {line}", if sink == Stdout::DevFull { "/dev/full" } else { "a closed pipe" }), cmd(line, OsStr::new(m)), &["stdout"]));
+            let (line, sink) = *r.pick(&[
+                ("info {}", Stdout::DevFull),
+                ("stats --model {} --backend cpu --sample 2", Stdout::DevFull),
+                ("stats gen.bvh", Stdout::DevFull),
+                ("info {}", Stdout::ClosedPipe),
+                ("stats --model {} --backend cpu --sample 2", Stdout::ClosedPipe),
+                ("export --input gen.bvh --format glb --out o.glb", Stdout::DevFull),
+                ("export --input gen.bvh --format glb --out o.glb", Stdout::ClosedPipe),
+            ]);
+            let mut c = base(Case::new(
+                Cat::Special,
+                format!("stdout is {}; {line}", if sink == Stdout::DevFull { "/dev/full" } else { "a closed pipe" }),
+                cmd(line, OsStr::new(m)),
+                &["stdout"],
+            ));
             c.stdout = sink;
             c.writes = line.starts_with("export");
             // a full stdout is a write error the user must hear of; a closed pipe (`| head`) ends quietly
@@ -1119,8 +1160,12 @@ fn regressions(a: &Assets) -> Vec<Case> {
         reg("FIFO as --z", &format!("generate --model {m} --backend cpu --z I --out o.npy"), &["I"]).entry("I", Setup::Fifo, true).failing(),
         reg("FIFO as a BVH input", "export --input I --format glb --out o.glb", &["I"]).entry("I", Setup::Fifo, true).failing(),
         // `export --out /` (or `.` or `dir/`) with several motions wrote /motion_K.bvh into that folder
-        reg("export --out a folder", &format!("export --input base.npy --model {m} --format bvh --out ../"), &["--out"]).input("base.npy", a.motions.clone()).failing(),
-        reg("export --out .", &format!("export --input base.npy --model {m} --format bvh --out ."), &["--out"]).input("base.npy", a.motions.clone()).failing(),
+        reg("export --out a folder", &format!("export --input base.npy --model {m} --format bvh --out ../"), &["--out"])
+            .input("base.npy", a.motions.clone())
+            .failing(),
+        reg("export --out .", &format!("export --input base.npy --model {m} --format bvh --out ."), &["--out"])
+            .input("base.npy", a.motions.clone())
+            .failing(),
         reg("export --out d/ (a folder)", &format!("export --input base.npy --model {m} --format bvh --out d/"), &["--out"])
             .input("base.npy", a.motions.clone())
             .entry("d", Setup::Dir, true)
@@ -1129,27 +1174,47 @@ fn regressions(a: &Assets) -> Vec<Case> {
         reg("render --azimuth -30", &format!("render --model {m} --backend cpu --azimuth -30 --elevation -10 --out o.png"), &[]),
         reg("generate --truncation -0.5", &format!("generate --model {m} --backend cpu --seed 0 --truncation -0.5 --out o.npy"), &[]),
         // a chain of 100 000 joints kept the BVH importer busy for minutes
-        reg("BVH chain of 100 000 joints", "export --input bad.bvh --format glb --out o.glb", &["bad.bvh"]).input("bad.bvh", built_bvh(100_000, false, 1).into_bytes()).failing(),
+        reg("BVH chain of 100 000 joints", "export --input bad.bvh --format glb --out o.glb", &["bad.bvh"])
+            .input("bad.bvh", built_bvh(100_000, false, 1).into_bytes())
+            .failing(),
     ];
     v[0].stdout = Stdout::DevFull;
     v[1].stdout = Stdout::DevFull;
     // an export's list of written files on a full stdout: a warning, the complete output stays (exit 0)
-    let mut c = reg("stdout /dev/full: export", "export --input gen.bvh --format glb --out o.glb", &[]).input("gen.bvh", a.bvhs[1].1.as_bytes().to_vec());
+    let mut c =
+        reg("stdout /dev/full: export", "export --input gen.bvh --format glb --out o.glb", &[]).input("gen.bvh", a.bvhs[1].1.as_bytes().to_vec());
     c.stdout = Stdout::DevFull;
     v.push(c);
     // `sample --crowd` wrote crowd.glb after committing the clips: a full disk there left the clips behind
-    let mut c = reg("full disk while writing crowd.glb", &format!("sample --model {m} --backend cpu --count 1 --crowd 3 --format bvh --out-dir out"), &["out/"]).failing();
+    let mut c = reg(
+        "full disk while writing crowd.glb",
+        &format!("sample --model {m} --backend cpu --count 1 --crowd 3 --format bvh --out-dir out"),
+        &["out/"],
+    )
+    .failing();
     c.fsize = Some(67_696);
     v.push(c);
     // a psi of 3.4e38 failed late with "generated motion contains NaN or infinity", naming no option
-    v.push(reg("--truncation 3.4e38", &format!("mix --model {m} --backend cpu --coarse 1 --fine 2 --truncation 3.4e38 --format bvh --out-dir out"), &["--truncation"]).failing());
+    v.push(
+        reg(
+            "--truncation 3.4e38",
+            &format!("mix --model {m} --backend cpu --coarse 1 --fine 2 --truncation 3.4e38 --format bvh --out-dir out"),
+            &["--truncation"],
+        )
+        .failing(),
+    );
     v.push(reg("--truncation 100", &format!("generate --model {m} --backend cpu --seed 0 --count 2 --truncation 100 --out o.npy"), &[]));
     // a normalisation std of 1.8e19 loaded, then decoding failed with an infinite quaternion norm, naming no file
     let (mut h, data) = st_split(&a.model);
     let mut meta: Value = serde_json::from_str(h["__metadata__"]["modi"].as_str().unwrap()).unwrap();
     *meta.pointer_mut("/normalisation/std/1/2").unwrap() = json!(u64::MAX);
     h.get_mut("__metadata__").unwrap()["modi"] = json!(meta.to_string());
-    v.push(reg("normalisation std 1.8e19", "stats --model bad.safetensors --backend cpu --sample 2", &["bad.safetensors"]).input("bad.safetensors", st_join(&h, &data)).failing().no_files());
+    v.push(
+        reg("normalisation std 1.8e19", "stats --model bad.safetensors --backend cpu --sample 2", &["bad.safetensors"])
+            .input("bad.safetensors", st_join(&h, &data))
+            .failing()
+            .no_files(),
+    );
     // latents of -3.4e38 in a --w / --wplus file were reported as a demodulation divide-by-zero, naming no file
     for (flag, base) in [("--w", &a.z), ("--wplus", &a.wplus), ("--z", &a.z)] {
         let (header, mut data) = npy_split(base);
@@ -1158,7 +1223,11 @@ fn regressions(a: &Assets) -> Vec<Case> {
         v.push(reg(&format!("{flag} value -3.4e38"), &line, &["bad.npy"]).input("bad.npy", npy_join(1, &header, &data)).failing());
     }
     // `--feet ""` was refused by a message naming neither the option nor the file
-    v.push(reg("--feet \"\"", "export --input gen.bvh --format glb --feet= --out o.glb", &["feet"]).input("gen.bvh", a.bvhs[1].1.as_bytes().to_vec()).failing());
+    v.push(
+        reg("--feet \"\"", "export --input gen.bvh --format glb --feet= --out o.glb", &["feet"])
+            .input("gen.bvh", a.bvhs[1].1.as_bytes().to_vec())
+            .failing(),
+    );
     // an interrupt between creating a temporary file and listing it (or during the renames) left a temporary file
     for (k, at) in [150u64, 400, 700, 1000].into_iter().enumerate() {
         let line = format!("interpolate --model {m} --backend cpu --from 1 --to 2 --steps 150 --format bvh --out-dir out");
@@ -1371,12 +1440,13 @@ fn run_case(c: &Case, root: &Path, index: usize) -> Outcome {
         if let Some(s) = child.try_wait().unwrap() {
             break s;
         }
-        if let Some((sig, ms)) = c.signal {
-            if !signalled && started.elapsed() >= Duration::from_millis(ms) {
-                // SAFETY: the child is ours and not yet reaped.
-                unsafe { libc::kill(child.id() as i32, sig) };
-                signalled = true;
-            }
+        if let Some((sig, ms)) = c.signal
+            && !signalled
+            && started.elapsed() >= Duration::from_millis(ms)
+        {
+            // SAFETY: the child is ours and not yet reaped.
+            unsafe { libc::kill(child.id() as i32, sig) };
+            signalled = true;
         }
         if started.elapsed() > TIMEOUT {
             hung = true;
@@ -1485,7 +1555,7 @@ fn run_all(cases: &[Case], jobs: usize) -> Vec<Outcome> {
                     }
                     let o = run_case(&cases[i], root.path(), i);
                     results.lock().unwrap()[i] = Some(o);
-                    if (i + 1) % 250 == 0 {
+                    if (i + 1).is_multiple_of(250) {
                         eprintln!("fault campaign: {} of {} cases, {:.0} s", i + 1, cases.len(), started.elapsed().as_secs_f64());
                     }
                 }
@@ -1561,7 +1631,8 @@ fn fault_campaign() {
                     "  exit {:?} in {:.1} s; panic {} abort {} partial {:?} unclear {:?} invalid {:?}",
                     o.code, o.secs, o.panic, o.abort, o.partial, o.unclear, o.bad_output
                 );
-                let tail: String = o.stderr.lines().rev().take(4).collect::<Vec<_>>().into_iter().rev().map(short).collect::<Vec<_>>().join("\n          ");
+                let tail: String =
+                    o.stderr.lines().rev().take(4).collect::<Vec<_>>().into_iter().rev().map(short).collect::<Vec<_>>().join("\n          ");
                 println!("  stderr (last lines): {tail}");
             }
         }

@@ -12,9 +12,26 @@ pub const OFFICIAL_CHANNELS: [usize; 5] = [256, 128, 64, 64, 32];
 /// The official 20-joint Mixamo "Jasper" skeleton (spec §1.3), offsets in cm.
 pub fn jasper_skeleton() -> SkeletonMeta {
     let names = [
-        "Hips", "Spine", "Spine1", "Spine2", "Neck", "Head", "LeftShoulder", "LeftArm", "LeftForeArm", "LeftHand",
-        "RightShoulder", "RightArm", "RightForeArm", "RightHand", "LeftUpLeg", "LeftLeg", "LeftFoot", "RightUpLeg",
-        "RightLeg", "RightFoot",
+        "Hips",
+        "Spine",
+        "Spine1",
+        "Spine2",
+        "Neck",
+        "Head",
+        "LeftShoulder",
+        "LeftArm",
+        "LeftForeArm",
+        "LeftHand",
+        "RightShoulder",
+        "RightArm",
+        "RightForeArm",
+        "RightHand",
+        "LeftUpLeg",
+        "LeftLeg",
+        "LeftFoot",
+        "RightUpLeg",
+        "RightLeg",
+        "RightFoot",
     ];
     let offsets = [
         [0.0, 0.0, 0.0],
@@ -62,11 +79,8 @@ pub fn meta_for(skeleton: SkeletonMeta, channels: &[usize], coarsest_frames: usi
         return Err(format!("the skeleton pools into {} levels but {} channel counts were given", levels.len(), channels.len()));
     }
     let j = levels.last().expect("levels").entities;
-    let levels: Vec<LevelMeta> = levels
-        .into_iter()
-        .enumerate()
-        .map(|(l, topology)| LevelMeta { channels: channels[l], frames: coarsest_frames << l, topology })
-        .collect();
+    let levels: Vec<LevelMeta> =
+        levels.into_iter().enumerate().map(|(l, topology)| LevelMeta { channels: channels[l], frames: coarsest_frames << l, topology }).collect();
     Ok(ModelMeta {
         format: FORMAT_NAME.into(),
         version: GENERATOR_ONLY_VERSION,
@@ -89,9 +103,7 @@ pub fn random_model(meta: ModelMeta, seed: u64) -> Model {
     let mut normal = |n: usize, scale: f32| -> Vec<f32> { (0..n).map(|_| rng.next_normal() as f32 * scale).collect() };
     let d = meta.latent_dim;
     let inv_sqrt_d = 1.0 / (d as f32).sqrt();
-    let mapping = (0..meta.mapping_layers)
-        .map(|_| LinearWeights { weight: normal(d * d, inv_sqrt_d), bias: normal(d, 0.1) })
-        .collect();
+    let mapping = (0..meta.mapping_layers).map(|_| LinearWeights { weight: normal(d * d, inv_sqrt_d), bias: normal(d, 0.1) }).collect();
     let l0 = &meta.levels[0];
     let constant = normal(l0.channels * l0.topology.entities * l0.frames, 1.0);
     let layers = meta
@@ -120,14 +132,7 @@ pub fn add_random_encoder(model: &mut Model, channels: Vec<usize>, stop_level: u
     use crate::encoder::{Encoder, EncoderMeta, SkelConvWeights, flat_size, skel_conv_edges, skel_conv_specs};
     let mut rng = SplitMix64::new(seed);
     let mut normal = |n: usize, scale: f32| -> Vec<f32> { (0..n).map(|_| rng.next_normal() as f32 * scale).collect() };
-    let enc_meta = EncoderMeta {
-        channels,
-        stop_level,
-        keep_convs: 1,
-        hidden,
-        n_latent: model.meta.n_latent,
-        training: Default::default(),
-    };
+    let enc_meta = EncoderMeta { channels, stop_level, keep_convs: 1, hidden, n_latent: model.meta.n_latent, training: Default::default() };
     let convs = skel_conv_specs(&model.meta, &enc_meta)
         .into_iter()
         .map(|spec| {

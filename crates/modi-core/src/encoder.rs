@@ -198,12 +198,7 @@ pub fn skel_conv_edges(meta: &ModelMeta, spec: &SkelConvSpec) -> Vec<(usize, usi
     let level = &meta.levels[spec.level].topology;
     match spec.kind {
         SkelConvKind::FromMotion => (0..level.entities).map(|j| (j, j)).collect(),
-        SkelConvKind::Keep => level
-            .neighbours
-            .iter()
-            .enumerate()
-            .flat_map(|(j, n)| n.iter().map(move |&i| (j, i)))
-            .collect(),
+        SkelConvKind::Keep => level.neighbours.iter().enumerate().flat_map(|(j, n)| n.iter().map(move |&i| (j, i))).collect(),
         SkelConvKind::Down => {
             let pool = level.pool.as_deref().unwrap_or(&[]);
             pool.iter().enumerate().flat_map(|(c, g)| g.iter().map(move |&f| (c, f))).collect()
@@ -269,10 +264,7 @@ pub fn check_encoder_meta(meta: &ModelMeta, enc: &EncoderMeta, problems: &mut Ve
     let sizes = [flat_size(meta, enc), enc.n_latent * meta.latent_dim];
     for s in sizes {
         if s.checked_mul(enc.hidden).is_none_or(|f| f > MAX_PREDICTOR_FLOATS) {
-            problems.push(format!(
-                "encoder: a predictor layer of {} × {s} floats exceeds the limit of {MAX_PREDICTOR_FLOATS}",
-                enc.hidden
-            ));
+            problems.push(format!("encoder: a predictor layer of {} × {s} floats exceeds the limit of {MAX_PREDICTOR_FLOATS}", enc.hidden));
         }
     }
 }

@@ -50,7 +50,7 @@ fn pool_once(parents: &[i32]) -> (Vec<i32>, Vec<Vec<usize>>) {
     let degree: Vec<usize> = children.iter().map(Vec::len).collect();
     // Coarse edges as (parent joint, child joint, fine edges), fine edges identified by their child joint.
     let mut coarse: Vec<(i32, usize, Vec<usize>)> = Vec::new();
-    if degree.iter().any(|&d| d == 1) {
+    if degree.contains(&1) {
         // Maximal chains, DFS from the root visiting children in index order.
         let mut sequences: Vec<Vec<usize>> = Vec::new();
         let mut stack = vec![0usize];
@@ -93,10 +93,7 @@ fn pool_once(parents: &[i32]) -> (Vec<i32>, Vec<Vec<usize>>) {
     for (k, c) in coarse.iter().enumerate() {
         new_id[c.1] = k;
     }
-    let coarse_parents = coarse
-        .iter()
-        .map(|c| if c.0 < 0 { -1 } else { new_id[c.0 as usize] as i32 })
-        .collect();
+    let coarse_parents = coarse.iter().map(|c| if c.0 < 0 { -1 } else { new_id[c.0 as usize] as i32 }).collect();
     let pool = coarse.into_iter().map(|c| c.2).collect();
     (coarse_parents, pool)
 }
@@ -151,16 +148,17 @@ pub fn build_hierarchy(parents: &[i32], feet: &[usize]) -> Result<Vec<LevelTopol
         return Err(HierarchyError::UnsortedFeet(feet.to_vec()));
     }
     // Fine to coarse: (parents, feet, skeletal pool map into the finer level).
-    let mut skel: Vec<(Vec<i32>, Vec<usize>, Option<Vec<Vec<usize>>>)> = vec![(parents.to_vec(), feet.to_vec(), None)];
+    type Skeleton = (Vec<i32>, Vec<usize>, Option<Vec<Vec<usize>>>);
+    let mut skel: Vec<Skeleton> = vec![(parents.to_vec(), feet.to_vec(), None)];
     while skel.last().expect("non-empty").0.len() > 2 {
         let (fine_parents, fine_feet, _) = skel.last().expect("non-empty");
         let (coarse_parents, pool) = pool_once(fine_parents);
         let mut coarse_feet = Vec::new();
         for f in fine_feet {
-            if let Some(c) = pool.iter().position(|g| g.contains(f)) {
-                if !coarse_feet.contains(&c) {
-                    coarse_feet.push(c);
-                }
+            if let Some(c) = pool.iter().position(|g| g.contains(f))
+                && !coarse_feet.contains(&c)
+            {
+                coarse_feet.push(c);
             }
         }
         // ascending, as the official `StaticData.foot_indexes` (and python/modi_py/hierarchy.py): pooling can put a
@@ -212,10 +210,9 @@ mod tests {
     fn feet_stay_ascending_at_every_level() {
         // expected: python/modi_py/hierarchy.py (coarse -> fine), which follows the official ascending
         // `foot_indexes`; fine feet [1, 2] of the first skeleton once came out as [2, 1] one level up
-        let cases: [(&[i32], &[usize], &[&[usize]]); 2] = [
-            (&[-1, 0, 0, 2, 1], &[1, 2], &[&[1], &[1, 2], &[1, 2]]),
-            (&[-1, 0, 1, 0, 3, 0, 5, 2], &[2, 4, 6], &[&[1], &[1, 2, 3], &[2, 4, 6]]),
-        ];
+        type Case<'a> = (&'a [i32], &'a [usize], &'a [&'a [usize]]);
+        let cases: [Case; 2] =
+            [(&[-1, 0, 0, 2, 1], &[1, 2], &[&[1], &[1, 2], &[1, 2]]), (&[-1, 0, 1, 0, 3, 0, 5, 2], &[2, 4, 6], &[&[1], &[1, 2, 3], &[2, 4, 6]])];
         for (parents, feet, want) in cases {
             let got: Vec<Vec<usize>> = build_hierarchy(parents, feet).unwrap().into_iter().map(|l| l.foot_entities).collect();
             assert_eq!(got, want.iter().map(|w| w.to_vec()).collect::<Vec<_>>(), "{parents:?} feet {feet:?}");
@@ -236,16 +233,10 @@ mod tests {
         let v = |x: &[&[usize]]| x.iter().map(|s| s.to_vec()).collect::<Vec<_>>();
         assert_eq!(levels[1].pool.as_ref().unwrap(), &v(&[&[0], &[1, 2], &[3], &[4]]));
         assert_eq!(levels[2].pool.as_ref().unwrap(), &v(&[&[0], &[1, 5, 6], &[2, 3, 4], &[7], &[8]]));
-        assert_eq!(
-            levels[3].pool.as_ref().unwrap(),
-            &v(&[&[0], &[1], &[2], &[3, 4], &[5, 6], &[7], &[8], &[9], &[10], &[11]])
-        );
+        assert_eq!(levels[3].pool.as_ref().unwrap(), &v(&[&[0], &[1], &[2], &[3, 4], &[5, 6], &[7], &[8], &[9], &[10], &[11]]));
         assert_eq!(
             levels[4].pool.as_ref().unwrap(),
-            &v(&[
-                &[0], &[1, 2, 3], &[4, 5], &[6, 7], &[8, 9], &[10, 11], &[12, 13], &[14, 15, 16], &[17, 18, 19],
-                &[20], &[21], &[22]
-            ])
+            &v(&[&[0], &[1, 2, 3], &[4, 5], &[6, 7], &[8, 9], &[10, 11], &[12, 13], &[14, 15, 16], &[17, 18, 19], &[20], &[21], &[22]])
         );
         let feet: Vec<Vec<usize>> = levels.iter().map(|l| l.foot_entities.clone()).collect();
         assert_eq!(feet, v(&[&[1], &[1], &[5, 6], &[7, 8], &[16, 19]]));

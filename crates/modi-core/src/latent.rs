@@ -66,7 +66,9 @@ pub enum GenerateError {
     InjectIndex { index: usize, n_latent: usize },
     #[error("batch size must be at least 1")]
     EmptyBatch,
-    #[error("this model has no encoder (docs/MODEL_FORMAT.md §6): import one with `modi import-official --encoder E.pt` or train one with `python3 -m modi_py.train_encoder`")]
+    #[error(
+        "this model has no encoder (docs/MODEL_FORMAT.md §6): import one with `modi import-official --encoder E.pt` or train one with `python3 -m modi_py.train_encoder`"
+    )]
     NoEncoder,
     #[error("frame mask {mask} does not fit a {frames}-frame motion (prefix:K needs 1 <= K <= frames, inbetween:K needs 1 <= 2K <= frames)")]
     Mask { mask: String, frames: usize },
@@ -104,12 +106,7 @@ pub trait Backend {
 }
 
 /// Validates an encode request: the model has an encoder, `motion` is `(batch, 4, J, T)` and finite, the mask fits T.
-pub fn validate_encode(
-    meta: &crate::meta::ModelMeta,
-    motion: &[f32],
-    batch: usize,
-    mask: crate::encoder::FrameMask,
-) -> Result<(), GenerateError> {
+pub fn validate_encode(meta: &crate::meta::ModelMeta, motion: &[f32], batch: usize, mask: crate::encoder::FrameMask) -> Result<(), GenerateError> {
     use crate::encoder::FrameMask;
     if meta.encoder.is_none() {
         return Err(GenerateError::NoEncoder);
@@ -193,14 +190,7 @@ pub fn validate_request(req: &Request, latent_dim: usize, n_latent: usize) -> Re
 }
 
 /// Builds W+ `(B, n_latent, d)` from one or two w `(B, d)` (already mapped) and an optional truncation.
-pub fn compose_wplus(
-    w: &[f32],
-    mix: Option<(&[f32], usize)>,
-    truncation: Option<&Truncation>,
-    batch: usize,
-    n_latent: usize,
-    d: usize,
-) -> Vec<f32> {
+pub fn compose_wplus(w: &[f32], mix: Option<(&[f32], usize)>, truncation: Option<&Truncation>, batch: usize, n_latent: usize, d: usize) -> Vec<f32> {
     let mut out = vec![0.0f32; batch * n_latent * d];
     for b in 0..batch {
         for r in 0..n_latent {
@@ -238,4 +228,20 @@ fn truncate_into(dst: &mut [f32], src: &[f32], truncation: Option<&Truncation>) 
 /// Linear interpolation `a + t (b − a)` of two equally long latents.
 pub fn lerp(a: &[f32], b: &[f32], t: f32) -> Vec<f32> {
     a.iter().zip(b).map(|(&x, &y)| x + t * (y - x)).collect()
+}
+
+/// The mean of `n` mapped latents `(d)` from the project RNG: z rows for seeds `seed, seed + 1, …` mapped by `map`
+/// (`(z (m, d), m) → w (m, d)`) in chunks of at most 1024 rows, averaged in f64. One implementation for every caller
+/// (the library's cached truncation mean, the CPU backend's tests); the result does not depend on the chunking.
+pub fn mean_latent<E>(d: usize, n: usize, seed: u64, mut map: impl FnMut(&[f32], usize) -> Result<Vec<f32>, E>) -> Result<Vec<f32>, E> {
+    const CHUNK: usize = 1024;
+    let mut sum = vec![0.0f64; d];
+    for start in (0..n).step_by(CHUNK) {
+        let m = CHUNK.min(n - start);
+        let z = crate::rng::z_for_seeds(seed.wrapping_add(start as u64), m, d);
+        for row in map(&z, m)?.chunks_exact(d) {
+            sum.iter_mut().zip(row).for_each(|(s, &v)| *s += v as f64);
+        }
+    }
+    Ok(sum.into_iter().map(|s| (s / n.max(1) as f64) as f32).collect())
 }

@@ -5,10 +5,11 @@
 //! Tensor layout conventions: generator activations and outputs are `(B, C, J, T)` (batch, channels, entities,
 //! frames), float32, C order; latents are `(B, latent_dim)` (z, w) or `(B, n_latent, latent_dim)` (W+).
 
-pub mod hierarchy;
+pub mod bench;
 pub mod builder;
 pub mod cpu;
 pub mod encoder;
+pub mod hierarchy;
 pub mod io;
 pub mod latent;
 pub mod meta;
@@ -18,7 +19,7 @@ pub mod model;
 pub mod reference;
 pub mod rng;
 
+pub use encoder::{Encoder, EncoderMeta, FrameMask};
 pub use hierarchy::{LevelTopology, build_hierarchy};
 pub use meta::{LayerKind, LayerSpec, ModelMeta};
-pub use encoder::{Encoder, EncoderMeta, FrameMask};
 pub use model::{Model, ModelError};

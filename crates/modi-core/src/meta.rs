@@ -128,15 +128,8 @@ impl ModelMeta {
         if self.levels.is_empty() {
             return specs;
         }
-        let spec = |name: String, kind, level, i, o, k, row| LayerSpec {
-            name,
-            kind,
-            level,
-            in_channels: i,
-            out_channels: o,
-            kernel: k,
-            latent_row: row,
-        };
+        let spec =
+            |name: String, kind, level, i, o, k, row| LayerSpec { name, kind, level, in_channels: i, out_channels: o, kernel: k, latent_row: row };
         specs.push(spec("conv1".into(), LayerKind::Keep, 0, ch(0), ch(0), 3, 0));
         specs.push(spec("to_motion.0".into(), LayerKind::ToMotion, 0, ch(0), MOTION_CHANNELS, 1, 1));
         for l in 1..self.levels.len() {
@@ -153,12 +146,7 @@ impl ModelMeta {
     pub fn edges(&self, spec: &LayerSpec) -> Vec<(usize, usize)> {
         let level = &self.levels[spec.level].topology;
         match spec.kind {
-            LayerKind::Keep => level
-                .neighbours
-                .iter()
-                .enumerate()
-                .flat_map(|(j, n)| n.iter().map(move |&i| (j, i)))
-                .collect(),
+            LayerKind::Keep => level.neighbours.iter().enumerate().flat_map(|(j, n)| n.iter().map(move |&i| (j, i))).collect(),
             LayerKind::ToMotion => (0..level.entities).map(|j| (j, j)).collect(),
             LayerKind::Up => {
                 let pool = level.pool.as_deref().unwrap_or(&[]);

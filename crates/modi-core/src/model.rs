@@ -159,10 +159,7 @@ fn check_meta(meta: &ModelMeta, problems: &mut Vec<String>) {
         problems.push(format!("metadata: version {} cannot have an encoder section (version 2 added it)", meta.version));
     }
     if meta.latent_dim == 0 || meta.mapping_layers == 0 {
-        problems.push(format!(
-            "metadata: latent_dim {} and mapping_layers {} must be > 0",
-            meta.latent_dim, meta.mapping_layers
-        ));
+        problems.push(format!("metadata: latent_dim {} and mapping_layers {} must be > 0", meta.latent_dim, meta.mapping_layers));
     }
     let n_levels = meta.levels.len();
     if n_levels < 2 {
@@ -170,31 +167,19 @@ fn check_meta(meta: &ModelMeta, problems: &mut Vec<String>) {
         return;
     }
     if meta.n_latent != 3 * (n_levels - 1) + 2 {
-        problems.push(format!(
-            "metadata: n_latent is {}, expected 3 * (levels - 1) + 2 = {}",
-            meta.n_latent,
-            3 * (n_levels - 1) + 2
-        ));
+        problems.push(format!("metadata: n_latent is {}, expected 3 * (levels - 1) + 2 = {}", meta.n_latent, 3 * (n_levels - 1) + 2));
     }
     for (l, level) in meta.levels.iter().enumerate() {
         if level.channels == 0 || level.frames == 0 {
             problems.push(format!("levels[{l}]: channels {} and frames {} must be > 0", level.channels, level.frames));
         }
         if l > 0 && level.frames != 2 * meta.levels[l - 1].frames {
-            problems.push(format!(
-                "levels[{l}]: frames {} must be twice the coarser level's {}",
-                level.frames,
-                meta.levels[l - 1].frames
-            ));
+            problems.push(format!("levels[{l}]: frames {} must be twice the coarser level's {}", level.frames, meta.levels[l - 1].frames));
         }
     }
     let nj = sk.joint_names.len();
     if sk.parents.len() != nj || sk.offsets.len() != nj {
-        problems.push(format!(
-            "skeleton: {nj} joint_names but {} parents and {} offsets",
-            sk.parents.len(),
-            sk.offsets.len()
-        ));
+        problems.push(format!("skeleton: {nj} joint_names but {} parents and {} offsets", sk.parents.len(), sk.offsets.len()));
     }
     if sk.metres_per_unit().is_none() {
         problems.push(format!("skeleton: offset_unit {:?}, expected \"cm\" or \"m\"", sk.offset_unit));
@@ -221,10 +206,9 @@ fn check_meta(meta: &ModelMeta, problems: &mut Vec<String>) {
     if feet.len() == sk.foot_joints.len() {
         match build_hierarchy(&sk.parents, &feet) {
             Err(e) => problems.push(format!("skeleton: {e}")),
-            Ok(h) if h.len() != n_levels => problems.push(format!(
-                "levels: the skeleton pools into {} levels but the metadata lists {n_levels}",
-                h.len()
-            )),
+            Ok(h) if h.len() != n_levels => {
+                problems.push(format!("levels: the skeleton pools into {} levels but the metadata lists {n_levels}", h.len()))
+            }
             Ok(h) => {
                 for (l, (want, got)) in h.iter().zip(&meta.levels).enumerate() {
                     if want != &got.topology {
@@ -245,11 +229,7 @@ fn check_meta(meta: &ModelMeta, problems: &mut Vec<String>) {
     let j = meta.levels[n_levels - 1].topology.entities;
     let norm = &meta.normalisation;
     if norm.mean.len() != j || norm.std.len() != j {
-        problems.push(format!(
-            "normalisation: mean has {} rows and std {}, expected {j} (finest-level entities)",
-            norm.mean.len(),
-            norm.std.len()
-        ));
+        problems.push(format!("normalisation: mean has {} rows and std {}, expected {j} (finest-level entities)", norm.mean.len(), norm.std.len()));
     }
     if norm.mean.iter().flatten().any(|v| !(v.is_finite() && v.abs() <= MAX_NORMALISATION)) {
         problems.push(format!("normalisation: mean must be finite and within ±{MAX_NORMALISATION:e} everywhere"));
@@ -268,11 +248,41 @@ fn dtype_name(d: Dtype) -> String {
 pub const MAX_MODEL_FILE_BYTES: u64 = 1 << 30;
 
 impl Model {
+    /// The first layer's response to the learned constant, `K (C0, O0, J0, T0)` in f64: its input is always the
+    /// constant, so its pre-demod output is linear in the style, `pre[b, o, j, t] = Σ_c s[b, c] · K[c, o, j, t]` with
+    /// `K[c, o, j, t] = Σ_{e=(j,i), u} W[e,u,o,c] · const[c, i, t+u−U/2]` (spec §3.2: the style scales input channels).
+    /// Both backends fold conv1 into this product (each rearranges K into its own layout once, at load time).
+    pub fn constant_response(&self) -> Vec<f64> {
+        let layer = &self.layers[0];
+        let spec = &layer.spec;
+        let l0 = &self.meta.levels[0];
+        let (c_n, o_n, u_n, j_n, t_n) = (spec.in_channels, spec.out_channels, spec.kernel, l0.topology.entities, l0.frames);
+        let half = (u_n / 2) as isize;
+        let mut k = vec![0.0f64; c_n * o_n * j_n * t_n];
+        for (e, &(j, i)) in layer.edges.iter().enumerate() {
+            for u in 0..u_n {
+                for c in 0..c_n {
+                    let cst = &self.constant[(c * j_n + i) * t_n..(c * j_n + i + 1) * t_n];
+                    for o in 0..o_n {
+                        let w = layer.weight[((e * u_n + u) * o_n + o) * c_n + c] as f64;
+                        let dst = &mut k[((c * o_n + o) * j_n + j) * t_n..][..t_n];
+                        for (t, d) in dst.iter_mut().enumerate() {
+                            let src = t as isize + u as isize - half;
+                            if src >= 0 && (src as usize) < t_n {
+                                *d += w * cst[src as usize] as f64;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        k
+    }
     /// Reads and validates a model file (at most `MAX_MODEL_FILE_BYTES`, a regular file).
     pub fn load(path: impl AsRef<Path>) -> Result<Self, ModelError> {
         let path = path.as_ref();
-        let bytes = crate::io::read_input(path, MAX_MODEL_FILE_BYTES)
-            .map_err(|error| ModelError::Read { path: path.display().to_string(), error })?;
+        let bytes =
+            crate::io::read_input(path, MAX_MODEL_FILE_BYTES).map_err(|error| ModelError::Read { path: path.display().to_string(), error })?;
         Self::from_bytes(&bytes, &path.display().to_string())
     }
 
@@ -280,13 +290,8 @@ impl Model {
     pub fn from_bytes(bytes: &[u8], file: &str) -> Result<Self, ModelError> {
         let corrupt = |e: safetensors::SafeTensorError| ModelError::Corrupt { file: file.into(), reason: e.to_string() };
         let (_, header) = SafeTensors::read_metadata(bytes).map_err(corrupt)?;
-        let json = header
-            .metadata()
-            .as_ref()
-            .and_then(|m| m.get("modi"))
-            .ok_or_else(|| ModelError::NoMetadata { file: file.into() })?;
-        let meta: ModelMeta = serde_json::from_str(json)
-            .map_err(|e| ModelError::BadMetadata { file: file.into(), reason: e.to_string() })?;
+        let json = header.metadata().as_ref().and_then(|m| m.get("modi")).ok_or_else(|| ModelError::NoMetadata { file: file.into() })?;
+        let meta: ModelMeta = serde_json::from_str(json).map_err(|e| ModelError::BadMetadata { file: file.into(), reason: e.to_string() })?;
         let st = SafeTensors::deserialize(bytes).map_err(corrupt)?;
         let mut problems = Vec::new();
         check_meta(&meta, &mut problems);
@@ -310,8 +315,7 @@ impl Model {
                 problems.push(format!("tensor {name}: shape {:?}, expected {shape:?}", view.shape()));
                 continue;
             }
-            let values: Vec<f32> =
-                view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+            let values: Vec<f32> = view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
             let bad = values.iter().filter(|v| !v.is_finite()).count();
             if bad > 0 {
                 problems.push(format!("tensor {name}: {bad} NaN or infinite value(s)"));
@@ -413,8 +417,7 @@ impl Model {
     /// Writes the model atomically (temporary file in the same folder, then rename).
     pub fn save(&self, path: impl AsRef<Path>) -> Result<(), ModelError> {
         let path = path.as_ref();
-        crate::io::write_atomic(path, &self.to_bytes())
-            .map_err(|error| ModelError::Write { path: path.display().to_string(), error })
+        crate::io::write_atomic(path, &self.to_bytes()).map_err(|error| ModelError::Write { path: path.display().to_string(), error })
     }
 
     /// Layers of one kind, in order.
@@ -426,11 +429,7 @@ impl Model {
     pub fn parameter_count(&self) -> usize {
         self.mapping.iter().map(|m| m.weight.len() + m.bias.len()).sum::<usize>()
             + self.constant.len()
-            + self
-                .layers
-                .iter()
-                .map(|l| l.weight.len() + l.bias.len() + l.modulation_weight.len() + l.modulation_bias.len())
-                .sum::<usize>()
+            + self.layers.iter().map(|l| l.weight.len() + l.bias.len() + l.modulation_weight.len() + l.modulation_bias.len()).sum::<usize>()
     }
 
     /// Floating-point operations of one motion's forward pass over the sparse edges (2 per multiply-add): the

@@ -8,10 +8,10 @@
 
 use std::collections::HashMap;
 
+use modi_core::Model;
 use modi_core::cpu::{CpuGenerator, Isa, ops};
 use modi_core::latent::{Backend, Latents, Mix, Request, Truncation};
 use modi_core::meta::LayerKind;
-use modi_core::Model;
 
 const TOL: f32 = 1e-4;
 

@@ -6,10 +6,10 @@
 
 use std::collections::HashMap;
 
+use modi_core::Model;
 use modi_core::cpu::CpuGenerator;
 use modi_core::encoder::FrameMask;
 use modi_core::latent::Backend;
-use modi_core::Model;
 
 const TOL: f32 = 1e-4;
 
@@ -21,10 +21,7 @@ fn load_tensors(name: &str) -> HashMap<String, Vec<f32>> {
     let p = golden_dir().join(name);
     let bytes = std::fs::read(&p).unwrap_or_else(|e| panic!("golden {} missing: {e}", p.display()));
     let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
-    st.tensors()
-        .into_iter()
-        .map(|(n, v)| (n, v.data().chunks_exact(4).map(|b| f32::from_le_bytes(b.try_into().unwrap())).collect()))
-        .collect()
+    st.tensors().into_iter().map(|(n, v)| (n, v.data().chunks_exact(4).map(|b| f32::from_le_bytes(b.try_into().unwrap())).collect())).collect()
 }
 
 fn check(what: &str, got: &[f32], want: &[f32]) -> f32 {

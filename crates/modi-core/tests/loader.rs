@@ -48,10 +48,8 @@ fn rewrite(m: &Model, edit: impl Fn(&str, Vec<usize>, Vec<f32>) -> Option<(Vec<u
     if extra {
         owned.push(("bogus.weight".into(), vec![1], 1.0f32.to_le_bytes().to_vec()));
     }
-    let views: Vec<(String, safetensors::tensor::TensorView<'_>)> = owned
-        .iter()
-        .map(|(n, s, b)| (n.clone(), safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.clone(), b).unwrap()))
-        .collect();
+    let views: Vec<(String, safetensors::tensor::TensorView<'_>)> =
+        owned.iter().map(|(n, s, b)| (n.clone(), safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.clone(), b).unwrap())).collect();
     let mut md = std::collections::HashMap::new();
     md.insert("modi".to_string(), meta.unwrap_or_else(|| serde_json::to_string(&m.meta).unwrap()));
     safetensors::serialize(views, Some(md)).unwrap()

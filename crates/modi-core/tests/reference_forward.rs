@@ -43,7 +43,9 @@ fn check(what: &str, got: &[f32], want: &[f32]) -> f32 {
 
 #[test]
 fn the_reference_matches_the_pytorch_goldens() {
-    for (model_file, forward_file) in [("model_small.safetensors", "forward_small.safetensors"), ("model_bandai_tiny.safetensors", "forward_bandai_tiny.safetensors")] {
+    for (model_file, forward_file) in
+        [("model_small.safetensors", "forward_small.safetensors"), ("model_bandai_tiny.safetensors", "forward_bandai_tiny.safetensors")]
+    {
         let model = Model::load(golden_dir().join(model_file)).unwrap();
         let t = load_tensors(forward_file);
         let batch = t["z"].len() / model.meta.latent_dim;

@@ -33,7 +33,7 @@ fn main() {
     };
     println!("{} (setup {:.0} ms)", backend.name(), t.elapsed().as_secs_f64() * 1e3);
     let d = model.meta.latent_dim;
-    for r in modi_gpu::bench::bench(backend.as_mut(), d, &batches, seconds, 2).expect("generation") {
+    for r in modi_core::bench::bench(backend.as_mut(), d, &batches, seconds, 2).expect("generation") {
         println!(
             "B = {:>5}: {:>9.2} ms/call, {:>8.2} motions/s ({} calls; {:.2} CPU s/call)",
             r.batch,

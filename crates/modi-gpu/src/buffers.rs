@@ -104,11 +104,7 @@ pub(crate) fn unpad_channels(v: &[f32], batch: usize, c_pad: usize, c: usize) ->
 
 pub(crate) fn upload_weights(device: &wgpu::Device, p: &PackedModel) -> Weights {
     Weights {
-        mapping: p
-            .mapping
-            .iter()
-            .map(|(w, b)| (storage_f32(device, "mapping.weight", w), storage_f32(device, "mapping.bias", b)))
-            .collect(),
+        mapping: p.mapping.iter().map(|(w, b)| (storage_f32(device, "mapping.weight", w), storage_f32(device, "mapping.bias", b))).collect(),
 
         styles_mt: storage_f32(device, "styles.weight", &p.styles_mt),
         styles_bias: storage_f32(device, "styles.bias", &p.styles_bias),

@@ -11,10 +11,9 @@ pub(crate) fn open_device() -> Result<(wgpu::Device, wgpu::Queue, wgpu::AdapterI
     let desc = wgpu::InstanceDescriptor::new_without_display_handle_from_env();
     let backends = format!("{:?}", desc.backends);
     let instance = wgpu::Instance::new(desc);
-    let adapter = pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions {
-        power_preference: wgpu::PowerPreference::HighPerformance,
-        ..Default::default()
-    }))
+    let adapter = pollster::block_on(
+        instance.request_adapter(&wgpu::RequestAdapterOptions { power_preference: wgpu::PowerPreference::HighPerformance, ..Default::default() }),
+    )
     .map_err(|e| GpuError::NoAdapter { backends, reason: e.to_string() })?;
     let info = adapter.get_info();
     let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
@@ -57,19 +56,11 @@ impl GpuGenerator {
     /// Submissions and readbacks so far: a `generate` costs one of each (per forward of at most one buffer's worth
     /// of results, `max_buffer_size`), an `encode` one of each per chunk, an op-level call one of each.
     pub fn transfers(&self) -> Transfers {
-        Transfers {
-            submissions: self.transfers.submissions.load(Ordering::Relaxed),
-            readbacks: self.transfers.readbacks.load(Ordering::Relaxed),
-        }
+        Transfers { submissions: self.transfers.submissions.load(Ordering::Relaxed), readbacks: self.transfers.readbacks.load(Ordering::Relaxed) }
     }
 
     /// Submits `encoder`, then maps `readback` and returns its `floats` values.
-    pub(crate) fn finish_and_read(
-        &self,
-        encoder: wgpu::CommandEncoder,
-        readback: &wgpu::Buffer,
-        floats: usize,
-    ) -> Result<Vec<f32>, GpuError> {
+    pub(crate) fn finish_and_read(&self, encoder: wgpu::CommandEncoder, readback: &wgpu::Buffer, floats: usize) -> Result<Vec<f32>, GpuError> {
         let trace = std::env::var_os("MODI_GPU_TRACE").is_some();
         let t0 = std::time::Instant::now();
         let cmd = encoder.finish();
@@ -82,9 +73,7 @@ impl GpuGenerator {
         slice.map_async(wgpu::MapMode::Read, move |r| {
             let _ = tx.send(r);
         });
-        self.device
-            .poll(wgpu::PollType::wait_indefinitely())
-            .map_err(|e| GpuError::Runtime(format!("waiting for the GPU: {e}")))?;
+        self.device.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| GpuError::Runtime(format!("waiting for the GPU: {e}")))?;
         rx.recv()
             .map_err(|_| GpuError::Runtime("buffer mapping callback was dropped".into()))?
             .map_err(|e| GpuError::Runtime(format!("mapping the readback buffer: {e}")))?;

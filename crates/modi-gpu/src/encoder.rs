@@ -59,7 +59,17 @@ pub(crate) struct GpuEncoder {
 /// Splits a linear `(out, in)` weight into transposed column pieces, each at most `max_bytes`; `out_pad` and
 /// `in_pad` (≥ out / in, multiples of 4) add zero rows / columns.
 #[allow(clippy::too_many_arguments)]
-fn linear_pieces(device: &wgpu::Device, name: &str, w: &[f32], b: &[f32], out: usize, inp: usize, out_pad: usize, in_pad: usize, max_bytes: u64) -> Vec<LinearPiece> {
+fn linear_pieces(
+    device: &wgpu::Device,
+    name: &str,
+    w: &[f32],
+    b: &[f32],
+    out: usize,
+    inp: usize,
+    out_pad: usize,
+    in_pad: usize,
+    max_bytes: u64,
+) -> Vec<LinearPiece> {
     let cols_per_piece = ((max_bytes / (in_pad as u64 * 4)) as usize / 4 * 4).clamp(4, out_pad);
     let mut pieces = Vec::new();
     let mut n0 = 0;

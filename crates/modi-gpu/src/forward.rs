@@ -41,8 +41,7 @@ impl GpuGenerator {
             self.ensure_plan(s);
         }
         let motion_len = MOTION_CHANNELS * meta.finest().topology.entities * meta.finest().frames;
-        let level_lens: Vec<usize> =
-            meta.levels.iter().map(|l| MOTION_CHANNELS * l.topology.entities * l.frames).collect();
+        let level_lens: Vec<usize> = meta.levels.iter().map(|l| MOTION_CHANNELS * l.topology.entities * l.frames).collect();
         self.scoped(|g| {
             // Inputs: one upload, copied per chunk into the plan's buffers.
             let (upload, second, map_mode): (Vec<f32>, bool, bool) = match &req.latents {

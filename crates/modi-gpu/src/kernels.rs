@@ -53,10 +53,7 @@ pub(crate) struct Dispatch {
 }
 
 pub(crate) fn make_pipeline(device: &wgpu::Device, s: shaders::Shader) -> wgpu::ComputePipeline {
-    let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-        label: Some(s.file),
-        source: wgpu::ShaderSource::Wgsl(s.source.into()),
-    });
+    let module = device.create_shader_module(wgpu::ShaderModuleDescriptor { label: Some(s.file), source: wgpu::ShaderSource::Wgsl(s.source.into()) });
     device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
         label: Some(s.file),
         layout: None,
@@ -85,11 +82,8 @@ impl GpuGenerator {
     /// A bind group of `buffers` at bindings 0, 1, … of `kernel`'s layout.
     pub(crate) fn bind(&self, kernel: Kernel, buffers: &[&wgpu::Buffer]) -> wgpu::BindGroup {
         let layout = self.kernels.get(kernel).get_bind_group_layout(0);
-        let entries: Vec<wgpu::BindGroupEntry<'_>> = buffers
-            .iter()
-            .enumerate()
-            .map(|(i, b)| wgpu::BindGroupEntry { binding: i as u32, resource: b.as_entire_binding() })
-            .collect();
+        let entries: Vec<wgpu::BindGroupEntry<'_>> =
+            buffers.iter().enumerate().map(|(i, b)| wgpu::BindGroupEntry { binding: i as u32, resource: b.as_entire_binding() }).collect();
         self.device.create_bind_group(&wgpu::BindGroupDescriptor { label: None, layout: &layout, entries: &entries })
     }
 

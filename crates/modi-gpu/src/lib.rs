@@ -26,8 +26,6 @@
 //! Tensor layouts of the public API are those of `modi_core`: activations `(B, C, J, T)`, styles `(B, C)`,
 //! z / w `(B, latent_dim)`, W+ `(B, n_latent, latent_dim)`, all f32, row-major.
 
-
-pub mod bench;
 mod buffers;
 mod device;
 mod encoder;
@@ -157,7 +155,6 @@ impl GpuGenerator {
     pub fn chunk_size(&self) -> usize {
         self.chunk
     }
-
 }
 
 impl Backend for GpuGenerator {

@@ -11,8 +11,8 @@
 //! Channel counts are padded up to multiples of 4 (the kernels' vector width) with zero weights, zero styles and a
 //! zero constant; the demod kernel writes exact zeros for padded output channels, so padding never changes a value.
 
-use modi_core::meta::{LayerKind, MOTION_CHANNELS};
 use modi_core::Model;
+use modi_core::meta::{LayerKind, MOTION_CHANNELS};
 
 use crate::GpuError;
 
@@ -61,34 +61,22 @@ pub(crate) struct PackedModel {
     pub conv1_k: Vec<f32>,
 }
 
-/// [`PackedModel::conv1_k`] for the model's first layer (a keep conv on the constant), `(C_pad, O_pad·J·T)`.
+/// [`PackedModel::conv1_k`]: [`Model::constant_response`] `(C, O, J, T)` with channels padded, `(C_pad, O_pad·J·T)`.
 fn constant_conv(model: &Model) -> Vec<f32> {
-    let lw = &model.layers[0];
-    let spec = &lw.spec;
+    let spec = &model.layers[0].spec;
     let l0 = &model.meta.levels[0];
-    let (c_n, o_n, u_n) = (spec.in_channels, spec.out_channels, spec.kernel);
+    let (c_n, o_n) = (spec.in_channels, spec.out_channels);
     let (c_p, o_p) = (pad4(c_n), pad4(o_n));
-    let (j_n, t_n) = (l0.topology.entities, l0.frames);
-    let half = (u_n / 2) as isize;
-    let block = u_n * o_n * c_n;
-    let mut k = vec![0.0f64; c_p * o_p * j_n * t_n];
-    for (e, &(j, i)) in lw.edges.iter().enumerate() {
-        for u in 0..u_n {
-            for o in 0..o_n {
-                for c in 0..c_n {
-                    let wv = lw.weight[e * block + (u * o_n + o) * c_n + c] as f64;
-                    let row = &mut k[c * o_p * j_n * t_n + (o * j_n + j) * t_n..][..t_n];
-                    for (t, dst) in row.iter_mut().enumerate() {
-                        let ti = t as isize + u as isize - half;
-                        if ti >= 0 && (ti as usize) < t_n {
-                            *dst += wv * model.constant[(c * j_n + i) * t_n + ti as usize] as f64;
-                        }
-                    }
-                }
-            }
+    let jt = l0.topology.entities * l0.frames;
+    let k = model.constant_response();
+    let mut out = vec![0.0f32; c_p * o_p * jt];
+    for c in 0..c_n {
+        for o in 0..o_n {
+            let src = &k[(c * o_n + o) * jt..][..jt];
+            out[(c * o_p + o) * jt..][..jt].iter_mut().zip(src).for_each(|(d, &v)| *d = v as f32);
         }
     }
-    k.into_iter().map(|v| v as f32).collect()
+    out
 }
 
 fn check4(problems: &mut Vec<String>, what: String, v: usize) {
@@ -116,11 +104,7 @@ pub(crate) fn check_supported(model: &Model) -> Result<(), GpuError> {
             problems.push(format!("layer {}: temporal kernel {} (expected {want})", spec.name, spec.kernel));
         }
     }
-    if problems.is_empty() {
-        Ok(())
-    } else {
-        Err(GpuError::Unsupported(problems.join("; ")))
-    }
+    if problems.is_empty() { Ok(()) } else { Err(GpuError::Unsupported(problems.join("; "))) }
 }
 
 /// Repacks the model (call [`check_supported`] first).

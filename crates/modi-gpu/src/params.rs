@@ -226,10 +226,9 @@ mod tests {
         let binding = var.binding.as_ref().expect("bound");
         assert_eq!((binding.group, binding.binding), (0, 0), "{file}: the uniform block is at group 0 binding 0");
         match &module.types[var.ty].inner {
-            naga::TypeInner::Struct { members, span } => (
-                members.iter().map(|m| (m.name.clone().unwrap_or_default(), m.offset as usize)).collect(),
-                *span as usize,
-            ),
+            naga::TypeInner::Struct { members, span } => {
+                (members.iter().map(|m| (m.name.clone().unwrap_or_default(), m.offset as usize)).collect(), *span as usize)
+            }
             other => panic!("{file}: the uniform is not a struct: {other:?}"),
         }
     }

@@ -40,21 +40,12 @@ impl GpuGenerator {
         let latent_in = scratch(dev, "latent_in", batch * n * d);
         let wplus = scratch(dev, "wplus", batch * n * d);
         let styles = scratch(dev, "styles", batch * p.s_total);
-        let act_len = meta
-            .levels
-            .iter()
-            .zip(&p.level_channels)
-            .map(|(l, c)| c * l.topology.entities * l.frames)
-            .max()
-            .unwrap_or(0);
+        let act_len = meta.levels.iter().zip(&p.level_channels).map(|(l, c)| c * l.topology.entities * l.frames).max().unwrap_or(0);
         let act_a = scratch(dev, "act_a", batch * act_len);
         let act_b = scratch(dev, "act_b", batch * act_len);
         let pre = scratch(dev, "pre", batch * pre_floats_per_motion(p));
-        let motions: Vec<wgpu::Buffer> = meta
-            .levels
-            .iter()
-            .map(|l| scratch(dev, "motion", batch * MOTION_CHANNELS * l.topology.entities * l.frames))
-            .collect();
+        let motions: Vec<wgpu::Buffer> =
+            meta.levels.iter().map(|l| scratch(dev, "motion", batch * MOTION_CHANNELS * l.topology.entities * l.frames)).collect();
 
         // Mapping, layer by layer: z -> m1 -> m2 -> ... -> latent_in. (A single fused dispatch keeping the rows in
         // workgroup memory was measured 1.4-2x slower on lavapipe: its workgroup-memory loads are slow.)

@@ -2,10 +2,10 @@
 
 use modi_core::latent::{Latents, Request};
 
-use crate::bench;
 use crate::buffers::div_ceil;
 use crate::kernels::Dispatch;
 use crate::{GpuError, GpuGenerator};
+use modi_core::bench;
 
 impl GpuGenerator {
     /// Per-dispatch wall times of one forward of `batch` (≤ chunk size) motions from z: each dispatch is submitted
@@ -16,12 +16,8 @@ impl GpuGenerator {
         self.check_op_batch(batch)?;
         let d = self.packed.d;
         // Fill the plan's buffers with one real forward first, so every kernel sees realistic data.
-        let req = Request {
-            latents: Latents::Z { z: modi_core::rng::z_for_seeds(1, batch, d), mix: None },
-            batch,
-            truncation: None,
-            sub_motions: false,
-        };
+        let req =
+            Request { latents: Latents::Z { z: modi_core::rng::z_for_seeds(1, batch, d), mix: None }, batch, truncation: None, sub_motions: false };
         self.forward(&req)?;
         let plan = &self.plans[&batch];
         let all: Vec<(&Dispatch, Option<u32>)> = plan
@@ -54,9 +50,7 @@ impl GpuGenerator {
                 }
                 self.queue.submit(Some(enc.finish()));
                 self.transfers.submitted();
-                self.device
-                    .poll(wgpu::PollType::wait_indefinitely())
-                    .map_err(|e| GpuError::Runtime(format!("waiting for the GPU: {e}")))?;
+                self.device.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| GpuError::Runtime(format!("waiting for the GPU: {e}")))?;
                 if rep > 0 {
                     times += t.elapsed().as_secs_f64();
                     cpu += bench::process_cpu_seconds() - c0;

@@ -10,12 +10,12 @@
 
 mod common;
 
+use modi_core::Model;
 use modi_core::builder::{add_random_encoder, jasper_skeleton, meta_for, random_model};
 use modi_core::cpu::CpuGenerator;
 use modi_core::encoder::{FrameMask, SkelConvKind};
 use modi_core::latent::Backend;
 use modi_core::meta::SkeletonMeta;
-use modi_core::Model;
 
 const SQRT2: f64 = std::f64::consts::SQRT_2;
 
@@ -34,11 +34,7 @@ fn naive_encode(model: &Model, x: &[f32], batch: usize, mask: FrameMask) -> Vec<
             (0..c0)
                 .map(|c| {
                     (0..j0)
-                        .map(|j| {
-                            (0..t0)
-                                .map(|t| if mask.keeps(t, t0) { x[((b * c0 + c) * j0 + j) * t0 + t] as f64 } else { 0.0 })
-                                .collect()
-                        })
+                        .map(|j| (0..t0).map(|t| if mask.keeps(t, t0) { x[((b * c0 + c) * j0 + j) * t0 + t] as f64 } else { 0.0 }).collect())
                         .collect()
                 })
                 .collect()
@@ -46,10 +42,12 @@ fn naive_encode(model: &Model, x: &[f32], batch: usize, mask: FrameMask) -> Vec<
         .collect();
     let blur = |z: &Vec<f64>, n: isize, pad: isize| -> f64 {
         let k = [1.0, 3.0, 3.0, 1.0];
-        (0..4).map(|q| {
-            let i = n + q - pad;
-            if i >= 0 && (i as usize) < z.len() { k[q as usize] / 8.0 * z[i as usize] } else { 0.0 }
-        }).sum()
+        (0..4)
+            .map(|q| {
+                let i = n + q - pad;
+                if i >= 0 && (i as usize) < z.len() { k[q as usize] / 8.0 * z[i as usize] } else { 0.0 }
+            })
+            .sum()
     };
     let conv = |h: &Vec<Vec<Vec<Vec<f64>>>>, w: &modi_core::encoder::SkelConvWeights| -> Vec<Vec<Vec<Vec<f64>>>> {
         let s = &w.spec;
@@ -118,7 +116,9 @@ fn naive_encode(model: &Model, x: &[f32], batch: usize, mask: FrameMask) -> Vec<
         let hid: Vec<f64> = (0..p0.bias.len())
             .map(|k| lrelu(flat.iter().enumerate().map(|(i, v)| v * p0.weight[k * flat.len() + i] as f64).sum::<f64>() + p0.bias[k] as f64))
             .collect();
-        out.extend((0..p1.bias.len()).map(|n| hid.iter().enumerate().map(|(k, v)| v * p1.weight[n * hid.len() + k] as f64).sum::<f64>() + p1.bias[n] as f64));
+        out.extend(
+            (0..p1.bias.len()).map(|n| hid.iter().enumerate().map(|(k, v)| v * p1.weight[n * hid.len() + k] as f64).sum::<f64>() + p1.bias[n] as f64),
+        );
     }
     out
 }
@@ -236,9 +236,7 @@ fn gpu_encoder_matches_pytorch_goldens() {
         let Some(mut gpu) = common::generator(&m) else { return };
         let bytes = std::fs::read(dir.join(golden_file)).unwrap();
         let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
-        let get = |n: &str| -> Vec<f32> {
-            st.tensor(n).unwrap().data().chunks_exact(4).map(|b| f32::from_le_bytes(b.try_into().unwrap())).collect()
-        };
+        let get = |n: &str| -> Vec<f32> { st.tensor(n).unwrap().data().chunks_exact(4).map(|b| f32::from_le_bytes(b.try_into().unwrap())).collect() };
         let x = get("input");
         let [c, j, t] = m.meta.motion_shape();
         let batch = x.len() / (c * j * t);

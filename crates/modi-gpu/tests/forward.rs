@@ -8,10 +8,10 @@
 
 mod common;
 
+use modi_core::Model;
 use modi_core::builder::{OFFICIAL_CHANNELS, jasper_skeleton, meta_for, random_model};
 use modi_core::cpu::CpuGenerator;
 use modi_core::latent::{Backend, Latents, Mix, Request, Truncation};
-use modi_core::Model;
 
 fn official() -> Model {
     random_model(meta_for(jasper_skeleton(), &OFFICIAL_CHANNELS, 4, 512).unwrap(), 42)
@@ -93,12 +93,7 @@ fn chunked_batches_match_the_cpu() {
     let b = 300;
     let z = modi_core::rng::z_for_seeds(1, b, 64);
     let z2 = modi_core::rng::z_for_seeds(1000, b, 64);
-    let req = Request {
-        latents: Latents::Z { z, mix: Some(Mix { other: z2, inject_index: 2 }) },
-        batch: b,
-        truncation: None,
-        sub_motions: true,
-    };
+    let req = Request { latents: Latents::Z { z, mix: Some(Mix { other: z2, inject_index: 2 }) }, batch: b, truncation: None, sub_motions: true };
     compare("small model, B=300 (2 chunks) + mixing", &mut cpu, &mut gpu, &req);
 }
 
@@ -151,11 +146,6 @@ fn results_larger_than_one_buffer_are_split_and_still_match() {
     let b = 100;
     let z = modi_core::rng::z_for_seeds(50, b, 64);
     let z2 = modi_core::rng::z_for_seeds(500, b, 64);
-    let req = Request {
-        latents: Latents::Z { z, mix: Some(Mix { other: z2, inject_index: 3 }) },
-        batch: b,
-        truncation: None,
-        sub_motions: true,
-    };
+    let req = Request { latents: Latents::Z { z, mix: Some(Mix { other: z2, inject_index: 3 }) }, batch: b, truncation: None, sub_motions: true };
     compare(&format!("B=100 on 1 MiB buffers (chunk {})", gpu.chunk_size()), &mut cpu, &mut gpu, &req);
 }

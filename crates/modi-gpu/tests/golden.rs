@@ -11,9 +11,9 @@ mod common;
 use std::collections::HashMap;
 use std::path::PathBuf;
 
+use modi_core::Model;
 use modi_core::latent::{Backend, Latents, Mix, Request, Truncation};
 use modi_core::meta::LayerKind;
-use modi_core::Model;
 
 fn golden_dir() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/golden")

@@ -10,10 +10,10 @@
 
 mod common;
 
+use modi_core::Model;
 use modi_core::builder::{jasper_skeleton, meta_for, random_model};
 use modi_core::cpu::{CpuGenerator, ops};
 use modi_core::meta::{LayerKind, MOTION_CHANNELS, SkeletonMeta};
-use modi_core::Model;
 use modi_core::reference;
 use proptest::prelude::*;
 
@@ -22,7 +22,17 @@ fn custom_skeleton() -> SkeletonMeta {
     let mut s = jasper_skeleton();
     s.joint_names = ["Root", "Spine", "Chest", "Arm", "Hand", "LUp", "LFoot", "RUp", "RFoot"].iter().map(|n| n.to_string()).collect();
     s.parents = vec![-1, 0, 1, 2, 3, 0, 5, 0, 7];
-    s.offsets = vec![[0.0, 0.0, 0.0], [0.0, 10.0, 0.0], [0.0, 10.0, 0.0], [10.0, 0.0, 0.0], [10.0, 0.0, 0.0], [5.0, -5.0, 0.0], [0.0, -30.0, 0.0], [-5.0, -5.0, 0.0], [0.0, -30.0, 0.0]];
+    s.offsets = vec![
+        [0.0, 0.0, 0.0],
+        [0.0, 10.0, 0.0],
+        [0.0, 10.0, 0.0],
+        [10.0, 0.0, 0.0],
+        [10.0, 0.0, 0.0],
+        [5.0, -5.0, 0.0],
+        [0.0, -30.0, 0.0],
+        [-5.0, -5.0, 0.0],
+        [0.0, -30.0, 0.0],
+    ];
     s.foot_joints = vec!["LFoot".into(), "RFoot".into()];
     s
 }
@@ -170,13 +180,13 @@ fn every_conv_kernel_variant_matches_the_cpu() {
         let input = common::normals(li as u64, batch * spec.in_channels * lv.topology.entities * lv.frames);
         let style: Vec<f32> = common::normals(50 + li as u64, batch * spec.in_channels).iter().map(|v| 1.0 + 0.5 * v).collect();
         let (want_pre, want_out) = ops::conv(&cpu, &spec.name, &input, &style, batch).unwrap();
-        for v in 0..modi_gpu::shaders::CONV.len() {
+        for (v, used_v) in used.iter_mut().enumerate() {
             let Ok((pre, out)) = gpu.op_conv_variant(&spec.name, &input, &style, batch, Some(v)) else { continue };
             let (ep, eo) = (common::max_rel(&pre, &want_pre), common::max_abs(&out, &want_out));
             let file = modi_gpu::shaders::CONV[v].shader.file;
             assert!(ep <= 1e-4 && eo <= 1e-4, "{} with {file}: pre rel {ep}, out abs {eo}", spec.name);
             worst = worst.max(eo);
-            used[v] = true;
+            *used_v = true;
         }
     }
     for (v, u) in used.iter().enumerate() {

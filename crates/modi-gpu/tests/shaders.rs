@@ -15,12 +15,10 @@ fn shader_dir() -> PathBuf {
 fn every_shader_validates_with_naga_within_default_limits() {
     let limits = wgpu::Limits::default();
     for s in modi_gpu::shaders::ALL {
-        let module = naga::front::wgsl::parse_str(s.source)
-            .unwrap_or_else(|e| panic!("{}: {}", s.file, e.emit_to_string_with_path(s.source, s.file)));
+        let module =
+            naga::front::wgsl::parse_str(s.source).unwrap_or_else(|e| panic!("{}: {}", s.file, e.emit_to_string_with_path(s.source, s.file)));
         let mut validator = naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::empty());
-        validator
-            .validate(&module)
-            .unwrap_or_else(|e| panic!("{}: {}", s.file, e.emit_to_string_with_path(s.source, s.file)));
+        validator.validate(&module).unwrap_or_else(|e| panic!("{}: {}", s.file, e.emit_to_string_with_path(s.source, s.file)));
         let ep = module.entry_points.iter().find(|e| e.name == s.entry).unwrap_or_else(|| panic!("{}: no entry {}", s.file, s.entry));
         assert_eq!(ep.stage, naga::ShaderStage::Compute, "{}", s.file);
         let [x, y, z] = ep.workgroup_size;
@@ -58,12 +56,10 @@ fn wgsl_files(dir: &std::path::Path, prefix: &str, out: &mut BTreeSet<String>) {
 #[test]
 fn render_shaders_validate_with_their_entry_points() {
     for s in modi_gpu::shaders::RENDER {
-        let module = naga::front::wgsl::parse_str(s.source)
-            .unwrap_or_else(|e| panic!("{}: {}", s.file, e.emit_to_string_with_path(s.source, s.file)));
+        let module =
+            naga::front::wgsl::parse_str(s.source).unwrap_or_else(|e| panic!("{}: {}", s.file, e.emit_to_string_with_path(s.source, s.file)));
         let mut validator = naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::empty());
-        validator
-            .validate(&module)
-            .unwrap_or_else(|e| panic!("{}: {}", s.file, e.emit_to_string_with_path(s.source, s.file)));
+        validator.validate(&module).unwrap_or_else(|e| panic!("{}: {}", s.file, e.emit_to_string_with_path(s.source, s.file)));
         for &(vs, fs) in s.pipelines {
             for (entry, stage) in [(vs, naga::ShaderStage::Vertex), (fs, naga::ShaderStage::Fragment)] {
                 let ep = module.entry_points.iter().find(|e| e.name == entry).unwrap_or_else(|| panic!("{}: no entry {entry}", s.file));
@@ -79,11 +75,8 @@ fn render_shaders_validate_with_their_entry_points() {
 fn registry_matches_the_files_on_disk() {
     let mut on_disk = BTreeSet::new();
     wgsl_files(&shader_dir(), "", &mut on_disk);
-    let sources: Vec<(&str, &str)> = modi_gpu::shaders::ALL
-        .iter()
-        .map(|s| (s.file, s.source))
-        .chain(modi_gpu::shaders::RENDER.iter().map(|s| (s.file, s.source)))
-        .collect();
+    let sources: Vec<(&str, &str)> =
+        modi_gpu::shaders::ALL.iter().map(|s| (s.file, s.source)).chain(modi_gpu::shaders::RENDER.iter().map(|s| (s.file, s.source))).collect();
     let registered: BTreeSet<String> = sources.iter().map(|s| s.0.to_string()).collect();
     assert_eq!(registered.len(), sources.len(), "a shader is registered twice");
     assert_eq!(on_disk, registered, "shaders/ on disk vs the registry in crates/modi-gpu/src/shaders.rs");

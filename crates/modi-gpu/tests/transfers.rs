@@ -19,7 +19,10 @@ fn every_generate_is_one_submission_and_one_readback() {
     let big = chunk + 44;
     let mean = vec![0.01f32; d];
     let requests: Vec<(String, Request)> = vec![
-        ("z, B = 1".into(), Request { latents: Latents::Z { z: modi_core::rng::z_for_seeds(1, 1, d), mix: None }, batch: 1, truncation: None, sub_motions: false }),
+        (
+            "z, B = 1".into(),
+            Request { latents: Latents::Z { z: modi_core::rng::z_for_seeds(1, 1, d), mix: None }, batch: 1, truncation: None, sub_motions: false },
+        ),
         (
             format!("z, B = {big} ({} chunks), sub-motions", big.div_ceil(chunk)),
             Request { latents: Latents::Z { z: modi_core::rng::z_for_seeds(2, big, d), mix: None }, batch: big, truncation: None, sub_motions: true },
@@ -27,13 +30,19 @@ fn every_generate_is_one_submission_and_one_readback() {
         (
             "w, mixing + truncation, B = 5".into(),
             Request {
-                latents: Latents::W { w: modi_core::rng::z_for_seeds(3, 5, d), mix: Some(Mix { other: modi_core::rng::z_for_seeds(4, 5, d), inject_index: 3 }) },
+                latents: Latents::W {
+                    w: modi_core::rng::z_for_seeds(3, 5, d),
+                    mix: Some(Mix { other: modi_core::rng::z_for_seeds(4, 5, d), inject_index: 3 }),
+                },
                 batch: 5,
                 truncation: Some(Truncation { psi: 0.7, mean }),
                 sub_motions: false,
             },
         ),
-        ("W+, B = 2".into(), Request { latents: Latents::WPlus(modi_core::rng::z_for_seeds(5, 2, n * d)), batch: 2, truncation: None, sub_motions: true }),
+        (
+            "W+, B = 2".into(),
+            Request { latents: Latents::WPlus(modi_core::rng::z_for_seeds(5, 2, n * d)), batch: 2, truncation: None, sub_motions: true },
+        ),
     ];
     for (label, req) in &requests {
         let before = gpu.transfers();

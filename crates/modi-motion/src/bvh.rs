@@ -225,9 +225,10 @@ impl Bvh {
                 }
                 let parent = stack.last().copied();
                 if let Some(p) = parent
-                    && joints[p].end_site {
-                        return Err(err(line, "a joint inside an End Site".into()));
-                    }
+                    && joints[p].end_site
+                {
+                    return Err(err(line, "a joint inside an End Site".into()));
+                }
                 let open = next(&mut pos)?;
                 if open.text != "{" {
                     return Err(err(open.line, format!("expected '{{' after {kw} {name}, found {}", shown(open.text))));
@@ -299,17 +300,15 @@ impl Bvh {
                     return Err(err(t.line, "CHANNELS inside an End Site".into()));
                 }
                 let n = next(&mut pos)?;
-                let count: usize =
-                    n.text.parse().map_err(|_| err(n.line, format!("channel count {} is not an integer", shown(n.text))))?;
+                let count: usize = n.text.parse().map_err(|_| err(n.line, format!("channel count {} is not an integer", shown(n.text))))?;
                 if count > 6 {
                     return Err(err(n.line, format!("{count} channels: at most 6 are supported")));
                 }
                 let mut chans = Vec::with_capacity(count);
                 for _ in 0..count {
                     let c = next(&mut pos)?;
-                    let ch = Channel::parse(c.text).ok_or_else(|| {
-                        err(c.line, format!("unknown channel name {} (expected X/Y/Z position/rotation)", shown(c.text)))
-                    })?;
+                    let ch = Channel::parse(c.text)
+                        .ok_or_else(|| err(c.line, format!("unknown channel name {} (expected X/Y/Z position/rotation)", shown(c.text))))?;
                     if chans.contains(&ch) {
                         return Err(err(c.line, format!("channel {} listed twice", ch.name())));
                     }
@@ -834,10 +833,7 @@ impl BvhReport {
             }
         }
         if !self.dropped.is_empty() {
-            out.push(format!(
-                "{file}: max position change of the kept joints {:.2e} m (at {:?})",
-                self.max_position_change_m, self.worst_joint
-            ));
+            out.push(format!("{file}: max position change of the kept joints {:.2e} m (at {:?})", self.max_position_change_m, self.worst_joint));
         }
         out
     }
@@ -1006,24 +1002,15 @@ pub fn bvh_convert(bvh: &Bvh, opts: &BvhImportOptions) -> Result<BvhConversion> 
     let names: Vec<String> = keep.iter().map(|&j| bvh.joints[j].name.clone()).collect();
     let mut feet = Vec::new();
     for f in &opts.feet {
-        let i = names
-            .iter()
-            .position(|n| n == f)
-            .ok_or_else(|| {
-                let listed: Vec<String> = names.iter().take(24).map(|n| shown(n)).collect();
-                let more = if names.len() > listed.len() { format!(", ... ({} in all)", names.len()) } else { String::new() };
-                MotionError::Invalid(format!("feet: foot joint {} is not among the selected joints ({}{more})", shown(f), listed.join(", ")))
-            })?;
+        let i = names.iter().position(|n| n == f).ok_or_else(|| {
+            let listed: Vec<String> = names.iter().take(24).map(|n| shown(n)).collect();
+            let more = if names.len() > listed.len() { format!(", ... ({} in all)", names.len()) } else { String::new() };
+            MotionError::Invalid(format!("feet: foot joint {} is not among the selected joints ({}{more})", shown(f), listed.join(", ")))
+        })?;
         feet.push(i);
     }
     let fps = opts.fps.unwrap_or(bvh.fps() as f32);
-    let skeleton = Skeleton::new(
-        names.clone(),
-        parents.clone(),
-        offsets.iter().map(|o| (*o * unit).as_vec3()).collect(),
-        fps,
-        feet,
-    )?;
+    let skeleton = Skeleton::new(names.clone(), parents.clone(), offsets.iter().map(|o| (*o * unit).as_vec3()).collect(), fps, feet)?;
     let n = keep.len();
     let mut rotations = Vec::with_capacity(bvh.frames * n);
     let mut root_positions = Vec::with_capacity(bvh.frames);
@@ -1158,13 +1145,7 @@ pub struct BvhWriteOptions {
 
 impl Default for BvhWriteOptions {
     fn default() -> Self {
-        BvhWriteOptions {
-            layout: BvhLayout::Auto,
-            unit_m: 0.01,
-            branch_mode: BranchMode::Auto,
-            rest: RestPose::default(),
-            ground: Ground::default(),
-        }
+        BvhWriteOptions { layout: BvhLayout::Auto, unit_m: 0.01, branch_mode: BranchMode::Auto, rest: RestPose::default(), ground: Ground::default() }
     }
 }
 
@@ -1194,15 +1175,7 @@ pub fn bvh_string(skeleton: &Skeleton, motion: &Motion, opts: &BvhWriteOptions) 
     let end_site = |i: usize| official && rig.nodes[i].children.is_empty();
     let mut s = String::from("HIERARCHY\n");
     let mut order = Vec::new(); // nodes with channels, in file order
-    fn emit(
-        i: usize,
-        depth: usize,
-        rig: &Rig,
-        s: &mut String,
-        order: &mut Vec<usize>,
-        end_site: &dyn Fn(usize) -> bool,
-        f: &dyn Fn(Vec3) -> String,
-    ) {
+    fn emit(i: usize, depth: usize, rig: &Rig, s: &mut String, order: &mut Vec<usize>, end_site: &dyn Fn(usize) -> bool, f: &dyn Fn(Vec3) -> String) {
         let ind = "\t".repeat(depth);
         let n = &rig.nodes[i];
         if end_site(i) {

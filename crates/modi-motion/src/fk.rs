@@ -11,13 +11,7 @@ use glam::{Quat, Vec3};
 
 /// FK of one frame. `rotations`: unit quaternions `(E)`; `root`: metres. Writes `positions` `(E)` metres and
 /// `world_from_edge` `(E)`. Errors when a slice is shorter than the skeleton.
-pub fn fk_frame(
-    skeleton: &Skeleton,
-    rotations: &[Quat],
-    root: Vec3,
-    positions: &mut [Vec3],
-    world_from_edge: &mut [Quat],
-) -> Result<()> {
+pub fn fk_frame(skeleton: &Skeleton, rotations: &[Quat], root: Vec3, positions: &mut [Vec3], world_from_edge: &mut [Quat]) -> Result<()> {
     let n = skeleton.parents.len();
     for (what, len) in [("rotations", rotations.len()), ("positions", positions.len()), ("world_from_edge", world_from_edge.len())] {
         if len < n {

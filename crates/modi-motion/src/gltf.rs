@@ -105,13 +105,7 @@ pub fn write_gltf(path: &Path, skeleton: &Skeleton, clips: &[Clip], opts: &GltfO
 
 /// Encode a crowd: `motions.len()` characters on a square grid (`crowd_spacing_m` apart, centred on the origin),
 /// character `k` playing `motions[k]`, all in one animation called `name`.
-pub fn crowd_gltf_bytes(
-    skeleton: &Skeleton,
-    motions: &[Motion],
-    name: &str,
-    opts: &GltfOptions,
-    format: GltfFormat,
-) -> Result<Vec<u8>> {
+pub fn crowd_gltf_bytes(skeleton: &Skeleton, motions: &[Motion], name: &str, opts: &GltfOptions, format: GltfFormat) -> Result<Vec<u8>> {
     if motions.is_empty() {
         return Err(MotionError::Invalid("crowd export needs at least one motion".into()));
     }
@@ -130,11 +124,7 @@ pub fn crowd_position(k: usize, n: usize, spacing_m: f32) -> Vec3 {
     let cols = (n as f64).sqrt().ceil().max(1.0) as usize;
     let rows = n.div_ceil(cols);
     let (r, c) = (k / cols, k % cols);
-    Vec3::new(
-        (c as f32 - (cols as f32 - 1.0) * 0.5) * spacing_m,
-        0.0,
-        (r as f32 - (rows as f32 - 1.0) * 0.5) * spacing_m,
-    )
+    Vec3::new((c as f32 - (cols as f32 - 1.0) * 0.5) * spacing_m, 0.0, (r as f32 - (rows as f32 - 1.0) * 0.5) * spacing_m)
 }
 
 /// Binary buffer + bufferView/accessor tables.
@@ -210,13 +200,7 @@ const TINTS: [[f32; 3]; 8] = [
     [0.60, 0.60, 0.60],
 ];
 
-fn build(
-    skeleton: &Skeleton,
-    characters: usize,
-    anims: &[(String, Vec<&Motion>)],
-    opts: &GltfOptions,
-    format: GltfFormat,
-) -> Result<Vec<u8>> {
+fn build(skeleton: &Skeleton, characters: usize, anims: &[(String, Vec<&Motion>)], opts: &GltfOptions, format: GltfFormat) -> Result<Vec<u8>> {
     skeleton.validate()?;
     for (name, ms) in anims {
         if ms.len() != characters {
@@ -280,15 +264,11 @@ fn build(
         if !opts.anim_only {
             let rest: Vec<Vec3> = rig.rest_world().into_iter().map(|p| p + char_pos).collect();
             // skin joints: every rig node, in rig order
-            let ibm: Vec<f32> = rest
-                .iter()
-                .flat_map(|p| [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, -p.x, -p.y, -p.z, 1.0])
-                .collect();
+            let ibm: Vec<f32> =
+                rest.iter().flat_map(|p| [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, -p.x, -p.y, -p.z, 1.0]).collect();
             let (pos, nrm, joints, idx) = capsules(skeleton, &rig, &rest, opts.capsule_radius_m);
             if idx.is_empty() {
-                return Err(MotionError::Invalid(
-                    "skinned export: the skeleton has no bone longer than 1 mm (use anim_only)".into(),
-                ));
+                return Err(MotionError::Invalid("skinned export: the skeleton has no bone longer than 1 mm (use anim_only)".into()));
             }
             let ibm_acc = buf.floats(&ibm, 16, "MAT4", None, false);
             let weights: Vec<f32> = (0..joints.len()).flat_map(|_| [1.0, 0.0, 0.0, 0.0]).collect();
@@ -434,7 +414,11 @@ fn capsules(skeleton: &Skeleton, rig: &Rig, rest: &[Vec3], radius: Option<f32>) 
         let mut rings = 0u32;
         for (centre, lo, hi) in [(a, 1usize, HALF + 1), (b, 0usize, HALF)] {
             for k in lo..hi {
-                let th = if centre == a { -std::f32::consts::FRAC_PI_2 + k as f32 * std::f32::consts::FRAC_PI_2 / HALF as f32 } else { k as f32 * std::f32::consts::FRAC_PI_2 / HALF as f32 };
+                let th = if centre == a {
+                    -std::f32::consts::FRAC_PI_2 + k as f32 * std::f32::consts::FRAC_PI_2 / HALF as f32
+                } else {
+                    k as f32 * std::f32::consts::FRAC_PI_2 / HALF as f32
+                };
                 for s in 0..SEG {
                     let ph = s as f32 * std::f32::consts::TAU / SEG as f32;
                     let radial = u * ph.cos() + v * ph.sin();

@@ -296,7 +296,13 @@ fn read_tracks(glb: &Glb, anim_idx: usize, n_nodes: usize, file: &str, messages:
 }
 
 /// The joints (node indices, parents before children) and each one's parent joint (index into the list).
-fn choose_joints(json: &Value, nodes: &RigNodes, tracks: &[Track], file: &str, messages: &mut Vec<String>) -> Result<(Vec<usize>, Vec<Option<usize>>)> {
+fn choose_joints(
+    json: &Value,
+    nodes: &RigNodes,
+    tracks: &[Track],
+    file: &str,
+    messages: &mut Vec<String>,
+) -> Result<(Vec<usize>, Vec<Option<usize>>)> {
     let n = nodes.names.len();
     let mut is_joint = vec![false; n];
     for skin in json["skins"].as_array().into_iter().flatten() {
@@ -505,9 +511,8 @@ pub fn read_glb_animation(bytes: &[u8], file: &str, fps: f64, pick: Option<&str>
     };
     let top = (0..nj).find(|&k| parent[k].is_none()).expect("one root");
     let static_part = (0..nj).filter(|&k| !moving.iter().any(|&m| inside(k, m))).count();
-    let top_still = (0..frames).all(|f| {
-        (pos[f * nj + top] - pos[top]).length() <= POSITION_CHANNEL_TOL_M && rel[f * nj + top].dot(rel[top]).abs() >= 1.0 - 1e-12
-    });
+    let top_still = (0..frames)
+        .all(|f| (pos[f * nj + top] - pos[top]).length() <= POSITION_CHANNEL_TOL_M && rel[f * nj + top].dot(rel[top]).abs() >= 1.0 - 1e-12);
     let root = match moving.iter().copied().max_by_key(|&m| (size[m], std::cmp::Reverse(m))) {
         Some(m) if top_still && size[m] > static_part => m,
         _ => top,

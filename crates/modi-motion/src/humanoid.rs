@@ -212,10 +212,8 @@ fn read_name(name: &str) -> (Option<Side>, Option<Part>) {
         }
     }
     let has = |k: &str| core.contains(k);
-    const NEVER: [&str; 16] = [
-        "thumb", "index", "middle", "ring", "pinky", "little", "finger", "ik", "pole", "target", "twist", "helper",
-        "end", "nub", "roll", "eye",
-    ];
+    const NEVER: [&str; 16] =
+        ["thumb", "index", "middle", "ring", "pinky", "little", "finger", "ik", "pole", "target", "twist", "helper", "end", "nub", "roll", "eye"];
     if NEVER.iter().any(|k| has(k)) || core.is_empty() {
         return (side, None);
     }
@@ -293,13 +291,9 @@ pub fn classify(names: &[String], parents: &[i32]) -> Vec<Option<HumanBone>> {
     ];
     for (ci, (side, parts, bones)) in chains.iter().enumerate() {
         let generic = if ci < 2 { Part::Arm } else { Part::Leg };
-        let members: Vec<usize> = order
-            .iter()
-            .copied()
-            .filter(|&j| read[j].0 == Some(*side) && read[j].1.is_some_and(|p| parts.contains(&p) || p == generic))
-            .collect();
-        let explicit: Vec<Option<usize>> =
-            members.iter().map(|&j| parts.iter().position(|p| Some(*p) == read[j].1)).collect();
+        let members: Vec<usize> =
+            order.iter().copied().filter(|&j| read[j].0 == Some(*side) && read[j].1.is_some_and(|p| parts.contains(&p) || p == generic)).collect();
+        let explicit: Vec<Option<usize>> = members.iter().map(|&j| parts.iter().position(|p| Some(*p) == read[j].1)).collect();
         if explicit.iter().all(|e| e.is_none()) {
             // only generic names: the chain from its first joint (arms: shoulder only when there are four)
             let start = if ci < 2 && members.len() < 4 { 1 } else { 0 };
@@ -316,11 +310,11 @@ pub fn classify(names: &[String], parents: &[i32]) -> Vec<Option<HumanBone>> {
         let mut slot: Vec<Option<usize>> = vec![None; members.len()];
         let mut taken = [false; 4];
         for k in 0..members.len() {
-            if let Some(s) = explicit[k] {
-                if !taken[s] {
-                    slot[k] = Some(s);
-                    taken[s] = true;
-                }
+            if let Some(s) = explicit[k]
+                && !taken[s]
+            {
+                slot[k] = Some(s);
+                taken[s] = true;
             }
         }
         // generic runs take the free slots between their anchors: nearest the next anchor first (CMU's
@@ -342,8 +336,8 @@ pub fn classify(names: &[String], parents: &[i32]) -> Vec<Option<HumanBone>> {
                 }
                 None => {
                     let mut free = (lo..4).filter(|&s| !taken[s]);
-                    for i in k..run_end {
-                        slot[i] = free.next();
+                    for s in &mut slot[k..run_end] {
+                        *s = free.next();
                     }
                 }
             }
@@ -368,18 +362,14 @@ pub fn classify(names: &[String], parents: &[i32]) -> Vec<Option<HumanBone>> {
             .iter()
             .copied()
             .filter(|&j| roles[j].is_none() && !legs.is_empty() && legs.iter().all(|&l| is_ancestor(j, l)))
-            .filter(|&j| matches!(read[j].1, Some(Part::Torso) | None))
-            .last()
+            .rfind(|&j| matches!(read[j].1, Some(Part::Torso) | None))
     });
     if let Some(h) = hips {
         roles[h] = Some(Hips);
     }
     // torso chain: torso words above the hips, in order; 1 -> spine, 2 -> spine chest, 3+ -> spine chest .. upperChest
-    let torso: Vec<usize> = order
-        .iter()
-        .copied()
-        .filter(|&j| roles[j].is_none() && read[j].1 == Some(Part::Torso) && hips.is_none_or(|h| is_ancestor(h, j)))
-        .collect();
+    let torso: Vec<usize> =
+        order.iter().copied().filter(|&j| roles[j].is_none() && read[j].1 == Some(Part::Torso) && hips.is_none_or(|h| is_ancestor(h, j))).collect();
     match torso.len() {
         0 => {}
         1 => roles[torso[0]] = Some(Spine),
@@ -407,10 +397,10 @@ pub fn classify(names: &[String], parents: &[i32]) -> Vec<Option<HumanBone>> {
     // one joint per role: the first in hierarchy order keeps it
     let mut seen = std::collections::HashSet::new();
     for &j in &order {
-        if let Some(r) = roles[j] {
-            if !seen.insert(r) {
-                roles[j] = None;
-            }
+        if let Some(r) = roles[j]
+            && !seen.insert(r)
+        {
+            roles[j] = None;
         }
     }
     roles
@@ -439,14 +429,48 @@ mod tests {
         let sk = crate::skeleton::Skeleton::jasper();
         let r = roles_of(&sk.joint_names.iter().map(|s| s.as_str()).collect::<Vec<_>>(), &sk.parents);
         let want = [
-            "hips", "spine", "chest", "upperChest", "neck", "head", "leftShoulder", "leftUpperArm", "leftLowerArm",
-            "leftHand", "rightShoulder", "rightUpperArm", "rightLowerArm", "rightHand", "leftUpperLeg", "leftLowerLeg",
-            "leftFoot", "rightUpperLeg", "rightLowerLeg", "rightFoot",
+            "hips",
+            "spine",
+            "chest",
+            "upperChest",
+            "neck",
+            "head",
+            "leftShoulder",
+            "leftUpperArm",
+            "leftLowerArm",
+            "leftHand",
+            "rightShoulder",
+            "rightUpperArm",
+            "rightLowerArm",
+            "rightHand",
+            "leftUpperLeg",
+            "leftLowerLeg",
+            "leftFoot",
+            "rightUpperLeg",
+            "rightLowerLeg",
+            "rightFoot",
         ];
         assert_eq!(r, want.iter().map(|s| Some(*s)).collect::<Vec<_>>());
         let bandai = [
-            "Hips", "Spine", "Chest", "Neck", "Head", "Shoulder_L", "UpperArm_L", "LowerArm_L", "Hand_L", "Shoulder_R",
-            "UpperArm_R", "LowerArm_R", "Hand_R", "UpperLeg_L", "LowerLeg_L", "Foot_L", "UpperLeg_R", "LowerLeg_R", "Foot_R",
+            "Hips",
+            "Spine",
+            "Chest",
+            "Neck",
+            "Head",
+            "Shoulder_L",
+            "UpperArm_L",
+            "LowerArm_L",
+            "Hand_L",
+            "Shoulder_R",
+            "UpperArm_R",
+            "LowerArm_R",
+            "Hand_R",
+            "UpperLeg_L",
+            "LowerLeg_L",
+            "Foot_L",
+            "UpperLeg_R",
+            "LowerLeg_R",
+            "Foot_R",
         ];
         let parents = [-1, 0, 1, 2, 3, 2, 5, 6, 7, 2, 9, 10, 11, 0, 13, 14, 0, 16, 17];
         let r = roles_of(&bandai, &parents);
@@ -460,10 +484,25 @@ mod tests {
     fn generic_chains_and_unreal_names() {
         // CesiumMan-like: generic torso / leg / arm chains, no joint named hips or head
         let names = [
-            "Skeleton_torso_joint_1", "leg_joint_R_1", "leg_joint_R_2", "leg_joint_R_3", "leg_joint_R_5", "leg_joint_L_1",
-            "leg_joint_L_2", "leg_joint_L_3", "leg_joint_L_5", "Skeleton_torso_joint_2", "torso_joint_3",
-            "Skeleton_arm_joint_R", "Skeleton_arm_joint_R__2_", "Skeleton_arm_joint_R__3_", "Skeleton_arm_joint_L__4_",
-            "Skeleton_arm_joint_L__3_", "Skeleton_arm_joint_L__2_", "Skeleton_neck_joint_1", "Skeleton_neck_joint_2",
+            "Skeleton_torso_joint_1",
+            "leg_joint_R_1",
+            "leg_joint_R_2",
+            "leg_joint_R_3",
+            "leg_joint_R_5",
+            "leg_joint_L_1",
+            "leg_joint_L_2",
+            "leg_joint_L_3",
+            "leg_joint_L_5",
+            "Skeleton_torso_joint_2",
+            "torso_joint_3",
+            "Skeleton_arm_joint_R",
+            "Skeleton_arm_joint_R__2_",
+            "Skeleton_arm_joint_R__3_",
+            "Skeleton_arm_joint_L__4_",
+            "Skeleton_arm_joint_L__3_",
+            "Skeleton_arm_joint_L__2_",
+            "Skeleton_neck_joint_1",
+            "Skeleton_neck_joint_2",
         ];
         let parents = [-1, 0, 1, 2, 3, 0, 5, 6, 7, 0, 9, 10, 11, 12, 10, 14, 15, 10, 17];
         let r = roles_of(&names, &parents);
@@ -472,13 +511,68 @@ mod tests {
         assert_eq!(r[9..11], [Some("spine"), Some("chest")]);
         assert_eq!(r[14..17], [Some("leftUpperArm"), Some("leftLowerArm"), Some("leftHand")]);
         assert_eq!(r[17..19], [Some("neck"), Some("head")]);
-        let ue = ["root", "pelvis", "spine_01", "spine_02", "spine_03", "clavicle_l", "upperarm_l", "upperarm_twist_01_l", "lowerarm_l", "hand_l", "thigh_l", "calf_l", "foot_l", "ball_l", "ik_foot_l", "neck_01", "head"];
+        let ue = [
+            "root",
+            "pelvis",
+            "spine_01",
+            "spine_02",
+            "spine_03",
+            "clavicle_l",
+            "upperarm_l",
+            "upperarm_twist_01_l",
+            "lowerarm_l",
+            "hand_l",
+            "thigh_l",
+            "calf_l",
+            "foot_l",
+            "ball_l",
+            "ik_foot_l",
+            "neck_01",
+            "head",
+        ];
         let parents = [-1, 0, 1, 2, 3, 4, 5, 6, 6, 8, 1, 10, 11, 12, 0, 4, 15];
         let r = roles_of(&ue, &parents);
-        let want = [None, Some("hips"), Some("spine"), Some("chest"), Some("upperChest"), Some("leftShoulder"), Some("leftUpperArm"), None, Some("leftLowerArm"), Some("leftHand"), Some("leftUpperLeg"), Some("leftLowerLeg"), Some("leftFoot"), Some("leftToes"), None, Some("neck"), Some("head")];
+        let want = [
+            None,
+            Some("hips"),
+            Some("spine"),
+            Some("chest"),
+            Some("upperChest"),
+            Some("leftShoulder"),
+            Some("leftUpperArm"),
+            None,
+            Some("leftLowerArm"),
+            Some("leftHand"),
+            Some("leftUpperLeg"),
+            Some("leftLowerLeg"),
+            Some("leftFoot"),
+            Some("leftToes"),
+            None,
+            Some("neck"),
+            Some("head"),
+        ];
         assert_eq!(r, want);
         // CMU: LHipJoint is a hip bone (not the hips), LowerBack starts the spine, fingers are not mapped
-        let cmu = ["Hips", "LHipJoint", "LeftUpLeg", "LeftLeg", "LeftFoot", "LeftToeBase", "LowerBack", "Spine", "Spine1", "Neck", "Neck1", "Head", "LeftShoulder", "LeftArm", "LeftForeArm", "LeftHand", "LeftFingerBase", "LThumb"];
+        let cmu = [
+            "Hips",
+            "LHipJoint",
+            "LeftUpLeg",
+            "LeftLeg",
+            "LeftFoot",
+            "LeftToeBase",
+            "LowerBack",
+            "Spine",
+            "Spine1",
+            "Neck",
+            "Neck1",
+            "Head",
+            "LeftShoulder",
+            "LeftArm",
+            "LeftForeArm",
+            "LeftHand",
+            "LeftFingerBase",
+            "LThumb",
+        ];
         let parents = [-1, 0, 1, 2, 3, 4, 0, 6, 7, 8, 9, 10, 8, 12, 13, 14, 15, 15];
         let r = roles_of(&cmu, &parents);
         assert_eq!(r[1], None);
@@ -487,9 +581,47 @@ mod tests {
         assert_eq!(r[9..12], [Some("neck"), None, Some("head")]);
         assert_eq!(r[13..18], [Some("leftUpperArm"), Some("leftLowerArm"), Some("leftHand"), None, None]);
         // the other CMU naming (hip / knee / ankle, collar / shoulder / elbow / wrist)
-        let cmu2 = ["Hips", "LHipJoint", "LeftHip", "LeftKnee", "LeftAnkle", "LeftToe", "lowerback", "Chest", "Chest2", "lowerneck", "Neck", "Head", "LeftCollar", "LeftShoulder", "LeftElbow", "LeftWrist", "lhand", "LFingers"];
+        let cmu2 = [
+            "Hips",
+            "LHipJoint",
+            "LeftHip",
+            "LeftKnee",
+            "LeftAnkle",
+            "LeftToe",
+            "lowerback",
+            "Chest",
+            "Chest2",
+            "lowerneck",
+            "Neck",
+            "Head",
+            "LeftCollar",
+            "LeftShoulder",
+            "LeftElbow",
+            "LeftWrist",
+            "lhand",
+            "LFingers",
+        ];
         let r = roles_of(&cmu2, &parents);
-        let want = [Some("hips"), None, Some("leftUpperLeg"), Some("leftLowerLeg"), Some("leftFoot"), Some("leftToes"), Some("spine"), Some("chest"), Some("upperChest"), Some("neck"), None, Some("head"), Some("leftShoulder"), Some("leftUpperArm"), Some("leftLowerArm"), Some("leftHand"), None, None];
+        let want = [
+            Some("hips"),
+            None,
+            Some("leftUpperLeg"),
+            Some("leftLowerLeg"),
+            Some("leftFoot"),
+            Some("leftToes"),
+            Some("spine"),
+            Some("chest"),
+            Some("upperChest"),
+            Some("neck"),
+            None,
+            Some("head"),
+            Some("leftShoulder"),
+            Some("leftUpperArm"),
+            Some("leftLowerArm"),
+            Some("leftHand"),
+            None,
+            None,
+        ];
         assert_eq!(r, want);
         // RobotExpressive: IK feet parented to the root, above their legs in the hierarchy
         let robot = ["Bone", "Foot.L", "Body", "Hips", "UpperLeg.L", "LowerLeg.L"];

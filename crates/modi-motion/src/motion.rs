@@ -12,7 +12,7 @@
 //! Edge semantics: rotation `0` is the root's world rotation; rotation `i > 0` is the local rotation of joint
 //! `parent(i)` as applied to the bone towards joint `i` (identity for bones hanging under the root in the data).
 
-use crate::error::{shape, MotionError, Result};
+use crate::error::{MotionError, Result, shape};
 use crate::skeleton::{EntityLayout, Skeleton};
 use glam::{Quat, Vec3};
 
@@ -214,7 +214,8 @@ impl MotionCodec {
                 format!("{} floats", tensor.len()),
             ));
         }
-        let empty = || Motion { frames: 0, joints: 0, rotations: Vec::new(), root_positions: Vec::new(), contacts: Vec::new(), quat_norms: Vec::new() };
+        let empty =
+            || Motion { frames: 0, joints: 0, rotations: Vec::new(), root_positions: Vec::new(), contacts: Vec::new(), quat_norms: Vec::new() };
         out.truncate(batch);
         out.resize_with(batch, empty);
         let results = crate::par::par_for_each_mut(out, |b, m| self.decode_one(tensor, b, frames, m));
@@ -238,8 +239,7 @@ impl MotionCodec {
             let (w, x, y, z) = (row(0, j), row(1, j), row(2, j), row(3, j));
             let (sd, mu) = (self.std[j], self.mean[j]);
             for t in 0..frames {
-                let (qw, qx, qy, qz) =
-                    (w[t] * sd[0] + mu[0], x[t] * sd[1] + mu[1], y[t] * sd[2] + mu[2], z[t] * sd[3] + mu[3]);
+                let (qw, qx, qy, qz) = (w[t] * sd[0] + mu[0], x[t] * sd[1] + mu[1], y[t] * sd[2] + mu[2], z[t] * sd[3] + mu[3]);
                 let n = (qw * qw + qx * qx + qy * qy + qz * qz).sqrt();
                 // false for NaN too
                 bad |= !(1e-12..f32::INFINITY).contains(&n);
@@ -276,9 +276,7 @@ impl MotionCodec {
             }
             if let Some(i) = m.quat_norms.iter().position(|n| !(*n >= 1e-12 && n.is_finite())) {
                 let (t, j, n) = (i / e, i % e, m.quat_norms[i]);
-                return Err(MotionError::Invalid(format!(
-                    "motion {b}: quaternion of entity {j} at frame {t} has norm {n}: cannot normalise"
-                )));
+                return Err(MotionError::Invalid(format!("motion {b}: quaternion of entity {j} at frame {t} has norm {n}: cannot normalise")));
             }
             m.check_finite().map_err(|err| MotionError::Invalid(format!("motion {b}: {err}")))?;
         }

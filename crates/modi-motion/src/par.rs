@@ -14,9 +14,7 @@ pub(crate) fn par_for_each_mut<T: Send, R: Send>(items: &mut [T], f: impl Fn(usi
         let handles: Vec<_> = items
             .chunks_mut(chunk)
             .enumerate()
-            .map(|(k, part)| {
-                s.spawn(move || part.iter_mut().enumerate().map(|(i, x)| f(k * chunk + i, x)).collect::<Vec<R>>())
-            })
+            .map(|(k, part)| s.spawn(move || part.iter_mut().enumerate().map(|(i, x)| f(k * chunk + i, x)).collect::<Vec<R>>()))
             .collect();
         handles.into_iter().flat_map(|h| h.join().expect("worker thread panicked")).collect()
     })

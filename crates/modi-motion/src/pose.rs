@@ -117,7 +117,13 @@ pub fn t_pose_corrections(parents: &[i32], roles: &[Option<HumanBone>], bones: &
         for &c in &children[j] {
             let (Some(r), Some(u)) = (roles[c], bones[c].try_normalize()) else { continue };
             let t = target(r);
-            let axis = if t.y != 0.0 { 0 } else if t.x != 0.0 { 1 } else { 2 };
+            let axis = if t.y != 0.0 {
+                0
+            } else if t.x != 0.0 {
+                1
+            } else {
+                2
+            };
             let sign = t.x + t.y + t.z;
             groups[axis].0 += u * sign;
             groups[axis].1 += t * sign;
@@ -130,11 +136,10 @@ pub fn t_pose_corrections(parents: &[i32], roles: &[Option<HumanBone>], bones: &
                 let (s, t) = (groups[*g].0.normalize(), groups[*g].1.normalize());
                 (Quat::from_rotation_arc((up * s).normalize(), t) * up).normalize()
             }
-            [a, b, ..] => triad(groups[*a].0, groups[*b].0, groups[*a].1.normalize(), groups[*b].1.normalize())
-                .unwrap_or_else(|| {
-                    let (s, t) = (groups[*a].0.normalize(), groups[*a].1.normalize());
-                    (Quat::from_rotation_arc((up * s).normalize(), t) * up).normalize()
-                }),
+            [a, b, ..] => triad(groups[*a].0, groups[*b].0, groups[*a].1.normalize(), groups[*b].1.normalize()).unwrap_or_else(|| {
+                let (s, t) = (groups[*a].0.normalize(), groups[*a].1.normalize());
+                (Quat::from_rotation_arc((up * s).normalize(), t) * up).normalize()
+            }),
         };
     }
     out
@@ -160,8 +165,8 @@ pub fn rebind_skeleton(skeleton: &Skeleton, rest: &[Quat]) -> Skeleton {
     let rw = edge_rest(skeleton, rest);
     let mut s = skeleton.clone();
     s.offsets_m[0] = Vec3::ZERO;
-    for i in 1..s.len() {
-        s.offsets_m[i] = rw[i] * skeleton.offsets_m[i];
+    for (i, r) in rw.iter().enumerate().skip(1) {
+        s.offsets_m[i] = *r * skeleton.offsets_m[i];
     }
     let p = s.rest_positions();
     let feet: Vec<usize> = if s.foot_joints.is_empty() { (0..s.len()).collect() } else { s.foot_joints.clone() };

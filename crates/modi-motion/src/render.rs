@@ -17,7 +17,9 @@ use std::path::Path;
 pub enum Projection {
     Orthographic,
     /// Vertical field of view in degrees.
-    Perspective { fov_y_deg: f32 },
+    Perspective {
+        fov_y_deg: f32,
+    },
 }
 
 /// Options of [`render_contact_sheet`].
@@ -71,22 +73,17 @@ pub fn render_contact_sheet(skeleton: &Skeleton, motion: &Motion, opts: &RenderO
         return Err(MotionError::Invalid("render: line width, azimuth and elevation must be finite (width > 0)".into()));
     }
     if let Projection::Perspective { fov_y_deg } = opts.projection
-        && !(fov_y_deg > 1.0 && fov_y_deg < 170.0) {
-            return Err(MotionError::Invalid(format!("render: fov_y_deg must be in (1, 170), found {fov_y_deg}")));
-        }
+        && !(fov_y_deg > 1.0 && fov_y_deg < 170.0)
+    {
+        return Err(MotionError::Invalid(format!("render: fov_y_deg must be in (1, 170), found {fov_y_deg}")));
+    }
     let pos = fk_positions(skeleton, motion)?;
     let (n, tn) = (skeleton.len(), motion.frames);
     let panels = opts.panels.min(tn);
     let cols = opts.columns.min(panels);
     let rows = panels.div_ceil(cols);
-    let frames: Vec<usize> =
-        (0..panels).map(|k| if panels == 1 { 0 } else { (k * (tn - 1) + (panels - 1) / 2) / (panels - 1) }).collect();
-    let ground = skeleton
-        .foot_joints
-        .iter()
-        .flat_map(|&j| (0..tn).map(move |t| t * n + j))
-        .map(|i| pos[i].y)
-        .fold(f32::INFINITY, f32::min);
+    let frames: Vec<usize> = (0..panels).map(|k| if panels == 1 { 0 } else { (k * (tn - 1) + (panels - 1) / 2) / (panels - 1) }).collect();
+    let ground = skeleton.foot_joints.iter().flat_map(|&j| (0..tn).map(move |t| t * n + j)).map(|i| pos[i].y).fold(f32::INFINITY, f32::min);
     let ground = if ground.is_finite() { ground } else { pos.iter().map(|p| p.y).fold(f32::INFINITY, f32::min) };
     // camera basis
     let (az, el) = (opts.azimuth_deg.to_radians(), opts.elevation_deg.to_radians());

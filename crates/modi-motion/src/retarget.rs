@@ -137,9 +137,7 @@ pub(crate) fn parse_glb(bytes: &[u8], file: &str) -> Result<Glb> {
         let (len, kind) = (u32_at(o).unwrap_or(0) as usize, u32_at(o + 4).unwrap_or(0));
         let body = bytes.get(o + 8..o + 8 + len).ok_or_else(|| bad(file, format!("chunk at byte {o} of {len} bytes runs past the end")))?;
         match kind {
-            0x4E4F_534A if json.is_none() => {
-                json = Some(serde_json::from_slice::<Value>(body).map_err(|e| bad(file, format!("JSON chunk: {e}")))?)
-            }
+            0x4E4F_534A if json.is_none() => json = Some(serde_json::from_slice::<Value>(body).map_err(|e| bad(file, format!("JSON chunk: {e}")))?),
             0x004E_4942 if bin.is_none() => bin = Some(body.to_vec()),
             _ => {}
         }
@@ -384,19 +382,16 @@ impl Retargeter {
         // pairs: roles, then the explicit map
         let mut partner: Vec<Option<(usize, Option<HumanBone>)>> = vec![None; joints.len()];
         for k in 0..joints.len() {
-            if let Some(r) = rig_roles[k] {
-                if let Some(s) = src_roles.iter().position(|x| *x == Some(r)) {
-                    partner[k] = Some((s, Some(r)));
-                }
+            if let Some(r) = rig_roles[k]
+                && let Some(s) = src_roles.iter().position(|x| *x == Some(r))
+            {
+                partner[k] = Some((s, Some(r)));
             }
         }
         // torso chains of different lengths are matched by their ends: the rig's top torso joint (which carries the
         // neck and arms) follows the motion's top one, the rest by proportional position
         let torso = |roles: &[Option<HumanBone>]| -> Vec<usize> {
-            [HumanBone::Spine, HumanBone::Chest, HumanBone::UpperChest]
-                .iter()
-                .filter_map(|r| roles.iter().position(|x| x == &Some(*r)))
-                .collect()
+            [HumanBone::Spine, HumanBone::Chest, HumanBone::UpperChest].iter().filter_map(|r| roles.iter().position(|x| x == &Some(*r))).collect()
         };
         let (rt, st) = (torso(&rig_roles), torso(&src_roles));
         if !rt.is_empty() && !st.is_empty() && rt.len() != st.len() {
@@ -408,18 +403,20 @@ impl Retargeter {
         let mut keys: Vec<&String> = opts.map.keys().collect();
         keys.sort();
         for rig_name in keys {
-            let k = joint_names.iter().position(|x| x == rig_name).ok_or_else(|| {
-                bad(file, format!("map: rig joint {rig_name:?} is not a joint of this rig (joints: {})", joint_names.join(", ")))
-            })?;
+            let k = joint_names
+                .iter()
+                .position(|x| x == rig_name)
+                .ok_or_else(|| bad(file, format!("map: rig joint {rig_name:?} is not a joint of this rig (joints: {})", joint_names.join(", "))))?;
             partner[k] = match &opts.map[rig_name] {
                 None => None,
                 Some(v) => {
                     if let Some(s) = src.joint_index(v) {
                         Some((s, None))
                     } else if let Some(r) = HumanBone::from_name(v) {
-                        let s = src_roles.iter().position(|x| *x == Some(r)).ok_or_else(|| {
-                            MotionError::Invalid(format!("map: {rig_name:?} -> role {v:?}, but no motion joint has that role"))
-                        })?;
+                        let s = src_roles
+                            .iter()
+                            .position(|x| *x == Some(r))
+                            .ok_or_else(|| MotionError::Invalid(format!("map: {rig_name:?} -> role {v:?}, but no motion joint has that role")))?;
                         Some((s, Some(r)))
                     } else {
                         return Err(MotionError::Invalid(format!(
@@ -487,7 +484,6 @@ impl Retargeter {
         let feet_k: Vec<usize> = (0..joints.len()).filter(|&k| rig_roles[k].is_some_and(|r| r.is_foot()) && partner[k].is_some()).collect();
         let ground_k: Vec<usize> = if feet_k.is_empty() { (0..joints.len()).collect() } else { feet_k.clone() };
         let rest_floor = ground_k.iter().map(|&k| rest_pos[k].y).fold(f32::INFINITY, f32::min);
-
 
         let ee_k: Vec<usize> = (0..joints.len())
             .filter(|&k| {
@@ -587,10 +583,8 @@ impl Retargeter {
             let lift = if pass == 0 {
                 0.0
             } else {
-                let low = (0..frames)
-                    .flat_map(|t| self.ground_k.iter().map(move |&k| (t, k)))
-                    .map(|(t, k)| rig_pos[t][k].y)
-                    .fold(f32::INFINITY, f32::min);
+                let low =
+                    (0..frames).flat_map(|t| self.ground_k.iter().map(move |&k| (t, k))).map(|(t, k)| rig_pos[t][k].y).fold(f32::INFINITY, f32::min);
                 self.rest_floor - low
             };
             rot.iter_mut().for_each(Vec::clear);
@@ -601,14 +595,14 @@ impl Retargeter {
                 let hips_world = spos[t * e + hips_s] * scale + Vec3::Y * lift;
                 for &i in &nodes.order {
                     let pw = nodes.parent[i].map(|p| w[p]).unwrap_or(Mat4::IDENTITY);
-                    if let Some(&k) = slot.get(&i) {
-                        if let Some((s, _)) = partner[k] {
-                            let g = (d(t, s) * self.t_frame[k]).normalize();
-                            lr[i] = (world_rotation(&pw).inverse() * g).normalize();
-                            if self.translated[k] {
-                                let target = hips_world + (spos[t * e + s] - spos[t * e + hips_s]) * scale;
-                                lt[i] = pw.inverse().transform_point3(target);
-                            }
+                    if let Some(&k) = slot.get(&i)
+                        && let Some((s, _)) = partner[k]
+                    {
+                        let g = (d(t, s) * self.t_frame[k]).normalize();
+                        lr[i] = (world_rotation(&pw).inverse() * g).normalize();
+                        if self.translated[k] {
+                            let target = hips_world + (spos[t * e + s] - spos[t * e + hips_s]) * scale;
+                            lt[i] = pw.inverse().transform_point3(target);
                         }
                     }
                     w[i] = pw * Mat4::from_scale_rotation_translation(nodes.s[i], lr[i], lt[i]);
@@ -671,8 +665,7 @@ impl Retargeter {
             views: json["bufferViews"].as_array().cloned().unwrap_or_default(),
             accessors: json["accessors"].as_array().cloned().unwrap_or_default(),
         };
-        let mut animations =
-            if self.drop_existing_animations { Vec::new() } else { json["animations"].as_array().cloned().unwrap_or_default() };
+        let mut animations = if self.drop_existing_animations { Vec::new() } else { json["animations"].as_array().cloned().unwrap_or_default() };
         let (mut ee_sum, mut ee_max, mut ee_count) = (0.0f64, 0.0f32, 0usize);
         let (mut slide_src, mut slide_dst, mut slide_count) = (0.0f64, 0.0f64, 0usize);
         let mut names_written = Vec::new();

@@ -116,13 +116,7 @@ impl Rig {
                 RotSource::Edge(ch[0])
             };
             let translation = skeleton.offsets_m[j];
-            let idx = rig.push(RigNode {
-                name: joint_names[j].clone(),
-                parent: parent_node,
-                translation,
-                rot,
-                children: Vec::new(),
-            });
+            let idx = rig.push(RigNode { name: joint_names[j].clone(), parent: parent_node, translation, rot, children: Vec::new() });
             rig.joint_node[j] = idx;
             let mut next = Vec::new();
             for &c in ch {

@@ -46,9 +46,26 @@ impl EntityLayout {
 
 /// The 20 joints of the official MoDi Mixamo ("Jasper") skeleton, spec §1.3, in entity order.
 pub const JASPER_JOINTS: [&str; 20] = [
-    "Hips", "Spine", "Spine1", "Spine2", "Neck", "Head", "LeftShoulder", "LeftArm", "LeftForeArm", "LeftHand",
-    "RightShoulder", "RightArm", "RightForeArm", "RightHand", "LeftUpLeg", "LeftLeg", "LeftFoot", "RightUpLeg",
-    "RightLeg", "RightFoot",
+    "Hips",
+    "Spine",
+    "Spine1",
+    "Spine2",
+    "Neck",
+    "Head",
+    "LeftShoulder",
+    "LeftArm",
+    "LeftForeArm",
+    "LeftHand",
+    "RightShoulder",
+    "RightArm",
+    "RightForeArm",
+    "RightHand",
+    "LeftUpLeg",
+    "LeftLeg",
+    "LeftFoot",
+    "RightUpLeg",
+    "RightLeg",
+    "RightFoot",
 ];
 /// Parents of [`JASPER_JOINTS`].
 pub const JASPER_PARENTS: [i32; 20] = [-1, 0, 1, 2, 3, 4, 3, 6, 7, 8, 3, 10, 11, 12, 0, 14, 15, 0, 17, 18];
@@ -79,13 +96,7 @@ pub const JASPER_OFFSETS_CM: [[f32; 3]; 20] = [
 
 impl Skeleton {
     /// Build and validate a skeleton.
-    pub fn new(
-        joint_names: Vec<String>,
-        parents: Vec<i32>,
-        offsets_m: Vec<Vec3>,
-        fps: f32,
-        foot_joints: Vec<usize>,
-    ) -> Result<Self> {
+    pub fn new(joint_names: Vec<String>, parents: Vec<i32>, offsets_m: Vec<Vec3>, fps: f32, foot_joints: Vec<usize>) -> Result<Self> {
         let s = Skeleton { joint_names, parents, offsets_m, fps, foot_joints };
         s.validate()?;
         Ok(s)

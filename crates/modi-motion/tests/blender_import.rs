@@ -82,7 +82,10 @@ fn blender_imports_bvh_and_gltf() {
             let traj: Vec<[f32; 3]> = (0..clip.frames).map(|t| clip.joint_positions[t * k + j].to_array()).collect();
             map.insert(name.clone(), json!(traj));
         }
-        spec["files"].as_array_mut().unwrap().push(json!({"path": p("cesium_retargeted.glb"), "kind": "gltf", "scale": 1.0, "fps": 30.0, "positions": map}));
+        spec["files"]
+            .as_array_mut()
+            .unwrap()
+            .push(json!({"path": p("cesium_retargeted.glb"), "kind": "gltf", "scale": 1.0, "fps": 30.0, "positions": map}));
     } else {
         assert!(std::env::var_os("CI").is_none(), "CI needs MODI_DATA_DIR for the retargeted-rig Blender check");
         eprintln!("\n!!!!!!!! SKIPPING the retargeted CesiumMan in Blender: MODI_DATA_DIR not set !!!!!!!!\n");
@@ -90,19 +93,19 @@ fn blender_imports_bvh_and_gltf() {
     let spec_path = dir.path().join("expected.json");
     std::fs::write(&spec_path, serde_json::to_vec(&spec).unwrap()).unwrap();
     let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/blender/check_import.py");
-    let out = Command::new("blender")
-        .args(["-b", "--factory-startup", "--python"])
-        .arg(&script)
-        .arg("--")
-        .arg(&spec_path)
-        .output()
-        .unwrap();
+    let out = Command::new("blender").args(["-b", "--factory-startup", "--python"]).arg(&script).arg("--").arg(&spec_path).output().unwrap();
     let text = String::from_utf8_lossy(&out.stdout);
     let results: Vec<serde_json::Value> =
         text.lines().filter_map(|l| l.strip_prefix("MODI_RESULT ")).map(|l| serde_json::from_str(l).unwrap()).collect();
     assert_eq!(results.len(), spec["files"].as_array().unwrap().len(), "blender output:\n{text}\n{}", String::from_utf8_lossy(&out.stderr));
     for r in &results {
-        println!("Blender import {}: max error {:.2e} m over {} joints (missing {})", r["path"], r["max_err_m"].as_f64().unwrap_or(f64::NAN), r["joints"], r["missing"]);
+        println!(
+            "Blender import {}: max error {:.2e} m over {} joints (missing {})",
+            r["path"],
+            r["max_err_m"].as_f64().unwrap_or(f64::NAN),
+            r["joints"],
+            r["missing"]
+        );
         assert!(r["missing"].as_array().unwrap().is_empty(), "{r}");
         assert!(r["max_err_m"].as_f64().unwrap() <= 1e-4, "{r}");
         if r["rest_joints"].as_u64().unwrap_or(0) > 0 {

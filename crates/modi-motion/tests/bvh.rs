@@ -45,9 +45,27 @@ fn official_layout_round_trip() {
     assert_eq!(
         joints,
         [
-            "Hips", "Hips_Spine", "Spine", "Spine1", "Spine2", "Spine2_Neck", "Neck", "Spine2_LeftShoulder",
-            "LeftShoulder", "LeftArm", "LeftForeArm", "Spine2_RightShoulder", "RightShoulder", "RightArm",
-            "RightForeArm", "Hips_LeftUpLeg", "LeftUpLeg", "LeftLeg", "Hips_RightUpLeg", "RightUpLeg", "RightLeg"
+            "Hips",
+            "Hips_Spine",
+            "Spine",
+            "Spine1",
+            "Spine2",
+            "Spine2_Neck",
+            "Neck",
+            "Spine2_LeftShoulder",
+            "LeftShoulder",
+            "LeftArm",
+            "LeftForeArm",
+            "Spine2_RightShoulder",
+            "RightShoulder",
+            "RightArm",
+            "RightForeArm",
+            "Hips_LeftUpLeg",
+            "LeftUpLeg",
+            "LeftLeg",
+            "Hips_RightUpLeg",
+            "RightUpLeg",
+            "RightLeg"
         ]
     );
     let ends: Vec<&str> = bvh.joints.iter().filter(|j| j.end_site).map(|j| j.name.as_str()).collect();
@@ -97,7 +115,8 @@ fn generic_layout_round_trip_with_dummies_and_units() {
         }
     }
     // FirstChild is lossy when children differ: the round trip must NOT be exact (the test can fail)
-    let opts = BvhWriteOptions { layout: BvhLayout::Generic, unit_m: 0.01, branch_mode: BranchMode::FirstChild, rest: RestPose::Raw, ground: Ground::Raw };
+    let opts =
+        BvhWriteOptions { layout: BvhLayout::Generic, unit_m: 0.01, branch_mode: BranchMode::FirstChild, rest: RestPose::Raw, ground: Ground::Raw };
     let text = bvh_string(&s, &m, &opts).unwrap();
     let (s2, m2) = reimport(&text, &s, BvhUnit::Centimetres);
     let e = max_dist(&fk_positions(&s, &m).unwrap(), &fk_positions(&s2, &m2).unwrap());
@@ -194,8 +213,20 @@ fn variant(joints: &[VJoint], frames: usize, crlf: bool, indent: &str, seed: u64
 fn variant_joints(dummy_chans: &'static [&'static str]) -> Vec<VJoint> {
     let v = |x: f64, y: f64, z: f64| DVec3::new(x, y, z);
     vec![
-        VJoint { name: "root", parent: None, offset: v(0., 0., 0.), chans: &["Xposition", "Yposition", "Zposition", "Yrotation", "Xrotation", "Zrotation"], end_site: false },
-        VJoint { name: "a", parent: Some(0), offset: v(0., 20., 0.), chans: &["Zrotation", "Xrotation", "Yrotation", "Xposition", "Yposition", "Zposition"], end_site: false },
+        VJoint {
+            name: "root",
+            parent: None,
+            offset: v(0., 0., 0.),
+            chans: &["Xposition", "Yposition", "Zposition", "Yrotation", "Xrotation", "Zrotation"],
+            end_site: false,
+        },
+        VJoint {
+            name: "a",
+            parent: Some(0),
+            offset: v(0., 20., 0.),
+            chans: &["Zrotation", "Xrotation", "Yrotation", "Xposition", "Yposition", "Zposition"],
+            end_site: false,
+        },
         VJoint { name: "b", parent: Some(1), offset: v(5., 25., -2.), chans: &["Xrotation", "Yrotation", "Zrotation"], end_site: false },
         VJoint { name: "z", parent: Some(2), offset: v(0., 0., 0.), chans: dummy_chans, end_site: false },
         VJoint { name: "c", parent: Some(3), offset: v(20., 10., 0.), chans: &["Yrotation", "Zrotation", "Xrotation"], end_site: true },
@@ -208,10 +239,7 @@ fn variant_joints(dummy_chans: &'static [&'static str]) -> Vec<VJoint> {
 #[test]
 fn parser_variants_match_hand_fk() {
     // (CRLF, tab indent, zero-channel dummy) and (LF, space indent, 3-channel zero-offset dummy dropped on import)
-    for (crlf, indent, dummy, drop) in [
-        (true, "\t", &[][..], false),
-        (false, "  ", &["Zrotation", "Xrotation", "Yrotation"][..], true),
-    ] {
+    for (crlf, indent, dummy, drop) in [(true, "\t", &[][..], false), (false, "  ", &["Zrotation", "Xrotation", "Yrotation"][..], true)] {
         let js = variant_joints(dummy);
         let (text, oracle) = variant(&js, 12, crlf, indent, 99);
         let bvh = Bvh::parse(&text, "variant.bvh").unwrap();
@@ -331,7 +359,17 @@ fn malformed_bvh_errors_name_file_and_line() {
         assert!(e.contains(path) && e.contains(what), "{e}");
     }
     // End Sites can be selected by their generated name
-    let (s, _) = bvh_to_motion(&bvh, &BvhImportOptions { joints: Some(vec!["r".into(), "a".into(), "a_end".into()]), feet: vec!["a_end".into()], unit: BvhUnit::Metres, up: BvhUp::Y, fps: None }).unwrap();
+    let (s, _) = bvh_to_motion(
+        &bvh,
+        &BvhImportOptions {
+            joints: Some(vec!["r".into(), "a".into(), "a_end".into()]),
+            feet: vec!["a_end".into()],
+            unit: BvhUnit::Metres,
+            up: BvhUp::Y,
+            fps: None,
+        },
+    )
+    .unwrap();
     assert_eq!(s.joint_names, ["r", "a", "a_end"]);
     assert!((s.fps - 2.0).abs() < 1e-6);
 }
@@ -413,16 +451,13 @@ fn fixtures_parse_convert_and_export() {
     // the official MoDi file: map onto the 20 Jasper joints explicitly (dummies dropped, End Sites Head / hands /
     // feet kept); the report lists the 6 dummies, loses nothing and moves nothing
     let bvh = Bvh::read(&fx.join("modi_generated_mixamo_30441.bvh")).unwrap();
-    let opts = BvhImportOptions {
-        unit: BvhUnit::Centimetres,
-        feet: vec!["LeftFoot".into(), "RightFoot".into()],
-        fps: Some(30.0),
-        ..Default::default()
-    };
+    let opts =
+        BvhImportOptions { unit: BvhUnit::Centimetres, feet: vec!["LeftFoot".into(), "RightFoot".into()], fps: Some(30.0), ..Default::default() };
     let jasper: Vec<String> = JASPER_JOINTS.iter().map(|s| s.to_string()).collect();
     let (s, m, rep) = select_joints(&bvh, &jasper, &opts).unwrap();
     assert!(s.is_jasper());
-    let dummies: Vec<String> = bvh.joints.iter().filter(|j| !j.end_site && !JASPER_JOINTS.contains(&j.name.as_str())).map(|j| j.name.clone()).collect();
+    let dummies: Vec<String> =
+        bvh.joints.iter().filter(|j| !j.end_site && !JASPER_JOINTS.contains(&j.name.as_str())).map(|j| j.name.clone()).collect();
     assert_eq!(dummies.len(), 6);
     assert_eq!(rep.dropped, dummies);
     assert!(rep.lost.is_empty() && rep.is_lossless(), "{rep:?}");
@@ -464,10 +499,7 @@ fn fixtures_parse_convert_and_export() {
 fn written_bvh_matches_the_python_reader() {
     let ci = std::env::var_os("CI").is_some();
     let root = repo_root();
-    let probe = std::process::Command::new("python3")
-        .args(["-c", "import numpy, modi_py.bvh"])
-        .env("PYTHONPATH", root.join("python"))
-        .output();
+    let probe = std::process::Command::new("python3").args(["-c", "import numpy, modi_py.bvh"]).env("PYTHONPATH", root.join("python")).output();
     if !probe.as_ref().map(|o| o.status.success()).unwrap_or(false) {
         if ci {
             panic!("python3 with numpy and python/modi_py is required in CI: {probe:?}");
@@ -923,7 +955,8 @@ fn z_up_files_stand_up_exactly() {
     let s = Skeleton::jasper();
     let m = random_motion(&s, 12, 99);
     let a = glam::Quat::from_rotation_x(FRAC_PI_2);
-    let sz = Skeleton::new(s.joint_names.clone(), s.parents.clone(), s.offsets_m.iter().map(|o| a * *o).collect(), s.fps, s.foot_joints.clone()).unwrap();
+    let sz =
+        Skeleton::new(s.joint_names.clone(), s.parents.clone(), s.offsets_m.iter().map(|o| a * *o).collect(), s.fps, s.foot_joints.clone()).unwrap();
     let mz = modi_motion::Motion::new(
         m.rotations.iter().map(|q| (a * *q * a.inverse()).normalize()).collect(),
         m.root_positions.iter().map(|p| a * *p).collect(),

@@ -43,13 +43,8 @@ fn two_bone_chain_known_answers() {
     // p1 = Rx90 (0,1,0) = (0,0,1); R2 = Rx90 Ry90; Ry90 (1,0,0) = (0,0,-1); Rx90 (0,0,-1) = (0,1,0); p2 = (0,1,1).
     let mut s2 = s.clone();
     s2.offsets_m[2] = Vec3::X;
-    let m2 = Motion::new(
-        vec![Quat::IDENTITY, Quat::from_rotation_x(FRAC_PI_2), Quat::from_rotation_y(FRAC_PI_2)],
-        vec![Vec3::ZERO],
-        vec![],
-        1,
-    )
-    .unwrap();
+    let m2 =
+        Motion::new(vec![Quat::IDENTITY, Quat::from_rotation_x(FRAC_PI_2), Quat::from_rotation_y(FRAC_PI_2)], vec![Vec3::ZERO], vec![], 1).unwrap();
     let p = fk_positions(&s2, &m2).unwrap();
     close(p[1], Vec3::new(0.0, 0.0, 1.0), 1e-6);
     close(p[2], Vec3::new(0.0, 1.0, 1.0), 1e-6);

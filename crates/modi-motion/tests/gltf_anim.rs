@@ -11,7 +11,7 @@ mod common;
 use common::*;
 use glam::{DMat4, DQuat, DVec3};
 use modi_motion::gltf_anim::read_glb_animation;
-use modi_motion::{Clip, Ground, GltfFormat, GltfOptions, RestPose, fk_positions, gltf_bytes, pose::to_world};
+use modi_motion::{Clip, GltfFormat, GltfOptions, Ground, RestPose, fk_positions, gltf_bytes, pose::to_world};
 use serde_json::{Value, json};
 
 /// A .glb from a JSON document and a BIN chunk.
@@ -95,7 +95,12 @@ fn hand_built(anim: bool) -> Vec<u8> {
     let hip_t = push_f32(&mut bin, &[0.0, 100.0, 0.0, 10.0, 100.0, 0.0], "VEC3", 2);
     let hip_r = push_f32(&mut bin, &[0.0, 0.0, 0.0, 1.0, 0.0, h, 0.0, h], "VEC4", 2);
     // cubic: (in-tangent, value, out-tangent) per key, zero tangents
-    let knee_r = push_f32(&mut bin, &[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, h, 0.0, 0.0, h, 0.0, 0.0, 0.0, 0.0], "VEC4", 6);
+    let knee_r = push_f32(
+        &mut bin,
+        &[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, h, 0.0, 0.0, h, 0.0, 0.0, 0.0, 0.0],
+        "VEC4",
+        6,
+    );
     let weights = push_f32(&mut bin, &[0.0, 1.0], "SCALAR", 2);
     // foot rotation as normalised shorts: identity, then +90° about Z
     let off = bin.len();
@@ -159,7 +164,8 @@ fn every_sampler_kind_matches_hand_composed_positions() {
         let hip_r = if t >= 0.5 { DQuat::from_rotation_y(deg(90.0)) } else { DQuat::IDENTITY };
         // Hermite with zero tangents: h00 · identity + h01 · q90, normalised
         let h01 = -2.0 * t * t * t + 3.0 * t * t;
-        let knee_r = if t == 0.0 { DQuat::IDENTITY } else { DQuat::from_rotation_x(2.0 * (h01 * deg(45.0).sin()).atan2((1.0 - h01) + h01 * deg(45.0).cos())) };
+        let knee_r =
+            if t == 0.0 { DQuat::IDENTITY } else { DQuat::from_rotation_x(2.0 * (h01 * deg(45.0).sin()).atan2((1.0 - h01) + h01 * deg(45.0).cos())) };
         let foot_r = DQuat::from_rotation_z(deg(90.0 * t));
         let hip = arm * DMat4::from_rotation_translation(hip_r, hip_t);
         let knee = hip * DMat4::from_rotation_translation(knee_r, DVec3::new(0.0, -50.0, 0.0));
@@ -249,7 +255,13 @@ fn real_characters_read_as_three_js_plays_them() {
                 }
                 compared += 1;
             }
-            table.push(format!("{rig} {:?}: {} joints, {frames} frames, worst {:.2e} m ({:.1e} of its height)", anim.name, anim.nodes.len(), worst, worst / height));
+            table.push(format!(
+                "{rig} {:?}: {} joints, {frames} frames, worst {:.2e} m ({:.1e} of its height)",
+                anim.name,
+                anim.nodes.len(),
+                worst,
+                worst / height
+            ));
             assert!(worst < 1e-4 * height.max(0.1), "{rig} {}: joints off what three.js plays by {worst} m", anim.name);
         }
     }

@@ -14,7 +14,7 @@ use glam::{Quat, Vec3};
 use modi_motion::humanoid::{HumanBone, classify};
 use modi_motion::pose::{ground_offset, to_world};
 use modi_motion::retarget::{RetargetOptions, retarget_glb};
-use modi_motion::{Clip, Ground, GltfFormat, GltfOptions, Motion, RestPose, Skeleton, fk_positions, gltf_bytes};
+use modi_motion::{Clip, GltfFormat, GltfOptions, Ground, Motion, RestPose, Skeleton, fk_positions, gltf_bytes};
 use serde_json::{Value, json};
 
 fn split_glb(bytes: &[u8]) -> (Value, Vec<u8>) {
@@ -27,7 +27,7 @@ fn split_glb(bytes: &[u8]) -> (Value, Vec<u8>) {
 
 fn join_glb(json: &Value, bin: &[u8]) -> Vec<u8> {
     let mut js = serde_json::to_vec(json).unwrap();
-    while js.len() % 4 != 0 {
+    while !js.len().is_multiple_of(4) {
         js.push(b' ');
     }
     let total = 28 + js.len() + bin.len();
@@ -100,11 +100,11 @@ fn mixamo_cm_rig(a_pose_deg: f32) -> Vec<u8> {
             node["scale"] = json!([0.01, 0.01, 0.01]);
         }
         // the writer's bind pose already stands on the floor; centimetres under the 0.01 armature
-        if name.starts_with("mixamorig:") {
-            if let Some(t) = node.get("translation").cloned() {
-                let v: Vec<f32> = t.as_array().unwrap().iter().map(|x| x.as_f64().unwrap() as f32 * 100.0).collect();
-                node["translation"] = json!(v);
-            }
+        if name.starts_with("mixamorig:")
+            && let Some(t) = node.get("translation").cloned()
+        {
+            let v: Vec<f32> = t.as_array().unwrap().iter().map(|x| x.as_f64().unwrap() as f32 * 100.0).collect();
+            node["translation"] = json!(v);
         }
         let angle = a_pose_deg.to_radians();
         let r = match name.as_str() {
@@ -139,17 +139,51 @@ fn mixamo_cm_rig(a_pose_deg: f32) -> Vec<u8> {
 fn bind_pose_stands_and_clips_touch_the_floor() {
     let dir = tempfile::tempdir().unwrap();
     let bandai_offsets_cm: [[f32; 3]; 19] = [
-        [0.0, 0.0, 0.0], [15.7357, 0.0, 0.0], [8.98455, -0.406207, 0.0], [16.3773, 0.0, 0.0], [6.45672, 0.0, 0.0],
-        [12.9942, -0.242716, 4.98039], [5.34809, 0.0, 0.0], [24.3286, 0.0, 0.0], [22.2916, 0.0, 0.0],
-        [12.9945, -0.242716, -4.98039], [-5.34813, 0.0, 0.0], [-24.3289, 0.0, 0.0], [-22.2915, 0.0, 0.0],
-        [-2.19248, -6.46944, 0.0], [39.0811, 0.0, 0.0], [40.9854, 0.0, 0.0], [-2.19251, 6.46944, 0.0],
-        [-39.0811, 0.0, -0.0401928], [-40.9854, 0.0, 0.0],
+        [0.0, 0.0, 0.0],
+        [15.7357, 0.0, 0.0],
+        [8.98455, -0.406207, 0.0],
+        [16.3773, 0.0, 0.0],
+        [6.45672, 0.0, 0.0],
+        [12.9942, -0.242716, 4.98039],
+        [5.34809, 0.0, 0.0],
+        [24.3286, 0.0, 0.0],
+        [22.2916, 0.0, 0.0],
+        [12.9945, -0.242716, -4.98039],
+        [-5.34813, 0.0, 0.0],
+        [-24.3289, 0.0, 0.0],
+        [-22.2915, 0.0, 0.0],
+        [-2.19248, -6.46944, 0.0],
+        [39.0811, 0.0, 0.0],
+        [40.9854, 0.0, 0.0],
+        [-2.19251, 6.46944, 0.0],
+        [-39.0811, 0.0, -0.0401928],
+        [-40.9854, 0.0, 0.0],
     ];
     let bandai = Skeleton::new(
-        ["Hips", "Spine", "Chest", "Neck", "Head", "Shoulder_L", "UpperArm_L", "LowerArm_L", "Hand_L", "Shoulder_R", "UpperArm_R", "LowerArm_R", "Hand_R", "UpperLeg_L", "LowerLeg_L", "Foot_L", "UpperLeg_R", "LowerLeg_R", "Foot_R"]
-            .iter()
-            .map(|s| s.to_string())
-            .collect(),
+        [
+            "Hips",
+            "Spine",
+            "Chest",
+            "Neck",
+            "Head",
+            "Shoulder_L",
+            "UpperArm_L",
+            "LowerArm_L",
+            "Hand_L",
+            "Shoulder_R",
+            "UpperArm_R",
+            "LowerArm_R",
+            "Hand_R",
+            "UpperLeg_L",
+            "LowerLeg_L",
+            "Foot_L",
+            "UpperLeg_R",
+            "LowerLeg_R",
+            "Foot_R",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect(),
         vec![-1, 0, 1, 2, 3, 2, 5, 6, 7, 2, 9, 10, 11, 0, 13, 14, 0, 16, 17],
         bandai_offsets_cm.iter().map(|o| Vec3::from_array(*o) * 0.01).collect(),
         30.0,
@@ -171,7 +205,13 @@ fn bind_pose_stands_and_clips_touch_the_floor() {
         let shoulders = (at(HumanBone::LeftUpperArm) - at(HumanBone::RightUpperArm)).length();
         println!(
             "{label}: bind pose head {:.3} hips {:.3} feet {:.3}/{:.3} m; hands {:.3} m apart = {:.2}x shoulder width; left hand x {:+.3}",
-            head.y, hips.y, lf.y, rf.y, (lh - rh).length(), (lh - rh).length() / shoulders, lh.x
+            head.y,
+            hips.y,
+            lf.y,
+            rf.y,
+            (lh - rh).length(),
+            (lh - rh).length() / shoulders,
+            lh.x
         );
         assert!(head.y > hips.y + 0.3 && hips.y > lf.y + 0.5 && hips.y > rf.y + 0.5, "{label}: not standing");
         assert!((lh - rh).length() >= 1.2 * shoulders, "{label}: hands not out");
@@ -249,7 +289,8 @@ fn retarget_onto_a_mixamo_centimetre_a_pose_rig_reproduces_the_motion() {
         println!("A-pose {a_pose} deg: retargeted joints vs the source's world positions: max {err:.2e} m");
         assert!(err < 2e-4, "A-pose {a_pose}: {err} m");
         // three.js plays the same
-        let idx: Vec<usize> = sk.joint_names.iter().map(|name| l.doc.nodes().find(|nd| nd.name() == Some(&format!("mixamorig:{name}"))).unwrap().index()).collect();
+        let idx: Vec<usize> =
+            sk.joint_names.iter().map(|name| l.doc.nodes().find(|nd| nd.name() == Some(&format!("mixamorig:{name}"))).unwrap().index()).collect();
         if let Some(three) = three_play(&path, 0, sk.fps, &idx) {
             let mut e3 = 0.0f32;
             for (j, traj) in three.iter().enumerate() {
@@ -280,7 +321,10 @@ fn retarget_onto_real_rigs() {
     let (sk, m) = modi_motion::bvh::bvh_to_motion(&bvh, &opts).unwrap();
     let mut issue_counts = Vec::new();
     let mut three_ok = Vec::new();
-    let mut table = vec!["| rig | joints paired / rig joints | hand+foot error mean / max (% height) | foot sliding in contact: motion -> rig (m/s) |".to_string(), "|---|---|---|---|".to_string()];
+    let mut table = vec![
+        "| rig | joints paired / rig joints | hand+foot error mean / max (% height) | foot sliding in contact: motion -> rig (m/s) |".to_string(),
+        "|---|---|---|---|".to_string(),
+    ];
     // (rig, least pairs, largest mean hand/foot error): the robot's big head, long arms and short legs keep it far
     // from the leg-scaled motion; a wrong pairing, a mirrored or a lying character gives 30 % and more
     for (rig_name, min_pairs, max_mean) in [("CesiumMan.glb", 15usize, 0.10f32), ("RobotExpressive.glb", 13, 0.25)] {
@@ -292,7 +336,8 @@ fn retarget_onto_real_rigs() {
         let path = dir.path().join(format!("retargeted_{rig_name}"));
         std::fs::write(&path, &out).unwrap();
         let l = load(&path);
-        let rig_joints = l.doc.skins().flat_map(|s| s.joints().map(|j| j.index()).collect::<Vec<_>>()).collect::<std::collections::HashSet<_>>().len();
+        let rig_joints =
+            l.doc.skins().flat_map(|s| s.joints().map(|j| j.index()).collect::<Vec<_>>()).collect::<std::collections::HashSet<_>>().len();
         assert!(report.pairs.len() >= min_pairs, "{rig_name}: {} pairs", report.pairs.len());
         let (orig, _) = split_glb(&rig);
         let (new, _) = split_glb(&out);

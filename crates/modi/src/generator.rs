@@ -99,18 +99,8 @@ impl Generator {
         if let Some(m) = &self.mean_latent {
             return Ok(m.clone());
         }
-        let d = self.meta.latent_dim;
-        let mut sum = vec![0.0f64; d];
-        let chunk = 1024;
-        for start in (0..MEAN_LATENT_SAMPLES).step_by(chunk) {
-            let n = chunk.min(MEAN_LATENT_SAMPLES - start);
-            let z = modi_core::rng::z_for_seeds(MEAN_LATENT_SEED.wrapping_add(start as u64), n, d);
-            let w = self.backend.map(&z, n)?;
-            for row in w.chunks_exact(d) {
-                sum.iter_mut().zip(row).for_each(|(s, &v)| *s += v as f64);
-            }
-        }
-        let mean: Vec<f32> = sum.into_iter().map(|s| (s / MEAN_LATENT_SAMPLES as f64) as f32).collect();
+        let backend = &mut self.backend;
+        let mean = modi_core::latent::mean_latent(self.meta.latent_dim, MEAN_LATENT_SAMPLES, MEAN_LATENT_SEED, |z, m| backend.map(z, m))?;
         self.mean_latent = Some(mean.clone());
         Ok(mean)
     }
@@ -148,7 +138,10 @@ fn open_hardware_gpu(model: &Model) -> Result<Box<dyn Backend + Send>, String> {
     let g = modi_gpu::GpuGenerator::new(model).map_err(|e| e.to_string())?;
     let info = g.adapter_info();
     if info.device_type == wgpu::DeviceType::Cpu {
-        return Err(format!("only the software adapter {} was found, and the CPU backend is faster than it; use --backend gpu to force it", info.name));
+        return Err(format!(
+            "only the software adapter {} was found, and the CPU backend is faster than it; use --backend gpu to force it",
+            info.name
+        ));
     }
     Ok(Box::new(g))
 }

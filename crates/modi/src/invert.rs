@@ -203,13 +203,13 @@ fn pair_joints(
     let mut used = vec![false; source_names.len()];
     for (m, s) in map {
         let Some(mi) = model_names.iter().position(|n| n == m) else {
-            return Err(InvertError::Options(format!(
-                "--map: {m:?} is not a joint of the model (joints: {})",
-                model_names.join(", ")
-            )));
+            return Err(InvertError::Options(format!("--map: {m:?} is not a joint of the model (joints: {})", model_names.join(", "))));
         };
         let Some(si) = source_names.iter().position(|n| n == s) else {
-            return Err(InvertError::Input { file: file.into(), msg: format!("--map: {s:?} (for {m:?}) is not a joint of the file (joints: {})", source_names.join(", ")) });
+            return Err(InvertError::Input {
+                file: file.into(),
+                msg: format!("--map: {s:?} (for {m:?}) is not a joint of the file (joints: {})", source_names.join(", ")),
+            });
         };
         out[mi] = (Some(si), Some(PairedBy::Map));
         used[si] = true;
@@ -336,10 +336,7 @@ pub fn motion_from_bvh(meta: &ModelMeta, bvh: &mm::bvh::Bvh, file: &str, opts: &
         let err = relative_error(&model, &m, &sel_sk, &sel_m, &(0..n).map(Some).collect::<Vec<_>>()).map_err(named)?;
         ("names", m, err, leg)
     } else {
-        let src_idx: Vec<Option<usize>> = pairs
-            .iter()
-            .map(|p| p.source_joint.as_ref().and_then(|s| src.joint_index(s)))
-            .collect();
+        let src_idx: Vec<Option<usize>> = pairs.iter().map(|p| p.source_joint.as_ref().and_then(|s| src.joint_index(s))).collect();
         let Some(root_src) = src_idx[0] else {
             return Err(InvertError::Input {
                 file: file.into(),
@@ -399,7 +396,8 @@ pub fn motion_from_bvh(meta: &ModelMeta, bvh: &mm::bvh::Bvh, file: &str, opts: &
     let source_frames = motion.frames;
     let motion = resample(&motion, src_fps, meta.skeleton.fps as f64).map_err(named)?;
     if motion.frames != source_frames {
-        messages.push(format!("{file}: resampled {source_frames} frames at {src_fps:.3} fps to {} frames at {} fps", motion.frames, meta.skeleton.fps));
+        messages
+            .push(format!("{file}: resampled {source_frames} frames at {src_fps:.3} fps to {} frames at {} fps", motion.frames, meta.skeleton.fps));
     }
     let mut motion = motion;
     motion.contacts = mm::bvh::official_contacts(&model, &motion).map_err(named)?;
@@ -665,7 +663,10 @@ pub fn motion_from_normalised(meta: &ModelMeta, shape: &[usize], data: &[f32], f
         s => {
             return Err(InvertError::Input {
                 file: file.into(),
-                msg: format!("a motion must have shape (1, {k}, {j}, N) or ({k}, {j}, N) (normalised, N frames at the model's {} fps, e.g. N = {t}), found {s:?}", meta.skeleton.fps),
+                msg: format!(
+                    "a motion must have shape (1, {k}, {j}, N) or ({k}, {j}, N) (normalised, N frames at the model's {} fps, e.g. N = {t}), found {s:?}",
+                    meta.skeleton.fps
+                ),
             });
         }
     };
@@ -746,7 +747,12 @@ pub fn align_quaternion_signs(motion: &mut Motion, mean: &[[f32; 4]]) {
 /// Inverts `motion` (on the model's skeleton, at its fps, e.g. from [`motion_from_bvh`]): windows, normalises,
 /// encodes, regenerates, stitches and measures (module doc, steps 4–6). `hop` defaults to `T / 2` and must be
 /// `1..=T`; `progress(done, total)` is called after every batch of windows.
-pub fn invert(generator: &mut Generator, motion: &Motion, hop: Option<usize>, progress: &mut dyn FnMut(usize, usize)) -> Result<Inversion, InvertError> {
+pub fn invert(
+    generator: &mut Generator,
+    motion: &Motion,
+    hop: Option<usize>,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<Inversion, InvertError> {
     if !generator.has_encoder() {
         return Err(InvertError::NoEncoder);
     }
@@ -916,7 +922,14 @@ mod tests {
             rotations.push(q0);
             rotations.push(if t % 2 == 1 { -q1 } else { q1 });
         }
-        let mut m = Motion { joints: e, frames, rotations, quat_norms: vec![1.0; e * frames], root_positions: vec![Vec3::ZERO; frames], contacts: Vec::new() };
+        let mut m = Motion {
+            joints: e,
+            frames,
+            rotations,
+            quat_norms: vec![1.0; e * frames],
+            root_positions: vec![Vec3::ZERO; frames],
+            contacts: Vec::new(),
+        };
         let mean = [[-q0.w, -q0.x, -q0.y, -q0.z], [q1.w, q1.x, q1.y, q1.z]];
         align_quaternion_signs(&mut m, &mean);
         for t in 0..frames {

@@ -19,9 +19,9 @@ pub mod motion;
 pub mod npy;
 
 pub use generator::{BackendChoice, Generator, GeneratorError, MEAN_LATENT_SAMPLES, MEAN_LATENT_SEED};
+pub use modi_core as core;
 pub use modi_core::latent::{Backend, GenerateError, Latents, Mix, Request, Synthesis, Truncation};
 pub use modi_core::{Encoder, EncoderMeta, FrameMask, Model, ModelError, ModelMeta, builder, encoder, hierarchy, meta, rng};
-pub use modi_core as core;
 #[cfg(feature = "gpu")]
 pub use modi_gpu as gpu;
 
@@ -50,7 +50,9 @@ pub fn default_model() -> Result<Model, ModelError> {
         Some(b) => Model::from_bytes(b, "<embedded default model>"),
         None => Err(ModelError::Invalid {
             file: "<embedded default model>".into(),
-            problems: vec!["this build has no embedded default model (assets/default.modi.safetensors was missing at build time); pass --model".into()],
+            problems: vec![
+                "this build has no embedded default model (assets/default.modi.safetensors was missing at build time and MODI_DEFAULT_MODEL_PATH unset); pass --model".into(),
+            ],
         }),
     }
 }

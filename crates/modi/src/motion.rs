@@ -14,13 +14,7 @@ pub fn skeleton_of(meta: &ModelMeta) -> Result<Skeleton> {
         .iter()
         .map(|f| sk.joint_names.iter().position(|n| n == f).ok_or_else(|| MotionError::Invalid(format!("foot joint {f:?} not in the skeleton"))))
         .collect::<Result<Vec<_>>>()?;
-    Skeleton::new(
-        sk.joint_names.clone(),
-        sk.parents.clone(),
-        sk.offsets.iter().map(|o| glam::Vec3::from_array(*o) * unit).collect(),
-        sk.fps,
-        feet,
-    )
+    Skeleton::new(sk.joint_names.clone(), sk.parents.clone(), sk.offsets.iter().map(|o| glam::Vec3::from_array(*o) * unit).collect(), sk.fps, feet)
 }
 
 /// The model's normalisation as a codec for its skeleton.
@@ -43,9 +37,7 @@ pub fn decode(meta: &ModelMeta, tensor: &[f32], batch: usize) -> Result<(Skeleto
 pub fn is_active(meta: &ModelMeta, motion: &[f32], threshold: f32) -> bool {
     let [_, j, t] = meta.motion_shape();
     let g = meta.finest().topology.global_position_entity;
-    let norms: Vec<f64> = (0..t)
-        .map(|f| (0..3).map(|k| (motion[(k * j + g) * t + f] as f64).powi(2)).sum::<f64>().sqrt())
-        .collect();
+    let norms: Vec<f64> = (0..t).map(|f| (0..3).map(|k| (motion[(k * j + g) * t + f] as f64).powi(2)).sum::<f64>().sqrt()).collect();
     let mean = norms.iter().sum::<f64>() / t as f64;
     let var = norms.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / t as f64;
     var.sqrt() > threshold as f64

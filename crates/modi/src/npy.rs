@@ -75,8 +75,7 @@ pub fn stage(batch: &mut modi_core::io::AtomicBatch, path: &Path, shape: &[usize
 /// Writes an array atomically (temporary file, then rename).
 pub fn write(path: &Path, shape: &[usize], data: &[f32]) -> Result<(), NpyError> {
     debug_assert_eq!(shape.iter().product::<usize>(), data.len());
-    modi_core::io::write_atomic(path, &to_bytes(shape, data))
-        .map_err(|error| NpyError::Write { path: path.display().to_string(), error })
+    modi_core::io::write_atomic(path, &to_bytes(shape, data)).map_err(|error| NpyError::Write { path: path.display().to_string(), error })
 }
 
 fn header_value<'a>(header: &'a str, key: &str) -> Option<&'a str> {
@@ -157,8 +156,7 @@ pub const MAX_NPY_FILE_BYTES: u64 = 4 << 30;
 
 /// Reads a float32 `.npy` file (at most `MAX_NPY_FILE_BYTES`, a regular file).
 pub fn read(path: &Path) -> Result<Array, NpyError> {
-    let bytes = modi_core::io::read_input(path, MAX_NPY_FILE_BYTES)
-        .map_err(|error| NpyError::Read { path: path.display().to_string(), error })?;
+    let bytes = modi_core::io::read_input(path, MAX_NPY_FILE_BYTES).map_err(|error| NpyError::Read { path: path.display().to_string(), error })?;
     from_bytes(&bytes, &path.display().to_string())
 }
 

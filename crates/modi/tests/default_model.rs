@@ -5,7 +5,7 @@ use modi::{BackendChoice, Generator};
 
 #[test]
 fn embedded_default_model_loads_and_generates() {
-    assert!(modi::HAS_DEFAULT_MODEL, "assets/default.modi.safetensors was missing at build time");
+    assert!(std::hint::black_box(modi::HAS_DEFAULT_MODEL), "assets/default.modi.safetensors was missing at build time");
     let model = modi::default_model().unwrap();
     let provenance = serde_json::to_string(&model.meta.provenance).unwrap();
     assert!(provenance.contains("CC BY-NC"), "the model card metadata must carry the data licence: {provenance}");
@@ -33,10 +33,7 @@ fn default_model_encoder_inverts_its_own_samples() {
     let n = 32;
     let x = g.sample_seeds(100, n, None).unwrap().motion;
     let wp = g.encode(&x, n, modi::FrameMask::None).unwrap();
-    let r = g
-        .generate(&modi::Request { latents: modi::Latents::WPlus(wp), batch: n, truncation: None, sub_motions: false })
-        .unwrap()
-        .motion;
+    let r = g.generate(&modi::Request { latents: modi::Latents::WPlus(wp), batch: n, truncation: None, sub_motions: false }).unwrap().motion;
     let rms = (x.iter().zip(&r).map(|(a, b)| ((a - b) as f64).powi(2)).sum::<f64>() / x.len() as f64).sqrt();
     println!("default model: G(E(G(z))) vs G(z), normalised RMS over {n} samples: {rms:.3}");
     assert!(rms < 0.8, "the shipped encoder reconstructs its own samples with RMS {rms}");

@@ -82,8 +82,7 @@ pub fn pack_skel_conv(w: &SkelConvWeights) -> PackedSkelConv {
     let (u_n, o_n, c_n) = (s.kernel, s.out_channels, s.in_channels);
     let per_entity = (0..s.out_entities)
         .map(|j| {
-            let edges: Vec<(usize, usize)> =
-                w.edges.iter().enumerate().filter(|(_, (o, _))| *o == j).map(|(e, &(_, i))| (e, i)).collect();
+            let edges: Vec<(usize, usize)> = w.edges.iter().enumerate().filter(|(_, (o, _))| *o == j).map(|(e, &(_, i))| (e, i)).collect();
             let k = edges.len() * u_n * c_n;
             let mut packed = vec![0.0f32; o_n * k];
             for (el, &(e, _)) in edges.iter().enumerate() {

@@ -12,22 +12,7 @@ pub fn gemm(m: usize, k: usize, n: usize, a: &[f32], b: &[f32], b_row_stride: us
     );
     // SAFETY: the slices cover the strided extents checked above; matrixmultiply reads a, b and writes c only there.
     unsafe {
-        matrixmultiply::sgemm(
-            m,
-            k,
-            n,
-            1.0,
-            a.as_ptr(),
-            k as isize,
-            1,
-            b.as_ptr(),
-            b_row_stride as isize,
-            1,
-            beta,
-            c.as_mut_ptr(),
-            n as isize,
-            1,
-        );
+        matrixmultiply::sgemm(m, k, n, 1.0, a.as_ptr(), k as isize, 1, b.as_ptr(), b_row_stride as isize, 1, beta, c.as_mut_ptr(), n as isize, 1);
     }
 }
 

@@ -13,34 +13,24 @@ use crate::meta::LayerKind;
 use crate::model::{LayerWeights, Model};
 
 impl CpuGenerator {
-    /// `K[c][(j, o, t)] = Σ_{e=(j,i), u} W[e,u,o,c] · const[c][i][t+u−1]` for the first layer (a keep conv on the
-    /// constant input), so that its pre-demod output is `s · K` (spec §3.2: the style scales input channels).
+    /// [`Model::constant_response`] rearranged to `K[c][(j, o, t)]` (f32), the layout of [`Self::first_layer`].
     pub(crate) fn constant_response(model: &Model) -> Vec<f32> {
-        let layer = &model.layers[0];
-        let spec = &layer.spec;
+        let spec = &model.layers[0].spec;
         let l0 = &model.meta.levels[0];
-        let (c_n, o_n, u_n, j_n, t_n) = (spec.in_channels, spec.out_channels, spec.kernel, l0.topology.entities, l0.frames);
+        let (c_n, o_n, j_n, t_n) = (spec.in_channels, spec.out_channels, l0.topology.entities, l0.frames);
         debug_assert_eq!(spec.kind, LayerKind::Keep);
-        let half = (u_n / 2) as isize;
-        let mut k = vec![0.0f32; c_n * j_n * o_n * t_n];
-        for (e, &(j, i)) in layer.edges.iter().enumerate() {
-            for u in 0..u_n {
-                for c in 0..c_n {
-                    let cst = &model.constant[(c * j_n + i) * t_n..(c * j_n + i + 1) * t_n];
-                    for o in 0..o_n {
-                        let w = layer.weight[((e * u_n + u) * o_n + o) * c_n + c];
-                        let dst = &mut k[((c * j_n + j) * o_n + o) * t_n..((c * j_n + j) * o_n + o + 1) * t_n];
-                        for (t, d) in dst.iter_mut().enumerate() {
-                            let src = t as isize + u as isize - half;
-                            if src >= 0 && (src as usize) < t_n {
-                                *d += w * cst[src as usize];
-                            }
-                        }
-                    }
+        let k = model.constant_response();
+        let mut out = vec![0.0f32; k.len()];
+        for c in 0..c_n {
+            for o in 0..o_n {
+                for j in 0..j_n {
+                    let src = &k[((c * o_n + o) * j_n + j) * t_n..][..t_n];
+                    let dst = &mut out[((c * j_n + j) * o_n + o) * t_n..][..t_n];
+                    dst.iter_mut().zip(src).for_each(|(d, &v)| *d = v as f32);
                 }
             }
         }
-        k
+        out
     }
 
     /// The first layer on the constant input: `s (B, C0) · K`, then demod + bias + lrelu.

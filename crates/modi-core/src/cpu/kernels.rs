@@ -69,9 +69,9 @@ pub(crate) fn pack(layer: &LayerWeights, entities: usize, isa: Isa) -> PackedLay
         }
         let small_to = isa.small_tile(rows);
         let mut w_small = Vec::new();
-        if small_to > 0 {
+        if let Some(tiles) = rows.checked_div(small_to) {
             w_small = vec![0.0f32; rows * k];
-            for ob in 0..rows / small_to {
+            for ob in 0..tiles {
                 for kk in 0..k {
                     for oo in 0..small_to {
                         w_small[(ob * k + kk) * small_to + oo] = w[(ob * small_to + oo) * k + kk];
@@ -217,9 +217,8 @@ pub(crate) fn small_conv(isa: Isa, to: usize, w: &[f32], offs: &[usize], x: &[f3
 pub(crate) fn frame_indices(batch: usize, t: usize) -> Vec<usize> {
     let mut v: Vec<usize> = (0..batch).flat_map(|b| (0..t).map(move |f| 2 + b * (t + 2) + f)).collect();
     let last = *v.last().expect("at least one frame");
-    while v.len() % TP != 0 {
+    while !v.len().is_multiple_of(TP) {
         v.push(last);
     }
     v
 }
-

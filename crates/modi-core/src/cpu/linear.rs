@@ -36,22 +36,7 @@ pub(crate) fn linear(x: &[f32], w: &[f32], bias: &[f32], batch: usize, inp: usiz
     }
     // SAFETY: x is (batch, inp), w is (out, inp) read transposed, y is (batch, out).
     unsafe {
-        matrixmultiply::sgemm(
-            batch,
-            inp,
-            out,
-            1.0,
-            x.as_ptr(),
-            inp as isize,
-            1,
-            w.as_ptr(),
-            1,
-            inp as isize,
-            0.0,
-            y.as_mut_ptr(),
-            out as isize,
-            1,
-        );
+        matrixmultiply::sgemm(batch, inp, out, 1.0, x.as_ptr(), inp as isize, 1, w.as_ptr(), 1, inp as isize, 0.0, y.as_mut_ptr(), out as isize, 1);
     }
     for row in y.chunks_exact_mut(out) {
         for (v, &b) in row.iter_mut().zip(bias) {

@@ -38,9 +38,7 @@ use kernels::{PackedLayer, pack};
 use linear::linear;
 
 use crate::encoder::FrameMask;
-use crate::latent::{
-    Backend, GenerateError, Latents, Request, Synthesis, compose_wplus, truncate_wplus, validate_encode, validate_request,
-};
+use crate::latent::{Backend, GenerateError, Latents, Request, Synthesis, compose_wplus, truncate_wplus, validate_encode, validate_request};
 use crate::meta::LayerKind;
 use crate::model::Model;
 
@@ -110,7 +108,7 @@ impl Isa {
             Isa::Avx2 => &[16],
             Isa::Avx512 | Isa::Portable => &[64, 32],
         };
-        widths.iter().copied().find(|&w| rows % w == 0).unwrap_or(0)
+        widths.iter().copied().find(|&w| rows.is_multiple_of(w)).unwrap_or(0)
     }
 }
 
@@ -146,11 +144,7 @@ impl CpuGenerator {
     }
 
     fn build(model: Model, isa: Isa) -> Self {
-        let packed = model
-            .layers
-            .iter()
-            .map(|l| pack(l, model.meta.levels[l.spec.level].topology.entities, isa))
-            .collect();
+        let packed = model.layers.iter().map(|l| pack(l, model.meta.levels[l.spec.level].topology.entities, isa)).collect();
         let const_response = Self::constant_response(&model);
         let encoder = model.encoder.as_ref().map(|e| encoder::CpuEncoder::new(&model.meta, e));
         Self { model, packed, const_response, encoder, isa }
@@ -188,15 +182,8 @@ impl CpuGenerator {
     /// Mean of `n` mapped latents drawn from the project RNG starting at `seed` (the official code uses n = 4096).
     pub fn mean_latent(&self, n: usize, seed: u64) -> Vec<f32> {
         let d = self.model.meta.latent_dim;
-        let z = crate::rng::z_for_seeds(seed, n, d);
-        let w = self.mapping_unchecked(&z, n);
-        let mut mean = vec![0.0f64; d];
-        for row in w.chunks_exact(d) {
-            for (m, &v) in mean.iter_mut().zip(row) {
-                *m += v as f64;
-            }
-        }
-        mean.into_iter().map(|m| (m / n as f64) as f32).collect()
+        let mapped: Result<Vec<f32>, std::convert::Infallible> = crate::latent::mean_latent(d, n, seed, |z, m| Ok(self.mapping_unchecked(z, m)));
+        mapped.unwrap_or_else(|never| match never {})
     }
 
     /// Synthesis network on W+ `(B, n_latent, d)`; returns per level the to-motion outputs `(B, 4, J_l, T_l)`.
@@ -291,14 +278,9 @@ impl Backend for CpuGenerator {
                 let w2 = mix.as_ref().map(|m| (self.mapping_unchecked(&m.other, b), m.inject_index));
                 compose_wplus(&w, w2.as_ref().map(|(o, i)| (o.as_slice(), *i)), req.truncation.as_ref(), b, n_latent, d)
             }
-            Latents::W { w, mix } => compose_wplus(
-                w,
-                mix.as_ref().map(|m| (m.other.as_slice(), m.inject_index)),
-                req.truncation.as_ref(),
-                b,
-                n_latent,
-                d,
-            ),
+            Latents::W { w, mix } => {
+                compose_wplus(w, mix.as_ref().map(|m| (m.other.as_slice(), m.inject_index)), req.truncation.as_ref(), b, n_latent, d)
+            }
         };
         let n_levels = meta.levels.len();
         let mut levels: Vec<Vec<f32>> = vec![Vec::new(); n_levels];
@@ -312,7 +294,10 @@ impl Backend for CpuGenerator {
         }
         let motion = levels.pop().expect("at least one level");
         if let Some(index) = motion.iter().position(|v| !v.is_finite()) {
-            return Err(GenerateError::NonFinite { what: "generated motion (a constant feature map makes the data demodulation divide by zero)".into(), index });
+            return Err(GenerateError::NonFinite {
+                what: "generated motion (a constant feature map makes the data demodulation divide by zero)".into(),
+                index,
+            });
         }
         let sub_motions = if req.sub_motions {
             levels.push(motion.clone());
@@ -332,4 +317,3 @@ impl Backend for CpuGenerator {
         Ok(wp)
     }
 }
-

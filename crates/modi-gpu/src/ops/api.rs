@@ -128,14 +128,7 @@ impl GpuGenerator {
 
     /// Op-level: to-motion `name` on input `(B, C, J, T)`, style `(B, C)` and, for levels > 0, the coarser skip
     /// `(B, 4, J_c, T/2)`; returns `(B, 4, J, T)` — the contract of `modi_core::cpu::ops::to_motion`.
-    pub fn op_to_motion(
-        &mut self,
-        name: &str,
-        input: &[f32],
-        style: &[f32],
-        skip: Option<&[f32]>,
-        batch: usize,
-    ) -> Result<Vec<f32>, GpuError> {
+    pub fn op_to_motion(&mut self, name: &str, input: &[f32], style: &[f32], skip: Option<&[f32]>, batch: usize) -> Result<Vec<f32>, GpuError> {
         let li = self.layer_index(name)?;
         self.check_op_batch(batch)?;
         let l = self.packed.layers[li].clone();

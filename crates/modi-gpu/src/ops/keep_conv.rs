@@ -8,7 +8,14 @@ use crate::kernels::Dispatch;
 use super::LayerInput;
 
 /// The keep conv of layer `li` from `input` into `pre` `(B, O, J, T)`.
-pub(crate) fn dispatch(g: &GpuGenerator, li: usize, batch: usize, input: LayerInput<'_>, pre: &wgpu::Buffer, force_variant: Option<usize>) -> Dispatch {
+pub(crate) fn dispatch(
+    g: &GpuGenerator,
+    li: usize,
+    batch: usize,
+    input: LayerInput<'_>,
+    pre: &wgpu::Buffer,
+    force_variant: Option<usize>,
+) -> Dispatch {
     debug_assert_eq!(g.packed.layers[li].kind, modi_core::meta::LayerKind::Keep);
     super::variant::dispatch(g, li, batch, input, pre, force_variant)
 }

@@ -21,15 +21,33 @@ pub(crate) fn dispatch(g: &GpuGenerator, label: String, params: &wgpu::Buffer, b
 
 /// The mapping network for up to `2 · batch` rows: `z → m1 → m2 → … → latent_in`; returns the dispatches and their
 /// uniform blocks (rewritten per request with the row count).
-pub(crate) fn mapping(g: &GpuGenerator, batch: usize, z: &wgpu::Buffer, ping_pong: [&wgpu::Buffer; 2], latent_in: &wgpu::Buffer) -> (Vec<Dispatch>, Vec<wgpu::Buffer>) {
+pub(crate) fn mapping(
+    g: &GpuGenerator,
+    batch: usize,
+    z: &wgpu::Buffer,
+    ping_pong: [&wgpu::Buffer; 2],
+    latent_in: &wgpu::Buffer,
+) -> (Vec<Dispatch>, Vec<wgpu::Buffer>) {
     let d = g.packed.d;
     let layers = g.packed.mapping.len();
     let params: Vec<wgpu::Buffer> = (0..layers).map(|k| uniform_pod(&g.device, "mapping", &mapping_params(batch, d, k))).collect();
     let [m1, m2] = ping_pong;
     let dispatches = (0..layers)
         .map(|k| {
-            let src = if k == 0 { z } else if (k - 1) % 2 == 0 { m1 } else { m2 };
-            let dst = if k + 1 == layers { latent_in } else if k % 2 == 0 { m1 } else { m2 };
+            let src = if k == 0 {
+                z
+            } else if (k - 1) % 2 == 0 {
+                m1
+            } else {
+                m2
+            };
+            let dst = if k + 1 == layers {
+                latent_in
+            } else if k % 2 == 0 {
+                m1
+            } else {
+                m2
+            };
             let (wt, bias) = &g.weights.mapping[k];
             dispatch(g, format!("mapping.{k}"), &params[k], [src, wt, bias, dst], d, 0)
         })

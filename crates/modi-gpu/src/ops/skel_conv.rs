@@ -17,7 +17,14 @@ pub(crate) fn up4(n: usize) -> usize {
 
 /// Conv `c` of `batch` motions from `x` into `y`; `residual` is the skip branch for a down conv (else unused).
 /// Returns the dispatch and its uniform block.
-pub(crate) fn dispatch(g: &GpuGenerator, c: &EncoderConv, batch: usize, x: &wgpu::Buffer, residual: &wgpu::Buffer, y: &wgpu::Buffer) -> (Dispatch, wgpu::Buffer) {
+pub(crate) fn dispatch(
+    g: &GpuGenerator,
+    c: &EncoderConv,
+    batch: usize,
+    x: &wgpu::Buffer,
+    residual: &wgpu::Buffer,
+    y: &wgpu::Buffer,
+) -> (Dispatch, wgpu::Buffer) {
     let s = &c.spec;
     let (mode, flags) = match s.kind {
         SkelConvKind::FromMotion | SkelConvKind::Keep => (0, FLAG_BIAS_LRELU),

@@ -10,7 +10,14 @@ use crate::params::ToMotionParams;
 use super::LayerInput;
 
 /// To-motion layer `li` from `input` (and `skip` `(B, 4, J_c, T/2)` at levels > 0) into `out` `(B, 4, J, T)`.
-pub(crate) fn dispatch(g: &GpuGenerator, li: usize, batch: usize, input: LayerInput<'_>, skip: Option<&wgpu::Buffer>, out: &wgpu::Buffer) -> Dispatch {
+pub(crate) fn dispatch(
+    g: &GpuGenerator,
+    li: usize,
+    batch: usize,
+    input: LayerInput<'_>,
+    skip: Option<&wgpu::Buffer>,
+    out: &wgpu::Buffer,
+) -> Dispatch {
     let l = &g.packed.layers[li];
     let wb = &g.weights.layers[li];
     let (jc, tc) = if l.level > 0 {

@@ -9,7 +9,14 @@ use crate::kernels::Dispatch;
 use super::LayerInput;
 
 /// The tap products of up layer `li` from `input` into `pre` `(B, 3, O, J_fine, T_coarse)`.
-pub(crate) fn dispatch(g: &GpuGenerator, li: usize, batch: usize, input: LayerInput<'_>, pre: &wgpu::Buffer, force_variant: Option<usize>) -> Dispatch {
+pub(crate) fn dispatch(
+    g: &GpuGenerator,
+    li: usize,
+    batch: usize,
+    input: LayerInput<'_>,
+    pre: &wgpu::Buffer,
+    force_variant: Option<usize>,
+) -> Dispatch {
     debug_assert_eq!(g.packed.layers[li].kind, modi_core::meta::LayerKind::Up);
     super::variant::dispatch(g, li, batch, input, pre, force_variant)
 }

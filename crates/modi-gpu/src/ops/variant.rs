@@ -40,7 +40,14 @@ pub(crate) fn choose(up: bool, t: usize, o: usize, j: usize, batch: usize) -> us
 
 /// The conv dispatch of layer `li` (keep or up) from `input` into `pre`, with kernel `force_variant` or the
 /// automatic choice.
-pub(crate) fn dispatch(g: &GpuGenerator, li: usize, batch: usize, input: LayerInput<'_>, pre: &wgpu::Buffer, force_variant: Option<usize>) -> Dispatch {
+pub(crate) fn dispatch(
+    g: &GpuGenerator,
+    li: usize,
+    batch: usize,
+    input: LayerInput<'_>,
+    pre: &wgpu::Buffer,
+    force_variant: Option<usize>,
+) -> Dispatch {
     let l = &g.packed.layers[li];
     let wb = &g.weights.layers[li];
     let up = l.kind == modi_core::meta::LayerKind::Up;

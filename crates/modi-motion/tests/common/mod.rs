@@ -2,11 +2,11 @@
 //! reader that samples node world positions per keyframe (with the `gltf` crate, independent of the writer).
 #![allow(dead_code)]
 
+use glam::Mat4;
 use glam::{Quat, Vec3};
 use modi_motion::{Motion, Skeleton};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use glam::Mat4;
 use std::process::Command;
 
 /// SplitMix64, for reproducible test data.
@@ -126,9 +126,8 @@ pub fn validator_issues(files: &[PathBuf]) -> Option<Vec<(usize, usize, std::col
         let text = String::from_utf8_lossy(&o.stdout).to_string();
         assert!(text.contains(&format!("{}: errors=", f.display())), "no report for {}:\n{text}", f.display());
         let header = text.lines().find(|l| l.starts_with(&format!("{}: errors=", f.display()))).unwrap_or("");
-        let count = |key: &str| -> usize {
-            header.split_whitespace().find_map(|w| w.strip_prefix(key)).and_then(|v| v.parse().ok()).unwrap_or(usize::MAX)
-        };
+        let count =
+            |key: &str| -> usize { header.split_whitespace().find_map(|w| w.strip_prefix(key)).and_then(|v| v.parse().ok()).unwrap_or(usize::MAX) };
         let kinds = text
             .lines()
             .map(str::trim)
@@ -329,7 +328,15 @@ fn sample_nodes(l: &Loaded, rot: &HashMap<usize, Vec<Quat>>, tr: &HashMap<usize,
     let mut out: Vec<Vec<Vec3>> = vec![Vec::with_capacity(frames); n];
     for t in 0..frames {
         let mut world: Vec<Option<Mat4>> = vec![None; n];
-        fn get(i: usize, t: usize, w: &mut Vec<Option<Mat4>>, parent: &[Option<usize>], rest: &[(Vec3, Quat, Vec3)], rot: &HashMap<usize, Vec<Quat>>, tr: &HashMap<usize, Vec<Vec3>>) -> Mat4 {
+        fn get(
+            i: usize,
+            t: usize,
+            w: &mut Vec<Option<Mat4>>,
+            parent: &[Option<usize>],
+            rest: &[(Vec3, Quat, Vec3)],
+            rot: &HashMap<usize, Vec<Quat>>,
+            tr: &HashMap<usize, Vec<Vec3>>,
+        ) -> Mat4 {
             if let Some(m) = w[i] {
                 return m;
             }
@@ -355,7 +362,6 @@ fn sample_nodes(l: &Loaded, rot: &HashMap<usize, Vec<Quat>>, tr: &HashMap<usize,
     }
     out
 }
-
 
 /// Rest-pose world matrix of every node of a glTF (node TRS / matrix, no animation), by node index.
 pub fn rest_world_matrices(doc: &gltf::Document) -> Vec<Mat4> {
