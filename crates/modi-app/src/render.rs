@@ -21,37 +21,10 @@ const DEPTH_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
 const SEG: u32 = 16;
 const HALF: u32 = 6;
 
-/// Unit-capsule template: `(x, y, z, side)` per vertex (see `shaders/viewport.wgsl`) and triangle indices.
+/// Unit-capsule template: `(x, y, z, side)` per vertex (see `shaders/viewport.wgsl`) and triangle indices
+/// ([`modi_motion::capsule::unit_capsule`], the glTF export's capsules at a finer tessellation).
 pub fn capsule_template() -> (Vec<[f32; 4]>, Vec<u32>) {
-    use std::f32::consts::{FRAC_PI_2, TAU};
-    let mut v = vec![[0.0, 0.0, -1.0, 0.0]];
-    // rings: side 0 from just above the bottom pole to the equator, then side 1 from the equator to below the top
-    let mut rings = 0u32;
-    for (side, ks) in [(0.0f32, 1..HALF + 1), (1.0f32, 0..HALF)] {
-        for k in ks {
-            let th = if side == 0.0 { -FRAC_PI_2 + k as f32 * FRAC_PI_2 / HALF as f32 } else { k as f32 * FRAC_PI_2 / HALF as f32 };
-            for s in 0..SEG {
-                let ph = s as f32 * TAU / SEG as f32;
-                v.push([th.cos() * ph.cos(), th.cos() * ph.sin(), th.sin(), side]);
-            }
-            rings += 1;
-        }
-    }
-    v.push([0.0, 0.0, 1.0, 1.0]);
-    let ring = |i: u32, s: u32| 1 + i * SEG + s % SEG;
-    let top = 1 + rings * SEG;
-    let mut idx = Vec::new();
-    for s in 0..SEG {
-        idx.extend_from_slice(&[0, ring(0, s + 1), ring(0, s)]);
-        idx.extend_from_slice(&[ring(rings - 1, s), ring(rings - 1, s + 1), top]);
-    }
-    for i in 0..rings - 1 {
-        for s in 0..SEG {
-            idx.extend_from_slice(&[ring(i, s), ring(i, s + 1), ring(i + 1, s + 1)]);
-            idx.extend_from_slice(&[ring(i, s), ring(i + 1, s + 1), ring(i + 1, s)]);
-        }
-    }
-    (v, idx)
+    modi_motion::capsule::unit_capsule(SEG, HALF)
 }
 
 struct Targets {

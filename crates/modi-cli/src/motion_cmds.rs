@@ -224,13 +224,15 @@ pub struct SampleArgs {
     pub crowd: Option<usize>,
 }
 
-/// Generates motions for seeds in chunks with a progress bar; returns (raw, wplus, seeds).
+/// Generates motions for seeds with a progress bar, in the same batches as `generate --seeds` (blocks of
+/// `shard_cmds::SEED_BLOCK` from the first seed, so a seed's motion is the same number for number from either
+/// command); returns (raw, wplus).
 fn generate_seeds(g: &mut modi::Generator, seeds: &[u64], truncation: &Option<Truncation>) -> Result<(Vec<f32>, Vec<f32>)> {
     let bar = indicatif::ProgressBar::new(seeds.len() as u64);
     bar.set_style(indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} motions {elapsed}").expect("template"));
     let (mut raw, mut wplus) = (Vec::new(), Vec::new());
     let d = g.model_meta().latent_dim;
-    for chunk in seeds.chunks(64) {
+    for chunk in seeds.chunks(crate::shard_cmds::SEED_BLOCK as usize) {
         let z: Vec<f32> = chunk.iter().flat_map(|&s| modi::rng::normal_z(s, d)).collect();
         let out =
             g.generate(&Request { latents: Latents::Z { z, mix: None }, batch: chunk.len(), truncation: truncation.clone(), sub_motions: false })?;
@@ -518,15 +520,8 @@ pub struct ExportArgs {
     pub drop_animations: bool,
     #[command(flatten)]
     pub world: WorldArgs,
-    /// BVH input: foot joint names (for contact labels), comma separated.
-    #[arg(long, value_delimiter = ',')]
-    pub feet: Vec<String>,
-    /// BVH input: length unit of the file (auto guesses from the rest pose's size and prints the choice).
-    #[arg(long, value_enum, default_value_t = UnitArg::Auto)]
-    pub unit: UnitArg,
-    /// BVH input: up axis of the file; z files are stood up (-90° about X) to +Y up (auto prints the choice).
-    #[arg(long, value_enum, default_value_t = UpArg::Auto)]
-    pub up: UpArg,
+    #[command(flatten)]
+    pub bvh: BvhInputArgs,
 }
 
 /// Length unit of a BVH input (`--unit`).
@@ -574,11 +569,18 @@ impl From<UpArg> for mm::bvh::BvhUp {
     }
 }
 
-/// How [`read_motions`] reads a .bvh input.
-pub struct BvhRead<'a> {
-    /// Foot joint names (contact labels).
-    pub feet: &'a [String],
+/// How a .bvh input is read (`export`, `render`, `stats`; flattened into their options).
+#[derive(Args, Clone, Debug)]
+pub struct BvhInputArgs {
+    /// BVH input: foot joint names (for contact labels and floor placement), comma separated (default: the target
+    /// skeleton's feet).
+    #[arg(long, value_delimiter = ',')]
+    pub feet: Vec<String>,
+    /// BVH input: length unit of the file (auto guesses from the rest pose's size and prints the choice).
+    #[arg(long, value_enum, default_value_t = UnitArg::Auto)]
     pub unit: UnitArg,
+    /// BVH input: up axis of the file; z files are stood up (-90° about X) to +Y up (auto prints the choice).
+    #[arg(long, value_enum, default_value_t = UpArg::Auto)]
     pub up: UpArg,
 }
 
@@ -590,7 +592,7 @@ pub struct BvhRead<'a> {
 /// the file holds (the --model's, else the official 20-joint one or the embedded default model's; in its order)
 /// or else onto the file's joints without its `Parent_Child` dummies. A mapping that would move or lose joints
 /// is never made here; the message says so.
-fn read_motions(input: &Path, model: Option<&Path>, how: &BvhRead) -> Result<(Skeleton, Vec<Motion>)> {
+fn read_motions(input: &Path, model: Option<&Path>, how: &BvhInputArgs) -> Result<(Skeleton, Vec<Motion>)> {
     let is_bvh = input.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case("bvh"));
     // conversion errors say what is wrong with the content; prefix them with the file they came from
     let named = |e: mm::MotionError| anyhow::anyhow!("{}: {e}", input.display());
@@ -687,7 +689,7 @@ pub fn export(a: ExportArgs) -> Result<()> {
         bail!("--out {}: names a folder, not an output file", a.out.display());
     }
     refuse_overwriting_input(&a.input, &a.out)?;
-    let (skeleton, motions) = read_motions(&a.input, a.model.as_deref(), &BvhRead { feet: &a.feet, unit: a.unit, up: a.up })?;
+    let (skeleton, motions) = read_motions(&a.input, a.model.as_deref(), &a.bvh)?;
     let stem = a.out.file_stem().map(|s| s.to_string_lossy().to_string()).unwrap_or_else(|| "motion".into());
     if let Some(rig) = &a.rig {
         return export_onto_rig(&a, rig, &skeleton, &motions, &stem);
@@ -803,17 +805,13 @@ pub struct RenderArgs {
     /// Camera elevation, degrees.
     #[arg(long, default_value_t = 15.0, allow_negative_numbers = true)]
     pub elevation: f32,
-    /// BVH input: length unit of the file (auto guesses from the rest pose's size and prints the choice).
-    #[arg(long, value_enum, default_value_t = UnitArg::Auto)]
-    pub unit: UnitArg,
-    /// BVH input: up axis of the file; z files are stood up (-90° about X) to +Y up (auto prints the choice).
-    #[arg(long, value_enum, default_value_t = UpArg::Auto)]
-    pub up: UpArg,
+    #[command(flatten)]
+    pub bvh: BvhInputArgs,
 }
 
 pub fn render(a: RenderArgs) -> Result<()> {
     let (skeleton, motions) = match &a.input {
-        Some(p) => read_motions(p, a.model.model.as_deref(), &BvhRead { feet: &[], unit: a.unit, up: a.up })?,
+        Some(p) => read_motions(p, a.model.model.as_deref(), &a.bvh)?,
         None => {
             let model = load_model(a.model.model.as_deref())?;
             let meta = model.meta.clone();
@@ -838,20 +836,13 @@ pub struct StatsArgs {
     /// Generate this many motions (seeds 0..N) and report their statistics (at most crate::MAX_MOTIONS).
     #[arg(long, value_parser = crate::motions_in(1, crate::MAX_MOTIONS))]
     pub sample: Option<usize>,
-    /// Feet (for .bvh input), comma separated.
-    #[arg(long, value_delimiter = ',')]
-    pub feet: Vec<String>,
-    /// BVH input: length unit of the file (auto guesses from the rest pose's size and prints the choice).
-    #[arg(long, value_enum, default_value_t = UnitArg::Auto)]
-    pub unit: UnitArg,
-    /// BVH input: up axis of the file; z files are stood up (-90° about X) to +Y up (auto prints the choice).
-    #[arg(long, value_enum, default_value_t = UpArg::Auto)]
-    pub up: UpArg,
+    #[command(flatten)]
+    pub bvh: BvhInputArgs,
 }
 
 pub fn stats(a: StatsArgs) -> Result<()> {
     let (skeleton, motions) = match (&a.file, a.sample) {
-        (Some(p), None) => read_motions(p, a.model.model.as_deref(), &BvhRead { feet: &a.feet, unit: a.unit, up: a.up })?,
+        (Some(p), None) => read_motions(p, a.model.model.as_deref(), &a.bvh)?,
         (None, Some(n)) if n > 0 => {
             let model = load_model(a.model.model.as_deref())?;
             let meta = model.meta.clone();

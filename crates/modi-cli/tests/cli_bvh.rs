@@ -4,26 +4,14 @@
 //! `stats` contact "n/a" without feet, and the parser's accepted and refused variants, end to end.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
-fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").canonicalize().unwrap()
-}
-
-/// Runs `modi`; returns (success, stdout, stderr).
-fn modi(args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_modi")).args(args).output().unwrap();
-    (out.status.success(), String::from_utf8_lossy(&out.stdout).into(), String::from_utf8_lossy(&out.stderr).into())
-}
+mod common;
+use common::{modi, repo, small_model};
 
 fn ok(args: &[&str]) -> (String, String) {
     let (ok, out, err) = modi(args);
     assert!(ok, "modi {}: {err}", args.join(" "));
     (out, err)
-}
-
-fn small_model() -> String {
-    repo().join("tests/golden/model_small.safetensors").to_str().unwrap().to_string()
 }
 
 /// A shared fixture, or None (skipped loudly) without MODI_DATA_DIR.

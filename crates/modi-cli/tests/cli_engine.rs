@@ -2,12 +2,11 @@
 //! importer round trip (needs python3 with torch; required when `CI` is set), and bad-input handling (exit code,
 //! message naming the file, no output written).
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 
-fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").canonicalize().unwrap()
-}
+mod common;
+use common::repo;
 
 fn modi(args: &[&str]) -> (bool, i32, String, String) {
     let out = Command::new(env!("CARGO_BIN_EXE_modi")).args(args).output().unwrap();

@@ -1,12 +1,11 @@
 //! Fault cases of the `modi` CLI that once panicked, aborted or read without bound: each must now exit with code 2,
 //! print a message that names the file (or the option) and the problem, and leave no output or temporary file.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 
-fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").canonicalize().unwrap()
-}
+mod common;
+use common::small_model;
 
 /// Runs `modi` in `dir`; returns (exit code, stderr).
 fn modi_in(dir: &Path, args: &[&str]) -> (i32, String) {
@@ -16,10 +15,6 @@ fn modi_in(dir: &Path, args: &[&str]) -> (i32, String) {
 
 /// A valid two-joint BVH with 2 frames.
 const TWO_JOINT_BVH: &str = "HIERARCHY\nROOT r\n{\n  OFFSET 0 0 0\n  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n  JOINT a\n  {\n    OFFSET 0 1 0\n    CHANNELS 3 Zrotation Xrotation Yrotation\n    End Site\n    {\n      OFFSET 0 1 0\n    }\n  }\n}\nMOTION\nFrames: 2\nFrame Time: 0.5\n0 0 0 0 0 0 1 2 3\n0 0 0 0 0 0 4 5 6\n";
-
-fn small_model() -> String {
-    repo().join("tests/golden/model_small.safetensors").to_str().unwrap().to_string()
-}
 
 /// A .npy header with `shape` and no data.
 fn npy_header_only(path: &Path, shape: &str) {

@@ -2,21 +2,11 @@
 //! 0 warnings), BVH written by `sample` re-imports to the same joint positions as `export --format positions`, and
 //! bad input fails with a message and no output.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::Command;
 
-fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").canonicalize().unwrap()
-}
-
-fn modi(args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_modi")).args(args).output().unwrap();
-    (out.status.success(), String::from_utf8_lossy(&out.stdout).into(), String::from_utf8_lossy(&out.stderr).into())
-}
-
-fn model() -> String {
-    repo().join("tests/golden/model_small.safetensors").to_str().unwrap().to_string()
-}
+mod common;
+use common::{modi, repo, small_model as model};
 
 /// Runs the Khronos validator; required when `CI` is set, else skipped loudly if node or the package is missing.
 fn validate(files: &[PathBuf]) {

@@ -3,20 +3,9 @@
 //! maps fail with a message naming the file and no output, and `--format positions` stands on the floor.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
-fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").canonicalize().unwrap()
-}
-
-fn modi(args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_modi")).args(args).output().unwrap();
-    (out.status.success(), String::from_utf8_lossy(&out.stdout).into(), String::from_utf8_lossy(&out.stderr).into())
-}
-
-fn model() -> String {
-    repo().join("tests/golden/model_small.safetensors").to_str().unwrap().to_string()
-}
+mod common;
+use common::{modi, repo, small_model as model};
 
 fn rigs() -> Option<PathBuf> {
     let d = std::env::var_os("MODI_DATA_DIR").map(PathBuf::from);

@@ -12,13 +12,8 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").canonicalize().unwrap()
-}
-
-fn small_model() -> String {
-    repo().join("tests/golden/model_small.safetensors").to_str().unwrap().to_string()
-}
+mod common;
+use common::{repo, small_model};
 
 /// Runs `modi` in `dir`; returns (exit code, stdout, stderr).
 fn modi_in<S: AsRef<std::ffi::OsStr>>(dir: &Path, args: &[S]) -> (i32, String, String) {

@@ -6,9 +6,8 @@
 use std::path::Path;
 use std::process::Command;
 
-fn repo() -> std::path::PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").canonicalize().unwrap()
-}
+mod common;
+use common::repo;
 
 /// Largest resident set (bytes) of any child waited for so far.
 fn children_peak_rss() -> u64 {

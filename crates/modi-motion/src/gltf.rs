@@ -384,10 +384,10 @@ fn build(skeleton: &Skeleton, characters: usize, anims: &[(String, Vec<&Motion>)
     }
 }
 
-/// Capsule geometry for every bone: (positions, normals, skin joint per vertex, triangle indices).
+/// Capsule geometry for every bone: (positions, normals, skin joint per vertex, triangle indices); the
+/// [`crate::capsule::unit_capsule`] template (10 segments, 4 rings per hemisphere) placed along each bone.
 fn capsules(skeleton: &Skeleton, rig: &Rig, rest: &[Vec3], radius: Option<f32>) -> (Vec<f32>, Vec<f32>, Vec<u16>, Vec<u32>) {
-    const SEG: usize = 10;
-    const HALF: usize = 4;
+    let (template, tris) = crate::capsule::unit_capsule(10, 4);
     let (mut pos, mut nrm, mut jnt, mut idx) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for c in 1..skeleton.len() {
         let p = skeleton.parents[c] as usize;
@@ -403,43 +403,14 @@ fn capsules(skeleton: &Skeleton, rig: &Rig, rest: &[Vec3], radius: Option<f32>) 
         let v = d.cross(u);
         let joint = rig.bone_node[c] as u16;
         let first = (pos.len() / 3) as u32;
-        let mut vert = |centre: Vec3, dir: Vec3| {
-            let n = dir.normalize();
-            let q = centre + n * r;
+        for &[x, y, z, side] in &template {
+            let n = (u * x + v * y + d * z).normalize();
+            let q = if side == 0.0 { a } else { b } + n * r;
             pos.extend_from_slice(&[q.x, q.y, q.z]);
             nrm.extend_from_slice(&[n.x, n.y, n.z]);
             jnt.push(joint);
-        };
-        vert(a, -d); // bottom pole
-        let mut rings = 0u32;
-        for (centre, lo, hi) in [(a, 1usize, HALF + 1), (b, 0usize, HALF)] {
-            for k in lo..hi {
-                let th = if centre == a {
-                    -std::f32::consts::FRAC_PI_2 + k as f32 * std::f32::consts::FRAC_PI_2 / HALF as f32
-                } else {
-                    k as f32 * std::f32::consts::FRAC_PI_2 / HALF as f32
-                };
-                for s in 0..SEG {
-                    let ph = s as f32 * std::f32::consts::TAU / SEG as f32;
-                    let radial = u * ph.cos() + v * ph.sin();
-                    vert(centre, radial * th.cos() + d * th.sin());
-                }
-                rings += 1;
-            }
         }
-        vert(b, d); // top pole
-        let ring = |i: u32, s: usize| first + 1 + i * SEG as u32 + (s % SEG) as u32;
-        let top = first + 1 + rings * SEG as u32;
-        for s in 0..SEG {
-            idx.extend_from_slice(&[first, ring(0, s + 1), ring(0, s)]);
-            idx.extend_from_slice(&[ring(rings - 1, s), ring(rings - 1, s + 1), top]);
-        }
-        for i in 0..rings - 1 {
-            for s in 0..SEG {
-                idx.extend_from_slice(&[ring(i, s), ring(i, s + 1), ring(i + 1, s + 1)]);
-                idx.extend_from_slice(&[ring(i, s), ring(i + 1, s + 1), ring(i + 1, s)]);
-            }
-        }
+        idx.extend(tris.iter().map(|&i| first + i));
     }
     (pos, nrm, jnt, idx)
 }

@@ -20,6 +20,7 @@
 //! Every file write is atomic ([`io::write_atomic`]). Errors are [`MotionError`].
 
 pub mod bvh;
+pub mod capsule;
 pub mod error;
 pub mod fk;
 pub mod gltf;
