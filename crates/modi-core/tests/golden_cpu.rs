@@ -6,31 +6,15 @@
 //! tensor's scale where it exceeds 1 (these random-weight goldens reach |x| ≈ 17, trained models O(1)): the check is
 //! `max|got − want| ≤ 1e-4 · max(1, max|want|)`. The errors reached are printed (typically 1e-6 relative).
 
-use std::collections::HashMap;
-
 use modi_core::Model;
 use modi_core::cpu::{CpuGenerator, Isa, ops};
 use modi_core::latent::{Backend, Latents, Mix, Request, Truncation};
 use modi_core::meta::LayerKind;
 
+mod common;
+use common::{golden_dir, load_golden};
+
 const TOL: f32 = 1e-4;
-
-fn golden_dir() -> std::path::PathBuf {
-    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/golden")
-}
-
-fn load_tensors(name: &str) -> HashMap<String, (Vec<usize>, Vec<f32>)> {
-    let p = golden_dir().join(name);
-    let bytes = std::fs::read(&p).unwrap_or_else(|e| panic!("golden {} missing: {e}", p.display()));
-    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
-    st.tensors()
-        .into_iter()
-        .map(|(n, v)| {
-            let vals = v.data().chunks_exact(4).map(|b| f32::from_le_bytes(b.try_into().unwrap())).collect();
-            (n, (v.shape().to_vec(), vals))
-        })
-        .collect()
-}
 
 fn max_abs(a: &[f32], b: &[f32]) -> f32 {
     assert_eq!(a.len(), b.len(), "length mismatch");
@@ -57,8 +41,8 @@ fn run_golden(model_file: &str, forward_file: &str) {
 
 fn run_golden_with(model_file: &str, forward_file: &str, isa: Isa) {
     let model = Model::load(golden_dir().join(model_file)).unwrap();
-    let mut g_t = load_tensors(forward_file);
-    g_t.extend(load_tensors(&forward_file.replace(".safetensors", "_layers.safetensors")));
+    let mut g_t = load_golden(forward_file);
+    g_t.extend(load_golden(&forward_file.replace(".safetensors", "_layers.safetensors")));
     let t = |n: &str| &g_t.get(n).unwrap_or_else(|| panic!("{forward_file}: tensor {n} missing")).1;
     let shape = |n: &str| &g_t[n].0;
     let batch = shape("z")[0];

@@ -4,25 +4,15 @@
 //! skip and residual sum, the flattened features, the predictor's hidden layer) and W+ with the masks none,
 //! prefix:16 and inbetween:16 are compared; tolerance 1e-4 × max(1, |reference| max), as for the generator goldens.
 
-use std::collections::HashMap;
-
 use modi_core::Model;
 use modi_core::cpu::CpuGenerator;
 use modi_core::encoder::FrameMask;
 use modi_core::latent::Backend;
 
+mod common;
+use common::{golden_dir, load_values};
+
 const TOL: f32 = 1e-4;
-
-fn golden_dir() -> std::path::PathBuf {
-    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/golden")
-}
-
-fn load_tensors(name: &str) -> HashMap<String, Vec<f32>> {
-    let p = golden_dir().join(name);
-    let bytes = std::fs::read(&p).unwrap_or_else(|e| panic!("golden {} missing: {e}", p.display()));
-    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
-    st.tensors().into_iter().map(|(n, v)| (n, v.data().chunks_exact(4).map(|b| f32::from_le_bytes(b.try_into().unwrap())).collect())).collect()
-}
 
 fn check(what: &str, got: &[f32], want: &[f32]) -> f32 {
     assert_eq!(got.len(), want.len(), "{what}: length");
@@ -36,7 +26,7 @@ fn check(what: &str, got: &[f32], want: &[f32]) -> f32 {
 fn run(model_file: &str, golden_file: &str) {
     let model = Model::load(golden_dir().join(model_file)).unwrap();
     assert_eq!(model.meta.version, 2);
-    let g = load_tensors(golden_file);
+    let g = load_values(golden_file);
     let x = &g["input"];
     let [c, j, t] = model.meta.motion_shape();
     let batch = x.len() / (c * j * t);

@@ -9,23 +9,13 @@
 //!
 //! Tolerance: `max|got − want| ≤ 1e-4 · max(1, max|want|)` (f32 against f64; printed errors are typically 1e-6).
 
-use std::collections::HashMap;
-
 use modi_core::Model;
 use modi_core::builder::{OFFICIAL_CHANNELS, jasper_skeleton, meta_for, random_model};
 use modi_core::cpu::{CpuGenerator, Isa};
 use modi_core::reference;
 
-fn golden_dir() -> std::path::PathBuf {
-    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/golden")
-}
-
-fn load_tensors(name: &str) -> HashMap<String, Vec<f32>> {
-    let p = golden_dir().join(name);
-    let bytes = std::fs::read(&p).unwrap_or_else(|e| panic!("golden {} missing: {e}", p.display()));
-    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
-    st.tensors().into_iter().map(|(n, v)| (n, v.data().chunks_exact(4).map(|b| f32::from_le_bytes(b.try_into().unwrap())).collect())).collect()
-}
+mod common;
+use common::{golden_dir, load_values};
 
 /// Relative max error `max|got − want| / max(1, max|want|)`.
 fn rel_err(got: &[f32], want: &[f32]) -> f32 {
@@ -47,7 +37,7 @@ fn the_reference_matches_the_pytorch_goldens() {
         [("model_small.safetensors", "forward_small.safetensors"), ("model_bandai_tiny.safetensors", "forward_bandai_tiny.safetensors")]
     {
         let model = Model::load(golden_dir().join(model_file)).unwrap();
-        let t = load_tensors(forward_file);
+        let t = load_values(forward_file);
         let batch = t["z"].len() / model.meta.latent_dim;
         let levels = reference::synthesize(&model, &t["rows.wplus"], batch);
         check(&format!("{model_file}: reference output, distinct W+ rows"), levels.last().unwrap(), &t["rows.output"]);
