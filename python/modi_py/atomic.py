@@ -96,9 +96,12 @@ def atomic_path(path: PathLike, *, fsync: bool = True) -> Iterator[str]:
     stem = name if len(os.fsencode(name)) <= _MAX_PREFIX_BYTES else name[:24]
     fd, tmp = tempfile.mkstemp(prefix=f".{stem}{TMP_MARKER}", suffix=suffix, dir=folder)
     os.close(fd)
+    mode = _new_file_mode()
     try:
-        os.chmod(tmp, _new_file_mode())
+        os.chmod(tmp, mode)
         yield tmp
+        # again: some writers replace the file by name (safetensors' save_file recreates it 0600)
+        os.chmod(tmp, mode)
         if fsync:
             _fsync_file(tmp)
         os.replace(tmp, target)

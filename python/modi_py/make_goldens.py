@@ -22,6 +22,16 @@ Writes:
   latent 64 instead of 128, so that generator + encoder stay below 1 MiB) and encoder channels [16, 8, 8, 6, 4]
   (deliberately not the generator's), hidden 32.
 
+- discriminator goldens (MODEL_FORMAT.md §7): model_bandai_tiny_discriminator.safetensors = the model_bandai_tiny
+  generator + the discriminator section converted from a random OFFICIAL-layout discriminator
+  (`reference.OfficialDiscriminator`, n_inplace_conv 2, channels [8, 4, 4, 4, 2], random biases), and
+  discriminate_bandai_tiny.safetensors: the input (B = 8, random N(0, 1)), the full trace and the logits of the
+  B = 8 call, and the logits of the first 4 / 3 / 1 samples scored alone, computed with the official-layout
+  discriminator in float64 and stored as float32; model_small_discriminator.safetensors +
+  discriminate_small.safetensors (+ discriminate_small_layers.safetensors with the keep-conv outputs, to stay
+  below 1 MiB): the same for Jasper with the SMALL_FOR_ENCODER generator and discriminator channels
+  [16, 8, 8, 6, 4].
+
 The latent size is 128/64 rather than 512 so that each file stays below 1 MiB (8 mapping layers of 512 x 512
 floats alone are 8 MiB); nothing in the format or the math depends on 512. Every file is written atomically and
 checked to be < 1 MiB. Everything is deterministic (fixed seeds, CPU).
@@ -54,6 +64,12 @@ SMALL_FOR_ENCODER = dict(SMALL, tag="small_encoder", latent=64)
 ENC_BANDAI_TINY = dict(tag="bandai_tiny", gen=BANDAI_TINY, channels=[8, 4, 4, 4, 2], hidden=32, seed=777)
 ENC_SMALL = dict(tag="small", gen=SMALL_FOR_ENCODER, channels=[16, 8, 8, 6, 4], hidden=32, seed=888)
 ENC_MASK_K = 16
+#: discriminator goldens (MODEL_FORMAT.md §7): `layers` moves the keep-conv outputs to a second file (the small
+#: case's full B = 8 trace is ~1.4 MB, over the 1 MiB limit)
+DISC_BANDAI_TINY = dict(tag="bandai_tiny", gen=BANDAI_TINY, channels=[8, 4, 4, 4, 2], seed=2024, layers=False)
+DISC_SMALL = dict(tag="small", gen=SMALL_FOR_ENCODER, channels=[16, 8, 8, 6, 4], seed=2025, layers=True)
+DISC_BATCH = 8
+DISC_SUBSETS = (4, 3, 1)  # logits_first{n}: the first n samples scored alone (G = 4, 3, 1)
 FRAMES = [4, 8, 16, 32, 64]
 BATCH = 3
 PSI = 0.7
@@ -228,6 +244,90 @@ def write_encoder_case(ecfg: dict, out_dir: str) -> dict:
             "n_tensors": len(arrays)}
 
 
+def build_discriminator_case(dcfg: dict, dtype=np.float32):
+    """Returns (d64 official-layout discriminator in float64, tensors + meta of the generator-with-discriminator
+    model file). The discriminator is a random `reference.OfficialDiscriminator` (n_inplace_conv 2, seed
+    dcfg['seed'], biases N(0, 0.3²) from `perturb_encoder_`); dtype=np.float64 keeps the conversion exact (tests)."""
+    cfg = dcfg["gen"]
+    _, tensors, meta = build_case(cfg)
+    torch.manual_seed(dcfg["seed"])
+    feet_idx = sorted(cfg["names"].index(f) for f in cfg["feet"])
+    d = R.OfficialDiscriminator(cfg["parents"], feet_idx, dcfg["channels"], FRAMES)
+    R.perturb_encoder_(d, dcfg["seed"] + 1)
+    d_t, d_meta = R.official_discriminator_to_modi(
+        d.state_dict(), meta, dtype=dtype,
+        training={"iterations": 0, "data": "none (random weights)",
+                  "notes": f"modi_py.make_goldens: random official-layout discriminator, seed {dcfg['seed']}"})
+    tensors, meta = mf.with_discriminator(tensors, meta, d_t, d_meta)
+    return d.double(), tensors, meta
+
+
+def discriminate_case(d64, meta, seed: int) -> dict:
+    """The discriminator golden tensors (float64 torch): input (B = 8), the full trace of the B = 8 call (our
+    names), logits, and logits_first{4,3,1} (the first n samples scored in their own call)."""
+    lv = meta["levels"][-1]
+    x = np.random.RandomState(seed).randn(DISC_BATCH, 4, lv["entities"], lv["frames"]).astype(np.float32)
+    x = torch.from_numpy(x).double()  # the stored float32 values, exactly
+    trace = {}
+    with torch.no_grad():
+        logits = d64(x, trace=trace)
+        out = dict(trace)
+        out["input"], out["logits"] = x, logits
+        for n in DISC_SUBSETS:
+            out[f"logits_first{n}"] = d64(x[:n])
+    return out
+
+
+def _is_disc_layer_tensor(name: str) -> bool:
+    return ".keep." in name
+
+
+def write_discriminator_case(dcfg: dict, out_dir: str) -> dict:
+    """Write model_{tag}_discriminator.safetensors (generator + discriminator, version 3) and
+    discriminate_{tag}.safetensors (+ discriminate_{tag}_layers.safetensors with the `down.{l}.keep.{k}.output`
+    entries when dcfg['layers']). Returns a summary: our gathered discriminator's error vs the reference (float64
+    on the float64 conversion, and float64 on the float32 file), sizes."""
+    d64, tensors, meta = build_discriminator_case(dcfg)
+    gold = discriminate_case(d64, meta, dcfg["seed"] + 2)
+    tag = dcfg["tag"]
+    model_p = os.path.join(out_dir, f"model_{tag}_discriminator.safetensors")
+    dis_p = os.path.join(out_dir, f"discriminate_{tag}.safetensors")
+    lay_p = os.path.join(out_dir, f"discriminate_{tag}_layers.safetensors") if dcfg["layers"] else None
+    mf.write_model(model_p, tensors, meta)
+    arrays = {k: np.ascontiguousarray(v.numpy().astype(np.float32)) for k, v in gold.items()}
+    desc = (f"MoDi discriminator golden for {os.path.basename(model_p)}, B={DISC_BATCH}, official-layout "
+            "discriminator in float64 stored as float32; see tests/golden/README.md")
+    md = {"golden": json.dumps({"description": desc, "model": os.path.basename(model_p), "batch": DISC_BATCH,
+                                "input_seed": dcfg["seed"] + 2,
+                                "stddev_group": meta["discriminator"]["stddev_group"],
+                                "subsets": {f"logits_first{n}": n for n in DISC_SUBSETS},
+                                "layers_file": os.path.basename(lay_p) if lay_p else None}, sort_keys=True)}
+    if lay_p:
+        _save_atomic(dis_p, {k: v for k, v in arrays.items() if not _is_disc_layer_tensor(k)}, md)
+        _save_atomic(lay_p, {k: v for k, v in arrays.items() if _is_disc_layer_tensor(k)}, md)
+    else:
+        _save_atomic(dis_p, arrays, md)
+    errs = {}
+    _, t64, m64 = build_discriminator_case(dcfg, dtype=np.float64)
+    x = gold["input"]
+    with torch.no_grad():
+        for label, (t, m) in (("float64 conversion", (t64, m64)), ("float32 file", (tensors, meta))):
+            tr = {}
+            ours = mf.discriminate_gathered(t, m, x, trace=tr, dtype=torch.float64)
+            e = max((ours - gold["logits"]).abs().max().item(),
+                    max((tr[k] - gold[k]).abs().max().item() for k in tr))
+            for n in DISC_SUBSETS:
+                e = max(e, (mf.discriminate_gathered(t, m, x[:n], dtype=torch.float64)
+                            - gold[f"logits_first{n}"]).abs().max().item())
+            errs[label] = e
+    sizes = {p: os.path.getsize(p) for p in (model_p, dis_p, lay_p) if p}
+    for p, sz in sizes.items():
+        if sz >= MAX_BYTES:
+            raise RuntimeError(f"{p} is {sz} bytes, over the 1 MiB golden limit")
+    return {"model": model_p, "discriminate": dis_p, "layers": lay_p, "gathered_vs_reference_err": errs,
+            "sizes": sizes, "n_tensors": len(arrays)}
+
+
 def main(argv=None) -> int:
     here = os.path.dirname(os.path.abspath(__file__))
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -254,6 +354,14 @@ def main(argv=None) -> int:
         errs = ", ".join(f"{k} {v:.2e}" for k, v in s["gathered_vs_reference_err"].items())
         print(f"  {s['n_tensors']} golden tensors; our gathered encoder (float64 on the float32 file) vs the "
               f"official-layout reference: max abs err {errs}")
+    for dcfg in (DISC_BANDAI_TINY, DISC_SMALL):
+        s = write_discriminator_case(dcfg, out)
+        for k in ("model", "discriminate", "layers"):
+            if s[k]:
+                print(f"wrote {s[k]} ({s['sizes'][s[k]]} bytes)")
+        errs = ", ".join(f"{k} {v:.2e}" for k, v in s["gathered_vs_reference_err"].items())
+        print(f"  {s['n_tensors']} golden tensors; our gathered discriminator (float64) vs the official-layout "
+              f"reference (float64), logits and trace: max abs err {errs}")
     return 0
 
 

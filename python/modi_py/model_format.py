@@ -13,16 +13,27 @@ File: one `.safetensors` with float32 tensors and `__metadata__["modi"] = json.d
 
 Encoder (optional, version 2, MODEL_FORMAT.md §6):
 - `make_encoder_meta(...)`: the `"encoder"` metadata object; `with_encoder(tensors, meta, enc_tensors, enc_meta)`:
-  a generator model plus an encoder section (version 2); `encoder_tensor_shapes(meta)`, `encoder_edges(...)`.
+  a model plus an encoder section; `encoder_tensor_shapes(meta)`, `encoder_edges(...)`.
 - `check_model` also validates an encoder section (names, shapes, nothing extra, n_latent == the generator's,
   finite values; a version-1 file cannot have one).
 - `parse_mask(spec)` / `frame_keep(spec, T)`: the frame masks `none | prefix:K | inbetween:K` (spec §11).
 - `encode_gathered(tensors, meta, x, mask=None, trace=None, dtype=None)`: normalised motion (B, 4, J, T) ->
   W+ (B, n_latent, latent_dim), written directly from §6 on the gathered weights (the oracle for the encoder).
 
-Versions: readers accept 1 and 2. Writers emit the lowest version that holds the content: a generator-only file is
-version 1 (so generator files stay byte-identical to those written before the encoder existed and readable by
-version-1 readers), a file with an encoder is version 2 (`with_encoder`).
+Discriminator (optional, version 3, MODEL_FORMAT.md §7):
+- `make_discriminator_meta(...)`: the `"discriminator"` metadata object; `with_discriminator(tensors, meta,
+  d_tensors, d_meta)`: a model plus a discriminator section (version 3); `discriminator_tensor_shapes(meta)`.
+- `check_model` validates it like the encoder's (metadata keys and types, names, shapes, nothing missing or extra,
+  finite values; a version-1 or version-2 file cannot have one).
+- `discriminate_gathered(tensors, meta, x, trace=None, dtype=None)`: normalised motion (B, 4, J, T) -> realism
+  logits (B, 1), written directly from §7 on the gathered weights: the encoder's conv trunk (shared code,
+  `_d_trunk`) run down to level 0, the minibatch-stddev channel (`minibatch_stddev`), the final conv and the two
+  linears.
+
+Versions: readers accept 1, 2 and 3. Writers emit the lowest version that holds the content (`content_version`):
+a generator-only file is version 1 (so generator files stay byte-identical to those written before the encoder
+existed and readable by version-1 readers), a file with an encoder is version 2 (`with_encoder`), a file with a
+discriminator (with or without an encoder) version 3 (`with_discriminator`; `with_encoder` keeps 3).
 """
 
 from __future__ import annotations
@@ -42,12 +53,13 @@ __all__ = [
     "edges", "n_latent_for_levels", "tensor_shapes", "check_model", "unpool_matrix_np", "mapping", "make_wplus",
     "mean_latent", "forward_gathered", "ModelFormatError", "VERSIONS", "GENERATOR_VERSION", "make_encoder_meta",
     "with_encoder", "encoder_tensor_shapes", "encoder_edges", "encoder_levels", "parse_mask", "frame_keep",
-    "encode_gathered", "MASK_KINDS",
+    "encode_gathered", "MASK_KINDS", "content_version", "make_discriminator_meta", "with_discriminator",
+    "discriminator_tensor_shapes", "discriminator_levels", "discriminate_gathered", "minibatch_stddev",
 ]
 
 FORMAT = "modi-model"
-VERSION = 2  # the newest version (adds the optional encoder section)
-VERSIONS = (1, 2)  # every version the readers accept
+VERSION = 3  # the newest version (2 adds the optional encoder section, 3 the optional discriminator section)
+VERSIONS = (1, 2, 3)  # every version the readers accept
 GENERATOR_VERSION = 1  # what a generator-only file is written as (see the module doc)
 MASK_KINDS = ("none", "prefix", "inbetween", "mixed")
 N_CHANNELS = 4  # quaternion (w, x, y, z) per entity
@@ -233,7 +245,8 @@ def unpool_matrix_np(meta: dict, level: int) -> np.ndarray:
 
 
 def tensor_shapes(meta: dict) -> dict:
-    """Expected tensor name -> shape for the metadata (including the `encoder.*` tensors when it has an encoder)."""
+    """Expected tensor name -> shape for the metadata (including the `encoder.*` / `discriminator.*` tensors when it
+    has those sections)."""
     D = int(meta["latent_dim"])
     out = {}
     for k in range(int(meta["mapping_layers"])):
@@ -248,11 +261,14 @@ def tensor_shapes(meta: dict) -> dict:
         out[f"{s.name}.bias"] = (s.out_channels,)
     if meta.get("encoder") is not None:
         out.update(encoder_tensor_shapes(meta))
+    if meta.get("discriminator") is not None:
+        out.update(discriminator_tensor_shapes(meta))
     return out
 
 
 def check_model(tensors: dict, meta: dict) -> list:
-    """All problems of a model (empty list when valid): metadata keys, hierarchy, frames, tensor names/shapes."""
+    """All problems of a model (empty list when valid): metadata keys, hierarchy, frames, tensor names/shapes, and the
+    optional encoder (§6) and discriminator (§7) sections (their metadata, names, shapes, finite values)."""
     probs = []
     for k in ("format", "version", "latent_dim", "mapping_layers", "n_latent", "levels", "skeleton",
               "normalisation"):
@@ -267,6 +283,10 @@ def check_model(tensors: dict, meta: dict) -> list:
     has_encoder = meta.get("encoder") is not None
     if has_encoder and meta["version"] == 1:
         probs.append("metadata.encoder: a version-1 file cannot have an encoder section (write version 2)")
+    has_disc = meta.get("discriminator") is not None
+    if has_disc and meta["version"] in (1, 2):
+        probs.append(f"metadata.discriminator: a version-{meta['version']} file cannot have a discriminator "
+                     "section (write version 3)")
     sk = meta["skeleton"]
     try:
         names = sk["joint_names"]
@@ -299,8 +319,10 @@ def check_model(tensors: dict, meta: dict) -> list:
         return probs
     if has_encoder:
         probs += _check_encoder_meta(meta)
-        if probs:
-            return probs
+    if has_disc:
+        probs += _check_discriminator_meta(meta)
+    if probs:
+        return probs
     shapes = tensor_shapes(meta)
     for k, shp in shapes.items():
         if k not in tensors:
@@ -311,7 +333,7 @@ def check_model(tensors: dict, meta: dict) -> list:
         if k not in shapes:
             probs.append(f"tensor '{k}': unexpected name")
     for k in shapes:
-        if k.startswith("encoder.") and k in tensors and tuple(tensors[k].shape) == shapes[k]:
+        if k.startswith(("encoder.", "discriminator.")) and k in tensors and tuple(tensors[k].shape) == shapes[k]:
             if not np.all(np.isfinite(np.asarray(tensors[k]))):
                 probs.append(f"tensor '{k}': contains NaN or infinity")
     return probs
@@ -519,15 +541,25 @@ def make_encoder_meta(*, channels: list, stop_level: int, keep_convs: int, hidde
             "hidden": int(hidden), "n_latent": int(n_latent), "training": tr}
 
 
+def content_version(meta: dict) -> int:
+    """The lowest version that holds the file's content: 3 with a discriminator section, else 2 with an encoder
+    section, else 1 (the version writers emit, MODEL_FORMAT.md)."""
+    if meta.get("discriminator") is not None:
+        return 3
+    if meta.get("encoder") is not None:
+        return 2
+    return GENERATOR_VERSION
+
+
 def with_encoder(tensors: dict, meta: dict, enc_tensors: dict, enc_meta: dict) -> tuple:
-    """A generator model (tensors, meta) plus an encoder section: returns (tensors, meta) of a version-2 file (the
-    generator's tensors and metadata unchanged, any previous `encoder.*` tensors replaced). Raises ModelFormatError
-    listing every problem of the result."""
+    """A model (tensors, meta) plus an encoder section: returns (tensors, meta) of a version-2 file, or version 3
+    when the model has a discriminator section (the other tensors and metadata unchanged, any previous `encoder.*`
+    tensors replaced). Raises ModelFormatError listing every problem of the result."""
     t = {k: v for k, v in tensors.items() if not k.startswith("encoder.")}
     t.update(enc_tensors)
     m = json.loads(json.dumps(meta))
-    m["version"] = 2
     m["encoder"] = json.loads(json.dumps(enc_meta))
+    m["version"] = content_version(m)
     probs = check_model(t, m)
     if probs:
         raise ModelFormatError("model with encoder: " + "; ".join(probs))
@@ -631,6 +663,81 @@ def _blur_down(z, pad: int):
     return (zp[..., 0:n] + 3 * zp[..., 1:n + 1] + 3 * zp[..., 2:n + 2] + zp[..., 3:n + 3]) / 8
 
 
+def _gathered_d_conv(tensors: dict, meta: dict, name: str, kind: str, level: int, h, dtype):
+    """One gathered conv of the D trunk (§6, §7) before its bias: `{name}.weight` (E, U, O, C) applied to h
+    (B, C, J[level], T) on the edges `encoder_edges(meta, kind, level)`.
+
+    kind 'from_motion' (U = 1) / 'keep' (U = 3, zero padding): same level, (B, O, J[level], T);
+    'down' (U = 3): blur pad (2, 2) then stride 2, (B, O, J[level-1], T/2); 'skip' (U = 1): blur pad (1, 1) then
+    stride 2, (B, O, J[level-1], T/2)."""
+    import torch
+    dev = h.device
+    e = torch.tensor(encoder_edges(meta, kind, level), dtype=torch.long, device=dev).reshape(-1, 2)
+    W = _t(tensors, f"{name}.weight", dtype, dev)  # (E, U, O, C)
+    E, U, O, _ = W.shape
+    if kind == "down":
+        hb = _blur_down(h, 2)  # (B, C, J, T+1)
+        Tout = h.shape[-1] // 2
+        taps = [hb[..., u:u + 2 * Tout - 1:2] for u in range(U)]
+    elif kind == "skip":
+        hb = _blur_down(h, 1)  # (B, C, J, T-1)
+        Tout = h.shape[-1] // 2
+        taps = [hb[..., 0:2 * Tout - 1:2]]
+    else:
+        Tout = h.shape[-1]
+        p = U // 2
+        hp = torch.nn.functional.pad(h, (p, p))
+        taps = [hp[..., u:u + Tout] for u in range(U)]
+    n_out = meta["levels"][level - 1 if kind in ("down", "skip") else level]["entities"]
+    acc = 0
+    for u in range(U):
+        acc = acc + torch.einsum("eoc,bcet->beot", W[:, u], taps[u][:, :, e[:, 1], :])
+    y = h.new_zeros(h.shape[0], n_out, O, Tout).index_add_(1, e[:, 0], acc)
+    return y.transpose(1, 2)
+
+
+def _gathered_d_act(tensors: dict, name: str, y, dtype):
+    """Bias + lrelu_0.2 · √2 of a D conv output y (B, O, J, T) with `{name}.bias` (O)."""
+    return _lrelu(y + _t(tensors, f"{name}.bias", dtype, y.device)[None, :, None, None])
+
+
+def _d_trunk(tensors: dict, meta: dict, x, prefix: str, keep_convs: int, stop_level: int, put, dtype):
+    """The conv trunk shared by the encoder (§6) and the discriminator (§7), on the gathered `{prefix}.*` weights:
+    from_motion conv at level L-1, then for l = L-1 .. stop_level+1 a residual block l -> l-1 (`keep_convs` keep
+    convs, the downsampling conv and the skip, (main + skip)/√2). x (B, 4, J[L-1], T[L-1]) -> h (B, C[S], J[S],
+    T[S]). put(name, value) receives `from_motion.output`, `down.{l}.keep.{k}.output`, `down.{l}.conv.output`,
+    `down.{l}.skip.output` and `down.{l}.output`."""
+    L = len(meta["levels"])
+    name = f"{prefix}.from_motion"
+    h = _gathered_d_act(tensors, name, _gathered_d_conv(tensors, meta, name, "from_motion", L - 1, x, dtype), dtype)
+    put("from_motion.output", h)
+    for l in range(L - 1, int(stop_level), -1):
+        m = h
+        for k in range(int(keep_convs)):
+            name = f"{prefix}.down.{l}.keep.{k}"
+            m = _gathered_d_act(tensors, name, _gathered_d_conv(tensors, meta, name, "keep", l, m, dtype), dtype)
+            put(f"down.{l}.keep.{k}.output", m)
+        name = f"{prefix}.down.{l}.conv"
+        m = _gathered_d_act(tensors, name, _gathered_d_conv(tensors, meta, name, "down", l, m, dtype), dtype)
+        sk = _gathered_d_conv(tensors, meta, f"{prefix}.down.{l}.skip", "skip", l, h, dtype)
+        h = (m + sk) / math.sqrt(2.0)
+        put(f"down.{l}.conv.output", m)
+        put(f"down.{l}.skip.output", sk)
+        put(f"down.{l}.output", h)
+    return h
+
+
+def _d_input(x, meta: dict, who: str):
+    """x as a torch tensor checked to be (B, 4, J[L-1], T[L-1]); returns (x, J, T)."""
+    import torch
+    x = torch.as_tensor(x)
+    lv = meta["levels"][-1]
+    J, T = lv["entities"], lv["frames"]
+    if x.ndim != 4 or tuple(x.shape[1:]) != (N_CHANNELS, J, T):
+        raise ValueError(f"{who}: x must be (B, 4, {J}, {T}), found {tuple(x.shape)}")
+    return x, J, T
+
+
 def encode_gathered(tensors: dict, meta: dict, x, mask=None, trace: Optional[dict] = None, dtype=None):
     """Encoder forward on our format (MODEL_FORMAT.md §6): normalised motion x (B, 4, J_L, T_L) -> W+
     (B, n_latent, latent_dim), computed edge by edge on the gathered (E, U, O, C) weights.
@@ -645,14 +752,10 @@ def encode_gathered(tensors: dict, meta: dict, x, mask=None, trace: Optional[dic
     if meta.get("encoder") is None:
         raise ValueError("encode_gathered: the model has no encoder section")
     enc = meta["encoder"]
-    x = torch.as_tensor(x)
+    x, J, T = _d_input(x, meta, "encode_gathered")
     dtype = dtype or (x.dtype if x.dtype.is_floating_point else torch.float32)
     x = x.to(dtype)
     dev = x.device
-    L = len(meta["levels"])
-    J, T = meta["levels"][L - 1]["entities"], meta["levels"][L - 1]["frames"]
-    if x.ndim != 4 or tuple(x.shape[1:]) != (N_CHANNELS, J, T):
-        raise ValueError(f"encode_gathered: x must be (B, 4, {J}, {T}), found {tuple(x.shape)}")
     B = x.shape[0]
     if mask is not None:
         if isinstance(mask, str):
@@ -667,48 +770,8 @@ def encode_gathered(tensors: dict, meta: dict, x, mask=None, trace: Optional[dic
         if trace is not None:
             trace[name] = v
 
-    def conv(name, kind, level, h):
-        """One gathered conv at `level` (input entities), returning (B, O, J_out, T_out) before bias."""
-        e = torch.tensor(encoder_edges(meta, kind, level), dtype=torch.long, device=dev).reshape(-1, 2)
-        W = Tn(f"{name}.weight")  # (E, U, O, C)
-        E, U, O, _ = W.shape
-        if kind == "down":
-            hb = _blur_down(h, 2)  # (B, C, J, T+1)
-            Tout = h.shape[-1] // 2
-            taps = [hb[..., u:u + 2 * Tout - 1:2] for u in range(U)]
-        elif kind == "skip":
-            hb = _blur_down(h, 1)  # (B, C, J, T-1)
-            Tout = h.shape[-1] // 2
-            taps = [hb[..., 0:2 * Tout - 1:2]]
-        else:
-            Tout = h.shape[-1]
-            p = U // 2
-            hp = torch.nn.functional.pad(h, (p, p))
-            taps = [hp[..., u:u + Tout] for u in range(U)]
-        n_out = meta["levels"][level - 1 if kind in ("down", "skip") else level]["entities"]
-        acc = 0
-        for u in range(U):
-            acc = acc + torch.einsum("eoc,bcet->beot", W[:, u], taps[u][:, :, e[:, 1], :])
-        y = h.new_zeros(B, n_out, O, Tout).index_add_(1, e[:, 0], acc)
-        return y.transpose(1, 2)
-
-    def act(y, name):
-        return _lrelu(y + Tn(f"{name}.bias")[None, :, None, None])
-
     put("input", x)
-    h = act(conv("encoder.from_motion", "from_motion", L - 1, x), "encoder.from_motion")
-    put("from_motion.output", h)
-    for l in encoder_levels(meta):
-        m = h
-        for k in range(int(enc["keep_convs"])):
-            m = act(conv(f"encoder.down.{l}.keep.{k}", "keep", l, m), f"encoder.down.{l}.keep.{k}")
-            put(f"down.{l}.keep.{k}.output", m)
-        m = act(conv(f"encoder.down.{l}.conv", "down", l, m), f"encoder.down.{l}.conv")
-        s = conv(f"encoder.down.{l}.skip", "skip", l, h)
-        h = (m + s) / math.sqrt(2.0)
-        put(f"down.{l}.conv.output", m)
-        put(f"down.{l}.skip.output", s)
-        put(f"down.{l}.output", h)
+    h = _d_trunk(tensors, meta, x, "encoder", int(enc["keep_convs"]), int(enc["stop_level"]), put, dtype)
     flat = h.reshape(B, -1)
     put("flat", flat)
     p = _lrelu(flat @ Tn("encoder.predictor.0.weight").T + Tn("encoder.predictor.0.bias"))
@@ -717,3 +780,154 @@ def encode_gathered(tensors: dict, meta: dict, x, mask=None, trace: Optional[dic
         B, int(enc["n_latent"]), int(meta["latent_dim"]))
     put("wplus", wp)
     return wp
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Discriminator section (MODEL_FORMAT.md §7)
+# ---------------------------------------------------------------------------------------------------------------
+
+def make_discriminator_meta(*, channels: list, keep_convs: int = 2, stddev_group: int = 4,
+                            training: Optional[dict] = None) -> dict:
+    """The metadata `"discriminator"` object of §7. channels: per level coarse -> fine (official D: the
+    generator's); keep_convs per residual block (official 2); stddev_group: the minibatch-stddev group size G
+    (official 4). training: informational {iterations, notes, ...}."""
+    tr = {"iterations": 0, "notes": ""}
+    tr.update(training or {})
+    return {"channels": [int(c) for c in channels], "keep_convs": int(keep_convs),
+            "stddev_group": int(stddev_group), "training": tr}
+
+
+def with_discriminator(tensors: dict, meta: dict, d_tensors: dict, d_meta: dict) -> tuple:
+    """A model (tensors, meta; generator, with or without an encoder) plus a discriminator section: returns
+    (tensors, meta) of a version-3 file (the other tensors and metadata unchanged, any previous `discriminator.*`
+    tensors replaced). Raises ModelFormatError listing every problem of the result."""
+    t = {k: v for k, v in tensors.items() if not k.startswith("discriminator.")}
+    t.update(d_tensors)
+    m = json.loads(json.dumps(meta))
+    m["discriminator"] = json.loads(json.dumps(d_meta))
+    m["version"] = content_version(m)
+    probs = check_model(t, m)
+    if probs:
+        raise ModelFormatError("model with discriminator: " + "; ".join(probs))
+    return t, m
+
+
+def discriminator_levels(meta: dict) -> list:
+    """The residual-block levels of the discriminator, in execution order: L-1, L-2, ..., 1 (each block goes from
+    level l to l-1; the trunk ends at level 0)."""
+    return list(range(len(meta["levels"]) - 1, 0, -1))
+
+
+def discriminator_tensor_shapes(meta: dict) -> dict:
+    """Expected `discriminator.*` tensor name -> shape for a metadata object with a discriminator section (§7)."""
+    d = meta["discriminator"]
+    C = [int(c) for c in d["channels"]]
+    L = len(meta["levels"])
+    J = [int(lv["entities"]) for lv in meta["levels"]]
+    T = [int(lv["frames"]) for lv in meta["levels"]]
+    K = int(d["keep_convs"])
+    out = {"discriminator.from_motion.weight": (J[L - 1], 1, C[L - 1], N_CHANNELS),
+           "discriminator.from_motion.bias": (C[L - 1],)}
+    for l in discriminator_levels(meta):
+        for k in range(K):
+            out[f"discriminator.down.{l}.keep.{k}.weight"] = (len(encoder_edges(meta, "keep", l)), 3, C[l], C[l])
+            out[f"discriminator.down.{l}.keep.{k}.bias"] = (C[l],)
+        out[f"discriminator.down.{l}.conv.weight"] = (len(encoder_edges(meta, "down", l)), 3, C[l - 1], C[l])
+        out[f"discriminator.down.{l}.conv.bias"] = (C[l - 1],)
+        out[f"discriminator.down.{l}.skip.weight"] = (J[l - 1], 1, C[l - 1], C[l])
+    out["discriminator.final_conv.weight"] = (len(encoder_edges(meta, "keep", 0)), 3, C[0], C[0] + 1)
+    out["discriminator.final_conv.bias"] = (C[0],)
+    out["discriminator.final_linear.0.weight"] = (C[0], C[0] * J[0] * T[0])
+    out["discriminator.final_linear.0.bias"] = (C[0],)
+    out["discriminator.final_linear.1.weight"] = (1, C[0])
+    out["discriminator.final_linear.1.bias"] = (1,)
+    return out
+
+
+def _check_discriminator_meta(meta: dict) -> list:
+    """Problems of the metadata `"discriminator"` object (the generator part already checked)."""
+    d = meta["discriminator"]
+    if not isinstance(d, dict):
+        return [f"metadata.discriminator: expected an object or null, found {type(d).__name__}"]
+    probs = [f"metadata.discriminator: missing key '{k}'" for k in ("channels", "keep_convs", "stddev_group")
+             if k not in d]
+    if probs:
+        return probs
+    L = len(meta["levels"])
+    ch = d["channels"]
+    if not (isinstance(ch, list) and len(ch) == L and all(_is_int(c) and c >= 1 for c in ch)):
+        probs.append(f"metadata.discriminator.channels: expected {L} integers >= 1 (one per level), found {ch!r}")
+    if not (_is_int(d["keep_convs"]) and d["keep_convs"] >= 0):
+        probs.append(f"metadata.discriminator.keep_convs: expected an integer >= 0, found {d['keep_convs']!r}")
+    if not (_is_int(d["stddev_group"]) and d["stddev_group"] >= 1):
+        probs.append(f"metadata.discriminator.stddev_group: expected an integer >= 1, found {d['stddev_group']!r}")
+    tr = d.get("training")
+    if tr is not None and not isinstance(tr, dict):
+        probs.append(f"metadata.discriminator.training: expected an object, found {type(tr).__name__}")
+    return probs
+
+
+def minibatch_stddev(h, stddev_group: int):
+    """The minibatch-stddev step of §7: h (B, C, J, T) -> (B, C+1, J, T), h with one more channel (index C) equal
+    to s_{b mod M} everywhere, where G = min(B, stddev_group), M = B/G and, for m = 0..M-1, s_m = mean over
+    (c, j, t) of sqrt(var_g(h[g·M + m, c, j, t]) + 1e-8) (biased variance over the G samples g = 0..G-1).
+    Raises ValueError when B is not a multiple of G."""
+    import torch
+    B = h.shape[0]
+    G = min(B, int(stddev_group))
+    if B < 1 or G < 1 or B % G:
+        raise ValueError(f"minibatch stddev: batch {B} is not a multiple of the group G = min(B, stddev_group "
+                         f"{stddev_group}) = {G} (the official D's view fails)")
+    M = B // G
+    hv = h.reshape(G, M, -1)  # hv[g, m] = h[g·M + m] flattened in (C, J, T) order
+    var = ((hv - hv.mean(0, keepdim=True)) ** 2).mean(0)  # (M, C·J·T)
+    s_m = torch.sqrt(var + 1e-8).mean(1)  # (M,)
+    s_b = s_m[torch.arange(B, device=h.device) % M]  # (B,)
+    return torch.cat([h, s_b[:, None, None, None].expand(B, 1, h.shape[2], h.shape[3])], 1)
+
+
+def discriminate_gathered(tensors: dict, meta: dict, x, trace: Optional[dict] = None, dtype=None):
+    """Discriminator forward on our format (MODEL_FORMAT.md §7): normalised motion x (B, 4, J_L, T_L) -> realism
+    logits (B, 1), computed edge by edge on the gathered (E, U, O, C) weights.
+
+    The logits of a call depend on all its motions through the minibatch-stddev channel: G = min(B, stddev_group),
+    B must be a multiple of G (ValueError otherwise), and sample b is grouped with the samples b' = b mod (B/G)
+    (mod B/G). dtype defaults to x's dtype (float64 for references). trace: optional dict filled with `input`,
+    `from_motion.output`, `down.{l}.keep.{k}.output`, `down.{l}.conv.output`, `down.{l}.skip.output`,
+    `down.{l}.output` (l = L-1 .. 1; all (B, C, J, T) at their level), `stddev.output` (B, C0+1, J0, T0: the final
+    conv's input, h plus the stddev channel), `final_conv.output` (B, C0, J0, T0), `flat` (B, C0·J0·T0),
+    `final_linear.0.output` (B, C0) and `logits` (B, 1).
+    """
+    import torch
+    if meta.get("discriminator") is None:
+        raise ValueError("discriminate_gathered: the model has no discriminator section")
+    d = meta["discriminator"]
+    x, _, _ = _d_input(x, meta, "discriminate_gathered")
+    dtype = dtype or (x.dtype if x.dtype.is_floating_point else torch.float32)
+    x = x.to(dtype)
+    dev = x.device
+    B = x.shape[0]
+    G = min(B, int(d["stddev_group"]))
+    if B < 1 or B % G:
+        raise ValueError(f"discriminate_gathered: batch {B} is not a multiple of the minibatch-stddev group "
+                         f"G = min(B, stddev_group {d['stddev_group']}) = {G} (the official D's view fails)")
+    Tn = lambda n: _t(tensors, n, dtype, dev)  # noqa: E731
+
+    def put(name, v):
+        if trace is not None:
+            trace[name] = v
+
+    put("input", x)
+    h = _d_trunk(tensors, meta, x, "discriminator", int(d["keep_convs"]), 0, put, dtype)  # (B, C0, J0, T0)
+    st = minibatch_stddev(h, int(d["stddev_group"]))
+    put("stddev.output", st)
+    f = _gathered_d_act(tensors, "discriminator.final_conv",
+                        _gathered_d_conv(tensors, meta, "discriminator.final_conv", "keep", 0, st, dtype), dtype)
+    put("final_conv.output", f)
+    flat = f.reshape(B, -1)
+    put("flat", flat)
+    p = _lrelu(flat @ Tn("discriminator.final_linear.0.weight").T + Tn("discriminator.final_linear.0.bias"))
+    put("final_linear.0.output", p)
+    logits = p @ Tn("discriminator.final_linear.1.weight").T + Tn("discriminator.final_linear.1.bias")
+    put("logits", logits)
+    return logits

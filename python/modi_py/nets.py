@@ -11,9 +11,11 @@ N(0, 1) / lr_mul) and multiplied in the forward pass by
 `Generator.export_tensors()` bakes these scales into the MODEL_FORMAT tensors, so the exported file's forward equals
 `Generator.forward` up to float rounding.
 
-`Encoder` is the MoDi encoder E (spec §4.2: the D trunk with one keep conv per residual block, run down to a
-stop level, then a two-layer EqualLinear predictor to W+), built from the same EdgeConv / ConvLayer / ResBlock
-pieces; `Encoder.export_tensors()` gives the `encoder.*` tensors of MODEL_FORMAT.md §6.
+`Discriminator.export_tensors()` gives the `discriminator.*` tensors of MODEL_FORMAT.md §7 (its forward equals
+`model_format.discriminate_gathered` on them). `Encoder` is the MoDi encoder E (spec §4.2: the D trunk with one
+keep conv per residual block, run down to a stop level, then a two-layer EqualLinear predictor to W+), built from
+the same EdgeConv / ConvLayer / ResBlock pieces; `Encoder.export_tensors()` gives the `encoder.*` tensors of
+MODEL_FORMAT.md §6.
 
 Shapes: motions are (B, C, J, T) (channels, entities, frames); latents z / w are (B, 512); W+ is (B, n_latent, 512).
 """
@@ -358,19 +360,34 @@ class ResBlock(nn.Module):
 
 
 class Discriminator(nn.Module):
-    """Skeleton-aware discriminator (spec §4.1), gathered. Input (B, 4, J_L, T_L) -> logits (B, 1)."""
+    """Skeleton-aware discriminator (spec §4.1, MODEL_FORMAT.md §7), gathered. Input (B, 4, J_L, T_L) -> logits
+    (B, 1).
+
+    levels (coarse -> fine), channels and frames per level; n_inplace keep convs per residual block (official 2,
+    stored as `keep_convs`); stddev_group: the minibatch-stddev group size (official 4). `export_tensors()` gives
+    the `discriminator.*` tensors of §7 and `meta_section()` its metadata object."""
 
     def __init__(self, levels: list[Level], channels: list[int], frames: list[int], n_inplace: int = 2,
                  stddev_group: int = 4):
         super().__init__()
         L = len(levels)
         C = channels
+        self.levels, self.channels, self.frames = levels, list(channels), list(frames)
+        self.keep_convs = n_inplace
         self.stddev_group = stddev_group
+        self.block_levels = list(range(L - 1, 0, -1))  # block at level l goes l -> l-1
         self.first = ConvLayer(_keep_conv(4, C[-1], 1, levels[-1].neighbours), C[-1])
         self.blocks = nn.ModuleList([ResBlock(C[l], C[l - 1], levels[l], n_inplace) for l in range(L - 1, 0, -1)])
         self.final_conv = ConvLayer(_keep_conv(C[0] + 1, C[0], 3, levels[0].neighbours), C[0])
         self.final_linear = nn.Sequential(
             EqualLinear(C[0] * levels[0].entities * frames[0], C[0], activate=True), EqualLinear(C[0], 1))
+
+    @classmethod
+    def from_meta(cls, meta: dict, levels: list[Level]) -> "Discriminator":
+        """An (uninitialised) discriminator with the structure of a model file's `"discriminator"` section."""
+        d = meta["discriminator"]
+        return cls(levels, d["channels"], [lv["frames"] for lv in meta["levels"]], int(d["keep_convs"]),
+                   int(d["stddev_group"]))
 
     def forward(self, x: torch.Tensor, stddev_splits: int = 1) -> torch.Tensor:
         """x (B, 4, J, T) -> (B, 1). `stddev_splits` > 1 scores that many equal, independent batches stacked along
@@ -393,6 +410,49 @@ class Discriminator(nn.Module):
         s = y.view(g, -1, 1, J, C, T)
         s = torch.sqrt(s.var(0, unbiased=False) + 1e-8).mean([2, 3, 4], keepdim=True).squeeze(2)  # (B/g,1,1,1)
         return s.repeat(g, J, 1, T)
+
+    def meta_section(self, training: dict | None = None) -> dict:
+        """The metadata `"discriminator"` object of this discriminator (MODEL_FORMAT.md §7)."""
+        from .model_format import make_discriminator_meta
+        return make_discriminator_meta(channels=self.channels, keep_convs=self.keep_convs,
+                                       stddev_group=self.stddev_group, training=training)
+
+    def _named_convs(self):
+        """(our tensor prefix, ConvLayer) for every conv, in MODEL_FORMAT.md §7 order."""
+        out = [("discriminator.from_motion", self.first)]
+        for l, b in zip(self.block_levels, self.blocks):
+            out += [(f"discriminator.down.{l}.keep.{k}", c) for k, c in enumerate(b.keeps)]
+            out += [(f"discriminator.down.{l}.conv", b.down), (f"discriminator.down.{l}.skip", b.skip)]
+        out.append(("discriminator.final_conv", self.final_conv))
+        return out
+
+    @torch.no_grad()
+    def export_tensors(self, dtype: torch.dtype = torch.float32) -> dict[str, torch.Tensor]:
+        """The `discriminator.*` tensors of MODEL_FORMAT.md §7 (scales baked in; conv weights (E, U, O, C), the
+        final conv's input channel C[0] = the stddev channel; final linears (out, in) × 1/√in)."""
+        t: dict[str, torch.Tensor] = {}
+        for name, layer in self._named_convs():
+            t[f"{name}.weight"] = layer.conv.effective_weight()
+            if layer.bias is not None:
+                t[f"{name}.bias"] = layer.bias
+        for k, lin in enumerate(self.final_linear):
+            t[f"discriminator.final_linear.{k}.weight"], t[f"discriminator.final_linear.{k}.bias"] = lin.effective()
+        return {k: v.detach().to(dtype).contiguous().clone() for k, v in t.items()}
+
+    @torch.no_grad()
+    def load_export_tensors(self, t: dict) -> None:
+        """Inverse of `export_tensors` (divides the baked scales out; exact up to one float rounding per value)."""
+        dt = self.final_linear[0].weight.dtype
+
+        def get(name):
+            return torch.as_tensor(t[name]).to(dt)
+        for name, layer in self._named_convs():
+            layer.conv.weight.copy_(get(f"{name}.weight") / layer.conv.scale.view(-1, 1, 1, 1).to(dt))
+            if layer.bias is not None:
+                layer.bias.copy_(get(f"{name}.bias"))
+        for k, lin in enumerate(self.final_linear):
+            lin.weight.copy_(get(f"discriminator.final_linear.{k}.weight") / lin.scale)
+            lin.bias.copy_(get(f"discriminator.final_linear.{k}.bias") / lin.lr_mul)
 
 
 class Encoder(nn.Module):

@@ -21,6 +21,13 @@ names and shapes (dense masked `EqualConv` weights (O, C, Ja, Jb, U) + mask + sc
 `official_encoder_to_modi(state_dict, meta)` converts its state dict into OUR `encoder.*` tensors and the
 metadata `"encoder"` object (MODEL_FORMAT.md §6).
 
+Discriminator (spec §4.1, MODEL_FORMAT.md §7): `OfficialDiscriminator` is the official `Discriminator` class as the
+official `train.py` builds it (n_inplace_conv = 2, no latent predictor; the same key layout and trunk code as
+`OfficialEncoder`, both built on `_OfficialDBase`) with the full forward (trunk to level 0, minibatch stddev,
+final_conv, final_linear); `official_discriminator_to_modi(state_dict, meta)` converts its state dict into OUR
+`discriminator.*` tensors and the metadata `"discriminator"` object (the key/shape/mask/scale/blur checks are
+shared with the encoder's converter).
+
 Sizes of the published model: `OFFICIAL_CHANNELS = [256, 128, 64, 64, 32]`, `OFFICIAL_FRAMES = [4, 8, 16, 32, 64]`.
 """
 
@@ -40,7 +47,8 @@ from . import model_format as mf
 
 __all__ = ["OFFICIAL_CHANNELS", "OFFICIAL_FRAMES", "OfficialGenerator", "official_to_modi", "official_layer_prefix",
            "perturb_", "expected_masks", "OfficialEncoder", "apply_frame_mask", "perturb_encoder_",
-           "official_encoder_to_modi", "encoder_official_keys"]
+           "official_encoder_to_modi", "encoder_official_keys", "OfficialDiscriminator",
+           "official_discriminator_to_modi", "discriminator_official_keys"]
 
 OFFICIAL_CHANNELS = [256, 128, 64, 64, 32]
 OFFICIAL_FRAMES = [4, 8, 16, 32, 64]
@@ -563,7 +571,44 @@ class LatentPredictor(nn.Module):
         return self.linear2(h)
 
 
-class OfficialEncoder(nn.Module):
+class _OfficialDBase(nn.Module):
+    """The parts of the official `Discriminator` class shared by the encoder and the discriminator, built in the
+    official order (so that seeded initialisations are the official ones): `convs.0` (U=1 ConvLayer 4 -> C[L-1] at
+    level L-1), `convs.N` (N = 1..L-1) the ResBlock from level L-N to L-N-1 with `n_inplace_conv` keep convs,
+    `final_conv` (level 0, C[0]+1 -> C[0]) and `final_linear` (C[0]·J[0]·T[0] -> C[0], fused lrelu; C[0] -> 1).
+
+    parents, feet: the finest skeleton; channels, frames: per level coarse -> fine."""
+
+    def __init__(self, parents: list, feet: list, channels: list, frames: list, n_inplace_conv: int):
+        super().__init__()
+        self.levels = build_hierarchy(parents, feet)
+        L = len(self.levels)
+        if len(channels) != L or len(frames) != L:
+            raise ValueError(f"skeleton gives {L} levels; channels {len(channels)}, frames {len(frames)}")
+        self.channels, self.frames = list(channels), list(frames)
+        self.n_inplace_conv = n_inplace_conv
+        J = [lv.entities for lv in self.levels]
+        C = self.channels
+        self.convs = nn.ModuleList([_d_conv_layer(4, C[-1], 1, [[j] for j in range(J[-1])], J[-1], J[-1])])
+        for l in range(L - 1, 0, -1):
+            self.convs.append(DResBlock(C[l], C[l - 1], self.levels[l], J[l - 1], n_inplace_conv))
+        self.final_conv = _d_conv_layer(C[0] + 1, C[0], 3, self.levels[0].neighbours, J[0], J[0])
+        self.final_linear = nn.Sequential(EqualLinear(C[0] * J[0] * frames[0], C[0], activation="fused_lrelu"),
+                                          EqualLinear(C[0], 1))
+
+    def _trunk(self, x, n_convs: int, trace: Optional[dict] = None):
+        """convs.0 .. convs.{n_convs-1} on x (B, 4, J_L, T_L): the features at level L - n_convs, traced under OUR
+        names (from_motion.output, down.{l}.keep.{k}.output, down.{l}.conv/skip.output, down.{l}.output)."""
+        L = len(self.levels)
+        out = self.convs[0](x)
+        if trace is not None:
+            trace["from_motion.output"] = out
+        for n in range(1, n_convs):
+            out = self.convs[n](out, trace, f"down.{L - n}")
+        return out
+
+
+class OfficialEncoder(_OfficialDBase):
     """The official `Discriminator` class as `train_encoder.py` builds it (spec §4.2): n_inplace_conv = 1,
     `latent_rec_idx` (default 4) and `n_latent_predict` = n_latent, with the official key names and shapes:
 
@@ -584,14 +629,10 @@ class OfficialEncoder(nn.Module):
     def __init__(self, parents: list, feet: list, channels: list = OFFICIAL_CHANNELS,
                  frames: list = OFFICIAL_FRAMES, latent: int = 512, n_latent: Optional[int] = None,
                  latent_rec_idx: int = 4, hidden: Optional[int] = None, n_inplace_conv: int = 1):
-        super().__init__()
-        self.levels = build_hierarchy(parents, feet)
+        super().__init__(parents, feet, channels, frames, n_inplace_conv)
         L = len(self.levels)
-        if len(channels) != L or len(frames) != L:
-            raise ValueError(f"skeleton gives {L} levels; channels {len(channels)}, frames {len(frames)}")
         if not 1 <= latent_rec_idx <= L:
             raise ValueError(f"latent_rec_idx must be in [1, {L}], found {latent_rec_idx}")
-        self.channels, self.frames = list(channels), list(frames)
         self.latent = latent
         self.n_latent = n_latent if n_latent is not None else mf.n_latent_for_levels(L)
         self.hidden = hidden if hidden is not None else self.n_latent * latent
@@ -599,12 +640,6 @@ class OfficialEncoder(nn.Module):
         self.stop_level = L - latent_rec_idx
         J = [lv.entities for lv in self.levels]
         C = self.channels
-        self.convs = nn.ModuleList([_d_conv_layer(4, C[-1], 1, [[j] for j in range(J[-1])], J[-1], J[-1])])
-        for l in range(L - 1, 0, -1):
-            self.convs.append(DResBlock(C[l], C[l - 1], self.levels[l], J[l - 1], n_inplace_conv))
-        self.final_conv = _d_conv_layer(C[0] + 1, C[0], 3, self.levels[0].neighbours, J[0], J[0])
-        self.final_linear = nn.Sequential(EqualLinear(C[0] * J[0] * frames[0], C[0], activation="fused_lrelu"),
-                                          EqualLinear(C[0], 1))
         S = self.stop_level
         self.latent_predictor = LatentPredictor(C[S] * J[S] * frames[S], self.hidden, self.n_latent * latent)
 
@@ -612,12 +647,7 @@ class OfficialEncoder(nn.Module):
         """x (B, 4, J_L, T_L) (already masked, see `apply_frame_mask`) -> W+ (B, n_latent, latent). trace: optional
         dict of intermediates under OUR names (MODEL_FORMAT.md §6): from_motion.output, down.{l}.keep.{k}.output,
         down.{l}.conv.output, down.{l}.skip.output, down.{l}.output, flat, predictor.0.output."""
-        L = len(self.levels)
-        out = self.convs[0](x)
-        if trace is not None:
-            trace["from_motion.output"] = out
-        for n in range(1, self.latent_rec_idx):
-            out = self.convs[n](out, trace, f"down.{L - n}")
+        out = self._trunk(x, self.latent_rec_idx, trace)
         flat = out.reshape(out.shape[0], -1)  # (C, J, T) row-major
         if trace is not None:
             trace["flat"] = flat
@@ -638,10 +668,58 @@ def perturb_encoder_(model: nn.Module, seed: int, bias_scale: float = 0.3) -> nn
     return model
 
 
-def encoder_official_keys(levels: list, channels: list, frames: list, n_inplace: int, hidden: int,
-                          n_latent: int, latent: int, stop_level: int) -> dict:
-    """Official encoder key -> (shape, entity mask affectors or None): every key `OfficialEncoder.state_dict()`
-    holds, for this hierarchy and these sizes (used to verify a converted state dict)."""
+class OfficialDiscriminator(_OfficialDBase):
+    """The official `Discriminator` class as the official `train.py` builds it (spec §4.1): n_inplace_conv = 2, no
+    latent predictor, with the official key names and shapes (`convs.0.*`, `convs.N.convs.K.*` (K < 2 keep,
+    K = 2 the blur + down conv), `convs.N.skip.*`, `final_conv.*`, `final_linear.*`, as `OfficialEncoder`).
+
+    forward(x (B, 4, J_L, T_L) normalised) -> logits (B, 1), the FULL official path: the trunk down to level 0, the
+    minibatch stddev exactly as rosinality's StyleGAN2 / MoDi (`group = min(B, 4)`; `out.view(group, -1, 1, C, J,
+    T)`; `sqrt(var(0, unbiased=False) + 1e-8)`; `mean([2, 3, 4], keepdim).squeeze(2)`; `repeat(group, 1, J, T)`;
+    `cat([out, stddev], 1)`), final_conv, flatten (C, J, T), final_linear. B must be a multiple of min(B, 4) (the
+    official `view` fails otherwise). Initialised like the official code (randn weights, zero biases);
+    `perturb_encoder_` gives the biases random values."""
+
+    def __init__(self, parents: list, feet: list, channels: list = OFFICIAL_CHANNELS,
+                 frames: list = OFFICIAL_FRAMES, n_inplace_conv: int = 2, stddev_group: int = 4):
+        super().__init__(parents, feet, channels, frames, n_inplace_conv)
+        self.stddev_group, self.stddev_feat = stddev_group, 1
+
+    def forward(self, x, trace: Optional[dict] = None):
+        """x (B, 4, J_L, T_L) -> logits (B, 1). trace: optional dict of intermediates under OUR names
+        (MODEL_FORMAT.md §7, see `model_format.discriminate_gathered`): input, from_motion.output,
+        down.{l}.{keep.{k},conv,skip}.output, down.{l}.output, stddev.output, final_conv.output, flat,
+        final_linear.0.output, logits."""
+        if trace is not None:
+            trace["input"] = x
+        out = self._trunk(x, len(self.levels), trace)
+        batch, channel, height, width = out.shape
+        group = min(batch, self.stddev_group)
+        stddev = out.view(group, -1, self.stddev_feat, channel // self.stddev_feat, height, width)
+        stddev = torch.sqrt(stddev.var(0, unbiased=False) + 1e-8)
+        stddev = stddev.mean([2, 3, 4], keepdim=True).squeeze(2)
+        stddev = stddev.repeat(group, 1, height, width)
+        out = torch.cat([out, stddev], 1)
+        if trace is not None:
+            trace["stddev.output"] = out
+        out = self.final_conv(out)
+        if trace is not None:
+            trace["final_conv.output"] = out
+        out = out.view(batch, -1)
+        if trace is not None:
+            trace["flat"] = out
+        h = self.final_linear[0](out)
+        if trace is not None:
+            trace["final_linear.0.output"] = h
+        logits = self.final_linear[1](h)
+        if trace is not None:
+            trace["logits"] = logits
+        return logits
+
+
+def discriminator_official_keys(levels: list, channels: list, frames: list, n_inplace: int) -> dict:
+    """Official discriminator key -> (shape, entity mask affectors or None): every key `OfficialDiscriminator
+    .state_dict()` holds (the trunk, final_conv, final_linear) for this hierarchy and these sizes."""
     L = len(levels)
     J = [lv.entities for lv in levels]
     C = list(channels)
@@ -669,6 +747,17 @@ def encoder_official_keys(levels: list, channels: list, frames: list, n_inplace:
     out["final_linear.0.bias"] = ((C[0],), None)
     out["final_linear.1.weight"] = ((1, C[0]), None)
     out["final_linear.1.bias"] = ((1,), None)
+    return out
+
+
+def encoder_official_keys(levels: list, channels: list, frames: list, n_inplace: int, hidden: int,
+                          n_latent: int, latent: int, stop_level: int) -> dict:
+    """Official encoder key -> (shape, entity mask affectors or None): every key `OfficialEncoder.state_dict()`
+    holds, for this hierarchy and these sizes (used to verify a converted state dict): the discriminator's keys
+    (`discriminator_official_keys`) plus the latent predictor."""
+    J = [lv.entities for lv in levels]
+    C = list(channels)
+    out = discriminator_official_keys(levels, channels, frames, n_inplace)
     S = stop_level
     out["latent_predictor.linear1.weight"] = ((hidden, C[S] * J[S] * frames[S]), None)
     out["latent_predictor.linear1.bias"] = ((hidden,), None)
@@ -677,62 +766,47 @@ def encoder_official_keys(levels: list, channels: list, frames: list, n_inplace:
     return out
 
 
-def official_encoder_to_modi(state_dict: dict, meta: dict, *, latent_rec_idx: Optional[int] = None,
-                             training: Optional[dict] = None, dtype=np.float32) -> tuple:
-    """Convert an official encoder state dict (`train_encoder.py`'s 'e') into OUR `encoder.*` tensors and the
-    metadata `"encoder"` object (MODEL_FORMAT.md §6), for the generator described by `meta` (its levels, frames,
-    latent_dim and n_latent). Returns (tensors: name -> np array of `dtype`, encoder meta dict).
+def _official_d_state(state_dict: dict) -> dict:
+    """A state dict as float64 CPU tensors (the conversions are computed in float64)."""
+    return {k: (v.detach().cpu().double() if torch.is_tensor(v) else torch.as_tensor(v).double())
+            for k, v in state_dict.items()}
 
-    The structure is read from the WEIGHT NAMES and SHAPES (not from the checkpoint's args, whose n_inplace_conv
-    is the generator's 2): keep convs per block = index of the block's blur kernel, channels from the conv weights,
-    hidden from linear1, stop level from linear1's input size (or `latent_rec_idx` when given; it must agree).
-    Every key and shape is checked (nothing missing, nothing extra), and every mask, scale and blur kernel against
-    the hierarchy. Raises ValueError naming the key, expected vs found.
-    """
-    sd = {k: (v.detach().cpu().double() if torch.is_tensor(v) else torch.as_tensor(v).double())
-          for k, v in state_dict.items()}
-    levels = build_hierarchy(meta["skeleton"]["parents"],
-                             [meta["skeleton"]["joint_names"].index(n) for n in meta["skeleton"]["foot_joints"]])
-    L = len(levels)
-    J = [lv.entities for lv in levels]
-    frames = [int(lv["frames"]) for lv in meta["levels"]]
-    D, n_latent = int(meta["latent_dim"]), int(meta["n_latent"])
-    need = ["convs.0.0.weight", "latent_predictor.linear1.weight", "latent_predictor.linear2.weight"]
-    for k in need:
-        if k not in sd:
-            hint = (" (this looks like a discriminator: ResBlocks with 2 keep convs and no latent_predictor)"
-                    if k.startswith("latent_predictor") and "convs.1.convs.2.0.kernel" in sd else "")
-            raise ValueError(f"encoder state dict: key '{k}' missing{hint}")
+
+def _meta_levels(meta: dict) -> list:
+    """The pooling hierarchy of a model's metadata (recomputed from its skeleton and feet)."""
+    return build_hierarchy(meta["skeleton"]["parents"],
+                           [meta["skeleton"]["joint_names"].index(n) for n in meta["skeleton"]["foot_joints"]])
+
+
+def _official_d_structure(sd: dict, L: int, what: str) -> tuple:
+    """(n_inplace, channels) of an official D-class state dict, read from the weight names and shapes: keep convs
+    per block = the index of convs.1's blur kernel, C[L-1] from convs.0.0.weight, C[l-1] from each block's down
+    conv. Raises ValueError naming the missing key."""
+    if "convs.0.0.weight" not in sd:
+        raise ValueError(f"{what} state dict: key 'convs.0.0.weight' missing")
     n_inplace = next((k for k in range(8) if f"convs.1.convs.{k}.0.kernel" in sd), None)
     if n_inplace is None:
-        raise ValueError("encoder state dict: no blur kernel 'convs.1.convs.K.0.kernel' for K < 8")
+        raise ValueError(f"{what} state dict: no blur kernel 'convs.1.convs.K.0.kernel' for K < 8")
     C = [0] * L
     C[-1] = int(sd["convs.0.0.weight"].shape[0])
     for n, l in enumerate(range(L - 1, 0, -1), start=1):
         k = f"convs.{n}.convs.{n_inplace}.1.weight"
         if k not in sd:
-            raise ValueError(f"encoder state dict: key '{k}' missing")
+            raise ValueError(f"{what} state dict: key '{k}' missing")
         C[l - 1] = int(sd[k].shape[0])
-    hidden, in_dim = (int(v) for v in sd["latent_predictor.linear1.weight"].shape)
-    fits = [s for s in range(L) if C[s] * J[s] * frames[s] == in_dim]
-    if latent_rec_idx is not None:
-        S = L - int(latent_rec_idx)
-        if S not in fits:
-            raise ValueError(f"latent_predictor.linear1.weight: input size {in_dim}, but latent_rec_idx "
-                             f"{latent_rec_idx} stops at level {S} with C*J*T = "
-                             f"{C[S] * J[S] * frames[S] if 0 <= S < L else 'n/a'}")
-    elif len(fits) != 1:
-        raise ValueError(f"latent_predictor.linear1.weight: input size {in_dim} matches levels {fits}; "
-                         "give latent_rec_idx")
-    else:
-        S = fits[0]
-    exp = encoder_official_keys(levels, C, frames, n_inplace, hidden, n_latent, D, S)
+    return n_inplace, C
+
+
+def _check_official_d_state(sd: dict, exp: dict, what: str) -> None:
+    """Every key and shape of `sd` against `exp` (key -> (shape, affectors)): nothing missing, nothing extra; every
+    blur kernel = [1,3,3,1]/8, every mask = the hierarchy's entity mask, every scale = 1/sqrt(C · |mask row| · U);
+    all values finite. Raises ValueError naming the key, expected vs found."""
     probs = [f"'{k}' missing (expected shape {shp})" for k, (shp, _) in exp.items() if k not in sd]
     probs += [f"'{k}' expected shape {shp}, found {tuple(sd[k].shape)}" for k, (shp, _) in exp.items()
               if k in sd and tuple(sd[k].shape) != shp]
     probs += [f"'{k}' unexpected" for k in sd if k not in exp]
     if probs:
-        raise ValueError("encoder state dict: " + "; ".join(probs))
+        raise ValueError(f"{what} state dict: " + "; ".join(probs))
     blur = torch.tensor(BLUR, dtype=torch.float64) / 8
     for k, (shp, aff) in exp.items():
         if k.endswith(".kernel") and not torch.allclose(sd[k].reshape(-1), blur, atol=1e-6):
@@ -751,25 +825,79 @@ def official_encoder_to_modi(state_dict: dict, meta: dict, *, latent_rec_idx: Op
                                  f"{(1 / fan.sqrt()).tolist()}, found {sc.tolist()}")
     bad = [k for k, v in sd.items() if not torch.isfinite(v).all()]
     if bad:
-        raise ValueError(f"encoder state dict: non-finite values in {bad}")
+        raise ValueError(f"{what} state dict: non-finite values in {bad}")
 
-    def gathered(prefix, edge_list):  # (O, C, Ja, Jb, U) -> (E, U, O, C), edges (a, b) = (out, in)
-        eff = sd[f"{prefix}.weight"] * sd[f"{prefix}.mask"] * sd[f"{prefix}.scale"]
-        return torch.stack([eff[:, :, a, b, :].permute(2, 0, 1) for a, b in edge_list])
 
-    out = {"encoder.from_motion.weight": gathered("convs.0.0", [(j, j) for j in range(J[-1])]),
-           "encoder.from_motion.bias": sd["convs.0.1.bias"]}
-    for n, l in enumerate(range(L - 1, S, -1), start=1):
+def _gathered_official(sd: dict, prefix: str, edge_list: list):
+    """Effective official conv weight `{prefix}.weight · mask · scale` (O, C, Ja, Jb, U) gathered on the edges
+    [(a, b) = (output entity, input entity)] -> (E, U, O, C)."""
+    eff = sd[f"{prefix}.weight"] * sd[f"{prefix}.mask"] * sd[f"{prefix}.scale"]
+    return torch.stack([eff[:, :, a, b, :].permute(2, 0, 1) for a, b in edge_list])
+
+
+def _official_trunk_to_modi(sd: dict, levels: list, n_inplace: int, stop_level: int, prefix: str) -> dict:
+    """Our `{prefix}.from_motion` and `{prefix}.down.{l}.*` tensors (§6/§7 layout) for the ResBlocks from level
+    L-1 down to stop_level+1 of a checked official state dict (float64 torch tensors)."""
+    L = len(levels)
+    J = [lv.entities for lv in levels]
+    out = {f"{prefix}.from_motion.weight": _gathered_official(sd, "convs.0.0", [(j, j) for j in range(J[-1])]),
+           f"{prefix}.from_motion.bias": sd["convs.0.1.bias"]}
+    for n, l in enumerate(range(L - 1, stop_level, -1), start=1):
         lv = levels[l]
         for k in range(n_inplace):
-            out[f"encoder.down.{l}.keep.{k}.weight"] = gathered(
-                f"convs.{n}.convs.{k}.0", [(j, i) for j, nb in enumerate(lv.neighbours) for i in nb])
-            out[f"encoder.down.{l}.keep.{k}.bias"] = sd[f"convs.{n}.convs.{k}.1.bias"]
-        out[f"encoder.down.{l}.conv.weight"] = gathered(
-            f"convs.{n}.convs.{n_inplace}.1", [(c, f) for c, g in enumerate(lv.pool) for f in g])
-        out[f"encoder.down.{l}.conv.bias"] = sd[f"convs.{n}.convs.{n_inplace}.2.bias"]
-        out[f"encoder.down.{l}.skip.weight"] = gathered(f"convs.{n}.skip.1",
-                                                        [(c, g[-1]) for c, g in enumerate(lv.pool)])
+            out[f"{prefix}.down.{l}.keep.{k}.weight"] = _gathered_official(
+                sd, f"convs.{n}.convs.{k}.0", [(j, i) for j, nb in enumerate(lv.neighbours) for i in nb])
+            out[f"{prefix}.down.{l}.keep.{k}.bias"] = sd[f"convs.{n}.convs.{k}.1.bias"]
+        out[f"{prefix}.down.{l}.conv.weight"] = _gathered_official(
+            sd, f"convs.{n}.convs.{n_inplace}.1", [(c, f) for c, g in enumerate(lv.pool) for f in g])
+        out[f"{prefix}.down.{l}.conv.bias"] = sd[f"convs.{n}.convs.{n_inplace}.2.bias"]
+        out[f"{prefix}.down.{l}.skip.weight"] = _gathered_official(
+            sd, f"convs.{n}.skip.1", [(c, g[-1]) for c, g in enumerate(lv.pool)])
+    return out
+
+
+def official_encoder_to_modi(state_dict: dict, meta: dict, *, latent_rec_idx: Optional[int] = None,
+                             training: Optional[dict] = None, dtype=np.float32) -> tuple:
+    """Convert an official encoder state dict (`train_encoder.py`'s 'e') into OUR `encoder.*` tensors and the
+    metadata `"encoder"` object (MODEL_FORMAT.md §6), for the generator described by `meta` (its levels, frames,
+    latent_dim and n_latent). Returns (tensors: name -> np array of `dtype`, encoder meta dict).
+
+    The structure is read from the WEIGHT NAMES and SHAPES (not from the checkpoint's args, whose n_inplace_conv
+    is the generator's 2): keep convs per block = index of the block's blur kernel, channels from the conv weights,
+    hidden from linear1, stop level from linear1's input size (or `latent_rec_idx` when given; it must agree).
+    Every key and shape is checked (nothing missing, nothing extra), and every mask, scale and blur kernel against
+    the hierarchy. Raises ValueError naming the key, expected vs found.
+    """
+    sd = _official_d_state(state_dict)
+    levels = _meta_levels(meta)
+    L = len(levels)
+    J = [lv.entities for lv in levels]
+    frames = [int(lv["frames"]) for lv in meta["levels"]]
+    D, n_latent = int(meta["latent_dim"]), int(meta["n_latent"])
+    need = ["convs.0.0.weight", "latent_predictor.linear1.weight", "latent_predictor.linear2.weight"]
+    for k in need:
+        if k not in sd:
+            hint = (" (this looks like a discriminator: ResBlocks with 2 keep convs and no latent_predictor; use "
+                    "official_discriminator_to_modi)"
+                    if k.startswith("latent_predictor") and "convs.1.convs.2.0.kernel" in sd else "")
+            raise ValueError(f"encoder state dict: key '{k}' missing{hint}")
+    n_inplace, C = _official_d_structure(sd, L, "encoder")
+    hidden, in_dim = (int(v) for v in sd["latent_predictor.linear1.weight"].shape)
+    fits = [s for s in range(L) if C[s] * J[s] * frames[s] == in_dim]
+    if latent_rec_idx is not None:
+        S = L - int(latent_rec_idx)
+        if S not in fits:
+            raise ValueError(f"latent_predictor.linear1.weight: input size {in_dim}, but latent_rec_idx "
+                             f"{latent_rec_idx} stops at level {S} with C*J*T = "
+                             f"{C[S] * J[S] * frames[S] if 0 <= S < L else 'n/a'}")
+    elif len(fits) != 1:
+        raise ValueError(f"latent_predictor.linear1.weight: input size {in_dim} matches levels {fits}; "
+                         "give latent_rec_idx")
+    else:
+        S = fits[0]
+    exp = encoder_official_keys(levels, C, frames, n_inplace, hidden, n_latent, D, S)
+    _check_official_d_state(sd, exp, "encoder")
+    out = _official_trunk_to_modi(sd, levels, n_inplace, S, "encoder")
     out["encoder.predictor.0.weight"] = sd["latent_predictor.linear1.weight"] / math.sqrt(in_dim)
     out["encoder.predictor.0.bias"] = sd["latent_predictor.linear1.bias"]
     out["encoder.predictor.1.weight"] = sd["latent_predictor.linear2.weight"] / math.sqrt(hidden)
@@ -777,3 +905,39 @@ def official_encoder_to_modi(state_dict: dict, meta: dict, *, latent_rec_idx: Op
     enc_meta = mf.make_encoder_meta(channels=C, stop_level=S, keep_convs=n_inplace, hidden=hidden,
                                     n_latent=n_latent, training=training)
     return {k: v.numpy().astype(dtype) for k, v in out.items()}, enc_meta
+
+
+def official_discriminator_to_modi(state_dict: dict, meta: dict, training: Optional[dict] = None,
+                                   dtype=np.float32, stddev_group: int = 4) -> tuple:
+    """Convert an official discriminator state dict (the official train.py checkpoint's 'd') into OUR
+    `discriminator.*` tensors and the metadata `"discriminator"` object (MODEL_FORMAT.md §7), for the generator
+    described by `meta` (its levels and frames). Returns (tensors: name -> np array of `dtype` (float32 unless
+    given), discriminator meta dict).
+
+    The structure is read from the WEIGHT NAMES and SHAPES: keep convs per block = the index of the block's blur
+    kernel, channels from the conv weights. Every key and shape is checked (nothing missing, nothing extra), and
+    every mask, scale and blur kernel against the hierarchy. Raises ValueError naming the key, expected vs found
+    (with a hint when given an encoder state dict). stddev_group: the official 4 (not stored in a state dict).
+    """
+    sd = _official_d_state(state_dict)
+    if any(k.startswith("latent_predictor.") for k in sd):
+        raise ValueError("discriminator state dict: unexpected keys 'latent_predictor.*' (this looks like an "
+                         "encoder state dict, train_encoder.py's 'e'; use official_encoder_to_modi)")
+    levels = _meta_levels(meta)
+    L = len(levels)
+    frames = [int(lv["frames"]) for lv in meta["levels"]]
+    n_inplace, C = _official_d_structure(sd, L, "discriminator")
+    exp = discriminator_official_keys(levels, C, frames, n_inplace)
+    _check_official_d_state(sd, exp, "discriminator")
+    out = _official_trunk_to_modi(sd, levels, n_inplace, 0, "discriminator")
+    lv0 = levels[0]
+    out["discriminator.final_conv.weight"] = _gathered_official(
+        sd, "final_conv.0", [(j, i) for j, nb in enumerate(lv0.neighbours) for i in nb])
+    out["discriminator.final_conv.bias"] = sd["final_conv.1.bias"]
+    for k in (0, 1):
+        w = sd[f"final_linear.{k}.weight"]
+        out[f"discriminator.final_linear.{k}.weight"] = w / math.sqrt(w.shape[1])
+        out[f"discriminator.final_linear.{k}.bias"] = sd[f"final_linear.{k}.bias"]
+    d_meta = mf.make_discriminator_meta(channels=C, keep_convs=n_inplace, stddev_group=stddev_group,
+                                        training=training)
+    return {k: v.numpy().astype(dtype) for k, v in out.items()}, d_meta

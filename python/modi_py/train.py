@@ -91,7 +91,7 @@ class Trainer:
         np.random.seed(cfg["seed"])
         C, Fr = cfg["channels"], cfg["frames"]
         self.G = Generator(self.levels, C, Fr, cfg["latent"], cfg["n_mlp"]).to(self.device)
-        self.D = Discriminator(self.levels, C, Fr).to(self.device)
+        self.D = make_discriminator(self.levels, cfg).to(self.device)
         self.G_ema = copy.deepcopy(self.G).eval()
         for p in self.G_ema.parameters():
             p.requires_grad_(False)
@@ -428,7 +428,35 @@ def hardware_string(device: str) -> str:
 
 def export(ck: dict, path: Path, name: str = "bandai-small", extra_provenance: dict | None = None) -> None:
     """Write G_ema of a checkpoint in our model format (MODEL_FORMAT.md) with provenance."""
-    from .model_format import make_meta, write_model
+    from .model_format import write_model
+    tensors, meta = export_generator(ck, name, extra_provenance)
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    write_model(str(path), tensors, meta)
+
+
+def checkpoint_levels(ck: dict) -> list:
+    """The pooling hierarchy of a trainer checkpoint's skeleton (feet Foot_L / Foot_R, as the Trainer builds it)."""
+    d = ck["data"]
+    return build_hierarchy(d["parents"], [d["names"].index(n) for n in ("Foot_L", "Foot_R")])
+
+
+def make_discriminator(levels: list, cfg: dict) -> Discriminator:
+    """The trainer's D for a configuration: the config's channels and frames, the official n_inplace 2 and
+    minibatch-stddev group 4 (`Trainer` and `checkpoint_discriminator` both build it here)."""
+    return Discriminator(levels, cfg["channels"], cfg["frames"])
+
+
+def checkpoint_discriminator(ck: dict) -> Discriminator:
+    """The checkpoint's D, built exactly as `Trainer` builds it (`make_discriminator`) and loaded from ck['D']."""
+    D = make_discriminator(checkpoint_levels(ck), ck["config"])
+    D.load_state_dict(ck["D"])
+    return D
+
+
+def export_generator(ck: dict, name: str = "bandai-small", extra_provenance: dict | None = None) -> tuple:
+    """G_ema of a checkpoint as our model format's (tensors: name -> float32 torch tensor, meta) with provenance
+    (what `export` writes)."""
+    from .model_format import make_meta
     cfg, d = ck["config"], ck["data"]
     levels = build_hierarchy(d["parents"], [d["names"].index(n) for n in ("Foot_L", "Foot_R")])
     G = Generator(levels, cfg["channels"], cfg["frames"], cfg["latent"], cfg["n_mlp"])
@@ -442,8 +470,7 @@ def export(ck: dict, path: Path, name: str = "bandai-small", extra_provenance: d
                      offset_unit="cm", fps=d["fps"], foot_joints=["Foot_L", "Foot_R"], channels=cfg["channels"],
                      frames=cfg["frames"], mean=d["mean"], std=d["std"], provenance=prov,
                      latent_dim=cfg["latent"], mapping_layers=cfg["n_mlp"])
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    write_model(str(path), G.export_tensors(), meta)
+    return G.export_tensors(), meta
 
 
 def write_csv_atomic(rows: list[dict], keys: list[str], csv_path: Path) -> None:

@@ -173,6 +173,21 @@ def test_result_has_the_permissions_of_a_plain_open(tmp_path):
         os.umask(old)
 
 
+@pytest.mark.skipif(os.name != "posix", reason="POSIX permission bits")
+def test_a_writer_that_recreates_the_file_still_gets_the_plain_mode(tmp_path):
+    """safetensors' save_file replaces the temporary file by name (a fresh 0600 file): the model files written
+    through `model_format.write_model` must still come out 0o666 & ~umask."""
+    from safetensors.numpy import save_file
+    import numpy as np
+    old = os.umask(0o022)
+    try:
+        with atomic_path(tmp_path / "m.safetensors") as tmp:
+            save_file({"a": np.zeros(3, np.float32)}, tmp)
+        assert stat.S_IMODE(os.stat(tmp_path / "m.safetensors").st_mode) == 0o644
+    finally:
+        os.umask(old)
+
+
 def test_fsync_off_writes_the_same(tmp_path):
     with atomic_path(tmp_path / "f.bin", fsync=False) as tmp:
         with open(tmp, "wb") as f:

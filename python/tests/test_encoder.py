@@ -223,8 +223,11 @@ def test_check_model_encoder_section(bandai, tmp_path):
     m1["version"] = 1
     assert any("version-1 file cannot have an encoder" in s for s in probs(meta=m1))
     m3 = json.loads(json.dumps(m))
-    m3["version"] = 3
-    assert any("metadata.version: expected one of [1, 2], found 3" in s for s in probs(meta=m3))
+    m3["version"] = 3  # readers accept a version-3 file without a discriminator (writers emit 2 for it)
+    assert probs(meta=m3) == []
+    m4 = json.loads(json.dumps(m))
+    m4["version"] = 4
+    assert any("metadata.version: expected one of [1, 2, 3], found 4" in s for s in probs(meta=m4))
     bad = dict(t)
     del bad["encoder.down.3.skip.weight"]
     bad["encoder.down.1.conv.weight"] = np.zeros((1, 3, 8, 4), np.float32)  # no block at the stop level

@@ -467,6 +467,94 @@ pub fn encode(a: EncodeArgs) -> Result<()> {
 }
 
 #[derive(Args)]
+pub struct DiscriminateArgs {
+    /// Model file with a discriminator (docs/MODEL_FORMAT.md §7, e.g. from `python3 -m modi_py.export_model
+    /// --discriminator`); the embedded default model when omitted.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Normalised motions (B, 4, J, T) float32 .npy, the layout `generate` writes.
+    #[arg(long)]
+    pub input: PathBuf,
+    /// Motions scored together per call (they share the minibatch-stddev channel): at most the model's stddev group
+    /// or a multiple of it. Default: the stddev group (4), so every call is one group.
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=65_536))]
+    pub batch: Option<u32>,
+    #[arg(long, value_enum, default_value_t = BackendArg::Auto)]
+    pub backend: BackendArg,
+    /// Output logits (B,) float32 .npy; only the summary is printed when omitted.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+pub fn discriminate(a: DiscriminateArgs) -> Result<()> {
+    if let Some(out) = &a.out {
+        crate::motion_cmds::refuse_overwriting_input(&a.input, out)?;
+        let dir = out.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+        if !dir.is_dir() {
+            bail!("cannot write {}: folder {} does not exist", out.display(), dir.display());
+        }
+    }
+    let model = load_model(a.model.as_deref())?;
+    let model_name = a.model.as_deref().map_or("the default model".into(), |p| p.display().to_string());
+    let Some(group) = model.meta.discriminator.as_ref().map(|d| d.stddev_group) else {
+        bail!(
+            "{model_name}: this model has no discriminator (docs/MODEL_FORMAT.md §7); export one with \
+             `python3 -m modi_py.export_model --ckpt training/checkpoint.pt --discriminator --out M.safetensors`"
+        );
+    };
+    let [k, j, t] = model.meta.motion_shape();
+    let arr = npy::read(&a.input)?;
+    let total = match arr.shape.as_slice() {
+        [b, kk, jj, tt] if (*kk, *jj, *tt) == (k, j, t) && *b > 0 => *b,
+        s => bail!("{}: the motions must have shape (B, {k}, {j}, {t}) (normalised, as `generate` writes), found {s:?}", a.input.display()),
+    };
+    let batch = a.batch.map_or(group, |b| b as usize);
+    if batch > group && !batch.is_multiple_of(group) {
+        bail!(
+            "--batch {batch}: the discriminator scores motions in minibatch-stddev groups of {group}; use at most {group} or a multiple of {group}"
+        );
+    }
+    let rest = total % batch;
+    if rest > group && !rest.is_multiple_of(group) {
+        bail!(
+            "{}: {total} motions leave a last call of {rest} with --batch {batch}, which does not split into stddev groups of {group}; \
+             choose --batch so that the remainder is at most {group} or a multiple of it",
+            a.input.display()
+        );
+    }
+    let mut g = open_generator(model, a.backend)?;
+    let started = Instant::now();
+    let bar = (total > 4096).then(|| indicatif::ProgressBar::new(total as u64));
+    let per = k * j * t;
+    let mut logits = Vec::with_capacity(total);
+    for start in (0..total).step_by(batch) {
+        let n = (total - start).min(batch);
+        logits.extend(g.discriminate(&arr.data[start * per..(start + n) * per], n).with_context(|| format!("scoring {}", a.input.display()))?);
+        if let Some(b) = &bar {
+            b.inc(n as u64);
+        }
+    }
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+    if let Some(out) = &a.out {
+        npy::write(out, &[total], &logits)?;
+    }
+    let mean = logits.iter().map(|&v| v as f64).sum::<f64>() / total as f64;
+    let sd = (logits.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / total as f64).sqrt();
+    let (lo, hi) = logits.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &v| (lo.min(v), hi.max(v)));
+    println!("logits of {total} motions (calls of {batch}): mean {mean:.4}, std {sd:.4}, min {lo:.4}, max {hi:.4}");
+    eprintln!(
+        "scored {total} motions of {} on {} in {:.1} ms{}",
+        a.input.display(),
+        g.backend_name(),
+        started.elapsed().as_secs_f64() * 1e3,
+        a.out.as_ref().map_or(String::new(), |o| format!(", logits in {}", o.display()))
+    );
+    Ok(())
+}
+
+#[derive(Args)]
 pub struct ImportArgs {
     /// Official checkpoint (torch.save dict with g_ema, args, mean_joints, std_joints).
     #[arg(long)]

@@ -75,6 +75,8 @@ enum Command {
     Merge(shard_cmds::MergeArgs),
     /// Encode normalised motions (B, 4, J, T) .npy into W+ latents with the model's encoder (optionally masked).
     Encode(engine_cmds::EncodeArgs),
+    /// Score normalised motions (B, 4, J, T) .npy with the model's discriminator: one realism logit per motion.
+    Discriminate(engine_cmds::DiscriminateArgs),
     /// Invert a motion (BVH or normalised .npy) through the encoder: W+ = E(x), G(W+), windows stitched, with a report.
     Invert(invert_cmd::InvertArgs),
     /// Convert an official MoDi training checkpoint (torch .pt) into a modi-model file (needs python3 + torch).
@@ -138,6 +140,7 @@ fn main() -> std::process::ExitCode {
         Command::ImportOfficial(a) => engine_cmds::import_official(a),
         Command::Merge(a) => shard_cmds::merge(a),
         Command::Encode(a) => engine_cmds::encode(a),
+        Command::Discriminate(a) => engine_cmds::discriminate(a),
         Command::Invert(a) => invert_cmd::invert(a),
         Command::Bench(a) => bench_cmd::bench(a),
         Command::Sample(a) => motion_cmds::sample(a),

@@ -277,3 +277,59 @@ fn encode_refuses_bad_input_cleanly() {
     let (ok, code, _, _) = modi(&["encode", "--input", &d("x.npy"), "--prefix", "8", "--inbetween", "8", "--out", &d("wp.npy")]);
     assert!(!ok && code == 2);
 }
+
+/// `modi discriminate` on the discriminator golden model (official-layout reference in float64,
+/// `tests/golden/discriminate_small.safetensors`): the B = 8 golden input scored in one call (`--batch 8`) and in calls
+/// of the default stddev group (4), on the CPU and on the GPU, against the reference's logits. Tolerance 1e-4 ×
+/// max(1, |logit| max). Then the refusals: a batch that does not split into groups, a model without a
+/// discriminator, a wrong shape; none leaves an output.
+#[test]
+fn discriminate_matches_the_official_discriminator_and_refuses_bad_input() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = |f: &str| dir.path().join(f).to_str().unwrap().to_string();
+    let golden = repo().join("tests/golden");
+    let model = golden.join("model_small_discriminator.safetensors").to_str().unwrap().to_string();
+    let bytes = std::fs::read(golden.join("discriminate_small.safetensors")).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let get = |n: &str| -> Vec<f32> { st.tensor(n).unwrap().data().chunks_exact(4).map(|b| f32::from_le_bytes(b.try_into().unwrap())).collect() };
+    let x = get("input");
+    modi::npy::write(Path::new(&d("x.npy")), &[8, 4, 23, 64], &x).unwrap();
+    let (all8, first4, second4) = (get("logits"), get("logits_first4"), &x[4 * 4 * 23 * 64..]);
+    // The second group of 4 scored alone: the reference's logits_first4 only covers the first; the CPU backend on the
+    // golden file (checked against the goldens in modi-core) gives the second.
+    let mut cpu = modi_core::cpu::CpuGenerator::new(modi::Model::load(&model).unwrap());
+    let second = modi_core::latent::Backend::discriminate(&mut cpu, second4, 4).unwrap();
+    for backend in ["cpu", "gpu"] {
+        for (batch, want) in [("8", all8.clone()), ("4", [first4.clone(), second.clone()].concat())] {
+            let out = d(&format!("logits_{backend}_{batch}.npy"));
+            let (ok, _, stdout, err) =
+                modi(&["discriminate", "--model", &model, "--input", &d("x.npy"), "--batch", batch, "--backend", backend, "--out", &out]);
+            assert!(ok, "{backend} --batch {batch}: {err}");
+            assert!(stdout.contains("logits of 8 motions"), "{stdout}");
+            let got = modi::npy::read(Path::new(&out)).unwrap();
+            assert_eq!(got.shape, vec![8]);
+            let e = max_scaled_err(&got.data, &want);
+            println!("discriminate --backend {backend} --batch {batch} vs the official discriminator (f64): {e:.2e} relative");
+            assert!(e <= 1e-4, "{backend} --batch {batch}: {e}");
+        }
+    }
+    modi::npy::write(Path::new(&d("bad.npy")), &[2, 4, 22, 64], &vec![0.1; 2 * 4 * 22 * 64]).unwrap();
+    let plain = golden.join("model_small.safetensors").to_str().unwrap().to_string();
+    for (args, want) in [
+        (
+            vec!["--model", &model, "--input", &d("x.npy"), "--batch", "6"],
+            "--batch 6: the discriminator scores motions in minibatch-stddev groups of 4",
+        ),
+        (vec!["--model", &model, "--input", &d("x.npy"), "--batch", "5"], "groups of 4"),
+        (vec!["--model", &plain, "--input", &d("x.npy")], "has no discriminator"),
+        (vec!["--model", &model, "--input", &d("bad.npy")], "must have shape (B, 4, 23, 64)"),
+    ] {
+        let out = d("refused.npy");
+        let mut a = vec!["discriminate", "--backend", "cpu", "--out", &out];
+        a.extend(args.iter().copied());
+        let (ok, code, _, err) = modi(&a);
+        assert!(!ok && code == 2, "{args:?}: exit {code}: {err}");
+        assert!(err.contains(want), "{args:?}: {err}");
+        assert!(!dir.path().join("refused.npy").exists(), "{args:?} left an output");
+    }
+}

@@ -2,7 +2,7 @@
 //! channel table, and randomly initialised weights (for tests and benchmarks; trained weights come from files).
 
 use crate::hierarchy::{HierarchyError, build_hierarchy};
-use crate::meta::{FORMAT_NAME, FORMAT_VERSION, GENERATOR_ONLY_VERSION, LevelMeta, ModelMeta, Normalisation, SkeletonMeta};
+use crate::meta::{FORMAT_NAME, GENERATOR_ONLY_VERSION, LevelMeta, ModelMeta, Normalisation, SkeletonMeta};
 use crate::model::{LayerWeights, LinearWeights, Model};
 use crate::rng::SplitMix64;
 
@@ -93,6 +93,7 @@ pub fn meta_for(skeleton: SkeletonMeta, channels: &[usize], coarsest_frames: usi
         normalisation: Normalisation { mean: vec![[0.0; 4]; j], std: vec![[1.0; 4]; j] },
         provenance: Default::default(),
         encoder: None,
+        discriminator: None,
     })
 }
 
@@ -122,7 +123,7 @@ pub fn random_model(meta: ModelMeta, seed: u64) -> Model {
             }
         })
         .collect();
-    Model { meta, mapping, constant, layers, encoder: None }
+    Model { meta, mapping, constant, layers, encoder: None, discriminator: None }
 }
 
 /// Adds a random encoder (MODEL_FORMAT.md §6) to `model`: conv weights N(0, 1/fan_in), biases N(0, 0.1), predictor
@@ -152,7 +153,40 @@ pub fn add_random_encoder(model: &mut Model, channels: Vec<usize>, stop_level: u
         LinearWeights { weight: normal(hidden * flat, 1.0 / (flat as f32).sqrt()), bias: normal(hidden, 0.1) },
         LinearWeights { weight: normal(out * hidden, 1.0 / (hidden as f32).sqrt()), bias: normal(out, 0.1) },
     ];
-    model.meta.version = FORMAT_VERSION;
     model.meta.encoder = Some(enc_meta.clone());
+    model.meta.version = model.meta.lowest_version();
     model.encoder = Some(Encoder { meta: enc_meta, convs, predictor });
+}
+
+/// Adds a random discriminator (MODEL_FORMAT.md §7) to `model`: conv weights N(0, 1/fan_in), biases N(0, 0.1),
+/// final linear weights N(0, 1/in). `channels` per level coarse → fine; the official D has 2 keep convs per block
+/// and a stddev group of 4.
+pub fn add_random_discriminator(model: &mut Model, channels: Vec<usize>, keep_convs: usize, stddev_group: usize, seed: u64) {
+    use crate::discriminator::{Discriminator, DiscriminatorMeta, discriminator_conv_specs, final_flat_size};
+    use crate::encoder::{SkelConvWeights, skel_conv_edges};
+    let mut rng = SplitMix64::new(seed);
+    let mut normal = |n: usize, scale: f32| -> Vec<f32> { (0..n).map(|_| rng.next_normal() as f32 * scale).collect() };
+    let d_meta = DiscriminatorMeta { channels, keep_convs, stddev_group, training: Default::default() };
+    let convs = discriminator_conv_specs(&model.meta, &d_meta)
+        .into_iter()
+        .map(|spec| {
+            let edges = skel_conv_edges(&model.meta, &spec);
+            let fan_in = (spec.in_channels * spec.kernel * 3) as f32;
+            SkelConvWeights {
+                weight: normal(edges.len() * spec.kernel * spec.out_channels * spec.in_channels, 1.0 / fan_in.sqrt()),
+                bias: if spec.has_bias() { normal(spec.out_channels, 0.1) } else { Vec::new() },
+                edges,
+                spec,
+            }
+        })
+        .collect();
+    let flat = final_flat_size(&model.meta, &d_meta);
+    let c0 = d_meta.channels[0];
+    let final_linear = [
+        LinearWeights { weight: normal(c0 * flat, 1.0 / (flat as f32).sqrt()), bias: normal(c0, 0.1) },
+        LinearWeights { weight: normal(c0, 1.0 / (c0 as f32).sqrt()), bias: normal(1, 0.1) },
+    ];
+    model.meta.discriminator = Some(d_meta.clone());
+    model.meta.version = model.meta.lowest_version();
+    model.discriminator = Some(Discriminator { meta: d_meta, convs, final_linear });
 }

@@ -141,17 +141,25 @@ impl FrameMask {
 /// stop_level + 1) its skip (on the block's input), its keep convs and its down conv, which adds the skip:
 /// `h ← (down(keep(h)) + skip(h)) / √2`.
 pub fn skel_conv_specs(meta: &ModelMeta, enc: &EncoderMeta) -> Vec<SkelConvSpec> {
+    trunk_specs(meta, "encoder", &enc.channels, enc.stop_level, enc.keep_convs)
+}
+
+/// The conv sequence of the official `Discriminator` trunk (shared by the encoder and the discriminator, whose
+/// tensors differ only in their `prefix`): `{prefix}.from_motion` at the finest level, then per residual block
+/// l = L−1 down to `stop_level + 1`: `{prefix}.down.{l}.skip`, `{prefix}.down.{l}.keep.{k}` (k < `keep_convs`),
+/// `{prefix}.down.{l}.conv`. Empty when `channels` does not have one entry per level or `stop_level` is not a level.
+pub fn trunk_specs(meta: &ModelMeta, prefix: &str, channels: &[usize], stop_level: usize, keep_convs: usize) -> Vec<SkelConvSpec> {
     let n = meta.levels.len();
     let mut specs = Vec::new();
-    if n == 0 || enc.channels.len() != n || enc.stop_level >= n {
+    if n == 0 || channels.len() != n || stop_level >= n {
         return specs;
     }
     let ent = |l: usize| meta.levels[l].topology.entities;
     let frames = |l: usize| meta.levels[l].frames;
-    let c = |l: usize| enc.channels[l];
+    let c = |l: usize| channels[l];
     let top = n - 1;
     specs.push(SkelConvSpec {
-        name: "encoder.from_motion".into(),
+        name: format!("{prefix}.from_motion"),
         kind: SkelConvKind::FromMotion,
         level: top,
         in_channels: MOTION_CHANNELS,
@@ -161,9 +169,9 @@ pub fn skel_conv_specs(meta: &ModelMeta, enc: &EncoderMeta) -> Vec<SkelConvSpec>
         out_entities: ent(top),
         in_entities: ent(top),
     });
-    for l in (enc.stop_level + 1..n).rev() {
+    for l in (stop_level + 1..n).rev() {
         let down = |kind, suffix: &str, kernel| SkelConvSpec {
-            name: format!("encoder.down.{l}.{suffix}"),
+            name: format!("{prefix}.down.{l}.{suffix}"),
             kind,
             level: l,
             in_channels: c(l),
@@ -175,9 +183,9 @@ pub fn skel_conv_specs(meta: &ModelMeta, enc: &EncoderMeta) -> Vec<SkelConvSpec>
         };
         // The skip reads the block's input, so it runs before the keep convs replace it.
         specs.push(down(SkelConvKind::Skip, "skip", 1));
-        for k in 0..enc.keep_convs {
+        for k in 0..keep_convs {
             specs.push(SkelConvSpec {
-                name: format!("encoder.down.{l}.keep.{k}"),
+                name: format!("{prefix}.down.{l}.keep.{k}"),
                 kind: SkelConvKind::Keep,
                 level: l,
                 in_channels: c(l),
@@ -216,16 +224,22 @@ pub fn flat_size(meta: &ModelMeta, enc: &EncoderMeta) -> usize {
     enc.channels[l] * meta.levels[l].topology.entities * meta.levels[l].frames
 }
 
-/// Expected shape of every encoder tensor.
-pub fn expected_encoder_tensors(meta: &ModelMeta, enc: &EncoderMeta) -> Vec<(String, Vec<usize>)> {
+/// Expected `(name, shape)` of the weight `(E, U, O, C)` and bias `(O)` (if any) of every conv in `specs`.
+pub fn skel_conv_tensors(meta: &ModelMeta, specs: &[SkelConvSpec]) -> Vec<(String, Vec<usize>)> {
     let mut t = Vec::new();
-    for spec in skel_conv_specs(meta, enc) {
-        let e = skel_conv_edges(meta, &spec).len();
+    for spec in specs {
+        let e = skel_conv_edges(meta, spec).len();
         t.push((format!("{}.weight", spec.name), vec![e, spec.kernel, spec.out_channels, spec.in_channels]));
         if spec.has_bias() {
             t.push((format!("{}.bias", spec.name), vec![spec.out_channels]));
         }
     }
+    t
+}
+
+/// Expected shape of every encoder tensor.
+pub fn expected_encoder_tensors(meta: &ModelMeta, enc: &EncoderMeta) -> Vec<(String, Vec<usize>)> {
+    let mut t = skel_conv_tensors(meta, &skel_conv_specs(meta, enc));
     let out = enc.n_latent * meta.latent_dim;
     t.push(("encoder.predictor.0.weight".into(), vec![enc.hidden, flat_size(meta, enc)]));
     t.push(("encoder.predictor.0.bias".into(), vec![enc.hidden]));

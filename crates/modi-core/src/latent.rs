@@ -70,6 +70,11 @@ pub enum GenerateError {
         "this model has no encoder (docs/MODEL_FORMAT.md §6): import one with `modi import-official --encoder E.pt` or train one with `python3 -m modi_py.train_encoder`"
     )]
     NoEncoder,
+    #[error("this model has no discriminator (docs/MODEL_FORMAT.md §7): export one with `python3 -m modi_py.export_model --discriminator`")]
+    NoDiscriminator,
+    /// The batch does not split into minibatch-stddev groups (the message says how to size it).
+    #[error("{0}")]
+    StddevGroup(String),
     #[error("frame mask {mask} does not fit a {frames}-frame motion (prefix:K needs 1 <= K <= frames, inbetween:K needs 1 <= 2K <= frames)")]
     Mask { mask: String, frames: usize },
     /// The requested CPU kernels cannot run on this CPU (e.g. `Isa::Avx512` on an AVX2-only machine).
@@ -103,6 +108,11 @@ pub trait Backend {
     /// Encoder: normalised motion `(B, 4, J, T)` → W+ `(B, n_latent, latent_dim)`, after zeroing the frames `mask`
     /// drops ([`GenerateError::NoEncoder`] for a model without one).
     fn encode(&mut self, motion: &[f32], batch: usize, mask: crate::encoder::FrameMask) -> Result<Vec<f32>, GenerateError>;
+    /// Discriminator: normalised motion `(B, 4, J, T)` → one realism logit per motion `(B)` (higher = more like the
+    /// training data). The logits of one call depend on each other through the minibatch-stddev channel
+    /// (MODEL_FORMAT.md §7); B must be ≤ the stddev group or a multiple of it. [`GenerateError::NoDiscriminator`]
+    /// for a model without one.
+    fn discriminate(&mut self, motion: &[f32], batch: usize) -> Result<Vec<f32>, GenerateError>;
 }
 
 /// Validates an encode request: the model has an encoder, `motion` is `(batch, 4, J, T)` and finite, the mask fits T.
@@ -127,6 +137,21 @@ pub fn validate_encode(meta: &crate::meta::ModelMeta, motion: &[f32], batch: usi
         return Err(GenerateError::Mask { mask: mask.label(), frames: t });
     }
     Ok(())
+}
+
+/// Validates a discriminate request: the model has a discriminator, `motion` is `(batch, 4, J, T)` and finite, and
+/// the batch splits into minibatch-stddev groups ([`crate::discriminator::stddev_group`]). Returns the group size.
+pub fn validate_discriminate(meta: &crate::meta::ModelMeta, motion: &[f32], batch: usize) -> Result<usize, GenerateError> {
+    let Some(d) = &meta.discriminator else {
+        return Err(GenerateError::NoDiscriminator);
+    };
+    if batch == 0 {
+        return Err(GenerateError::EmptyBatch);
+    }
+    let per: usize = meta.motion_shape().iter().product();
+    let expected = batch.checked_mul(per).ok_or(GenerateError::Shape { what: "motion".into(), expected: usize::MAX, found: motion.len() })?;
+    check_input("motion", motion, expected)?;
+    crate::discriminator::stddev_group(batch, d.stddev_group).map_err(GenerateError::StddevGroup)
 }
 
 /// Checks a slice's length and values.

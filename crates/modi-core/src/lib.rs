@@ -8,6 +8,7 @@
 pub mod bench;
 pub mod builder;
 pub mod cpu;
+pub mod discriminator;
 pub mod encoder;
 pub mod hierarchy;
 pub mod io;
@@ -19,6 +20,7 @@ pub mod model;
 pub mod reference;
 pub mod rng;
 
+pub use discriminator::{Discriminator, DiscriminatorMeta};
 pub use encoder::{Encoder, EncoderMeta, FrameMask};
 pub use hierarchy::{LevelTopology, build_hierarchy};
 pub use meta::{LayerKind, LayerSpec, ModelMeta};

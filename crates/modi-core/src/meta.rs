@@ -7,13 +7,18 @@ use crate::hierarchy::LevelTopology;
 
 /// The format name written in every model file.
 pub const FORMAT_NAME: &str = "modi-model";
-/// The newest format version (2 added the optional encoder section, MODEL_FORMAT.md §6). Writers emit the
-/// lowest version that holds the file: 1 for a generator alone, 2 with an encoder (as the Python writers do).
-pub const FORMAT_VERSION: u32 = 2;
+/// The newest format version (2 added the optional encoder section, MODEL_FORMAT.md §6, 3 the optional
+/// discriminator section, §7). Writers emit the lowest version that holds the file: 1 for a generator alone, 2 with
+/// an encoder, 3 with a discriminator (as the Python writers do); see [`ModelMeta::lowest_version`].
+pub const FORMAT_VERSION: u32 = 3;
 /// The version of a generator-only file.
 pub const GENERATOR_ONLY_VERSION: u32 = 1;
-/// Every version this crate reads; a version-1 file has no encoder.
-pub const READABLE_VERSIONS: [u32; 2] = [1, 2];
+/// The first version with an encoder section.
+pub const ENCODER_VERSION: u32 = 2;
+/// The first version with a discriminator section.
+pub const DISCRIMINATOR_VERSION: u32 = 3;
+/// Every version this crate reads; a version-1 file has no encoder, a version-2 file no discriminator.
+pub const READABLE_VERSIONS: [u32; 3] = [1, 2, 3];
 /// Channels per entity of the motion representation (a quaternion; velocity and contacts padded to 4).
 pub const MOTION_CHANNELS: usize = 4;
 
@@ -39,6 +44,9 @@ pub struct ModelMeta {
     /// The optional encoder E (motion → W+), MODEL_FORMAT.md §6.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub encoder: Option<crate::encoder::EncoderMeta>,
+    /// The optional discriminator D (motion → realism logit), MODEL_FORMAT.md §7.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub discriminator: Option<crate::discriminator::DiscriminatorMeta>,
 }
 
 /// One level: its size and its topology.
@@ -121,6 +129,17 @@ pub struct LayerSpec {
 }
 
 impl ModelMeta {
+    /// The lowest format version that holds this metadata's sections (what writers emit).
+    pub fn lowest_version(&self) -> u32 {
+        if self.discriminator.is_some() {
+            DISCRIMINATOR_VERSION
+        } else if self.encoder.is_some() {
+            ENCODER_VERSION
+        } else {
+            GENERATOR_ONLY_VERSION
+        }
+    }
+
     /// The layer sequence, in execution order.
     pub fn layer_specs(&self) -> Vec<LayerSpec> {
         let ch = |l: usize| self.levels[l].channels;

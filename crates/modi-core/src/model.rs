@@ -8,9 +8,10 @@ use std::path::Path;
 
 use safetensors::{Dtype, SafeTensors};
 
+use crate::discriminator::{Discriminator, check_discriminator_meta, discriminator_conv_specs, expected_discriminator_tensors};
 use crate::encoder::{Encoder, SkelConvWeights, check_encoder_meta, expected_encoder_tensors, skel_conv_edges, skel_conv_specs};
 use crate::hierarchy::build_hierarchy;
-use crate::meta::{FORMAT_NAME, FORMAT_VERSION, LayerKind, LayerSpec, ModelMeta, READABLE_VERSIONS};
+use crate::meta::{DISCRIMINATOR_VERSION, ENCODER_VERSION, FORMAT_NAME, FORMAT_VERSION, LayerKind, LayerSpec, ModelMeta, READABLE_VERSIONS};
 
 /// Errors of loading or saving a model file.
 #[derive(Debug, thiserror::Error)]
@@ -66,6 +67,8 @@ pub struct Model {
     pub layers: Vec<LayerWeights>,
     /// The encoder E (motion → W+), when the file has one (MODEL_FORMAT.md §6).
     pub encoder: Option<Encoder>,
+    /// The discriminator D (motion → realism logit), when the file has one (MODEL_FORMAT.md §7).
+    pub discriminator: Option<Discriminator>,
 }
 
 /// Expected shape of every tensor of a model described by `meta`.
@@ -89,6 +92,9 @@ pub fn expected_tensors(meta: &ModelMeta) -> BTreeMap<String, Vec<usize>> {
     }
     if let Some(enc) = &meta.encoder {
         t.extend(expected_encoder_tensors(meta, enc));
+    }
+    if let Some(d) = &meta.discriminator {
+        t.extend(expected_discriminator_tensors(meta, d));
     }
     t
 }
@@ -155,8 +161,11 @@ fn check_meta(meta: &ModelMeta, problems: &mut Vec<String>) {
             READABLE_VERSIONS.map(|v| v.to_string()).join(" or ")
         ));
     }
-    if meta.version < 2 && meta.encoder.is_some() {
-        problems.push(format!("metadata: version {} cannot have an encoder section (version 2 added it)", meta.version));
+    if meta.version < ENCODER_VERSION && meta.encoder.is_some() {
+        problems.push(format!("metadata: version {} cannot have an encoder section (version {ENCODER_VERSION} added it)", meta.version));
+    }
+    if meta.version < DISCRIMINATOR_VERSION && meta.discriminator.is_some() {
+        problems.push(format!("metadata: version {} cannot have a discriminator section (version {DISCRIMINATOR_VERSION} added it)", meta.version));
     }
     if meta.latent_dim == 0 || meta.mapping_layers == 0 {
         problems.push(format!("metadata: latent_dim {} and mapping_layers {} must be > 0", meta.latent_dim, meta.mapping_layers));
@@ -225,6 +234,9 @@ fn check_meta(meta: &ModelMeta, problems: &mut Vec<String>) {
     }
     if let Some(enc) = &meta.encoder {
         check_encoder_meta(meta, enc, problems);
+    }
+    if let Some(d) = &meta.discriminator {
+        check_discriminator_meta(meta, d, problems);
     }
     let j = meta.levels[n_levels - 1].topology.entities;
     let norm = &meta.normalisation;
@@ -351,8 +363,8 @@ impl Model {
                 }
             })
             .collect();
-        let encoder = meta.encoder.clone().map(|enc_meta| {
-            let convs = skel_conv_specs(&meta, &enc_meta)
+        let mut convs = |specs: Vec<crate::encoder::SkelConvSpec>| -> Vec<SkelConvWeights> {
+            specs
                 .into_iter()
                 .map(|spec| SkelConvWeights {
                     edges: skel_conv_edges(&meta, &spec),
@@ -360,15 +372,22 @@ impl Model {
                     bias: if spec.has_bias() { take(&format!("{}.bias", spec.name)) } else { Vec::new() },
                     spec,
                 })
-                .collect();
-            let mut linear = |k: usize| LinearWeights {
-                weight: take(&format!("encoder.predictor.{k}.weight")),
-                bias: take(&format!("encoder.predictor.{k}.bias")),
-            };
-            let predictor = [linear(0), linear(1)];
-            Encoder { meta: enc_meta, convs, predictor }
+                .collect()
+        };
+        let encoder_convs = meta.encoder.as_ref().map(|e| convs(skel_conv_specs(&meta, e)));
+        let discriminator_convs = meta.discriminator.as_ref().map(|d| convs(discriminator_conv_specs(&meta, d)));
+        let mut linear = |name: &str| LinearWeights { weight: take(&format!("{name}.weight")), bias: take(&format!("{name}.bias")) };
+        let encoder = meta.encoder.clone().zip(encoder_convs).map(|(enc_meta, convs)| Encoder {
+            meta: enc_meta,
+            convs,
+            predictor: [linear("encoder.predictor.0"), linear("encoder.predictor.1")],
         });
-        Ok(Model { meta, mapping, constant, layers, encoder })
+        let discriminator = meta.discriminator.clone().zip(discriminator_convs).map(|(d_meta, convs)| Discriminator {
+            meta: d_meta,
+            convs,
+            final_linear: [linear("discriminator.final_linear.0"), linear("discriminator.final_linear.1")],
+        });
+        Ok(Model { meta, mapping, constant, layers, encoder, discriminator })
     }
 
     /// Serialises the model as a modi-model safetensors file.
@@ -389,19 +408,21 @@ impl Model {
             tensors.push((format!("{n}.modulation.weight"), vec![s.in_channels, d], &l.modulation_weight));
             tensors.push((format!("{n}.modulation.bias"), vec![s.in_channels], &l.modulation_bias));
         }
-        if let Some(enc) = &self.encoder {
-            for c in &enc.convs {
-                let s = &c.spec;
-                tensors.push((format!("{}.weight", s.name), vec![c.edges.len(), s.kernel, s.out_channels, s.in_channels], &c.weight));
-                if s.has_bias() {
-                    tensors.push((format!("{}.bias", s.name), vec![s.out_channels], &c.bias));
-                }
+        let convs = self.encoder.iter().flat_map(|e| &e.convs).chain(self.discriminator.iter().flat_map(|d| &d.convs));
+        for c in convs {
+            let s = &c.spec;
+            tensors.push((format!("{}.weight", s.name), vec![c.edges.len(), s.kernel, s.out_channels, s.in_channels], &c.weight));
+            if s.has_bias() {
+                tensors.push((format!("{}.bias", s.name), vec![s.out_channels], &c.bias));
             }
-            for (k, p) in enc.predictor.iter().enumerate() {
-                let out = p.bias.len();
-                tensors.push((format!("encoder.predictor.{k}.weight"), vec![out, p.weight.len() / out.max(1)], &p.weight));
-                tensors.push((format!("encoder.predictor.{k}.bias"), vec![out], &p.bias));
-            }
+        }
+        let linears = self.encoder.iter().flat_map(|e| e.predictor.iter().zip(["encoder.predictor.0", "encoder.predictor.1"])).chain(
+            self.discriminator.iter().flat_map(|d| d.final_linear.iter().zip(["discriminator.final_linear.0", "discriminator.final_linear.1"])),
+        );
+        for (p, name) in linears {
+            let out = p.bias.len();
+            tensors.push((format!("{name}.weight"), vec![out, p.weight.len() / out.max(1)], &p.weight));
+            tensors.push((format!("{name}.bias"), vec![out], &p.bias));
         }
         let bytes: Vec<(String, Vec<usize>, Vec<u8>)> =
             tensors.into_iter().map(|(n, s, v)| (n, s, v.iter().flat_map(|x| x.to_le_bytes()).collect())).collect();

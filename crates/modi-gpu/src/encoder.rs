@@ -9,7 +9,7 @@
 
 use std::collections::HashMap;
 
-use modi_core::encoder::{Encoder, FrameMask, SkelConvKind, SkelConvSpec, flat_size};
+use modi_core::encoder::{Encoder, FrameMask, SkelConvKind, SkelConvSpec, SkelConvWeights, flat_size};
 use modi_core::latent::{GenerateError, validate_encode};
 
 use crate::buffers::{scratch, storage_f32, storage_u32, uniform_pod};
@@ -28,11 +28,11 @@ pub(crate) struct EncoderConv {
 }
 
 /// One column piece of a predictor layer: transposed weight `(K, n)` for output columns `n0 .. n0 + n`.
-struct LinearPiece {
-    wt: wgpu::Buffer,
-    bias: wgpu::Buffer,
-    n0: usize,
-    n: usize,
+pub(crate) struct LinearPiece {
+    pub(crate) wt: wgpu::Buffer,
+    pub(crate) bias: wgpu::Buffer,
+    pub(crate) n0: usize,
+    pub(crate) n: usize,
 }
 
 struct Plan {
@@ -59,7 +59,7 @@ pub(crate) struct GpuEncoder {
 /// Splits a linear `(out, in)` weight into transposed column pieces, each at most `max_bytes`; `out_pad` and
 /// `in_pad` (≥ out / in, multiples of 4) add zero rows / columns.
 #[allow(clippy::too_many_arguments)]
-fn linear_pieces(
+pub(crate) fn linear_pieces(
     device: &wgpu::Device,
     name: &str,
     w: &[f32],
@@ -96,48 +96,59 @@ fn linear_pieces(
     pieces
 }
 
+/// Uploads one plain skeletal conv: `(E, U, O, C)` → `(E', U, C, O4)` with the edges sorted by output entity, and
+/// its table (per output entity: first edge, edge count; then each edge's input entity from `edge_base`).
+pub(crate) fn upload_skel_conv(device: &wgpu::Device, c: &SkelConvWeights) -> EncoderConv {
+    let s = &c.spec;
+    let o4 = up4(s.out_channels);
+    let (u_n, c_n, o_n) = (s.kernel, s.in_channels, s.out_channels);
+    let mut order: Vec<usize> = (0..c.edges.len()).collect();
+    order.sort_by_key(|&e| (c.edges[e].0, e));
+    let mut w = vec![0.0f32; order.len() * u_n * c_n * o4];
+    for (ne, &e) in order.iter().enumerate() {
+        for u in 0..u_n {
+            for o in 0..o_n {
+                for ci in 0..c_n {
+                    w[((ne * u_n + u) * c_n + ci) * o4 + o] = c.weight[((e * u_n + u) * o_n + o) * c_n + ci];
+                }
+            }
+        }
+    }
+    let mut table = vec![0u32; 2 * s.out_entities];
+    for &e in &order {
+        table[2 * c.edges[e].0 + 1] += 1;
+    }
+    let mut start = 0;
+    for j in 0..s.out_entities {
+        table[2 * j] = start;
+        start += table[2 * j + 1];
+    }
+    let edge_base = table.len() as u32;
+    table.extend(order.iter().map(|&e| c.edges[e].1 as u32));
+    EncoderConv {
+        spec: s.clone(),
+        weight: storage_f32(device, &s.name, &w),
+        table: storage_u32(device, &s.name, &table),
+        bias: storage_f32(device, &s.name, &c.bias),
+        edge_base,
+    }
+}
+
+/// Checks that the GPU conv kernel can run `c` (output frames a multiple of 4, workgroups within `max_groups`).
+pub(crate) fn check_skel_conv(s: &SkelConvSpec, max_groups: usize) -> Result<(), GpuError> {
+    if !s.out_frames().is_multiple_of(4) {
+        return Err(GpuError::Unsupported(format!("{}: {} output frames, the GPU skeletal conv needs a multiple of 4", s.name, s.out_frames())));
+    }
+    let groups = (s.out_entities * up4(s.out_channels) / 4 * s.out_frames() / 4).div_ceil(64);
+    if groups > max_groups {
+        return Err(GpuError::Unsupported(format!("{} needs {groups} workgroups, above the limit {max_groups}", s.name)));
+    }
+    Ok(())
+}
+
 impl GpuEncoder {
     fn upload(device: &wgpu::Device, meta: &modi_core::ModelMeta, enc: &Encoder, max_bytes: u64) -> Self {
-        let convs = enc
-            .convs
-            .iter()
-            .map(|c| {
-                let s = &c.spec;
-                let o4 = up4(s.out_channels);
-                let (u_n, c_n, o_n) = (s.kernel, s.in_channels, s.out_channels);
-                // (E, U, O, C) → (E', U, C, O4) with the edges sorted by output entity.
-                let mut order: Vec<usize> = (0..c.edges.len()).collect();
-                order.sort_by_key(|&e| (c.edges[e].0, e));
-                let mut w = vec![0.0f32; order.len() * u_n * c_n * o4];
-                for (ne, &e) in order.iter().enumerate() {
-                    for u in 0..u_n {
-                        for o in 0..o_n {
-                            for ci in 0..c_n {
-                                w[((ne * u_n + u) * c_n + ci) * o4 + o] = c.weight[((e * u_n + u) * o_n + o) * c_n + ci];
-                            }
-                        }
-                    }
-                }
-                let mut table = vec![0u32; 2 * s.out_entities];
-                for &e in &order {
-                    table[2 * c.edges[e].0 + 1] += 1;
-                }
-                let mut start = 0;
-                for j in 0..s.out_entities {
-                    table[2 * j] = start;
-                    start += table[2 * j + 1];
-                }
-                let edge_base = table.len() as u32;
-                table.extend(order.iter().map(|&e| c.edges[e].1 as u32));
-                EncoderConv {
-                    spec: s.clone(),
-                    weight: storage_f32(device, &s.name, &w),
-                    table: storage_u32(device, &s.name, &table),
-                    bias: storage_f32(device, &s.name, &c.bias),
-                    edge_base,
-                }
-            })
-            .collect();
+        let convs = enc.convs.iter().map(|c| upload_skel_conv(device, c)).collect();
         let flat = flat_size(meta, &enc.meta);
         let hidden = enc.meta.hidden;
         let hidden4 = up4(hidden);
@@ -159,7 +170,7 @@ impl GpuEncoder {
 impl GpuGenerator {
     /// Largest bytes of one predictor weight piece: the device's storage binding limit unless lowered by
     /// [`GpuGenerator::set_encoder_piece_bytes`].
-    fn encoder_piece_limit(&self) -> u64 {
+    pub(crate) fn encoder_piece_limit(&self) -> u64 {
         let l = self.device.limits();
         let dev = l.max_storage_buffer_binding_size.min(l.max_buffer_size);
         self.encoder_piece_bytes.map_or(dev, |b| b.min(dev))
@@ -186,14 +197,7 @@ impl GpuGenerator {
         let limit = self.encoder_piece_limit();
         let max_groups = self.device.limits().max_compute_workgroups_per_dimension as usize;
         for c in &enc.convs {
-            let s = &c.spec;
-            if !s.out_frames().is_multiple_of(4) {
-                return Err(GpuError::Unsupported(format!("{}: {} output frames, the GPU encoder needs a multiple of 4", s.name, s.out_frames())));
-            }
-            let groups = (s.out_entities * up4(s.out_channels) / 4 * s.out_frames() / 4).div_ceil(64);
-            if groups > max_groups {
-                return Err(GpuError::Unsupported(format!("{} needs {groups} workgroups, above the limit {max_groups}", s.name)));
-            }
+            check_skel_conv(&c.spec, max_groups)?;
         }
         let flat = flat_size(&self.model.meta, &enc.meta);
         if !flat.is_multiple_of(4) || (flat as u64) * 16 > limit {

@@ -15,6 +15,8 @@ pub(crate) struct Kernels {
     pub(crate) to_motion: wgpu::ComputePipeline,
     /// The encoder's plain skeletal conv, compiled on first use.
     pub(crate) skel_conv: std::sync::OnceLock<wgpu::ComputePipeline>,
+    /// The discriminator's minibatch stddev, compiled on first use.
+    pub(crate) minibatch_stddev: std::sync::OnceLock<wgpu::ComputePipeline>,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -27,6 +29,7 @@ pub(crate) enum Kernel {
     Demod,
     ToMotion,
     SkelConv,
+    MinibatchStddev,
 }
 
 impl Kernels {
@@ -39,6 +42,7 @@ impl Kernels {
             Kernel::Demod => &self.demod,
             Kernel::ToMotion => &self.to_motion,
             Kernel::SkelConv => self.skel_conv.get_or_init(|| make_pipeline(&self.device, shaders::SKEL_CONV)),
+            Kernel::MinibatchStddev => self.minibatch_stddev.get_or_init(|| make_pipeline(&self.device, shaders::MINIBATCH_STDDEV)),
         }
     }
 }
@@ -73,6 +77,7 @@ pub(crate) fn create_kernels(device: &wgpu::Device) -> Kernels {
         demod: make(shaders::DEMOD),
         to_motion: make(shaders::TO_MOTION),
         skel_conv: std::sync::OnceLock::new(),
+        minibatch_stddev: std::sync::OnceLock::new(),
         conv: shaders::CONV.iter().map(|_| std::sync::OnceLock::new()).collect(),
         device: device.clone(),
     }

@@ -7,7 +7,7 @@
 //! so every storage binding stays within `wgpu::Limits::default()` (128 MiB).
 //!
 //! Every kernel stays within the WebGPU default limits (64 invocations per workgroup, ≤ 7 storage buffers per stage,
-//! no workgroup memory, no optional features; checked by `tests/shaders.rs`), so the same shaders run
+//! workgroup memory only in the stddev reduction (256 B), no optional features; checked by `tests/shaders.rs`), so the same shaders run
 //! on lavapipe, native GPUs and WebGPU.
 //!
 //! Layout: one dispatch builder per op in `ops/` (named like its shader and its CPU twin in `modi_core::cpu`, same op
@@ -16,7 +16,7 @@
 //! convs over the sparse edge lists, register-blocked over frames × output channels; the variants of
 //! `shaders/generated/` are written by `cargo xtask codegen` and picked per layer and batch size), `demod` (the up
 //! layers' overlap-add + blur, data demod, bias, leaky ReLU), `to_motion` (with the upsampled, unpooled skip),
-//! `skel_conv` (the encoder)); `plan` chains them into a chunk size's forward, `forward` runs a generation,
+//! `skel_conv` (the encoder and discriminator convs), `minibatch_stddev` (the discriminator's batch channel)); `plan` chains them into a chunk size's forward, `forward` runs a generation,
 //! `device` owns the one submit-and-read-back path (counted: [`GpuGenerator::transfers`]), `ops::api` is the
 //! op-level test API. Channel counts are padded to multiples of 4 internally; frame counts and the latent size must
 //! be multiples of 4.
@@ -31,6 +31,7 @@
 
 mod buffers;
 mod device;
+mod discriminator;
 mod encoder;
 mod error;
 mod forward;
@@ -74,6 +75,8 @@ pub struct GpuGenerator {
     chunk: usize,
     /// The encoder's weights and plans, uploaded on the first encode.
     encoder: Option<encoder::GpuEncoder>,
+    /// The discriminator's weights and plans, uploaded on the first discriminate.
+    discriminator: Option<discriminator::GpuDiscriminator>,
     /// Test / experiment override of the predictor's weight piece size (bytes).
     encoder_piece_bytes: Option<u64>,
     /// Command submissions and buffer readbacks so far ([`GpuGenerator::transfers`]).
@@ -135,6 +138,7 @@ impl GpuGenerator {
             plans: HashMap::new(),
             chunk,
             encoder: None,
+            discriminator: None,
             encoder_piece_bytes: None,
             transfers: Default::default(),
         })
@@ -191,5 +195,13 @@ impl Backend for GpuGenerator {
             return Err(GenerateError::NonFinite { what: "encoded W+ (the motion's values overflow the encoder)".into(), index });
         }
         Ok(wp)
+    }
+
+    fn discriminate(&mut self, motion: &[f32], batch: usize) -> Result<Vec<f32>, GenerateError> {
+        let logits = self.discriminate_motion(motion, batch)?;
+        if let Some(index) = logits.iter().position(|v| !v.is_finite()) {
+            return Err(GenerateError::NonFinite { what: "discriminator logits (the motion's values overflow the network)".into(), index });
+        }
+        Ok(logits)
     }
 }

@@ -11,6 +11,7 @@
 //! | [`ComposeParams`] | `compose.wgsl` |
 //! | [`StylesParams`] | `styles.wgsl` |
 //! | [`SkelConvParams`] | `skel_conv.wgsl` |
+//! | [`StddevParams`] | `minibatch_stddev.wgsl` |
 
 /// Declares a Pod parameter struct and its field layout `(name, byte offset)` for the reflection test.
 macro_rules! params {
@@ -193,6 +194,25 @@ params!(
     }
 );
 
+params!(
+    /// `minibatch_stddev.wgsl`: the discriminator's minibatch-stddev channel.
+    StddevParams {
+        /// B.
+        batch: u32,
+        /// Group members M = B / G (one workgroup each).
+        members: u32,
+        /// Group size G.
+        group: u32,
+        /// Floats per sample C·J·T.
+        n: u32,
+        /// Floats per channel J·T.
+        plane: u32,
+        _pad0: u32,
+        _pad1: u32,
+        _pad2: u32,
+    }
+);
+
 /// `SkelConvParams::flags`: add the bias and apply leaky ReLU · √2.
 pub(crate) const FLAG_BIAS_LRELU: u32 = 1;
 /// `SkelConvParams::flags`: `(y + res) / √2`.
@@ -246,6 +266,7 @@ mod tests {
                     "compose" => (ComposeParams::layout(), size_of::<ComposeParams>()),
                     "styles" => (StylesParams::layout(), size_of::<StylesParams>()),
                     "skel_conv" => (SkelConvParams::layout(), size_of::<SkelConvParams>()),
+                    "minibatch_stddev" => (StddevParams::layout(), size_of::<StddevParams>()),
                     _ => return None,
                 }
             })

@@ -94,10 +94,14 @@ pub const TO_MOTION: Shader = shader!("to_motion.wgsl");
 /// The encoder's plain skeletal conv (keep, from-motion, blur + stride-2 down conv, 1×1 skip; fused epilogue).
 pub const SKEL_CONV: Shader = shader!("skel_conv.wgsl");
 
+/// The discriminator's minibatch-stddev channel (one workgroup per group member, fixed-order reduction).
+pub const MINIBATCH_STDDEV: Shader = shader!("minibatch_stddev.wgsl");
+
 /// Every shader, in registry order.
 pub const ALL: &[Shader] = &[
     LINEAR,
     SKEL_CONV,
+    MINIBATCH_STDDEV,
     COMPOSE,
     STYLES,
     DEMOD,

@@ -88,6 +88,19 @@ impl Generator {
         Ok(self.backend.encode(motion, batch, mask)?)
     }
 
+    /// Whether the model has a discriminator (MODEL_FORMAT.md §7).
+    pub fn has_discriminator(&self) -> bool {
+        self.meta.discriminator.is_some()
+    }
+
+    /// Discriminator: normalised motions `(B, 4, J, T)` (the layout of `generate`'s output) → one realism logit per
+    /// motion `(B)`, higher = more like the training data. The motions of one call are scored together (the
+    /// minibatch-stddev channel couples them): B ≤ the stddev group (4) or a multiple of it; compare sets of motions
+    /// with calls of the same size.
+    pub fn discriminate(&mut self, motion: &[f32], batch: usize) -> Result<Vec<f32>, GeneratorError> {
+        Ok(self.backend.discriminate(motion, batch)?)
+    }
+
     /// Runs a request.
     pub fn generate(&mut self, request: &Request) -> Result<Synthesis, GeneratorError> {
         Ok(self.backend.generate(request)?)

@@ -21,7 +21,10 @@ pub mod npy;
 pub use generator::{BackendChoice, Generator, GeneratorError, MEAN_LATENT_SAMPLES, MEAN_LATENT_SEED};
 pub use modi_core as core;
 pub use modi_core::latent::{Backend, GenerateError, Latents, Mix, Request, Synthesis, Truncation};
-pub use modi_core::{Encoder, EncoderMeta, FrameMask, Model, ModelError, ModelMeta, builder, encoder, hierarchy, meta, rng};
+pub use modi_core::{
+    Discriminator, DiscriminatorMeta, Encoder, EncoderMeta, FrameMask, Model, ModelError, ModelMeta, builder, discriminator, encoder, hierarchy,
+    meta, rng,
+};
 #[cfg(feature = "gpu")]
 pub use modi_gpu as gpu;
 

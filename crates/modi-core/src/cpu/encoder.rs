@@ -59,7 +59,7 @@ impl EncAct {
 pub type Trace = Vec<(String, Vec<f32>)>;
 
 /// Appends `v` to the trace entry `name` (chunks of one call concatenate along B).
-fn record_into(trace: &mut Option<&mut Trace>, name: &str, v: Vec<f32>) {
+pub(crate) fn record_into(trace: &mut Option<&mut Trace>, name: &str, v: Vec<f32>) {
     if let Some(tr) = trace.as_deref_mut() {
         match tr.iter_mut().find(|(n, _)| n == name) {
             Some((_, acc)) => acc.extend(v),
@@ -184,6 +184,39 @@ pub fn skel_conv(p: &PackedSkelConv, x: &EncAct, residual: Option<&EncAct>) -> E
     out
 }
 
+/// Runs a trunk of plain skeletal convs (the encoder's, or the discriminator's without its final conv) on `h`, in
+/// the order of [`crate::encoder::trunk_specs`]: each skip is held until its block's down conv adds it. With
+/// `trace`, records every output under its tensor name less `prefix` (`from_motion.output`,
+/// `down.{l}.keep.{k}.output`, `down.{l}.skip.output`, `down.{l}.conv.output`, `down.{l}.output`).
+pub(crate) fn run_trunk(convs: &[PackedSkelConv], mut h: EncAct, prefix: &str, trace: &mut Option<&mut Trace>) -> EncAct {
+    let tracing = trace.is_some();
+    let mut record = |name: &str, a: &EncAct| record_into(trace, name, a.to_bcjt());
+    let mut skip: Option<EncAct> = None;
+    for p in convs {
+        let short = p.spec.name.trim_start_matches(prefix);
+        match p.spec.kind {
+            SkelConvKind::FromMotion | SkelConvKind::Keep => {
+                h = skel_conv(p, &h, None);
+                record(&format!("{short}.output"), &h);
+            }
+            SkelConvKind::Skip => {
+                let s = skel_conv(p, &h, None);
+                record(&format!("{short}.output"), &s);
+                skip = Some(s);
+            }
+            SkelConvKind::Down => {
+                let s = skip.take().expect("skip precedes its down conv");
+                if tracing {
+                    record(&format!("{short}.output"), &skel_conv(p, &h, None));
+                }
+                h = skel_conv(p, &h, Some(&s));
+                record(&format!("{}.output", short.trim_end_matches(".conv")), &h);
+            }
+        }
+    }
+    h
+}
+
 /// The encoder repacked for the CPU.
 #[derive(Clone, Debug)]
 pub struct CpuEncoder {
@@ -228,35 +261,11 @@ impl CpuEncoder {
     fn encode_chunk(&self, x: &[f32], batch: usize, mut trace: Option<&mut Trace>) -> Vec<f32> {
         let [_, j, t] = self.motion_shape;
         let tracing = trace.is_some();
-        let mut record = |name: &str, a: &EncAct| record_into(&mut trace, name, a.to_bcjt());
-        let mut h = EncAct::from_bcjt(x, batch, MOTION_CHANNELS, j, t);
-        let mut skip: Option<EncAct> = None;
-        for p in &self.convs {
-            let short = p.spec.name.trim_start_matches("encoder.");
-            match p.spec.kind {
-                SkelConvKind::FromMotion | SkelConvKind::Keep => {
-                    h = skel_conv(p, &h, None);
-                    record(&format!("{short}.output"), &h);
-                }
-                SkelConvKind::Skip => {
-                    let s = skel_conv(p, &h, None);
-                    record(&format!("{short}.output"), &s);
-                    skip = Some(s);
-                }
-                SkelConvKind::Down => {
-                    let s = skip.take().expect("skip precedes its down conv");
-                    if tracing {
-                        record(&format!("{short}.output"), &skel_conv(p, &h, None));
-                    }
-                    h = skel_conv(p, &h, Some(&s));
-                    record(&format!("{}.output", short.trim_end_matches(".conv")), &h);
-                }
-            }
-        }
+        let h = run_trunk(&self.convs, EncAct::from_bcjt(x, batch, MOTION_CHANNELS, j, t), "encoder.", &mut trace);
         let flat = h.to_bcjt();
         debug_assert_eq!(flat.len(), batch * self.flat);
         if tracing {
-            record("flat", &h);
+            record_into(&mut trace, "flat", flat.clone());
         }
         let [p0, p1] = &self.predictor;
         let hid = linear(&flat, &p0.weight, &p0.bias, batch, self.flat, self.hidden, true);

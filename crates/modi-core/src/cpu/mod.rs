@@ -13,17 +13,19 @@
 //! One file per op, named like its GPU twin (`modi_gpu::ops::<op>`, `shaders/<op>*.wgsl`) and with the same op
 //! boundaries: `linear` (mapping, predictor), `styles`, `keep_conv` (and conv1 on the constant), `up_conv`
 //! (tap products), `demod` (overlap-add + blur for up layers, then demod + bias + lrelu), `to_motion`,
-//! [`encoder`] (the encoder's plain skeletal convs); `kernels` holds the ISA-specific microkernels they share,
+//! [`encoder`] (the encoder's plain skeletal convs), [`minibatch_stddev`] and [`discriminator`] (D's head); `kernels` holds the ISA-specific microkernels they share,
 //! `act` the activation layout, [`ops`] the op-level API. The forward fuses an up layer's taps and blur per entity
 //! (cache locality); the op API exposes them separately.
 
 mod act;
 mod demod;
+pub mod discriminator;
 pub mod encoder;
 mod gemm;
 mod keep_conv;
 mod kernels;
 mod linear;
+pub mod minibatch_stddev;
 pub mod ops;
 mod styles;
 mod to_motion;
@@ -38,7 +40,9 @@ use kernels::{PackedLayer, pack};
 use linear::linear;
 
 use crate::encoder::FrameMask;
-use crate::latent::{Backend, GenerateError, Latents, Request, Synthesis, compose_wplus, truncate_wplus, validate_encode, validate_request};
+use crate::latent::{
+    Backend, GenerateError, Latents, Request, Synthesis, compose_wplus, truncate_wplus, validate_discriminate, validate_encode, validate_request,
+};
 use crate::meta::LayerKind;
 use crate::model::Model;
 
@@ -121,6 +125,8 @@ pub struct CpuGenerator {
     const_response: Vec<f32>,
     /// The encoder, repacked, when the model has one.
     encoder: Option<encoder::CpuEncoder>,
+    /// The discriminator, repacked, when the model has one.
+    discriminator: Option<discriminator::CpuDiscriminator>,
     /// Instruction set of the hand-written kernels (supported by this CPU).
     isa: Isa,
 }
@@ -147,7 +153,8 @@ impl CpuGenerator {
         let packed = model.layers.iter().map(|l| pack(l, model.meta.levels[l.spec.level].topology.entities, isa)).collect();
         let const_response = Self::constant_response(&model);
         let encoder = model.encoder.as_ref().map(|e| encoder::CpuEncoder::new(&model.meta, e));
-        Self { model, packed, const_response, encoder, isa }
+        let discriminator = model.discriminator.as_ref().map(|d| discriminator::CpuDiscriminator::new(&model.meta, d));
+        Self { model, packed, const_response, encoder, discriminator, isa }
     }
 
     /// The instruction set the kernels run with.
@@ -255,6 +262,15 @@ impl CpuGenerator {
         let wp = self.encoder.as_ref().expect("validated").encode(motion, batch, mask, Some(&mut trace));
         Ok((wp, trace))
     }
+
+    /// Like [`Backend::discriminate`], also returning every intermediate of the discriminator by name (see
+    /// `discriminator::CpuDiscriminator::discriminate`), for op-level parity tests.
+    pub fn discriminate_trace(&self, motion: &[f32], batch: usize) -> Result<(Vec<f32>, encoder::Trace), GenerateError> {
+        let g = validate_discriminate(&self.model.meta, motion, batch)?;
+        let mut trace = Vec::new();
+        let logits = self.discriminator.as_ref().expect("validated").discriminate(motion, batch, g, Some(&mut trace));
+        Ok((logits, trace))
+    }
 }
 
 impl Backend for CpuGenerator {
@@ -315,5 +331,14 @@ impl Backend for CpuGenerator {
             return Err(GenerateError::NonFinite { what: "encoded W+ (the motion's values overflow the encoder)".into(), index });
         }
         Ok(wp)
+    }
+
+    fn discriminate(&mut self, motion: &[f32], batch: usize) -> Result<Vec<f32>, GenerateError> {
+        let g = validate_discriminate(&self.model.meta, motion, batch)?;
+        let logits = self.discriminator.as_ref().expect("validated: the model has a discriminator").discriminate(motion, batch, g, None);
+        if let Some(index) = logits.iter().position(|v| !v.is_finite()) {
+            return Err(GenerateError::NonFinite { what: "discriminator logits (the motion's values overflow the network)".into(), index });
+        }
+        Ok(logits)
     }
 }

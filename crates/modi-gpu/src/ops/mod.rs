@@ -6,7 +6,7 @@
 //! Op boundaries are the same in both backends: `styles`, `linear` (mapping layers and conv1 as `s · K`), `compose`,
 //! `keep_conv` (pre-demod), `up_conv` (the per-tap products of the transposed conv), `demod` (for up layers first the
 //! overlap-add of the taps and the [1,3,3,1]/4 blur, then data demod + bias + leaky ReLU), `to_motion` (+ skip),
-//! `skel_conv` (the encoder's plain convs).
+//! `skel_conv` (the encoder's and discriminator's plain convs), `minibatch_stddev` (the discriminator's batch channel).
 //!
 //! [`Dispatch`]: crate::kernels::Dispatch
 
@@ -15,6 +15,7 @@ pub(crate) mod compose;
 pub(crate) mod demod;
 pub(crate) mod keep_conv;
 pub(crate) mod linear;
+pub(crate) mod minibatch_stddev;
 pub(crate) mod skel_conv;
 pub(crate) mod styles;
 pub(crate) mod to_motion;
