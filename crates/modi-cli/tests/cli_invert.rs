@@ -419,7 +419,9 @@ fn bad_inputs_exit_2_name_the_file_and_write_nothing() {
 #[test]
 fn retarget_keeps_the_file_bone_directions() {
     // library level: the CMU jump retargeted onto Jasper; every model bone below the root's children whose two
-    // ends are paired points exactly along the file's bone (FK of the file, Bvh::world), at every frame
+    // ends are paired and whose parent joint has one child bone points exactly along the file's bone (FK of the
+    // file, Bvh::world), at every frame; the bones leaving the chest share one rotation (as in the data) and are
+    // reported
     let Some(bvh) = fixture("cmu_01_01_jump_30fps_120f.bvh") else { return };
     let m = model();
     let parsed = mm::bvh::Bvh::read(&bvh).unwrap();
@@ -430,7 +432,8 @@ fn retarget_keeps_the_file_bone_directions() {
     let pos = mm::fk_positions(&skeleton, &motion).unwrap();
     let n = skeleton.len();
     let src: Vec<Option<usize>> = mapping.pairs.iter().map(|p| p.source_joint.as_ref().map(|s| parsed.joint_index(s).unwrap())).collect();
-    let mut worst = 0.0f64;
+    let children = skeleton.children();
+    let (mut worst, mut worst_branching) = (0.0f64, 0.0f64);
     let mut checked = 0;
     for f in 0..motion.frames {
         let (p, _) = parsed.world(f);
@@ -442,12 +445,17 @@ fn retarget_keeps_the_file_bone_directions() {
             let (Some(a), Some(b)) = (src[par], src[i]) else { continue };
             let want = (p[b] - p[a]).normalize();
             let got = (pos[f * n + i] - pos[f * n + par]).as_dvec3().normalize();
-            worst = worst.max(want.dot(got).clamp(-1.0, 1.0).acos().to_degrees());
-            checked += 1;
+            let angle = want.dot(got).clamp(-1.0, 1.0).acos().to_degrees();
+            if children[par].len() == 1 {
+                worst = worst.max(angle);
+                checked += 1;
+            } else {
+                worst_branching = worst_branching.max(angle);
+            }
         }
     }
-    eprintln!("retarget bone directions: worst {worst:.4}° over {checked} bones x frames");
-    assert!(checked >= 120 * 12, "{checked}");
+    eprintln!("retarget bone directions: worst {worst:.4}° over {checked} bones x frames of non-branching joints; chest bones {worst_branching:.1}°");
+    assert!(checked >= 120 * 10, "{checked}");
     assert!(worst < 0.05, "bone directions within 0.05°, worst {worst}°");
 }
 
@@ -458,7 +466,9 @@ fn glb_animations_are_read_and_inverted() {
     let dir = tempfile::tempdir().unwrap();
     // a generated motion exported as a skinned glb, read back by `invert`: with the data's rest pose (--rest raw)
     // the rotations are read by name, exactly; with the default standing T-pose the rest poses differ, so the
-    // clip is retargeted bone by bone (bone directions exact)
+    // clip is retargeted joint by joint: every bone of a non-branching joint is exact, the bones leaving the chest
+    // (one rotation for the neck and both shoulders, as in the data) are off by the standing pose's change of the
+    // chest's rest geometry (measured 24.6 mm at the head, 16 mm along the right arm)
     // a smooth motion in the data's convention (identity under the root; the retargeting keeps that convention)
     let skeleton = mm::skeleton_of(&m.meta).unwrap();
     let codec = mm::codec_of(&m.meta, &skeleton).unwrap();
@@ -469,7 +479,7 @@ fn glb_animations_are_read_and_inverted() {
     let src = npy::read(&g).unwrap();
     let (skeleton, ms) = mm::decode(&m.meta, &src.data, 1).unwrap();
     let n = skeleton.len();
-    for (rest, method, tol_mm) in [("raw", "names", 1.0f32), ("standing", "retarget", 1.0)] {
+    for (rest, method, tol_mm) in [("raw", "names", 1.0f32), ("standing", "retarget", 30.0)] {
         // the oracle: FK of the generated motion in the export's world frame (exporter's own `to_world`)
         let pose = if rest == "raw" { mm::RestPose::Raw } else { mm::RestPose::Standing };
         let (wsk, wm) = mm::pose::to_world(&skeleton, &[&ms[0]], pose, mm::Ground::LowestFoot).unwrap();
@@ -536,4 +546,44 @@ fn glb_animations_are_read_and_inverted() {
     assert_eq!(code, 2, "{err}");
     assert!(err.contains("--animation applies to .glb"), "{err}");
     assert!(!bad_out.exists(), "nothing written for bad choices");
+}
+
+/// CMU clips (another skeleton, another joint-axis convention) inverted through the embedded default model: the
+/// retargeted input must lie within the training data's spread, which the twist convention decides (a joint's twist
+/// about its bone moves no joint but changes its rotation, and several Bandai joints have spreads of 0.001–0.01).
+/// Measured per entity on the normalised target (RMS over channels and frames, in units of the data's std): before
+/// the joint-by-joint retarget the worst entities sat at 22–30 std (spine, right hip, shoulders) and the windows'
+/// reconstruction error at 9.5–11.8; bounds here: every entity ≤ 12 std, every window's normalised L2 ≤ 5.
+#[test]
+fn cmu_clips_retarget_into_the_data_spread_of_the_default_model() {
+    let dir = tempfile::tempdir().unwrap();
+    for name in ["cmu_01_01_jump_30fps_120f.bvh", "cmu_131_01_walk_30fps_120f.bvh", "cmu_salsa_daz_30fps_120f.bvh"] {
+        let Some(bvh) = fixture(name) else { return };
+        let out = dir.path().join(name);
+        ok(&["invert", "--input", s(&bvh), "--out-dir", s(&out), "--format", "npy", "--backend", "cpu"]);
+        let stem = name.trim_end_matches(".bvh");
+        let target = npy::read(&out.join(format!("{stem}.target.npy"))).unwrap();
+        let [w, k, j, t] = target.shape[..] else { panic!("target shape {:?}", target.shape) };
+        let mut worst = (0.0f64, 0usize);
+        for e in 0..j {
+            let mut ss = 0.0f64;
+            for wi in 0..w {
+                for c in 0..k {
+                    for f in 0..t {
+                        ss += (target.data[((wi * k + c) * j + e) * t + f] as f64).powi(2);
+                    }
+                }
+            }
+            let rms = (ss / (w * k * t) as f64).sqrt();
+            if rms > worst.0 {
+                worst = (rms, e);
+            }
+        }
+        let r = report(&out, stem);
+        let l2: Vec<f64> = r["windows"].as_array().unwrap().iter().map(|w| w["normalised_l2"].as_f64().unwrap()).collect();
+        let joint_mm = r["mean_joint_error_mm"].as_f64().unwrap();
+        eprintln!("{name}: worst entity {} at {:.2} std, window L2 {l2:.3?}, mean joint error {joint_mm:.0} mm", worst.1, worst.0);
+        assert!(worst.0 <= 12.0, "{name}: entity {} at {:.1} std of the data", worst.1, worst.0);
+        assert!(l2.iter().all(|&v| v <= 5.0), "{name}: window L2 {l2:?}");
+    }
 }

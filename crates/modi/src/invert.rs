@@ -348,7 +348,7 @@ pub fn motion_from_bvh(meta: &ModelMeta, bvh: &mm::bvh::Bvh, file: &str, opts: &
                 ),
             });
         };
-        let m = retarget(&model, src, sm, &src_idx, root_src).map_err(named)?;
+        let m = retarget(&model, src, sm, &src_idx, root_src, &mean_local_rotations(meta, n)).map_err(named)?;
         let err = relative_error(&model, &m, src, sm, &src_idx).map_err(named)?;
         let leg = model.foot_joints.first().and_then(|&f| src_idx[f]).and_then(|sf| chain_length(&src.offsets_m, &src.parents, root_src, sf));
         ("retarget", m, err, leg)
@@ -416,6 +416,23 @@ pub fn motion_from_bvh(meta: &ModelMeta, bvh: &mm::bvh::Bvh, file: &str, opts: &
     Ok((motion, mapping))
 }
 
+/// The training data's mean local rotation of every model joint `p` (unit quaternions): the normalisation mean of
+/// an entity that stores it, i.e. of a child edge of `p` (entity `c` holds the local rotation of its parent joint);
+/// identity for a joint without children or directly under the root (those entities are identity in the data).
+fn mean_local_rotations(meta: &ModelMeta, n: usize) -> Vec<DQuat> {
+    let parents = &meta.skeleton.parents;
+    (0..n)
+        .map(|p| {
+            let child = (1..n).find(|&c| parents[c] == p as i32 && parents[p] >= 0);
+            child
+                .and_then(|c| meta.normalisation.mean.get(c))
+                .map(|m| DQuat::from_xyzw(m[1] as f64, m[2] as f64, m[3] as f64, m[0] as f64))
+                .filter(|q| q.length() > 1e-6)
+                .map_or(DQuat::IDENTITY, |q| q.normalize())
+        })
+        .collect()
+}
+
 /// Largest angle (degrees) between the rest bone directions of two skeletons with the same joints (offsets in
 /// their parents' frames at identity rotations), and the joint where it is; bones shorter than 1 mm are skipped.
 fn rest_direction_difference(a: &[Vec3], b: &[Vec3]) -> (f64, usize) {
@@ -456,8 +473,24 @@ fn relative_error(model: &Skeleton, m: &Motion, src: &Skeleton, sm: &Motion, pai
     Ok(worst)
 }
 
-/// Bone-direction retarget of `sm` (on `src`) onto `model` (module doc, step 1).
-fn retarget(model: &Skeleton, src: &Skeleton, sm: &Motion, pair: &[Option<usize>], root_src: usize) -> mm::Result<Motion> {
+/// Bone-direction retarget of `sm` (on `src`) onto `model` (module doc, step 1), solved per model joint (the data's
+/// entity `c` stores the local rotation of `c`'s parent joint, so every bone leaving a joint shares that joint's
+/// world rotation), frame by frame from the root down:
+/// - a joint with one paired child bone gets a rotation that aims that bone exactly along the file's bone; its twist
+///   about the bone (which moves no joint) is set so that the next bone, bent by the child's mean local rotation in
+///   the training data, lies in the plane of the file's two bones (a knee or an elbow then bends about the axis the
+///   data bends it about); where the file's two bones are nearly straight (or there is no next bone), the smallest
+///   such rotation from the parent's world rotation times the joint's own mean local rotation, the two blended by
+///   how well the planes are defined (both aim the bone exactly, so the blend is a twist about it);
+/// - a joint with several paired child bones (a chest, where the neck and the shoulders branch): when the file
+///   branches the same way (after the rest alignment of the model's child offsets onto the file's rest bones, every
+///   one within 10°), the rotation that takes the file's two most independent rest bones to where they are at that
+///   frame, times that rest alignment (exact on the model's own skeleton); otherwise (CMU: the neck and the collars
+///   hang off joints above the one paired with the chest) its mean local rotation, the data holding it nearly rigid
+///   (the Bandai chest's local rotation has a spread of 0.005); the bones below it are aimed again;
+/// - a joint without paired children keeps its mean local rotation.
+/// `mean_local[p]` is joint p's mean local rotation in the training data (the model's normalisation mean).
+fn retarget(model: &Skeleton, src: &Skeleton, sm: &Motion, pair: &[Option<usize>], root_src: usize, mean_local: &[DQuat]) -> mm::Result<Motion> {
     let (ps, ws) = mm::fk_positions_rotations(src, sm)?;
     let rest_s: Vec<DVec3> = src.rest_positions().iter().map(|v| v.as_dvec3()).collect();
     let (n, ns) = (model.len(), src.len());
@@ -465,22 +498,9 @@ fn retarget(model: &Skeleton, src: &Skeleton, sm: &Motion, pair: &[Option<usize>
     // world rotation of source joint `a` as applied to its bones: the edge of any child of `a` (all equal in BVH
     // data); a leaf or the root uses its own edge
     let src_children = src.children();
-    let joint_rot = |t: usize, a: usize, toward: Option<usize>| -> DQuat {
-        let mut c = None;
-        if let Some(mut b) = toward {
-            let mut guard = 0;
-            while src.parents[b] >= 0 && guard <= ns {
-                if src.parents[b] as usize == a {
-                    c = Some(b);
-                    break;
-                }
-                b = src.parents[b] as usize;
-                guard += 1;
-            }
-        }
-        let c = c.or_else(|| src_children[a].first().copied());
-        match c {
-            Some(c) => ws[t * ns + c].as_dquat(),
+    let joint_rot = |t: usize, a: usize| -> DQuat {
+        match src_children[a].first() {
+            Some(&c) => ws[t * ns + c].as_dquat(),
             None => ws[t * ns + a].as_dquat(),
         }
     };
@@ -505,30 +525,100 @@ fn retarget(model: &Skeleton, src: &Skeleton, sm: &Motion, pair: &[Option<usize>
         Some((_, r)) => r,
         None => rc.first().map(|(a, b)| DQuat::from_rotation_arc(a.normalize(), b.normalize())).unwrap_or(DQuat::IDENTITY),
     };
+    // the paired child bones of a model joint: (child, its model offset, the file's rest bone)
+    let bones_of = |p: usize| -> Vec<(usize, DVec3, DVec3)> {
+        let Some(a) = pair[p] else { return Vec::new() };
+        children[p]
+            .iter()
+            .filter_map(|&c| pair[c].map(|b| (c, model.offsets_m[c].as_dvec3(), rest_s[b] - rest_s[a])))
+            .filter(|(_, o, r)| o.length() > 1e-9 && r.length() > 1e-9)
+            .collect()
+    };
+    let bones: Vec<Vec<(usize, DVec3, DVec3)>> = (0..n).map(bones_of).collect();
+    // per branching joint: its two most independent child bones (indices into `bones[p]`) and the rest alignment of
+    // their model offsets onto the file's rest bones
+    let branch: Vec<Option<(usize, usize, DQuat)>> = bones
+        .iter()
+        .map(|b| {
+            let mut best: Option<(f64, usize, usize, DQuat)> = None;
+            for i in 0..b.len() {
+                for j in i + 1..b.len() {
+                    let area = b[i].2.normalize().cross(b[j].2.normalize()).length();
+                    if let Some(r) = frame_rotation(b[i].1, b[j].1, b[i].2, b[j].2)
+                        && best.is_none_or(|(a, ..)| area > a)
+                    {
+                        best = Some((area, i, j, r));
+                    }
+                }
+            }
+            // only where the file branches like the model: every child offset, aligned, within 10° of its rest bone
+            best.map(|(_, i, j, r)| (i, j, r)).filter(|&(_, _, r)| {
+                b.iter().all(|(_, o, rest)| (r * *o).normalize().dot(rest.normalize()).clamp(-1.0, 1.0).acos() <= 10f64.to_radians())
+            })
+        })
+        .collect();
     let mut rotations = Vec::with_capacity(sm.frames * n);
     let mut root_positions = Vec::with_capacity(sm.frames);
-    let mut w = vec![DQuat::IDENTITY; n];
+    // world rotation of every model joint (applied to the offsets of its child bones)
+    let mut joint_w = vec![DQuat::IDENTITY; n];
     for t in 0..sm.frames {
-        w[0] = (joint_rot(t, root_src, None) * root_align).normalize();
-        for i in 1..n {
-            let p = model.parents[i] as usize;
-            w[i] = w[p];
-            if p == 0 {
-                continue;
-            }
-            let (Some(a), Some(b)) = (pair[p], pair[i]) else { continue };
-            let o = model.offsets_m[i].as_dvec3();
-            let rest = rest_s[b] - rest_s[a];
-            let d = (ps[t * ns + b] - ps[t * ns + a]).as_dvec3();
-            if o.length() < 1e-9 || rest.length() < 1e-9 || d.length() < 1e-9 {
-                continue;
-            }
-            let w0 = joint_rot(t, a, Some(b)) * DQuat::from_rotation_arc(o.normalize(), rest.normalize());
-            let fix = DQuat::from_rotation_arc((w0 * o).normalize(), d.normalize());
-            w[i] = (fix * w0).normalize();
+        let dir = |a: usize, b: usize| (ps[t * ns + b] - ps[t * ns + a]).as_dvec3();
+        joint_w[0] = (joint_rot(t, root_src) * root_align).normalize();
+        for p in 1..n {
+            let pp = model.parents[p] as usize;
+            let start = (joint_w[pp] * mean_local[p]).normalize();
+            let aim = |from: DQuat, o: DVec3, d: DVec3| -> DQuat {
+                if d.length() < 1e-9 {
+                    return from;
+                }
+                (DQuat::from_rotation_arc((from * o).normalize(), d.normalize()) * from).normalize()
+            };
+            joint_w[p] = match (pair[p], bones[p].as_slice()) {
+                (None, _) | (_, []) => start,
+                (Some(a), [(c, o, _)]) => {
+                    let b = pair[*c].expect("paired child");
+                    let d1 = dir(a, b);
+                    // the next bone: the child's first paired child bone, bent by the child's mean local rotation
+                    let swing = aim(start, *o, d1);
+                    // blended in by how well the two planes are defined (sines of 0.1 .. 0.3 between the bones),
+                    // so the twist never jumps where a limb straightens
+                    let plane = bones[*c].first().and_then(|(g, og, _)| {
+                        let d2 = dir(b, pair[*g].expect("paired grandchild"));
+                        let o2 = mean_local[*c] * *og;
+                        let sine = |u: DVec3, v: DVec3| u.normalize().cross(v.normalize()).length();
+                        if d1.length() < 1e-9 || d2.length() < 1e-9 {
+                            return None;
+                        }
+                        let weight = ((sine(*o, o2) - 0.1) / 0.2).clamp(0.0, 1.0) * ((sine(d1, d2) - 0.1) / 0.2).clamp(0.0, 1.0);
+                        (weight > 0.0).then(|| frame_rotation(*o, o2, d1, d2).map(|r| (r, weight))).flatten()
+                    });
+                    match plane {
+                        Some((r, weight)) => swing.slerp(if swing.dot(r) < 0.0 { -r } else { r }, weight).normalize(),
+                        None => swing,
+                    }
+                }
+                // a branching joint (the chest): where the file branches like the model, the file's rotation of the
+                // two most independent bones from their rest directions after the rest alignment of the model's
+                // offsets onto them; otherwise its mean local rotation
+                (Some(a), many) => match branch[p] {
+                    Some((i, j, align)) => {
+                        let (ci, cj) = (pair[many[i].0].expect("paired"), pair[many[j].0].expect("paired"));
+                        frame_rotation(many[i].2, many[j].2, dir(a, ci), dir(a, cj)).map_or(start, |d| (d * align).normalize())
+                    }
+                    None => start,
+                },
+            };
         }
+        // entity i stores the local rotation of its parent joint (identity under the root); entity 0 the root's world
         for i in 0..n {
-            let q = if i == 0 { w[0] } else { w[model.parents[i] as usize].inverse() * w[i] };
+            let q = match model.parents[i] {
+                p if p < 0 => joint_w[0],
+                0 => DQuat::IDENTITY,
+                p => {
+                    let p = p as usize;
+                    joint_w[model.parents[p] as usize].inverse() * joint_w[p]
+                }
+            };
             rotations.push(q.normalize().as_quat());
         }
         root_positions.push(ps[t * ns + root_src]);
