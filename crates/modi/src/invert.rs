@@ -489,6 +489,7 @@ fn relative_error(model: &Skeleton, m: &Motion, src: &Skeleton, sm: &Motion, pai
 ///   hang off joints above the one paired with the chest) its mean local rotation, the data holding it nearly rigid
 ///   (the Bandai chest's local rotation has a spread of 0.005); the bones below it are aimed again;
 /// - a joint without paired children keeps its mean local rotation.
+///
 /// `mean_local[p]` is joint p's mean local rotation in the training data (the model's normalisation mean).
 fn retarget(model: &Skeleton, src: &Skeleton, sm: &Motion, pair: &[Option<usize>], root_src: usize, mean_local: &[DQuat]) -> mm::Result<Motion> {
     let (ps, ws) = mm::fk_positions_rotations(src, sm)?;
