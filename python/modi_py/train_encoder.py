@@ -389,14 +389,22 @@ def _run_eval(a) -> None:
     tensors, meta = read_model_checked(a.model)
     if meta.get("encoder") is None:
         raise SystemExit(f"{a.model}: has no encoder section (train one with --out first)")
-    data = _load_data(a)
-    x = clips_for_model(data, meta, "heldout")
+    if a.clips:
+        # normalised windows from elsewhere, e.g. `modi invert`'s <stem>.target.npy of a BVH from another source
+        x = np.load(a.clips).astype(np.float32)
+        want = (4, meta["levels"][-1]["entities"], meta["levels"][-1]["frames"])
+        if x.ndim != 4 or x.shape[1:] != want:
+            raise SystemExit(f"--clips {a.clips}: expected normalised windows (N, {want[0]}, {want[1]}, {want[2]}), "
+                             f"found {x.shape}")
+    else:
+        x = clips_for_model(_load_data(a), meta, "heldout")
     G = load_generator(tensors, meta)
     E = Encoder.from_meta(meta, model_levels(meta))
     E.load_export_tensors(tensors)
     E.eval()
     res = evaluate_encoder(E, G, meta, x, a.mask)
     res["model"] = a.model
+    res["clips_file"] = a.clips or "held-out split of --data"
     text = json.dumps(res, indent=1)
     print(text)
     if a.json:
@@ -432,6 +440,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--log-every", type=int, default=50, help="progress line on stderr every N steps")
     ap.add_argument("--eval", action="store_true", help="evaluate the encoder of --model on the held-out clips")
     ap.add_argument("--json", default=None, help="with --eval: also write the metrics to this JSON file")
+    ap.add_argument("--clips", default=None, metavar="X.npy",
+                    help="with --eval: evaluate on these normalised windows (N, 4, J, T) instead of the held-out "
+                         "clips, e.g. the <stem>.target.npy that `modi invert` writes for a BVH from another source")
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
     torch.set_flush_denormal(True)

@@ -567,6 +567,24 @@ def test_train_encoder_cli(tmp_path, capsys):
     TE.main(["--eval", "--model", out, "--data", str(cache), "--json", js, "--threads", "1"])
     res = json.load(open(js))
     assert res["clips"] == 6 and {"rec_mse", "pos_global_mm", "pos_local_mm", "contact_accuracy"} <= set(res)
+    # --clips: the same metrics on windows from a file (here the first 2 held-out windows): equal to the held-out
+    # run's numbers on those windows computed with the library function
+    from modi_py import dataset as ds
+    held = TE.clips_for_model(ds.load(cache), mf.read_model(out)[1], "heldout")[:2]
+    clips = str(tmp_path / "clips.npy")
+    np.save(clips, held)
+    js2 = str(tmp_path / "eval_clips.json")
+    TE.main(["--eval", "--model", out, "--clips", clips, "--json", js2, "--threads", "1"])
+    r2 = json.load(open(js2))
+    tensors, meta = mf.read_model(out)
+    E = TE.Encoder.from_meta(meta, TE.model_levels(meta))
+    E.load_export_tensors(tensors)
+    want = TE.evaluate_encoder(E.eval(), TE.load_generator(tensors, meta), meta, held)
+    assert r2["clips"] == 2 and r2["rec_mse"] == pytest.approx(want["rec_mse"], rel=1e-6)
+    assert r2["pos_local_mm"]["mean"] == pytest.approx(want["pos_local_mm"]["mean"], rel=1e-6)
+    np.save(clips, held[:, :, :5])
+    with pytest.raises(SystemExit, match="expected normalised windows"):
+        TE.main(["--eval", "--model", out, "--clips", clips])
     with pytest.raises(SystemExit, match="has no encoder section"):
         TE.main(["--eval", "--model", model, "--data", str(cache)])
     # --init-from: a fresh run starts from another file's encoder (0 iterations: exactly its weights).
