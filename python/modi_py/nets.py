@@ -47,6 +47,13 @@ def lrelu_act_c(x: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
     return F.leaky_relu(x, 0.2) * SQRT2
 
 
+def pad_time(x: torch.Tensor, p: int, mode: str) -> torch.Tensor:
+    """Pad the last (time) axis by p frames on both sides: zeros, or replicating the edge frames (any rank)."""
+    if mode == "zeros":
+        return F.pad(x, (p, p))
+    return F.pad(x.reshape(-1, 1, x.shape[-1]), (p, p), mode="replicate").reshape(*x.shape[:-1], x.shape[-1] + 2 * p)
+
+
 def keep_edges(neighbours: list[list[int]]) -> tuple[list[int], list[int]]:
     """Edges of a keep conv: (out_idx, in_idx) lists, output entities in order, inputs in neighbour-list order."""
     out_idx, in_idx = [], []
@@ -100,6 +107,10 @@ class EdgeConv(nn.Module):
     kind 'down': [1,3,3,1]/8 blur (pad 2,2 for U=3, 1,1 for U=1) + stride-2 valid conv, (B,Jf,C,T) -> (B,Jc,O,T/2).
     """
 
+    #: time padding of keep / up convs: "zeros" (the official code) or "replicate" (the issue-9 ablation, set by
+    #: `Generator(time_padding=...)`; not expressible in the model format, so such a G cannot be exported)
+    time_padding = "zeros"
+
     def __init__(self, kind: str, c_in: int, c_out: int, U: int, out_idx: list[int], in_idx: list[int],
                  n_out: int, scale: list[float]):
         super().__init__()
@@ -128,13 +139,23 @@ class EdgeConv(nn.Module):
         T = xe.shape[-1]
         if self.kind == "keep":
             w = W.permute(0, 2, 3, 1).reshape(E * O, C, U)
-            ye = F.conv1d(xe.reshape(B, E * C, T), w, padding=U // 2, groups=E)
+            if self.time_padding == "replicate" and U > 1:
+                xr = pad_time(xe.reshape(B, E * C, T), U // 2, "replicate")
+                ye = F.conv1d(xr, w, groups=E)
+            else:
+                ye = F.conv1d(xe.reshape(B, E * C, T), w, padding=U // 2, groups=E)
             return self._scatter(ye.view(B, E, O, T))
         if self.kind == "up":
             w = W.permute(0, 3, 2, 1).reshape(E * C, O, U)
-            z = F.conv_transpose1d(xe.reshape(B, E * C, T), w, stride=2, groups=E)  # (B, E*O, 2T+U-2)
-            z = self._scatter(z.view(B, E, O, -1))
-            zp = F.pad(z, (1, 1))
+            if self.time_padding == "replicate":
+                # one replicated input frame on each side; the blur then reads the transposed conv's own outputs
+                # one step beyond each end (2T+3 of them) instead of zeros
+                xr = pad_time(xe.reshape(B, E * C, T), 1, "replicate")
+                z = F.conv_transpose1d(xr, w, stride=2, groups=E)[..., 1:-1]  # (B, E*O, 2T+3)
+                zp = self._scatter(z.reshape(B, E, O, -1))
+            else:
+                z = F.conv_transpose1d(xe.reshape(B, E * C, T), w, stride=2, groups=E)  # (B, E*O, 2T+U-2)
+                zp = F.pad(self._scatter(z.view(B, E, O, -1)), (1, 1))
             n = 2 * T
             return .25 * zp[..., 0:n] + .75 * zp[..., 1:n + 1] + .75 * zp[..., 2:n + 2] + .25 * zp[..., 3:n + 3]
         if self.kind == "down":
@@ -205,7 +226,7 @@ class ModLayer(nn.Module):
             return lrelu_act_c(y, self.bias)
         y = y + self.bias.view(1, 1, -1, 1)
         if skip is not None:
-            sp = F.pad(skip, (1, 1))
+            sp = pad_time(skip, 1, self.conv.time_padding)
             T = skip.shape[-1]
             even = .25 * sp[..., 0:T] + .75 * sp[..., 1:T + 1]
             odd = .75 * sp[..., 1:T + 1] + .25 * sp[..., 2:T + 2]
@@ -226,9 +247,12 @@ class Generator(nn.Module):
     forward(styles) takes a list of one or two z (B, 512) (mixing), or W+ via `synthesis`; output (B, 4, J, T_L)."""
 
     def __init__(self, levels: list[Level], channels: list[int], frames: list[int], latent: int = 512,
-                 n_mlp: int = 8, lr_mlp: float = 0.01):
+                 n_mlp: int = 8, lr_mlp: float = 0.01, time_padding: str = "zeros"):
         super().__init__()
         assert len(channels) == len(levels) == len(frames)
+        if time_padding not in ("zeros", "replicate"):
+            raise ValueError(f"time_padding must be 'zeros' (official) or 'replicate', found {time_padding!r}")
+        self.time_padding = time_padding
         self.levels, self.channels, self.frames = levels, list(channels), list(frames)
         self.latent, self.n_mlp, self.lr_mlp = latent, n_mlp, lr_mlp
         L = len(levels)
@@ -254,6 +278,10 @@ class Generator(nn.Module):
                                                      latent, unpool=up)
             self.layer_rows += [(f"convs.{n}", 3 * l - 2), (f"convs.{n + 1}", 3 * l - 2),
                                 (f"convs.{n + 2}", 3 * l - 1), (f"to_motion.{l}", 3 * l + 1)]
+        if time_padding != "zeros":
+            for m in self.modules():
+                if isinstance(m, EdgeConv):
+                    m.time_padding = time_padding
 
     def map(self, z: torch.Tensor) -> torch.Tensor:
         """Mapping network: z (B, 512) -> w (B, 512) (PixelNorm over the last axis, then n_mlp EqualLinear)."""

@@ -90,7 +90,8 @@ class Trainer:
         random.seed(cfg["seed"])
         np.random.seed(cfg["seed"])
         C, Fr = cfg["channels"], cfg["frames"]
-        self.G = Generator(self.levels, C, Fr, cfg["latent"], cfg["n_mlp"]).to(self.device)
+        self.G = Generator(self.levels, C, Fr, cfg["latent"], cfg["n_mlp"],
+                           time_padding=cfg.get("time_padding", "zeros")).to(self.device)
         self.D = make_discriminator(self.levels, cfg).to(self.device)
         self.G_ema = copy.deepcopy(self.G).eval()
         for p in self.G_ema.parameters():
@@ -458,6 +459,9 @@ def export_generator(ck: dict, name: str = "bandai-small", extra_provenance: dic
     (what `export` writes)."""
     from .model_format import make_meta
     cfg, d = ck["config"], ck["data"]
+    if cfg.get("time_padding", "zeros") != "zeros":
+        raise SystemExit(f"this checkpoint's G pads in time with {cfg['time_padding']!r} (the issue-9 ablation): the "
+                         "model format and the Rust kernels are the official zero padding, so it cannot be exported")
     levels = build_hierarchy(d["parents"], [d["names"].index(n) for n in ("Foot_L", "Foot_R")])
     G = Generator(levels, cfg["channels"], cfg["frames"], cfg["latent"], cfg["n_mlp"])
     G.load_state_dict(ck["G_ema"])
@@ -577,6 +581,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--channels", default=None, help="comma list coarse->fine, e.g. 64,32,32,16,16")
     ap.add_argument("--batch", type=int, default=None)
     ap.add_argument("--seed", type=int, default=None)
+    ap.add_argument("--time-padding", choices=["zeros", "replicate"], default=None,
+                    help="G's padding in time: zeros (official, the default) or replicate (issue-9 ablation of the "
+                         "clip-edge jerk; such a G cannot be exported to the model format); may change on resume")
     ap.add_argument("--iters", type=int, default=None, help="stop after this many total iterations")
     ap.add_argument("--stop-at", default=None, help="stop at HH:MM UTC")
     ap.add_argument("--ckpt-minutes", type=float, default=3.0)
@@ -623,6 +630,13 @@ def main(argv: list[str] | None = None) -> None:
         cfg["batch"] = a.batch
     if a.seed is not None and not ck:
         cfg["seed"] = a.seed
+    if a.time_padding and a.time_padding != cfg.get("time_padding", "zeros"):
+        if a.export:
+            raise SystemExit("--time-padding replicate is a Python-only ablation: it cannot be combined with --export")
+        if rank == 0:
+            print(f"time padding {cfg.get('time_padding', 'zeros')} -> {a.time_padding} (issue-9 ablation; the "
+                  "weights carry over, the checkpoint records the change)", file=sys.stderr)
+        cfg["time_padding"] = a.time_padding
     if cfg["batch"] % world:
         raise SystemExit(f"batch {cfg['batch']} does not split evenly over {world} ranks")
     from . import dataset as ds
