@@ -193,9 +193,10 @@ def contact_sheet(pos: np.ndarray, parents: list[int], path: Path, title: str, n
 
 
 def evaluate(model: Path, data: dict, n: int = 512, seed: int = 0, n_ref: int = 512,
-             psi: float = 1.0) -> tuple[dict, np.ndarray]:
+             psi: float = 1.0, gen: np.ndarray | None = None) -> tuple[dict, np.ndarray]:
     """Compute the metric table (generated with truncation psi); returns (results dict, generated positions
-    (n, T, J, 3) metres)."""
+    (n, T, J, 3) metres). `gen` (n, 4, J, T), normalised: score these motions instead of the file's (the file
+    then only gives the skeleton and tables, e.g. for a trainer checkpoint's G, `padding_ablation`)."""
     from . import model_format as mf
     tensors, meta = mf.read_model(str(model))
     sk = meta["skeleton"]
@@ -205,7 +206,8 @@ def evaluate(model: Path, data: dict, n: int = 512, seed: int = 0, n_ref: int = 
     fps = float(sk["fps"])
     feet = [sk["joint_names"].index(f) for f in sk["foot_joints"]]
     mean, std = np.asarray(meta["normalisation"]["mean"]), np.asarray(meta["normalisation"]["std"])
-    gen = generate(tensors, meta, n, seed, psi=psi)
+    gen = generate(tensors, meta, n, seed, psi=psi) if gen is None else np.asarray(gen, dtype=np.float32)
+    n = len(gen)
     pos_g = decode(gen, mean, std, offsets, parents)
     # real data is decoded with the DATASET tables it was normalised with
     dm, dsd = data["mean"], data["std"]

@@ -7,11 +7,13 @@ iterations, once with the official zero padding and once replicating the edge fr
 replicate`: keep convs, the up convs' transposed conv + blur and the skips' upsampling), and compares:
 
     PYTHONPATH=python python3 -m modi_py.padding_ablation --ckpt runs/abl_zeros/checkpoint.pt \
-        --ckpt runs/abl_replicate/checkpoint.pt --data runs/data --n 256 --json assets/padding_ablation.json
+        --ckpt runs/abl_replicate/checkpoint.pt --data runs/data --n 512 --model assets/default.modi.safetensors \
+        --json assets/padding_ablation.json
 
 For each checkpoint's G_ema (built with the padding its config records) `n` motions from the project RNG (seeds 0..,
 no truncation) are decoded like `evaluate` (dataset tables, edge FK, metres) and their mean position jerk is split
-by position in the clip (whole, interior, the first and last EDGE frames), against the held-out real clips.
+by position in the clip (whole, interior, the first and last EDGE frames), against the held-out real clips; with
+`--model` (any model file of the same skeleton) also `evaluate`'s whole table on the same samples.
 """
 from __future__ import annotations
 
@@ -56,8 +58,10 @@ def generate_from_checkpoint(ck: dict, n: int, seed: int = 0, batch: int = 64) -
     return np.concatenate(out)
 
 
-def analyse(ckpts: list[Path], data: dict, n: int = 256, seed: int = 0) -> dict:
-    from .evaluate import decode
+def analyse(ckpts: list[Path], data: dict, n: int = 256, seed: int = 0, model: Path | None = None) -> dict:
+    """Jerk by position of each checkpoint's samples vs held-out real; with `model` (a file of the same skeleton and
+    tables) also `evaluate`'s full metric table on the same samples."""
+    from .evaluate import decode, evaluate
     from .train import load_checkpoint
     fps = float(data["fps"]) if "fps" in data else 30.0
     dm, dsd = data["mean"], data["std"]
@@ -70,9 +74,13 @@ def analyse(ckpts: list[Path], data: dict, n: int = 256, seed: int = 0) -> dict:
             raise SystemExit(f"{p}: a compact checkpoint (no G_ema); give the full runs/... checkpoint")
         gen = generate_from_checkpoint(ck, n, seed)
         g = split(jerk_by_position(decode(gen.astype(np.float64), dm, dsd, data["offsets"], data["parents"]), fps))
-        rows.append({"checkpoint": str(p), "step": int(ck["step"]),
-                     "time_padding": ck["config"].get("time_padding", "zeros"),
-                     "jerk_m_s3": g, "ratio_to_real": {k: g[k] / real[k] for k in g}})
+        row = {"checkpoint": str(p), "step": int(ck["step"]), "time_padding": ck["config"].get("time_padding", "zeros"),
+               "jerk_m_s3": g, "ratio_to_real": {k: g[k] / real[k] for k in g}}
+        if model is not None:
+            res, _ = evaluate(model, data, n, seed, gen=gen)
+            row["evaluate"] = {k: res["generated"][k] for k in ("foot_skating_ratio", "mean_jerk_m_s3", "diversity_m",
+                                                                  "precision", "recall", "coverage")}
+        rows.append(row)
     return {"n_generated": n, "seed": seed, "edge_frames": EDGE, "heldout_real_jerk_m_s3": real, "runs": rows}
 
 
@@ -83,10 +91,11 @@ def main(argv=None) -> None:
     ap.add_argument("--n", type=int, default=256)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--model", default=None, help="a model file of the same skeleton: also evaluate's full table")
     a = ap.parse_args(argv)
     from . import dataset as ds
     from .atomic import write_json
-    res = analyse([Path(c) for c in a.ckpt], ds.load(Path(a.data)), a.n, a.seed)
+    res = analyse([Path(c) for c in a.ckpt], ds.load(Path(a.data)), a.n, a.seed, Path(a.model) if a.model else None)
     print(json.dumps(res, indent=1))
     if a.json:
         write_json(a.json, res, indent=1)
