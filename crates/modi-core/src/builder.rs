@@ -1,6 +1,7 @@
 //! Building architectures and random models in code: the official Jasper skeleton, metadata from a skeleton and a
 //! channel table, and randomly initialised weights (for tests and benchmarks; trained weights come from files).
 
+use crate::encoder::{SkelConvSpec, SkelConvWeights, skel_conv_edges};
 use crate::hierarchy::{HierarchyError, build_hierarchy};
 use crate::meta::{FORMAT_NAME, GENERATOR_ONLY_VERSION, LevelMeta, ModelMeta, Normalisation, SkeletonMeta};
 use crate::model::{LayerWeights, LinearWeights, Model};
@@ -126,18 +127,13 @@ pub fn random_model(meta: ModelMeta, seed: u64) -> Model {
     Model { meta, mapping, constant, layers, encoder: None, discriminator: None }
 }
 
-/// Adds a random encoder (MODEL_FORMAT.md §6) to `model`: conv weights N(0, 1/fan_in), biases N(0, 0.1), predictor
-/// weights N(0, 1/in). `channels` per level coarse → fine; the official encoder is `stop_level` 1, 1 keep conv and
-/// `hidden` = n_latent · latent_dim.
-pub fn add_random_encoder(model: &mut Model, channels: Vec<usize>, stop_level: usize, hidden: usize, seed: u64) {
-    use crate::encoder::{Encoder, EncoderMeta, SkelConvWeights, flat_size, skel_conv_edges, skel_conv_specs};
-    let mut rng = SplitMix64::new(seed);
-    let mut normal = |n: usize, scale: f32| -> Vec<f32> { (0..n).map(|_| rng.next_normal() as f32 * scale).collect() };
-    let enc_meta = EncoderMeta { channels, stop_level, keep_convs: 1, hidden, n_latent: model.meta.n_latent, training: Default::default() };
-    let convs = skel_conv_specs(&model.meta, &enc_meta)
+/// Random weights of plain skeletal convs (encoder, discriminator): N(0, 1/fan_in) weights, N(0, 0.1) biases, drawn
+/// in `specs` order from `normal(count, scale)`.
+fn random_skel_convs(meta: &ModelMeta, specs: Vec<SkelConvSpec>, normal: &mut impl FnMut(usize, f32) -> Vec<f32>) -> Vec<SkelConvWeights> {
+    specs
         .into_iter()
         .map(|spec| {
-            let edges = skel_conv_edges(&model.meta, &spec);
+            let edges = skel_conv_edges(meta, &spec);
             let fan_in = (spec.in_channels * spec.kernel * 3) as f32;
             SkelConvWeights {
                 weight: normal(edges.len() * spec.kernel * spec.out_channels * spec.in_channels, 1.0 / fan_in.sqrt()),
@@ -146,7 +142,18 @@ pub fn add_random_encoder(model: &mut Model, channels: Vec<usize>, stop_level: u
                 spec,
             }
         })
-        .collect();
+        .collect()
+}
+
+/// Adds a random encoder (MODEL_FORMAT.md §6) to `model`: conv weights N(0, 1/fan_in), biases N(0, 0.1), predictor
+/// weights N(0, 1/in). `channels` per level coarse → fine; the official encoder is `stop_level` 1, 1 keep conv and
+/// `hidden` = n_latent · latent_dim.
+pub fn add_random_encoder(model: &mut Model, channels: Vec<usize>, stop_level: usize, hidden: usize, seed: u64) {
+    use crate::encoder::{Encoder, EncoderMeta, flat_size, skel_conv_specs};
+    let mut rng = SplitMix64::new(seed);
+    let mut normal = |n: usize, scale: f32| -> Vec<f32> { (0..n).map(|_| rng.next_normal() as f32 * scale).collect() };
+    let enc_meta = EncoderMeta { channels, stop_level, keep_convs: 1, hidden, n_latent: model.meta.n_latent, training: Default::default() };
+    let convs = random_skel_convs(&model.meta, skel_conv_specs(&model.meta, &enc_meta), &mut normal);
     let flat = flat_size(&model.meta, &enc_meta);
     let out = enc_meta.n_latent * model.meta.latent_dim;
     let predictor = [
@@ -163,23 +170,10 @@ pub fn add_random_encoder(model: &mut Model, channels: Vec<usize>, stop_level: u
 /// and a stddev group of 4.
 pub fn add_random_discriminator(model: &mut Model, channels: Vec<usize>, keep_convs: usize, stddev_group: usize, seed: u64) {
     use crate::discriminator::{Discriminator, DiscriminatorMeta, discriminator_conv_specs, final_flat_size};
-    use crate::encoder::{SkelConvWeights, skel_conv_edges};
     let mut rng = SplitMix64::new(seed);
     let mut normal = |n: usize, scale: f32| -> Vec<f32> { (0..n).map(|_| rng.next_normal() as f32 * scale).collect() };
     let d_meta = DiscriminatorMeta { channels, keep_convs, stddev_group, training: Default::default() };
-    let convs = discriminator_conv_specs(&model.meta, &d_meta)
-        .into_iter()
-        .map(|spec| {
-            let edges = skel_conv_edges(&model.meta, &spec);
-            let fan_in = (spec.in_channels * spec.kernel * 3) as f32;
-            SkelConvWeights {
-                weight: normal(edges.len() * spec.kernel * spec.out_channels * spec.in_channels, 1.0 / fan_in.sqrt()),
-                bias: if spec.has_bias() { normal(spec.out_channels, 0.1) } else { Vec::new() },
-                edges,
-                spec,
-            }
-        })
-        .collect();
+    let convs = random_skel_convs(&model.meta, discriminator_conv_specs(&model.meta, &d_meta), &mut normal);
     let flat = final_flat_size(&model.meta, &d_meta);
     let c0 = d_meta.channels[0];
     let final_linear = [

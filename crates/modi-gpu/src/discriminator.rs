@@ -12,11 +12,11 @@ use modi_core::discriminator::final_flat_size;
 use modi_core::latent::{GenerateError, validate_discriminate};
 use modi_core::meta::MOTION_CHANNELS;
 
-use crate::buffers::{scratch, uniform_pod};
+use crate::buffers::scratch;
 use crate::encoder::{EncoderConv, LinearPiece, check_skel_conv, linear_pieces, upload_skel_conv};
 use crate::kernels::Dispatch;
 use crate::ops::skel_conv::up4;
-use crate::params::{LINEAR_LRELU, LinearParams};
+use crate::params::LINEAR_LRELU;
 use crate::{GpuError, GpuGenerator, ops};
 
 /// What a plan computes: the whole network for B motions, the trunk alone for a chunk, or the head alone.
@@ -110,35 +110,6 @@ impl GpuGenerator {
         Ok(())
     }
 
-    /// The trunk's dispatches for `batch` motions in `input`; returns them, the buffers to keep and the level-0
-    /// features buffer `(B, C0, J0, T0)`.
-    fn discriminator_trunk(&self, batch: usize, input: &wgpu::Buffer) -> (Vec<Dispatch>, Vec<wgpu::Buffer>, wgpu::Buffer) {
-        let d = self.discriminator.as_ref().expect("uploaded");
-        let mut dispatches = Vec::new();
-        let mut buffers = Vec::new();
-        let mut cur = input.clone();
-        let mut skip: Option<wgpu::Buffer> = None;
-        for c in &d.trunk {
-            let s = &c.spec;
-            let y = scratch(&self.device, &s.name, batch * s.out_channels * s.out_entities * s.out_frames());
-            let res = match s.kind {
-                modi_core::encoder::SkelConvKind::Down => skip.take().expect("skip precedes its down conv"),
-                _ => self.weights.dummy.clone(),
-            };
-            let (disp, pb) = ops::skel_conv::dispatch(self, c, batch, &cur, &res, &y);
-            dispatches.push(disp);
-            buffers.push(pb);
-            buffers.push(res);
-            if s.kind == modi_core::encoder::SkelConvKind::Skip {
-                skip = Some(y);
-            } else {
-                buffers.push(cur);
-                cur = y;
-            }
-        }
-        (dispatches, buffers, cur)
-    }
-
     /// The head's dispatches (stddev, final conv, two linears) for `batch` motions' features in `features`; returns
     /// them, the buffers to keep and the `(B, 4)` output (logit in column 0).
     fn discriminator_head(&self, batch: usize, features: &wgpu::Buffer) -> (Vec<Dispatch>, Vec<wgpu::Buffer>, wgpu::Buffer) {
@@ -157,22 +128,10 @@ impl GpuGenerator {
         for (layer, (src, k, dst, n_total, flags)) in
             [(&conv_out, d.flat, &hidden, c0_4, LINEAR_LRELU), (&hidden, c0_4, &out, 4, 0)].into_iter().enumerate()
         {
-            for piece in &d.linear[layer] {
-                let params = LinearParams {
-                    rows: batch as u32,
-                    k: k as u32,
-                    n: piece.n as u32,
-                    flags,
-                    x_stride4: (k / 4) as u32,
-                    x_offset4: 0,
-                    y_stride4: (n_total / 4) as u32,
-                    y_offset4: (piece.n0 / 4) as u32,
-                };
-                let pb = uniform_pod(dev, "discriminator.final_linear", &params);
-                let label = format!("discriminator.final_linear.{layer}[{}..{}]", piece.n0, piece.n0 + piece.n);
-                dispatches.push(ops::linear::dispatch(self, label, &pb, [src, &piece.wt, &piece.bias, dst], piece.n, batch));
-                buffers.push(pb);
-            }
+            let name = format!("discriminator.final_linear.{layer}");
+            let (dl, bl) = self.linear_pieces_dispatches(&name, batch, src, k, &d.linear[layer], dst, n_total, flags);
+            dispatches.extend(dl);
+            buffers.extend(bl);
         }
         buffers.extend([with_stddev, conv_out, hidden, features.clone()]);
         (dispatches, buffers, out)
@@ -185,7 +144,7 @@ impl GpuGenerator {
         match kind {
             PlanKind::Full | PlanKind::Trunk => {
                 let input = scratch(&self.device, "discriminator input", motion_floats);
-                let (mut dispatches, mut buffers, features) = self.discriminator_trunk(batch, &input);
+                let (mut dispatches, mut buffers, features) = self.skel_conv_chain(&d.trunk, batch, &input);
                 if kind == PlanKind::Trunk {
                     return Plan { input, out: features, out_floats: batch * d.flat, dispatches, _buffers: buffers };
                 }

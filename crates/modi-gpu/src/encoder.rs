@@ -168,6 +168,76 @@ impl GpuEncoder {
 }
 
 impl GpuGenerator {
+    /// The dispatches of a chain of plain skeletal convs (the encoder's, or the discriminator's trunk) on `batch`
+    /// motions in `input`, in the order of `modi_core::encoder::trunk_specs`: each skip's output is held until its
+    /// block's down conv adds it. Returns the dispatches, the buffers to keep alive and the last output buffer.
+    pub(crate) fn skel_conv_chain(
+        &self,
+        convs: &[EncoderConv],
+        batch: usize,
+        input: &wgpu::Buffer,
+    ) -> (Vec<Dispatch>, Vec<wgpu::Buffer>, wgpu::Buffer) {
+        let mut buffers = Vec::new();
+        let mut dispatches = Vec::new();
+        let mut cur = input.clone();
+        let mut skip: Option<wgpu::Buffer> = None;
+        for c in convs {
+            let s = &c.spec;
+            let y = scratch(&self.device, &s.name, batch * s.out_channels * s.out_entities * s.out_frames());
+            let res = match s.kind {
+                SkelConvKind::Down => skip.take().expect("skip precedes its down conv"),
+                _ => self.weights.dummy.clone(),
+            };
+            let (disp, pb) = ops::skel_conv::dispatch(self, c, batch, &cur, &res, &y);
+            dispatches.push(disp);
+            buffers.push(pb);
+            buffers.push(res);
+            if s.kind == SkelConvKind::Skip {
+                skip = Some(y);
+            } else {
+                buffers.push(cur);
+                cur = y;
+            }
+        }
+        (dispatches, buffers, cur)
+    }
+
+    /// The dispatches of one linear layer split into column pieces: `batch` rows of `k` floats in `src` → the
+    /// pieces' columns of `dst` (`n_total` columns, a multiple of 4), with `flags` (e.g. leaky ReLU). Returns the
+    /// dispatches and their uniform blocks.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn linear_pieces_dispatches(
+        &self,
+        name: &str,
+        batch: usize,
+        src: &wgpu::Buffer,
+        k: usize,
+        pieces: &[LinearPiece],
+        dst: &wgpu::Buffer,
+        n_total: usize,
+        flags: u32,
+    ) -> (Vec<Dispatch>, Vec<wgpu::Buffer>) {
+        let mut dispatches = Vec::new();
+        let mut buffers = Vec::new();
+        for piece in pieces {
+            let params = LinearParams {
+                rows: batch as u32,
+                k: k as u32,
+                n: piece.n as u32,
+                flags,
+                x_stride4: (k / 4) as u32,
+                x_offset4: 0,
+                y_stride4: (n_total / 4) as u32,
+                y_offset4: (piece.n0 / 4) as u32,
+            };
+            let pb = uniform_pod(&self.device, name, &params);
+            let label = format!("{name}[{}..{}]", piece.n0, piece.n0 + piece.n);
+            dispatches.push(ops::linear::dispatch(self, label, &pb, [src, &piece.wt, &piece.bias, dst], piece.n, batch));
+            buffers.push(pb);
+        }
+        (dispatches, buffers)
+    }
+
     /// Largest bytes of one predictor weight piece: the device's storage binding limit unless lowered by
     /// [`GpuGenerator::set_encoder_piece_bytes`].
     pub(crate) fn encoder_piece_limit(&self) -> u64 {
@@ -216,50 +286,16 @@ impl GpuGenerator {
         let dev = &self.device;
         let [_, j, t] = self.model.meta.motion_shape();
         let input = scratch(dev, "encoder input", batch * modi_core::meta::MOTION_CHANNELS * j * t);
-        let mut buffers = Vec::new();
-        let mut dispatches = Vec::new();
-        let mut cur = input.clone();
-        let mut skip: Option<wgpu::Buffer> = None;
-        for c in &e.convs {
-            let s = &c.spec;
-            let out_len = batch * s.out_channels * s.out_entities * s.out_frames();
-            let y = scratch(dev, &s.name, out_len);
-            let res = match s.kind {
-                SkelConvKind::Down => skip.take().expect("skip precedes its down conv"),
-                _ => self.weights.dummy.clone(),
-            };
-            let (disp, pb) = ops::skel_conv::dispatch(self, c, batch, &cur, &res, &y);
-            dispatches.push(disp);
-            buffers.push(pb);
-            buffers.push(res);
-            if s.kind == SkelConvKind::Skip {
-                skip = Some(y);
-            } else {
-                buffers.push(cur);
-                cur = y;
-            }
-        }
+        let (mut dispatches, mut buffers, cur) = self.skel_conv_chain(&e.convs, batch, &input);
         let hidden = scratch(dev, "encoder hidden", batch * e.hidden4);
         let out = scratch(dev, "encoder W+", batch * e.out);
         for (layer, (src, k, dst, n_total, flags)) in
             [(&cur, e.flat, &hidden, e.hidden4, LINEAR_LRELU), (&hidden, e.hidden4, &out, e.out, 0)].into_iter().enumerate()
         {
-            for piece in &e.predictor[layer] {
-                let params = LinearParams {
-                    rows: batch as u32,
-                    k: k as u32,
-                    n: piece.n as u32,
-                    flags,
-                    x_stride4: (k / 4) as u32,
-                    x_offset4: 0,
-                    y_stride4: (n_total / 4) as u32,
-                    y_offset4: (piece.n0 / 4) as u32,
-                };
-                let pb = uniform_pod(dev, "encoder.predictor", &params);
-                let label = format!("encoder.predictor.{layer}[{}..{}]", piece.n0, piece.n0 + piece.n);
-                dispatches.push(ops::linear::dispatch(self, label, &pb, [src, &piece.wt, &piece.bias, dst], piece.n, batch));
-                buffers.push(pb);
-            }
+            let name = format!("encoder.predictor.{layer}");
+            let (d, b) = self.linear_pieces_dispatches(&name, batch, src, k, &e.predictor[layer], dst, n_total, flags);
+            dispatches.extend(d);
+            buffers.extend(b);
         }
         buffers.push(cur);
         buffers.push(hidden);
