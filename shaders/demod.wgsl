@@ -4,6 +4,8 @@
 // mode 0: y is the keep conv's output (B, O, J, T).
 // mode 1: y is the up conv's blurred transposed conv, formed on the fly from P (B, 3, O, J, T/2) (up_conv.wgsl):
 //         z[2t+u] += P[u][t] (length T+1), y[n] = .25 z[n-1] + .75 z[n] + .75 z[n+1] + .25 z[n+2].
+//         flags bit 1 (replicate time padding): t also runs over -1 and T/2 with the edge frames' taps
+//         (P[-1] = P[0], P[T/2] = P[T/2-1]: the taps are pointwise in time), which fills z[-1] and z[T+1].
 // raw (flags bit 0 clear): write y itself (the pre-demod tensor, for parity tests).
 // One invocation per (b, o), serial over its J·T values (no barriers: they are costly on CPU adapters).
 
@@ -60,15 +62,23 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         for (var f = 0u; f < p.j; f++) {
             let base = ((b * 3u) * p.o + o) * p.j * tc + f * tc;
             let ob = obase + f * p.t;
+            let replicate = (p.flags & 2u) != 0u;
             var zm1 = 0.0;                       // z[2s-1]
             var z0 = src[base];                  // z[2s] = P0[0]
             var z1 = src[base + plane];          // z[2s+1] = P1[0]
+            if (replicate) {
+                zm1 = z1;                        // z[-1] = P1[-1]
+                z0 += src[base + 2u * plane];    // z[0] += P2[-1]
+            }
             for (var sc = 0u; sc < tc; sc++) {
                 var z2 = src[base + 2u * plane + sc];    // P2[s]
                 var z3 = 0.0;
                 if (sc + 1u < tc) {
                     z2 += src[base + sc + 1u];           // + P0[s+1]
                     z3 = src[base + plane + sc + 1u];    // P1[s+1]
+                } else if (replicate) {
+                    z2 += src[base + sc];                // + P0[T/2]
+                    z3 = src[base + plane + sc];         // P1[T/2]
                 }
                 let y0 = 0.25 * zm1 + 0.75 * z0 + 0.75 * z1 + 0.25 * z2;
                 let y1 = 0.25 * z0 + 0.75 * z1 + 0.75 * z2 + 0.25 * z3;

@@ -1,6 +1,7 @@
 // To-motion layer (MODEL_FORMAT.md §4, spec §3.4):
 // out[b,k,j,t] = Σ_c W[j,c,k] · s[b,c] · x[b,c,j,t] + bias[k] + Σ_{(c, m) ∈ unpool(j)} m · up(skip)[b,k,c,t],
-// up: u[2t] = .25 x[t-1] + .75 x[t], u[2t+1] = .75 x[t] + .25 x[t+1] (zero outside); no demod, no activation.
+// up: u[2t] = .25 x[t-1] + .75 x[t], u[2t+1] = .75 x[t] + .25 x[t+1] (outside: zero, or the edge frame when
+// p.replicate != 0, the model's time_padding); no demod, no activation.
 // Each invocation computes the 4 motion channels × 4 frames of one (b, j); b = workgroup_id.y.
 
 struct Params {
@@ -13,7 +14,7 @@ struct Params {
     has_skip: u32,
     jc: u32,         // coarse entities of the skip
     tc: u32,         // coarse frames of the skip (= t / 2)
-    _p0: u32,
+    replicate: u32,  // 1: the skip reads its edge frames outside the clip
     _p1: u32,
     _p2: u32,
 }
@@ -29,7 +30,10 @@ struct Params {
 
 fn skip_at(base: u32, t: i32) -> f32 {
     if (t < 0 || t >= i32(p.tc)) {
-        return 0.0;
+        if (p.replicate == 0u) {
+            return 0.0;
+        }
+        return skip[base + u32(clamp(t, 0, i32(p.tc) - 1))];
     }
     return skip[base + u32(t)];
 }

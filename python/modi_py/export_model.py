@@ -6,7 +6,10 @@ rebuilt from the model on resume; 8-bit Adam second moments; the loss history in
 `--discriminator` also writes the checkpoint's D (built exactly as the trainer builds it, loaded from ck['D'], not
 an EMA) as the discriminator section (MODEL_FORMAT.md §7, version 3); `--encoder-from M.safetensors` copies the
 encoder section (tensors and metadata, §6) of an existing model file, so that G + E + D can be assembled in one
-file. Without these flags the output is the generator-only file (version 1), as before.
+file. Without these flags the output is the generator-only file (version 1), as before. A checkpoint trained with
+`--time-padding replicate` (the issue-9 ablation) exports with the metadata key `"time_padding": "replicate"`, and
+then every file it gives is version 4 (MODEL_FORMAT.md); a generator file taken for a compact checkpoint must have
+the checkpoint's time padding.
 A compact checkpoint (the committed `training/checkpoint.pt`) has no G_ema: with `--discriminator` / `--encoder-from`
 the generator is then taken from `--generator-from M.safetensors` (default: the model the checkpoint names, i.e.
 `assets/default.modi.safetensors`), which must have been exported at the checkpoint's iteration. So the default model
@@ -37,11 +40,12 @@ def encoder_section(path: str) -> tuple:
 
 
 def generator_section(ck: dict, name: str, extra: dict | None, generator_from: str | None) -> tuple:
-    """(generator tensors, version-1 meta) of a checkpoint: its G_ema, or for a compact checkpoint (no G_ema) the
-    generator of `generator_from` (default: the model file the checkpoint names), which must have been exported at
-    the checkpoint's step. SystemExit naming the file otherwise."""
+    """(generator tensors, generator-only meta: version 1, or 4 with replicate time padding) of a checkpoint: its
+    G_ema, or for a compact checkpoint (no G_ema) the generator of `generator_from` (default: the model file the
+    checkpoint names), which must have been exported at the checkpoint's step and with its time padding.
+    SystemExit naming the file otherwise."""
     from . import model_format as mf
-    from .train import export_generator
+    from .train import check_model_padding, export_generator
     if "G_ema" in ck:
         tensors, meta = export_generator(ck, name, extra)
         return {k: v.numpy() for k, v in tensors.items()}, meta
@@ -56,8 +60,12 @@ def generator_section(ck: dict, name: str, extra: dict | None, generator_from: s
     if it is None or int(it) != int(ck["step"]):
         raise SystemExit(f"--generator-from {path}: exported at iteration {it}, the compact checkpoint is at step "
                          f"{ck['step']} (its G_ema is that file's generator only when they agree)")
+    try:
+        check_model_padding(ck, meta, f"--generator-from {path}")
+    except ValueError as e:
+        raise SystemExit(str(e))
     meta = {k: v for k, v in meta.items() if k not in ("encoder", "discriminator")}
-    meta["version"] = mf.GENERATOR_VERSION
+    meta["version"] = mf.content_version(meta)  # 1, or 4 with time_padding
     return {k: v for k, v in tensors.items() if not k.startswith(("encoder.", "discriminator."))}, meta
 
 

@@ -32,6 +32,14 @@ Writes:
   below 1 MiB): the same for Jasper with the SMALL_FOR_ENCODER generator and discriminator channels
   [16, 8, 8, 6, 4].
 
+- replicate time-padding goldens (MODEL_FORMAT.md "time_padding", version 4): model_bandai_tiny_replicate.safetensors
+  = a random `nets.Generator(time_padding="replicate")` (the TRAINER's generator, not the official layout: the
+  official code has no replicate padding) with the Bandai tiny config (channels [8, 4, 4, 4, 2], latent 64, random
+  biases, modulation biases, constant and normalisation), exported with `Generator.make_meta` (key
+  `"time_padding": "replicate"`, version 4), and forward_bandai_tiny_replicate(_layers).safetensors: the tensors of
+  the forward goldens above (same names and layouts), computed with that nets.Generator in float64 (its parameters
+  loaded from the float32 file in float64, so it is the exact forward of the file) and stored as float32.
+
 The latent size is 128/64 rather than 512 so that each file stays below 1 MiB (8 mapping layers of 512 x 512
 floats alone are 8 MiB); nothing in the format or the math depends on 512. Every file is written atomically and
 checked to be < 1 MiB. Everything is deterministic (fixed seeds, CPU).
@@ -49,6 +57,7 @@ import torch
 from . import hierarchy as H
 from .atomic import atomic_path, write_json
 from . import model_format as mf
+from . import nets
 from . import reference as R
 from . import rng
 
@@ -70,6 +79,9 @@ DISC_BANDAI_TINY = dict(tag="bandai_tiny", gen=BANDAI_TINY, channels=[8, 4, 4, 4
 DISC_SMALL = dict(tag="small", gen=SMALL_FOR_ENCODER, channels=[16, 8, 8, 6, 4], seed=2025, layers=True)
 DISC_BATCH = 8
 DISC_SUBSETS = (4, 3, 1)  # logits_first{n}: the first n samples scored alone (G = 4, 3, 1)
+#: the replicate time-padding golden: the Bandai tiny config as a random nets.Generator (the trainer's code) that pads
+#: time by replicating the edge frames (MODEL_FORMAT.md "time_padding": "replicate", version 4)
+BANDAI_TINY_REPLICATE = dict(BANDAI_TINY, tag="bandai_tiny_replicate", seed=4444, time_padding="replicate")
 FRAMES = [4, 8, 16, 32, 64]
 BATCH = 3
 PSI = 0.7
@@ -328,6 +340,158 @@ def write_discriminator_case(dcfg: dict, out_dir: str) -> dict:
             "sizes": sizes, "n_tensors": len(arrays)}
 
 
+def build_nets_case(cfg: dict, time_padding: str | None = None):
+    """A random trainer generator (`nets.Generator`) for `cfg`: returns (G64, tensors (our format, float32 NumPy),
+    meta). G is built with torch seed cfg['seed'] (randn weights and constant, as the trainer initialises them),
+    then its zero/one-initialised biases get random values from torch seed cfg['seed'] + 1 (modulation biases
+    1 + N(0, 0.3²), conv and to-motion biases N(0, 0.3²), mapping biases N(0, 0.3²) after the lr multiplier);
+    normalisation from NumPy seed cfg['seed'] + 2 (as `build_case`). time_padding: cfg['time_padding'] unless
+    given. G64 is the float64 generator of the FILE: built from (tensors, meta) by `Generator.from_model` and its
+    parameters reloaded in float64 (so its effective weights equal the stored float32 values to float64 rounding)."""
+    tp = time_padding or cfg.get("time_padding", "zeros")
+    feet_idx = sorted(cfg["names"].index(f) for f in cfg["feet"])
+    levels = H.build_hierarchy(cfg["parents"], feet_idx)
+    torch.manual_seed(cfg["seed"])
+    G = nets.Generator(levels, cfg["channels"], FRAMES, cfg["latent"], 8, time_padding=tp)
+    g = torch.Generator().manual_seed(cfg["seed"] + 1)
+    with torch.no_grad():
+        for name, p in G.named_parameters():
+            if name.endswith("mod_bias"):
+                p.copy_(1 + 0.3 * torch.randn(p.shape, generator=g))
+            elif name.endswith("bias"):
+                p.copy_(0.3 * torch.randn(p.shape, generator=g) / (G.lr_mlp if name.startswith("mapping") else 1))
+    J = levels[-1].entities
+    rs = np.random.RandomState(cfg["seed"] + 2)
+    mean, std = rs.randn(J, 4) * 0.5, rs.rand(J, 4) + 0.1
+    offsets = cfg["offsets"] if cfg["offsets"] is not None else _bandai_offsets(cfg["parents"])
+    tensors = {k: v.numpy() for k, v in G.export_tensors().items()}
+    meta = G.make_meta(name=f"golden-{cfg['tag']}", joint_names=cfg["names"], parents=cfg["parents"],
+                       offsets=offsets, offset_unit="cm", fps=30.0, foot_joints=cfg["feet"], mean=mean, std=std,
+                       provenance={"source": "modi_py.make_goldens: random modi_py.nets.Generator (the trainer's "
+                                             f"generator), time_padding {tp}",
+                                   "training_data": "none (random weights)", "licence": "MIT OR Apache-2.0",
+                                   "iterations": 0, "notes": f"seed {cfg['seed']}"})
+    probs = mf.check_model(tensors, meta)
+    if probs:
+        raise RuntimeError("nets golden model: " + "; ".join(probs))
+    G64 = nets.Generator.from_model(tensors, meta, levels).double()
+    G64.load_export_tensors(tensors)  # again in float64: (stored / scale) * scale == stored to float64 rounding
+    G64.eval()
+    return G64, tensors, meta
+
+
+def nets_synthesis_trace(G, wp) -> tuple:
+    """`G.synthesis(wp)` (nets.Generator, W+ (B, n_latent, D)) with its per-layer tensors in the forward goldens'
+    names and layouts: returns (output (B, 4, J, T), trace, sub-motions coarse -> fine). nets keeps features
+    entity-major (B, J, C, T); the trace is transposed to (B, C, J, T). trace: `{layer}.style`, `{layer}.input`,
+    `{layer}.pre_demod` (keep/up: `layer.conv` of the modulated input, for up convs after the transposed conv and
+    the blur), `{layer}.output`, `skip_in.{l}`. The output is checked to equal `G.synthesis(wp)` exactly."""
+    B = wp.shape[0]
+    x = G.const.transpose(0, 1).unsqueeze(0).expand(B, -1, -1, -1)  # (B, J0, C0, T0), as G.synthesis
+    skip = None
+    trace, subs = {}, []
+    for name, row in G.layer_rows:
+        layer = G.layers[nets._k(name)]
+        w = wp[:, row]
+        st = layer.style(w)
+        trace[f"{name}.style"] = st
+        trace[f"{name}.input"] = x.transpose(1, 2)
+        if name.startswith("to_motion"):
+            if skip is not None:
+                trace[f"skip_in.{name.split('.')[1]}"] = skip.transpose(1, 2)
+            skip = layer(x, w, skip)
+            trace[f"{name}.output"] = skip.transpose(1, 2)
+            subs.append(skip.transpose(1, 2))
+        else:
+            trace[f"{name}.pre_demod"] = layer.conv(x * st[:, None, :, None]).transpose(1, 2)
+            x = layer(x, w)
+            trace[f"{name}.output"] = x.transpose(1, 2)
+    out = skip.transpose(1, 2)
+    if not torch.equal(out, G.synthesis(wp)):
+        raise RuntimeError("nets_synthesis_trace does not reproduce Generator.synthesis")
+    return out, trace, subs
+
+
+def nets_forward_case(G64, meta) -> dict:
+    """The forward golden tensors (float64 torch, names of `forward_case`) computed with a nets.Generator in
+    float64. The synthesis inputs `wplus` and `rows.wplus` are rounded to float32 first (the stored values, so the
+    golden outputs are the exact float64 forward of the stored W+); truncation and mixing run from the float64 w."""
+    D = meta["latent_dim"]
+    f32 = lambda a: a.float().double()  # noqa: E731
+    z = torch.from_numpy(rng.z_for_seeds(Z_SEED, BATCH, D)).double()
+    z2 = torch.from_numpy(rng.z_for_seeds(Z2_SEED, BATCH, D)).double()
+    zm = torch.from_numpy(rng.z_for_seeds(MEAN_SEED, MEAN_COUNT, D)).double()
+    n = int(meta["n_latent"])
+    out = {"z": z}
+    with torch.no_grad():
+        w = G64.map(z)
+        wplus = f32(w.unsqueeze(1).repeat(1, n, 1))
+        motion, trace, _ = nets_synthesis_trace(G64, wplus)
+        out.update(w=w, wplus=wplus, output=motion)
+        out.update(trace)
+        mean_latent = G64.map(zm).mean(0)  # (D)
+        wt = mean_latent + PSI * (w - mean_latent)
+        out.update({"trunc.psi": torch.tensor([PSI], dtype=torch.float64), "trunc.mean_latent": mean_latent,
+                    "trunc.output": G64.synthesis(wt.unsqueeze(1).repeat(1, n, 1))})
+        out.update({"mix.z2": z2, "mix.inject_index": torch.tensor([float(INJECT)], dtype=torch.float64),
+                    "mix.output": G64.synthesis(G64.wplus([z, z2], inject_index=INJECT))})
+        zr = torch.from_numpy(rng.z_for_seeds(ROWS_SEED, BATCH * n, D)).double()
+        wp = f32(G64.map(zr).reshape(BATCH, n, D))
+        r_out, _, subs = nets_synthesis_trace(G64, wp)
+        out.update({"rows.wplus": wp, "rows.output": r_out})
+        out.update({f"rows.sub.{l}": m for l, m in enumerate(subs)})
+    return {k: v.detach() for k, v in out.items()}  # (conv1.input is a view of the constant parameter)
+
+
+def write_nets_case(cfg: dict, out_dir: str) -> dict:
+    """Write model_{tag}.safetensors (a random nets.Generator with cfg['time_padding'], `build_nets_case`) and
+    forward_{tag}.safetensors + forward_{tag}_layers.safetensors (the names and split of `write_case`, values from
+    `nets_forward_case`). Returns a summary: our gathered forward (float64 on the float32 file) vs the nets
+    float64 values before and after their float32 storage, the same G with zero padding vs the golden output
+    (which must differ), sizes."""
+    G64, tensors, meta = build_nets_case(cfg)
+    gold = nets_forward_case(G64, meta)
+    tag = cfg["tag"]
+    model_p = os.path.join(out_dir, f"model_{tag}.safetensors")
+    fwd_p = os.path.join(out_dir, f"forward_{tag}.safetensors")
+    lay_p = os.path.join(out_dir, f"forward_{tag}_layers.safetensors")
+    mf.write_model(model_p, tensors, meta)
+    arrays = {k: np.ascontiguousarray(v.numpy().astype(np.float32)) for k, v in gold.items()}
+    desc = (f"MoDi golden forward for {os.path.basename(model_p)} (time_padding {mf.time_padding(meta)}), B={BATCH}, "
+            "modi_py.nets.Generator in float64 stored as float32; see tests/golden/README.md")
+    md = {"golden": json.dumps({"description": desc, "model": os.path.basename(model_p), "batch": BATCH,
+                                "psi": PSI, "inject_index": INJECT, "z_seed": Z_SEED, "z2_seed": Z2_SEED,
+                                "rows_seed": ROWS_SEED, "mean_latent_seeds": [MEAN_SEED, MEAN_COUNT],
+                                "time_padding": mf.time_padding(meta), "oracle": "modi_py.nets.Generator float64"},
+                               sort_keys=True)}
+    _save_atomic(fwd_p, {k: v for k, v in arrays.items() if not _is_layer_tensor(k)}, md)
+    _save_atomic(lay_p, {k: v for k, v in arrays.items() if _is_layer_tensor(k)}, md)
+    errs = {}
+    with torch.no_grad():
+        tr = {}
+        ours, _ = mf.forward_gathered(tensors, meta, torch.from_numpy(arrays["wplus"]), trace=tr,
+                                      dtype=torch.float64)
+        ours_rows, _ = mf.forward_gathered(tensors, meta, torch.from_numpy(arrays["rows.wplus"]),
+                                           dtype=torch.float64)
+        scale = max(gold["output"].abs().max().item(), gold["rows.output"].abs().max().item())
+        errs["float64 values"] = max((ours - gold["output"]).abs().max().item(),
+                                     (ours_rows - gold["rows.output"]).abs().max().item(),
+                                     max((tr[k] - gold[k]).abs().max().item() for k in tr)) / scale
+        errs["float32 golden"] = max(float(np.abs(ours.numpy() - arrays["output"]).max()),
+                                     float(np.abs(ours_rows.numpy() - arrays["rows.output"]).max())) / scale
+        zeros_meta = {k: v for k, v in meta.items() if k != "time_padding"}
+        zeros_meta["version"] = mf.content_version(zeros_meta)
+        zero_out, _ = mf.forward_gathered(tensors, zeros_meta, torch.from_numpy(arrays["wplus"]),
+                                          dtype=torch.float64)
+        errs["zero padding vs golden"] = (zero_out - gold["output"]).abs().max().item() / scale
+    sizes = {p: os.path.getsize(p) for p in (model_p, fwd_p, lay_p)}
+    for p, sz in sizes.items():
+        if sz >= MAX_BYTES:
+            raise RuntimeError(f"{p} is {sz} bytes, over the 1 MiB golden limit")
+    return {"model": model_p, "forward": fwd_p, "layers": lay_p, "gathered_vs_nets_rel": errs, "sizes": sizes,
+            "n_tensors": len(arrays)}
+
+
 def main(argv=None) -> int:
     here = os.path.dirname(os.path.abspath(__file__))
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -362,6 +526,12 @@ def main(argv=None) -> int:
         errs = ", ".join(f"{k} {v:.2e}" for k, v in s["gathered_vs_reference_err"].items())
         print(f"  {s['n_tensors']} golden tensors; our gathered discriminator (float64) vs the official-layout "
               f"reference (float64), logits and trace: max abs err {errs}")
+    s = write_nets_case(BANDAI_TINY_REPLICATE, out)
+    for k in ("model", "forward", "layers"):
+        print(f"wrote {s[k]} ({s['sizes'][s[k]]} bytes)")
+    errs = ", ".join(f"{k} {v:.2e}" for k, v in s["gathered_vs_nets_rel"].items())
+    print(f"  {s['n_tensors']} golden tensors; our gathered forward (float64 on the float32 file) vs nets.Generator "
+          f"(float64), max abs err relative to max |output|: {errs}")
     return 0
 
 

@@ -30,10 +30,19 @@ Discriminator (optional, version 3, MODEL_FORMAT.md §7):
   `_d_trunk`) run down to level 0, the minibatch-stddev channel (`minibatch_stddev`), the final conv and the two
   linears.
 
-Versions: readers accept 1, 2 and 3. Writers emit the lowest version that holds the content (`content_version`):
+Time padding (version 4, MODEL_FORMAT.md): the optional top-level key `"time_padding"` says how the GENERATOR's
+keep convs (U = 3), up convs and to-motion skip upsampling pad the time axis: `"zeros"` (the official code; the
+default when the key is absent) or `"replicate"` (x[-1] := x[0], x[T] := x[T-1]; the issue-9 ablation,
+`nets.Generator(time_padding="replicate")`). Writers omit the key for zeros (so every zero-padded file stays
+byte-identical) and write `"time_padding": "replicate"` otherwise; the encoder and discriminator always pad with
+zeros. `time_padding(meta)` reads it; `forward_gathered` implements both.
+
+Versions: readers accept 1, 2, 3 and 4. Writers emit the lowest version that holds the content (`content_version`):
 a generator-only file is version 1 (so generator files stay byte-identical to those written before the encoder
 existed and readable by version-1 readers), a file with an encoder is version 2 (`with_encoder`), a file with a
-discriminator (with or without an encoder) version 3 (`with_discriminator`; `with_encoder` keeps 3).
+discriminator (with or without an encoder) version 3 (`with_discriminator`; `with_encoder` keeps 3), and any file
+whose metadata has the key `time_padding` (writers: only for replicate) version 4. A file of version < 4 with the
+key is refused by `check_model`, as is any value other than "zeros" / "replicate".
 """
 
 from __future__ import annotations
@@ -55,12 +64,16 @@ __all__ = [
     "with_encoder", "encoder_tensor_shapes", "encoder_edges", "encoder_levels", "parse_mask", "frame_keep",
     "encode_gathered", "MASK_KINDS", "content_version", "make_discriminator_meta", "with_discriminator",
     "discriminator_tensor_shapes", "discriminator_levels", "discriminate_gathered", "minibatch_stddev",
+    "TIME_PADDINGS", "TIME_PADDING_VERSION", "time_padding",
 ]
 
 FORMAT = "modi-model"
-VERSION = 3  # the newest version (2 adds the optional encoder section, 3 the optional discriminator section)
-VERSIONS = (1, 2, 3)  # every version the readers accept
-GENERATOR_VERSION = 1  # what a generator-only file is written as (see the module doc)
+VERSION = 4  # the newest version (2 adds the optional encoder section, 3 the optional discriminator section,
+#              4 the optional generator time padding "time_padding")
+VERSIONS = (1, 2, 3, 4)  # every version the readers accept
+GENERATOR_VERSION = 1  # what a generator-only, zero-padded file is written as (see the module doc)
+TIME_PADDINGS = ("zeros", "replicate")  # the values of the metadata key "time_padding" ("zeros" when absent)
+TIME_PADDING_VERSION = 4  # the first version that may have the key "time_padding"
 MASK_KINDS = ("none", "prefix", "inbetween", "mixed")
 N_CHANNELS = 4  # quaternion (w, x, y, z) per entity
 LR_MUL = 0.01  # mapping-network EqualLinear lr multiplier
@@ -128,7 +141,8 @@ def n_latent_for_levels(n_levels: int) -> int:
 
 def make_meta(*, name: str, joint_names: list, parents: list, offsets, offset_unit: str, fps: float,
               foot_joints: list, channels: list, frames: list, mean, std, provenance: dict,
-              latent_dim: int = 512, mapping_layers: int = 8, up_axis: str = "y") -> dict:
+              latent_dim: int = 512, mapping_layers: int = 8, up_axis: str = "y",
+              time_padding: str = "zeros") -> dict:
     """Assemble the metadata object of MODEL_FORMAT.md §1.
 
     joint_names, parents: the finest skeletal entities (one per joint, 0 = root).
@@ -137,7 +151,12 @@ def make_meta(*, name: str, joint_names: list, parents: list, offsets, offset_un
     channels, frames: per level, coarse -> fine (e.g. [256,128,64,64,32], [4,8,16,32,64]).
     mean, std: normalisation of the finest level, entity-major (J, 4): raw = normalised * std + mean.
     provenance: free-form dict (source, training_data, licence, iterations, notes).
+    time_padding: the generator's padding in time, "zeros" (official: the key is omitted and the version is 1, the
+    metadata is exactly that of a file written before the key existed) or "replicate" (the key
+    `"time_padding": "replicate"` and version 4).
     """
+    if time_padding not in TIME_PADDINGS:
+        raise ModelFormatError(f"time_padding: expected one of {list(TIME_PADDINGS)}, found {time_padding!r}")
     names = [str(n) for n in joint_names]
     if len(names) != len(parents):
         raise ModelFormatError(f"joint_names has {len(names)} entries, parents {len(parents)}")
@@ -157,10 +176,15 @@ def make_meta(*, name: str, joint_names: list, parents: list, offsets, offset_un
     std = np.asarray(std, dtype=np.float64)
     if mean.shape != (J, N_CHANNELS) or std.shape != (J, N_CHANNELS):
         raise ModelFormatError(f"mean/std must be entity-major ({J}, 4), found {mean.shape} / {std.shape}")
-    return {
+    meta = {
         "format": FORMAT, "version": GENERATOR_VERSION, "name": str(name),
         "latent_dim": int(latent_dim), "mapping_layers": int(mapping_layers),
         "n_latent": n_latent_for_levels(len(levels)),
+    }
+    if time_padding != "zeros":  # writers omit the key for the default zero padding
+        meta["time_padding"] = str(time_padding)
+        meta["version"] = content_version(meta)
+    meta.update({
         "levels": levels_to_json(levels, channels, frames),
         "skeleton": {
             "joint_names": names, "parents": [int(p) for p in parents],
@@ -170,7 +194,17 @@ def make_meta(*, name: str, joint_names: list, parents: list, offsets, offset_un
         },
         "normalisation": {"mean": mean.tolist(), "std": std.tolist()},
         "provenance": dict(provenance),
-    }
+    })
+    return meta
+
+
+def time_padding(meta: dict) -> str:
+    """The generator's padding in time of a metadata object: its `"time_padding"` ("zeros" when the key is absent).
+    Raises ModelFormatError for any other value than "zeros" / "replicate"."""
+    tp = meta.get("time_padding", "zeros")
+    if not (isinstance(tp, str) and tp in TIME_PADDINGS):
+        raise ModelFormatError(f"metadata.time_padding: expected one of {list(TIME_PADDINGS)}, found {tp!r}")
+    return tp
 
 
 @dataclass(frozen=True)
@@ -287,6 +321,14 @@ def check_model(tensors: dict, meta: dict) -> list:
     if has_disc and meta["version"] in (1, 2):
         probs.append(f"metadata.discriminator: a version-{meta['version']} file cannot have a discriminator "
                      "section (write version 3)")
+    if "time_padding" in meta:
+        tp = meta["time_padding"]
+        if not (isinstance(tp, str) and tp in TIME_PADDINGS):
+            probs.append(f"metadata.time_padding: expected one of {list(TIME_PADDINGS)}, found {tp!r}")
+        if meta["version"] in VERSIONS and meta["version"] < TIME_PADDING_VERSION:
+            probs.append(f"metadata.time_padding: a version-{meta['version']} file cannot have the key "
+                         f"'time_padding' (found {tp!r}; write version {TIME_PADDING_VERSION}, or omit the key for "
+                         "the default zero padding)")
     sk = meta["skeleton"]
     try:
         names = sk["joint_names"]
@@ -411,11 +453,31 @@ def _blur_after_transposed(z):
     return .25 * zp[..., 0:n] + .75 * zp[..., 1:n + 1] + .75 * zp[..., 2:n + 2] + .25 * zp[..., 3:n + 3]
 
 
-def _upsample_time(x):
-    """u[2t] = .25 x[t-1] + .75 x[t], u[2t+1] = .75 x[t] + .25 x[t+1] (x = 0 outside), (.., T) -> (.., 2T)."""
+def _pad_edges(x, p: int, mode: str):
+    """x (.., T) -> (.., T + 2p) with p frames added at each end of the time axis: zeros, or (mode "replicate")
+    copies of the first / last frame (x[-k] := x[0], x[T-1+k] := x[T-1], k = 1..p)."""
     import torch
     import torch.nn.functional as F
-    xp = F.pad(x, (1, 1))
+    if mode == "zeros":
+        return F.pad(x, (p, p))
+    if mode != "replicate":
+        raise ValueError(f"time padding: expected one of {list(TIME_PADDINGS)}, found {mode!r}")
+    first, last = x[..., :1], x[..., -1:]
+    return torch.cat([first.expand(*x.shape[:-1], p), x, last.expand(*x.shape[:-1], p)], -1)
+
+
+def _blur_valid(z):
+    """y[n] = .25 zi[n] + .75 zi[n+1] + .75 zi[n+2] + .25 zi[n+3], zi (.., N) -> y (.., N-3), no padding (the up
+    conv's blur when z already holds the transposed conv's values one step beyond each end)."""
+    n = z.shape[-1] - 3
+    return .25 * z[..., 0:n] + .75 * z[..., 1:n + 1] + .75 * z[..., 2:n + 2] + .25 * z[..., 3:n + 3]
+
+
+def _upsample_time(x, mode: str = "zeros"):
+    """u[2t] = .25 x[t-1] + .75 x[t], u[2t+1] = .75 x[t] + .25 x[t+1], (.., T) -> (.., 2T); outside [0, T) x is 0
+    (mode "zeros") or the edge frame (mode "replicate": x[-1] := x[0], x[T] := x[T-1])."""
+    import torch
+    xp = _pad_edges(x, 1, mode)
     T = x.shape[-1]
     even = .25 * xp[..., 0:T] + .75 * xp[..., 1:T + 1]
     odd = .75 * xp[..., 1:T + 1] + .25 * xp[..., 2:T + 2]
@@ -429,8 +491,18 @@ def forward_gathered(tensors: dict, meta: dict, wplus, trace: Optional[dict] = N
     level, coarse -> fine). dtype defaults to wplus's dtype (use float64 for references).
     trace: optional dict filled with `{layer}.style` (B, C), `{layer}.input` (B, C, J, T), `{layer}.pre_demod`
     (B, O, J, T; keep/up convs, before demod), `{layer}.output` (B, O, J, T) and `skip_in.{l}` (l >= 1).
+
+    The metadata's `time_padding` (`time_padding(meta)`) sets the padding of the modulated input x of every conv
+    on its time axis: x[-1] = x[T] = 0 ("zeros") or x[-1] := x[0], x[T] := x[T-1] ("replicate"):
+    - keep conv (U = 3; conv1 on the constant too): y[t] = sum_u W[u] x[t+u-1];
+    - up conv (U = 3, stride 2): z[k] = sum over t in [-1, T] and u with 2t + u = k of W[u] x[t], for k in
+      [-1, 2T+1] ("zeros": only t in [0, T), and z = 0 outside [0, 2T]); y[n] = .25 z[n-1] + .75 z[n]
+      + .75 z[n+1] + .25 z[n+2], n in [0, 2T);
+    - to-motion skip upsampling: u[2t] = .25 s[t-1] + .75 s[t], u[2t+1] = .75 s[t] + .25 s[t+1] with the same
+      padding of s. The to-motion convs themselves are U = 1 (no padding).
     """
     import torch
+    pad_mode = time_padding(meta)
     wplus = torch.as_tensor(wplus)
     dtype = dtype or (wplus.dtype if wplus.dtype.is_floating_point else torch.float32)
     wplus = wplus.to(dtype)
@@ -451,6 +523,19 @@ def forward_gathered(tensors: dict, meta: dict, wplus, trace: Optional[dict] = N
         J_out, O = lv["entities"], s.out_channels
         xg = xs[:, :, e[:, 1], :]  # (B, C, E, Tin)
         Tin = x.shape[-1]
+        if s.kind == "up" and pad_mode == "replicate":
+            if s.U != 3:
+                raise ModelFormatError(f"layer {s.name}: an up conv has U = 3, found {s.U}")
+            # xr[..., i] = x[i-1] for i in [0, T+1] (replicated edges); z[..., k+1] = z[k] for k in [-1, 2T+1]:
+            # u = 0 puts x[t] at k = 2t (t in [0, T]), u = 1 at k = 2t+1 (t in [-1, T]), u = 2 at k = 2t+2
+            # (t in [-1, T-1]); the contributions beyond [-1, 2T+1] (k = -2, 2T+2) are not needed by the blur
+            xr = _pad_edges(xg, 1, "replicate")  # (B, C, E, T+2)
+            z = x.new_zeros(B, e.shape[0], O, 2 * Tin + 3)
+            z[..., 1:2 * Tin + 2:2] += torch.einsum("eoc,bcet->beot", W[:, 0], xr[..., 1:Tin + 2])
+            z[..., 0:2 * Tin + 3:2] += torch.einsum("eoc,bcet->beot", W[:, 1], xr[..., 0:Tin + 2])
+            z[..., 1:2 * Tin + 2:2] += torch.einsum("eoc,bcet->beot", W[:, 2], xr[..., 0:Tin + 1])
+            y = x.new_zeros(B, J_out, O, 2 * Tin + 3).index_add_(1, e[:, 0], z)
+            return _blur_valid(y.transpose(1, 2))  # (B, O, J, 2T)
         if s.kind == "up":
             z = x.new_zeros(B, e.shape[0], O, 2 * Tin + 1)
             for u in range(s.U):
@@ -458,7 +543,7 @@ def forward_gathered(tensors: dict, meta: dict, wplus, trace: Optional[dict] = N
             y = x.new_zeros(B, J_out, O, 2 * Tin + 1).index_add_(1, e[:, 0], z)
             return _blur_after_transposed(y.transpose(1, 2))
         p = s.U // 2
-        xp = torch.nn.functional.pad(xg, (p, p))
+        xp = _pad_edges(xg, p, pad_mode) if p else xg
         acc = 0
         for u in range(s.U):
             acc = acc + torch.einsum("eoc,bcet->beot", W[:, u], xp[..., u:u + Tin])
@@ -480,7 +565,7 @@ def forward_gathered(tensors: dict, meta: dict, wplus, trace: Optional[dict] = N
                 if trace is not None:
                     trace[f"skip_in.{s.level}"] = skip
                 M = torch.as_tensor(unpool_matrix_np(meta, s.level), dtype=dtype, device=dev)
-                y = y + torch.einsum("fc,boct->boft", M, _upsample_time(skip))
+                y = y + torch.einsum("fc,boct->boft", M, _upsample_time(skip, pad_mode))
             skip = y
             subs.append(y)
             if trace is not None:
@@ -542,8 +627,11 @@ def make_encoder_meta(*, channels: list, stop_level: int, keep_convs: int, hidde
 
 
 def content_version(meta: dict) -> int:
-    """The lowest version that holds the file's content: 3 with a discriminator section, else 2 with an encoder
-    section, else 1 (the version writers emit, MODEL_FORMAT.md)."""
+    """The lowest version that holds the file's content: 4 when the metadata has the key `time_padding` (writers
+    write it only for "replicate"), else 3 with a discriminator section, else 2 with an encoder section, else 1 (the
+    version writers emit, MODEL_FORMAT.md)."""
+    if "time_padding" in meta:
+        return TIME_PADDING_VERSION
     if meta.get("discriminator") is not None:
         return 3
     if meta.get("encoder") is not None:
@@ -553,8 +641,9 @@ def content_version(meta: dict) -> int:
 
 def with_encoder(tensors: dict, meta: dict, enc_tensors: dict, enc_meta: dict) -> tuple:
     """A model (tensors, meta) plus an encoder section: returns (tensors, meta) of a version-2 file, or version 3
-    when the model has a discriminator section (the other tensors and metadata unchanged, any previous `encoder.*`
-    tensors replaced). Raises ModelFormatError listing every problem of the result."""
+    when the model has a discriminator section, or 4 when its metadata has `time_padding` (`content_version`; the
+    other tensors and metadata unchanged, any previous `encoder.*` tensors replaced). Raises ModelFormatError
+    listing every problem of the result."""
     t = {k: v for k, v in tensors.items() if not k.startswith("encoder.")}
     t.update(enc_tensors)
     m = json.loads(json.dumps(meta))
@@ -799,8 +888,9 @@ def make_discriminator_meta(*, channels: list, keep_convs: int = 2, stddev_group
 
 def with_discriminator(tensors: dict, meta: dict, d_tensors: dict, d_meta: dict) -> tuple:
     """A model (tensors, meta; generator, with or without an encoder) plus a discriminator section: returns
-    (tensors, meta) of a version-3 file (the other tensors and metadata unchanged, any previous `discriminator.*`
-    tensors replaced). Raises ModelFormatError listing every problem of the result."""
+    (tensors, meta) of a version-3 file, or version 4 when its metadata has `time_padding` (`content_version`; the
+    other tensors and metadata unchanged, any previous `discriminator.*` tensors replaced). Raises
+    ModelFormatError listing every problem of the result."""
     t = {k: v for k, v in tensors.items() if not k.startswith("discriminator.")}
     t.update(d_tensors)
     m = json.loads(json.dumps(meta))

@@ -9,7 +9,9 @@ N(0, 1) / lr_mul) and multiplied in the forward pass by
 - EqualLinear: lr_mul / sqrt(in) on the weight, lr_mul on the bias (mapping lr_mul = 0.01, D linears 1);
 - modulation: 1/sqrt(512) on the weight, bias initialised to 1.
 `Generator.export_tensors()` bakes these scales into the MODEL_FORMAT tensors, so the exported file's forward equals
-`Generator.forward` up to float rounding.
+`Generator.forward` up to float rounding; `Generator.make_meta(...)` gives the file's metadata (with the G's time
+padding: the key `"time_padding": "replicate"` and version 4 for the issue-9 ablation, nothing for zeros) and
+`Generator.from_model(tensors, meta)` builds the G of a model file (its structure, time padding and tensors).
 
 `Discriminator.export_tensors()` gives the `discriminator.*` tensors of MODEL_FORMAT.md §7 (its forward equals
 `model_format.discriminate_gathered` on them). `Encoder` is the MoDi encoder E (spec §4.2: the D trunk with one
@@ -28,7 +30,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from .hierarchy import Level, unpool_matrix
+from .hierarchy import Level, build_hierarchy, levels_to_json, unpool_matrix
 
 SQRT2 = math.sqrt(2.0)
 
@@ -102,13 +104,16 @@ class EdgeConv(nn.Module):
     Internal activations are entity-major (B, J, C, T) so that gathering the input entities of all edges gives a
     contiguous (B, E*C, T) tensor and every edge is one group of a grouped conv1d (profiled ~3x faster on CPU than
     einsum/bmm, ~2x faster than the dense masked conv).
-    kind 'keep': y[b,j,o,t] = sum_{e=(j,i)} sum_u sum_c W[e,u,o,c] x[b,i,c,t+u-U//2] (zero padding).
-    kind 'up':   transposed stride-2 conv (length 2T+1) + [.25,.75,.75,.25] blur -> 2T, (B,Jc,C,T) -> (B,Jf,O,2T).
+    kind 'keep': y[b,j,o,t] = sum_{e=(j,i)} sum_u sum_c W[e,u,o,c] x[b,i,c,t+u-U//2] (zero padding, or with
+                 `time_padding` "replicate" x[.., -1] := x[.., 0], x[.., T] := x[.., T-1]).
+    kind 'up':   transposed stride-2 conv (length 2T+1) + [.25,.75,.75,.25] blur -> 2T, (B,Jc,C,T) -> (B,Jf,O,2T)
+                 ("replicate": one replicated input frame at each end, transposed conv, crop [1:-1] (length 2T+3),
+                 blur without padding).
     kind 'down': [1,3,3,1]/8 blur (pad 2,2 for U=3, 1,1 for U=1) + stride-2 valid conv, (B,Jf,C,T) -> (B,Jc,O,T/2).
     """
 
     #: time padding of keep / up convs: "zeros" (the official code) or "replicate" (the issue-9 ablation, set by
-    #: `Generator(time_padding=...)`; not expressible in the model format, so such a G cannot be exported)
+    #: `Generator(time_padding=...)`; the model format's `"time_padding"`, version 4)
     time_padding = "zeros"
 
     def __init__(self, kind: str, c_in: int, c_out: int, U: int, out_idx: list[int], in_idx: list[int],
@@ -244,6 +249,8 @@ class Generator(nn.Module):
     """MoDi generator (spec §3) on `levels` (coarse -> fine, from hierarchy.build_hierarchy).
 
     channels: per level, coarse -> fine (official [256,128,64,64,32]); frames: per level ([4,8,16,32,64]).
+    time_padding: "zeros" (official) or "replicate" (keep convs, up convs and the to-motion skip upsampling pad
+    time with the edge frames; MODEL_FORMAT.md "time_padding"; the encoder and discriminator stay zero-padded).
     forward(styles) takes a list of one or two z (B, 512) (mixing), or W+ via `synthesis`; output (B, 4, J, T_L)."""
 
     def __init__(self, levels: list[Level], channels: list[int], frames: list[int], latent: int = 512,
@@ -337,10 +344,42 @@ class Generator(nn.Module):
             t[f"{name}.bias"] = layer.bias
         return {k: v.detach().to(dtype).contiguous().clone() for k, v in t.items()}
 
+    def make_meta(self, **kw) -> dict:
+        """The model-format metadata (MODEL_FORMAT.md §1) of this G: `model_format.make_meta(**kw)` with this G's
+        channels, frames, latent_dim, mapping_layers and time padding ("replicate": the key `"time_padding":
+        "replicate"` and version 4; "zeros": no key, version 1). kw: name, joint_names, parents, offsets,
+        offset_unit, fps, foot_joints, mean, std, provenance (and up_axis); the skeleton must give this G's levels."""
+        from .model_format import ModelFormatError, make_meta
+        for k in ("channels", "frames", "latent_dim", "mapping_layers", "time_padding"):
+            if k in kw:
+                raise TypeError(f"Generator.make_meta: '{k}' is the generator's own, not an argument")
+        meta = make_meta(channels=self.channels, frames=self.frames, latent_dim=self.latent,
+                         mapping_layers=self.n_mlp, time_padding=self.time_padding, **kw)
+        if levels_to_json(self.levels, self.channels, self.frames) != meta["levels"]:
+            raise ModelFormatError("Generator.make_meta: the skeleton's hierarchy (joint_names, parents, foot_joints) "
+                                   "is not this generator's")
+        return meta
+
+    @classmethod
+    def from_model(cls, tensors: dict, meta: dict, levels: list[Level] | None = None) -> "Generator":
+        """The generator of a model file (tensors, meta as `model_format.read_model` gives them): the metadata's
+        levels, channels, frames, latent_dim, mapping_layers and time padding (`model_format.time_padding`:
+        "zeros" when the key is absent), parameters from the tensors (`load_export_tensors`). levels: the
+        hierarchy, recomputed from the metadata's skeleton when not given. float32, train mode (call .eval())."""
+        from .model_format import time_padding
+        if levels is None:
+            sk = meta["skeleton"]
+            levels = build_hierarchy(sk["parents"], sorted(sk["joint_names"].index(n) for n in sk["foot_joints"]))
+        G = cls(levels, [lv["channels"] for lv in meta["levels"]], [lv["frames"] for lv in meta["levels"]],
+                int(meta["latent_dim"]), int(meta["mapping_layers"]), time_padding=time_padding(meta))
+        G.load_export_tensors(tensors)
+        return G
+
     @torch.no_grad()
     def load_export_tensors(self, t: dict) -> None:
         """Inverse of `export_tensors`: set the raw parameters from MODEL_FORMAT tensors (divides the baked scales
-        out again; exact up to one float32 rounding per value)."""
+        out again; exact up to one float32 rounding per value). The time padding is the G's own (see
+        `from_model` to take a file's)."""
         def get(name):
             v = t[name]
             return torch.as_tensor(v).to(self.const.dtype)

@@ -300,6 +300,7 @@ class Trainer:
             if int(meta["provenance"].get("iterations", -1)) != int(ck["step"]):
                 raise ValueError(f"{path}: exported at iteration {meta['provenance'].get('iterations')}, "
                                  f"the slim checkpoint is at step {ck['step']}; G_ema cannot be rebuilt")
+            check_model_padding(ck, meta, path)  # (this run's padding may differ: cfg is the resumed one's)
             self.G_ema.load_export_tensors(tensors)
         self._load_optim(self.g_optim, ck["g_optim"])
         self._load_optim(self.d_optim, ck["d_optim"])
@@ -457,24 +458,42 @@ def checkpoint_discriminator(ck: dict) -> Discriminator:
 def export_generator(ck: dict, name: str = "bandai-small", extra_provenance: dict | None = None) -> tuple:
     """G_ema of a checkpoint as our model format's (tensors: name -> float32 torch tensor, meta) with provenance
     (what `export` writes)."""
-    from .model_format import make_meta
     cfg, d = ck["config"], ck["data"]
-    if cfg.get("time_padding", "zeros") != "zeros":
-        raise SystemExit(f"this checkpoint's G pads in time with {cfg['time_padding']!r} (the issue-9 ablation): the "
-                         "model format and the Rust kernels are the official zero padding, so it cannot be exported")
     levels = build_hierarchy(d["parents"], [d["names"].index(n) for n in ("Foot_L", "Foot_R")])
-    G = Generator(levels, cfg["channels"], cfg["frames"], cfg["latent"], cfg["n_mlp"])
+    G = Generator(levels, cfg["channels"], cfg["frames"], cfg["latent"], cfg["n_mlp"],
+                  time_padding=checkpoint_time_padding(ck))
     G.load_state_dict(ck["G_ema"])
     prov = {"source": "modi_py.train (this repository), G_ema", "training_data": PROVENANCE_SOURCE,
             "licence": LICENCE, "iterations": int(ck["step"]), "batch": cfg["batch"],
             "wall_time_s": round(float(ck.get("wall_s", 0.0)), 1), "hardware": ck.get("hardware", ""),
             "config": cfg, "notes": "reduced channels, CPU training; see assets/README.md"}
     prov.update(extra_provenance or {})
-    meta = make_meta(name=name, joint_names=d["names"], parents=d["parents"], offsets=d["offsets"],
-                     offset_unit="cm", fps=d["fps"], foot_joints=["Foot_L", "Foot_R"], channels=cfg["channels"],
-                     frames=cfg["frames"], mean=d["mean"], std=d["std"], provenance=prov,
-                     latent_dim=cfg["latent"], mapping_layers=cfg["n_mlp"])
+    # the G's own channels, frames, latent, mapping layers and time padding (replicate: key + version 4)
+    meta = G.make_meta(name=name, joint_names=d["names"], parents=d["parents"], offsets=d["offsets"],
+                       offset_unit="cm", fps=d["fps"], foot_joints=["Foot_L", "Foot_R"], mean=d["mean"],
+                       std=d["std"], provenance=prov)
     return G.export_tensors(), meta
+
+
+def checkpoint_time_padding(ck: dict) -> str:
+    """The generator time padding a trainer checkpoint was trained with: its config's "time_padding" ("zeros"
+    when the key is absent, as in checkpoints written before the option existed)."""
+    return ck["config"].get("time_padding", "zeros")
+
+
+def check_model_padding(ck: dict, meta: dict, path) -> None:
+    """Raise ValueError when the model file `path` (metadata `meta`) and the trainer checkpoint `ck` disagree on
+    the generator's time padding (a model file exported from the checkpoint has the checkpoint's padding)."""
+    from .model_format import ModelFormatError, time_padding
+    try:
+        file_tp = time_padding(meta)
+    except ModelFormatError as e:
+        raise ValueError(f"{path}: {e}") from e
+    ck_tp = checkpoint_time_padding(ck)
+    if file_tp != ck_tp:
+        raise ValueError(f"{path}: the model file's generator pads time with {file_tp!r} (metadata 'time_padding'), "
+                         f"the checkpoint's with {ck_tp!r} (config 'time_padding'): the file was not exported from "
+                         "this checkpoint")
 
 
 def write_csv_atomic(rows: list[dict], keys: list[str], csv_path: Path) -> None:
@@ -583,7 +602,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--seed", type=int, default=None)
     ap.add_argument("--time-padding", choices=["zeros", "replicate"], default=None,
                     help="G's padding in time: zeros (official, the default) or replicate (issue-9 ablation of the "
-                         "clip-edge jerk; such a G cannot be exported to the model format); may change on resume")
+                         "clip-edge jerk; --export then writes the model format's \"time_padding\": \"replicate\", "
+                         "version 4); may change on resume")
     ap.add_argument("--iters", type=int, default=None, help="stop after this many total iterations")
     ap.add_argument("--stop-at", default=None, help="stop at HH:MM UTC")
     ap.add_argument("--ckpt-minutes", type=float, default=3.0)
@@ -631,8 +651,6 @@ def main(argv: list[str] | None = None) -> None:
     if a.seed is not None and not ck:
         cfg["seed"] = a.seed
     if a.time_padding and a.time_padding != cfg.get("time_padding", "zeros"):
-        if a.export:
-            raise SystemExit("--time-padding replicate is a Python-only ablation: it cannot be combined with --export")
         if rank == 0:
             print(f"time padding {cfg.get('time_padding', 'zeros')} -> {a.time_padding} (issue-9 ablation; the "
                   "weights carry over, the checkpoint records the change)", file=sys.stderr)

@@ -9,8 +9,8 @@ Training (the official `train_encoder.py` defaults, spec §4.2 and §4.4):
 - E is the official encoder (the D trunk with one keep conv per residual block down to level 1 = official
   latent_rec_idx 4, then EqualLinear(C·J·T -> hidden, lrelu) and EqualLinear(hidden -> n_latent·latent)), in the
   gathered layout of `nets.Encoder`; its channels default to the generator's.
-- G is loaded from the model file (`nets.Generator.load_export_tensors`) and frozen (no parameter gets a gradient;
-  the gradient flows through it into E).
+- G is loaded from the model file (`nets.Generator.from_model`: its tensors and its time padding, MODEL_FORMAT.md
+  "time_padding") and frozen (no parameter gets a gradient; the gradient flows through it into E).
 - x: a batch of TRAINING clips (`modi_py.dataset`, the same cache and split as `modi_py.train`; the held-out clips
   are used only by `--eval`), normalised with the model file's tables. The encoder sees `mask(x)`, the losses compare
   the reconstruction r = G.synthesis(E(mask(x))) with the FULL x:
@@ -26,10 +26,11 @@ Training (the official `train_encoder.py` defaults, spec §4.2 and §4.4):
   uniform in [T/8, 3T/4], or in-between with K uniform in [T/8, 3T/8], each with probability 1/3). Hidden frames are
   0 (the dataset mean) in all channels of all entities.
 
-Outputs: `--out` = the generator's tensors and metadata unchanged plus the encoder section (metadata version 2,
-`encoder.training` = iterations, mask, data, losses); `--ckpt` a resumable checkpoint (E, Adam second moments, step,
-RNG stream, config, loss history; resumed when it exists unless `--fresh`; saved every `--ckpt-minutes`, on
-SIGTERM/SIGINT and at the end); `<log-dir>/encoder_log.csv` the per-step losses. Every file is written atomically.
+Outputs: `--out` = the generator's tensors and metadata unchanged plus the encoder section (metadata version 2, or 4
+for a generator with `"time_padding"`; `encoder.training` = iterations, mask, data, losses); `--ckpt` a resumable
+checkpoint (E, Adam second moments, step, RNG stream, config, loss history; resumed when it exists unless `--fresh`;
+saved every `--ckpt-minutes`, on SIGTERM/SIGINT and at the end); `<log-dir>/encoder_log.csv` the per-step losses.
+Every file is written atomically.
 
 Evaluation (`evaluate_encoder`, `--eval`): on the held-out windows, the normalised reconstruction error (MSE per
 value and the per-clip squared L2 of supplement eq. 11), the joint position error in mm (global: root integrated
@@ -83,11 +84,9 @@ def model_levels(meta: dict) -> list[Level]:
 
 
 def load_generator(tensors: dict, meta: dict, device: str = "cpu") -> Generator:
-    """The frozen generator of a model file: nets.Generator with the file's tensors (eval, no gradients)."""
-    lv = model_levels(meta)
-    G = Generator(lv, [l["channels"] for l in meta["levels"]], [l["frames"] for l in meta["levels"]],
-                  int(meta["latent_dim"]), int(meta["mapping_layers"]))
-    G.load_export_tensors(tensors)
+    """The frozen generator of a model file: nets.Generator with the file's tensors and time padding
+    (`Generator.from_model`; eval, no gradients)."""
+    G = Generator.from_model(tensors, meta, model_levels(meta))
     G = G.to(device).eval()
     for p in G.parameters():
         p.requires_grad_(False)
@@ -461,7 +460,7 @@ def main(argv: list[str] | None = None) -> None:
     gen_tensors, meta = read_model_checked(a.model)
     gen_tensors = {k: v for k, v in gen_tensors.items() if not k.startswith("encoder.")}
     gen_meta = {k: v for k, v in meta.items() if k != "encoder"}
-    gen_meta["version"] = mf.GENERATOR_VERSION
+    gen_meta["version"] = mf.content_version(gen_meta)
     model_hash = file_sha256(a.model)
     ckpt = Path(a.ckpt or (a.out + ".enc_ckpt.pt"))
     ck = load_encoder_checkpoint(ckpt) if ckpt.is_file() and not a.fresh else None

@@ -334,8 +334,11 @@ def test_check_model_discriminator_section(bandai, tmp_path):
         assert f"metadata.discriminator: a version-{v} file cannot have a discriminator section (write version 3)" \
             in probs(meta=mv)
     m4 = json.loads(json.dumps(m))
-    m4["version"] = 4
-    assert "metadata.version: expected one of [1, 2, 3], found 4" in probs(meta=m4)
+    m4["version"] = 4  # readers accept version 4 (the time_padding version) without the key
+    assert probs(meta=m4) == []
+    m5 = json.loads(json.dumps(m))
+    m5["version"] = 5
+    assert "metadata.version: expected one of [1, 2, 3, 4], found 5" in probs(meta=m5)
     bad = dict(t)
     del bad["discriminator.down.3.keep.1.bias"]
     bad["discriminator.down.0.conv.weight"] = np.zeros((1, 3, 8, 4), np.float32)  # no block below level 1

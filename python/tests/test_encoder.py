@@ -226,8 +226,11 @@ def test_check_model_encoder_section(bandai, tmp_path):
     m3["version"] = 3  # readers accept a version-3 file without a discriminator (writers emit 2 for it)
     assert probs(meta=m3) == []
     m4 = json.loads(json.dumps(m))
-    m4["version"] = 4
-    assert any("metadata.version: expected one of [1, 2, 3], found 4" in s for s in probs(meta=m4))
+    m4["version"] = 4  # readers accept version 4 (the time_padding version) without the key
+    assert probs(meta=m4) == []
+    m5 = json.loads(json.dumps(m))
+    m5["version"] = 5
+    assert any("metadata.version: expected one of [1, 2, 3, 4], found 5" in s for s in probs(meta=m5))
     bad = dict(t)
     del bad["encoder.down.3.skip.weight"]
     bad["encoder.down.1.conv.weight"] = np.zeros((1, 3, 8, 4), np.float32)  # no block at the stop level

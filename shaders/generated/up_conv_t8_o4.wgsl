@@ -17,7 +17,7 @@ struct Params {
     x_bstride: u32,  // floats between motions of x (0: the constant input, shared by all motions)
     s_stride: u32,   // floats between motions of s
     s_offset: u32,   // this layer's first style column
-    _p0: u32,
+    replicate: u32,  // 1: the time padding replicates the edge frames (read by keep convs; up taps are pointwise)
     _p1: u32,
     _p2: u32,
 }

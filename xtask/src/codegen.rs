@@ -51,7 +51,7 @@ struct Params {
     x_bstride: u32,  // floats between motions of x (0: the constant input, shared by all motions)
     s_stride: u32,   // floats between motions of s
     s_offset: u32,   // this layer's first style column
-    _p0: u32,
+    replicate: u32,  // 1: the time padding replicates the edge frames (read by keep convs; up taps are pointwise)
     _p1: u32,
     _p2: u32,
 }
@@ -112,7 +112,8 @@ pub fn keep(tb: usize, ob: usize) -> String {
         tb,
         ob,
         "// Modulated skeletal keep conv, U = 3, pre-demodulation (MODEL_FORMAT.md §4, spec §3.2):
-// y[b,o,j,t] = Σ_{e=(j,i)} Σ_u Σ_c W[e,c,u,o] · s[b,c] · x[b,c,i,t+u-1], zero padding in time.
+// y[b,o,j,t] = Σ_{e=(j,i)} Σ_u Σ_c W[e,c,u,o] · s[b,c] · x[b,c,i,t+u-1], x outside [0, T): zero, or the edge
+// frame when p.replicate != 0 (the model's time_padding, MODEL_FORMAT.md §1).
 // The modulation s is applied while loading x (data demodulation keeps the weights sample-independent).
 // Only the layer's edges (the sparse neighbour structure) are visited.
 ",
@@ -134,9 +135,10 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
         return;
     }
     let t0 = tb * TB;
-    // Halo frames t0 - 1 and t0 + TB: read a valid address and zero the value outside [0, T).
-    let lo = select(0.0, 1.0, t0 > 0u);
-    let hi = select(0.0, 1.0, t0 + TB < p.t);
+    // Halo frames t0 - 1 and t0 + TB: outside [0, T) read the edge frame (a valid address) and zero it unless the
+    // padding replicates.
+    let lo = select(0.0, 1.0, t0 > 0u || p.replicate != 0u);
+    let hi = select(0.0, 1.0, t0 + TB < p.t || p.replicate != 0u);
     let dm = select(0u, 1u, t0 > 0u);
     let dp = select(TB - 1u, TB, t0 + TB < p.t);
 ",

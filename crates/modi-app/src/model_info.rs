@@ -44,6 +44,7 @@ impl ModelInfo {
             ("format".into(), format!("{} v{}", m.format, m.version)),
             ("parameters".into(), format!("{} ({:.1} MB f32)", self.parameters, self.parameters as f64 * 4e-6)),
             ("latent".into(), format!("{} (mapping: {} layers), W+ rows: {}", m.latent_dim, m.mapping_layers, m.n_latent)),
+            ("time padding".into(), m.time_padding().name().to_string()),
             ("output".into(), format!("({k}, {j}, {t}): {t} frames at {} fps = {:.2} s", m.skeleton.fps, t as f32 / m.skeleton.fps)),
             (
                 "skeleton".into(),

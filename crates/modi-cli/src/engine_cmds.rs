@@ -57,6 +57,13 @@ pub fn info(a: InfoArgs) -> Result<()> {
     outln!("model: {} (format {} v{})", if m.name.is_empty() { "(unnamed)" } else { &m.name }, m.format, m.version);
     outln!("parameters: {} ({:.1} MB as f32)", model.parameter_count(), model.parameter_count() as f64 * 4.0 / 1e6);
     outln!("latent: {} (mapping: PixelNorm + {} EqualLinear), W+ rows: {}", m.latent_dim, m.mapping_layers, m.n_latent);
+    outln!(
+        "time padding: {}",
+        match m.time_padding() {
+            modi::core::meta::TimePadding::Zeros => "zeros (the official code)",
+            modi::core::meta::TimePadding::Replicate => "replicate (edge frames; `train --time-padding replicate`)",
+        }
+    );
     let [k, j, t] = m.motion_shape();
     outln!(
         "output: ({k}, {j}, {t}) per motion = {} joints + global position + {} foot contacts, {} frames at {} fps ({:.2} s)",

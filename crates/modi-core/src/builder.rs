@@ -95,6 +95,7 @@ pub fn meta_for(skeleton: SkeletonMeta, channels: &[usize], coarsest_frames: usi
         provenance: Default::default(),
         encoder: None,
         discriminator: None,
+        time_padding_key: None,
     })
 }
 

@@ -8,17 +8,21 @@ use crate::hierarchy::LevelTopology;
 /// The format name written in every model file.
 pub const FORMAT_NAME: &str = "modi-model";
 /// The newest format version (2 added the optional encoder section, MODEL_FORMAT.md §6, 3 the optional
-/// discriminator section, §7). Writers emit the lowest version that holds the file: 1 for a generator alone, 2 with
-/// an encoder, 3 with a discriminator (as the Python writers do); see [`ModelMeta::lowest_version`].
-pub const FORMAT_VERSION: u32 = 3;
+/// discriminator section, §7, 4 the generator's `time_padding`, §1). Writers emit the lowest version that holds the
+/// file: 4 for a generator that pads replicate, else 1 for a generator alone, 2 with an encoder, 3 with a
+/// discriminator (as the Python writers do); see [`ModelMeta::lowest_version`].
+pub const FORMAT_VERSION: u32 = 4;
 /// The version of a generator-only file.
 pub const GENERATOR_ONLY_VERSION: u32 = 1;
 /// The first version with an encoder section.
 pub const ENCODER_VERSION: u32 = 2;
 /// The first version with a discriminator section.
 pub const DISCRIMINATOR_VERSION: u32 = 3;
-/// Every version this crate reads; a version-1 file has no encoder, a version-2 file no discriminator.
-pub const READABLE_VERSIONS: [u32; 3] = [1, 2, 3];
+/// The first version with the `time_padding` key.
+pub const TIME_PADDING_VERSION: u32 = 4;
+/// Every version this crate reads; a version-1 file has no encoder, a version-2 file no discriminator, a file below
+/// version 4 no `time_padding`.
+pub const READABLE_VERSIONS: [u32; 4] = [1, 2, 3, 4];
 /// Channels per entity of the motion representation (a quaternion; velocity and contacts padded to 4).
 pub const MOTION_CHANNELS: usize = 4;
 
@@ -47,6 +51,33 @@ pub struct ModelMeta {
     /// The optional discriminator D (motion → realism logit), MODEL_FORMAT.md §7.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub discriminator: Option<crate::discriminator::DiscriminatorMeta>,
+    /// How the generator's keep convs, up convs and skip upsampling pad in time (MODEL_FORMAT.md §1, version ≥ 4);
+    /// absent = [`TimePadding::Zeros`], the official code. Writers omit it for zeros. Read it through
+    /// [`ModelMeta::time_padding`].
+    #[serde(default, rename = "time_padding", skip_serializing_if = "Option::is_none")]
+    pub time_padding_key: Option<TimePadding>,
+}
+
+/// How the generator pads its activations in time (the encoder and the discriminator always pad with zeros).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TimePadding {
+    /// Zeros outside the clip: the official code.
+    #[default]
+    Zeros,
+    /// The edge frame repeated outside the clip (`x[−1] = x[0]`, `x[T] = x[T−1]`): keep convs read it, up convs
+    /// compute their transposed-conv outputs one step beyond each end from it, skip upsampling reads it.
+    Replicate,
+}
+
+impl TimePadding {
+    /// The name used in the metadata and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            TimePadding::Zeros => "zeros",
+            TimePadding::Replicate => "replicate",
+        }
+    }
 }
 
 /// One level: its size and its topology.
@@ -131,13 +162,27 @@ pub struct LayerSpec {
 impl ModelMeta {
     /// The lowest format version that holds this metadata's sections (what writers emit).
     pub fn lowest_version(&self) -> u32 {
-        if self.discriminator.is_some() {
+        if self.time_padding_key.is_some() {
+            TIME_PADDING_VERSION
+        } else if self.discriminator.is_some() {
             DISCRIMINATOR_VERSION
         } else if self.encoder.is_some() {
             ENCODER_VERSION
         } else {
             GENERATOR_ONLY_VERSION
         }
+    }
+
+    /// The generator's time padding (zeros when the key is absent).
+    pub fn time_padding(&self) -> TimePadding {
+        self.time_padding_key.unwrap_or_default()
+    }
+
+    /// Sets the time padding the way writers store it (the key only for replicate) and the version to the lowest
+    /// that holds the result.
+    pub fn set_time_padding(&mut self, padding: TimePadding) {
+        self.time_padding_key = (padding != TimePadding::Zeros).then_some(padding);
+        self.version = self.lowest_version();
     }
 
     /// The layer sequence, in execution order.

@@ -11,7 +11,9 @@ use safetensors::{Dtype, SafeTensors};
 use crate::discriminator::{Discriminator, check_discriminator_meta, discriminator_conv_specs, expected_discriminator_tensors};
 use crate::encoder::{Encoder, SkelConvWeights, check_encoder_meta, expected_encoder_tensors, skel_conv_edges, skel_conv_specs};
 use crate::hierarchy::build_hierarchy;
-use crate::meta::{DISCRIMINATOR_VERSION, ENCODER_VERSION, FORMAT_NAME, FORMAT_VERSION, LayerKind, LayerSpec, ModelMeta, READABLE_VERSIONS};
+use crate::meta::{
+    DISCRIMINATOR_VERSION, ENCODER_VERSION, FORMAT_NAME, FORMAT_VERSION, LayerKind, LayerSpec, ModelMeta, READABLE_VERSIONS, TIME_PADDING_VERSION,
+};
 
 /// Errors of loading or saving a model file.
 #[derive(Debug, thiserror::Error)]
@@ -164,6 +166,13 @@ fn check_meta(meta: &ModelMeta, problems: &mut Vec<String>) {
     if meta.version < ENCODER_VERSION && meta.encoder.is_some() {
         problems.push(format!("metadata: version {} cannot have an encoder section (version {ENCODER_VERSION} added it)", meta.version));
     }
+    if meta.version < TIME_PADDING_VERSION && meta.time_padding_key.is_some() {
+        problems.push(format!(
+            "metadata: version {} cannot have time_padding (version {TIME_PADDING_VERSION} added it), found {:?}",
+            meta.version,
+            meta.time_padding().name()
+        ));
+    }
     if meta.version < DISCRIMINATOR_VERSION && meta.discriminator.is_some() {
         problems.push(format!("metadata: version {} cannot have a discriminator section (version {DISCRIMINATOR_VERSION} added it)", meta.version));
     }
@@ -270,6 +279,7 @@ impl Model {
         let l0 = &self.meta.levels[0];
         let (c_n, o_n, u_n, j_n, t_n) = (spec.in_channels, spec.out_channels, spec.kernel, l0.topology.entities, l0.frames);
         let half = (u_n / 2) as isize;
+        let replicate = self.meta.time_padding() == crate::meta::TimePadding::Replicate;
         let mut k = vec![0.0f64; c_n * o_n * j_n * t_n];
         for (e, &(j, i)) in layer.edges.iter().enumerate() {
             for u in 0..u_n {
@@ -279,7 +289,10 @@ impl Model {
                         let w = layer.weight[((e * u_n + u) * o_n + o) * c_n + c] as f64;
                         let dst = &mut k[((c * o_n + o) * j_n + j) * t_n..][..t_n];
                         for (t, d) in dst.iter_mut().enumerate() {
-                            let src = t as isize + u as isize - half;
+                            let mut src = t as isize + u as isize - half;
+                            if replicate {
+                                src = src.clamp(0, t_n as isize - 1);
+                            }
                             if src >= 0 && (src as usize) < t_n {
                                 *d += w * cst[src as usize] as f64;
                             }

@@ -7,7 +7,7 @@
 //! `(B, U, O, J_fine, T_coarse)`; all row-major. Inputs and outputs are f32 (the model's precision), the arithmetic is
 //! f64.
 
-use crate::meta::{LayerKind, MOTION_CHANNELS};
+use crate::meta::{LayerKind, MOTION_CHANNELS, TimePadding};
 use crate::model::{LayerWeights, Model};
 
 const SQRT2: f64 = std::f64::consts::SQRT_2;
@@ -71,9 +71,19 @@ fn weight(layer: &LayerWeights, e: usize, u: usize, o: usize, c: usize) -> f64 {
     layer.weight[((e * s.kernel + u) * s.out_channels + o) * s.in_channels + c] as f64
 }
 
-/// Modulated keep conv (U taps, zero padding in time), pre-demod: `y[b,o,j,t] = Σ_{e=(j,i)} Σ_u Σ_c
-/// W[e,u,o,c] · s[b,c] · x[b,c,i,t+u−U/2]`; `x` `(B, C, J, T)` → `(B, O, J, T)`. `x_shared` reads one input for
-/// every motion (conv1 on the constant).
+/// The frame a conv reads at time `t` of a clip of `t_n` frames: itself inside, outside `None` for zero padding
+/// or the nearest edge frame for replicate padding.
+fn padded_frame(t: isize, t_n: usize, padding: TimePadding) -> Option<usize> {
+    match padding {
+        _ if t >= 0 && (t as usize) < t_n => Some(t as usize),
+        TimePadding::Zeros => None,
+        TimePadding::Replicate => Some(t.clamp(0, t_n as isize - 1) as usize),
+    }
+}
+
+/// Modulated keep conv (U taps, the model's time padding), pre-demod: `y[b,o,j,t] = Σ_{e=(j,i)} Σ_u Σ_c
+/// W[e,u,o,c] · s[b,c] · x[b,c,i,t+u−U/2]` (x outside the clip: 0, or the edge frame for replicate);
+/// `x` `(B, C, J, T)` → `(B, O, J, T)`. `x_shared` reads one input for every motion (conv1 on the constant).
 pub fn keep_conv_pre(model: &Model, layer: &LayerWeights, x: &[f32], x_shared: bool, s: &[f32], batch: usize) -> Vec<f32> {
     let ((j_n, t_n), _) = shapes(model, layer);
     let sp = &layer.spec;
@@ -91,12 +101,11 @@ pub fn keep_conv_pre(model: &Model, layer: &LayerWeights, x: &[f32], x_shared: b
                             continue;
                         }
                         for u in 0..u_n {
-                            let src = t as isize + u as isize - half;
-                            if src < 0 || src >= t_n as isize {
+                            let Some(src) = padded_frame(t as isize + u as isize - half, t_n, model.meta.time_padding()) else {
                                 continue;
-                            }
+                            };
                             for c in 0..c_n {
-                                let xv = x[xb + (c * j_n + i) * t_n + src as usize] as f64;
+                                let xv = x[xb + (c * j_n + i) * t_n + src] as f64;
                                 acc += weight(layer, e, u, o, c) * s[b * c_n + c] as f64 * xv;
                             }
                         }
@@ -139,21 +148,33 @@ pub fn up_taps(model: &Model, layer: &LayerWeights, x: &[f32], s: &[f32], batch:
     p
 }
 
-/// The transposed stride-2 conv completed and blurred: `z[2t + u] = Σ P[u][t]` (length 2T + 1), then
-/// `y[n] = ¼ z[n−1] + ¾ z[n] + ¾ z[n+1] + ¼ z[n+2]` for n < 2T; taps `(B, U, O, J, T)` → `(B, O, J, 2T)`.
-pub fn overlap_add_blur(taps: &[f32], batch: usize, u_n: usize, o_n: usize, j_n: usize, tc: usize) -> Vec<f32> {
+/// The transposed stride-2 conv completed and blurred: `z[k] = Σ_{2t+u=k} P[u][t]`, then
+/// `y[n] = ¼ z[n−1] + ¾ z[n] + ¾ z[n+1] + ¼ z[n+2]` for n < 2T; taps `(B, U, O, J, T)` → `(B, O, J, 2T)`. With zero
+/// padding t runs over the clip (z has 2T + 1 values, 0 outside); with replicate padding over −1 ..= T with the
+/// edge frames' taps (the taps are pointwise in time, so `P[−1] = P[0]`, `P[T] = P[T−1]`), which fills
+/// z[−1] ..= z[2T + 1].
+pub fn overlap_add_blur(taps: &[f32], padding: TimePadding, batch: usize, u_n: usize, o_n: usize, j_n: usize, tc: usize) -> Vec<f32> {
     let tf = 2 * tc;
     let mut y = vec![0.0f32; batch * o_n * j_n * tf];
+    let frames = match padding {
+        TimePadding::Zeros => 0..tc as isize,
+        TimePadding::Replicate => -1..tc as isize + 1,
+    };
     for b in 0..batch {
         for o in 0..o_n {
             for j in 0..j_n {
-                let mut z = vec![0.0f64; 2 * tc + 1];
+                // z[k] at index k + 1, k = −1 ..= 2T + 1.
+                let mut z = vec![0.0f64; 2 * tc + 3];
                 for u in 0..u_n {
-                    for t in 0..tc {
-                        z[2 * t + u] += taps[(((b * u_n + u) * o_n + o) * j_n + j) * tc + t] as f64;
+                    for t in frames.clone() {
+                        let k = 2 * t + u as isize;
+                        let src = t.clamp(0, tc as isize - 1) as usize;
+                        if (-1..=2 * tc as isize + 1).contains(&k) {
+                            z[(k + 1) as usize] += taps[(((b * u_n + u) * o_n + o) * j_n + j) * tc + src] as f64;
+                        }
                     }
                 }
-                let zv = |k: isize| if k < 0 || k as usize >= z.len() { 0.0 } else { z[k as usize] };
+                let zv = |k: isize| z[(k + 1) as usize];
                 for n in 0..tf {
                     let n = n as isize;
                     let v = 0.25 * zv(n - 1) + 0.75 * zv(n) + 0.75 * zv(n + 1) + 0.25 * zv(n + 2);
@@ -191,7 +212,7 @@ pub fn conv(model: &Model, layer: &LayerWeights, x: &[f32], x_shared: bool, s: &
     let pre = match sp.kind {
         LayerKind::Up => {
             let taps = up_taps(model, layer, x, s, batch);
-            overlap_add_blur(&taps, batch, sp.kernel, sp.out_channels, j_n, t_n / 2)
+            overlap_add_blur(&taps, model.meta.time_padding(), batch, sp.kernel, sp.out_channels, j_n, t_n / 2)
         }
         _ => keep_conv_pre(model, layer, x, x_shared, s, batch),
     };
@@ -199,12 +220,12 @@ pub fn conv(model: &Model, layer: &LayerWeights, x: &[f32], x_shared: bool, s: &
     (pre, out)
 }
 
-/// ×2 temporal upsampling of a skip: `u[2t] = ¼ x[t−1] + ¾ x[t]`, `u[2t+1] = ¾ x[t] + ¼ x[t+1]` (x = 0 outside);
-/// `(B, C, J, T)` → `(B, C, J, 2T)`.
-pub fn upsample_time(x: &[f32], rows: usize, t_n: usize) -> Vec<f32> {
+/// ×2 temporal upsampling of a skip: `u[2t] = ¼ x[t−1] + ¾ x[t]`, `u[2t+1] = ¾ x[t] + ¼ x[t+1]` (x outside the
+/// clip: 0, or the edge frame for replicate); `(B, C, J, T)` → `(B, C, J, 2T)`.
+pub fn upsample_time(x: &[f32], padding: TimePadding, rows: usize, t_n: usize) -> Vec<f32> {
     let mut u = vec![0.0f32; rows * 2 * t_n];
     for r in 0..rows {
-        let xv = |t: isize| if t < 0 || t as usize >= t_n { 0.0 } else { x[r * t_n + t as usize] as f64 };
+        let xv = |t: isize| padded_frame(t, t_n, padding).map_or(0.0, |t| x[r * t_n + t] as f64);
         for t in 0..t_n {
             let ti = t as isize;
             u[r * 2 * t_n + 2 * t] = (0.25 * xv(ti - 1) + 0.75 * xv(ti)) as f32;
@@ -228,7 +249,7 @@ pub fn to_motion(model: &Model, layer: &LayerWeights, x: &[f32], s: &[f32], skip
     }
     if let (Some(skip), true) = (skip, layer.spec.level > 0) {
         let jc = model.meta.levels[layer.spec.level - 1].topology.entities;
-        let up = upsample_time(skip, batch * MOTION_CHANNELS * jc, t_n / 2);
+        let up = upsample_time(skip, model.meta.time_padding(), batch * MOTION_CHANNELS * jc, t_n / 2);
         for (f, c, wgt) in model.meta.unpool(layer.spec.level) {
             for b in 0..batch {
                 for k in 0..MOTION_CHANNELS {
@@ -275,14 +296,39 @@ mod tests {
         // One tap value 1 at u = 1, t = 1 (z[3] = 1, length 2·3 + 1 = 7): y[n] = ¼ z[n−1] + ¾ z[n] + ¾ z[n+1] + ¼ z[n+2].
         let mut taps = vec![0.0f32; 3 * 3];
         taps[3 + 1] = 1.0;
-        let y = overlap_add_blur(&taps, 1, 3, 1, 1, 3);
+        let y = overlap_add_blur(&taps, TimePadding::Zeros, 1, 3, 1, 1, 3);
         assert_eq!(y, vec![0.0, 0.25, 0.75, 0.75, 0.25, 0.0]);
     }
 
     #[test]
+    fn replicate_blur_of_an_edge_tap_adds_the_hand_computed_outside_outputs() {
+        // Tap u = 1 of value 1 at t = 0 only (T = 3): z[1] = 1 inside; replicate also puts P[1][−1] = 1 at z[−1].
+        // y[0] = ¼ z[−1] + ¾ z[0] + ¾ z[1] + ¼ z[2] = ¼ + ¾, y[1] = ¾ z[1] = ¾, y[2] = ¼ z[1] = ¼.
+        let mut taps = vec![0.0f32; 3 * 3];
+        taps[3] = 1.0;
+        let y = overlap_add_blur(&taps, TimePadding::Replicate, 1, 3, 1, 1, 3);
+        assert_eq!(y, vec![1.0, 0.75, 0.25, 0.0, 0.0, 0.0]);
+        let y = overlap_add_blur(&taps, TimePadding::Zeros, 1, 3, 1, 1, 3);
+        assert_eq!(y, vec![0.75, 0.75, 0.25, 0.0, 0.0, 0.0]);
+    }
+
+    #[test]
+    fn replicate_blur_of_constant_taps_is_constant() {
+        // Every tap 1: with replicate z[k] is 2 at every even k (u = 0 and 2 overlap) and 1 at every odd k, the ends
+        // included, so y[n] = ¼·1 + ¾·2 + ¾·1 + ¼·2 = 3 for every n; zero padding fades at both ends.
+        let taps = vec![1.0f32; 3 * 4];
+        let y = overlap_add_blur(&taps, TimePadding::Replicate, 1, 3, 1, 1, 4);
+        assert_eq!(y, vec![3.0; 8]);
+        let y = overlap_add_blur(&taps, TimePadding::Zeros, 1, 3, 1, 1, 4);
+        assert_eq!(y, vec![2.0, 2.75, 3.0, 3.0, 3.0, 3.0, 2.75, 2.0]);
+    }
+
+    #[test]
     fn upsampling_a_constant_keeps_it_inside_and_fades_at_the_ends() {
-        let u = upsample_time(&[2.0, 2.0, 2.0], 1, 3);
+        let u = upsample_time(&[2.0, 2.0, 2.0], TimePadding::Zeros, 1, 3);
         assert_eq!(u, vec![1.5, 2.0, 2.0, 2.0, 2.0, 1.5]);
+        let u = upsample_time(&[2.0, 2.0, 2.0], TimePadding::Replicate, 1, 3);
+        assert_eq!(u, vec![2.0; 6]);
     }
 
     #[test]

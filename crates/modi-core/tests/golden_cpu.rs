@@ -1,5 +1,6 @@
 //! CPU backend vs PyTorch goldens (`tests/golden/*.safetensors`, written by `python/modi_py/make_goldens.py` from
-//! the independent re-implementation of the official dense-weight generator, computed in float64).
+//! the independent re-implementation of the official dense-weight generator, computed in float64; the
+//! replicate-time-padding golden from the trainer's `nets.Generator`, also float64).
 //!
 //! Every op is checked on the golden's own inputs (style, conv pre-demod and output, to-motion with skip), then
 //! the full network from z, with truncation and with style mixing. Tolerance: 1e-4 max abs, relative to the
@@ -98,6 +99,15 @@ fn run_golden_with(model_file: &str, forward_file: &str, isa: Isa) {
 #[test]
 fn cpu_equals_pytorch_on_jasper_small() {
     run_golden("model_small.safetensors", "forward_small.safetensors");
+}
+
+/// The replicate-padding generator (format version 4): the golden comes from the trainer's own `nets.Generator`
+/// (F.pad replicate + conv_transpose1d, float64), not from the official code, which pads with zeros only.
+#[test]
+fn cpu_equals_pytorch_on_bandai_tiny_with_replicate_time_padding() {
+    let model = Model::load(golden_dir().join("model_bandai_tiny_replicate.safetensors")).unwrap();
+    assert_eq!(model.meta.time_padding(), modi_core::meta::TimePadding::Replicate);
+    run_golden("model_bandai_tiny_replicate.safetensors", "forward_bandai_tiny_replicate.safetensors");
 }
 
 #[test]

@@ -156,3 +156,41 @@ fn encoder_problems_are_reported_by_name() {
     assert!(err.contains("encoder: hidden 1099511627776 must be in 1..=65536"), "{err}");
     assert!(err.contains("encoder: n_latent 3 differs from the generator's n_latent 14"), "{err}");
 }
+
+#[test]
+fn time_padding_round_trips_and_needs_version_4() {
+    use modi_core::meta::TimePadding;
+    // Zeros (the official code) writes no key and keeps the old version, so every earlier file is unchanged.
+    let m = small();
+    let json = serde_json::to_string(&m.meta).unwrap();
+    assert!(!json.contains("time_padding"), "{json}");
+    assert_eq!(m.meta.version, 1);
+    // Replicate writes the key and version 4, and reads back as replicate.
+    let mut r = small();
+    r.meta.set_time_padding(TimePadding::Replicate);
+    assert_eq!(r.meta.version, 4);
+    let json = serde_json::to_string(&r.meta).unwrap();
+    assert!(json.contains(r#""time_padding":"replicate""#), "{json}");
+    let back = Model::from_bytes(&r.to_bytes(), "rep.safetensors").unwrap();
+    assert_eq!(back.meta.time_padding(), TimePadding::Replicate);
+    assert_eq!(back.meta, r.meta);
+    // With an encoder the file stays version 4 (4 reads every section).
+    let mut re = with_encoder();
+    re.meta.set_time_padding(TimePadding::Replicate);
+    assert_eq!(re.meta.version, 4);
+    assert!(Model::from_bytes(&re.to_bytes(), "rep_enc.safetensors").unwrap().encoder.is_some());
+    // A version-3 file with the key (even "zeros") is refused, naming the file, the version and the value.
+    for (padding, name) in [(TimePadding::Replicate, "replicate"), (TimePadding::Zeros, "zeros")] {
+        let mut old = small();
+        old.meta.time_padding_key = Some(padding);
+        old.meta.version = 3;
+        let err = Model::from_bytes(&old.to_bytes(), "v3pad.safetensors").unwrap_err().to_string();
+        assert!(err.contains("v3pad.safetensors") && err.contains("version 3 cannot have time_padding") && err.contains(name), "{err}");
+    }
+    // An unknown value is a metadata error that names the key's expected values.
+    let bad_meta = serde_json::to_string(&r.meta).unwrap().replace(r#""time_padding":"replicate""#, r#""time_padding":"reflect""#);
+    let err = Model::from_bytes(&rewrite(&r, |_, s, v| Some((s, v)), false, Some(bad_meta)), "reflect.safetensors").unwrap_err();
+    assert!(matches!(err, ModelError::BadMetadata { .. }), "{err}");
+    let msg = err.to_string();
+    assert!(msg.contains("reflect.safetensors") && msg.contains("reflect") && msg.contains("zeros") && msg.contains("replicate"), "{msg}");
+}

@@ -1,8 +1,9 @@
 //! The plain f64 reference (`modi_core::reference`, feature `reference`) as the oracle of the CPU backend.
 //!
 //! 1. The reference itself against the PyTorch goldens (`tests/golden/forward_*.safetensors`, the independent
-//!    re-implementation of the official dense-weight generator in float64): mapping and the full network from W+
-//!    with 14 distinct rows, every level's output.
+//!    re-implementation of the official dense-weight generator in float64; for the replicate-padding model the
+//!    trainer's `nets.Generator` in float64): mapping and the full network from W+ with 14 distinct rows, every
+//!    level's output.
 //! 2. Every kernel instruction set this CPU supports (`Isa::supported()`: AVX-512 / AVX2 / portable, each forced)
 //!    against the reference: on the golden models and on an official-size random network (channels 256/128/64/64/32,
 //!    Jasper, 64 frames), B = 2, distinct W+ rows; every sub-motion compared.
@@ -12,6 +13,7 @@
 use modi_core::Model;
 use modi_core::builder::{OFFICIAL_CHANNELS, jasper_skeleton, meta_for, random_model};
 use modi_core::cpu::{CpuGenerator, Isa};
+use modi_core::meta::TimePadding;
 use modi_core::reference;
 
 mod common;
@@ -33,9 +35,11 @@ fn check(what: &str, got: &[f32], want: &[f32]) -> f32 {
 
 #[test]
 fn the_reference_matches_the_pytorch_goldens() {
-    for (model_file, forward_file) in
-        [("model_small.safetensors", "forward_small.safetensors"), ("model_bandai_tiny.safetensors", "forward_bandai_tiny.safetensors")]
-    {
+    for (model_file, forward_file) in [
+        ("model_small.safetensors", "forward_small.safetensors"),
+        ("model_bandai_tiny.safetensors", "forward_bandai_tiny.safetensors"),
+        ("model_bandai_tiny_replicate.safetensors", "forward_bandai_tiny_replicate.safetensors"),
+    ] {
         let model = Model::load(golden_dir().join(model_file)).unwrap();
         let t = load_values(forward_file);
         let batch = t["z"].len() / model.meta.latent_dim;
@@ -85,4 +89,35 @@ fn every_cpu_kernel_path_matches_the_reference_on_the_golden_models() {
 fn every_cpu_kernel_path_matches_the_reference_at_official_size() {
     let model = random_model(meta_for(jasper_skeleton(), &OFFICIAL_CHANNELS, 4, 512).unwrap(), 42);
     every_isa_against_the_reference("official size (256/128/64/64/32), B=2", &model, 2, 5);
+}
+
+#[test]
+fn every_cpu_kernel_path_matches_the_reference_with_replicate_time_padding() {
+    let mut model = random_model(meta_for(jasper_skeleton(), &OFFICIAL_CHANNELS, 4, 512).unwrap(), 43);
+    model.meta.set_time_padding(TimePadding::Replicate);
+    assert_eq!(model.meta.version, 4, "a replicate-padding generator is a version-4 file");
+    every_isa_against_the_reference("official size, replicate time padding, B=2", &model, 2, 6);
+    for model_file in ["model_small.safetensors", "model_bandai_tiny.safetensors"] {
+        let mut model = Model::load(golden_dir().join(model_file)).unwrap();
+        model.meta.set_time_padding(TimePadding::Replicate);
+        for batch in [1, 3] {
+            every_isa_against_the_reference(&format!("{model_file} as replicate padding, B={batch}"), &model, batch, 21 + batch as u64);
+        }
+    }
+}
+
+#[test]
+fn replicate_time_padding_changes_the_output_of_the_same_weights() {
+    // The same weights with the two paddings: the padding must matter (an engine that ignored it would pass the
+    // parity tests above only if the reference ignored it too, which its own unit tests rule out).
+    let zeros = Model::load(golden_dir().join("model_bandai_tiny.safetensors")).unwrap();
+    let mut replicate = zeros.clone();
+    replicate.meta.set_time_padding(TimePadding::Replicate);
+    let (n, d) = (zeros.meta.n_latent, zeros.meta.latent_dim);
+    let wplus = modi_core::rng::z_for_seeds(3, 1, n * d);
+    let a = CpuGenerator::new(zeros).synthesize(&wplus, 1).unwrap().pop().unwrap();
+    let b = CpuGenerator::new(replicate).synthesize(&wplus, 1).unwrap().pop().unwrap();
+    let e = rel_err(&a, &b);
+    println!("zeros vs replicate padding, same weights: max difference {e:.3} (relative)");
+    assert!(e > 1e-2, "the time padding made no difference ({e})");
 }

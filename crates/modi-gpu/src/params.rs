@@ -54,7 +54,9 @@ params!(
         s_stride: u32,
         /// This layer's first style column.
         s_offset: u32,
-        _p0: u32,
+        /// 1: the model's time padding replicates the edge frames (keep convs read it; up taps are pointwise in
+        /// time, their padding is applied by `demod.wgsl`).
+        replicate: u32,
         _p1: u32,
         _p2: u32,
     }
@@ -71,7 +73,7 @@ params!(
         t: u32,
         /// [`DEMOD_KEEP`] or [`DEMOD_UP`].
         mode: u32,
-        /// [`DEMOD_RAW`] or [`DEMOD_FULL`].
+        /// [`DEMOD_RAW`] or [`DEMOD_FULL`], plus [`DEMOD_REPLICATE`] for a replicate-padding up conv.
         flags: u32,
         batch: u32,
         /// Channels `>= o_real` are padding (zero weights), written as exact zeros.
@@ -88,6 +90,9 @@ pub(crate) const DEMOD_UP: u32 = 1;
 pub(crate) const DEMOD_RAW: u32 = 0;
 /// `DemodParams::flags`: demodulate, add the bias, leaky ReLU · √2.
 pub(crate) const DEMOD_FULL: u32 = 1;
+/// `DemodParams::flags` bit: the up conv's transposed conv also reads the edge frames' taps one step beyond each
+/// end (the model's replicate time padding).
+pub(crate) const DEMOD_REPLICATE: u32 = 2;
 
 params!(
     /// `to_motion.wgsl`: the modulated 1×1 to-motion conv (no demodulation) with the upsampled, unpooled skip.
@@ -108,7 +113,8 @@ params!(
         jc: u32,
         /// Coarse frames of the skip (`t / 2`).
         tc: u32,
-        _p0: u32,
+        /// 1: the skip's upsampling reads the edge frames outside the clip (the model's replicate time padding).
+        replicate: u32,
         _p1: u32,
         _p2: u32,
     }

@@ -134,3 +134,9 @@ fn gpu_matches_pytorch_goldens_small() {
 fn gpu_matches_pytorch_goldens_bandai_tiny() {
     check_tag("bandai_tiny");
 }
+
+/// Replicate time padding (format version 4), golden from the trainer's `nets.Generator` in float64.
+#[test]
+fn gpu_matches_pytorch_goldens_bandai_tiny_replicate() {
+    check_tag("bandai_tiny_replicate");
+}

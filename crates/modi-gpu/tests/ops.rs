@@ -13,7 +13,7 @@ mod common;
 use modi_core::Model;
 use modi_core::builder::{jasper_skeleton, meta_for, random_model};
 use modi_core::cpu::{CpuGenerator, ops};
-use modi_core::meta::{LayerKind, MOTION_CHANNELS, SkeletonMeta};
+use modi_core::meta::{LayerKind, MOTION_CHANNELS, SkeletonMeta, TimePadding};
 use modi_core::reference;
 use proptest::prelude::*;
 
@@ -135,13 +135,16 @@ proptest! {
     fn every_op_matches_the_cpu(batch in 1usize..=5, base in prop::sample::select(vec![3usize, 4, 6, 8, 12, 16, 24]),
                                 seed in 0u64..1000) {
         for (label, skeleton) in [("jasper", jasper_skeleton()), ("custom 9-joint", custom_skeleton())] {
-            let model = model_for(skeleton, base, 32, seed);
-            let mut worst = Worst { out: 0.0, pre: 0.0, style: 0.0, taps: 0.0, cpu_ref: 0.0 };
-            check_model(&model, batch, seed, &mut worst);
-            println!("B={batch} base channels {base} {label} skeleton ({} levels): GPU vs CPU max abs output error {:.2e}, \
-                      max rel pre-demod {:.2e}, max rel style {:.2e}, up taps {:.2e}; CPU and GPU vs the f64 reference {:.2e} \
-                      (tolerance 1e-4)",
-                     model.meta.levels.len(), worst.out, worst.pre, worst.style, worst.taps, worst.cpu_ref);
+            for padding in [TimePadding::Zeros, TimePadding::Replicate] {
+                let mut model = model_for(skeleton.clone(), base, 32, seed);
+                model.meta.set_time_padding(padding);
+                let mut worst = Worst { out: 0.0, pre: 0.0, style: 0.0, taps: 0.0, cpu_ref: 0.0 };
+                check_model(&model, batch, seed, &mut worst);
+                println!("B={batch} base channels {base} {label} skeleton ({} levels), {} padding: GPU vs CPU max abs output \
+                          error {:.2e}, max rel pre-demod {:.2e}, max rel style {:.2e}, up taps {:.2e}; CPU and GPU vs the f64 \
+                          reference {:.2e} (tolerance 1e-4)",
+                         model.meta.levels.len(), padding.name(), worst.out, worst.pre, worst.style, worst.taps, worst.cpu_ref);
+            }
         }
     }
 }
@@ -162,8 +165,15 @@ fn bad_op_inputs_are_clear_errors() {
 
 #[test]
 fn every_conv_kernel_variant_matches_the_cpu() {
+    for padding in [TimePadding::Zeros, TimePadding::Replicate] {
+        every_conv_kernel_variant_matches_the_cpu_with(padding);
+    }
+}
+
+fn every_conv_kernel_variant_matches_the_cpu_with(padding: TimePadding) {
     // Channels 32 everywhere so that every frames × channels variant fits some layer.
-    let model = random_model(meta_for(jasper_skeleton(), &[32, 32, 32, 32, 32], 4, 32).unwrap(), 77);
+    let mut model = random_model(meta_for(jasper_skeleton(), &[32, 32, 32, 32, 32], 4, 32).unwrap(), 77);
+    model.meta.set_time_padding(padding);
     let Some(mut gpu) = common::generator(&model) else { return };
     let cpu = CpuGenerator::new(model.clone());
     let meta = &model.meta;
@@ -192,12 +202,19 @@ fn every_conv_kernel_variant_matches_the_cpu() {
     for (v, u) in used.iter().enumerate() {
         assert!(u, "variant {} was not exercised", modi_gpu::shaders::CONV[v].shader.file);
     }
-    println!("all {} conv variants: max abs output error {worst:.2e} (tolerance 1e-4)", used.len());
+    println!("all {} conv variants, {} padding: max abs output error {worst:.2e} (tolerance 1e-4)", used.len(), padding.name());
 }
 
 #[test]
 fn a_whole_gpu_forward_matches_the_reference() {
-    let model = random_model(meta_for(jasper_skeleton(), &[16, 16, 8, 8, 8], 4, 32).unwrap(), 9);
+    for padding in [TimePadding::Zeros, TimePadding::Replicate] {
+        a_whole_gpu_forward_matches_the_reference_with(padding);
+    }
+}
+
+fn a_whole_gpu_forward_matches_the_reference_with(padding: TimePadding) {
+    let mut model = random_model(meta_for(jasper_skeleton(), &[16, 16, 8, 8, 8], 4, 32).unwrap(), 9);
+    model.meta.set_time_padding(padding);
     let Some(mut gpu) = common::generator(&model) else { return };
     let (n, d) = (model.meta.n_latent, model.meta.latent_dim);
     let batch = 2;
@@ -210,6 +227,6 @@ fn a_whole_gpu_forward_matches_the_reference() {
     for (g, w) in got.sub_motions.iter().zip(&want) {
         worst = worst.max(rel1(g, w));
     }
-    println!("GPU forward vs the f64 reference (B={batch}, distinct W+ rows, every level): {worst:.2e} (tolerance 1e-4)");
+    println!("GPU forward vs the f64 reference ({} padding, B={batch}, distinct W+ rows, every level): {worst:.2e} (tolerance 1e-4)", padding.name());
     assert!(worst <= 1e-4, "GPU forward vs the reference: {worst}");
 }

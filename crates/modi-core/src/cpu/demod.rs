@@ -5,6 +5,7 @@ use rayon::prelude::*;
 
 use super::SQRT2;
 use super::act::Act;
+use crate::meta::TimePadding;
 
 /// Data demodulation (divide each (b, o) map by its unbiased std over (J, T), no epsilon), then
 /// `lrelu_0.2(y + bias) · √2`, in place on the sample frames (pads stay zero).
@@ -40,13 +41,14 @@ pub(crate) fn demod_bias_lrelu(a: &mut Act, bias: &[f32]) {
 }
 
 /// The epilogue's first half for one fine entity of an up layer: from the tap products `p` (`U·O` coarse padded
-/// rows, row `u·O + o`) forms `z[2t + u] += p[u][o][b, t]` (length 2T + 1) and writes the blur
+/// rows, row `u·O + o`) forms `z[2t + u] += p[u][o][b, t]` (length 2T + 1; with [`TimePadding::Replicate`] also
+/// t = −1 and T with the edge frames' taps, which fills z[−1] and z[2T + 1]) and writes the blur
 /// `y[n] = Σ_k K[k] z[n + k − 1]`, K = [1,3,3,1]/4, into the entity's fine rows `yf` (`O` rows).
-pub(crate) fn overlap_add_blur(p: &[f32], (o_n, u_n): (usize, usize), batch: usize, tc: usize, yf: &mut [f32]) {
+pub(crate) fn overlap_add_blur(p: &[f32], (o_n, u_n): (usize, usize), padding: TimePadding, batch: usize, tc: usize, yf: &mut [f32]) {
     let (rc, tf) = (Act::row_len(batch, tc), 2 * tc);
     let rf = Act::row_len(batch, tf);
     let zlen = 2 * tc + 1;
-    let mut z = vec![0.0f32; zlen + 3];
+    let mut z = vec![0.0f32; zlen + 4];
     for o in 0..o_n {
         for b in 0..batch {
             z.fill(0.0);
@@ -54,6 +56,13 @@ pub(crate) fn overlap_add_blur(p: &[f32], (o_n, u_n): (usize, usize), batch: usi
                 let at = (u * o_n + o) * rc + 2 + b * (tc + 2);
                 for (tt, &v) in p[at..at + tc].iter().enumerate() {
                     z[1 + 2 * tt + u] += v;
+                }
+                if padding == TimePadding::Replicate {
+                    // t = −1 lands on z[u − 2] (only u ≥ 1 is read), t = T on z[2T + u].
+                    if u >= 1 {
+                        z[u - 1] += p[at];
+                    }
+                    z[1 + 2 * tc + u] += p[at + tc - 1];
                 }
             }
             let at = o * rf + 2 + b * (tf + 2);

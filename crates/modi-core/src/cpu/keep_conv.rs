@@ -9,7 +9,7 @@ use super::demod::demod_bias_lrelu;
 use super::gemm::gemm;
 use super::kernels::{DIRECT_MIN_COLUMNS, NB, PackedLayer, direct_conv, frame_indices, small_conv};
 use super::{CpuGenerator, SCRATCH};
-use crate::meta::LayerKind;
+use crate::meta::{LayerKind, TimePadding};
 use crate::model::{LayerWeights, Model};
 
 impl CpuGenerator {
@@ -64,8 +64,10 @@ impl CpuGenerator {
         y
     }
 
-    /// Scales the input channels by the style: `xs[j][c][b, ·] = s[b, c] · x[j][c][b, ·]` (pads stay zero).
-    pub(crate) fn modulate(x: &Act, s: &[f32]) -> Act {
+    /// Scales the input channels by the style: `xs[j][c][b, ·] = s[b, c] · x[j][c][b, ·]`; the pad before and after
+    /// each motion stays zero, or holds a copy of the edge frame for [`TimePadding::Replicate`] (what a keep conv's
+    /// outer taps then read).
+    pub(crate) fn modulate(x: &Act, s: &[f32], padding: TimePadding) -> Act {
         let (c_n, t, batch, r) = (x.channels, x.frames, x.batch, x.row());
         let mut xs = Act { data: x.data.clone(), ..*x };
         xs.data.par_chunks_mut(r).enumerate().for_each(|(jc, row)| {
@@ -74,17 +76,21 @@ impl CpuGenerator {
                 let sv = s[b * c_n + c];
                 let at = 2 + b * (t + 2);
                 row[at..at + t].iter_mut().for_each(|v| *v *= sv);
+                if padding == TimePadding::Replicate {
+                    row[at - 1] = row[at];
+                    row[at + t] = row[at + t - 1];
+                }
             }
         });
         xs
     }
 
-    /// Keep conv (U = 3, or U = 1 for to-motion), zero padding in time: pre-demod output, then demod + bias + lrelu
-    /// when `finish`. Large column counts run the direct tiled kernel, small ones im2col + GEMM.
+    /// Keep conv (U = 3, or U = 1 for to-motion), the model's time padding: pre-demod output, then demod + bias +
+    /// lrelu when `finish`. Large column counts run the direct tiled kernel, small ones im2col + GEMM.
     pub(crate) fn keep_conv(&self, layer: &LayerWeights, packed: &PackedLayer, x: &Act, s: &[f32], finish: bool) -> Act {
         let spec = &layer.spec;
         let (c_n, o_n, u_n) = (spec.in_channels, spec.out_channels, spec.kernel);
-        let xs = Self::modulate(x, s);
+        let xs = Self::modulate(x, s, self.model.meta.time_padding());
         let r = x.row();
         let n_cols = Act::padded_columns(x.batch, x.frames).div_ceil(NB) * NB;
         let half = u_n / 2;

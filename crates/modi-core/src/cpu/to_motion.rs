@@ -4,7 +4,7 @@
 use super::CpuGenerator;
 use super::act::Act;
 use super::kernels::PackedLayer;
-use crate::meta::MOTION_CHANNELS;
+use crate::meta::{MOTION_CHANNELS, TimePadding};
 use crate::model::LayerWeights;
 
 impl CpuGenerator {
@@ -12,7 +12,7 @@ impl CpuGenerator {
     pub(crate) fn to_motion(&self, layer: &LayerWeights, packed: &PackedLayer, x: &Act, s: &[f32], skip: Option<&Act>) -> Act {
         let mut out = self.keep_conv(layer, packed, x, s, false);
         let (t, batch, r) = (out.frames, out.batch, out.row());
-        let up = skip.map(upsample_time);
+        let up = skip.map(|s| upsample_time(s, self.model.meta.time_padding()));
         let unpool = if skip.is_some() { self.model.meta.unpool(layer.spec.level) } else { Vec::new() };
         for j in 0..out.entities {
             for k in 0..MOTION_CHANNELS {
@@ -38,16 +38,21 @@ impl CpuGenerator {
 }
 
 /// Temporal FIR ×2 upsampling of a skip into the finer level's padded rows:
-/// `u[2t] = .25 x[t−1] + .75 x[t]`, `u[2t+1] = .75 x[t] + .25 x[t+1]` (x = 0 outside).
-pub(crate) fn upsample_time(x: &Act) -> Vec<f32> {
+/// `u[2t] = .25 x[t−1] + .75 x[t]`, `u[2t+1] = .75 x[t] + .25 x[t+1]` (x outside: 0, or the edge frame for
+/// [`TimePadding::Replicate`]).
+pub(crate) fn upsample_time(x: &Act, padding: TimePadding) -> Vec<f32> {
     let (t, batch) = (x.frames, x.batch);
     let (rc, rf) = (x.row(), Act::row_len(batch, 2 * t));
     let rows = x.entities * x.channels;
     let mut out = vec![0.0f32; rows * rf];
     for r in 0..rows {
         for b in 0..batch {
-            // The padded input already has zeros at t = −1 and t = T.
-            let s = &x.data[r * rc + 1 + b * (t + 2)..r * rc + 1 + b * (t + 2) + t + 2];
+            // The padded input already has zeros at t = −1 and t = T; replicate copies the edge frames over them.
+            let mut s = x.data[r * rc + 1 + b * (t + 2)..r * rc + 1 + b * (t + 2) + t + 2].to_vec();
+            if padding == TimePadding::Replicate {
+                s[0] = s[1];
+                s[t + 1] = s[t];
+            }
             let d = &mut out[r * rf + 2 + b * (2 * t + 2)..r * rf + 2 + b * (2 * t + 2) + 2 * t];
             for i in 0..t {
                 d[2 * i] = 0.25 * s[i] + 0.75 * s[i + 1];

@@ -1,7 +1,7 @@
 //! Convolutional scaler (`convs.{0,3,6,9}`; GPU twin `shaders/generated/up_conv_t*_o*.wgsl` + `shaders/demod.wgsl`):
 //! the per-tap products of the transposed stride-2 conv on the coarse grid,
 //! `P[b,u,o,f,t] = Σ_{e=(f,c)} Σ_c' W[e,c',u,o] · s[b,c'] · x[b,c',c,t]`. [`super::demod`] overlap-adds them
-//! (`z[2t+u] += P[u][t]`), blurs ([1,3,3,1]/4) and finishes; the forward runs taps and blur entity by entity.
+//! (`z[2t+u] += P[u][t]`, with replicate padding also from the edge frames' taps at t = −1 and T), blurs ([1,3,3,1]/4) and finishes; the forward runs taps and blur entity by entity.
 
 use rayon::prelude::*;
 
@@ -10,6 +10,7 @@ use super::demod::{demod_bias_lrelu, overlap_add_blur};
 use super::gemm::gemm;
 use super::kernels::{DIRECT_MIN_COLUMNS, PackedEntity, PackedLayer, frame_indices, small_conv};
 use super::{CpuGenerator, SCRATCH};
+use crate::meta::TimePadding;
 use crate::model::LayerWeights;
 
 impl CpuGenerator {
@@ -42,7 +43,8 @@ impl CpuGenerator {
         let (c_n, o_n, u_n, tc, batch) = (spec.in_channels, spec.out_channels, spec.kernel, x.frames, x.batch);
         let (jf, tf) = (fine.topology.entities, fine.frames);
         debug_assert_eq!(tf, 2 * tc);
-        let xs = Self::modulate(x, s);
+        let padding = self.model.meta.time_padding();
+        let xs = Self::modulate(x, s, TimePadding::Zeros); // the taps are pointwise in time: pads unused
         let rc = x.row();
         let mut y = Act::zeros(o_n, jf, tf, batch);
         let rf = y.row();
@@ -61,7 +63,7 @@ impl CpuGenerator {
                 }
                 let (p, rest) = buf.split_at_mut(p_len);
                 self.entity_taps(pe, (c_n, o_n, u_n), &xs, &frames, p, &mut rest[..col_len]);
-                overlap_add_blur(p, (o_n, u_n), batch, tc, yf);
+                overlap_add_blur(p, (o_n, u_n), padding, batch, tc, yf);
             });
         });
         if finish {
@@ -75,7 +77,7 @@ impl CpuGenerator {
         let spec = &layer.spec;
         let jf = self.model.meta.levels[spec.level].topology.entities;
         let (c_n, o_n, u_n, tc, batch) = (spec.in_channels, spec.out_channels, spec.kernel, x.frames, x.batch);
-        let xs = Self::modulate(x, s);
+        let xs = Self::modulate(x, s, TimePadding::Zeros);
         let rc = x.row();
         let frames = frame_indices(batch, tc);
         let mut out = vec![0.0f32; batch * u_n * o_n * jf * tc];

@@ -1,17 +1,19 @@
 //! The conv epilogue (`shaders/demod.wgsl`; CPU twin `modi_core::cpu::demod`): for up layers first
-//! `z[2t+u] += P[u][t]` (length 2T+1) and the [1,3,3,1]/4 blur, then data demodulation (each (b, o) map divided by
+//! `z[2t+u] += P[u][t]` (length 2T+1; replicate padding also adds the edge frames' taps at t = −1 and T) and the
+//! [1,3,3,1]/4 blur, then data demodulation (each (b, o) map divided by
 //! its unbiased std over (J, T), no epsilon), bias and `lrelu_0.2 · √2`. `DEMOD_RAW` stops after the blur.
 
 use crate::GpuGenerator;
 use crate::buffers::uniform_pod;
 use crate::kernels::{Dispatch, Kernel};
-use crate::params::{DEMOD_KEEP, DEMOD_UP, DemodParams};
+use crate::params::{DEMOD_KEEP, DEMOD_REPLICATE, DEMOD_UP, DemodParams};
 
 /// The epilogue of keep or up layer `li`: `pre` (keep `(B, O, J, T)`, up `(B, 3, O, J, T/2)`) → `out` `(B, O, J, T)`;
 /// `flags` is `DEMOD_FULL` or `DEMOD_RAW`.
 pub(crate) fn dispatch(g: &GpuGenerator, li: usize, batch: usize, pre: &wgpu::Buffer, out: &wgpu::Buffer, flags: u32) -> Dispatch {
     let l = &g.packed.layers[li];
     let up = l.kind == modi_core::meta::LayerKind::Up;
+    let replicate = up && g.model.meta.time_padding() == modi_core::meta::TimePadding::Replicate;
     let params = uniform_pod(
         &g.device,
         "demod",
@@ -20,7 +22,7 @@ pub(crate) fn dispatch(g: &GpuGenerator, li: usize, batch: usize, pre: &wgpu::Bu
             j: l.j_out as u32,
             t: l.t_out as u32,
             mode: if up { DEMOD_UP } else { DEMOD_KEEP },
-            flags,
+            flags: flags | if replicate { DEMOD_REPLICATE } else { 0 },
             batch: batch as u32,
             o_real: l.o_real as u32,
             _p2: 0,

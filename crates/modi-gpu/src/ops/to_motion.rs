@@ -40,6 +40,7 @@ pub(crate) fn dispatch(
             has_skip: has_skip as u32,
             jc: jc as u32,
             tc: tc as u32,
+            replicate: (g.model.meta.time_padding() == modi_core::meta::TimePadding::Replicate) as u32,
             ..Default::default()
         },
     );

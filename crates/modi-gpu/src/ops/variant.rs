@@ -67,6 +67,7 @@ pub(crate) fn dispatch(
             x_bstride: input.x_bstride as u32,
             s_stride: input.s_stride as u32,
             s_offset: input.s_offset as u32,
+            replicate: (g.model.meta.time_padding() == modi_core::meta::TimePadding::Replicate) as u32,
             ..Default::default()
         },
     );
