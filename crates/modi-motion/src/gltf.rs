@@ -20,6 +20,7 @@ use crate::motion::Motion;
 use crate::pose::{Ground, RestPose};
 use crate::rig::{BranchMode, Rig};
 use crate::skeleton::Skeleton;
+use base64::Engine as _;
 use glam::{Quat, Vec3};
 use serde_json::{Value, json};
 use std::path::Path;
@@ -377,7 +378,7 @@ fn build(skeleton: &Skeleton, characters: usize, anims: &[(String, Vec<&Motion>)
         GltfFormat::Gltf => {
             root["buffers"] = json!([{
                 "byteLength": buf.data.len(),
-                "uri": format!("data:application/octet-stream;base64,{}", base64(&buf.data))
+                "uri": format!("data:application/octet-stream;base64,{}", base64::engine::general_purpose::STANDARD.encode(&buf.data))
             }]);
             serde_json::to_vec_pretty(&root).map_err(|e| MotionError::Invalid(format!("JSON: {e}")))
         }
@@ -413,18 +414,4 @@ fn capsules(skeleton: &Skeleton, rig: &Rig, rest: &[Vec3], radius: Option<f32>) 
         idx.extend(tris.iter().map(|&i| first + i));
     }
     (pos, nrm, jnt, idx)
-}
-
-fn base64(data: &[u8]) -> String {
-    const T: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
-    let mut s = String::with_capacity(data.len().div_ceil(3) * 4);
-    for ch in data.chunks(3) {
-        let b = [ch[0], *ch.get(1).unwrap_or(&0), *ch.get(2).unwrap_or(&0)];
-        let n = (b[0] as u32) << 16 | (b[1] as u32) << 8 | b[2] as u32;
-        s.push(T[(n >> 18) as usize & 63] as char);
-        s.push(T[(n >> 12) as usize & 63] as char);
-        s.push(if ch.len() > 1 { T[(n >> 6) as usize & 63] as char } else { '=' });
-        s.push(if ch.len() > 2 { T[n as usize & 63] as char } else { '=' });
-    }
-    s
 }
