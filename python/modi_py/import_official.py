@@ -8,6 +8,7 @@ only an allow-list of globals (`RestrictedUnpickler`): a crafted file that names
 
     python3 import_official.py --ckpt CKPT.pt --data edge_rot_data.npy --out MODEL.safetensors [--fps 30]
                                [--name NAME] [--feet LeftFoot,RightFoot] [--key g_ema] [--encoder E.pt]
+                               [--discriminator]
 
 What it does:
 1. `torch.load(ckpt, map_location='cpu', weights_only=False)` (zip or legacy serialisation), reads `args` and checks
@@ -27,7 +28,13 @@ What it does:
    generator, converts it to the `encoder.*` tensors of MODEL_FORMAT.md §6 (effective weights gathered on the
    edges, EqualLinear weights × 1/√in) and writes generator + encoder into one file (metadata version 2). Without
    it the output is a generator-only file (version 1), as before.
-6. Writes the safetensors file by hand (8-byte LE header length, JSON header with F32 dtype/shape/data_offsets and
+6. With `--discriminator`: converts the same checkpoint's `d` (the official Discriminator, n_inplace_conv 2) to the
+   `discriminator.*` tensors of MODEL_FORMAT.md §7: structure read from its weight names and shapes (keep convs per
+   block, channels), every key and shape, mask, scale and blur kernel checked against the hierarchy and the
+   generator's frames, effective conv weights gathered on the edges, final_linear weights × 1/√in, minibatch-stddev
+   group 4 (the official default). The file is version 3 (with or without an encoder). A checkpoint without `d`
+   is refused. The version written is always the lowest that holds the file (`content_version`).
+7. Writes the safetensors file by hand (8-byte LE header length, JSON header with F32 dtype/shape/data_offsets and
    `__metadata__` {"modi": JSON}, raw little-endian bytes), atomically (temp file in the same folder + rename).
 
 Exit status: 0 on success, 2 on any error (message on stderr names the file, key, expected vs found).
@@ -404,10 +411,12 @@ def check_args(args, path):
 # Conversion
 # ---------------------------------------------------------------------------------------------------------------
 
-def convert(ckpt_path, data_path, fps=30.0, name=None, feet_names=SUPPORTED_FEET, key="g_ema"):
-    """Returns (tensors: name -> float32 np array, meta dict)."""
+def convert(ckpt_path, data_path, fps=30.0, name=None, feet_names=SUPPORTED_FEET, key="g_ema", ckpt=None):
+    """Returns (tensors: name -> float32 np array, meta dict). ckpt: the already loaded checkpoint dict of
+    `ckpt_path` (loaded here when None)."""
     import numpy as np
-    ckpt = load_checkpoint(ckpt_path)
+    if ckpt is None:
+        ckpt = load_checkpoint(ckpt_path)
     latent, n_mlp, train_path = check_args(ckpt.get("args"), ckpt_path)
     for k in (key, "mean_joints", "std_joints"):
         if k not in ckpt:
@@ -515,9 +524,10 @@ def convert(ckpt_path, data_path, fps=30.0, name=None, feet_names=SUPPORTED_FEET
 BLUR_DOWN = (0.125, 0.375, 0.375, 0.125)
 
 
-def encoder_expected(levels, channels, frames, keep_convs, hidden, out_dim, stop_level):
-    """Official encoder key -> (shape, entity-mask affectors or None), for every key of the official
-    Discriminator-as-encoder state dict (spec §4.1, §4.2, §5.3)."""
+def d_class_expected(levels, channels, frames, keep_convs):
+    """Official key -> (shape, entity-mask affectors or None), for every key of the official `Discriminator`
+    class's trunk and tail (`convs.*`, `final_conv.*`, `final_linear.*`; spec §4.1, §5.3): the whole state dict of
+    the discriminator (keep_convs 2), the encoder's without its latent predictor (keep_convs 1)."""
     L = len(levels)
     J = [lv["entities"] for lv in levels]
     C = channels
@@ -545,6 +555,15 @@ def encoder_expected(levels, channels, frames, keep_convs, hidden, out_dim, stop
     exp["final_linear.0.bias"] = ((C[0],), None)
     exp["final_linear.1.weight"] = ((1, C[0]), None)
     exp["final_linear.1.bias"] = ((1,), None)
+    return exp
+
+
+def encoder_expected(levels, channels, frames, keep_convs, hidden, out_dim, stop_level):
+    """Official encoder key -> (shape, entity-mask affectors or None), for every key of the official
+    Discriminator-as-encoder state dict (spec §4.1, §4.2, §5.3)."""
+    J = [lv["entities"] for lv in levels]
+    C = channels
+    exp = d_class_expected(levels, channels, frames, keep_convs)
     S = stop_level
     exp["latent_predictor.linear1.weight"] = ((hidden, C[S] * J[S] * frames[S]), None)
     exp["latent_predictor.linear1.bias"] = ((hidden,), None)
@@ -566,6 +585,67 @@ def _mask_of_n_frames(n):
     except (TypeError, ValueError):
         return "none"
     return "none" if n == 0 else (f"prefix:{n}" if n > 0 else f"inbetween:{-n}")
+
+
+def _check_d_class_state(sd, exp, pre, what, against):
+    """Every key and shape of an official Discriminator-class state dict `sd` (name -> float64 np array) against
+    `exp` (`d_class_expected` / `encoder_expected`): nothing missing, nothing extra; then all values finite, every
+    blur kernel [1,3,3,1]/8, every mask the hierarchy's entity mask and every scale 1/sqrt(C · |mask row| · U).
+    pre: the message prefix (file: key); what: "encoder" / "discriminator"; against: what `exp` was built from."""
+    import numpy as np
+    probs = [f"'{k}' missing (expected shape {shp})" for k, (shp, _) in exp.items() if k not in sd]
+    probs += [f"'{k}' expected shape {shp}, found {tuple(sd[k].shape)}" for k, (shp, _) in exp.items()
+              if k in sd and tuple(sd[k].shape) != shp]
+    probs += [f"'{k}' unexpected (not part of the official {what})" for k in sd if k not in exp]
+    if probs:
+        raise ConvertError(f"{pre} does not match {against}: " + "; ".join(probs))
+    for k, (shp, aff) in exp.items():
+        if not np.all(np.isfinite(sd[k])):
+            raise ConvertError(f"{pre}.{k}: contains NaN or infinity")
+        if k.endswith(".kernel") and not np.allclose(sd[k].reshape(-1), BLUR_DOWN, atol=1e-6):
+            raise ConvertError(f"{pre}.{k}: expected {list(BLUR_DOWN)}, found {sd[k].reshape(-1).tolist()}")
+        if k.endswith(".mask"):
+            m = np.zeros(shp[2:4])
+            for a, bs in enumerate(aff):
+                m[a, bs] = 1
+            if not np.array_equal(sd[k], np.broadcast_to(m[None, None, :, :, None], shp)):
+                raise ConvertError(f"{pre}.{k} does not match the pooling hierarchy (expected entity mask "
+                                   f"{m.astype(int).tolist()})")
+            sk = k[:-len("mask")] + "scale"
+            want = 1 / np.sqrt(shp[1] * m.sum(1) * shp[4])
+            if not np.allclose(sd[sk].reshape(-1), want, rtol=1e-5, atol=0):
+                raise ConvertError(f"{pre}.{sk}: expected 1/sqrt(C * |mask row| * U) = {want.tolist()}, found "
+                                   f"{sd[sk].reshape(-1).tolist()}")
+
+
+def _gathered(sd, prefix, edges):
+    """Effective official conv weight `{prefix}.weight · mask · scale` (O, C, Ja, Jb, U), float64, gathered on the
+    edges [(a, b) = (output entity, input entity)] -> (E, U, O, C) (MODEL_FORMAT.md §6)."""
+    import numpy as np
+    eff = sd[f"{prefix}.weight"].astype(np.float64) * sd[f"{prefix}.mask"] * sd[f"{prefix}.scale"]
+    e = np.array(edges).reshape(-1, 2)
+    return eff[:, :, e[:, 0], e[:, 1], :].transpose(2, 3, 0, 1)
+
+
+def _d_trunk_to_modi(sd, levels, keep, stop_level, prefix):
+    """Our `{prefix}.from_motion.*` and `{prefix}.down.{l}.*` tensors (§6/§7) of a checked official
+    Discriminator-class state dict: the from-motion conv and the ResBlocks from level L-1 down to stop_level+1."""
+    L = len(levels)
+    J = [lv["entities"] for lv in levels]
+    out = {f"{prefix}.from_motion.weight": _gathered(sd, "convs.0.0", [(j, j) for j in range(J[-1])]),
+           f"{prefix}.from_motion.bias": sd["convs.0.1.bias"]}
+    for n, l in enumerate(range(L - 1, stop_level, -1), start=1):
+        lv = levels[l]
+        for k in range(keep):
+            out[f"{prefix}.down.{l}.keep.{k}.weight"] = _gathered(
+                sd, f"convs.{n}.convs.{k}.0", [(j, i) for j, nb in enumerate(lv["neighbours"]) for i in nb])
+            out[f"{prefix}.down.{l}.keep.{k}.bias"] = sd[f"convs.{n}.convs.{k}.1.bias"]
+        out[f"{prefix}.down.{l}.conv.weight"] = _gathered(
+            sd, f"convs.{n}.convs.{keep}.1", [(c, f) for c, g in enumerate(lv["pool"]) for f in g])
+        out[f"{prefix}.down.{l}.conv.bias"] = sd[f"convs.{n}.convs.{keep}.2.bias"]
+        out[f"{prefix}.down.{l}.skip.weight"] = _gathered(sd, f"convs.{n}.skip.1",
+                                                          [(c, g[-1]) for c, g in enumerate(lv["pool"])])
+    return out
 
 
 def convert_encoder(enc_path, levels, frames, latent, n_latent):
@@ -634,49 +714,9 @@ def convert_encoder(enc_path, levels, frames, latent, n_latent):
     else:
         S = fits[0]
     exp = encoder_expected(levels, C, frames, keep, hidden, n_latent * latent, S)
-    probs = [f"'{k}' missing (expected shape {shp})" for k, (shp, _) in exp.items() if k not in sd]
-    probs += [f"'{k}' expected shape {shp}, found {tuple(sd[k].shape)}" for k, (shp, _) in exp.items()
-              if k in sd and tuple(sd[k].shape) != shp]
-    probs += [f"'{k}' unexpected (not part of the official encoder)" for k in sd if k not in exp]
-    if probs:
-        raise ConvertError(f"{pre} does not match the generator's skeleton (J per level {J}) and the encoder "
-                           f"channels {C} read from its weights: " + "; ".join(probs))
-    for k, (shp, aff) in exp.items():
-        if not np.all(np.isfinite(sd[k])):
-            raise ConvertError(f"{pre}.{k}: contains NaN or infinity")
-        if k.endswith(".kernel") and not np.allclose(sd[k].reshape(-1), BLUR_DOWN, atol=1e-6):
-            raise ConvertError(f"{pre}.{k}: expected {list(BLUR_DOWN)}, found {sd[k].reshape(-1).tolist()}")
-        if k.endswith(".mask"):
-            m = np.zeros(shp[2:4])
-            for a, bs in enumerate(aff):
-                m[a, bs] = 1
-            if not np.array_equal(sd[k], np.broadcast_to(m[None, None, :, :, None], shp)):
-                raise ConvertError(f"{pre}.{k} does not match the pooling hierarchy (expected entity mask "
-                                   f"{m.astype(int).tolist()})")
-            sk = k[:-len("mask")] + "scale"
-            want = 1 / np.sqrt(shp[1] * m.sum(1) * shp[4])
-            if not np.allclose(sd[sk].reshape(-1), want, rtol=1e-5, atol=0):
-                raise ConvertError(f"{pre}.{sk}: expected 1/sqrt(C * |mask row| * U) = {want.tolist()}, found "
-                                   f"{sd[sk].reshape(-1).tolist()}")
-
-    def gathered(prefix, edges):  # (O, C, Ja, Jb, U) -> (E, U, O, C) on edges (a, b) = (output, input)
-        eff = sd[f"{prefix}.weight"].astype(np.float64) * sd[f"{prefix}.mask"] * sd[f"{prefix}.scale"]
-        e = np.array(edges).reshape(-1, 2)
-        return eff[:, :, e[:, 0], e[:, 1], :].transpose(2, 3, 0, 1)
-
-    out = {"encoder.from_motion.weight": gathered("convs.0.0", [(j, j) for j in range(J[-1])]),
-           "encoder.from_motion.bias": sd["convs.0.1.bias"]}
-    for n, l in enumerate(range(L - 1, S, -1), start=1):
-        lv = levels[l]
-        for k in range(keep):
-            out[f"encoder.down.{l}.keep.{k}.weight"] = gathered(
-                f"convs.{n}.convs.{k}.0", [(j, i) for j, nb in enumerate(lv["neighbours"]) for i in nb])
-            out[f"encoder.down.{l}.keep.{k}.bias"] = sd[f"convs.{n}.convs.{k}.1.bias"]
-        out[f"encoder.down.{l}.conv.weight"] = gathered(
-            f"convs.{n}.convs.{keep}.1", [(c, f) for c, g in enumerate(lv["pool"]) for f in g])
-        out[f"encoder.down.{l}.conv.bias"] = sd[f"convs.{n}.convs.{keep}.2.bias"]
-        out[f"encoder.down.{l}.skip.weight"] = gathered(f"convs.{n}.skip.1",
-                                                        [(c, g[-1]) for c, g in enumerate(lv["pool"])])
+    _check_d_class_state(sd, exp, pre, "encoder", f"the generator's skeleton (J per level {J}) and the encoder "
+                         f"channels {C} read from its weights")
+    out = _d_trunk_to_modi(sd, levels, keep, S, "encoder")
     out["encoder.predictor.0.weight"] = w1.astype(np.float64) / math.sqrt(in_dim)
     out["encoder.predictor.0.bias"] = sd["latent_predictor.linear1.bias"]
     out["encoder.predictor.1.weight"] = w2.astype(np.float64) / math.sqrt(hidden)
@@ -691,6 +731,88 @@ def convert_encoder(enc_path, levels, frames, latent, n_latent):
                                   f"train_encoder.py, latent_rec_idx {L - S}"
                                   + (f", generator {os.path.basename(str(existing))}" if existing else "") + ")"}}
     return out, meta
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Discriminator (the official train.py checkpoint's 'd'; MODEL_FORMAT.md §7; same rules as the package's reference
+# converter)
+# ---------------------------------------------------------------------------------------------------------------
+
+STDDEV_GROUP = 4  # the official Discriminator's minibatch-stddev group (a constructor default, not in the state dict)
+
+
+def convert_discriminator(ckpt_path, ckpt, levels, frames, key="d"):
+    """The official discriminator state dict `ckpt[key]` of the train.py checkpoint read from `ckpt_path` ->
+    (tensors `discriminator.*`: name -> float64 np array, the metadata "discriminator" object), for the generator
+    with these levels (MODEL_FORMAT.md dicts) and frames. The structure is read from the weight names and shapes
+    (keep convs per block = the index of convs.1's blur kernel, channels from the conv weights); every key and
+    shape, mask, scale and blur kernel is checked against the hierarchy."""
+    import numpy as np
+    if key not in ckpt:
+        kind = ""
+        if "e" in ckpt:
+            kind = (": this is an encoder checkpoint of train_encoder.py (give it as --encoder); the discriminator "
+                    "is in the train.py checkpoint")
+        raise ConvertError(f"{ckpt_path}: key '{key}' (the discriminator state dict that --discriminator imports) "
+                           f"is missing (found keys {sorted(ckpt)}){kind}")
+    sd = ckpt[key]
+    if not isinstance(sd, dict):
+        raise ConvertError(f"{ckpt_path}: '{key}' must be a state dict, found {type(sd).__name__}")
+    sd = {k: _np(v) for k, v in sd.items()}
+    pre = f"{ckpt_path}: {key}"
+    L = len(levels)
+    J = [lv["entities"] for lv in levels]
+    lp = sorted(k for k in sd if k.startswith("latent_predictor."))
+    if lp:
+        raise ConvertError(f"{pre}: unexpected keys {lp} (this looks like an encoder state dict, train_encoder.py's "
+                           "'e', not the discriminator of train.py)")
+    keep = next((k for k in range(8) if f"convs.1.convs.{k}.0.kernel" in sd), None)
+    if keep is None:
+        raise ConvertError(f"{pre}: no blur kernel 'convs.1.convs.K.0.kernel' (K < 8) in the first residual block: "
+                           f"not an official discriminator of this {L}-level skeleton")
+    first = ["convs.0.0.weight"] + [f"convs.{n}.convs.{keep}.1.weight" for n in range(1, L)]
+    bad = [f"'{k}' ({'missing' if k not in sd else 'found shape ' + str(tuple(sd[k].shape))}, expected 5-D)"
+           for k in first if k not in sd or sd[k].ndim != 5]
+    if bad:
+        raise ConvertError(f"{pre}: the {L}-level discriminator of this skeleton needs: " + "; ".join(bad))
+    C = [0] * L
+    C[-1] = int(sd["convs.0.0.weight"].shape[0])
+    for n, l in enumerate(range(L - 1, 0, -1), start=1):
+        C[l - 1] = int(sd[f"convs.{n}.convs.{keep}.1.weight"].shape[0])
+    exp = d_class_expected(levels, C, frames, keep)
+    _check_d_class_state(sd, exp, pre, "discriminator", f"the generator's skeleton (J per level {J}, frames "
+                         f"{frames}) and the discriminator channels {C} read from its weights")
+    out = _d_trunk_to_modi(sd, levels, keep, 0, "discriminator")
+    out["discriminator.final_conv.weight"] = _gathered(
+        sd, "final_conv.0", [(j, i) for j, nb in enumerate(levels[0]["neighbours"]) for i in nb])
+    out["discriminator.final_conv.bias"] = sd["final_conv.1.bias"]
+    for k in (0, 1):
+        w = sd[f"final_linear.{k}.weight"].astype(np.float64)
+        out[f"discriminator.final_linear.{k}.weight"] = w / math.sqrt(w.shape[1])
+        out[f"discriminator.final_linear.{k}.bias"] = sd[f"final_linear.{k}.bias"]
+    stem = os.path.splitext(os.path.basename(ckpt_path))[0]
+    args = ckpt.get("args")
+    train_path = _arg(args, "path")
+    meta = {"channels": C, "keep_convs": keep, "stddev_group": STDDEV_GROUP,
+            "training": {"iterations": int(stem) if stem.isdigit() else 0,
+                         "data": "official MoDi training data"
+                                 + (f" ({os.path.basename(str(train_path))})" if train_path else ""),
+                         "notes": f"imported by import_official.py from {os.path.basename(ckpt_path)} (official "
+                                  f"train.py, key {key})"}}
+    return out, meta
+
+
+def content_version(meta):
+    """The lowest format version that holds the metadata's content (model_format.content_version): 4 with
+    `time_padding` (never written here: official generators pad with zeros), else 3 with a discriminator, else 2
+    with an encoder, else 1."""
+    if "time_padding" in meta:
+        return 4
+    if meta.get("discriminator") is not None:
+        return 3
+    if meta.get("encoder") is not None:
+        return 2
+    return 1
 
 
 def write_safetensors(path, tensors, metadata):
@@ -741,6 +863,9 @@ def main(argv=None):
     ap.add_argument("--encoder", default=None, metavar="E.pt",
                     help="also import this official train_encoder.py checkpoint as the file's encoder section "
                          "(metadata version 2)")
+    ap.add_argument("--discriminator", action="store_true",
+                    help="also import the checkpoint's discriminator (its 'd' state dict) as the file's "
+                         "discriminator section (metadata version 3)")
     a = ap.parse_args(argv)
     try:
         import numpy as np
@@ -754,14 +879,21 @@ def main(argv=None):
         if not (a.fps > 0 and math.isfinite(a.fps)):
             raise ConvertError(f"--fps must be a positive number, found {a.fps}")
         feet = [f.strip() for f in a.feet.split(",") if f.strip()]
-        tensors, meta = convert(a.ckpt, a.data, fps=a.fps, name=a.name, feet_names=feet, key=a.key)
+        ckpt = load_checkpoint(a.ckpt)
+        tensors, meta = convert(a.ckpt, a.data, fps=a.fps, name=a.name, feet_names=feet, key=a.key, ckpt=ckpt)
+        levels = [{k: v for k, v in lv.items() if k not in ("channels", "frames")} for lv in meta["levels"]]
+        frames = [lv["frames"] for lv in meta["levels"]]
+        if a.discriminator:
+            d_t, d_meta = convert_discriminator(a.ckpt, ckpt, levels, frames)
+        del ckpt  # the official file also holds g, the optimisers, ...: free them before the encoder is loaded
         if a.encoder is not None:
-            levels = [{k: v for k, v in lv.items() if k not in ("channels", "frames")} for lv in meta["levels"]]
-            frames = [lv["frames"] for lv in meta["levels"]]
             enc_t, enc_meta = convert_encoder(a.encoder, levels, frames, meta["latent_dim"], meta["n_latent"])
             tensors.update({k: np.ascontiguousarray(v, dtype=np.float32) for k, v in enc_t.items()})
-            meta["version"] = 2
             meta["encoder"] = enc_meta
+        if a.discriminator:
+            tensors.update({k: np.ascontiguousarray(v, dtype=np.float32) for k, v in d_t.items()})
+            meta["discriminator"] = d_meta
+        meta["version"] = content_version(meta)
         out_dir = os.path.dirname(os.path.abspath(a.out))
         if not os.path.isdir(out_dir):
             raise ConvertError(f"{a.out}: output folder {out_dir} does not exist")
@@ -776,7 +908,10 @@ def main(argv=None):
     print(f"wrote {a.out}: {len(tensors)} tensors, {n} floats, J per level "
           f"{[lv['entities'] for lv in meta['levels']]}, channels {[lv['channels'] for lv in meta['levels']]}"
           + (f"; encoder channels {meta['encoder']['channels']}, stop level {meta['encoder']['stop_level']}, "
-             f"hidden {meta['encoder']['hidden']}" if a.encoder is not None else ""))
+             f"hidden {meta['encoder']['hidden']}" if a.encoder is not None else "")
+          + (f"; discriminator channels {meta['discriminator']['channels']}, keep convs "
+             f"{meta['discriminator']['keep_convs']}, stddev group {meta['discriminator']['stddev_group']}"
+             if a.discriminator else ""))
     return 0
 
 

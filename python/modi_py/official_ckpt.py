@@ -300,15 +300,55 @@ def write_encoder_case(out_dir: str, legacy: bool = False) -> dict:
     return info
 
 
+#: the discriminator-import case: official-size trunk at small channels, B = 8 (two stddev groups of 4)
+DISCRIMINATOR_CASE = dict(channels=[16, 8, 8, 8, 4], batch=8, g_seed=53, bias_seed=59, x_seed=61)
+
+
+def write_discriminator_case(out_dir: str, legacy: bool = False) -> dict:
+    """Write the files of the Rust CLI's discriminator-import test into out_dir: G.pt (an official train.py
+    checkpoint whose `d` has random biases as well as random weights), edge_rot_data.npy, x.npy (B = 8, 4, 23, 64)
+    float32 ~ N(0, 1), logits.npy (8,) = the official Discriminator (`reference.OfficialDiscriminator` loaded from
+    the checkpoint's `d`) in float64 on x in one call (stddev groups of 4), case.json. Returns the case.json object."""
+    from .reference import OfficialDiscriminator
+    c = DISCRIMINATOR_CASE
+    os.makedirs(out_dir, exist_ok=True)
+    ckpt, _ = make_official_checkpoint(channels=c["channels"], seed=c["g_seed"])
+    g = torch.Generator().manual_seed(c["bias_seed"])
+    for k, v in ckpt["d"].items():
+        if k.endswith(".bias"):
+            ckpt["d"][k] = 0.1 * torch.randn(v.shape, generator=g)
+    torch.save(ckpt, os.path.join(out_dir, "G.pt"), _use_new_zipfile_serialization=not legacy)
+    write_edge_rot_data(os.path.join(out_dir, "edge_rot_data.npy"), mixamo_prefix=True, quaternion_objects=True)
+    d = OfficialDiscriminator(JASPER_PARENTS, JASPER_FEET, c["channels"], OFFICIAL_FRAMES)
+    d.load_state_dict(ckpt["d"])
+    J = d.levels[-1].entities
+    x = torch.randn(c["batch"], 4, J, OFFICIAL_FRAMES[-1], generator=torch.Generator().manual_seed(c["x_seed"])).float()
+    _save_npy(os.path.join(out_dir, "x.npy"), x.numpy())
+    with torch.no_grad():
+        logits = d.double()(x.double()).reshape(-1)
+    _save_npy(os.path.join(out_dir, "logits.npy"), logits.numpy())
+    info = {"description": "discriminator import case for the Rust CLI test (modi_py.official_ckpt discriminator-case)",
+            "legacy_serialisation": bool(legacy), "skeleton": "jasper", "channels": c["channels"],
+            "batch": c["batch"], "stddev_group": 4, "input_shape": list(x.shape),
+            "logits_max_abs": float(logits.abs().max()), "seeds": {k: c[k] for k in ("g_seed", "bias_seed", "x_seed")},
+            "files": ["G.pt", "edge_rot_data.npy", "x.npy", "logits.npy", "case.json"]}
+    write_json(os.path.join(out_dir, "case.json"), info, indent=1)
+    return info
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description="Write official-format MoDi test files.")
     sub = ap.add_subparsers(dest="cmd", required=True)
     e = sub.add_parser("encoder-case", help="G.pt, E.pt, edge_rot_data.npy, x.npy and the W+ references")
     e.add_argument("out_dir")
     e.add_argument("--legacy", action="store_true", help="legacy (non-zip) torch serialisation for G.pt and E.pt")
+    dc = sub.add_parser("discriminator-case", help="G.pt (with d), edge_rot_data.npy, x.npy and the official logits")
+    dc.add_argument("out_dir")
+    dc.add_argument("--legacy", action="store_true", help="legacy (non-zip) torch serialisation for G.pt")
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
-    info = write_encoder_case(a.out_dir, legacy=a.legacy)
+    write = write_encoder_case if a.cmd == "encoder-case" else write_discriminator_case
+    info = write(a.out_dir, legacy=a.legacy)
     print(f"wrote {', '.join(info['files'])} to {a.out_dir}")
     return 0
 

@@ -228,3 +228,141 @@ def test_data_file_that_runs_code_is_refused(official, tmp_path):
     assert r.returncode == 2, r.stderr
     assert f"refusing to load global '{os.system.__module__}.system'" in r.stderr and p in r.stderr, r.stderr
     assert not marker.exists() and not os.path.exists(out)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# import_official.py --discriminator (the checkpoint's 'd' -> MODEL_FORMAT.md §7)
+# ---------------------------------------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def official_d(official, tmp_path_factory):
+    """The official checkpoint with 'd' = the state dict of a random `reference.OfficialDiscriminator` (randn
+    weights, random biases, real masks/scales/blur kernels), written as 040000.pt (zip) and legacy.pt."""
+    d = tmp_path_factory.mktemp("official_d")
+    torch.manual_seed(5)
+    disc = R.perturb_encoder_(R.OfficialDiscriminator(H.JASPER_PARENTS, H.JASPER_FEET, SMALL, R.OFFICIAL_FRAMES), 6)
+    ck = dict(official["ckpt"])
+    ck["d"] = disc.state_dict()
+    zip_p, legacy_p = str(d / "040000.pt"), str(d / "legacy.pt")
+    torch.save(ck, zip_p)
+    torch.save(ck, legacy_p, _use_new_zipfile_serialization=False)
+    return {"dir": d, "ckpt": ck, "disc": disc, "zip": zip_p, "legacy": legacy_p}
+
+
+@pytest.mark.parametrize("which", ["zip", "legacy"])
+def test_import_with_discriminator_matches_official(official, official_d, tmp_path, which):
+    out, out_g = str(tmp_path / "gd.safetensors"), str(tmp_path / "g.safetensors")
+    r = _run_standalone(tmp_path, "--ckpt", official_d[which], "--data", official["data"], "--out", out,
+                        "--discriminator")
+    assert r.returncode == 0, r.stderr
+    assert f"discriminator channels {SMALL}, keep convs 2, stddev group 4" in r.stdout
+    tensors, meta = mf.read_model(out)
+    # (1) a valid version-3 file with a discriminator section and no encoder
+    assert mf.check_model(tensors, meta) == []
+    assert meta["version"] == 3 == mf.content_version(meta)
+    assert meta.get("encoder") is None
+    dm = meta["discriminator"]
+    assert (dm["channels"], dm["keep_convs"], dm["stddev_group"]) == (SMALL, 2, 4)
+    tr = dm["training"]
+    assert tr["iterations"] == (40000 if which == "zip" else 0)
+    assert os.path.basename(official_d[which]) in tr["notes"] and "train.py" in tr["notes"]
+    assert "edge_rot_data.npy" in tr["data"]
+    d_names = set(mf.discriminator_tensor_shapes(meta))
+    assert {k for k in tensors if k.startswith("discriminator.")} == d_names
+    # the generator part equals a generator-only import of the same checkpoint
+    assert IO.main(["--ckpt", official_d[which], "--data", official["data"], "--out", out_g]) == 0
+    tg, mg = mf.read_model(out_g)
+    assert {k: v for k, v in meta.items() if k not in ("version", "discriminator")} == \
+        {k: v for k, v in mg.items() if k != "version"}
+    assert set(tensors) - set(tg) == d_names
+    assert all(np.array_equal(tensors[k], tg[k]) for k in tg)
+    # (2) the discriminator tensors and metadata equal the in-package converter's exactly
+    t_ref, m_ref = R.official_discriminator_to_modi(official_d["ckpt"]["d"], meta, training=tr)
+    assert m_ref == dm
+    assert set(t_ref) == d_names
+    for k in sorted(d_names):
+        assert t_ref[k].dtype == tensors[k].dtype == np.float32 and t_ref[k].shape == tensors[k].shape, k
+        assert np.array_equal(t_ref[k], tensors[k]), k
+    # (3) our format's forward (float64 on the float32 file) vs the official-layout discriminator in float64;
+    # B = 8 = two minibatch-stddev groups of 4
+    disc = copy.deepcopy(official_d["disc"]).double()
+    x = torch.randn(8, 4, 23, 64, dtype=torch.float64, generator=torch.Generator().manual_seed(9))
+    with torch.no_grad():
+        ref = disc(x)
+        ours = mf.discriminate_gathered(tensors, meta, x)
+    assert ours.dtype == torch.float64 and ours.shape == ref.shape == (8, 1)
+    err = (ours - ref).abs().max().item()
+    scale = max(ref.abs().max().item(), 1.0)
+    print(f"\n{which}: imported discriminator (float32 file, float64 forward) vs official-layout float64: max abs "
+          f"err {err:.2e}, relative {err / scale:.2e} (|logit| max {ref.abs().max().item():.2f})")
+    assert err / scale <= 1e-5
+
+
+def test_import_without_discriminator_flag_writes_no_d_section(official, official_d, tmp_path):
+    out = str(tmp_path / "g.safetensors")
+    assert IO.main(["--ckpt", official_d["zip"], "--data", official["data"], "--out", out]) == 0
+    tensors, meta = mf.read_model(out)
+    assert mf.check_model(tensors, meta) == []
+    assert meta["version"] == 1 and "discriminator" not in meta and "encoder" not in meta
+    assert not [k for k in tensors if k.startswith("discriminator.")]
+
+
+def test_import_with_encoder_and_discriminator(official, official_d, tmp_path):
+    e_ckpt, _ = oc.make_official_encoder_checkpoint(channels=SMALL, hidden=64, seed=13,
+                                                    args_overrides={"ckpt_existing": "040000.pt"})
+    enc = str(tmp_path / "E.pt")
+    torch.save(e_ckpt, enc)
+    out = str(tmp_path / "ged.safetensors")
+    assert IO.main(["--ckpt", official_d["zip"], "--data", official["data"], "--out", out, "--encoder", enc,
+                    "--discriminator"]) == 0
+    tensors, meta = mf.read_model(out)
+    assert mf.check_model(tensors, meta) == []
+    assert meta["version"] == 3 == mf.content_version(meta)
+    assert meta["encoder"]["keep_convs"] == 1 and meta["discriminator"]["keep_convs"] == 2
+    names = set(mf.tensor_shapes(meta)) | set(mf.encoder_tensor_shapes(meta)) | \
+        set(mf.discriminator_tensor_shapes(meta))
+    assert set(tensors) == names
+
+
+def _d_variant(official_d, tmp_path, mutate, name="d_variant.pt"):
+    ck = dict(official_d["ckpt"])
+    ck["d"] = {k: v.clone() for k, v in ck["d"].items()}
+    mutate(ck)
+    p = str(tmp_path / name)
+    torch.save(ck, p)
+    return p
+
+
+def test_discriminator_flag_refuses_checkpoint_without_d(official, official_d, tmp_path, capsys):
+    p = _d_variant(official_d, tmp_path, lambda ck: ck.pop("d"), "no_d.pt")
+    err = _expect_error(official, tmp_path, capsys, p, "key 'd' (the discriminator state dict that "
+                        "--discriminator imports) is missing (found keys ['args', 'd_optim', 'g', 'g_ema', "
+                        "'g_optim', 'mean_joints', 'std_joints'])", extra=["--discriminator"])
+    assert p in err
+    # the same file imports without the flag
+    out = str(tmp_path / "ok.safetensors")
+    assert IO.main(["--ckpt", p, "--data", official["data"], "--out", out]) == 0
+
+
+def test_discriminator_flag_refuses_bad_discriminators(official, official_d, tmp_path, capsys):
+    def set_(key, value):
+        return lambda ck: ck["d"].__setitem__(key, value)
+
+    cases = [
+        (lambda ck: ck["d"].pop("convs.2.convs.1.0.weight"),
+         "'convs.2.convs.1.0.weight' missing (expected shape (8, 8, 12, 12, 3))"),
+        (set_("final_linear.0.weight", torch.zeros(16, 16 * 4 * 8)),
+         "'final_linear.0.weight' expected shape (16, 256), found (16, 512)"),
+        (lambda ck: ck["d"]["convs.1.convs.2.1.mask"].__setitem__((Ellipsis, 0, 5, slice(None)), 1.0),
+         "convs.1.convs.2.1.mask does not match the pooling hierarchy"),
+        (set_("convs.3.skip.0.kernel", torch.ones(1, 4)), "convs.3.skip.0.kernel: expected [0.125, 0.375"),
+        (lambda ck: ck["d"]["final_conv.0.weight"].__setitem__((0, 0, 0, 0, 0), float("inf")),
+         "final_conv.0.weight: contains NaN or infinity"),
+        (set_("noise.weight", torch.zeros(3)), "'noise.weight' unexpected (not part of the official discriminator)"),
+        (set_("latent_predictor.linear1.weight", torch.zeros(3, 3)), "this looks like an encoder state dict"),
+        (lambda ck: ck.__setitem__("d", [1, 2]), "'d' must be a state dict, found list"),
+    ]
+    for i, (mutate, msg) in enumerate(cases):
+        p = _d_variant(official_d, tmp_path, mutate, f"bad_d{i}.pt")
+        err = _expect_error(official, tmp_path, capsys, p, msg, extra=["--discriminator"])
+        assert p in err, err

@@ -575,6 +575,9 @@ pub struct ImportArgs {
     /// Official encoder checkpoint (train_encoder.py: {'e', 'e_optim', 'args'}) to store with the generator.
     #[arg(long)]
     pub encoder: Option<PathBuf>,
+    /// Also store the checkpoint's discriminator (its `d` state dict) as the discriminator section (format v3).
+    #[arg(long)]
+    pub discriminator: bool,
     /// Frames per second to record (the official data is 30 fps; its BVHs claim 24).
     #[arg(long, default_value_t = 30.0)]
     pub fps: f32,
@@ -601,6 +604,9 @@ pub fn import_official(a: ImportArgs) -> Result<()> {
     if let Some(e) = &a.encoder {
         cmd.arg("--encoder").arg(e);
     }
+    if a.discriminator {
+        cmd.arg("--discriminator");
+    }
     let status = cmd.status().map_err(|e| {
         anyhow::anyhow!("cannot run {:?} ({e}): the importer needs Python 3 with torch and numpy (pip install torch numpy)", a.python)
     })?;
@@ -623,6 +629,9 @@ pub fn import_official(a: ImportArgs) -> Result<()> {
             e.parameter_count(),
             e.meta.hidden
         );
+    }
+    if let Some(d) = &model.discriminator {
+        eprintln!("with the checkpoint's discriminator ({} parameters, stddev group {})", d.parameter_count(), d.meta.stddev_group);
     }
     Ok(())
 }

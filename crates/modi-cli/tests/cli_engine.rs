@@ -246,6 +246,51 @@ fn import_official_encoder_then_encode_matches_the_official_encoder() {
     }
 }
 
+/// `import-official --discriminator` on an official `train.py` checkpoint (its `d` with random weights and biases,
+/// zip and legacy serialisation, written by `modi_py.official_ckpt discriminator-case`), then `modi discriminate` of
+/// B = 8 motions in one call (two stddev groups of 4) on the CPU and on the GPU (lavapipe), against the official
+/// discriminator's logits in float64. Without the flag no discriminator is stored. Tolerance 1e-4 × max(1, |logit|).
+#[test]
+fn import_official_discriminator_then_discriminate_matches_the_official_discriminator() {
+    let Some(py) = python_with_torch() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    for (kind, extra) in [("zip", None), ("legacy", Some("--legacy"))] {
+        let case = dir.path().join(kind);
+        let mut cmd = Command::new(&py);
+        cmd.env("PYTHONPATH", repo().join("python")).args(["-m", "modi_py.official_ckpt", "discriminator-case", case.to_str().unwrap()]);
+        if let Some(e) = extra {
+            cmd.arg(e);
+        }
+        assert!(cmd.status().unwrap().success(), "{kind}: writing the discriminator case failed");
+        let p = |f: &str| case.join(f).to_str().unwrap().to_string();
+        let (plain, model) = (p("G_only.safetensors"), p("GD.safetensors"));
+        let (ok, _, _, err) = modi(&["import-official", "--ckpt", &p("G.pt"), "--data", &p("edge_rot_data.npy"), "--out", &plain]);
+        assert!(ok, "{kind}: {err}");
+        assert!(modi::Model::load(&plain).unwrap().discriminator.is_none(), "{kind}: a discriminator without --discriminator");
+        let (ok, _, _, err) = modi(&["import-official", "--ckpt", &p("G.pt"), "--discriminator", "--data", &p("edge_rot_data.npy"), "--out", &model]);
+        assert!(ok, "{kind}: {err}");
+        assert!(err.contains("with the checkpoint's discriminator"), "{err}");
+        let loaded = modi::Model::load(&model).unwrap();
+        assert_eq!(loaded.meta.version, 3, "{kind}: a generator + discriminator file is version 3");
+        let expect = modi::npy::read(&case.join("logits.npy")).unwrap();
+        for backend in ["cpu", "gpu"] {
+            let out = p(&format!("logits_{backend}.npy"));
+            let (ok, _, _, err) =
+                modi(&["discriminate", "--model", &model, "--input", &p("x.npy"), "--batch", "8", "--backend", backend, "--out", &out]);
+            if !ok && backend == "gpu" && err.contains("no GPU adapter") && std::env::var_os("CI").is_none() {
+                eprintln!("SKIPPED the GPU half of the discriminator import test: {err}");
+                break;
+            }
+            assert!(ok, "{kind} {backend}: {err}");
+            let got = modi::npy::read(Path::new(&out)).unwrap();
+            assert_eq!(got.data.len(), expect.data.len());
+            let e = max_scaled_err(&got.data, &expect.data);
+            println!("import-official --discriminator ({kind}) + discriminate --backend {backend} vs the official D (f64): {e:.2e} relative");
+            assert!(e <= 1e-4, "{kind} {backend}: {e}");
+        }
+    }
+}
+
 #[test]
 fn encode_refuses_bad_input_cleanly() {
     let dir = tempfile::tempdir().unwrap();
