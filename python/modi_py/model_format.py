@@ -600,10 +600,15 @@ def parse_mask(spec) -> tuple:
 
 def frame_keep(spec, T: int) -> np.ndarray:
     """Per-frame keep factors (T,) float64 of a mask spec (spec §11): prefix:K keeps frames 0..K-1,
-    inbetween:K keeps 0..K-1 and T-K..T-1, none keeps all; 1 = kept, 0 = set to 0 (the dataset mean)."""
+    inbetween:K keeps 0..K-1 and T-K..T-1, none keeps all; 1 = kept, 0 = set to 0 (the dataset mean).
+    The Rust engine's rule (`FrameMask`): prefix:K needs K <= T, inbetween:K needs 2K <= T; anything else (a mask
+    that masks nothing, or more than the motion) is refused here too."""
     kind, k = parse_mask(spec)
     if kind == "mixed":
         raise ValueError("frame_keep: 'mixed' is a random per-sample mask (training only)")
+    if (kind == "prefix" and k > T) or (kind == "inbetween" and 2 * k > T):
+        need = "1 <= K <= frames" if kind == "prefix" else "1 <= 2K <= frames"
+        raise ValueError(f"frame mask {spec!r} does not fit a {T}-frame motion ({kind}:K needs {need})")
     keep = np.ones(T)
     if kind == "prefix":
         keep[k:] = 0

@@ -77,6 +77,11 @@ def test_frame_mask_semantics():
         assert torch.equal(x * torch.as_tensor(mf.frame_keep(spec, 64)), ref), spec
     assert mf.frame_keep("prefix:5", 8).tolist() == [1, 1, 1, 1, 1, 0, 0, 0]
     assert mf.frame_keep("inbetween:2", 8).tolist() == [1, 1, 0, 0, 0, 0, 1, 1]
+    # The Rust engine's rule: a mask that masks nothing or more than the motion is refused (FrameMask, latent.rs).
+    assert mf.frame_keep("inbetween:4", 8).tolist() == [1] * 8 and mf.frame_keep("prefix:8", 8).tolist() == [1] * 8
+    for bad in ("inbetween:5", "prefix:9"):
+        with pytest.raises(ValueError, match="does not fit a 8-frame motion"):
+            mf.frame_keep(bad, 8)
     for bad in ("prefix", "prefix:0", "inbetween:-3", "suffix:4", "prefix:1.5"):
         with pytest.raises(ValueError, match="frame mask"):
             mf.parse_mask(bad)
