@@ -10,7 +10,10 @@ use crate::rng::SplitMix64;
 /// Channels per level of the published model, coarse → fine.
 pub const OFFICIAL_CHANNELS: [usize; 5] = [256, 128, 64, 64, 32];
 
-/// The official 20-joint Mixamo "Jasper" skeleton (spec §1.3), offsets in cm.
+/// The official 20-joint Mixamo "Jasper" skeleton (spec §1.3), offsets in cm: the spec's table (3 decimals, the
+/// right arm the mirrored left arm), the same as `python/modi_py/hierarchy.py` `JASPER_OFFSETS_CM`, which the golden
+/// models carry. `modi_motion::skeleton::JASPER_OFFSETS_CM` is the unrounded table of the official generated BVH
+/// (its right arm differs by up to 0.05 cm), for comparisons with that file.
 pub fn jasper_skeleton() -> SkeletonMeta {
     let names = [
         "Hips",

@@ -69,7 +69,8 @@ pub const JASPER_JOINTS: [&str; 20] = [
 ];
 /// Parents of [`JASPER_JOINTS`].
 pub const JASPER_PARENTS: [i32; 20] = [-1, 0, 1, 2, 3, 4, 3, 6, 7, 8, 3, 10, 11, 12, 0, 14, 15, 0, 17, 18];
-/// Offsets of [`JASPER_JOINTS`] in centimetres, from the official generated BVH (`generated_30441.bvh`).
+/// Offsets of [`JASPER_JOINTS`] in centimetres, from the official generated BVH (`generated_30441.bvh`), digit for
+/// digit; `modi_core::builder::jasper_skeleton` holds the spec's rounded, mirrored table that the goldens use.
 #[allow(clippy::excessive_precision)] // digits as written in the file
 pub const JASPER_OFFSETS_CM: [[f32; 3]; 20] = [
     [0.0, 0.0, 0.0],
