@@ -481,7 +481,8 @@ const FMA_CHAINS: usize = 12;
 
 macro_rules! fma_body {
     ($lanes:expr, $iters:ident, $fma:expr) => {{
-        let mut acc = [[1.0f32; $lanes]; FMA_CHAINS];
+        let start: [f32; FMA_CHAINS] = std::hint::black_box(std::array::from_fn(|i| 1.0 + i as f32 * 1e-3));
+        let mut acc = start.map(|v| [v; $lanes]);
         let (m, c) = (std::hint::black_box(0.999_999f32), std::hint::black_box(1e-7f32));
         for _ in 0..$iters {
             for chain in acc.iter_mut() {
@@ -494,16 +495,43 @@ macro_rules! fma_body {
     }};
 }
 
+/// FMA_CHAINS independent vector accumulators in registers, one `vfmadd` each per iteration: written with the
+/// intrinsics (the auto-vectorised `[[f32; 16]; N]` loop measured 3.9 GFLOP/s on an AVX-512 Zen 4 whose kernels run
+/// at 99), from distinct opaque start values (identical chains let the optimiser compute one and count twelve).
+macro_rules! fma_intrinsics {
+    ($iters:ident, $set1:ident, $fmadd:ident, $add:ident, $store:ident, $lanes:expr) => {{
+        use std::arch::x86_64::*;
+        let m = $set1(std::hint::black_box(0.999_999f32));
+        let c = $set1(std::hint::black_box(1e-7f32));
+        // Distinct, opaque start values: identical chains would be merged into one by the optimiser.
+        let start: [f32; FMA_CHAINS] = std::hint::black_box(std::array::from_fn(|i| 1.0 + i as f32 * 1e-3));
+        let mut acc = start.map(|v| $set1(v));
+        for _ in 0..$iters {
+            for a in acc.iter_mut() {
+                *a = $fmadd(*a, m, c);
+            }
+        }
+        let mut sum = acc[0];
+        for a in &acc[1..] {
+            sum = $add(sum, *a);
+        }
+        let mut out = [0.0f32; $lanes];
+        // SAFETY: `out` holds exactly one vector of $lanes f32 (unaligned store).
+        unsafe { $store(out.as_mut_ptr(), sum) };
+        out.iter().sum::<f32>()
+    }};
+}
+
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,fma")]
 fn fma_avx512(iters: u64) -> f32 {
-    fma_body!(16, iters, |a: f32, b: f32, c: f32| a.mul_add(b, c))
+    fma_intrinsics!(iters, _mm512_set1_ps, _mm512_fmadd_ps, _mm512_add_ps, _mm512_storeu_ps, 16)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 fn fma_avx2(iters: u64) -> f32 {
-    fma_body!(8, iters, |a: f32, b: f32, c: f32| a.mul_add(b, c))
+    fma_intrinsics!(iters, _mm256_set1_ps, _mm256_fmadd_ps, _mm256_add_ps, _mm256_storeu_ps, 8)
 }
 
 fn fma_portable(iters: u64) -> f32 {
