@@ -159,26 +159,36 @@ def _is_layer_tensor(name: str) -> bool:
     return name.endswith(".input") or name.endswith(".pre_demod")
 
 
+def _write_forward_files(out_dir: str, tag: str, tensors: dict, meta: dict, gold: dict, oracle: str,
+                         desc_model_suffix: str = "", extra: dict | None = None) -> tuple:
+    """Write model_{tag}.safetensors and the golden forward split in two (forward_{tag}.safetensors, and
+    forward_{tag}_layers.safetensors with `{layer}.input` / `{layer}.pre_demod`, so that each stays below 1 MiB),
+    gold stored as float32. Returns (model path, forward path, layers path, the float32 arrays)."""
+    model_p = os.path.join(out_dir, f"model_{tag}.safetensors")
+    fwd_p = os.path.join(out_dir, f"forward_{tag}.safetensors")
+    lay_p = os.path.join(out_dir, f"forward_{tag}_layers.safetensors")
+    mf.write_model(model_p, tensors, meta)
+    arrays = {k: np.ascontiguousarray(v.numpy().astype(np.float32)) for k, v in gold.items()}
+    desc = (f"MoDi golden forward for {os.path.basename(model_p)}{desc_model_suffix}, B={BATCH}, {oracle}; "
+            "see tests/golden/README.md")
+    # one metadata key only: safetensors serialises the metadata map in hash order (bytes would not be stable)
+    md = {"golden": json.dumps({"description": desc, "model": os.path.basename(model_p), "batch": BATCH,
+                                "psi": PSI, "inject_index": INJECT, "z_seed": Z_SEED, "z2_seed": Z2_SEED,
+                                "rows_seed": ROWS_SEED, "mean_latent_seeds": [MEAN_SEED, MEAN_COUNT],
+                                **(extra or {})}, sort_keys=True)}
+    _save_atomic(fwd_p, {k: v for k, v in arrays.items() if not _is_layer_tensor(k)}, md)
+    _save_atomic(lay_p, {k: v for k, v in arrays.items() if _is_layer_tensor(k)}, md)
+    return model_p, fwd_p, lay_p, arrays
+
+
 def write_case(cfg: dict, out_dir: str) -> dict:
     """Write model_{tag}.safetensors, forward_{tag}.safetensors (latents, styles, layer outputs, skips, outputs,
     truncation and mixing cases) and forward_{tag}_layers.safetensors (`{layer}.input`, `{layer}.pre_demod`); the
     forward goldens are split in two so that each file stays below 1 MiB. Returns a summary (errors, sizes)."""
     g64, tensors, meta = build_case(cfg)
     gold = forward_case(g64, meta)
-    model_p = os.path.join(out_dir, f"model_{cfg['tag']}.safetensors")
-    fwd_p = os.path.join(out_dir, f"forward_{cfg['tag']}.safetensors")
-    lay_p = os.path.join(out_dir, f"forward_{cfg['tag']}_layers.safetensors")
-    mf.write_model(model_p, tensors, meta)
-    arrays = {k: np.ascontiguousarray(v.numpy().astype(np.float32)) for k, v in gold.items()}
-    desc = (f"MoDi golden forward for {os.path.basename(model_p)}, B={BATCH}, official-layout reference in float64 "
-            "stored as float32; see tests/golden/README.md")
-    # one metadata key only: safetensors serialises the metadata map in hash order (bytes would not be stable)
-    md = {"golden": json.dumps({"description": desc, "model": os.path.basename(model_p), "batch": BATCH,
-                                "psi": PSI, "inject_index": INJECT, "z_seed": Z_SEED, "z2_seed": Z2_SEED,
-                                "rows_seed": ROWS_SEED,
-                                "mean_latent_seeds": [MEAN_SEED, MEAN_COUNT]}, sort_keys=True)}
-    _save_atomic(fwd_p, {k: v for k, v in arrays.items() if not _is_layer_tensor(k)}, md)
-    _save_atomic(lay_p, {k: v for k, v in arrays.items() if _is_layer_tensor(k)}, md)
+    model_p, fwd_p, lay_p, arrays = _write_forward_files(
+        out_dir, cfg["tag"], tensors, meta, gold, "official-layout reference in float64 stored as float32")
     # sanity: our gathered forward on the stored float32 model (in float64) reproduces the goldens
     with torch.no_grad():
         ours, _ = mf.forward_gathered(tensors, meta, gold["wplus"], dtype=torch.float64)
@@ -451,21 +461,10 @@ def write_nets_case(cfg: dict, out_dir: str) -> dict:
     (which must differ), sizes."""
     G64, tensors, meta = build_nets_case(cfg)
     gold = nets_forward_case(G64, meta)
-    tag = cfg["tag"]
-    model_p = os.path.join(out_dir, f"model_{tag}.safetensors")
-    fwd_p = os.path.join(out_dir, f"forward_{tag}.safetensors")
-    lay_p = os.path.join(out_dir, f"forward_{tag}_layers.safetensors")
-    mf.write_model(model_p, tensors, meta)
-    arrays = {k: np.ascontiguousarray(v.numpy().astype(np.float32)) for k, v in gold.items()}
-    desc = (f"MoDi golden forward for {os.path.basename(model_p)} (time_padding {mf.time_padding(meta)}), B={BATCH}, "
-            "modi_py.nets.Generator in float64 stored as float32; see tests/golden/README.md")
-    md = {"golden": json.dumps({"description": desc, "model": os.path.basename(model_p), "batch": BATCH,
-                                "psi": PSI, "inject_index": INJECT, "z_seed": Z_SEED, "z2_seed": Z2_SEED,
-                                "rows_seed": ROWS_SEED, "mean_latent_seeds": [MEAN_SEED, MEAN_COUNT],
-                                "time_padding": mf.time_padding(meta), "oracle": "modi_py.nets.Generator float64"},
-                               sort_keys=True)}
-    _save_atomic(fwd_p, {k: v for k, v in arrays.items() if not _is_layer_tensor(k)}, md)
-    _save_atomic(lay_p, {k: v for k, v in arrays.items() if _is_layer_tensor(k)}, md)
+    model_p, fwd_p, lay_p, arrays = _write_forward_files(
+        out_dir, cfg["tag"], tensors, meta, gold, "modi_py.nets.Generator in float64 stored as float32",
+        desc_model_suffix=f" (time_padding {mf.time_padding(meta)})",
+        extra={"time_padding": mf.time_padding(meta), "oracle": "modi_py.nets.Generator float64"})
     errs = {}
     with torch.no_grad():
         tr = {}

@@ -198,6 +198,19 @@ np.save(out + '/expected.npy', y.numpy().astype(np.float32))
     assert!(!dir.path().join("junk.safetensors").exists());
 }
 
+/// Writes `python3 -m modi_py.official_ckpt SUBCOMMAND` files into `root/kind` (`--legacy`: the legacy torch
+/// serialisation) and returns that folder.
+fn official_case(py: &str, root: &Path, subcommand: &str, kind: &str, legacy: bool) -> std::path::PathBuf {
+    let case = root.join(kind);
+    let mut cmd = Command::new(py);
+    cmd.env("PYTHONPATH", repo().join("python")).args(["-m", "modi_py.official_ckpt", subcommand, case.to_str().unwrap()]);
+    if legacy {
+        cmd.arg("--legacy");
+    }
+    assert!(cmd.status().unwrap().success(), "{kind}: official_ckpt {subcommand} failed");
+    case
+}
+
 /// `import-official --encoder` on official-format checkpoints (`train.py` G + `train_encoder.py` E, zip and legacy
 /// serialisation, written by `modi_py.official_ckpt encoder-case` from the official-layout reference), then
 /// `modi encode` with no mask, `--prefix 16` and `--inbetween 16` on the CPU and on the GPU (lavapipe), against the
@@ -206,14 +219,8 @@ np.save(out + '/expected.npy', y.numpy().astype(np.float32))
 fn import_official_encoder_then_encode_matches_the_official_encoder() {
     let Some(py) = python_with_torch() else { return };
     let dir = tempfile::tempdir().unwrap();
-    for (kind, extra) in [("zip", None), ("legacy", Some("--legacy"))] {
-        let case = dir.path().join(kind);
-        let mut cmd = Command::new(&py);
-        cmd.env("PYTHONPATH", repo().join("python")).args(["-m", "modi_py.official_ckpt", "encoder-case", case.to_str().unwrap()]);
-        if let Some(e) = extra {
-            cmd.arg(e);
-        }
-        assert!(cmd.status().unwrap().success(), "{kind}: writing the encoder case failed");
+    for (kind, legacy) in [("zip", false), ("legacy", true)] {
+        let case = official_case(&py, dir.path(), "encoder-case", kind, legacy);
         let p = |f: &str| case.join(f).to_str().unwrap().to_string();
         let model = p("M.safetensors");
         let (ok, _, _, err) =
@@ -254,14 +261,8 @@ fn import_official_encoder_then_encode_matches_the_official_encoder() {
 fn import_official_discriminator_then_discriminate_matches_the_official_discriminator() {
     let Some(py) = python_with_torch() else { return };
     let dir = tempfile::tempdir().unwrap();
-    for (kind, extra) in [("zip", None), ("legacy", Some("--legacy"))] {
-        let case = dir.path().join(kind);
-        let mut cmd = Command::new(&py);
-        cmd.env("PYTHONPATH", repo().join("python")).args(["-m", "modi_py.official_ckpt", "discriminator-case", case.to_str().unwrap()]);
-        if let Some(e) = extra {
-            cmd.arg(e);
-        }
-        assert!(cmd.status().unwrap().success(), "{kind}: writing the discriminator case failed");
+    for (kind, legacy) in [("zip", false), ("legacy", true)] {
+        let case = official_case(&py, dir.path(), "discriminator-case", kind, legacy);
         let p = |f: &str| case.join(f).to_str().unwrap().to_string();
         let (plain, model) = (p("G_only.safetensors"), p("GD.safetensors"));
         let (ok, _, _, err) = modi(&["import-official", "--ckpt", &p("G.pt"), "--data", &p("edge_rot_data.npy"), "--out", &plain]);

@@ -48,7 +48,7 @@ pub(crate) fn overlap_add_blur(p: &[f32], (o_n, u_n): (usize, usize), padding: T
     let (rc, tf) = (Act::row_len(batch, tc), 2 * tc);
     let rf = Act::row_len(batch, tf);
     let zlen = 2 * tc + 1;
-    let mut z = vec![0.0f32; zlen + 4];
+    let mut z = vec![0.0f32; zlen + 3];
     for o in 0..o_n {
         for b in 0..batch {
             z.fill(0.0);

@@ -47,16 +47,17 @@ pub(crate) fn upsample_time(x: &Act, padding: TimePadding) -> Vec<f32> {
     let mut out = vec![0.0f32; rows * rf];
     for r in 0..rows {
         for b in 0..batch {
-            // The padded input already has zeros at t = −1 and t = T; replicate copies the edge frames over them.
-            let mut s = x.data[r * rc + 1 + b * (t + 2)..r * rc + 1 + b * (t + 2) + t + 2].to_vec();
-            if padding == TimePadding::Replicate {
-                s[0] = s[1];
-                s[t + 1] = s[t];
-            }
+            // The padded input already has zeros at t = −1 and t = T.
+            let s = &x.data[r * rc + 1 + b * (t + 2)..r * rc + 1 + b * (t + 2) + t + 2];
             let d = &mut out[r * rf + 2 + b * (2 * t + 2)..r * rf + 2 + b * (2 * t + 2) + 2 * t];
             for i in 0..t {
                 d[2 * i] = 0.25 * s[i] + 0.75 * s[i + 1];
                 d[2 * i + 1] = 0.75 * s[i + 1] + 0.25 * s[i + 2];
+            }
+            if padding == TimePadding::Replicate {
+                // The edge frames' quarter weights instead of the pads' zeros.
+                d[0] += 0.25 * s[1];
+                d[2 * t - 1] += 0.25 * s[t];
             }
         }
     }
