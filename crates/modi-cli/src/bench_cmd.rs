@@ -242,17 +242,22 @@ fn profile(a: &BenchArgs, model: &Model, peak_gflops: Option<f64>) -> Result<()>
             let w = cpu.mapping(&modi::rng::z_for_seeds(1, b, d), b)?;
             let wplus: Vec<f32> = w.chunks(d).flat_map(|row| row.repeat(meta.n_latent)).collect();
             let mut best = vec![f64::MAX; model.layers.len()];
+            let mut whole = Vec::new();
             for _ in 0..5 {
-                for (best, t) in best.iter_mut().zip(cpu.profile_layers(&wplus, b)?) {
+                let started = std::time::Instant::now();
+                let times = cpu.profile_layers(&wplus, b)?;
+                whole.push(started.elapsed().as_secs_f64());
+                for (best, t) in best.iter_mut().zip(times) {
                     *best = best.min(t.as_secs_f64());
                 }
             }
             let total: f64 = best.iter().sum();
             outln!(
-                "profile cpu ({}) B = {b}: {:.2} ms over {} layers (level 0's first conv is precomputed as a linear map of its style, so its nominal GFLOP/s can exceed the peak)",
+                "profile cpu ({}) B = {b}: {:.2} ms over {} layers (each layer's best of 5 runs; a whole run's median {:.2} ms; level 0's first conv is precomputed as a linear map of its style, so its nominal GFLOP/s can exceed the peak)",
                 isa.name(),
                 total * 1e3,
-                best.len()
+                best.len(),
+                median(&mut whole) * 1e3
             );
             for level in 0..meta.levels.len() {
                 let idx: Vec<usize> = (0..model.layers.len()).filter(|&i| model.layers[i].spec.level == level).collect();
@@ -271,6 +276,20 @@ fn profile(a: &BenchArgs, model: &Model, peak_gflops: Option<f64>) -> Result<()>
                     100.0 * secs / total,
                     gflops
                 );
+                for &i in &idx {
+                    let l = &model.layers[i];
+                    let (secs, bytes) = (best[i], 4.0 * l.parameter_count() as f64);
+                    outln!(
+                        "    {:<12} {:>4} -> {:<4} {:>6.2} MB {:>8.3} ms {:>7.1} GFLOP/s {:>6.1} GB/s of weights",
+                        l.spec.name,
+                        l.spec.in_channels,
+                        l.spec.out_channels,
+                        bytes * 1e-6,
+                        secs * 1e3,
+                        model.layer_flops(i) as f64 * b as f64 / secs * 1e-9,
+                        bytes / secs * 1e-9
+                    );
+                }
             }
         }
     }

@@ -48,6 +48,13 @@ pub struct LayerWeights {
     pub modulation_bias: Vec<f32>,
 }
 
+impl LayerWeights {
+    /// Floats of this layer: conv weight, bias, modulation weight and bias.
+    pub fn parameter_count(&self) -> usize {
+        self.weight.len() + self.bias.len() + self.modulation_weight.len() + self.modulation_bias.len()
+    }
+}
+
 /// One EqualLinear layer of the mapping network, scales baked in.
 #[derive(Clone, Debug)]
 pub struct LinearWeights {
@@ -463,7 +470,7 @@ impl Model {
     pub fn parameter_count(&self) -> usize {
         self.mapping.iter().map(|m| m.weight.len() + m.bias.len()).sum::<usize>()
             + self.constant.len()
-            + self.layers.iter().map(|l| l.weight.len() + l.bias.len() + l.modulation_weight.len() + l.modulation_bias.len()).sum::<usize>()
+            + self.layers.iter().map(LayerWeights::parameter_count).sum::<usize>()
     }
 
     /// Floating-point operations of one motion's forward pass over the sparse edges (2 per multiply-add): the

@@ -92,7 +92,7 @@ impl CpuGenerator {
         let (c_n, o_n, u_n) = (spec.in_channels, spec.out_channels, spec.kernel);
         let xs = Self::modulate(x, s, self.model.meta.time_padding());
         let r = x.row();
-        let n_cols = Act::padded_columns(x.batch, x.frames).div_ceil(NB) * NB;
+        let n_cols = Act::padded_columns(x.batch, x.frames);
         let half = u_n / 2;
         let mut y = Act::zeros(o_n, x.entities, x.frames, x.batch);
         let frames = frame_indices(x.batch, x.frames);
@@ -107,11 +107,12 @@ impl CpuGenerator {
                     }
                 }
             }
-            if n_cols >= DIRECT_MIN_COLUMNS && !pe.w_tiles.is_empty() {
+            if n_cols.div_ceil(NB) * NB >= DIRECT_MIN_COLUMNS && !pe.w_tiles.is_empty() {
                 direct_conv(self.isa, &pe.w_tiles, &offs, &xs.data, o_n, yj, r, n_cols);
             } else if pe.small_to > 0 {
                 small_conv(self.isa, pe.small_to, &pe.w_small, &offs, &xs.data, o_n, yj, r, &frames);
             } else {
+                let n_cols = n_cols.div_ceil(NB) * NB;
                 let k = offs.len();
                 SCRATCH.with(|cell| {
                     let mut col = cell.borrow_mut();

@@ -8,7 +8,7 @@ use crate::model::LayerWeights;
 
 /// Width (frames) of one output tile of the direct convolution kernel.
 pub(crate) const NB: usize = 32;
-/// Output channels of one tile of the direct convolution kernel.
+/// Output channels of one tile of the portable and AVX2 direct kernels (AVX-512: [`direct_tile_rows`]).
 pub(crate) const OB: usize = 4;
 /// Below this many padded columns (B·(T+2)) a conv goes through im2col + GEMM instead of the direct kernel.
 pub(crate) const DIRECT_MIN_COLUMNS: usize = 64;
@@ -23,7 +23,8 @@ pub(crate) struct PackedEntity {
     pub(crate) inputs: Vec<usize>,
     /// Keep / to-motion: `(O, E_j·U·C)` row-major, column `(e·U + u)·C + c`. Up: `(U·O, E_f·C)`, row `u·O + o`.
     pub(crate) w: Vec<f32>,
-    /// Keep / to-motion, for the direct kernel: `[O/OB][K][OB]` (the OB weights of one column contiguous).
+    /// For the direct kernel: the rows of `w` tiled as `[rows/ob][K][ob]`, `ob = direct_tile_rows` (the ob weights
+    /// of one column contiguous; empty when no tile fits).
     pub(crate) w_tiles: Vec<f32>,
     /// For the small-batch kernel: the rows of `w` tiled as `[rows/TO][K][TO]`, `TO = small_to` (0 = not available).
     pub(crate) w_small: Vec<f32>,
@@ -57,12 +58,13 @@ pub(crate) fn pack(layer: &LayerWeights, entities: usize, isa: Isa) -> PackedLay
             }
         }
         let mut w_tiles = Vec::new();
-        if !up && o_n % OB == 0 {
-            w_tiles = vec![0.0f32; o_n * k];
-            for ob in 0..o_n / OB {
+        let tile = direct_tile_rows(isa, rows);
+        if let Some(tiles) = rows.checked_div(tile) {
+            w_tiles = vec![0.0f32; rows * k];
+            for ob in 0..tiles {
                 for kk in 0..k {
-                    for oo in 0..OB {
-                        w_tiles[(ob * k + kk) * OB + oo] = w[(ob * OB + oo) * k + kk];
+                    for oo in 0..tile {
+                        w_tiles[(ob * k + kk) * tile + oo] = w[(ob * tile + oo) * k + kk];
                     }
                 }
             }
@@ -85,7 +87,7 @@ pub(crate) fn pack(layer: &LayerWeights, entities: usize, isa: Isa) -> PackedLay
 }
 
 /// Direct convolution of one output entity: `y[o][1 + p] = Σ_k w[o][k] · x[offs[k] + p]` for padded positions
-/// `p < n_cols` (rounded up to NB), `o < o_n` (a multiple of OB). `w_tiles` is `[O/OB][K][OB]`.
+/// `p < n_cols` (rounded up to NB), `o < o_n` (a multiple of OB). `w_tiles` is `[O/OB][K][OB]`. The portable form.
 macro_rules! direct_conv_body {
     ($w_tiles:ident, $offs:ident, $x:ident, $o_n:ident, $y:ident, $r:ident, $n_cols:ident, $fma:expr) => {{
         let k = $offs.len();
@@ -112,32 +114,142 @@ macro_rules! direct_conv_body {
     }};
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,fma")]
-pub(crate) fn direct_conv_avx512(w_tiles: &[f32], offs: &[usize], x: &[f32], o_n: usize, y: &mut [f32], r: usize, n_cols: usize) {
-    direct_conv_body!(w_tiles, offs, x, o_n, y, r, n_cols, |a: f32, b: f32, c: f32| a.mul_add(b, c))
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-pub(crate) fn direct_conv_avx2(w_tiles: &[f32], offs: &[usize], x: &[f32], o_n: usize, y: &mut [f32], r: usize, n_cols: usize) {
-    direct_conv_body!(w_tiles, offs, x, o_n, y, r, n_cols, |a: f32, b: f32, c: f32| a.mul_add(b, c))
-}
-
 pub(crate) fn direct_conv_portable(w_tiles: &[f32], offs: &[usize], x: &[f32], o_n: usize, y: &mut [f32], r: usize, n_cols: usize) {
+    let n_cols = n_cols.div_ceil(NB) * NB;
     direct_conv_body!(w_tiles, offs, x, o_n, y, r, n_cols, |a: f32, b: f32, c: f32| c + a * b)
 }
 
+/// The x86-64 direct kernels in intrinsics: a register tile of `OB` output channels × `NV` vectors of frames,
+/// accumulated over every (input row, tap) `k` with one broadcast weight per channel; full tiles first, then
+/// one-vector tiles for the remaining columns. Sizes (register budget): AVX-512 8 × 2 zmm = 16 accumulators of
+/// 32 (4 × 2 when O is not a multiple of 8); AVX2 4 × 3 ymm = 12 of 16.
+#[cfg(target_arch = "x86_64")]
+mod x86 {
+    use std::arch::x86_64::*;
+
+    macro_rules! direct_tile {
+        ($name:ident, $features:literal, $vec:ty, $lanes:expr, $zero:ident, $load:ident, $set1:ident, $fmadd:ident, $store:ident) => {
+            /// One tile: `y[o·r + 16·v…]` for `o < OB`, `v < NV` from `wt` (`[K][OB]`) and `x + offs[k]`.
+            ///
+            /// # Safety
+            /// The CPU has the features; `wt` holds `offs.len() · OB` floats; every `x + offs[k]` has `NV · lanes`
+            /// readable floats; `y + o·r` has `NV · lanes` writable floats for `o < OB`.
+            #[target_feature(enable = $features)]
+            #[inline]
+            unsafe fn $name<const OB: usize, const NV: usize>(wt: *const f32, offs: &[usize], x: *const f32, y: *mut f32, r: usize) {
+                let mut acc: [[$vec; NV]; OB] = [[$zero(); NV]; OB];
+                for (kk, &off) in offs.iter().enumerate() {
+                    // SAFETY: within the extents the caller guarantees.
+                    unsafe {
+                        let xp = x.add(off);
+                        let mut xv: [$vec; NV] = [$zero(); NV];
+                        for (v, xv) in xv.iter_mut().enumerate() {
+                            *xv = $load(xp.add($lanes * v));
+                        }
+                        let wp = wt.add(kk * OB);
+                        for (o, acc) in acc.iter_mut().enumerate() {
+                            let w = $set1(*wp.add(o));
+                            for (a, &xv) in acc.iter_mut().zip(&xv) {
+                                *a = $fmadd(w, xv, *a);
+                            }
+                        }
+                    }
+                }
+                for (o, acc) in acc.iter().enumerate() {
+                    for (v, &a) in acc.iter().enumerate() {
+                        // SAFETY: as above.
+                        unsafe { $store(y.add(o * r + $lanes * v), a) };
+                    }
+                }
+            }
+        };
+    }
+    direct_tile!(tile_avx512, "avx512f,fma", __m512, 16, _mm512_setzero_ps, _mm512_loadu_ps, _mm512_set1_ps, _mm512_fmadd_ps, _mm512_storeu_ps);
+    direct_tile!(tile_avx2, "avx2,fma", __m256, 8, _mm256_setzero_ps, _mm256_loadu_ps, _mm256_set1_ps, _mm256_fmadd_ps, _mm256_storeu_ps);
+
+    macro_rules! direct_driver {
+        ($name:ident, $features:literal, $tile:ident, $lanes:expr, $nv:expr) => {
+            /// Every tile of one output entity (see [`super::direct_conv`]).
+            ///
+            /// # Safety
+            /// The CPU has the features and the extents were checked by [`super::direct_conv`].
+            #[target_feature(enable = $features)]
+            #[allow(clippy::too_many_arguments)]
+            pub(super) unsafe fn $name<const OB: usize>(
+                w_tiles: &[f32],
+                offs: &[usize],
+                x: &[f32],
+                o_n: usize,
+                y: &mut [f32],
+                r: usize,
+                n_cols: usize,
+            ) {
+                let k = offs.len();
+                let (wp, xp, yp) = (w_tiles.as_ptr(), x.as_ptr(), y.as_mut_ptr());
+                let mut p0 = 0;
+                // SAFETY (every call below): the caller checked the extents of the rounded-up column range.
+                while p0 + $nv * $lanes <= n_cols {
+                    for ob in 0..o_n / OB {
+                        unsafe { $tile::<OB, $nv>(wp.add(ob * k * OB), offs, xp.add(p0), yp.add(ob * OB * r + 1 + p0), r) };
+                    }
+                    p0 += $nv * $lanes;
+                }
+                while p0 < n_cols {
+                    for ob in 0..o_n / OB {
+                        unsafe { $tile::<OB, 1>(wp.add(ob * k * OB), offs, xp.add(p0), yp.add(ob * OB * r + 1 + p0), r) };
+                    }
+                    p0 += $lanes;
+                }
+            }
+        };
+    }
+    direct_driver!(direct_avx512, "avx512f,fma", tile_avx512, 16, 2);
+    direct_driver!(direct_avx2, "avx2,fma", tile_avx2, 8, 3);
+}
+
+/// Output channels per register tile of the direct kernel of `isa` for `o_n` output rows (0: not available).
+pub(crate) fn direct_tile_rows(isa: Isa, o_n: usize) -> usize {
+    let rows: &[usize] = match isa {
+        Isa::Avx512 => &[8, 4],
+        Isa::Avx2 | Isa::Portable => &[OB],
+    };
+    rows.iter().copied().find(|&ob| o_n.is_multiple_of(ob)).unwrap_or(0)
+}
+
+/// Columns the direct kernel of `isa` computes for `n_cols` padded positions (its vector width, or NB, rounded up).
+fn direct_columns(isa: Isa, n_cols: usize) -> usize {
+    let step = match isa {
+        Isa::Avx512 => 16,
+        Isa::Avx2 => 8,
+        Isa::Portable => NB,
+    };
+    n_cols.div_ceil(step) * step
+}
+
+/// Direct convolution of one output entity: `y[o·r + 1 + p] = Σ_k w[o][k] · x[offs[k] + p]` for padded positions
+/// `p < n_cols` (computed rounded up to the kernel's width; the extra columns land in the row's tail, which the
+/// caller zeroes), `o < o_n`. `w_tiles` is `[O/ob][K][ob]` with `ob = direct_tile_rows(isa, o_n)` (as `pack` wrote it).
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn direct_conv(isa: Isa, w_tiles: &[f32], offs: &[usize], x: &[f32], o_n: usize, y: &mut [f32], r: usize, n_cols: usize) {
-    match isa {
-        // SAFETY: a CpuGenerator only holds an `isa` whose `is_supported()` was true (checked in `with_isa`).
+    let ob = direct_tile_rows(isa, o_n);
+    let cols = direct_columns(isa, n_cols);
+    // Real checks (the x86 kernels read and write through raw pointers): once per entity, nil next to the kernel.
+    let max_off = offs.iter().copied().max().unwrap_or(0);
+    assert!(ob > 0 && w_tiles.len() == o_n * offs.len(), "direct_conv: weights are not {o_n} x {} tiles of {ob}", offs.len());
+    assert!(max_off + cols <= x.len(), "direct_conv: input shorter than offset {max_off} + {cols} columns");
+    assert!(cols < r && o_n * r <= y.len(), "direct_conv: output rows of {r} cannot hold {cols} columns x {o_n} channels");
+    match (isa, ob) {
+        // SAFETY: a CpuGenerator only holds an `isa` whose `is_supported()` was true (checked in `with_isa`); the
+        // extents were checked above.
         #[cfg(target_arch = "x86_64")]
-        Isa::Avx512 => unsafe { direct_conv_avx512(w_tiles, offs, x, o_n, y, r, n_cols) },
+        (Isa::Avx512, 8) => unsafe { x86::direct_avx512::<8>(w_tiles, offs, x, o_n, y, r, cols) },
         // SAFETY: as above.
         #[cfg(target_arch = "x86_64")]
-        Isa::Avx2 => unsafe { direct_conv_avx2(w_tiles, offs, x, o_n, y, r, n_cols) },
-        _ => direct_conv_portable(w_tiles, offs, x, o_n, y, r, n_cols),
+        (Isa::Avx512, _) => unsafe { x86::direct_avx512::<4>(w_tiles, offs, x, o_n, y, r, cols) },
+        // SAFETY: as above.
+        #[cfg(target_arch = "x86_64")]
+        (Isa::Avx2, _) => unsafe { x86::direct_avx2::<OB>(w_tiles, offs, x, o_n, y, r, cols) },
+        _ => direct_conv_portable(w_tiles, offs, x, o_n, y, r, cols),
     }
 }
 

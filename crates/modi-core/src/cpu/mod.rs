@@ -198,7 +198,7 @@ impl CpuGenerator {
         let meta = &self.model.meta;
         let expected = batch.saturating_mul(meta.n_latent * meta.latent_dim);
         crate::latent::check_latent("W+", wplus, expected)?;
-        Ok(self.synthesize_unchecked(wplus, batch, None))
+        Ok(rayon::scope(|_| self.synthesize_unchecked(wplus, batch, None)))
     }
 
     /// Wall time of every layer (style + convolution, index = `model.layers`) of one synthesis of `batch` W+
@@ -210,7 +210,7 @@ impl CpuGenerator {
         }
         crate::latent::check_latent("W+", wplus, batch * meta.n_latent * meta.latent_dim)?;
         let mut times = Vec::with_capacity(self.model.layers.len());
-        self.synthesize_unchecked(wplus, batch, Some(&mut times));
+        rayon::scope(|_| self.synthesize_unchecked(wplus, batch, Some(&mut times)));
         Ok(times)
     }
 
@@ -283,6 +283,26 @@ impl Backend for CpuGenerator {
     }
 
     fn generate(&mut self, req: &Request) -> Result<Synthesis, GenerateError> {
+        // One entry into the thread pool for the whole call: every op's parallel loop then starts from a worker
+        // thread instead of handing the caller's thread off to the pool and back (two context switches per op,
+        // measured as a third of the B = 1 time).
+        let this = &*self;
+        rayon::scope(|_| this.generate_in_pool(req))
+    }
+
+    fn encode(&mut self, motion: &[f32], batch: usize, mask: FrameMask) -> Result<Vec<f32>, GenerateError> {
+        let this = &*self;
+        rayon::scope(|_| this.encode_in_pool(motion, batch, mask))
+    }
+
+    fn discriminate(&mut self, motion: &[f32], batch: usize) -> Result<Vec<f32>, GenerateError> {
+        let this = &*self;
+        rayon::scope(|_| this.discriminate_in_pool(motion, batch))
+    }
+}
+
+impl CpuGenerator {
+    fn generate_in_pool(&self, req: &Request) -> Result<Synthesis, GenerateError> {
         let meta = &self.model.meta;
         let (d, n_latent) = (meta.latent_dim, meta.n_latent);
         validate_request(req, d, n_latent)?;
@@ -324,7 +344,7 @@ impl Backend for CpuGenerator {
         Ok(Synthesis { motion, wplus, sub_motions })
     }
 
-    fn encode(&mut self, motion: &[f32], batch: usize, mask: FrameMask) -> Result<Vec<f32>, GenerateError> {
+    fn encode_in_pool(&self, motion: &[f32], batch: usize, mask: FrameMask) -> Result<Vec<f32>, GenerateError> {
         validate_encode(&self.model.meta, motion, batch, mask)?;
         let wp = self.encoder.as_ref().expect("validated: the model has an encoder").encode(motion, batch, mask, None);
         if let Some(index) = wp.iter().position(|v| !v.is_finite()) {
@@ -333,7 +353,7 @@ impl Backend for CpuGenerator {
         Ok(wp)
     }
 
-    fn discriminate(&mut self, motion: &[f32], batch: usize) -> Result<Vec<f32>, GenerateError> {
+    fn discriminate_in_pool(&self, motion: &[f32], batch: usize) -> Result<Vec<f32>, GenerateError> {
         let g = validate_discriminate(&self.model.meta, motion, batch)?;
         let logits = self.discriminator.as_ref().expect("validated: the model has a discriminator").discriminate(motion, batch, g, None);
         if let Some(index) = logits.iter().position(|v| !v.is_finite()) {
