@@ -47,7 +47,7 @@ pub struct BenchArgs {
     /// random official-size encoder (channels 256/128/64/64/32, predictor 7168 wide, 107 M parameters).
     #[arg(long)]
     pub encode: bool,
-    /// Also measure this machine's memory bandwidth (read and copy of 512 MiB) and FMA peak (all threads), and print
+    /// Also measure this machine's memory bandwidth (read and copy of 512 MiB) and the FMA peak of every kernel instruction set this CPU runs (all threads), and print
     /// the B = 1 floor (weights / read bandwidth) and the fraction of peak of the largest batch.
     #[arg(long)]
     pub machine: bool,
@@ -86,8 +86,17 @@ pub fn machine_line() -> String {
 
 /// One row source of the table.
 enum Source {
-    Engine { label: String, generator: Box<Generator>, encode: bool },
-    Torch { label: String, implementation: &'static str },
+    /// `isa`: the CPU kernels' instruction set (None for the GPU backend), whose FMA peak the row is compared to.
+    Engine {
+        label: String,
+        generator: Box<Generator>,
+        encode: bool,
+        isa: Option<Isa>,
+    },
+    Torch {
+        label: String,
+        implementation: &'static str,
+    },
 }
 
 pub fn bench(a: BenchArgs) -> Result<()> {
@@ -205,37 +214,39 @@ pub fn bench(a: BenchArgs) -> Result<()> {
     }
     let roof = a.machine.then(measure_machine);
     if let Some(roof) = &roof {
+        let peaks: Vec<String> = roof.peaks.iter().map(|(isa, g)| format!("{g:.1} GFLOP/s ({})", isa.name())).collect();
         outln!(
-            "memory bandwidth: read {:.1} GB/s, copy {:.1} GB/s (512 MiB, all threads); FMA peak {:.1} GFLOP/s ({} kernel, {} threads)",
+            "memory bandwidth: read {:.1} GB/s, copy {:.1} GB/s (512 MiB, all threads); FMA peak {} ({} threads; each CPU row is compared to its own instruction set's peak, the GPU rows to the widest)",
             roof.read_gbs,
             roof.copy_gbs,
-            roof.peak_gflops,
-            roof.fma_kernel,
+            peaks.join(", "),
             roof.threads
         );
         let weights = model.parameter_count() as f64 * 4.0;
         outln!("B = 1 floor: {:.1} MB of weights / {:.1} GB/s = {:.2} ms per motion", weights * 1e-6, roof.read_gbs, weights / roof.read_gbs * 1e-6);
         for (si, source) in sources.iter().enumerate() {
-            let Source::Engine { label, encode: false, .. } = source else { continue };
+            let Source::Engine { label, encode: false, isa, .. } = source else { continue };
+            let peak = roof.peak(*isa);
             for (bi, &b) in a.batches.iter().enumerate() {
                 if let Some(ms) = medians[si][bi] {
                     let gflops = flops as f64 * b as f64 / ms * 1e-6;
                     let floor = if b == 1 { format!(", {:.2}x the bandwidth floor", ms / (weights / roof.read_gbs * 1e-6)) } else { String::new() };
-                    outln!("{label} B = {b}: {gflops:.1} GFLOP/s = {:.0} % of the FMA peak{floor}", 100.0 * gflops / roof.peak_gflops);
+                    outln!("{label} B = {b}: {gflops:.1} GFLOP/s = {:.0} % of the FMA peak{floor}", 100.0 * gflops / peak);
                 }
             }
         }
     }
     if a.profile && a.backends.iter().any(|b| b == "cpu") {
-        profile(&a, &model, roof.as_ref().map(|r| r.peak_gflops))?;
+        profile(&a, &model, roof.as_ref())?;
     }
     Ok(())
 }
 
 /// Per-level time and GFLOP/s of the CPU backend: each layer's best of 5 syntheses, summed by output level.
-fn profile(a: &BenchArgs, model: &Model, peak_gflops: Option<f64>) -> Result<()> {
+fn profile(a: &BenchArgs, model: &Model, roof: Option<&Roofline>) -> Result<()> {
     let meta = &model.meta;
     for isa in cpu_isas(a)? {
+        let peak_gflops = roof.map(|r| r.peak(Some(isa)));
         let cpu = CpuGenerator::with_isa(model.clone(), isa)?;
         for &b in a.batches.iter().filter(|&&b| b <= modi::core::cpu::MAX_CHUNK) {
             let d = meta.latent_dim;
@@ -354,7 +365,11 @@ fn build_sources(a: &BenchArgs, model: &Model) -> Result<Vec<Source>> {
                 Ok(generator) => {
                     let name = generator.backend_name();
                     let label = if encode { format!("{name} encode") } else { name };
-                    sources.push(Source::Engine { label, generator: Box::new(generator), encode });
+                    let isa = match kind {
+                        EngineKind::Cpu(i) => Some(i),
+                        EngineKind::Gpu => None,
+                    };
+                    sources.push(Source::Engine { label, generator: Box::new(generator), encode, isa });
                 }
                 Err(e) => outln!("{:<40} unavailable: {e:#}", if matches!(kind, EngineKind::Gpu) { "gpu" } else { "cpu" }),
             }
@@ -414,9 +429,16 @@ fn torch_bench(a: &BenchArgs, model: &Model, imp: &str) -> Result<Vec<(usize, f6
 struct Roofline {
     read_gbs: f64,
     copy_gbs: f64,
-    peak_gflops: f64,
-    fma_kernel: &'static str,
+    /// FMA peak GFLOP/s of every instruction set this CPU runs, widest first.
+    peaks: Vec<(Isa, f64)>,
     threads: usize,
+}
+
+impl Roofline {
+    /// The peak of `isa`'s FMA kernel; the widest one for `None` (a GPU row).
+    fn peak(&self, isa: Option<Isa>) -> f64 {
+        isa.and_then(|i| self.peaks.iter().find(|p| p.0 == i)).unwrap_or(&self.peaks[0]).1
+    }
 }
 
 fn measure_machine() -> Roofline {
@@ -446,8 +468,14 @@ fn measure_machine() -> Roofline {
         best_copy = best_copy.min(t0.elapsed().as_secs_f64());
     }
     let bytes = (n * 4) as f64;
-    let (kernel, fma): (&'static str, fn(u64) -> f32) = fma_kernel();
-    // Every thread runs blocks of the FMA kernel for ~0.5 s; best of 3 (iterations counted, so a slow build ends).
+    let peaks = Isa::supported().into_iter().map(|isa| (isa, fma_peak(isa, threads))).collect();
+    Roofline { read_gbs: bytes / best_read * 1e-9, copy_gbs: 2.0 * bytes / best_copy * 1e-9, peaks, threads }
+}
+
+/// GFLOP/s of `isa`'s FMA kernel on every thread: blocks of it for ~0.5 s per thread, best of 3 (iterations
+/// counted, so a slow build still ends).
+fn fma_peak(isa: Isa, threads: usize) -> f64 {
+    let fma = fma_kernel(isa);
     let mut best_rate = 0.0f64;
     for _ in 0..3 {
         let t0 = Instant::now();
@@ -468,21 +496,14 @@ fn measure_machine() -> Roofline {
         });
         best_rate = best_rate.max(iters as f64 / t0.elapsed().as_secs_f64());
     }
-    let lanes = match kernel {
-        "avx512" => 16.0,
-        "avx2" => 8.0,
-        _ => 4.0,
+    let lanes = match isa {
+        Isa::Avx512 => 16.0,
+        Isa::Avx2 => 8.0,
+        Isa::Portable => 4.0,
     };
-    Roofline {
-        read_gbs: bytes / best_read * 1e-9,
-        copy_gbs: 2.0 * bytes / best_copy * 1e-9,
-        peak_gflops: best_rate * FMA_CHAINS as f64 * lanes * 2.0 * 1e-9,
-        fma_kernel: kernel,
-        threads,
-    }
+    best_rate * FMA_CHAINS as f64 * lanes * 2.0 * 1e-9
 }
 
-/// Sum of `x` over 16 independent lanes (vectorisable: the compiler may not reorder one f32 sum).
 fn read_sum(x: &[f32]) -> f32 {
     let mut acc = [0.0f32; 16];
     let chunks = x.chunks_exact(16);
@@ -553,23 +574,42 @@ fn fma_avx2(iters: u64) -> f32 {
     fma_intrinsics!(iters, _mm256_set1_ps, _mm256_fmadd_ps, _mm256_add_ps, _mm256_storeu_ps, 8)
 }
 
+/// The portable kernels' arithmetic on x86-64: SSE (the baseline) multiply and add, no FMA instruction.
+#[cfg(target_arch = "x86_64")]
+fn fma_sse(iters: u64) -> f32 {
+    // SAFETY: SSE is part of the x86-64 baseline; the intrinsics only touch registers and `out`.
+    #[allow(unused_unsafe)]
+    unsafe {
+        fma_intrinsics!(iters, _mm_set1_ps, mul_add_sse, _mm_add_ps, _mm_storeu_ps, 4)
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn mul_add_sse(a: std::arch::x86_64::__m128, m: std::arch::x86_64::__m128, c: std::arch::x86_64::__m128) -> std::arch::x86_64::__m128 {
+    use std::arch::x86_64::{_mm_add_ps, _mm_mul_ps};
+    // SAFETY: SSE is part of the x86-64 baseline.
+    unsafe { _mm_add_ps(_mm_mul_ps(a, m), c) }
+}
+
+#[cfg_attr(target_arch = "x86_64", allow(dead_code))]
 fn fma_portable(iters: u64) -> f32 {
     // no FMA instruction guaranteed: a multiply and an add (f32::mul_add would be a libm call)
     fma_body!(4, iters, |a: f32, b: f32, c: f32| a * b + c)
 }
 
-/// The widest FMA kernel this CPU runs, as a safe function pointer.
-fn fma_kernel() -> (&'static str, fn(u64) -> f32) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if Isa::Avx512.is_supported() {
-            // SAFETY: AVX-512F and FMA are present (checked just above).
-            return ("avx512", |n| unsafe { fma_avx512(n) });
-        }
-        if Isa::Avx2.is_supported() {
-            // SAFETY: AVX2 and FMA are present (checked just above).
-            return ("avx2", |n| unsafe { fma_avx2(n) });
-        }
+/// The FMA kernel of `isa` (supported by this CPU), as a safe function pointer.
+fn fma_kernel(isa: Isa) -> fn(u64) -> f32 {
+    match isa {
+        // SAFETY: `Isa::supported()` listed it: AVX-512F and FMA are present.
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx512 => |n| unsafe { fma_avx512(n) },
+        // SAFETY: as above, AVX2 and FMA.
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx2 => |n| unsafe { fma_avx2(n) },
+        #[cfg(target_arch = "x86_64")]
+        _ => fma_sse,
+        #[cfg(not(target_arch = "x86_64"))]
+        _ => fma_portable,
     }
-    ("portable", fma_portable)
 }

@@ -46,13 +46,17 @@ fn bench_reports_machine_kernel_paths_official_baseline_and_roofline() {
     assert!(numbers.iter().filter(|&&x| x > 0.0).count() >= 3, "{roof}");
     assert!(text.lines().any(|l| l.starts_with("B = 1 floor: ")));
     assert!(text.lines().any(|l| l.contains("% of the FMA peak")));
-    // --profile: one block per kernel path and batch, one line per level of the model (5 for the small golden model)
+    // --profile: one block per kernel path and batch, one line per level of the model (5 for the small golden
+    // model), each followed by one line per layer of that level (18 in all)
     for isa in Isa::supported() {
         let head = format!("profile cpu ({}) B = 1: ", isa.name());
         let at = text.lines().position(|l| l.starts_with(&head)).unwrap_or_else(|| panic!("no {head}"));
-        let levels: Vec<&str> = text.lines().skip(at + 1).take_while(|l| l.starts_with("  level ")).collect();
+        let block: Vec<&str> = text.lines().skip(at + 1).take_while(|l| l.starts_with("  ")).collect();
+        let (levels, layers): (Vec<&str>, Vec<&str>) = block.iter().partition(|l| l.starts_with("  level "));
         assert_eq!(levels.len(), 5, "{levels:?}");
         assert!(levels.iter().all(|l| l.contains("GFLOP/s") && l.contains("% of peak")), "{levels:?}");
+        assert_eq!(layers.len(), 18, "{layers:?}");
+        assert!(layers.iter().all(|l| l.contains(" MB ") && l.contains("GB/s of weights")), "{layers:?}");
     }
 }
 

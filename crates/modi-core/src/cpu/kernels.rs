@@ -122,7 +122,7 @@ pub(crate) fn direct_conv_portable(w_tiles: &[f32], offs: &[usize], x: &[f32], o
 /// The x86-64 direct kernels in intrinsics: a register tile of `OB` output channels × `NV` vectors of frames,
 /// accumulated over every (input row, tap) `k` with one broadcast weight per channel; full tiles first, then
 /// one-vector tiles for the remaining columns. Sizes (register budget): AVX-512 8 × 2 zmm = 16 accumulators of
-/// 32 (4 × 2 when O is not a multiple of 8); AVX2 4 × 3 ymm = 12 of 16.
+/// 32 (4 × 2 when O is not a multiple of 8); AVX2 4 × 2 ymm = 8 of 16 (measured faster than 4 × 3 here).
 #[cfg(target_arch = "x86_64")]
 mod x86 {
     use std::arch::x86_64::*;
@@ -204,7 +204,62 @@ mod x86 {
         };
     }
     direct_driver!(direct_avx512, "avx512f,fma", tile_avx512, 16, 2);
-    direct_driver!(direct_avx2, "avx2,fma", tile_avx2, 8, 3);
+    direct_driver!(direct_avx2, "avx2,fma", tile_avx2, 8, 2);
+
+    macro_rules! small_kernel {
+        ($name:ident, $features:literal, $vec:ty, $lanes:expr, $zero:ident, $load:ident, $set1:ident, $fmadd:ident, $store:ident) => {
+            /// The small-batch kernel (see [`super::small_conv`]) with `TV` vectors of output channels per tile and
+            /// `TP` frames: one weight tile (`[K][TV·lanes]`) at a time over every frame group, the accumulators in
+            /// registers.
+            ///
+            /// # Safety
+            /// The CPU has the features and [`super::small_conv`] checked the extents.
+            #[target_feature(enable = $features)]
+            #[allow(clippy::too_many_arguments)]
+            pub(super) unsafe fn $name<const TV: usize>(w: &[f32], offs: &[usize], x: &[f32], o_n: usize, y: &mut [f32], r: usize, frames: &[usize]) {
+                const TP: usize = super::TP;
+                let (k, to) = (offs.len(), TV * $lanes);
+                let (xp, yp) = (x.as_ptr(), y.as_mut_ptr());
+                for ob in 0..o_n / to {
+                    let wt = w[ob * k * to..(ob + 1) * k * to].as_ptr();
+                    for q in frames.chunks_exact(TP) {
+                        // Frame index − 1 (≥ 0: checked), so an offset of 0 never underflows.
+                        let qm: [usize; TP] = std::array::from_fn(|tp| q[tp] - 1);
+                        let mut acc: [[$vec; TV]; TP] = [[$zero(); TV]; TP];
+                        for (kk, &off) in offs.iter().enumerate() {
+                            // SAFETY: `wt` holds k tiles of `to`; `off + q[tp] − 1` was checked against x.
+                            unsafe {
+                                let mut wv: [$vec; TV] = [$zero(); TV];
+                                for (v, wv) in wv.iter_mut().enumerate() {
+                                    *wv = $load(wt.add(kk * to + $lanes * v));
+                                }
+                                let xo = xp.add(off);
+                                for (tp, acc) in acc.iter_mut().enumerate() {
+                                    let xb = $set1(*xo.add(qm[tp]));
+                                    for (a, &wv) in acc.iter_mut().zip(&wv) {
+                                        *a = $fmadd(wv, xb, *a);
+                                    }
+                                }
+                            }
+                        }
+                        let mut lane = [0.0f32; 64];
+                        for (tp, acc) in acc.iter().enumerate() {
+                            for (v, &a) in acc.iter().enumerate() {
+                                // SAFETY: `lane` holds 64 ≥ TV · lanes floats.
+                                unsafe { $store(lane.as_mut_ptr().add($lanes * v), a) };
+                            }
+                            for (oo, &val) in lane[..to].iter().enumerate() {
+                                // SAFETY: `(o_n − 1)·r + q[tp]` was checked against y.
+                                unsafe { *yp.add((ob * to + oo) * r + q[tp]) = val };
+                            }
+                        }
+                    }
+                }
+            }
+        };
+    }
+    small_kernel!(small_avx512, "avx512f,fma", __m512, 16, _mm512_setzero_ps, _mm512_loadu_ps, _mm512_set1_ps, _mm512_fmadd_ps, _mm512_storeu_ps);
+    small_kernel!(small_avx2, "avx2,fma", __m256, 8, _mm256_setzero_ps, _mm256_loadu_ps, _mm256_set1_ps, _mm256_fmadd_ps, _mm256_storeu_ps);
 }
 
 /// Output channels per register tile of the direct kernel of `isa` for `o_n` output rows (0: not available).
@@ -285,20 +340,6 @@ macro_rules! small_conv_body {
     }};
 }
 
-macro_rules! small_conv_fns {
-    ($name:ident, $to:expr, $features:literal) => {
-        #[cfg(target_arch = "x86_64")]
-        #[target_feature(enable = $features)]
-        fn $name(w: &[f32], offs: &[usize], x: &[f32], o_n: usize, y: &mut [f32], r: usize, frames: &[usize]) {
-            small_conv_body!($to, w, offs, x, o_n, y, r, frames, |a: f32, b: f32, c: f32| a.mul_add(b, c))
-        }
-    };
-}
-small_conv_fns!(small_conv_avx512_64, 64, "avx512f,fma");
-small_conv_fns!(small_conv_avx512_32, 32, "avx512f,fma");
-// 16 channels x TP frames = 8 ymm accumulators: fits AVX2's 16 registers with the weights and the broadcast.
-small_conv_fns!(small_conv_avx2_16, 16, "avx2,fma");
-
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn small_conv_portable(to: usize, w: &[f32], offs: &[usize], x: &[f32], o_n: usize, y: &mut [f32], r: usize, frames: &[usize]) {
     match to {
@@ -311,16 +352,22 @@ pub(crate) fn small_conv_portable(to: usize, w: &[f32], offs: &[usize], x: &[f32
 /// Runs the small-batch kernel for tiles of `to` channels, as packed by `pack` for the same `isa`.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn small_conv(isa: Isa, to: usize, w: &[f32], offs: &[usize], x: &[f32], o_n: usize, y: &mut [f32], r: usize, frames: &[usize]) {
+    // Real checks (the x86 kernels index through raw pointers): once per entity, nil next to the kernel.
+    let (max_off, max_q) = (offs.iter().copied().max().unwrap_or(0), frames.iter().copied().max().unwrap_or(0));
+    assert!(to > 0 && o_n.is_multiple_of(to) && w.len() == o_n * offs.len(), "small_conv: weights are not {o_n} x {} tiles of {to}", offs.len());
+    assert!(frames.len().is_multiple_of(TP) && frames.iter().all(|&q| q >= 1 && q < r), "small_conv: frame indices outside rows of {r}");
+    assert!(max_off + max_q <= x.len() && o_n * r <= y.len(), "small_conv: input or output shorter than its rows");
     match (isa, to) {
-        // SAFETY: a CpuGenerator only holds an `isa` whose `is_supported()` was true (checked in `with_isa`).
+        // SAFETY: a CpuGenerator only holds an `isa` whose `is_supported()` was true (checked in `with_isa`); the
+        // extents were checked above.
         #[cfg(target_arch = "x86_64")]
-        (Isa::Avx512, 64) => unsafe { small_conv_avx512_64(w, offs, x, o_n, y, r, frames) },
+        (Isa::Avx512, 64) => unsafe { x86::small_avx512::<4>(w, offs, x, o_n, y, r, frames) },
         // SAFETY: as above.
         #[cfg(target_arch = "x86_64")]
-        (Isa::Avx512, 32) => unsafe { small_conv_avx512_32(w, offs, x, o_n, y, r, frames) },
+        (Isa::Avx512, 32) => unsafe { x86::small_avx512::<2>(w, offs, x, o_n, y, r, frames) },
         // SAFETY: as above.
         #[cfg(target_arch = "x86_64")]
-        (Isa::Avx2, 16) => unsafe { small_conv_avx2_16(w, offs, x, o_n, y, r, frames) },
+        (Isa::Avx2, 16) => unsafe { x86::small_avx2::<2>(w, offs, x, o_n, y, r, frames) },
         _ => small_conv_portable(to, w, offs, x, o_n, y, r, frames),
     }
 }
