@@ -8,7 +8,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use modi::core::cpu::{CpuGenerator, Isa};
+use modi::core::cpu::{CpuGenerator, Isa, WeightPrecision};
 use modi::{BackendChoice, FrameMask, Generator, Latents, Model, Request};
 
 use crate::engine_cmds::load_model;
@@ -43,6 +43,10 @@ pub struct BenchArgs {
     /// Python interpreter for the PyTorch rows.
     #[arg(long, default_value = "python3")]
     pub python: String,
+    /// Also time every `cpu` row with the opt-in f16 weight storage (`WeightPrecision::F16`: batches of up to 4
+    /// stream half the weight bytes; f32 accumulation), as extra `cpu (ISA, f16 weights, …)` rows.
+    #[arg(long)]
+    pub cpu_f16: bool,
     /// Also time the encoder (motion → W+): the model's own, or for the random network (or a model without one) a
     /// random official-size encoder (channels 256/128/64/64/32, predictor 7168 wide, 107 M parameters).
     #[arg(long)]
@@ -310,13 +314,15 @@ fn profile(a: &BenchArgs, model: &Model, roof: Option<&Roofline>) -> Result<()> 
 /// Which engine a `cpu`/`gpu` row runs.
 #[derive(Clone, Copy)]
 enum EngineKind {
-    Cpu(Isa),
+    Cpu(Isa, WeightPrecision),
     Gpu,
 }
 
 fn engine(model: &Model, kind: EngineKind) -> Result<Generator> {
     Ok(match kind {
-        EngineKind::Cpu(isa) => Generator::with_backend(model.meta.clone(), Box::new(CpuGenerator::with_isa(model.clone(), isa)?)),
+        EngineKind::Cpu(isa, precision) => {
+            Generator::with_backend(model.meta.clone(), Box::new(CpuGenerator::with_precision(model.clone(), isa, precision)?))
+        }
         EngineKind::Gpu => Generator::new(model.clone(), BackendChoice::Gpu)?,
     })
 }
@@ -350,7 +356,12 @@ fn build_sources(a: &BenchArgs, model: &Model) -> Result<Vec<Source>> {
     let mut engines = Vec::new();
     for backend in &a.backends {
         match backend.as_str() {
-            "cpu" => engines.extend(cpu_isas.iter().map(|&i| EngineKind::Cpu(i))),
+            "cpu" => {
+                engines.extend(cpu_isas.iter().map(|&i| EngineKind::Cpu(i, WeightPrecision::F32)));
+                if a.cpu_f16 {
+                    engines.extend(cpu_isas.iter().map(|&i| EngineKind::Cpu(i, WeightPrecision::F16)));
+                }
+            }
             "gpu" => engines.push(EngineKind::Gpu),
             "torch-fast" | "torch" | "torch-gathered" => {}
             other => bail!("unknown backend {other:?} (expected cpu, gpu, torch-fast, torch, torch-gathered)"),
@@ -366,7 +377,7 @@ fn build_sources(a: &BenchArgs, model: &Model) -> Result<Vec<Source>> {
                     let name = generator.backend_name();
                     let label = if encode { format!("{name} encode") } else { name };
                     let isa = match kind {
-                        EngineKind::Cpu(i) => Some(i),
+                        EngineKind::Cpu(i, _) => Some(i),
                         EngineKind::Gpu => None,
                     };
                     sources.push(Source::Engine { label, generator: Box::new(generator), encode, isa });

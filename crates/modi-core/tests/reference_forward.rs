@@ -12,7 +12,7 @@
 
 use modi_core::Model;
 use modi_core::builder::{OFFICIAL_CHANNELS, jasper_skeleton, meta_for, random_model};
-use modi_core::cpu::{CpuGenerator, Isa};
+use modi_core::cpu::{CpuGenerator, Isa, WeightPrecision};
 use modi_core::meta::TimePadding;
 use modi_core::reference;
 
@@ -120,4 +120,41 @@ fn replicate_time_padding_changes_the_output_of_the_same_weights() {
     let e = rel_err(&a, &b);
     println!("zeros vs replicate padding, same weights: max difference {e:.3} (relative)");
     assert!(e > 1e-2, "the time padding made no difference ({e})");
+}
+
+/// The opt-in f16 weight storage (`WeightPrecision::F16`) on every kernel path this CPU can run it with, official
+/// size, B = 1 and 3 (the batches whose matrix-vector and small-batch conv weights are read as f16), against the
+/// f64 reference: the error is that of rounding the weights to half precision (2⁻¹¹ relative each), bounded here
+/// at 5e-3 relative, and must stand well above the f32 path's own (so the f16 weights are really the ones read).
+#[test]
+fn f16_weight_storage_stays_within_its_stated_error() {
+    let model = random_model(meta_for(jasper_skeleton(), &OFFICIAL_CHANNELS, 4, 512).unwrap(), 44);
+    let (n, d) = (model.meta.n_latent, model.meta.latent_dim);
+    for batch in [1, 3] {
+        let wplus = modi_core::rng::z_for_seeds(31 + batch as u64, batch, n * d);
+        let want = reference::synthesize(&model, &wplus, batch);
+        let z = modi_core::rng::z_for_seeds(41 + batch as u64, batch, d);
+        let want_w = reference::mapping(&model, &z, batch);
+        for isa in Isa::supported() {
+            if !WeightPrecision::F16.is_supported(isa) {
+                println!("SKIPPED: f16 weights with the {} kernels (this CPU has no F16C)", isa.name());
+                continue;
+            }
+            let exact = CpuGenerator::with_isa(model.clone(), isa).unwrap();
+            let half = CpuGenerator::with_precision(model.clone(), isa, WeightPrecision::F16).unwrap();
+            assert_eq!(half.precision(), WeightPrecision::F16);
+            let worst = |cpu: &CpuGenerator| -> f32 {
+                let got = cpu.synthesize(&wplus, batch).unwrap();
+                got.iter().zip(&want).map(|(g, w)| rel_err(g, w)).fold(0.0, f32::max)
+            };
+            let (e16, e32) = (worst(&half), worst(&exact));
+            let (m16, m32) = (rel_err(&half.mapping(&z, batch).unwrap(), &want_w), rel_err(&exact.mapping(&z, batch).unwrap(), &want_w));
+            println!(
+                "f16 weights, {} kernels, B = {batch}: synthesis max error {e16:.2e} (f32 weights {e32:.2e}), mapping {m16:.2e} (f32 {m32:.2e}); tolerance 5e-3",
+                isa.name()
+            );
+            assert!(e16 <= 5e-3 && m16 <= 5e-3, "f16 error {e16} / {m16} > 5e-3");
+            assert!(e16 > 10.0 * e32.max(1e-7) && m16 > 10.0 * m32.max(1e-7), "the f16 path reads f32 weights ({e16} vs {e32})");
+        }
+    }
 }

@@ -6,9 +6,10 @@ use rayon::prelude::*;
 
 use super::act::{Act, zero_row_pads};
 use super::demod::demod_bias_lrelu;
+use super::f16_weights::axpy_f16;
 use super::gemm::gemm;
-use super::kernels::{DIRECT_MIN_COLUMNS, NB, PackedLayer, direct_conv, frame_indices, small_conv};
-use super::{CpuGenerator, SCRATCH};
+use super::kernels::{NB, PackedLayer, direct_conv, frame_indices, small_conv, use_direct};
+use super::{CpuGenerator, F16_MAX_BATCH, SCRATCH};
 use crate::meta::{LayerKind, TimePadding};
 use crate::model::{LayerWeights, Model};
 
@@ -40,13 +41,16 @@ impl CpuGenerator {
         let (c_n, o_n, j_n, t_n) = (layer.spec.in_channels, layer.spec.out_channels, l0.topology.entities, l0.frames);
         let n = j_n * o_n * t_n;
         let mut pre = vec![0.0f32; batch * n];
-        if batch <= 4 {
+        if batch <= F16_MAX_BATCH {
             // Vector-matrix: streaming K once per sample beats packing it for a GEMM.
             for b in 0..batch {
                 let row = &mut pre[b * n..(b + 1) * n];
                 for c in 0..c_n {
                     let sv = s[b * c_n + c];
-                    row.iter_mut().zip(&self.const_response[c * n..(c + 1) * n]).for_each(|(y, &k)| *y += sv * k);
+                    match &self.half {
+                        Some(h) => axpy_f16(self.isa, row, sv, &h.const_response[c * n..(c + 1) * n]),
+                        None => row.iter_mut().zip(&self.const_response[c * n..(c + 1) * n]).for_each(|(y, &k)| *y += sv * k),
+                    }
                 }
             }
         } else {
@@ -107,10 +111,10 @@ impl CpuGenerator {
                     }
                 }
             }
-            if n_cols.div_ceil(NB) * NB >= DIRECT_MIN_COLUMNS && !pe.w_tiles.is_empty() {
+            if use_direct(pe, n_cols) {
                 direct_conv(self.isa, &pe.w_tiles, &offs, &xs.data, o_n, yj, r, n_cols);
             } else if pe.small_to > 0 {
-                small_conv(self.isa, pe.small_to, &pe.w_small, &offs, &xs.data, o_n, yj, r, &frames);
+                small_conv(self.isa, pe.small_to, pe.small_weights(), &offs, &xs.data, o_n, yj, r, &frames);
             } else {
                 let n_cols = n_cols.div_ceil(NB) * NB;
                 let k = offs.len();

@@ -2,7 +2,7 @@
 //! (many columns) and the small-batch kernel vectorised over output channels, each in AVX-512, AVX2+FMA and portable
 //! form (chosen by [`Isa`]), and the weight packing they read.
 
-use super::Isa;
+use super::{Isa, WeightPrecision};
 use crate::meta::LayerKind;
 use crate::model::LayerWeights;
 
@@ -10,8 +10,16 @@ use crate::model::LayerWeights;
 pub(crate) const NB: usize = 32;
 /// Output channels of one tile of the portable and AVX2 direct kernels (AVX-512: [`direct_tile_rows`]).
 pub(crate) const OB: usize = 4;
-/// Below this many padded columns (B·(T+2)) a conv goes through im2col + GEMM instead of the direct kernel.
+/// Below this many padded columns (B·(T+2)) a conv with small-batch tiles runs the small-batch kernel instead of
+/// the direct one (40, 64, 70 and 100 measured within 5 % of each other at B = 1).
 pub(crate) const DIRECT_MIN_COLUMNS: usize = 64;
+
+/// Whether a conv of `n_cols` padded columns runs the direct kernel (else the small-batch one, else im2col + GEMM).
+/// A layer with no small-batch tiling (the 4 rows of a to-motion conv) takes the direct kernel at any width: its
+/// wasted columns cost less than im2col + GEMM packing (measured: B = 1 2.1 → 1.7 ms at official size).
+pub(crate) fn use_direct(pe: &PackedEntity, n_cols: usize) -> bool {
+    !pe.w_tiles.is_empty() && (pe.small_to == 0 || n_cols >= DIRECT_MIN_COLUMNS)
+}
 
 /// A layer repacked for the CPU kernels.
 pub(crate) struct PackedLayer {
@@ -28,10 +36,12 @@ pub(crate) struct PackedEntity {
     pub(crate) w_tiles: Vec<f32>,
     /// For the small-batch kernel: the rows of `w` tiled as `[rows/TO][K][TO]`, `TO = small_to` (0 = not available).
     pub(crate) w_small: Vec<f32>,
+    /// `w_small` rounded to f16 (bits) with [`WeightPrecision::F16`]; empty otherwise.
+    pub(crate) w_small_f16: Vec<u16>,
     pub(crate) small_to: usize,
 }
 
-pub(crate) fn pack(layer: &LayerWeights, entities: usize, isa: Isa) -> PackedLayer {
+pub(crate) fn pack(layer: &LayerWeights, entities: usize, isa: Isa, precision: WeightPrecision) -> PackedLayer {
     let s = &layer.spec;
     let (u_n, o_n, c_n) = (s.kernel, s.out_channels, s.in_channels);
     let block = u_n * o_n * c_n;
@@ -81,7 +91,11 @@ pub(crate) fn pack(layer: &LayerWeights, entities: usize, isa: Isa) -> PackedLay
                 }
             }
         }
-        per_entity.push(PackedEntity { inputs, w, w_tiles, w_small, small_to });
+        let w_small_f16 = match precision {
+            WeightPrecision::F16 => w_small.iter().map(|&v| half::f16::from_f32(v).to_bits()).collect(),
+            WeightPrecision::F32 => Vec::new(),
+        };
+        per_entity.push(PackedEntity { inputs, w, w_tiles, w_small, w_small_f16, small_to });
     }
     PackedLayer { per_entity }
 }
@@ -207,7 +221,7 @@ mod x86 {
     direct_driver!(direct_avx2, "avx2,fma", tile_avx2, 8, 2);
 
     macro_rules! small_kernel {
-        ($name:ident, $features:literal, $vec:ty, $lanes:expr, $zero:ident, $load:ident, $set1:ident, $fmadd:ident, $store:ident) => {
+        ($name:ident, $features:literal, $vec:ty, $lanes:expr, $wty:ty, $loadw:ident, $zero:ident, $set1:ident, $fmadd:ident, $store:ident) => {
             /// The small-batch kernel (see [`super::small_conv`]) with `TV` vectors of output channels per tile and
             /// `TP` frames: one weight tile (`[K][TV·lanes]`) at a time over every frame group, the accumulators in
             /// registers.
@@ -216,8 +230,15 @@ mod x86 {
             /// The CPU has the features and [`super::small_conv`] checked the extents.
             #[target_feature(enable = $features)]
             #[allow(clippy::too_many_arguments)]
-            pub(super) unsafe fn $name<const TV: usize>(w: &[f32], offs: &[usize], x: &[f32], o_n: usize, y: &mut [f32], r: usize, frames: &[usize]) {
-                const TP: usize = super::TP;
+            pub(super) unsafe fn $name<const TV: usize, const TP: usize>(
+                w: &[$wty],
+                offs: &[usize],
+                x: &[f32],
+                o_n: usize,
+                y: &mut [f32],
+                r: usize,
+                frames: &[usize],
+            ) {
                 let (k, to) = (offs.len(), TV * $lanes);
                 let (xp, yp) = (x.as_ptr(), y.as_mut_ptr());
                 for ob in 0..o_n / to {
@@ -231,7 +252,7 @@ mod x86 {
                             unsafe {
                                 let mut wv: [$vec; TV] = [$zero(); TV];
                                 for (v, wv) in wv.iter_mut().enumerate() {
-                                    *wv = $load(wt.add(kk * to + $lanes * v));
+                                    *wv = $loadw!(wt.add(kk * to + $lanes * v));
                                 }
                                 let xo = xp.add(off);
                                 for (tp, acc) in acc.iter_mut().enumerate() {
@@ -258,8 +279,35 @@ mod x86 {
             }
         };
     }
-    small_kernel!(small_avx512, "avx512f,fma", __m512, 16, _mm512_setzero_ps, _mm512_loadu_ps, _mm512_set1_ps, _mm512_fmadd_ps, _mm512_storeu_ps);
-    small_kernel!(small_avx2, "avx2,fma", __m256, 8, _mm256_setzero_ps, _mm256_loadu_ps, _mm256_set1_ps, _mm256_fmadd_ps, _mm256_storeu_ps);
+    // Weight loaders: f32 as is, f16 (IEEE half, `u16` bits) widened to f32 on load (AVX-512F / F16C).
+    macro_rules! load_f32_512 {
+        ($p:expr) => {
+            _mm512_loadu_ps($p)
+        };
+    }
+    macro_rules! load_f16_512 {
+        ($p:expr) => {
+            _mm512_cvtph_ps(_mm256_loadu_si256($p.cast::<__m256i>()))
+        };
+    }
+    macro_rules! load_f32_256 {
+        ($p:expr) => {
+            _mm256_loadu_ps($p)
+        };
+    }
+    macro_rules! load_f16_256 {
+        ($p:expr) => {
+            _mm256_cvtph_ps(_mm_loadu_si128($p.cast::<__m128i>()))
+        };
+    }
+    #[rustfmt::skip]
+    small_kernel!(small_avx512, "avx512f,fma", __m512, 16, f32, load_f32_512, _mm512_setzero_ps, _mm512_set1_ps, _mm512_fmadd_ps, _mm512_storeu_ps);
+    #[rustfmt::skip]
+    small_kernel!(small_avx2, "avx2,fma", __m256, 8, f32, load_f32_256, _mm256_setzero_ps, _mm256_set1_ps, _mm256_fmadd_ps, _mm256_storeu_ps);
+    #[rustfmt::skip]
+    small_kernel!(small_avx512_f16, "avx512f,fma", __m512, 16, u16, load_f16_512, _mm512_setzero_ps, _mm512_set1_ps, _mm512_fmadd_ps, _mm512_storeu_ps);
+    #[rustfmt::skip]
+    small_kernel!(small_avx2_f16, "avx2,fma,f16c", __m256, 8, u16, load_f16_256, _mm256_setzero_ps, _mm256_set1_ps, _mm256_fmadd_ps, _mm256_storeu_ps);
 }
 
 /// Output channels per register tile of the direct kernel of `isa` for `o_n` output rows (0: not available).
@@ -349,34 +397,74 @@ pub(crate) fn small_conv_portable(to: usize, w: &[f32], offs: &[usize], x: &[f32
     }
 }
 
-/// Runs the small-batch kernel for tiles of `to` channels, as packed by `pack` for the same `isa`.
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn small_conv(isa: Isa, to: usize, w: &[f32], offs: &[usize], x: &[f32], o_n: usize, y: &mut [f32], r: usize, frames: &[usize]) {
-    // Real checks (the x86 kernels index through raw pointers): once per entity, nil next to the kernel.
-    let (max_off, max_q) = (offs.iter().copied().max().unwrap_or(0), frames.iter().copied().max().unwrap_or(0));
-    assert!(to > 0 && o_n.is_multiple_of(to) && w.len() == o_n * offs.len(), "small_conv: weights are not {o_n} x {} tiles of {to}", offs.len());
-    assert!(frames.len().is_multiple_of(TP) && frames.iter().all(|&q| q >= 1 && q < r), "small_conv: frame indices outside rows of {r}");
-    assert!(max_off + max_q <= x.len() && o_n * r <= y.len(), "small_conv: input or output shorter than its rows");
-    match (isa, to) {
-        // SAFETY: a CpuGenerator only holds an `isa` whose `is_supported()` was true (checked in `with_isa`); the
-        // extents were checked above.
-        #[cfg(target_arch = "x86_64")]
-        (Isa::Avx512, 64) => unsafe { x86::small_avx512::<4>(w, offs, x, o_n, y, r, frames) },
-        // SAFETY: as above.
-        #[cfg(target_arch = "x86_64")]
-        (Isa::Avx512, 32) => unsafe { x86::small_avx512::<2>(w, offs, x, o_n, y, r, frames) },
-        // SAFETY: as above.
-        #[cfg(target_arch = "x86_64")]
-        (Isa::Avx2, 16) => unsafe { x86::small_avx2::<2>(w, offs, x, o_n, y, r, frames) },
-        _ => small_conv_portable(to, w, offs, x, o_n, y, r, frames),
+/// The small-batch kernel's weights, `[rows/TO][K][TO]`: f32, or f16 bits (the opt-in [`super::WeightPrecision::F16`]).
+#[derive(Clone, Copy)]
+pub(crate) enum SmallWeights<'a> {
+    F32(&'a [f32]),
+    F16(&'a [u16]),
+}
+
+impl SmallWeights<'_> {
+    fn len(&self) -> usize {
+        match self {
+            SmallWeights::F32(w) => w.len(),
+            SmallWeights::F16(w) => w.len(),
+        }
     }
 }
 
-/// Row indices of every sample frame, padded to a multiple of TP by repeating the last one.
+impl PackedEntity {
+    /// The small-batch kernel's weights in the precision they were packed with.
+    pub(crate) fn small_weights(&self) -> SmallWeights<'_> {
+        if self.w_small_f16.is_empty() { SmallWeights::F32(&self.w_small) } else { SmallWeights::F16(&self.w_small_f16) }
+    }
+}
+
+/// Runs the small-batch kernel for tiles of `to` channels, as packed by `pack` for the same `isa`.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn small_conv(isa: Isa, to: usize, w: SmallWeights, offs: &[usize], x: &[f32], o_n: usize, y: &mut [f32], r: usize, frames: &[usize]) {
+    // Real checks (the x86 kernels index through raw pointers): once per entity, nil next to the kernel.
+    let (max_off, max_q) = (offs.iter().copied().max().unwrap_or(0), frames.iter().copied().max().unwrap_or(0));
+    assert!(to > 0 && o_n.is_multiple_of(to) && w.len() == o_n * offs.len(), "small_conv: weights are not {o_n} x {} tiles of {to}", offs.len());
+    assert!(frames.len().is_multiple_of(FRAME_GROUP) && frames.iter().all(|&q| q >= 1 && q < r), "small_conv: frame indices outside rows of {r}");
+    assert!(max_off + max_q <= x.len() && o_n * r <= y.len(), "small_conv: input or output shorter than its rows");
+    match (isa, to, w) {
+        // SAFETY: a CpuGenerator only holds an `isa` whose `is_supported()` was true (checked in `with_isa`), and
+        // f16 weights only where `WeightPrecision::F16.is_supported(isa)` (F16C with AVX2); the extents were
+        // checked above.
+        #[cfg(target_arch = "x86_64")]
+        (Isa::Avx512, 64, SmallWeights::F32(w)) => unsafe { x86::small_avx512::<4, 4>(w, offs, x, o_n, y, r, frames) },
+        // SAFETY: as above.
+        #[cfg(target_arch = "x86_64")]
+        (Isa::Avx512, 32, SmallWeights::F32(w)) => unsafe { x86::small_avx512::<2, 4>(w, offs, x, o_n, y, r, frames) },
+        // SAFETY: as above.
+        #[cfg(target_arch = "x86_64")]
+        (Isa::Avx2, 16, SmallWeights::F32(w)) => unsafe { x86::small_avx2::<2, 4>(w, offs, x, o_n, y, r, frames) },
+        // SAFETY: as above.
+        #[cfg(target_arch = "x86_64")]
+        (Isa::Avx512, 64, SmallWeights::F16(w)) => unsafe { x86::small_avx512_f16::<4, 4>(w, offs, x, o_n, y, r, frames) },
+        // SAFETY: as above.
+        #[cfg(target_arch = "x86_64")]
+        (Isa::Avx512, 32, SmallWeights::F16(w)) => unsafe { x86::small_avx512_f16::<2, 4>(w, offs, x, o_n, y, r, frames) },
+        // SAFETY: as above.
+        #[cfg(target_arch = "x86_64")]
+        (Isa::Avx2, 16, SmallWeights::F16(w)) => unsafe { x86::small_avx2_f16::<2, 4>(w, offs, x, o_n, y, r, frames) },
+        (_, _, SmallWeights::F32(w)) => small_conv_portable(to, w, offs, x, o_n, y, r, frames),
+        (_, _, SmallWeights::F16(w)) => {
+            let wf: Vec<f32> = w.iter().map(|&h| half::f16::from_bits(h).to_f32()).collect();
+            small_conv_portable(to, &wf, offs, x, o_n, y, r, frames)
+        }
+    }
+}
+
+/// Frame indices are padded to a multiple of this (every small-batch tile's frame count `TP` divides it).
+pub(crate) const FRAME_GROUP: usize = TP;
+
+/// Row indices of every sample frame, padded to a multiple of [`FRAME_GROUP`] by repeating the last one.
 pub(crate) fn frame_indices(batch: usize, t: usize) -> Vec<usize> {
     let mut v: Vec<usize> = (0..batch).flat_map(|b| (0..t).map(move |f| 2 + b * (t + 2) + f)).collect();
     let last = *v.last().expect("at least one frame");
-    while !v.len().is_multiple_of(TP) {
+    while !v.len().is_multiple_of(FRAME_GROUP) {
         v.push(last);
     }
     v

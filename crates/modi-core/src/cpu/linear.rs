@@ -3,45 +3,59 @@
 
 use rayon::prelude::*;
 
-use super::SQRT2;
+use super::f16_weights::dot_f16;
 use super::gemm::dot;
+use super::{Isa, SQRT2};
 
 /// `y (B, out) = lrelu(x (B, in) · wᵀ + bias) · √2` for `w (out, in)`; `activate` false skips the activation.
 pub(crate) fn linear(x: &[f32], w: &[f32], bias: &[f32], batch: usize, inp: usize, out: usize, activate: bool) -> Vec<f32> {
-    let mut y = vec![0.0f32; batch * out];
     if batch <= 4 {
-        // Matrix-vector: GEMM packing of the whole weight would cost more than the product. Output rows are split
-        // over the threads when the weight is large (a 512 x 512 mapping layer is 1 MiB: memory-bound on one core).
-        const ROWS_PER_TASK: usize = 64;
-        let row = |xb: &[f32], o: usize| -> f32 {
-            let t = dot(xb, &w[o * inp..(o + 1) * inp]) + bias[o];
-            if activate { if t < 0.0 { 0.2 * t * SQRT2 } else { t * SQRT2 } } else { t }
-        };
-        for b in 0..batch {
-            let xb = &x[b * inp..(b + 1) * inp];
-            let yb = &mut y[b * out..(b + 1) * out];
-            if out * inp >= 1 << 16 {
-                yb.par_chunks_mut(ROWS_PER_TASK).enumerate().for_each(|(c, ys)| {
-                    for (i, v) in ys.iter_mut().enumerate() {
-                        *v = row(xb, c * ROWS_PER_TASK + i);
-                    }
-                });
-            } else {
-                for (o, v) in yb.iter_mut().enumerate() {
-                    *v = row(xb, o);
-                }
-            }
-        }
-        return y;
+        // Matrix-vector: GEMM packing of the whole weight would cost more than the product.
+        return matvec(x, bias, batch, inp, out, activate, |xb, o| dot(xb, &w[o * inp..(o + 1) * inp]));
     }
+    let mut y = vec![0.0f32; batch * out];
     // SAFETY: x is (batch, inp), w is (out, inp) read transposed, y is (batch, out).
     unsafe {
         matrixmultiply::sgemm(batch, inp, out, 1.0, x.as_ptr(), inp as isize, 1, w.as_ptr(), 1, inp as isize, 0.0, y.as_mut_ptr(), out as isize, 1);
     }
     for row in y.chunks_exact_mut(out) {
         for (v, &b) in row.iter_mut().zip(bias) {
-            let t = *v + b;
-            *v = if activate { if t < 0.0 { 0.2 * t * SQRT2 } else { t * SQRT2 } } else { t };
+            *v = finish(*v + b, activate);
+        }
+    }
+    y
+}
+
+/// [`linear`] for B ≤ 4 with the weight stored as f16 bits (`WeightPrecision::F16`), f32 accumulation.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn linear_f16(x: &[f32], w: &[u16], bias: &[f32], batch: usize, inp: usize, out: usize, activate: bool, isa: Isa) -> Vec<f32> {
+    debug_assert!(batch <= 4, "the f16 weights serve the matrix-vector path only");
+    matvec(x, bias, batch, inp, out, activate, |xb, o| dot_f16(isa, xb, &w[o * inp..(o + 1) * inp]))
+}
+
+fn finish(t: f32, activate: bool) -> f32 {
+    if activate { if t < 0.0 { 0.2 * t * SQRT2 } else { t * SQRT2 } } else { t }
+}
+
+/// `y[b][o] = finish(row_dot(x[b], o) + bias[o])`. Output rows are split over the threads when the weight is large
+/// (a 512 x 512 mapping layer is 1 MiB: memory-bound on one core).
+fn matvec(x: &[f32], bias: &[f32], batch: usize, inp: usize, out: usize, activate: bool, row_dot: impl Fn(&[f32], usize) -> f32 + Sync) -> Vec<f32> {
+    const ROWS_PER_TASK: usize = 64;
+    let mut y = vec![0.0f32; batch * out];
+    let row = |xb: &[f32], o: usize| finish(row_dot(xb, o) + bias[o], activate);
+    for b in 0..batch {
+        let xb = &x[b * inp..(b + 1) * inp];
+        let yb = &mut y[b * out..(b + 1) * out];
+        if out * inp >= 1 << 16 {
+            yb.par_chunks_mut(ROWS_PER_TASK).enumerate().for_each(|(c, ys)| {
+                for (i, v) in ys.iter_mut().enumerate() {
+                    *v = row(xb, c * ROWS_PER_TASK + i);
+                }
+            });
+        } else {
+            for (o, v) in yb.iter_mut().enumerate() {
+                *v = row(xb, o);
+            }
         }
     }
     y

@@ -21,6 +21,7 @@ mod act;
 mod demod;
 pub mod discriminator;
 pub mod encoder;
+mod f16_weights;
 mod gemm;
 mod keep_conv;
 mod kernels;
@@ -36,8 +37,9 @@ use std::cell::RefCell;
 pub use gemm::gemm;
 
 use act::{Act, to_bcjt};
+use f16_weights::HalfWeights;
 use kernels::{PackedLayer, pack};
-use linear::linear;
+use linear::{linear, linear_f16};
 
 use crate::encoder::FrameMask;
 use crate::latent::{
@@ -116,6 +118,40 @@ impl Isa {
     }
 }
 
+/// Storage precision of the weights that batches of up to [`F16_MAX_BATCH`] motions stream from memory.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Default)]
+pub enum WeightPrecision {
+    /// f32, exactly the model file's values (the default).
+    #[default]
+    F32,
+    /// Opt-in: the mapping, style, conv1-constant and small-batch conv weights rounded to IEEE half at load time and
+    /// widened to f32 in registers (f32 accumulation). Halves the bytes a B = 1 forward reads; the parity error
+    /// against f32 is stated in the README (and tested in `reference_forward.rs`). Larger batches read f32.
+    F16,
+}
+
+/// Largest batch (per chunk) that reads the f16 weights of [`WeightPrecision::F16`]; larger ones are compute-bound.
+pub const F16_MAX_BATCH: usize = 4;
+
+impl WeightPrecision {
+    /// Lower-case name: `f32`, `f16`.
+    pub fn name(self) -> &'static str {
+        match self {
+            WeightPrecision::F32 => "f32",
+            WeightPrecision::F16 => "f16",
+        }
+    }
+
+    /// Whether the kernels of `isa` can read weights of this precision on this CPU (f16 with AVX2 needs F16C).
+    pub fn is_supported(self, isa: Isa) -> bool {
+        match (self, isa) {
+            #[cfg(target_arch = "x86_64")]
+            (WeightPrecision::F16, Isa::Avx2) => is_x86_feature_detected!("f16c"),
+            _ => true,
+        }
+    }
+}
+
 /// The CPU generator for one model.
 pub struct CpuGenerator {
     model: Model,
@@ -129,12 +165,14 @@ pub struct CpuGenerator {
     discriminator: Option<discriminator::CpuDiscriminator>,
     /// Instruction set of the hand-written kernels (supported by this CPU).
     isa: Isa,
+    /// f16 copies of the matrix-vector weights with [`WeightPrecision::F16`].
+    half: Option<HalfWeights>,
 }
 
 impl CpuGenerator {
     /// Repacks the model's weights for the CPU kernels of the fastest instruction set this CPU has.
     pub fn new(model: Model) -> Self {
-        Self::build(model, Isa::detect())
+        Self::build(model, Isa::detect(), WeightPrecision::F32)
     }
 
     /// Like [`CpuGenerator::new`] with the kernels of `isa`; an error if this CPU cannot run them.
@@ -146,15 +184,34 @@ impl CpuGenerator {
                 Isa::supported().iter().map(|i| i.name()).collect::<Vec<_>>().join(", ")
             )));
         }
-        Ok(Self::build(model, isa))
+        Ok(Self::build(model, isa, WeightPrecision::F32))
     }
 
-    fn build(model: Model, isa: Isa) -> Self {
-        let packed = model.layers.iter().map(|l| pack(l, model.meta.levels[l.spec.level].topology.entities, isa)).collect();
+    /// Like [`CpuGenerator::with_isa`], storing the small-batch weights in `precision` (see [`WeightPrecision`]).
+    pub fn with_precision(model: Model, isa: Isa, precision: WeightPrecision) -> Result<Self, GenerateError> {
+        let cpu = Self::with_isa(model, isa)?;
+        if !precision.is_supported(isa) {
+            return Err(GenerateError::Unsupported(format!(
+                "this CPU cannot read {} weights with the {} kernels (no F16C)",
+                precision.name(),
+                isa.name()
+            )));
+        }
+        Ok(if precision == WeightPrecision::F32 { cpu } else { Self::build(cpu.model, isa, precision) })
+    }
+
+    fn build(model: Model, isa: Isa, precision: WeightPrecision) -> Self {
+        let packed = model.layers.iter().map(|l| pack(l, model.meta.levels[l.spec.level].topology.entities, isa, precision)).collect();
         let const_response = Self::constant_response(&model);
         let encoder = model.encoder.as_ref().map(|e| encoder::CpuEncoder::new(&model.meta, e));
         let discriminator = model.discriminator.as_ref().map(|d| discriminator::CpuDiscriminator::new(&model.meta, d));
-        Self { model, packed, const_response, encoder, discriminator, isa }
+        let half = (precision == WeightPrecision::F16).then(|| HalfWeights::new(&model, &const_response));
+        Self { model, packed, const_response, encoder, discriminator, isa, half }
+    }
+
+    /// The storage precision of the small-batch weights.
+    pub fn precision(&self) -> WeightPrecision {
+        if self.half.is_some() { WeightPrecision::F16 } else { WeightPrecision::F32 }
     }
 
     /// The instruction set the kernels run with.
@@ -180,8 +237,11 @@ impl CpuGenerator {
             let inv = (1.0 / (ms + 1e-8).sqrt()) as f32;
             row.iter_mut().for_each(|v| *v *= inv);
         }
-        for m in &self.model.mapping {
-            x = linear(&x, &m.weight, &m.bias, batch, d, d, true);
+        for (i, m) in self.model.mapping.iter().enumerate() {
+            x = match &self.half {
+                Some(h) if batch <= F16_MAX_BATCH => linear_f16(&x, &h.mapping[i], &m.bias, batch, d, d, true, self.isa),
+                _ => linear(&x, &m.weight, &m.bias, batch, d, d, true),
+            };
         }
         x
     }
@@ -234,7 +294,7 @@ impl CpuGenerator {
         let mut skip: Option<Act> = None;
         for (index, (layer, packed)) in self.model.layers.iter().zip(&self.packed).enumerate() {
             let started = std::time::Instant::now();
-            let s = self.style(layer, wplus, batch);
+            let s = self.style(index, wplus, batch);
             match layer.spec.kind {
                 LayerKind::Keep if index == 0 => x = self.first_layer(&s, batch),
                 LayerKind::Keep => x = self.keep_conv(layer, packed, &x, &s, true),
@@ -275,7 +335,8 @@ impl CpuGenerator {
 
 impl Backend for CpuGenerator {
     fn name(&self) -> String {
-        format!("cpu ({}, {} threads)", self.isa.name(), rayon::current_num_threads())
+        let f16 = if self.half.is_some() { ", f16 weights" } else { "" };
+        format!("cpu ({}{f16}, {} threads)", self.isa.name(), rayon::current_num_threads())
     }
 
     fn map(&mut self, z: &[f32], batch: usize) -> Result<Vec<f32>, GenerateError> {

@@ -15,8 +15,8 @@ fn layer<'a>(g: &'a CpuGenerator, name: &str) -> Option<(&'a LayerWeights, &'a P
 
 /// Style `(B, C)` of layer `name` for W+ `(B, n_latent, d)`.
 pub fn style(g: &CpuGenerator, name: &str, wplus: &[f32], batch: usize) -> Option<Vec<f32>> {
-    let (l, _) = layer(g, name)?;
-    Some(g.style(l, wplus, batch))
+    let i = g.model.layers.iter().position(|l| l.spec.name == name)?;
+    Some(g.style(i, wplus, batch))
 }
 
 /// Keep or up conv `name` on input `(B, C, J_in, T_in)` with style `(B, C)`: returns (pre-demod, output),

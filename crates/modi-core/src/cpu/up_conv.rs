@@ -8,7 +8,7 @@ use rayon::prelude::*;
 use super::act::Act;
 use super::demod::{demod_bias_lrelu, overlap_add_blur};
 use super::gemm::gemm;
-use super::kernels::{DIRECT_MIN_COLUMNS, PackedEntity, PackedLayer, direct_conv, frame_indices, small_conv};
+use super::kernels::{PackedEntity, PackedLayer, direct_conv, frame_indices, small_conv, use_direct};
 use super::{CpuGenerator, SCRATCH};
 use crate::meta::TimePadding;
 use crate::model::LayerWeights;
@@ -21,9 +21,9 @@ impl CpuGenerator {
         let (c_n, o_n, u_n) = spec;
         let (rc, batch, tc) = (xs.row(), xs.batch, xs.frames);
         let k = pe.inputs.len() * c_n;
-        if pe.small_to > 0 && Act::padded_columns(batch, tc) < DIRECT_MIN_COLUMNS {
+        if !use_direct(pe, Act::padded_columns(batch, tc)) && pe.small_to > 0 {
             let offs: Vec<usize> = pe.inputs.iter().flat_map(|&i| (0..c_n).map(move |c| (i * c_n + c) * rc + 1)).collect();
-            small_conv(self.isa, pe.small_to, &pe.w_small, &offs, &xs.data, u_n * o_n, p, rc, frames);
+            small_conv(self.isa, pe.small_to, pe.small_weights(), &offs, &xs.data, u_n * o_n, p, rc, frames);
         } else if !pe.w_tiles.is_empty() {
             let offs: Vec<usize> = pe.inputs.iter().flat_map(|&i| (0..c_n).map(move |c| (i * c_n + c) * rc + 1)).collect();
             direct_conv(self.isa, &pe.w_tiles, &offs, &xs.data, u_n * o_n, p, rc, Act::padded_columns(batch, tc));
