@@ -243,6 +243,46 @@ pub fn bench(a: BenchArgs) -> Result<()> {
     if a.profile && a.backends.iter().any(|b| b == "cpu") {
         profile(&a, &model, roof.as_ref())?;
     }
+    #[cfg(feature = "gpu")]
+    if a.profile && a.backends.iter().any(|b| b == "gpu") {
+        gpu_profile(&a, &model)?;
+    }
+    Ok(())
+}
+
+/// Dispatch count and per-dispatch GPU times (timestamp queries) of the GPU backend at each batch up to 32.
+#[cfg(feature = "gpu")]
+fn gpu_profile(a: &BenchArgs, model: &Model) -> Result<()> {
+    let mut gpu = match modi::gpu::GpuGenerator::new(model) {
+        Ok(g) => g,
+        Err(e) => {
+            outln!("profile gpu: unavailable: {e}");
+            return Ok(());
+        }
+    };
+    let adapter = format!("{} ({:?})", gpu.adapter_info().name, gpu.adapter_info().backend);
+    for &b in a.batches.iter().filter(|&&b| b <= 32) {
+        let count = gpu.dispatch_count(b)?;
+        let Some(mut best) = gpu.pass_times(b)? else {
+            outln!("profile gpu {adapter} B = {b}: {count} dispatches in one compute pass; the adapter has no timestamp queries");
+            continue;
+        };
+        for _ in 0..4 {
+            for (best, (_, t)) in best.iter_mut().zip(gpu.pass_times(b)?.unwrap_or_default()) {
+                best.1 = best.1.min(t);
+            }
+        }
+        let total: f64 = best.iter().map(|x| x.1).sum();
+        outln!(
+            "profile gpu {adapter} B = {b}: {count} dispatches per forward (one compute pass); GPU time from timestamp queries, each dispatch in a pass of its own, best of 5: {:.2} ms in all",
+            total * 1e3
+        );
+        let mut line = String::new();
+        for (label, t) in &best {
+            line.push_str(&format!(" {label} {:.0}", t * 1e6));
+        }
+        outln!("  per dispatch (µs):{line}");
+    }
     Ok(())
 }
 

@@ -16,9 +16,11 @@ pub(crate) fn open_device() -> Result<(wgpu::Device, wgpu::Queue, wgpu::AdapterI
     )
     .map_err(|e| GpuError::NoAdapter { backends, reason: e.to_string() })?;
     let info = adapter.get_info();
+    // Timestamp queries only where the adapter has them (for `GpuGenerator::pass_times`); nothing else needs them.
+    let optional = adapter.features() & wgpu::Features::TIMESTAMP_QUERY;
     let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
         label: Some("modi-gpu"),
-        required_features: wgpu::Features::empty(),
+        required_features: optional,
         required_limits: wgpu::Limits::default(),
         ..Default::default()
     }))

@@ -1,4 +1,6 @@
-//! Per-dispatch timing of a forward ([`GpuGenerator::profile`]), for `modi bench --profile` and the `profile` example.
+//! Per-dispatch timing of a forward: wall time of each dispatch submitted alone ([`GpuGenerator::profile`], the
+//! `profile` example) and GPU time of each dispatch from timestamp queries ([`GpuGenerator::pass_times`],
+//! `modi bench --profile`).
 
 use modi_core::latent::{Latents, Request};
 
@@ -19,14 +21,7 @@ impl GpuGenerator {
         let req =
             Request { latents: Latents::Z { z: modi_core::rng::z_for_seeds(1, batch, d), mix: None }, batch, truncation: None, sub_motions: false };
         self.forward(&req)?;
-        let plan = &self.plans[&batch];
-        let all: Vec<(&Dispatch, Option<u32>)> = plan
-            .mapping
-            .iter()
-            .map(|x| (x, Some(div_ceil(batch, 4) as u32)))
-            .chain(std::iter::once((&plan.compose, None)))
-            .chain(plan.synth.iter().map(|x| (x, None)))
-            .collect();
+        let all = self.forward_dispatches(batch);
         // MODI_GPU_PROFILE_IN_PASS = n encodes each dispatch n times in one pass (per-dispatch cost without the
         // per-submission cost); times are per dispatch.
         let in_pass: usize = std::env::var("MODI_GPU_PROFILE_IN_PASS").ok().and_then(|v| v.parse().ok()).unwrap_or(1).max(1);
@@ -60,5 +55,94 @@ impl GpuGenerator {
             out.push((disp.label.clone(), times / n, cpu / n));
         }
         Ok(out)
+    }
+}
+
+impl GpuGenerator {
+    /// Dispatches of one forward of `batch` motions (≤ chunk size) in recording order: mapping, W+ composition,
+    /// then the synthesis layers' (labels as in [`GpuGenerator::profile`]).
+    fn forward_dispatches(&self, batch: usize) -> Vec<(&Dispatch, Option<u32>)> {
+        let plan = &self.plans[&batch];
+        plan.mapping
+            .iter()
+            .map(|x| (x, Some(div_ceil(batch, 4) as u32)))
+            .chain(std::iter::once((&plan.compose, None)))
+            .chain(plan.synth.iter().map(|x| (x, None)))
+            .collect()
+    }
+
+    /// GPU time of every dispatch of one forward of `batch` (≤ chunk size) motions, from timestamp queries: the
+    /// forward's dispatches recorded as one compute pass each (with begin and end timestamps) in one submission, so
+    /// no submission overhead is counted. Returns (label, seconds) per dispatch, or `None` when the adapter has no
+    /// timestamp queries (`wgpu::Features::TIMESTAMP_QUERY`).
+    pub fn pass_times(&mut self, batch: usize) -> Result<Option<Vec<(String, f64)>>, GpuError> {
+        self.check_op_batch(batch)?;
+        if !self.device.features().contains(wgpu::Features::TIMESTAMP_QUERY) {
+            return Ok(None);
+        }
+        let d = self.packed.d;
+        let req =
+            Request { latents: Latents::Z { z: modi_core::rng::z_for_seeds(1, batch, d), mix: None }, batch, truncation: None, sub_motions: false };
+        self.forward(&req)?; // builds the plan and fills its buffers with real data
+        let all = self.forward_dispatches(batch);
+        let queries = 2 * all.len() as u32;
+        if queries > wgpu::QUERY_SET_MAX_QUERIES {
+            return Err(GpuError::Unsupported(format!("{} dispatches need more than {} timestamp queries", all.len(), wgpu::QUERY_SET_MAX_QUERIES)));
+        }
+        let bytes = queries as u64 * 8;
+        let (set, resolve, readback) = self.scoped(|g| {
+            let set =
+                g.device.create_query_set(&wgpu::QuerySetDescriptor { label: Some("pass times"), ty: wgpu::QueryType::Timestamp, count: queries });
+            let resolve = g.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("timestamps"),
+                size: bytes,
+                usage: wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC,
+                mapped_at_creation: false,
+            });
+            Ok((set, resolve, g.readback_buffer(2 * queries as usize)?))
+        })?;
+        let mut enc = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("pass times") });
+        for (i, (disp, y)) in all.iter().enumerate() {
+            let timestamp_writes = wgpu::ComputePassTimestampWrites {
+                query_set: &set,
+                beginning_of_pass_write_index: Some(2 * i as u32),
+                end_of_pass_write_index: Some(2 * i as u32 + 1),
+            };
+            let mut pass =
+                enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some(&disp.label), timestamp_writes: Some(timestamp_writes) });
+            if disp.label.starts_with("mapping.") {
+                self.encode_mapping(&mut pass, std::slice::from_ref(*disp), batch);
+            } else {
+                self.record_dispatches(&mut pass, std::slice::from_ref(*disp), *y);
+            }
+        }
+        enc.resolve_query_set(&set, 0..queries, &resolve, 0);
+        enc.copy_buffer_to_buffer(&resolve, 0, &readback, 0, bytes);
+        let words = self.finish_and_read(enc, &readback, 2 * queries as usize)?;
+        // The readback is f32-typed: reassemble each little-endian u64 from its two 32-bit halves.
+        let ticks: Vec<u64> = words.chunks_exact(2).map(|w| w[0].to_bits() as u64 | (w[1].to_bits() as u64) << 32).collect();
+        let period = self.queue.get_timestamp_period() as f64 * 1e-9; // seconds per tick
+        Ok(Some(
+            all.iter()
+                .enumerate()
+                .map(|(i, (disp, _))| (disp.label.clone(), ticks[2 * i + 1].saturating_sub(ticks[2 * i]) as f64 * period))
+                .collect(),
+        ))
+    }
+
+    /// Dispatches one forward of `batch` motions records (mapping, composition and synthesis; one compute pass).
+    pub fn dispatch_count(&mut self, batch: usize) -> Result<usize, GpuError> {
+        self.check_op_batch(batch)?;
+        let d = self.packed.d;
+        if !self.plans.contains_key(&batch) {
+            let req = Request {
+                latents: Latents::Z { z: modi_core::rng::z_for_seeds(1, batch, d), mix: None },
+                batch,
+                truncation: None,
+                sub_motions: false,
+            };
+            self.forward(&req)?;
+        }
+        Ok(self.forward_dispatches(batch).len())
     }
 }

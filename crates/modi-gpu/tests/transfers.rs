@@ -62,3 +62,28 @@ fn every_generate_is_one_submission_and_one_readback() {
     let after = gpu.transfers();
     assert_eq!((after.submissions - before.submissions, after.readbacks - before.readbacks), (1, 1), "op-level style");
 }
+
+/// `pass_times` (timestamp queries, one compute pass per dispatch) covers exactly the forward's dispatches, in
+/// order, with a positive GPU time each, in one submission and one readback; on an adapter without timestamp
+/// queries it says so (`None`) instead of returning numbers.
+#[test]
+fn timestamp_pass_times_cover_every_dispatch_of_a_forward() {
+    let model = random_model(meta_for(jasper_skeleton(), &[16, 16, 8, 8, 8], 4, 64).unwrap(), 6);
+    let Some(mut gpu) = common::generator(&model) else { return };
+    let count = gpu.dispatch_count(2).unwrap();
+    // 8 mapping layers, the W+ composition, all styles at once, then per layer its kernels (18 layers).
+    assert_eq!(count, 41, "dispatches of one forward");
+    let before = gpu.transfers();
+    let Some(times) = gpu.pass_times(2).unwrap() else {
+        println!("SKIPPED: the adapter ({}) has no timestamp queries", gpu.adapter_info().name);
+        return;
+    };
+    let after = gpu.transfers();
+    // pass_times runs one forward (filling the plan's buffers), then its own timed submission.
+    assert_eq!((after.submissions - before.submissions, after.readbacks - before.readbacks), (2, 2));
+    assert_eq!(times.len(), count);
+    assert_eq!(times[0].0, "mapping.0");
+    assert!(times.iter().all(|(_, t)| *t > 0.0 && t.is_finite()), "{times:?}");
+    let total: f64 = times.iter().map(|t| t.1).sum();
+    println!("{count} dispatches, {:.3} ms of GPU time in all", total * 1e3);
+}

@@ -21,9 +21,9 @@ pub(crate) fn demod_bias_lrelu(a: &mut Act, bias: &[f32]) {
                 let at = (j * o_n + o) * r + 2 + b * (t + 2);
                 &data[at..at + t]
             };
-            let sum: f64 = (0..j_n).map(|j| seg(j).iter().map(|&v| v as f64).sum::<f64>()).sum();
+            let sum: f64 = (0..j_n).map(|j| lane_sum(seg(j), |v| v)).sum();
             let mean = sum / count;
-            let ss: f64 = (0..j_n).map(|j| seg(j).iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>()).sum();
+            let ss: f64 = (0..j_n).map(|j| lane_sum(seg(j), |v| (v - mean) * (v - mean))).sum();
             *inv = (1.0 / (ss / (count - 1.0)).sqrt()) as f32;
         });
     }
@@ -38,6 +38,20 @@ pub(crate) fn demod_bias_lrelu(a: &mut Act, bias: &[f32]) {
             }
         }
     });
+}
+
+/// `Σ f(x[i])` in f64 over 8 independent lanes (vectorises; one running sum is latency-bound at a quarter element
+/// per cycle, which made the statistics cost as much as a keep conv's kernel at B = 16).
+fn lane_sum(x: &[f32], f: impl Fn(f64) -> f64) -> f64 {
+    let mut acc = [0.0f64; 8];
+    let chunks = x.chunks_exact(8);
+    let tail: f64 = chunks.remainder().iter().map(|&v| f(v as f64)).sum();
+    for c in chunks {
+        for l in 0..8 {
+            acc[l] += f(c[l] as f64);
+        }
+    }
+    acc.iter().sum::<f64>() + tail
 }
 
 /// The epilogue's first half for one fine entity of an up layer: from the tap products `p` (`U·O` coarse padded
