@@ -51,8 +51,9 @@ pub struct BenchArgs {
     /// random official-size encoder (channels 256/128/64/64/32, predictor 7168 wide, 107 M parameters).
     #[arg(long)]
     pub encode: bool,
-    /// Also measure this machine's memory bandwidth (read and copy of 512 MiB) and the FMA peak of every kernel instruction set this CPU runs (all threads), and print
-    /// the B = 1 floor (weights / read bandwidth) and the fraction of peak of the largest batch.
+    /// Also measure this machine's memory bandwidth (read and copy of 512 MiB) and the FMA peak of every kernel
+    /// instruction set this CPU runs (all threads), before and after the timed rounds, and print the B = 1 floor
+    /// (weights / read bandwidth) and every row's fraction of its instruction set's peak.
     #[arg(long)]
     pub machine: bool,
     /// Also time every layer of the CPU backend (each `--cpu-isa`) at each batch size up to 32 and print
@@ -134,6 +135,9 @@ pub fn bench(a: BenchArgs) -> Result<()> {
     let mut samples = vec![vec![Vec::new(); a.batches.len()]; sources.len()];
     let mut unavailable: Vec<Option<String>> = vec![None; sources.len()];
     let mut sources = sources;
+    // The machine is measured before and after the timed rounds: a shared host can change speed within minutes,
+    // and the two measurements show whether it did.
+    let roof_before = a.machine.then(measure_machine);
     for round in 0..a.rounds {
         eprintln!("round {}/{}", round + 1, a.rounds);
         for (si, source) in sources.iter_mut().enumerate() {
@@ -216,15 +220,18 @@ pub fn bench(a: BenchArgs) -> Result<()> {
             }
         }
     }
-    let roof = a.machine.then(measure_machine);
+    let roof_after = a.machine.then(measure_machine);
+    if let (Some(before), Some(after)) = (&roof_before, &roof_after) {
+        for (when, r) in [("before", before), ("after", after)] {
+            outln!("machine {when} the timed rounds: {}", r.describe());
+        }
+    }
+    // The better of the two measurements of each quantity (so the floor and peak fractions are not flattered).
+    let roof = roof_before.zip(roof_after).map(|(b, a)| b.best_with(&a));
     if let Some(roof) = &roof {
-        let peaks: Vec<String> = roof.peaks.iter().map(|(isa, g)| format!("{g:.1} GFLOP/s ({})", isa.name())).collect();
         outln!(
-            "memory bandwidth: read {:.1} GB/s, copy {:.1} GB/s (512 MiB, all threads); FMA peak {} ({} threads; each CPU row is compared to its own instruction set's peak, the GPU rows to the widest)",
-            roof.read_gbs,
-            roof.copy_gbs,
-            peaks.join(", "),
-            roof.threads
+            "memory bandwidth: {} (the better of the two; each CPU row is compared to its own instruction set's peak, the GPU rows to the widest)",
+            roof.describe()
         );
         let weights = model.parameter_count() as f64 * 4.0;
         outln!("B = 1 floor: {:.1} MB of weights / {:.1} GB/s = {:.2} ms per motion", weights * 1e-6, roof.read_gbs, weights / roof.read_gbs * 1e-6);
@@ -486,6 +493,23 @@ struct Roofline {
 }
 
 impl Roofline {
+    fn describe(&self) -> String {
+        let peaks: Vec<String> = self.peaks.iter().map(|(isa, g)| format!("{g:.1} GFLOP/s ({})", isa.name())).collect();
+        format!(
+            "read {:.1} GB/s, copy {:.1} GB/s (512 MiB, all threads); FMA peak {} ({} threads)",
+            self.read_gbs,
+            self.copy_gbs,
+            peaks.join(", "),
+            self.threads
+        )
+    }
+
+    /// Each quantity's better value of `self` and `other` (same machine, measured twice).
+    fn best_with(&self, other: &Roofline) -> Roofline {
+        let peaks = self.peaks.iter().zip(&other.peaks).map(|(a, b)| (a.0, a.1.max(b.1))).collect();
+        Roofline { read_gbs: self.read_gbs.max(other.read_gbs), copy_gbs: self.copy_gbs.max(other.copy_gbs), peaks, threads: self.threads }
+    }
+
     /// The peak of `isa`'s FMA kernel; the widest one for `None` (a GPU row).
     fn peak(&self, isa: Option<Isa>) -> f64 {
         isa.and_then(|i| self.peaks.iter().find(|p| p.0 == i)).unwrap_or(&self.peaks[0]).1

@@ -137,7 +137,9 @@ fn f16_weight_storage_stays_within_its_stated_error() {
         let want_w = reference::mapping(&model, &z, batch);
         for isa in Isa::supported() {
             if !WeightPrecision::F16.is_supported(isa) {
-                println!("SKIPPED: f16 weights with the {} kernels (this CPU has no F16C)", isa.name());
+                // The portable kernels refuse f16 (and so does AVX2 without F16C): the constructor must say so.
+                let e = CpuGenerator::with_precision(model.clone(), isa, WeightPrecision::F16).err().expect("refused");
+                println!("f16 weights with the {} kernels refused as documented: {e}", isa.name());
                 continue;
             }
             let exact = CpuGenerator::with_isa(model.clone(), isa).unwrap();

@@ -46,6 +46,7 @@ pub(crate) fn dot_f16(isa: Isa, x: &[f32], w: &[u16]) -> f32 {
         // SAFETY: as above (AVX2 with F16C).
         #[cfg(target_arch = "x86_64")]
         Isa::Avx2 => unsafe { x86::dot_avx2(x, w) },
+        // Software widening (the portable kernels refuse f16, so only a direct caller gets here).
         _ => {
             let mut acc = [0.0f32; 16];
             let (cx, cw) = (x.chunks_exact(16), w.chunks_exact(16));

@@ -450,6 +450,8 @@ pub(crate) fn small_conv(isa: Isa, to: usize, w: SmallWeights, offs: &[usize], x
         #[cfg(target_arch = "x86_64")]
         (Isa::Avx2, 16, SmallWeights::F16(w)) => unsafe { x86::small_avx2_f16::<2, 4>(w, offs, x, o_n, y, r, frames) },
         (_, _, SmallWeights::F32(w)) => small_conv_portable(to, w, offs, x, o_n, y, r, frames),
+        // Not reached through the API (`WeightPrecision::F16` is refused for the portable kernels); correct, so
+        // the match is total on every target.
         (_, _, SmallWeights::F16(w)) => {
             let wf: Vec<f32> = w.iter().map(|&h| half::f16::from_bits(h).to_f32()).collect();
             small_conv_portable(to, &wf, offs, x, o_n, y, r, frames)

@@ -142,12 +142,16 @@ impl WeightPrecision {
         }
     }
 
-    /// Whether the kernels of `isa` can read weights of this precision on this CPU (f16 with AVX2 needs F16C).
+    /// Whether the kernels of `isa` can read weights of this precision on this CPU: f16 needs the AVX-512 kernels
+    /// or the AVX2 ones with F16C (the portable kernels would widen every weight in software, slower than reading
+    /// f32: measured 23.7 against 10.6 ms at B = 1, so they refuse it).
     pub fn is_supported(self, isa: Isa) -> bool {
         match (self, isa) {
+            (WeightPrecision::F32, _) => true,
+            (WeightPrecision::F16, Isa::Portable) => false,
             #[cfg(target_arch = "x86_64")]
             (WeightPrecision::F16, Isa::Avx2) => is_x86_feature_detected!("f16c"),
-            _ => true,
+            (WeightPrecision::F16, _) => true,
         }
     }
 }
@@ -192,7 +196,7 @@ impl CpuGenerator {
         let cpu = Self::with_isa(model, isa)?;
         if !precision.is_supported(isa) {
             return Err(GenerateError::Unsupported(format!(
-                "this CPU cannot read {} weights with the {} kernels (no F16C)",
+                "{} weights need the avx512 kernels, or avx2 with F16C; not the {} kernels on this CPU",
                 precision.name(),
                 isa.name()
             )));
