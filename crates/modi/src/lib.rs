@@ -12,6 +12,14 @@
 //! assert_eq!(out.motion.len(), 4 * g.model_meta().motion_shape().iter().product::<usize>());
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
+//!
+//! ## Speed
+//! On a 2-core AMD EPYC (Zen 5, AVX-512; 2 threads) the CPU backend generates an official-size motion (10.2 M
+//! parameters) in 2.1 ms at B = 1 and 855 motions/s at B = 16: 30.8× and 112× the fastest path of the official
+//! code (`--conv3fast` at B = 1, `--conv3` at B = 16) timed in the same `modi bench` run; the README's "Speed"
+//! section has the table, the bandwidth floor and FMA peak it is compared to, and the other machines measured. For
+//! batches of one where the weights' bytes bound the time, `modi_core::cpu::WeightPrecision::F16` (opt-in, 1.3e-3
+//! relative error) halves what is read.
 
 pub mod generator;
 pub mod invert;
