@@ -55,34 +55,39 @@ fn lane_sum(x: &[f32], f: impl Fn(f64) -> f64) -> f64 {
 }
 
 /// The epilogue's first half for one fine entity of an up layer: from the tap products `p` (`U·O` coarse padded
-/// rows, row `u·O + o`) forms `z[2t + u] += p[u][o][b, t]` (length 2T + 1; with [`TimePadding::Replicate`] also
-/// t = −1 and T with the edge frames' taps, which fills z[−1] and z[2T + 1]) and writes the blur
-/// `y[n] = Σ_k K[k] z[n + k − 1]`, K = [1,3,3,1]/4, into the entity's fine rows `yf` (`O` rows).
+/// rows, row `u·O + o`, U = 3) forms the transposed conv's output `z[2t + u] += p[u][o][b, t]` (length 2T + 1; with
+/// [`TimePadding::Replicate`] also t = −1 and T with the edge frames' taps, which fills z[−1] and z[2T + 1]) and
+/// writes the blur `y[n] = Σ_k K[k] z[n + k − 1]`, K = [1,3,3,1]/4, into the entity's fine rows `yf` (`O` rows).
+///
+/// Computed in closed form per output pair, with `P_u[−1]` and `P_u[T]` the padding's values (0, or the edge frame):
+/// `y[2m] = ¼P₁[m−1] + ¾(P₀[m] + P₂[m−1]) + ¾P₁[m] + ¼(P₀[m+1] + P₂[m])` and
+/// `y[2m+1] = ¼(P₀[m] + P₂[m−1]) + ¾P₁[m] + ¾(P₀[m+1] + P₂[m]) + ¼P₁[m+1]` (no scatter, so it vectorises).
 pub(crate) fn overlap_add_blur(p: &[f32], (o_n, u_n): (usize, usize), padding: TimePadding, batch: usize, tc: usize, yf: &mut [f32]) {
+    assert_eq!(u_n, 3, "the up conv's transposed kernel has 3 taps");
     let (rc, tf) = (Act::row_len(batch, tc), 2 * tc);
     let rf = Act::row_len(batch, tf);
-    let zlen = 2 * tc + 1;
-    let mut z = vec![0.0f32; zlen + 3];
+    // P_u[−1 ..= T] at index 0 ..= T + 1.
+    let mut pad = [vec![0.0f32; tc + 2], vec![0.0f32; tc + 2], vec![0.0f32; tc + 2]];
     for o in 0..o_n {
         for b in 0..batch {
-            z.fill(0.0);
-            for u in 0..u_n {
+            for (u, pu) in pad.iter_mut().enumerate() {
                 let at = (u * o_n + o) * rc + 2 + b * (tc + 2);
-                for (tt, &v) in p[at..at + tc].iter().enumerate() {
-                    z[1 + 2 * tt + u] += v;
-                }
-                if padding == TimePadding::Replicate {
-                    // t = −1 lands on z[u − 2] (only u ≥ 1 is read), t = T on z[2T + u].
-                    if u >= 1 {
-                        z[u - 1] += p[at];
-                    }
-                    z[1 + 2 * tc + u] += p[at + tc - 1];
-                }
+                pu[1..=tc].copy_from_slice(&p[at..at + tc]);
+                let (lo, hi) = match padding {
+                    TimePadding::Zeros => (0.0, 0.0),
+                    TimePadding::Replicate => (p[at], p[at + tc - 1]),
+                };
+                pu[0] = lo;
+                pu[tc + 1] = hi;
             }
+            let [p0, p1, p2] = &pad;
             let at = o * rf + 2 + b * (tf + 2);
-            // z is shifted by one (z[0] is the zero before the sequence).
-            for (nn, d) in yf[at..at + tf].iter_mut().enumerate() {
-                *d = 0.25 * z[nn] + 0.75 * z[nn + 1] + 0.75 * z[nn + 2] + 0.25 * z[nn + 3];
+            for (m, pair) in yf[at..at + tf].chunks_exact_mut(2).enumerate() {
+                // P_u[m + d] is pu[m + 1 + d].
+                let a = p0[m + 1] + p2[m]; // z[2m + 1]
+                let c = p0[m + 2] + p2[m + 1]; // z[2m + 3]
+                pair[0] = 0.25 * p1[m] + 0.75 * a + 0.75 * p1[m + 1] + 0.25 * c;
+                pair[1] = 0.25 * a + 0.75 * p1[m + 1] + 0.75 * c + 0.25 * p1[m + 2];
             }
         }
     }
