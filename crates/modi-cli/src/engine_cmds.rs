@@ -15,6 +15,9 @@ pub enum BackendArg {
     Auto,
     Gpu,
     Cpu,
+    /// CPU with f16 weights (opt-in: batches of up to 4 read half the weight bytes, about 25 % faster at B = 1
+    /// where those bound the time; 1.3e-3 relative error; needs AVX-512, or AVX2 with F16C).
+    CpuF16,
 }
 
 impl From<BackendArg> for BackendChoice {
@@ -23,6 +26,7 @@ impl From<BackendArg> for BackendChoice {
             BackendArg::Auto => BackendChoice::Auto,
             BackendArg::Gpu => BackendChoice::Gpu,
             BackendArg::Cpu => BackendChoice::Cpu,
+            BackendArg::CpuF16 => BackendChoice::CpuF16,
         }
     }
 }

@@ -104,6 +104,29 @@ fn generate_from_seeds_equals_pytorch_and_writes_latents() {
     assert!(e < 1e-4, "mixing error {e}");
 }
 
+/// `--backend cpu-f16` (the opt-in f16 weight storage) against PyTorch's float64 goldens: within its stated error
+/// (5e-3 of the output's scale) and measurably not the f32 path; refused with a clear error where the CPU's kernels
+/// cannot read f16.
+#[test]
+fn generate_with_f16_weights_stays_within_its_stated_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("m.npy");
+    let m = repo().join("tests/golden/model_small.safetensors");
+    let (ok, code, _, err) =
+        modi(&["generate", "--model", m.to_str().unwrap(), "--seed", "7", "--count", "3", "--backend", "cpu-f16", "--out", out.to_str().unwrap()]);
+    if !modi::core::cpu::WeightPrecision::F16.is_supported(modi::core::cpu::Isa::detect()) {
+        assert_eq!(code, 2, "{err}");
+        assert!(err.contains("f16 weights need") && !out.exists(), "{err}");
+        println!("SKIPPED: this CPU's kernels cannot read f16 (refused as documented: {err})");
+        return;
+    }
+    assert!(ok, "{err}");
+    assert!(err.contains("f16 weights"), "{err}");
+    let e = max_scaled_err(&modi::npy::read(&out).unwrap().data, &golden_tensor("forward_small.safetensors", "output"));
+    println!("generate --backend cpu-f16 vs PyTorch: scaled max abs error {e:.2e} (tolerance 5e-3)");
+    assert!(e < 5e-3 && e > 1e-5, "f16 error {e}");
+}
+
 #[test]
 fn bad_inputs_fail_cleanly_without_output() {
     let dir = tempfile::tempdir().unwrap();

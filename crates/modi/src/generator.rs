@@ -1,7 +1,7 @@
 //! [`Generator`]: one model on one backend (CPU, or a wgpu GPU), with the conveniences every front end needs
 //! (seeds → z, a reproducible mean latent for truncation, batched requests).
 
-use modi_core::cpu::CpuGenerator;
+use modi_core::cpu::{CpuGenerator, Isa, WeightPrecision};
 use modi_core::latent::{Backend, GenerateError, Latents, Request, Synthesis, Truncation};
 use modi_core::{FrameMask, Model, ModelMeta};
 
@@ -19,6 +19,10 @@ pub enum BackendChoice {
     Auto,
     Cpu,
     Gpu,
+    /// The CPU backend with the opt-in f16 weight storage ([`modi_core::cpu::WeightPrecision::F16`]: batches of up
+    /// to 4 read half the weight bytes, 1.3e-3 relative error at official size); an error where this CPU's
+    /// kernels cannot read f16 (they need AVX-512, or AVX2 with F16C).
+    CpuF16,
 }
 
 /// Errors of opening or running a generator.
@@ -45,6 +49,7 @@ impl Generator {
         let meta = model.meta.clone();
         let (backend, fallback_reason): (Box<dyn Backend + Send>, Option<String>) = match choice {
             BackendChoice::Cpu => (Box::new(CpuGenerator::new(model)), None),
+            BackendChoice::CpuF16 => (Box::new(CpuGenerator::with_precision(model, Isa::detect(), WeightPrecision::F16)?), None),
             BackendChoice::Gpu => (open_gpu(&model).map_err(GeneratorError::GpuUnavailable)?, None),
             BackendChoice::Auto => match open_hardware_gpu(&model) {
                 Ok(b) => (b, None),
