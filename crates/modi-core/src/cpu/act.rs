@@ -7,6 +7,7 @@ use super::kernels::NB;
 /// of padding on both sides of every sample (so temporal shifts are plain offsets), plus guards:
 /// row index `1 + p` is padded position `p = b·(T+2) + f` (f = 0 and T+1 are pads); frame t of sample b is at
 /// `2 + b·(T+2) + t`. Rows are `round_up(B·(T+2), NB) + 2` long; pads and tails are always zero on input.
+#[derive(Clone)]
 pub(crate) struct Act {
     pub(crate) data: Vec<f32>,
     pub(crate) channels: usize,

@@ -68,12 +68,12 @@ impl CpuGenerator {
         y
     }
 
-    /// Scales the input channels by the style: `xs[j][c][b, ·] = s[b, c] · x[j][c][b, ·]`; the pad before and after
-    /// each motion stays zero, or holds a copy of the edge frame for [`TimePadding::Replicate`] (what a keep conv's
-    /// outer taps then read).
-    pub(crate) fn modulate(x: &Act, s: &[f32], padding: TimePadding) -> Act {
-        let (c_n, t, batch, r) = (x.channels, x.frames, x.batch, x.row());
-        let mut xs = Act { data: x.data.clone(), ..*x };
+    /// Scales the input channels by the style in place: `x[j][c][b, ·] *= s[b, c]`; the pad before and after each
+    /// motion stays zero, or holds a copy of the edge frame for [`TimePadding::Replicate`] (what a keep conv's outer
+    /// taps then read). In place: the forward hands over activations it no longer needs (a copy of a B = 32 level-4
+    /// activation, 6 MB of fresh pages, cost as much as its scaling).
+    pub(crate) fn modulate(mut xs: Act, s: &[f32], padding: TimePadding) -> Act {
+        let (c_n, t, batch, r) = (xs.channels, xs.frames, xs.batch, xs.row());
         xs.data.par_chunks_mut(r).enumerate().for_each(|(jc, row)| {
             let c = jc % c_n;
             for b in 0..batch {
@@ -91,10 +91,11 @@ impl CpuGenerator {
 
     /// Keep conv (U = 3, or U = 1 for to-motion), the model's time padding: pre-demod output, then demod + bias +
     /// lrelu when `finish`. Large column counts run the direct tiled kernel, small ones im2col + GEMM.
-    pub(crate) fn keep_conv(&self, layer: &LayerWeights, packed: &PackedLayer, x: &Act, s: &[f32], finish: bool) -> Act {
+    pub(crate) fn keep_conv(&self, layer: &LayerWeights, packed: &PackedLayer, x: Act, s: &[f32], finish: bool) -> Act {
         let spec = &layer.spec;
         let (c_n, o_n, u_n) = (spec.in_channels, spec.out_channels, spec.kernel);
         let xs = Self::modulate(x, s, self.model.meta.time_padding());
+        let x = &xs; // shapes
         let r = x.row();
         let n_cols = Act::padded_columns(x.batch, x.frames);
         let half = u_n / 2;

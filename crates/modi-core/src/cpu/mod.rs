@@ -301,8 +301,8 @@ impl CpuGenerator {
             let s = self.style(index, wplus, batch);
             match layer.spec.kind {
                 LayerKind::Keep if index == 0 => x = self.first_layer(&s, batch),
-                LayerKind::Keep => x = self.keep_conv(layer, packed, &x, &s, true),
-                LayerKind::Up => x = self.up_conv(layer, packed, &x, &s, true),
+                LayerKind::Keep => x = self.keep_conv(layer, packed, x, &s, true),
+                LayerKind::Up => x = self.up_conv(layer, packed, x, &s, true),
                 LayerKind::ToMotion => {
                     let out = self.to_motion(layer, packed, &x, &s, skip.as_ref());
                     levels_out.push(to_bcjt(&out));

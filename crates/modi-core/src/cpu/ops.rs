@@ -28,8 +28,8 @@ pub fn conv(g: &CpuGenerator, name: &str, input: &[f32], style: &[f32], batch: u
     let lv = &meta.levels[in_level];
     let x = from_bcjt(input, batch, l.spec.in_channels, lv.topology.entities, lv.frames);
     let run = |finish| match l.spec.kind {
-        LayerKind::Up => g.up_conv(l, p, &x, style, finish),
-        _ => g.keep_conv(l, p, &x, style, finish),
+        LayerKind::Up => g.up_conv(l, p, x.clone(), style, finish),
+        _ => g.keep_conv(l, p, x.clone(), style, finish),
     };
     Some((to_bcjt(&run(false)), to_bcjt(&run(true))))
 }

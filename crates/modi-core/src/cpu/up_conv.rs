@@ -40,7 +40,7 @@ impl CpuGenerator {
 
     /// Up conv into the finer level: per fine entity the tap products ([`Self::entity_taps`]) and, while they are in
     /// cache, the overlap-add + blur of the epilogue ([`overlap_add_blur`]); then demod + bias + lrelu when `finish`.
-    pub(crate) fn up_conv(&self, layer: &LayerWeights, packed: &PackedLayer, x: &Act, s: &[f32], finish: bool) -> Act {
+    pub(crate) fn up_conv(&self, layer: &LayerWeights, packed: &PackedLayer, x: Act, s: &[f32], finish: bool) -> Act {
         let spec = &layer.spec;
         let fine = &self.model.meta.levels[spec.level];
         let (c_n, o_n, u_n, tc, batch) = (spec.in_channels, spec.out_channels, spec.kernel, x.frames, x.batch);
@@ -48,7 +48,7 @@ impl CpuGenerator {
         debug_assert_eq!(tf, 2 * tc);
         let padding = self.model.meta.time_padding();
         let xs = Self::modulate(x, s, TimePadding::Zeros); // the taps are pointwise in time: pads unused
-        let rc = x.row();
+        let rc = xs.row();
         let mut y = Act::zeros(o_n, jf, tf, batch);
         let rf = y.row();
         let frames = frame_indices(batch, tc);
@@ -80,8 +80,8 @@ impl CpuGenerator {
         let spec = &layer.spec;
         let jf = self.model.meta.levels[spec.level].topology.entities;
         let (c_n, o_n, u_n, tc, batch) = (spec.in_channels, spec.out_channels, spec.kernel, x.frames, x.batch);
-        let xs = Self::modulate(x, s, TimePadding::Zeros);
-        let rc = x.row();
+        let xs = Self::modulate(x.clone(), s, TimePadding::Zeros);
+        let rc = xs.row();
         let frames = frame_indices(batch, tc);
         let mut out = vec![0.0f32; batch * u_n * o_n * jf * tc];
         for f in 0..jf {
