@@ -15,11 +15,11 @@
 //!
 //! ## Speed
 //! On a 2-core AMD EPYC (Zen 5, AVX-512; 2 threads) the CPU backend generates an official-size motion (10.2 M
-//! parameters) in 2.1 ms at B = 1 and 855 motions/s at B = 16: 30.8× and 112× the fastest path of the official
-//! code (`--conv3fast` at B = 1, `--conv3` at B = 16) timed in the same `modi bench` run; the README's "Speed"
-//! section has the table, the bandwidth floor and FMA peak it is compared to, and the other machines measured. For
-//! batches of one where the weights' bytes bound the time, `modi_core::cpu::WeightPrecision::F16` (opt-in, 1.3e-3
-//! relative error) halves what is read.
+//! parameters) in 2.1 ms at B = 1, 823 motions/s at B = 16 and 967 at B = 256: 31.8× and 101× the fastest path
+//! of the official code (`--conv3fast` at B = 1, `--conv3` at B = 16) timed in the same `modi bench` run; the
+//! README's "Speed" section has the table, the bandwidth floor and FMA peak it is compared to, and the other
+//! machines measured. For batches of one where the weights' bytes bound the time, [`BackendChoice::CpuF16`]
+//! (opt-in f16 weights, 1.3e-3 relative error) halves what is read: 1.65 ms at B = 1 in the same run.
 
 pub mod generator;
 pub mod invert;
