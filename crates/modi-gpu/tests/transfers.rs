@@ -65,7 +65,7 @@ fn every_generate_is_one_submission_and_one_readback() {
 
 /// `pass_times` (timestamp queries, one compute pass per dispatch) covers exactly the forward's dispatches, in
 /// order, with a positive GPU time each, in one submission and one readback; on an adapter without timestamp
-/// queries it says so (`None`) instead of returning numbers.
+/// queries it says so (`None`) instead of returning numbers (a failure under CI, whose lavapipe has them).
 #[test]
 fn timestamp_pass_times_cover_every_dispatch_of_a_forward() {
     let model = random_model(meta_for(jasper_skeleton(), &[16, 16, 8, 8, 8], 4, 64).unwrap(), 6);
@@ -75,6 +75,8 @@ fn timestamp_pass_times_cover_every_dispatch_of_a_forward() {
     assert_eq!(count, 41, "dispatches of one forward");
     let before = gpu.transfers();
     let Some(times) = gpu.pass_times(2).unwrap() else {
+        // lavapipe (what CI runs on) has timestamp queries: under CI their absence is a failure, not a skip.
+        assert!(std::env::var_os("CI").is_none(), "CI is set but the adapter ({}) offers no timestamp queries", gpu.adapter_info().name);
         println!("SKIPPED: the adapter ({}) has no timestamp queries", gpu.adapter_info().name);
         return;
     };

@@ -7,6 +7,20 @@
 use super::Isa;
 use crate::model::Model;
 
+/// 16 f16 values at `$p` (`*const u16`) widened to one `__m512` (AVX-512F); for the x86 kernels here and in `kernels`.
+macro_rules! load_f16_512 {
+    ($p:expr) => {
+        std::arch::x86_64::_mm512_cvtph_ps(std::arch::x86_64::_mm256_loadu_si256($p.cast::<std::arch::x86_64::__m256i>()))
+    };
+}
+
+/// 8 f16 values at `$p` (`*const u16`) widened to one `__m256` (F16C).
+macro_rules! load_f16_256 {
+    ($p:expr) => {
+        std::arch::x86_64::_mm256_cvtph_ps(std::arch::x86_64::_mm_loadu_si128($p.cast::<std::arch::x86_64::__m128i>()))
+    };
+}
+
 /// IEEE half bits of every value (round to nearest even).
 pub(crate) fn to_f16(v: &[f32]) -> Vec<u16> {
     v.iter().map(|&x| half::f16::from_f32(x).to_bits()).collect()
@@ -124,16 +138,6 @@ mod x86 {
                 }
                 y[i..].iter_mut().zip(&w[i..]).for_each(|(v, &h)| *v += a * widen(h));
             }
-        };
-    }
-    macro_rules! load_f16_512 {
-        ($p:expr) => {
-            _mm512_cvtph_ps(_mm256_loadu_si256($p.cast::<__m256i>()))
-        };
-    }
-    macro_rules! load_f16_256 {
-        ($p:expr) => {
-            _mm256_cvtph_ps(_mm_loadu_si128($p.cast::<__m128i>()))
         };
     }
     #[rustfmt::skip]

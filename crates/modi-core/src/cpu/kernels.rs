@@ -2,6 +2,7 @@
 //! (many columns) and the small-batch kernel vectorised over output channels, each in AVX-512, AVX2+FMA and portable
 //! form (chosen by [`Isa`]), and the weight packing they read.
 
+use super::f16_weights::to_f16;
 use super::{Isa, WeightPrecision};
 use crate::meta::LayerKind;
 use crate::model::LayerWeights;
@@ -36,7 +37,7 @@ pub(crate) struct PackedEntity {
     pub(crate) w_tiles: Vec<f32>,
     /// For the small-batch kernel: the rows of `w` tiled as `[rows/TO][K][TO]`, `TO = small_to` (0 = not available).
     pub(crate) w_small: Vec<f32>,
-    /// `w_small` rounded to f16 (bits) with [`WeightPrecision::F16`]; empty otherwise.
+    /// With [`WeightPrecision::F16`] the small-batch tiles rounded to f16 (bits), and `w_small` is empty; else empty.
     pub(crate) w_small_f16: Vec<u16>,
     pub(crate) small_to: usize,
 }
@@ -91,9 +92,10 @@ pub(crate) fn pack(layer: &LayerWeights, entities: usize, isa: Isa, precision: W
                 }
             }
         }
-        let w_small_f16 = match precision {
-            WeightPrecision::F16 => w_small.iter().map(|&v| half::f16::from_f32(v).to_bits()).collect(),
-            WeightPrecision::F32 => Vec::new(),
+        // One copy in the precision the kernel reads (the f32 tiles are not kept beside the f16 ones).
+        let (w_small, w_small_f16) = match precision {
+            WeightPrecision::F16 => (Vec::new(), to_f16(&w_small)),
+            WeightPrecision::F32 => (w_small, Vec::new()),
         };
         per_entity.push(PackedEntity { inputs, w, w_tiles, w_small, w_small_f16, small_to });
     }
@@ -279,25 +281,16 @@ mod x86 {
             }
         };
     }
-    // Weight loaders: f32 as is, f16 (IEEE half, `u16` bits) widened to f32 on load (AVX-512F / F16C).
+    // Weight loaders: f32 as is; f16 (IEEE half, `u16` bits) widened on load by `f16_weights`' `load_f16_512` /
+    // `load_f16_256` (AVX-512F / F16C).
     macro_rules! load_f32_512 {
         ($p:expr) => {
             _mm512_loadu_ps($p)
         };
     }
-    macro_rules! load_f16_512 {
-        ($p:expr) => {
-            _mm512_cvtph_ps(_mm256_loadu_si256($p.cast::<__m256i>()))
-        };
-    }
     macro_rules! load_f32_256 {
         ($p:expr) => {
             _mm256_loadu_ps($p)
-        };
-    }
-    macro_rules! load_f16_256 {
-        ($p:expr) => {
-            _mm256_cvtph_ps(_mm_loadu_si128($p.cast::<__m128i>()))
         };
     }
     #[rustfmt::skip]
@@ -426,7 +419,7 @@ pub(crate) fn small_conv(isa: Isa, to: usize, w: SmallWeights, offs: &[usize], x
     // Real checks (the x86 kernels index through raw pointers): once per entity, nil next to the kernel.
     let (max_off, max_q) = (offs.iter().copied().max().unwrap_or(0), frames.iter().copied().max().unwrap_or(0));
     assert!(to > 0 && o_n.is_multiple_of(to) && w.len() == o_n * offs.len(), "small_conv: weights are not {o_n} x {} tiles of {to}", offs.len());
-    assert!(frames.len().is_multiple_of(FRAME_GROUP) && frames.iter().all(|&q| q >= 1 && q < r), "small_conv: frame indices outside rows of {r}");
+    assert!(frames.len().is_multiple_of(TP) && frames.iter().all(|&q| q >= 1 && q < r), "small_conv: frame indices outside rows of {r}");
     assert!(max_off + max_q <= x.len() && o_n * r <= y.len(), "small_conv: input or output shorter than its rows");
     match (isa, to, w) {
         // SAFETY: a CpuGenerator only holds an `isa` whose `is_supported()` was true (checked in `with_isa`), and
@@ -459,14 +452,11 @@ pub(crate) fn small_conv(isa: Isa, to: usize, w: SmallWeights, offs: &[usize], x
     }
 }
 
-/// Frame indices are padded to a multiple of this (every small-batch tile's frame count `TP` divides it).
-pub(crate) const FRAME_GROUP: usize = TP;
-
-/// Row indices of every sample frame, padded to a multiple of [`FRAME_GROUP`] by repeating the last one.
+/// Row indices of every sample frame, padded to a multiple of TP by repeating the last one.
 pub(crate) fn frame_indices(batch: usize, t: usize) -> Vec<usize> {
     let mut v: Vec<usize> = (0..batch).flat_map(|b| (0..t).map(move |f| 2 + b * (t + 2) + f)).collect();
     let last = *v.last().expect("at least one frame");
-    while !v.len().is_multiple_of(FRAME_GROUP) {
+    while !v.len().is_multiple_of(TP) {
         v.push(last);
     }
     v

@@ -9,7 +9,7 @@ use super::{Isa, SQRT2};
 
 /// `y (B, out) = lrelu(x (B, in) · wᵀ + bias) · √2` for `w (out, in)`; `activate` false skips the activation.
 pub(crate) fn linear(x: &[f32], w: &[f32], bias: &[f32], batch: usize, inp: usize, out: usize, activate: bool) -> Vec<f32> {
-    if batch <= 4 {
+    if batch <= super::F16_MAX_BATCH {
         // Matrix-vector: GEMM packing of the whole weight would cost more than the product.
         return matvec(x, bias, batch, inp, out, activate, |xb, o| dot(xb, &w[o * inp..(o + 1) * inp]));
     }
@@ -29,7 +29,7 @@ pub(crate) fn linear(x: &[f32], w: &[f32], bias: &[f32], batch: usize, inp: usiz
 /// [`linear`] for B ≤ 4 with the weight stored as f16 bits (`WeightPrecision::F16`), f32 accumulation.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn linear_f16(x: &[f32], w: &[u16], bias: &[f32], batch: usize, inp: usize, out: usize, activate: bool, isa: Isa) -> Vec<f32> {
-    debug_assert!(batch <= 4, "the f16 weights serve the matrix-vector path only");
+    debug_assert!(batch <= super::F16_MAX_BATCH, "the f16 weights serve the matrix-vector path only");
     matvec(x, bias, batch, inp, out, activate, |xb, o| dot_f16(isa, xb, &w[o * inp..(o + 1) * inp]))
 }
 

@@ -21,7 +21,8 @@ mod act;
 mod demod;
 pub mod discriminator;
 pub mod encoder;
-mod f16_weights;
+#[macro_use]
+mod f16_weights; // first: its `load_f16_*` macros serve `kernels` too
 mod gemm;
 mod keep_conv;
 mod kernels;
@@ -181,6 +182,11 @@ impl CpuGenerator {
 
     /// Like [`CpuGenerator::new`] with the kernels of `isa`; an error if this CPU cannot run them.
     pub fn with_isa(model: Model, isa: Isa) -> Result<Self, GenerateError> {
+        Self::with_precision(model, isa, WeightPrecision::F32)
+    }
+
+    /// Like [`CpuGenerator::with_isa`], storing the small-batch weights in `precision` (see [`WeightPrecision`]).
+    pub fn with_precision(model: Model, isa: Isa, precision: WeightPrecision) -> Result<Self, GenerateError> {
         if !isa.is_supported() {
             return Err(GenerateError::Unsupported(format!(
                 "this CPU cannot run the {} kernels (it supports: {})",
@@ -188,12 +194,6 @@ impl CpuGenerator {
                 Isa::supported().iter().map(|i| i.name()).collect::<Vec<_>>().join(", ")
             )));
         }
-        Ok(Self::build(model, isa, WeightPrecision::F32))
-    }
-
-    /// Like [`CpuGenerator::with_isa`], storing the small-batch weights in `precision` (see [`WeightPrecision`]).
-    pub fn with_precision(model: Model, isa: Isa, precision: WeightPrecision) -> Result<Self, GenerateError> {
-        let cpu = Self::with_isa(model, isa)?;
         if !precision.is_supported(isa) {
             return Err(GenerateError::Unsupported(format!(
                 "{} weights need the avx512 kernels, or avx2 with F16C; not the {} kernels on this CPU",
@@ -201,7 +201,7 @@ impl CpuGenerator {
                 isa.name()
             )));
         }
-        Ok(if precision == WeightPrecision::F32 { cpu } else { Self::build(cpu.model, isa, precision) })
+        Ok(Self::build(model, isa, precision))
     }
 
     fn build(model: Model, isa: Isa, precision: WeightPrecision) -> Self {
