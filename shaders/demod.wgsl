@@ -27,7 +27,7 @@ struct Params {
 
 const SQRT2: f32 = 1.4142135623730951;
 
-@compute @workgroup_size(64)
+@compute @workgroup_size(16) // DEMOD_WORKGROUP in ops/demod.rs
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     if (gid.x >= p.batch * p.o) {
         return;

@@ -26,8 +26,14 @@ struct Params {
 @group(0) @binding(0) var<uniform> p: Params;
 @group(0) @binding(1) var<storage, read> x: array<f32>;          // (B, C, J_in, T)
 @group(0) @binding(2) var<storage, read> s: array<f32>;          // (B, s_stride)
-@group(0) @binding(3) var<storage, read> w: array<vec4<f32>>;    // [e][c][u][O/4]
+@group(0) @binding(3) var w: texture_2d<f32>;                    // [e][c][u][O/4] as a weight texture
 @group(0) @binding(4) var<storage, read> tab: array<u32>;        // [j_out + 1] edge starts, then input entity per edge
+
+// Weight vec4 i (modi-gpu buffers::weight_texture): texel (i & 4095, i >> 12). lavapipe fetches texels as vectors;
+// its storage-buffer loads inside loops go lane by lane and component by component.
+fn wload(i: u32) -> vec4<f32> {
+    return textureLoad(w, vec2<u32>(i & 4095u, i >> 12u), 0);
+}
 @group(0) @binding(5) var<storage, read_write> y: array<vec4<f32>>; // (B, O, J_out, T/4)
 const TB: u32 = 16u;
 const OB4: u32 = 8u; // output channel quads per invocation
@@ -207,30 +213,30 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
             let x14 = x[xo + 14u] * sv;
             let x15 = x[xo + 15u] * sv;
             let xp = x[xo + dp] * (sv * hi);
-            let w00 = w[wi + 0u];
-            let w10 = w[wi + p.o4 + 0u];
-            let w20 = w[wi + 2u * p.o4 + 0u];
-            let w01 = w[wi + 1u];
-            let w11 = w[wi + p.o4 + 1u];
-            let w21 = w[wi + 2u * p.o4 + 1u];
-            let w02 = w[wi + 2u];
-            let w12 = w[wi + p.o4 + 2u];
-            let w22 = w[wi + 2u * p.o4 + 2u];
-            let w03 = w[wi + 3u];
-            let w13 = w[wi + p.o4 + 3u];
-            let w23 = w[wi + 2u * p.o4 + 3u];
-            let w04 = w[wi + 4u];
-            let w14 = w[wi + p.o4 + 4u];
-            let w24 = w[wi + 2u * p.o4 + 4u];
-            let w05 = w[wi + 5u];
-            let w15 = w[wi + p.o4 + 5u];
-            let w25 = w[wi + 2u * p.o4 + 5u];
-            let w06 = w[wi + 6u];
-            let w16 = w[wi + p.o4 + 6u];
-            let w26 = w[wi + 2u * p.o4 + 6u];
-            let w07 = w[wi + 7u];
-            let w17 = w[wi + p.o4 + 7u];
-            let w27 = w[wi + 2u * p.o4 + 7u];
+            let w00 = wload(wi + 0u);
+            let w10 = wload(wi + p.o4 + 0u);
+            let w20 = wload(wi + 2u * p.o4 + 0u);
+            let w01 = wload(wi + 1u);
+            let w11 = wload(wi + p.o4 + 1u);
+            let w21 = wload(wi + 2u * p.o4 + 1u);
+            let w02 = wload(wi + 2u);
+            let w12 = wload(wi + p.o4 + 2u);
+            let w22 = wload(wi + 2u * p.o4 + 2u);
+            let w03 = wload(wi + 3u);
+            let w13 = wload(wi + p.o4 + 3u);
+            let w23 = wload(wi + 2u * p.o4 + 3u);
+            let w04 = wload(wi + 4u);
+            let w14 = wload(wi + p.o4 + 4u);
+            let w24 = wload(wi + 2u * p.o4 + 4u);
+            let w05 = wload(wi + 5u);
+            let w15 = wload(wi + p.o4 + 5u);
+            let w25 = wload(wi + 2u * p.o4 + 5u);
+            let w06 = wload(wi + 6u);
+            let w16 = wload(wi + p.o4 + 6u);
+            let w26 = wload(wi + 2u * p.o4 + 6u);
+            let w07 = wload(wi + 7u);
+            let w17 = wload(wi + p.o4 + 7u);
+            let w27 = wload(wi + 2u * p.o4 + 7u);
             let v0_0 = vec4<f32>(xm, x0, x1, x2);
             let v1_0 = vec4<f32>(x0, x1, x2, x3);
             let v2_0 = vec4<f32>(x1, x2, x3, x4);

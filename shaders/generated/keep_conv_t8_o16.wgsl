@@ -26,8 +26,14 @@ struct Params {
 @group(0) @binding(0) var<uniform> p: Params;
 @group(0) @binding(1) var<storage, read> x: array<f32>;          // (B, C, J_in, T)
 @group(0) @binding(2) var<storage, read> s: array<f32>;          // (B, s_stride)
-@group(0) @binding(3) var<storage, read> w: array<vec4<f32>>;    // [e][c][u][O/4]
+@group(0) @binding(3) var w: texture_2d<f32>;                    // [e][c][u][O/4] as a weight texture
 @group(0) @binding(4) var<storage, read> tab: array<u32>;        // [j_out + 1] edge starts, then input entity per edge
+
+// Weight vec4 i (modi-gpu buffers::weight_texture): texel (i & 4095, i >> 12). lavapipe fetches texels as vectors;
+// its storage-buffer loads inside loops go lane by lane and component by component.
+fn wload(i: u32) -> vec4<f32> {
+    return textureLoad(w, vec2<u32>(i & 4095u, i >> 12u), 0);
+}
 @group(0) @binding(5) var<storage, read_write> y: array<vec4<f32>>; // (B, O, J_out, T/4)
 const TB: u32 = 8u;
 const OB4: u32 = 4u; // output channel quads per invocation
@@ -103,18 +109,18 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
             let x6 = x[xo + 6u] * sv;
             let x7 = x[xo + 7u] * sv;
             let xp = x[xo + dp] * (sv * hi);
-            let w00 = w[wi + 0u];
-            let w10 = w[wi + p.o4 + 0u];
-            let w20 = w[wi + 2u * p.o4 + 0u];
-            let w01 = w[wi + 1u];
-            let w11 = w[wi + p.o4 + 1u];
-            let w21 = w[wi + 2u * p.o4 + 1u];
-            let w02 = w[wi + 2u];
-            let w12 = w[wi + p.o4 + 2u];
-            let w22 = w[wi + 2u * p.o4 + 2u];
-            let w03 = w[wi + 3u];
-            let w13 = w[wi + p.o4 + 3u];
-            let w23 = w[wi + 2u * p.o4 + 3u];
+            let w00 = wload(wi + 0u);
+            let w10 = wload(wi + p.o4 + 0u);
+            let w20 = wload(wi + 2u * p.o4 + 0u);
+            let w01 = wload(wi + 1u);
+            let w11 = wload(wi + p.o4 + 1u);
+            let w21 = wload(wi + 2u * p.o4 + 1u);
+            let w02 = wload(wi + 2u);
+            let w12 = wload(wi + p.o4 + 2u);
+            let w22 = wload(wi + 2u * p.o4 + 2u);
+            let w03 = wload(wi + 3u);
+            let w13 = wload(wi + p.o4 + 3u);
+            let w23 = wload(wi + 2u * p.o4 + 3u);
             let v0_0 = vec4<f32>(xm, x0, x1, x2);
             let v1_0 = vec4<f32>(x0, x1, x2, x3);
             let v2_0 = vec4<f32>(x1, x2, x3, x4);

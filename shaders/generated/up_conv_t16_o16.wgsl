@@ -25,8 +25,14 @@ struct Params {
 @group(0) @binding(0) var<uniform> p: Params;
 @group(0) @binding(1) var<storage, read> x: array<f32>;          // (B, C, J_in, T)
 @group(0) @binding(2) var<storage, read> s: array<f32>;          // (B, s_stride)
-@group(0) @binding(3) var<storage, read> w: array<vec4<f32>>;    // [e][c][u][O/4]
+@group(0) @binding(3) var w: texture_2d<f32>;                    // [e][c][u][O/4] as a weight texture
 @group(0) @binding(4) var<storage, read> tab: array<u32>;        // [j_out + 1] edge starts, then input entity per edge
+
+// Weight vec4 i (modi-gpu buffers::weight_texture): texel (i & 4095, i >> 12). lavapipe fetches texels as vectors;
+// its storage-buffer loads inside loops go lane by lane and component by component.
+fn wload(i: u32) -> vec4<f32> {
+    return textureLoad(w, vec2<u32>(i & 4095u, i >> 12u), 0);
+}
 @group(0) @binding(5) var<storage, read_write> y: array<vec4<f32>>; // (B, 3, O, J_out, T/4)
 const TB: u32 = 16u;
 const OB4: u32 = 4u; // output channel quads per invocation
@@ -125,10 +131,10 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
             let v1 = vec4<f32>(x[xo + 4u], x[xo + 5u], x[xo + 6u], x[xo + 7u]) * sv;
             let v2 = vec4<f32>(x[xo + 8u], x[xo + 9u], x[xo + 10u], x[xo + 11u]) * sv;
             let v3 = vec4<f32>(x[xo + 12u], x[xo + 13u], x[xo + 14u], x[xo + 15u]) * sv;
-            let wv0 = w[wi + 0u];
-            let wv1 = w[wi + 1u];
-            let wv2 = w[wi + 2u];
-            let wv3 = w[wi + 3u];
+            let wv0 = wload(wi + 0u);
+            let wv1 = wload(wi + 1u);
+            let wv2 = wload(wi + 2u);
+            let wv3 = wload(wi + 3u);
             a0_0 += wv0.x * v0;
             a0_1 += wv0.x * v1;
             a0_2 += wv0.x * v2;

@@ -59,8 +59,14 @@ struct Params {
 @group(0) @binding(0) var<uniform> p: Params;
 @group(0) @binding(1) var<storage, read> x: array<f32>;          // (B, C, J_in, T)
 @group(0) @binding(2) var<storage, read> s: array<f32>;          // (B, s_stride)
-@group(0) @binding(3) var<storage, read> w: array<vec4<f32>>;    // [e][c][u][O/4]
+@group(0) @binding(3) var w: texture_2d<f32>;                    // [e][c][u][O/4] as a weight texture
 @group(0) @binding(4) var<storage, read> tab: array<u32>;        // [j_out + 1] edge starts, then input entity per edge
+
+// Weight vec4 i (modi-gpu buffers::weight_texture): texel (i & 4095, i >> 12). lavapipe fetches texels as vectors;
+// its storage-buffer loads inside loops go lane by lane and component by component.
+fn wload(i: u32) -> vec4<f32> {
+    return textureLoad(w, vec2<u32>(i & 4095u, i >> 12u), 0);
+}
 ";
 
 const COMPONENTS: [char; 4] = ['x', 'y', 'z', 'w'];
@@ -164,9 +170,9 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
     }
     line!(out, "            let xp = x[xo + dp] * (sv * hi);");
     for h in 0..ob / 4 {
-        line!(out, "            let w0{h} = w[wi + {h}u];");
-        line!(out, "            let w1{h} = w[wi + p.o4 + {h}u];");
-        line!(out, "            let w2{h} = w[wi + 2u * p.o4 + {h}u];");
+        line!(out, "            let w0{h} = wload(wi + {h}u);");
+        line!(out, "            let w1{h} = wload(wi + p.o4 + {h}u);");
+        line!(out, "            let w2{h} = wload(wi + 2u * p.o4 + {h}u);");
     }
     // Frame t of the block: the halo below, the loaded frames, the halo above.
     let name = |t: isize| -> String {
@@ -260,7 +266,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
         line!(out, "            let v{k} = vec4<f32>(x[xo + {t}u], x[xo + {}u], x[xo + {}u], x[xo + {}u]) * sv;", t + 1, t + 2, t + 3);
     }
     for h in 0..ob / 4 {
-        line!(out, "            let wv{h} = w[wi + {h}u];");
+        line!(out, "            let wv{h} = wload(wi + {h}u);");
     }
     for o in 0..ob {
         for k in 0..q {

@@ -1,25 +1,47 @@
-//! Device buffers: the model's weights as uploaded ([`Weights`]), storage / scratch / uniform helpers, and the
-//! channel padding between the public `(B, C, …)` tensors and the kernels' multiples of 4.
+//! Device buffers: the model's weights as uploaded ([`Weights`]), storage / scratch / uniform helpers, weight
+//! textures ([`weight_texture`]), and the channel padding between the public `(B, C, …)` tensors and the kernels'
+//! multiples of 4.
 
 use wgpu::util::DeviceExt;
 
+use modi_core::meta::LayerKind;
+
+use crate::kernels::Resource;
 use crate::pack::PackedModel;
+
+/// A layer's weights on the device: a weight texture for the keep and up convs, a storage buffer for the
+/// to-motion layers (whose kernel reads them as vec4 channel rows).
+pub(crate) enum LayerWeight {
+    Buffer(wgpu::Buffer),
+    Texture(wgpu::TextureView),
+}
+
+impl LayerWeight {
+    pub(crate) fn resource(&self) -> Resource<'_> {
+        match self {
+            LayerWeight::Buffer(b) => Resource::Buffer(b),
+            LayerWeight::Texture(t) => Resource::Texture(t),
+        }
+    }
+}
 
 /// The model's weights on the device.
 pub(crate) struct LayerBuffers {
-    pub(crate) weight: wgpu::Buffer,
+    pub(crate) weight: LayerWeight,
     pub(crate) bias: wgpu::Buffer,
     pub(crate) table: wgpu::Buffer,
 }
 
 pub(crate) struct Weights {
-    pub(crate) mapping: Vec<(wgpu::Buffer, wgpu::Buffer)>,
-    pub(crate) styles_mt: wgpu::Buffer,
+    /// Per mapping layer: `Wt (d, d)` as a weight texture, bias `(d)`.
+    pub(crate) mapping: Vec<(wgpu::TextureView, wgpu::Buffer)>,
+    /// Transposed modulation weights `(d, S)` as a weight texture.
+    pub(crate) styles_mt: wgpu::TextureView,
     pub(crate) styles_bias: wgpu::Buffer,
     pub(crate) styles_rows: wgpu::Buffer,
     pub(crate) layers: Vec<LayerBuffers>,
-    /// conv1 on the constant, `K (C0, O·J0·T0)`, and a zero bias of `O·J0·T0`.
-    pub(crate) conv1_k: wgpu::Buffer,
+    /// conv1 on the constant, `K (C0, O·J0·T0)` as a weight texture, and a zero bias of `O·J0·T0`.
+    pub(crate) conv1_k: wgpu::TextureView,
     pub(crate) conv1_zero: wgpu::Buffer,
     /// (latent_dim) mean latent for truncation, written per request.
     pub(crate) mean: wgpu::Buffer,
@@ -54,6 +76,47 @@ pub(crate) fn storage_f32(device: &wgpu::Device, label: &str, v: &[f32]) -> wgpu
 
 pub(crate) fn storage_u32(device: &wgpu::Device, label: &str, v: &[u32]) -> wgpu::Buffer {
     storage_init(device, label, bytemuck::cast_slice(&padded(v)))
+}
+
+/// Width in texels (vec4s) of every weight texture; a power of two, so kernels find texel `i` at
+/// `(i & (WIDTH - 1), i >> log2 WIDTH)` (`wload` in the shaders).
+pub(crate) const WEIGHT_TEXTURE_WIDTH: usize = 4096;
+
+/// A weight array as an `rgba32float` texture: vec4 `i` of `v` (a multiple of 4 floats) at texel
+/// `(i % WEIGHT_TEXTURE_WIDTH, i / WEIGHT_TEXTURE_WIDTH)`, the last row zero-padded. Kernels read weights through
+/// `textureLoad` because lavapipe (Mesa 22.3's software Vulkan, the CI adapter) fetches texels as vectors while it
+/// loads storage buffers inside loops lane by lane and component by component: per float, a divergent vec4
+/// storage load measured ~16x a texel fetch's cost, and moving the weights of the mapping, styles and convs here
+/// took a batch-16 forward from 769 to ~350 ms and batch 1 from ~90 to ~60 ms (AMD EPYC, 2 threads). At most
+/// `WEIGHT_TEXTURE_WIDTH × max_texture_dimension_2d` vec4s (512 MiB with the default limits); callers check
+/// [`weight_texture_fits`].
+pub(crate) fn weight_texture(device: &wgpu::Device, queue: &wgpu::Queue, label: &str, v: &[f32]) -> wgpu::TextureView {
+    assert!(v.len().is_multiple_of(4), "{label}: weight texture of {} floats, not a multiple of 4", v.len());
+    let texels = (v.len() / 4).max(1);
+    let rows = texels.div_ceil(WEIGHT_TEXTURE_WIDTH);
+    let mut data = v.to_vec();
+    data.resize(rows * WEIGHT_TEXTURE_WIDTH * 4, 0.0);
+    let texture = device.create_texture_with_data(
+        queue,
+        &wgpu::TextureDescriptor {
+            label: Some(label),
+            size: wgpu::Extent3d { width: WEIGHT_TEXTURE_WIDTH as u32, height: rows as u32, depth_or_array_layers: 1 },
+            mip_level_count: 1,
+            sample_count: 1,
+            dimension: wgpu::TextureDimension::D2,
+            format: wgpu::TextureFormat::Rgba32Float,
+            usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
+            view_formats: &[],
+        },
+        wgpu::util::TextureDataOrder::LayerMajor,
+        f32_bytes(&data),
+    );
+    texture.create_view(&wgpu::TextureViewDescriptor::default())
+}
+
+/// Whether `floats` weights fit one [`weight_texture`] under `limits`.
+pub(crate) fn weight_texture_fits(floats: usize, limits: &wgpu::Limits) -> bool {
+    (floats / 4).div_ceil(WEIGHT_TEXTURE_WIDTH) <= limits.max_texture_dimension_2d as usize
 }
 
 pub(crate) fn scratch(device: &wgpu::Device, label: &str, floats: usize) -> wgpu::Buffer {
@@ -102,23 +165,29 @@ pub(crate) fn unpad_channels(v: &[f32], batch: usize, c_pad: usize, c: usize) ->
     (0..batch).flat_map(|b| v[b * per..][..c * block].iter().copied()).collect()
 }
 
-pub(crate) fn upload_weights(device: &wgpu::Device, p: &PackedModel) -> Weights {
+pub(crate) fn upload_weights(device: &wgpu::Device, queue: &wgpu::Queue, p: &PackedModel) -> Weights {
     Weights {
-        mapping: p.mapping.iter().map(|(w, b)| (storage_f32(device, "mapping.weight", w), storage_f32(device, "mapping.bias", b))).collect(),
-
-        styles_mt: storage_f32(device, "styles.weight", &p.styles_mt),
+        mapping: p
+            .mapping
+            .iter()
+            .map(|(w, b)| (weight_texture(device, queue, "mapping.weight", w), storage_f32(device, "mapping.bias", b)))
+            .collect(),
+        styles_mt: weight_texture(device, queue, "styles.weight", &p.styles_mt),
         styles_bias: storage_f32(device, "styles.bias", &p.styles_bias),
         styles_rows: storage_u32(device, "styles.rows", &p.styles_rows),
         layers: p
             .layers
             .iter()
             .map(|l| LayerBuffers {
-                weight: storage_f32(device, &l.name, &l.weight),
+                weight: match l.kind {
+                    LayerKind::Keep | LayerKind::Up => LayerWeight::Texture(weight_texture(device, queue, &l.name, &l.weight)),
+                    LayerKind::ToMotion => LayerWeight::Buffer(storage_f32(device, &l.name, &l.weight)),
+                },
                 bias: storage_f32(device, &l.name, &l.bias),
                 table: storage_u32(device, &l.name, &l.table),
             })
             .collect(),
-        conv1_k: storage_f32(device, "conv1 on const", &p.conv1_k),
+        conv1_k: weight_texture(device, queue, "conv1 on const", &p.conv1_k),
         conv1_zero: scratch(device, "zeros", p.conv1_k.len() / p.layers[0].c),
         mean: scratch(device, "mean latent", p.d),
         dummy: scratch(device, "dummy", 4),

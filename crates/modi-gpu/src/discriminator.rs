@@ -82,6 +82,7 @@ impl GpuGenerator {
         let chunk = (limits.max_storage_buffer_binding_size / biggest).clamp(1, crate::MAX_CHUNK as u64) as usize;
         let limit = self.encoder_piece_limit();
         let dev = self.device.clone();
+        let queue = self.queue.clone();
         let d = d.clone();
         let (c0, l0) = (d.meta.channels[0], &meta.levels[0]);
         let plane0 = l0.topology.entities * l0.frames;
@@ -91,8 +92,8 @@ impl GpuGenerator {
             let [w0, w1] = &d.final_linear;
             let c0_4 = up4(c0);
             let linear = [
-                linear_pieces(&dev, "discriminator.final_linear.0", &w0.weight, &w0.bias, c0, flat, c0_4, flat, limit),
-                linear_pieces(&dev, "discriminator.final_linear.1", &w1.weight, &w1.bias, 1, c0, 4, c0_4, limit),
+                linear_pieces(&dev, &queue, "discriminator.final_linear.0", &w0.weight, &w0.bias, c0, flat, c0_4, flat, limit),
+                linear_pieces(&dev, &queue, "discriminator.final_linear.1", &w1.weight, &w1.bias, 1, c0, 4, c0_4, limit),
             ];
             Ok(GpuDiscriminator {
                 trunk: convs,

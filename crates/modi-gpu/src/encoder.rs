@@ -12,7 +12,7 @@ use std::collections::HashMap;
 use modi_core::encoder::{Encoder, FrameMask, SkelConvKind, SkelConvSpec, SkelConvWeights, flat_size};
 use modi_core::latent::{GenerateError, validate_encode};
 
-use crate::buffers::{scratch, storage_f32, storage_u32, uniform_pod};
+use crate::buffers::{WEIGHT_TEXTURE_WIDTH, scratch, storage_f32, storage_u32, uniform_pod, weight_texture};
 use crate::kernels::Dispatch;
 use crate::ops::skel_conv::up4;
 use crate::params::{LINEAR_LRELU, LinearParams};
@@ -29,7 +29,8 @@ pub(crate) struct EncoderConv {
 
 /// One column piece of a predictor layer: transposed weight `(K, n)` for output columns `n0 .. n0 + n`.
 pub(crate) struct LinearPiece {
-    pub(crate) wt: wgpu::Buffer,
+    /// `(K, n)` as a weight texture.
+    pub(crate) wt: wgpu::TextureView,
     pub(crate) bias: wgpu::Buffer,
     pub(crate) n0: usize,
     pub(crate) n: usize,
@@ -61,6 +62,7 @@ pub(crate) struct GpuEncoder {
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn linear_pieces(
     device: &wgpu::Device,
+    queue: &wgpu::Queue,
     name: &str,
     w: &[f32],
     b: &[f32],
@@ -86,7 +88,7 @@ pub(crate) fn linear_pieces(
             }
         }
         pieces.push(LinearPiece {
-            wt: storage_f32(device, &format!("{name}.weight[{n0}..]"), &wt),
+            wt: weight_texture(device, queue, &format!("{name}.weight[{n0}..]"), &wt),
             bias: storage_f32(device, &format!("{name}.bias[{n0}..]"), &bias),
             n0,
             n,
@@ -147,7 +149,7 @@ pub(crate) fn check_skel_conv(s: &SkelConvSpec, max_groups: usize) -> Result<(),
 }
 
 impl GpuEncoder {
-    fn upload(device: &wgpu::Device, meta: &modi_core::ModelMeta, enc: &Encoder, max_bytes: u64) -> Self {
+    fn upload(device: &wgpu::Device, queue: &wgpu::Queue, meta: &modi_core::ModelMeta, enc: &Encoder, max_bytes: u64) -> Self {
         let convs = enc.convs.iter().map(|c| upload_skel_conv(device, c)).collect();
         let flat = flat_size(meta, &enc.meta);
         let hidden = enc.meta.hidden;
@@ -155,8 +157,8 @@ impl GpuEncoder {
         let out = enc.meta.n_latent * meta.latent_dim;
         let [p0, p1] = &enc.predictor;
         let predictor = [
-            linear_pieces(device, "encoder.predictor.0", &p0.weight, &p0.bias, hidden, flat, hidden4, flat, max_bytes),
-            linear_pieces(device, "encoder.predictor.1", &p1.weight, &p1.bias, out, hidden, out, hidden4, max_bytes),
+            linear_pieces(device, queue, "encoder.predictor.0", &p0.weight, &p0.bias, hidden, flat, hidden4, flat, max_bytes),
+            linear_pieces(device, queue, "encoder.predictor.1", &p1.weight, &p1.bias, out, hidden, out, hidden4, max_bytes),
         ];
         Self { convs, predictor, flat, hidden4, out, plans: HashMap::new() }
     }
@@ -232,7 +234,7 @@ impl GpuGenerator {
             };
             let pb = uniform_pod(&self.device, name, &params);
             let label = format!("{name}[{}..{}]", piece.n0, piece.n0 + piece.n);
-            dispatches.push(ops::linear::dispatch(self, label, &pb, [src, &piece.wt, &piece.bias, dst], piece.n, batch));
+            dispatches.push(ops::linear::dispatch(self, label, &pb, (src, &piece.wt, &piece.bias, dst), piece.n, batch));
             buffers.push(pb);
         }
         (dispatches, buffers)
@@ -242,7 +244,9 @@ impl GpuGenerator {
     /// [`GpuGenerator::set_encoder_piece_bytes`].
     pub(crate) fn encoder_piece_limit(&self) -> u64 {
         let l = self.device.limits();
-        let dev = l.max_storage_buffer_binding_size.min(l.max_buffer_size);
+        // A piece's weights are one weight texture: at most WEIGHT_TEXTURE_WIDTH × max_texture_dimension_2d vec4s.
+        let texture = (WEIGHT_TEXTURE_WIDTH as u64) * u64::from(l.max_texture_dimension_2d) * 16;
+        let dev = l.max_storage_buffer_binding_size.min(l.max_buffer_size).min(texture);
         self.encoder_piece_bytes.map_or(dev, |b| b.min(dev))
     }
 
@@ -276,7 +280,8 @@ impl GpuGenerator {
         let dev = self.device.clone();
         let meta = self.model.meta.clone();
         let enc = enc.clone();
-        let state = self.scoped(|_| Ok(GpuEncoder::upload(&dev, &meta, &enc, limit)))?;
+        let queue = self.queue.clone();
+        let state = self.scoped(|_| Ok(GpuEncoder::upload(&dev, &queue, &meta, &enc, limit)))?;
         self.encoder = Some(state);
         Ok(())
     }

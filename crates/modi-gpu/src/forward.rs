@@ -110,7 +110,7 @@ impl GpuGenerator {
                 {
                     let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("modi"), timestamp_writes: None });
                     if map_mode {
-                        g.encode_mapping(&mut pass, &plan.mapping, rows);
+                        g.encode_mapping(&mut pass, plan.mapping_for(rows), rows);
                     }
                     g.record_dispatches(&mut pass, std::slice::from_ref(&plan.compose), None);
                     g.record_dispatches(&mut pass, &plan.synth, None);
@@ -165,7 +165,7 @@ impl GpuGenerator {
                 enc.copy_buffer_to_buffer(&upload, (start * d * 4) as u64, &plan.z, 0, (cb * d * 4) as u64);
                 {
                     let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("mapping"), timestamp_writes: None });
-                    g.encode_mapping(&mut pass, &plan.mapping, cb);
+                    g.encode_mapping(&mut pass, plan.mapping_for(cb), cb);
                 }
                 enc.copy_buffer_to_buffer(&plan.latent_in, 0, &readback, (start * d * 4) as u64, (cb * d * 4) as u64);
                 start += cb;

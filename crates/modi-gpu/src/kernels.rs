@@ -6,8 +6,10 @@ use crate::{GpuGenerator, shaders};
 /// The compute pipelines, one per shader.
 pub(crate) struct Kernels {
     pub(crate) linear: wgpu::ComputePipeline,
+    pub(crate) linear_row: wgpu::ComputePipeline,
     pub(crate) compose: wgpu::ComputePipeline,
     pub(crate) styles: wgpu::ComputePipeline,
+    pub(crate) styles_one: wgpu::ComputePipeline,
     /// One per `shaders::CONV` variant, compiled on first use (CPU adapters take a while to compile the large ones).
     pub(crate) conv: Vec<std::sync::OnceLock<wgpu::ComputePipeline>>,
     pub(crate) device: wgpu::Device,
@@ -21,9 +23,15 @@ pub(crate) struct Kernels {
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(crate) enum Kernel {
+    /// Linear layer, blocks of 4 rows.
     Linear,
+    /// Linear layer, one row.
+    LinearRow,
     Compose,
+    /// Styles, several motions.
     Styles,
+    /// Styles, one motion.
+    StylesOne,
     /// Keep or up conv: index into `shaders::CONV`.
     Conv(usize),
     Demod,
@@ -36,8 +44,10 @@ impl Kernels {
     pub(crate) fn get(&self, k: Kernel) -> &wgpu::ComputePipeline {
         match k {
             Kernel::Linear => &self.linear,
+            Kernel::LinearRow => &self.linear_row,
             Kernel::Compose => &self.compose,
             Kernel::Styles => &self.styles,
+            Kernel::StylesOne => &self.styles_one,
             Kernel::Conv(v) => self.conv[v].get_or_init(|| make_pipeline(&self.device, shaders::CONV[v].shader)),
             Kernel::Demod => &self.demod,
             Kernel::ToMotion => &self.to_motion,
@@ -45,6 +55,13 @@ impl Kernels {
             Kernel::MinibatchStddev => self.minibatch_stddev.get_or_init(|| make_pipeline(&self.device, shaders::MINIBATCH_STDDEV)),
         }
     }
+}
+
+/// One binding of a bind group: a buffer, or a weight texture ([`crate::buffers::weight_texture`]).
+#[derive(Clone, Copy)]
+pub(crate) enum Resource<'a> {
+    Buffer(&'a wgpu::Buffer),
+    Texture(&'a wgpu::TextureView),
 }
 
 /// One recorded dispatch: kernel, bind group, workgroup counts.
@@ -72,8 +89,10 @@ pub(crate) fn create_kernels(device: &wgpu::Device) -> Kernels {
     let make = |s: shaders::Shader| make_pipeline(device, s);
     Kernels {
         linear: make(shaders::LINEAR),
+        linear_row: make(shaders::LINEAR_ROW),
         compose: make(shaders::COMPOSE),
         styles: make(shaders::STYLES),
+        styles_one: make(shaders::STYLES_ONE),
         demod: make(shaders::DEMOD),
         to_motion: make(shaders::TO_MOTION),
         skel_conv: std::sync::OnceLock::new(),
@@ -86,9 +105,24 @@ pub(crate) fn create_kernels(device: &wgpu::Device) -> Kernels {
 impl GpuGenerator {
     /// A bind group of `buffers` at bindings 0, 1, … of `kernel`'s layout.
     pub(crate) fn bind(&self, kernel: Kernel, buffers: &[&wgpu::Buffer]) -> wgpu::BindGroup {
+        let resources: Vec<Resource<'_>> = buffers.iter().map(|b| Resource::Buffer(b)).collect();
+        self.bind_resources(kernel, &resources)
+    }
+
+    /// A bind group of buffers and weight textures at bindings 0, 1, … of `kernel`'s layout.
+    pub(crate) fn bind_resources(&self, kernel: Kernel, resources: &[Resource<'_>]) -> wgpu::BindGroup {
         let layout = self.kernels.get(kernel).get_bind_group_layout(0);
-        let entries: Vec<wgpu::BindGroupEntry<'_>> =
-            buffers.iter().enumerate().map(|(i, b)| wgpu::BindGroupEntry { binding: i as u32, resource: b.as_entire_binding() }).collect();
+        let entries: Vec<wgpu::BindGroupEntry<'_>> = resources
+            .iter()
+            .enumerate()
+            .map(|(i, r)| wgpu::BindGroupEntry {
+                binding: i as u32,
+                resource: match r {
+                    Resource::Buffer(b) => b.as_entire_binding(),
+                    Resource::Texture(t) => wgpu::BindingResource::TextureView(t),
+                },
+            })
+            .collect();
         self.device.create_bind_group(&wgpu::BindGroupDescriptor { label: None, layout: &layout, entries: &entries })
     }
 

@@ -102,11 +102,24 @@ impl GpuGenerator {
         let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
         let packed = pack::pack(model);
         let kernels = create_kernels(&device);
-        let weights = upload_weights(&device, &packed);
+        let limits = device.limits();
+        let textured = packed
+            .mapping
+            .iter()
+            .map(|(w, _)| ("mapping weight", w.len()))
+            .chain([("styles weight", packed.styles_mt.len()), ("conv1 on the constant", packed.conv1_k.len())]);
+        for (what, floats) in textured.chain(packed.layers.iter().map(|l| ("conv weight", l.weight.len()))) {
+            if !buffers::weight_texture_fits(floats, &limits) {
+                return Err(GpuError::Unsupported(format!(
+                    "the {what} ({floats} floats) needs a weight texture taller than the device limit {}",
+                    limits.max_texture_dimension_2d
+                )));
+            }
+        }
+        let weights = upload_weights(&device, &queue, &packed);
         if let Some(e) = pollster::block_on(scope.pop()) {
             return Err(GpuError::Runtime(format!("creating pipelines and weight buffers: {e}")));
         }
-        let limits = device.limits();
         let per_motion = max_binding_floats_per_motion(&model.meta, &packed) as u64 * 4;
         let by_binding = (limits.max_storage_buffer_binding_size / per_motion.max(1)) as usize;
         let chunk = MAX_CHUNK.min(by_binding);

@@ -22,9 +22,19 @@ pub(crate) struct Plan {
     pub(crate) motions: Vec<wgpu::Buffer>,
     pub(crate) map_params: Vec<wgpu::Buffer>,
     pub(crate) compose_params: wgpu::Buffer,
+    /// The mapping for several rows, and for one row (batch 1 without mixing; empty for larger chunks): pick with
+    /// [`Plan::mapping_for`].
     pub(crate) mapping: Vec<Dispatch>,
+    pub(crate) mapping_row: Vec<Dispatch>,
     pub(crate) compose: Dispatch,
     pub(crate) synth: Vec<Dispatch>,
+}
+
+impl Plan {
+    /// The mapping's dispatches for `rows` rows (the request's motions, twice that with style mixing).
+    pub(crate) fn mapping_for(&self, rows: usize) -> &[Dispatch] {
+        if rows == 1 { &self.mapping_row } else { &self.mapping }
+    }
 }
 
 impl GpuGenerator {
@@ -49,7 +59,7 @@ impl GpuGenerator {
 
         // Mapping, layer by layer: z -> m1 -> m2 -> ... -> latent_in. (A single fused dispatch keeping the rows in
         // workgroup memory was measured 1.4-2x slower on lavapipe: its workgroup-memory loads are slow.)
-        let (mapping, map_params) = ops::linear::mapping(self, batch, &z, [&m1, &m2], &latent_in);
+        let (mapping, mapping_row, map_params) = ops::linear::mapping(self, batch, &z, [&m1, &m2], &latent_in);
         let (compose, compose_params) = ops::compose::dispatch(self, batch, &latent_in, &wplus);
         let (styles_dispatch, _) = ops::styles::dispatch(self, batch, &wplus, &styles);
         let mut synth = vec![styles_dispatch];
@@ -81,7 +91,7 @@ impl GpuGenerator {
                 }
             }
         }
-        Plan { batch, z, latent_in, wplus, motions, map_params, compose_params, mapping, compose, synth }
+        Plan { batch, z, latent_in, wplus, motions, map_params, compose_params, mapping, mapping_row, compose, synth }
     }
 
     pub(crate) fn ensure_plan(&mut self, batch: usize) {

@@ -63,7 +63,7 @@ impl GpuGenerator {
     /// then the synthesis layers' (labels as in [`GpuGenerator::profile`]).
     fn forward_dispatches(&self, batch: usize) -> Vec<(&Dispatch, Option<u32>)> {
         let plan = &self.plans[&batch];
-        plan.mapping
+        plan.mapping_for(batch)
             .iter()
             .map(|x| (x, Some(div_ceil(batch, 4) as u32)))
             .chain(std::iter::once((&plan.compose, None)))

@@ -37,12 +37,20 @@ pub const APP_VIEWPORT: RenderShader = RenderShader {
 /// Every render shader, in registry order.
 pub const RENDER: &[RenderShader] = &[APP_VIEWPORT];
 
-/// Mapping network layer (EqualLinear with optional PixelNorm and leaky ReLU); also conv1 as `s · K`.
+/// Mapping network layer (EqualLinear with optional PixelNorm and leaky ReLU); also conv1 as `s · K`: blocks of
+/// 4 rows.
 pub const LINEAR: Shader = shader!("linear.wgsl");
+/// The same file's one-row entry point (batch 1).
+pub const LINEAR_ROW: Shader = Shader { entry: "row", ..LINEAR };
+
+/// Further entry points of registered files (validated with them; [`ALL`] lists each file once).
+pub const MORE_ENTRIES: &[Shader] = &[LINEAR_ROW, STYLES_ONE];
 /// W+ composition: style mixing and truncation.
 pub const COMPOSE: Shader = shader!("compose.wgsl");
 /// The styles of all layers at once.
 pub const STYLES: Shader = shader!("styles.wgsl");
+/// The same file's batch-1 entry point.
+pub const STYLES_ONE: Shader = Shader { entry: "one", ..STYLES };
 /// A register-blocked conv kernel (generated into `shaders/generated/` by `cargo xtask codegen`, xtask/src/codegen.rs).
 #[derive(Clone, Copy, Debug)]
 pub struct ConvVariant {

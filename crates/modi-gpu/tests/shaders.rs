@@ -14,7 +14,7 @@ fn shader_dir() -> PathBuf {
 #[test]
 fn every_shader_validates_with_naga_within_default_limits() {
     let limits = wgpu::Limits::default();
-    for s in modi_gpu::shaders::ALL {
+    for s in modi_gpu::shaders::ALL.iter().chain(modi_gpu::shaders::MORE_ENTRIES) {
         let module =
             naga::front::wgsl::parse_str(s.source).unwrap_or_else(|e| panic!("{}: {}", s.file, e.emit_to_string_with_path(s.source, s.file)));
         let mut validator = naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::empty());
@@ -36,7 +36,7 @@ fn every_shader_validates_with_naga_within_default_limits() {
         }
         assert!(storage <= limits.max_storage_buffers_per_shader_stage, "{}: {storage} storage buffers", s.file);
         assert!(shared_bytes <= limits.max_compute_workgroup_storage_size, "{}: {shared_bytes} B workgroup memory", s.file);
-        println!("{}: ok ({storage} storage buffers, {shared_bytes} B workgroup memory, workgroup {x})", s.file);
+        println!("{} ({}): ok ({storage} storage buffers, {shared_bytes} B workgroup memory, workgroup {x})", s.file, s.entry);
     }
 }
 

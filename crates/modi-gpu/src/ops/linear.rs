@@ -4,55 +4,65 @@
 
 use crate::GpuGenerator;
 use crate::buffers::uniform_pod;
-use crate::kernels::{Dispatch, Kernel};
+use crate::kernels::{Dispatch, Kernel, Resource};
 use crate::params::{LinearParams, mapping_params};
 
-/// One linear dispatch over `rows` rows (`params.rows`); the y workgroup count is `⌈rows / 4⌉` (the mapping's is
-/// set per call from the request's row count, see [`crate::forward`]).
-pub(crate) fn dispatch(g: &GpuGenerator, label: String, params: &wgpu::Buffer, bufs: [&wgpu::Buffer; 4], n: usize, rows: usize) -> Dispatch {
-    let [x, w, b, y] = bufs;
-    Dispatch {
-        label,
-        kernel: Kernel::Linear,
-        bind: g.bind(Kernel::Linear, &[params, x, w, b, y]),
-        groups: ((n / 4).div_ceil(64) as u32, rows.div_ceil(4) as u32),
-    }
+/// One linear dispatch over `rows` rows (`params.rows`): x, the weight texture `Wt (K, N)`, bias, y. One row takes
+/// the `row` entry point, more rows the 4-row blocks of `main`, whose y workgroup count is `⌈rows / 4⌉` (the
+/// mapping's is set per call from the request's row count, see [`crate::forward`]).
+pub(crate) fn dispatch(
+    g: &GpuGenerator,
+    label: String,
+    params: &wgpu::Buffer,
+    (x, w, b, y): (&wgpu::Buffer, &wgpu::TextureView, &wgpu::Buffer, &wgpu::Buffer),
+    n: usize,
+    rows: usize,
+) -> Dispatch {
+    use Resource::{Buffer, Texture};
+    let (kernel, groups) = if rows == 1 {
+        (Kernel::LinearRow, ((n / 4).div_ceil(64) as u32, 1))
+    } else {
+        // 4 vec4 columns per invocation, 16 invocations per workgroup (shaders/linear.wgsl).
+        (Kernel::Linear, ((n / 4).div_ceil(4).div_ceil(16) as u32, rows.div_ceil(4) as u32))
+    };
+    Dispatch { label, kernel, bind: g.bind_resources(kernel, &[Buffer(params), Buffer(x), Texture(w), Buffer(b), Buffer(y)]), groups }
 }
 
-/// The mapping network for up to `2 · batch` rows: `z → m1 → m2 → … → latent_in`; returns the dispatches and their
-/// uniform blocks (rewritten per request with the row count).
+/// The mapping network for up to `2 · batch` rows: `z → m1 → m2 → … → latent_in`; returns the dispatches for
+/// several rows, for one row (batch 1 without mixing; empty for larger batches), and their uniform blocks
+/// (rewritten per request with the row count).
 pub(crate) fn mapping(
     g: &GpuGenerator,
     batch: usize,
     z: &wgpu::Buffer,
     ping_pong: [&wgpu::Buffer; 2],
     latent_in: &wgpu::Buffer,
-) -> (Vec<Dispatch>, Vec<wgpu::Buffer>) {
+) -> (Vec<Dispatch>, Vec<Dispatch>, Vec<wgpu::Buffer>) {
     let d = g.packed.d;
     let layers = g.packed.mapping.len();
     let params: Vec<wgpu::Buffer> = (0..layers).map(|k| uniform_pod(&g.device, "mapping", &mapping_params(batch, d, k))).collect();
     let [m1, m2] = ping_pong;
-    let dispatches = (0..layers)
-        .map(|k| {
-            let src = if k == 0 {
-                z
-            } else if (k - 1) % 2 == 0 {
-                m1
-            } else {
-                m2
-            };
-            let dst = if k + 1 == layers {
-                latent_in
-            } else if k % 2 == 0 {
-                m1
-            } else {
-                m2
-            };
-            let (wt, bias) = &g.weights.mapping[k];
-            dispatch(g, format!("mapping.{k}"), &params[k], [src, wt, bias, dst], d, 0)
-        })
-        .collect();
-    (dispatches, params)
+    let layer = |k: usize, rows: usize| {
+        let src = if k == 0 {
+            z
+        } else if (k - 1).is_multiple_of(2) {
+            m1
+        } else {
+            m2
+        };
+        let dst = if k + 1 == layers {
+            latent_in
+        } else if k.is_multiple_of(2) {
+            m1
+        } else {
+            m2
+        };
+        let (wt, bias) = &g.weights.mapping[k];
+        dispatch(g, format!("mapping.{k}"), &params[k], (src, wt, bias, dst), d, rows)
+    };
+    let blocks = (0..layers).map(|k| layer(k, 2)).collect();
+    let row = if batch == 1 { (0..layers).map(|k| layer(k, 1)).collect() } else { Vec::new() };
+    (blocks, row, params)
 }
 
 /// conv1 on the learned constant, pre-demod: `pre (B, O·J0·T0) = s (B, C) · K`, reading layer 0's style columns of
@@ -75,6 +85,6 @@ pub(crate) fn conv1(g: &GpuGenerator, batch: usize, styles: &wgpu::Buffer, pre: 
         },
     );
     let w = &g.weights;
-    let d = dispatch(g, format!("{} (s·K)", l.name), &params, [styles, &w.conv1_k, &w.conv1_zero, pre], nk, batch);
+    let d = dispatch(g, format!("{} (s·K)", l.name), &params, (styles, &w.conv1_k, &w.conv1_zero, pre), nk, batch);
     (d, params)
 }

@@ -3,7 +3,7 @@
 
 use crate::GpuGenerator;
 use crate::buffers::uniform_pod;
-use crate::kernels::{Dispatch, Kernel};
+use crate::kernels::{Dispatch, Kernel, Resource};
 use crate::params::StylesParams;
 
 /// All layers' styles `(B, s_total)` into `out` from W+ `(B, n_latent, d)` in `wplus`; also returns the uniform block.
@@ -15,10 +15,21 @@ pub(crate) fn dispatch(g: &GpuGenerator, batch: usize, wplus: &wgpu::Buffer, out
         &StylesParams { batch: batch as u32, n_latent: p.n_latent as u32, d4: (p.d / 4) as u32, s4: (p.s_total / 4) as u32 },
     );
     let w = &g.weights;
+    let kernel = if batch == 1 { Kernel::StylesOne } else { Kernel::Styles };
     let d = Dispatch {
         label: "styles".into(),
-        kernel: Kernel::Styles,
-        bind: g.bind(Kernel::Styles, &[&params, wplus, &w.styles_mt, &w.styles_bias, &w.styles_rows, out]),
+        kernel,
+        bind: g.bind_resources(
+            kernel,
+            &[
+                Resource::Buffer(&params),
+                Resource::Buffer(wplus),
+                Resource::Texture(&w.styles_mt),
+                Resource::Buffer(&w.styles_bias),
+                Resource::Buffer(&w.styles_rows),
+                Resource::Buffer(out),
+            ],
+        ),
         groups: ((p.s_total / 4).div_ceil(64) as u32, batch.div_ceil(4) as u32),
     };
     (d, params)

@@ -4,7 +4,7 @@
 
 use crate::GpuGenerator;
 use crate::buffers::uniform_pod;
-use crate::kernels::{Dispatch, Kernel};
+use crate::kernels::{Dispatch, Kernel, Resource};
 use crate::params::ToMotionParams;
 
 use super::LayerInput;
@@ -51,7 +51,19 @@ pub(crate) fn dispatch(
     Dispatch {
         label: l.name.clone(),
         kernel: Kernel::ToMotion,
-        bind: g.bind(Kernel::ToMotion, &[&params, input.x, input.s, &wb.weight, &wb.bias, &wb.table, skip_buf, out]),
+        bind: g.bind_resources(
+            Kernel::ToMotion,
+            &[
+                Resource::Buffer(&params),
+                Resource::Buffer(input.x),
+                Resource::Buffer(input.s),
+                wb.weight.resource(),
+                Resource::Buffer(&wb.bias),
+                Resource::Buffer(&wb.table),
+                Resource::Buffer(skip_buf),
+                Resource::Buffer(out),
+            ],
+        ),
         groups: ((l.j_out * l.t_out / 4).div_ceil(64) as u32, batch as u32),
     }
 }

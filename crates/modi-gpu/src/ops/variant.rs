@@ -2,7 +2,7 @@
 //! (`shaders/generated/{keep,up}_conv_t{TB}_o{OB}.wgsl`) a layer uses, and its dispatch.
 
 use crate::buffers::uniform_pod;
-use crate::kernels::{Dispatch, Kernel};
+use crate::kernels::{Dispatch, Kernel, Resource};
 use crate::params::ConvParams;
 use crate::{GpuGenerator, shaders};
 
@@ -76,7 +76,17 @@ pub(crate) fn dispatch(
     Dispatch {
         label: format!("{} ({})", l.name, if up { "up" } else { "keep" }),
         kernel,
-        bind: g.bind(kernel, &[&params, input.x, input.s, &wb.weight, &wb.table, pre]),
+        bind: g.bind_resources(
+            kernel,
+            &[
+                Resource::Buffer(&params),
+                Resource::Buffer(input.x),
+                Resource::Buffer(input.s),
+                wb.weight.resource(),
+                Resource::Buffer(&wb.table),
+                Resource::Buffer(pre),
+            ],
+        ),
         groups: (threads.div_ceil(64) as u32, batch as u32),
     }
 }
