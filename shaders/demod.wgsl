@@ -27,7 +27,11 @@ struct Params {
 
 const SQRT2: f32 = 1.4142135623730951;
 
-@compute @workgroup_size(16) // DEMOD_WORKGROUP in ops/demod.rs
+// Invocations per workgroup, set by modi-gpu at pipeline creation (kernels.rs, WORKGROUP): 64, or 16 on CPU
+// adapters (one workgroup runs on one thread: a batch-1 layer of 32 channels then spreads over two).
+override WORKGROUP: u32 = 64u;
+
+@compute @workgroup_size(WORKGROUP)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     if (gid.x >= p.batch * p.o) {
         return;

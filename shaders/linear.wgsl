@@ -7,7 +7,8 @@
 // - `main`, several rows: each invocation computes 4 rows × 4 vec4 columns (col, col + q, col + 2q, col + 3q with
 //   q = ⌈N/16⌉, so neighbouring invocations read neighbouring texels), loading each x value once per 16 weight
 //   columns (on lavapipe x's storage loads cost more than the texel fetches: a B = 16 mapping layer 4.1 -> 1.3 ms).
-//   Workgroups of 16: a row block has only ⌈N/16⌉ invocations (32 for the mapping).
+//   Workgroups of WORKGROUP (64, or 16 on CPU adapters, where a row block's ⌈N/16⌉ invocations, 32 for the
+//   mapping, would otherwise leave half of each workgroup idle).
 // - `row`, one row (batch 1): one vec4 column per invocation, a kernel of its own (the same loop inside `main`'s
 //   larger body measured 1.7-2.3 vs 2.9-4.3 ms per mapping layer on lavapipe). A layer too large for one binding
 // (the encoder's predictor) runs as column pieces, each writing its columns of y through y_stride4/y_offset4.
@@ -81,7 +82,10 @@ fn row(@builtin(global_invocation_id) gid: vec3<u32>) {
     y[p.y_offset4 + col] = o;
 }
 
-@compute @workgroup_size(16)
+// Invocations per workgroup of `main`, set by modi-gpu at pipeline creation (kernels.rs, WORKGROUP).
+override WORKGROUP: u32 = 64u;
+
+@compute @workgroup_size(WORKGROUP)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let nb = p.n / 4u;
     let kb = p.k / 4u;

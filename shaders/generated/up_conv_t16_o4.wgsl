@@ -28,6 +28,10 @@ struct Params {
 @group(0) @binding(3) var w: texture_2d<f32>;                    // [e][c][u][O/4] as a weight texture
 @group(0) @binding(4) var<storage, read> tab: array<u32>;        // [j_out + 1] edge starts, then input entity per edge
 
+// Invocations per workgroup, set by modi-gpu when it creates the pipeline (kernels.rs, WORKGROUP): 64, or 16 on CPU
+// adapters, which run each workgroup on one thread (a batch-1 layer of 40 invocations then spreads over 3).
+override WORKGROUP: u32 = 64u;
+
 // Weight vec4 i (modi-gpu buffers::weight_texture): texel (i & 4095, i >> 12). lavapipe fetches texels as vectors;
 // its storage-buffer loads inside loops go lane by lane and component by component.
 fn wload(i: u32) -> vec4<f32> {
@@ -37,10 +41,10 @@ fn wload(i: u32) -> vec4<f32> {
 const TB: u32 = 16u;
 const OB4: u32 = 1u; // output channel quads per invocation
 
-@compute @workgroup_size(64)
+@compute @workgroup_size(WORKGROUP)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) li: u32) {
     let b = wg.y;
-    let idx = wg.x * 64u + li;
+    let idx = wg.x * WORKGROUP + li;
     let tb = idx % p.tblocks;
     let rest = idx / p.tblocks;
     let f = rest % p.j_out;

@@ -19,6 +19,18 @@ pub(crate) struct Kernels {
     pub(crate) skel_conv: std::sync::OnceLock<wgpu::ComputePipeline>,
     /// The discriminator's minibatch stddev, compiled on first use.
     pub(crate) minibatch_stddev: std::sync::OnceLock<wgpu::ComputePipeline>,
+    /// Invocations per workgroup of the kernels with a `WORKGROUP` override (conv variants, demod, linear's
+    /// `main`): [`workgroup_size`] of the adapter.
+    pub(crate) workgroup: u32,
+}
+
+/// The `WORKGROUP` of the kernels that declare it: 64 on GPUs; 16 on CPU adapters (lavapipe, llvmpipe, SwiftShader),
+/// which run each workgroup on one thread, so a batch-1 layer (40 invocations at the coarse levels) needs small
+/// workgroups to use more than one core. Measured on lavapipe, AMD EPYC, 2 threads: a batch-1 keep conv
+/// 3.9 -> 3.0 ms; 8 gained nothing over 16.
+pub(crate) fn workgroup_size(device_type: wgpu::DeviceType) -> u32 {
+    let [cpu, gpu] = shaders::WORKGROUP_SIZES;
+    if device_type == wgpu::DeviceType::Cpu { cpu } else { gpu }
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -48,11 +60,11 @@ impl Kernels {
             Kernel::Compose => &self.compose,
             Kernel::Styles => &self.styles,
             Kernel::StylesOne => &self.styles_one,
-            Kernel::Conv(v) => self.conv[v].get_or_init(|| make_pipeline(&self.device, shaders::CONV[v].shader)),
+            Kernel::Conv(v) => self.conv[v].get_or_init(|| make_pipeline(&self.device, shaders::CONV[v].shader, self.workgroup)),
             Kernel::Demod => &self.demod,
             Kernel::ToMotion => &self.to_motion,
-            Kernel::SkelConv => self.skel_conv.get_or_init(|| make_pipeline(&self.device, shaders::SKEL_CONV)),
-            Kernel::MinibatchStddev => self.minibatch_stddev.get_or_init(|| make_pipeline(&self.device, shaders::MINIBATCH_STDDEV)),
+            Kernel::SkelConv => self.skel_conv.get_or_init(|| make_pipeline(&self.device, shaders::SKEL_CONV, self.workgroup)),
+            Kernel::MinibatchStddev => self.minibatch_stddev.get_or_init(|| make_pipeline(&self.device, shaders::MINIBATCH_STDDEV, self.workgroup)),
         }
     }
 }
@@ -73,20 +85,23 @@ pub(crate) struct Dispatch {
     pub(crate) groups: (u32, u32),
 }
 
-pub(crate) fn make_pipeline(device: &wgpu::Device, s: shaders::Shader) -> wgpu::ComputePipeline {
+/// The pipeline of `s`'s entry point; a shader declaring `override WORKGROUP` gets `workgroup` for it.
+pub(crate) fn make_pipeline(device: &wgpu::Device, s: shaders::Shader, workgroup: u32) -> wgpu::ComputePipeline {
     let module = device.create_shader_module(wgpu::ShaderModuleDescriptor { label: Some(s.file), source: wgpu::ShaderSource::Wgsl(s.source.into()) });
+    let constants = [("WORKGROUP", f64::from(workgroup))];
+    let overrides: &[(&str, f64)] = if s.source.contains("override WORKGROUP") { &constants } else { &[] };
     device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
         label: Some(s.file),
         layout: None,
         module: &module,
         entry_point: Some(s.entry),
-        compilation_options: Default::default(),
+        compilation_options: wgpu::PipelineCompilationOptions { constants: overrides, ..Default::default() },
         cache: None,
     })
 }
 
-pub(crate) fn create_kernels(device: &wgpu::Device) -> Kernels {
-    let make = |s: shaders::Shader| make_pipeline(device, s);
+pub(crate) fn create_kernels(device: &wgpu::Device, workgroup: u32) -> Kernels {
+    let make = |s: shaders::Shader| make_pipeline(device, s, workgroup);
     Kernels {
         linear: make(shaders::LINEAR),
         linear_row: make(shaders::LINEAR_ROW),
@@ -99,6 +114,7 @@ pub(crate) fn create_kernels(device: &wgpu::Device) -> Kernels {
         minibatch_stddev: std::sync::OnceLock::new(),
         conv: shaders::CONV.iter().map(|_| std::sync::OnceLock::new()).collect(),
         device: device.clone(),
+        workgroup,
     }
 }
 

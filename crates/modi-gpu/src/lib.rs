@@ -24,7 +24,10 @@
 //! Tuning knobs (environment, for experiments): `MODI_GPU_MAX_OB` (largest channel block, default 32),
 //! `MODI_GPU_MIN_INVOCATIONS` (smallest conv dispatch, default 64; measured on lavapipe, bigger register blocks beat
 //! more parallelism down to about one workgroup), `MODI_GPU_TRACE` (print submit / wait times),
-//! `MODI_GPU_PROFILE_IN_PASS` (see [`GpuGenerator::profile`]).
+//! `MODI_GPU_PROFILE_IN_PASS` (see [`GpuGenerator::profile`]); in the API, [`GpuGenerator::set_workgroup_size`].
+//!
+//! Weights live in `rgba32float` textures read with `textureLoad` (`buffers::weight_texture`), activations in
+//! storage buffers: lavapipe fetches texels as vectors but loads storage buffers inside loops lane by lane.
 //!
 //! Tensor layouts of the public API are those of `modi_core`: activations `(B, C, J, T)`, styles `(B, C)`,
 //! z / w `(B, latent_dim)`, W+ `(B, n_latent, latent_dim)`, all f32, row-major.
@@ -61,6 +64,23 @@ use plan::{Plan, max_binding_floats_per_motion};
 /// Largest number of motions processed by one pass through the network; larger batches are split into chunks
 /// (inside the same submission).
 pub const MAX_CHUNK: usize = 256;
+
+/// Refuses a model whose conv layers would need more workgroups than `limits` allow at `workgroup` invocations each.
+fn check_workgroups(packed: &PackedModel, workgroup: u32, limits: &wgpu::Limits) -> Result<(), GpuError> {
+    let max_groups = limits.max_compute_workgroups_per_dimension as usize;
+    let wg = workgroup as usize;
+    for l in &packed.layers {
+        let x = match l.kind {
+            LayerKind::Keep => div_ceil(l.o / 4 * l.j_out * l.t_out / 4, wg),
+            LayerKind::Up => div_ceil(3 * l.o / 4 * l.j_out * l.t_in / 4, wg),
+            LayerKind::ToMotion => div_ceil(l.j_out * l.t_out / 4, 64),
+        };
+        if x > max_groups || l.o > max_groups {
+            return Err(GpuError::Unsupported(format!("layer {} needs {x} workgroups, above the limit {max_groups}", l.name)));
+        }
+    }
+    Ok(())
+}
 
 /// The GPU generator for one model.
 pub struct GpuGenerator {
@@ -101,7 +121,7 @@ impl GpuGenerator {
     fn build(model: &Model, device: wgpu::Device, queue: wgpu::Queue, info: wgpu::AdapterInfo) -> Result<Self, GpuError> {
         let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
         let packed = pack::pack(model);
-        let kernels = create_kernels(&device);
+        let kernels = create_kernels(&device, kernels::workgroup_size(info.device_type));
         let limits = device.limits();
         let textured = packed
             .mapping
@@ -129,17 +149,7 @@ impl GpuGenerator {
                 limits.max_storage_buffer_binding_size
             )));
         }
-        let max_groups = limits.max_compute_workgroups_per_dimension as usize;
-        for l in &packed.layers {
-            let x = match l.kind {
-                LayerKind::Keep => div_ceil(l.o / 4 * l.j_out * l.t_out / 4, 64),
-                LayerKind::Up => div_ceil(3 * l.o / 4 * l.j_out * l.t_in / 4, 64),
-                LayerKind::ToMotion => div_ceil(l.j_out * l.t_out / 4, 64),
-            };
-            if x > max_groups || l.o > max_groups {
-                return Err(GpuError::Unsupported(format!("layer {} needs {x} workgroups, above the limit {max_groups}", l.name)));
-            }
-        }
+        check_workgroups(&packed, kernels.workgroup, &limits)?;
         Ok(Self {
             device,
             queue,
@@ -155,6 +165,30 @@ impl GpuGenerator {
             encoder_piece_bytes: None,
             transfers: Default::default(),
         })
+    }
+
+    /// Invocations per workgroup of the kernels with a `WORKGROUP` override (conv variants, demod, linear's blocks):
+    /// chosen from the adapter type at creation (`shaders::WORKGROUP_SIZES`: 16 on CPU adapters, 64 on GPUs).
+    pub fn workgroup_size(&self) -> u32 {
+        self.kernels.workgroup
+    }
+
+    /// Recompiles those kernels for `workgroup` invocations per workgroup (1 to the device's
+    /// `max_compute_invocations_per_workgroup` and `max_compute_workgroup_size_x`) and drops every plan, the encoder
+    /// and the discriminator (rebuilt on next use). For tests (CI's only adapter is a CPU one, which would otherwise
+    /// never run the GPU size) and experiments.
+    pub fn set_workgroup_size(&mut self, workgroup: u32) -> Result<(), GpuError> {
+        let limits = self.device.limits();
+        let max = limits.max_compute_invocations_per_workgroup.min(limits.max_compute_workgroup_size_x);
+        if workgroup == 0 || workgroup > max {
+            return Err(GpuError::Unsupported(format!("workgroup size {workgroup}: expected 1 to {max}")));
+        }
+        check_workgroups(&self.packed, workgroup, &limits)?;
+        self.kernels = create_kernels(&self.device, workgroup);
+        self.plans.clear();
+        self.encoder = None;
+        self.discriminator = None;
+        Ok(())
     }
 
     /// The adapter the generator runs on.

@@ -43,6 +43,10 @@ pub const LINEAR: Shader = shader!("linear.wgsl");
 /// The same file's one-row entry point (batch 1).
 pub const LINEAR_ROW: Shader = Shader { entry: "row", ..LINEAR };
 
+/// The values modi-gpu gives the `override WORKGROUP: u32 = 64u;` of the kernels that declare it: on CPU adapters,
+/// on GPUs (`kernels::workgroup_size`).
+pub const WORKGROUP_SIZES: [u32; 2] = [16, 64];
+
 /// Further entry points of registered files (validated with them; [`ALL`] lists each file once).
 pub const MORE_ENTRIES: &[Shader] = &[LINEAR_ROW, STYLES_ONE];
 /// W+ composition: style mixing and truncation.

@@ -1,6 +1,7 @@
 //! GPU vs CPU (`modi_core::cpu::CpuGenerator`, the oracle) for whole generations of the official-size architecture
 //! (channels 256/128/64/64/32, Jasper: 23 finest entities, 64 frames) with random weights: B = 1 and B = 3, z / w / W+
-//! inputs, style mixing, truncation, sub-motions, the mapping network alone, and a batch split into chunks.
+//! inputs, style mixing, truncation, sub-motions, the mapping network alone, a batch split into chunks, and both
+//! workgroup sizes of the kernels with a `WORKGROUP` override (16 on CPU adapters, 64 on GPUs).
 //!
 //! Tolerance: max abs ≤ 1e-4 on the normalised motion and sub-motions where they stay within ±10 (1e-5 relative to
 //! the largest magnitude beyond, as random weights can give outputs near 40); W+ and w ≤ 1e-4 relative to their largest
@@ -38,6 +39,33 @@ fn compare(label: &str, cpu: &mut CpuGenerator, gpu: &mut modi_gpu::GpuGenerator
     assert!(es <= tol, "{label}: sub-motion error {es} > {tol}");
     assert!(ew <= 1e-4, "{label}: W+ error {ew}");
     em
+}
+
+#[test]
+fn both_workgroup_sizes_match_the_cpu() {
+    let model = official();
+    let Some(mut gpu) = common::generator(&model) else { return };
+    let mut cpu = CpuGenerator::new(model.clone());
+    let d = model.meta.latent_dim;
+    let chosen = gpu.workgroup_size();
+    println!("backend: {}, workgroup size chosen for it: {chosen}", gpu.name());
+    assert!(modi_gpu::shaders::WORKGROUP_SIZES.contains(&chosen));
+    for wg in modi_gpu::shaders::WORKGROUP_SIZES {
+        gpu.set_workgroup_size(wg).unwrap();
+        assert_eq!(gpu.workgroup_size(), wg);
+        // B = 1 without mixing takes the one-row linear kernel, B = 5 with mixing the 4-row blocks (10 rows: a partial
+        // block).
+        for (b, mixed) in [(1usize, false), (5, true)] {
+            let z = modi_core::rng::z_for_seeds(40, b, d);
+            let mix = mixed.then(|| Mix { other: modi_core::rng::z_for_seeds(50, b, d), inject_index: 3 });
+            let req = Request { latents: Latents::Z { z, mix }, batch: b, truncation: None, sub_motions: true };
+            compare(&format!("workgroup {wg}, B={b}, mixing {mixed}"), &mut cpu, &mut gpu, &req);
+        }
+    }
+    for bad in [0, 100_000] {
+        let e = gpu.set_workgroup_size(bad).unwrap_err().to_string();
+        assert!(e.contains(&format!("workgroup size {bad}")), "{e}");
+    }
 }
 
 #[test]

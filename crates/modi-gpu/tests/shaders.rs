@@ -14,30 +14,54 @@ fn shader_dir() -> PathBuf {
 #[test]
 fn every_shader_validates_with_naga_within_default_limits() {
     let limits = wgpu::Limits::default();
+    // A kernel with `override WORKGROUP` is checked at each workgroup size modi-gpu gives it (naga leaves an
+    // unresolved override's size at 1): the override becomes a constant of that value.
+    const OVERRIDE: &str = "override WORKGROUP: u32 = 64u;";
+    let mut overridden = 0;
     for s in modi_gpu::shaders::ALL.iter().chain(modi_gpu::shaders::MORE_ENTRIES) {
-        let module =
-            naga::front::wgsl::parse_str(s.source).unwrap_or_else(|e| panic!("{}: {}", s.file, e.emit_to_string_with_path(s.source, s.file)));
-        let mut validator = naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::empty());
-        validator.validate(&module).unwrap_or_else(|e| panic!("{}: {}", s.file, e.emit_to_string_with_path(s.source, s.file)));
-        let ep = module.entry_points.iter().find(|e| e.name == s.entry).unwrap_or_else(|| panic!("{}: no entry {}", s.file, s.entry));
-        assert_eq!(ep.stage, naga::ShaderStage::Compute, "{}", s.file);
-        let [x, y, z] = ep.workgroup_size;
-        assert!(x * y * z <= limits.max_compute_invocations_per_workgroup, "{}: workgroup {x}x{y}x{z}", s.file);
-        let mut storage = 0;
-        let mut shared_bytes = 0u32;
-        let mut layouter = naga::proc::Layouter::default();
-        layouter.update(module.to_ctx()).expect("layout");
-        for (_, var) in module.global_variables.iter() {
-            match var.space {
-                naga::AddressSpace::Storage { .. } => storage += 1,
-                naga::AddressSpace::WorkGroup => shared_bytes += layouter[var.ty].size,
-                _ => {}
-            }
+        let sizes: Vec<Option<u32>> =
+            if s.source.contains(OVERRIDE) { modi_gpu::shaders::WORKGROUP_SIZES.iter().map(|&v| Some(v)).collect() } else { vec![None] };
+        if s.source.contains("override WORKGROUP") {
+            assert!(s.source.contains(OVERRIDE), "{}: WORKGROUP must be declared exactly as `{OVERRIDE}`", s.file);
+            overridden += 1;
         }
-        assert!(storage <= limits.max_storage_buffers_per_shader_stage, "{}: {storage} storage buffers", s.file);
-        assert!(shared_bytes <= limits.max_compute_workgroup_storage_size, "{}: {shared_bytes} B workgroup memory", s.file);
-        println!("{} ({}): ok ({storage} storage buffers, {shared_bytes} B workgroup memory, workgroup {x})", s.file, s.entry);
+        for size in sizes {
+            let owned = match size {
+                Some(v) => s.source.replace(OVERRIDE, &format!("const WORKGROUP: u32 = {v}u;")),
+                None => s.source.to_string(),
+            };
+            let source = owned.as_str();
+            let module =
+                naga::front::wgsl::parse_str(source).unwrap_or_else(|e| panic!("{}: {}", s.file, e.emit_to_string_with_path(source, s.file)));
+            let mut validator = naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::empty());
+            validator.validate(&module).unwrap_or_else(|e| panic!("{}: {}", s.file, e.emit_to_string_with_path(source, s.file)));
+            let ep = module.entry_points.iter().find(|e| e.name == s.entry).unwrap_or_else(|| panic!("{}: no entry {}", s.file, s.entry));
+            assert_eq!(ep.stage, naga::ShaderStage::Compute, "{}", s.file);
+            let [x, y, z] = ep.workgroup_size;
+            if let Some(v) = size
+                && s.entry == "main"
+            {
+                assert_eq!([x, y, z], [v, 1, 1], "{}: WORKGROUP = {v} not applied", s.file);
+            }
+            assert!(x * y * z <= limits.max_compute_invocations_per_workgroup, "{}: workgroup {x}x{y}x{z}", s.file);
+            let mut storage = 0;
+            let mut shared_bytes = 0u32;
+            let mut layouter = naga::proc::Layouter::default();
+            layouter.update(module.to_ctx()).expect("layout");
+            for (_, var) in module.global_variables.iter() {
+                match var.space {
+                    naga::AddressSpace::Storage { .. } => storage += 1,
+                    naga::AddressSpace::WorkGroup => shared_bytes += layouter[var.ty].size,
+                    _ => {}
+                }
+            }
+            assert!(storage <= limits.max_storage_buffers_per_shader_stage, "{}: {storage} storage buffers", s.file);
+            assert!(shared_bytes <= limits.max_compute_workgroup_storage_size, "{}: {shared_bytes} B workgroup memory", s.file);
+            println!("{} ({}): ok ({storage} storage buffers, {shared_bytes} B workgroup memory, workgroup {x})", s.file, s.entry);
+        }
     }
+    // The conv variants, demod and linear.
+    assert!(overridden >= modi_gpu::shaders::CONV.len() + 2, "only {overridden} shaders declare WORKGROUP");
 }
 
 /// Every `.wgsl` below `dir`, as paths relative to it with `/` separators.

@@ -8,10 +8,6 @@ use crate::buffers::uniform_pod;
 use crate::kernels::{Dispatch, Kernel};
 use crate::params::{DEMOD_KEEP, DEMOD_REPLICATE, DEMOD_UP, DemodParams};
 
-/// Invocations per workgroup of `demod.wgsl` (one per (b, o)): 16, so a batch-1 layer of 32 channels still spreads
-/// over two of lavapipe's threads (one workgroup runs on one thread).
-const DEMOD_WORKGROUP: usize = 16;
-
 /// The epilogue of keep or up layer `li`: `pre` (keep `(B, O, J, T)`, up `(B, 3, O, J, T/2)`) → `out` `(B, O, J, T)`;
 /// `flags` is `DEMOD_FULL` or `DEMOD_RAW`.
 pub(crate) fn dispatch(g: &GpuGenerator, li: usize, batch: usize, pre: &wgpu::Buffer, out: &wgpu::Buffer, flags: u32) -> Dispatch {
@@ -36,6 +32,6 @@ pub(crate) fn dispatch(g: &GpuGenerator, li: usize, batch: usize, pre: &wgpu::Bu
         label: format!("{} (demod)", l.name),
         kernel: Kernel::Demod,
         bind: g.bind(Kernel::Demod, &[&params, pre, &g.weights.layers[li].bias, out]),
-        groups: ((batch * l.o).div_ceil(DEMOD_WORKGROUP) as u32, 1),
+        groups: ((batch * l.o).div_ceil(g.kernels.workgroup as usize) as u32, 1),
     }
 }

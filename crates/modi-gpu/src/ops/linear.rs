@@ -22,8 +22,8 @@ pub(crate) fn dispatch(
     let (kernel, groups) = if rows == 1 {
         (Kernel::LinearRow, ((n / 4).div_ceil(64) as u32, 1))
     } else {
-        // 4 vec4 columns per invocation, 16 invocations per workgroup (shaders/linear.wgsl).
-        (Kernel::Linear, ((n / 4).div_ceil(4).div_ceil(16) as u32, rows.div_ceil(4) as u32))
+        // 4 vec4 columns per invocation (shaders/linear.wgsl).
+        (Kernel::Linear, ((n / 4).div_ceil(4).div_ceil(g.kernels.workgroup as usize) as u32, rows.div_ceil(4) as u32))
     };
     Dispatch { label, kernel, bind: g.bind_resources(kernel, &[Buffer(params), Buffer(x), Texture(w), Buffer(b), Buffer(y)]), groups }
 }

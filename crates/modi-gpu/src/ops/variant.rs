@@ -87,6 +87,6 @@ pub(crate) fn dispatch(
                 Resource::Buffer(pre),
             ],
         ),
-        groups: (threads.div_ceil(64) as u32, batch as u32),
+        groups: (threads.div_ceil(g.kernels.workgroup as usize) as u32, batch as u32),
     }
 }
