@@ -429,7 +429,14 @@ fn build_sources(a: &BenchArgs, model: &Model) -> Result<Vec<Source>> {
                     };
                     sources.push(Source::Engine { label, generator: Box::new(generator), encode, isa });
                 }
-                Err(e) => outln!("{:<40} unavailable: {e:#}", if matches!(kind, EngineKind::Gpu) { "gpu" } else { "cpu" }),
+                Err(e) => {
+                    let label = match kind {
+                        EngineKind::Gpu => "gpu".to_string(),
+                        EngineKind::Cpu(i, WeightPrecision::F32) => format!("cpu ({})", i.name()),
+                        EngineKind::Cpu(i, WeightPrecision::F16) => format!("cpu ({}, f16 weights)", i.name()),
+                    };
+                    outln!("{label:<40} unavailable: {e:#}")
+                }
             }
         }
         for backend in &a.backends {
