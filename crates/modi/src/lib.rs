@@ -19,7 +19,9 @@
 //! of the official code (`--conv3fast` at B = 1, `--conv3` at B = 16) timed in the same `modi bench` run; the
 //! README's "Speed" section has the table, the bandwidth floor and FMA peak it is compared to, and the other
 //! machines measured. For batches of one where the weights' bytes bound the time, [`BackendChoice::CpuF16`]
-//! (opt-in f16 weights, 1.3e-3 relative error) halves what is read: 1.65 ms at B = 1 in the same run.
+//! (opt-in f16 weights, 1.3e-3 relative error) halves what is read: 1.65 ms at B = 1 in the same run. On a 2-core
+//! AMD EPYC with AVX2 only (Zen 3) the CPU backend took 3.6 ms at B = 1 (23.6× the official fast path) and
+//! 474 motions/s at B = 256.
 
 pub mod generator;
 pub mod invert;
