@@ -28,13 +28,21 @@ struct Params {
 
 @group(0) @binding(0) var<uniform> p: Params;
 @group(0) @binding(1) var<storage, read> x: array<f32>;
-@group(0) @binding(2) var<storage, read> w: array<vec4<f32>>;
+@group(0) @binding(2) var w: texture_2d<f32>;    // (E', U, C, O4/4) vec4s as a weight texture (modi-gpu buffers::weight_texture)
 @group(0) @binding(3) var<storage, read> table: array<u32>;
 @group(0) @binding(4) var<storage, read> bias: array<f32>;
 @group(0) @binding(5) var<storage, read> res: array<f32>;
 @group(0) @binding(6) var<storage, read_write> y: array<f32>;
 
 const SQRT2: f32 = 1.4142135623730951;
+
+// Invocations per workgroup, set by modi-gpu at pipeline creation (kernels.rs, WORKGROUP): 64, or 16 on CPU adapters.
+override WORKGROUP: u32 = 64u;
+
+// Weight vec4 i: texel (i & 4095, i >> 12) (lavapipe fetches texels as vectors, storage loads lane by lane).
+fn wload(i: u32) -> vec4<f32> {
+    return textureLoad(w, vec2<u32>(i & 4095u, i >> 12u), 0);
+}
 
 // z[b, c, i, n] with zero outside 0..t_in.
 fn xat(row: u32, n: i32) -> f32 {
@@ -44,7 +52,7 @@ fn xat(row: u32, n: i32) -> f32 {
     return x[row + u32(n)];
 }
 
-@compute @workgroup_size(64)
+@compute @workgroup_size(WORKGROUP)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let o_blocks = p.o4 / 4u;
     let t_blocks = p.t_out / 4u;
@@ -71,7 +79,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             if (p.mode == 0u) {
                 let half = i32(p.u / 2u);
                 for (var u = 0u; u < p.u; u++) {
-                    let wv = w[((e * p.u + u) * p.c + c) * o_blocks + ob];
+                    let wv = wload(((e * p.u + u) * p.c + c) * o_blocks + ob);
                     let s = t0 + i32(u) - half;
                     acc0 += xat(row, s) * wv;
                     acc1 += xat(row, s + 1) * wv;
@@ -90,7 +98,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
                     bl[m] = (z[m] + 3.0 * z[m + 1] + 3.0 * z[m + 2] + z[m + 3]) * 0.125;
                 }
                 for (var u = 0u; u < 3u; u++) {
-                    let wv = w[((e * 3u + u) * p.c + c) * o_blocks + ob];
+                    let wv = wload(((e * 3u + u) * p.c + c) * o_blocks + ob);
                     acc0 += bl[u] * wv;
                     acc1 += bl[2u + u] * wv;
                     acc2 += bl[4u + u] * wv;
@@ -103,7 +111,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
                 for (var m = 0; m < 10; m++) {
                     z[m] = xat(row, base + m);
                 }
-                let wv = w[(e * p.c + c) * o_blocks + ob];
+                let wv = wload((e * p.c + c) * o_blocks + ob);
                 acc0 += (z[0] + 3.0 * z[1] + 3.0 * z[2] + z[3]) * 0.125 * wv;
                 acc1 += (z[2] + 3.0 * z[3] + 3.0 * z[4] + z[5]) * 0.125 * wv;
                 acc2 += (z[4] + 3.0 * z[5] + 3.0 * z[6] + z[7]) * 0.125 * wv;

@@ -65,7 +65,7 @@ impl GpuGenerator {
         let limits = self.device.limits();
         let max_groups = limits.max_compute_workgroups_per_dimension as usize;
         for c in &d.convs {
-            check_skel_conv(&c.spec, max_groups)?;
+            check_skel_conv(c, max_groups, self.kernels.workgroup, &limits)?;
         }
         let meta = &self.model.meta;
         let flat = final_flat_size(meta, &d.meta);
@@ -87,7 +87,7 @@ impl GpuGenerator {
         let (c0, l0) = (d.meta.channels[0], &meta.levels[0]);
         let plane0 = l0.topology.entities * l0.frames;
         let state = self.scoped(|_| {
-            let mut convs: Vec<EncoderConv> = d.convs.iter().map(|c| upload_skel_conv(&dev, c)).collect();
+            let mut convs: Vec<EncoderConv> = d.convs.iter().map(|c| upload_skel_conv(&dev, &queue, c)).collect();
             let final_conv = convs.pop().expect("a discriminator has a final conv");
             let [w0, w1] = &d.final_linear;
             let c0_4 = up4(c0);

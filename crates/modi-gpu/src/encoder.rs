@@ -21,7 +21,8 @@ use crate::{GpuError, GpuGenerator, ops};
 /// One encoder conv's weights on the device.
 pub(crate) struct EncoderConv {
     pub(crate) spec: SkelConvSpec,
-    pub(crate) weight: wgpu::Buffer,
+    /// `(E', U, C, O4)` as a weight texture.
+    pub(crate) weight: wgpu::TextureView,
     pub(crate) table: wgpu::Buffer,
     pub(crate) bias: wgpu::Buffer,
     pub(crate) edge_base: u32,
@@ -100,7 +101,7 @@ pub(crate) fn linear_pieces(
 
 /// Uploads one plain skeletal conv: `(E, U, O, C)` → `(E', U, C, O4)` with the edges sorted by output entity, and
 /// its table (per output entity: first edge, edge count; then each edge's input entity from `edge_base`).
-pub(crate) fn upload_skel_conv(device: &wgpu::Device, c: &SkelConvWeights) -> EncoderConv {
+pub(crate) fn upload_skel_conv(device: &wgpu::Device, queue: &wgpu::Queue, c: &SkelConvWeights) -> EncoderConv {
     let s = &c.spec;
     let o4 = up4(s.out_channels);
     let (u_n, c_n, o_n) = (s.kernel, s.in_channels, s.out_channels);
@@ -129,28 +130,34 @@ pub(crate) fn upload_skel_conv(device: &wgpu::Device, c: &SkelConvWeights) -> En
     table.extend(order.iter().map(|&e| c.edges[e].1 as u32));
     EncoderConv {
         spec: s.clone(),
-        weight: storage_f32(device, &s.name, &w),
+        weight: weight_texture(device, queue, &s.name, &w),
         table: storage_u32(device, &s.name, &table),
         bias: storage_f32(device, &s.name, &c.bias),
         edge_base,
     }
 }
 
-/// Checks that the GPU conv kernel can run `c` (output frames a multiple of 4, workgroups within `max_groups`).
-pub(crate) fn check_skel_conv(s: &SkelConvSpec, max_groups: usize) -> Result<(), GpuError> {
+/// Checks that the GPU conv kernel can run `c` (output frames a multiple of 4, workgroups of `workgroup`
+/// invocations within `max_groups`, weights within one weight texture).
+pub(crate) fn check_skel_conv(c: &SkelConvWeights, max_groups: usize, workgroup: u32, limits: &wgpu::Limits) -> Result<(), GpuError> {
+    let s = &c.spec;
     if !s.out_frames().is_multiple_of(4) {
         return Err(GpuError::Unsupported(format!("{}: {} output frames, the GPU skeletal conv needs a multiple of 4", s.name, s.out_frames())));
     }
-    let groups = (s.out_entities * up4(s.out_channels) / 4 * s.out_frames() / 4).div_ceil(64);
+    let groups = (s.out_entities * up4(s.out_channels) / 4 * s.out_frames() / 4).div_ceil(workgroup as usize);
     if groups > max_groups {
         return Err(GpuError::Unsupported(format!("{} needs {groups} workgroups, above the limit {max_groups}", s.name)));
+    }
+    let floats = c.edges.len() * s.kernel * s.in_channels * up4(s.out_channels);
+    if !crate::buffers::weight_texture_fits(floats, limits) {
+        return Err(GpuError::Unsupported(format!("{}: {floats} weights need a weight texture taller than the device limit", s.name)));
     }
     Ok(())
 }
 
 impl GpuEncoder {
     fn upload(device: &wgpu::Device, queue: &wgpu::Queue, meta: &modi_core::ModelMeta, enc: &Encoder, max_bytes: u64) -> Self {
-        let convs = enc.convs.iter().map(|c| upload_skel_conv(device, c)).collect();
+        let convs = enc.convs.iter().map(|c| upload_skel_conv(device, queue, c)).collect();
         let flat = flat_size(meta, &enc.meta);
         let hidden = enc.meta.hidden;
         let hidden4 = up4(hidden);
@@ -269,9 +276,10 @@ impl GpuGenerator {
         }
         let enc = self.model.encoder.as_ref().ok_or_else(|| GpuError::Unsupported("the model has no encoder".into()))?;
         let limit = self.encoder_piece_limit();
-        let max_groups = self.device.limits().max_compute_workgroups_per_dimension as usize;
+        let limits = self.device.limits();
+        let max_groups = limits.max_compute_workgroups_per_dimension as usize;
         for c in &enc.convs {
-            check_skel_conv(&c.spec, max_groups)?;
+            check_skel_conv(c, max_groups, self.kernels.workgroup, &limits)?;
         }
         let flat = flat_size(&self.model.meta, &enc.meta);
         if !flat.is_multiple_of(4) || (flat as u64) * 16 > limit {

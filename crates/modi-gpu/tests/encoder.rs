@@ -170,10 +170,14 @@ fn encoder_cpu_and_gpu_equal_the_naive_reference() {
             println!("{name} B={batch} {}: CPU vs naive f64 max abs {e:.2e} (relative to |W+| max {scale:.2})", mask.label());
             assert!(e <= 1e-4, "{name} CPU error {e}");
             if let Some(g) = gpu.as_mut() {
-                let got = g.encode(&x, batch, mask).unwrap();
-                let (e, _) = max_err(&got, &want);
-                println!("{name} B={batch} {}: GPU vs naive f64 max abs {e:.2e}", mask.label());
-                assert!(e <= 1e-4, "{name} GPU error {e}");
+                // Both workgroup sizes of the kernels with a WORKGROUP override (16 on CPU adapters, 64 on GPUs).
+                for wg in modi_gpu::shaders::WORKGROUP_SIZES {
+                    g.set_workgroup_size(wg).unwrap();
+                    let got = g.encode(&x, batch, mask).unwrap();
+                    let (e, _) = max_err(&got, &want);
+                    println!("{name} B={batch} {} workgroup {wg}: GPU vs naive f64 max abs {e:.2e}", mask.label());
+                    assert!(e <= 1e-4, "{name} GPU error {e} (workgroup {wg})");
+                }
             }
         }
         // Masked frames do not matter: changing them leaves W+ unchanged.

@@ -7,7 +7,7 @@ use modi_core::encoder::SkelConvKind;
 use crate::GpuGenerator;
 use crate::buffers::uniform_pod;
 use crate::encoder::EncoderConv;
-use crate::kernels::{Dispatch, Kernel};
+use crate::kernels::{Dispatch, Kernel, Resource};
 use crate::params::{FLAG_BIAS_LRELU, FLAG_RESIDUAL, SkelConvParams};
 
 /// Output channels rounded up to a multiple of 4 (the kernel writes channel quads).
@@ -50,8 +50,19 @@ pub(crate) fn dispatch(
     let d = Dispatch {
         label: format!("{} ({:?})", s.name, s.kind),
         kernel: Kernel::SkelConv,
-        bind: g.bind(Kernel::SkelConv, &[&pb, x, &c.weight, &c.table, bias, residual, y]),
-        groups: ((s.out_entities * up4(s.out_channels) / 4 * s.out_frames() / 4).div_ceil(64) as u32, batch as u32),
+        bind: g.bind_resources(
+            Kernel::SkelConv,
+            &[
+                Resource::Buffer(&pb),
+                Resource::Buffer(x),
+                Resource::Texture(&c.weight),
+                Resource::Buffer(&c.table),
+                Resource::Buffer(bias),
+                Resource::Buffer(residual),
+                Resource::Buffer(y),
+            ],
+        ),
+        groups: ((s.out_entities * up4(s.out_channels) / 4 * s.out_frames() / 4).div_ceil(g.kernels.workgroup as usize) as u32, batch as u32),
     };
     (d, pb)
 }
