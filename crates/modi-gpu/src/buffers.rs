@@ -87,7 +87,8 @@ pub(crate) const WEIGHT_TEXTURE_WIDTH: usize = 4096;
 /// `textureLoad` because lavapipe (Mesa 22.3's software Vulkan, the CI adapter) fetches texels as vectors while it
 /// loads storage buffers inside loops lane by lane and component by component: per float, a divergent vec4
 /// storage load measured ~16x a texel fetch's cost, and moving the weights of the mapping, styles and convs here
-/// took a batch-16 forward from 769 to ~350 ms and batch 1 from ~90 to ~60 ms (AMD EPYC, 2 threads). At most
+/// (with the one-row kernels and the CPU-adapter workgroup size of `kernels`) took a batch-16 forward from ~770-990
+/// to ~380-490 ms and batch 1 from ~90-130 to ~44-53 ms (AMD EPYC Zen 3, 2 threads). At most
 /// `WEIGHT_TEXTURE_WIDTH × max_texture_dimension_2d` vec4s (512 MiB with the default limits); callers check
 /// [`weight_texture_fits`].
 pub(crate) fn weight_texture(device: &wgpu::Device, queue: &wgpu::Queue, label: &str, v: &[f32]) -> wgpu::TextureView {

@@ -128,7 +128,8 @@ impl GpuGenerator {
             .iter()
             .map(|(w, _)| ("mapping weight", w.len()))
             .chain([("styles weight", packed.styles_mt.len()), ("conv1 on the constant", packed.conv1_k.len())]);
-        for (what, floats) in textured.chain(packed.layers.iter().map(|l| ("conv weight", l.weight.len()))) {
+        let convs = packed.layers.iter().filter(|l| l.kind != LayerKind::ToMotion).map(|l| ("conv weight", l.weight.len()));
+        for (what, floats) in textured.chain(convs) {
             if !buffers::weight_texture_fits(floats, &limits) {
                 return Err(GpuError::Unsupported(format!(
                     "the {what} ({floats} floats) needs a weight texture taller than the device limit {}",
