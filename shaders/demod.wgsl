@@ -1,6 +1,7 @@
 // Data demodulation fused with the scaler's blur, the bias and the leaky ReLU (MODEL_FORMAT.md §4, spec §3.2):
 // out[b,o] = lrelu_0.2(y[b,o] / std(y[b,o]) + bias[o]) · √2, std unbiased over the J·T values, no epsilon,
-// computed in two passes (mean, then squared deviations) for accuracy.
+// mean and variance in one pass with Welford's update (as accurate as two passes, one read of the map fewer: on
+// lavapipe every storage load here goes lane by lane).
 // mode 0: y is the keep conv's output (B, O, J, T).
 // mode 1: y is the up conv's blurred transposed conv, formed on the fly from P (B, 3, O, J, T/2) (up_conv.wgsl):
 //         z[2t+u] += P[u][t] (length T+1), y[n] = .25 z[n-1] + .75 z[n] + .75 z[n+1] + .25 z[n+2].
@@ -31,6 +32,14 @@ const SQRT2: f32 = 1.4142135623730951;
 // adapters (one workgroup runs on one thread: a batch-1 layer of 32 channels then spreads over two).
 override WORKGROUP: u32 = 64u;
 
+// Welford's update of (count, mean, M2) with the value v.
+fn welford(st: ptr<function, vec3<f32>>, v: f32) {
+    let c = (*st).x + 1.0;
+    let d = v - (*st).y;
+    let m = (*st).y + d / c;
+    *st = vec3<f32>(c, m, (*st).z + d * (v - m));
+}
+
 @compute @workgroup_size(WORKGROUP)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     if (gid.x >= p.batch * p.o) {
@@ -46,7 +55,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         }
         return;
     }
-    var sum = 0.0;
+    var st = vec3<f32>(0.0);
     if (p.mode == 0u) {
         if ((p.flags & 1u) == 0u) {
             for (var k = 0u; k < n; k++) {
@@ -55,10 +64,10 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             return;
         }
         for (var k = 0u; k < n; k++) {
-            sum += src[obase + k];
+            welford(&st, src[obase + k]);
         }
     } else {
-        // Blur the transposed conv into out (the pre-demod tensor), summing on the way. Sliding window over the
+        // Blur the transposed conv into out (the pre-demod tensor), accumulating the statistics on the way. Sliding window over the
         // coarse frames s: z[2s+2] = P0[s+1] + P2[s], z[2s+3] = P1[s+1] (3 loads per 2 outputs);
         // y[2s] = .25 z[2s-1] + .75 z[2s] + .75 z[2s+1] + .25 z[2s+2], y[2s+1] = .25 z[2s] + ... + .25 z[2s+3].
         let tc = p.t / 2u;
@@ -88,7 +97,8 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
                 let y1 = 0.25 * z0 + 0.75 * z1 + 0.75 * z2 + 0.25 * z3;
                 out[ob + 2u * sc] = y0;
                 out[ob + 2u * sc + 1u] = y1;
-                sum += y0 + y1;
+                welford(&st, y0);
+                welford(&st, y1);
                 zm1 = z1;
                 z0 = z2;
                 z1 = z3;
@@ -98,20 +108,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             return;
         }
     }
-    let mean = sum / f32(n);
-    var ss = 0.0;
-    if (p.mode == 0u) {
-        for (var k = 0u; k < n; k++) {
-            let d = src[obase + k] - mean;
-            ss += d * d;
-        }
-    } else {
-        for (var k = 0u; k < n; k++) {
-            let d = out[obase + k] - mean;
-            ss += d * d;
-        }
-    }
-    let inv = 1.0 / sqrt(ss / f32(n - 1u));
+    let inv = 1.0 / sqrt(st.z / f32(n - 1u));
     let bo = bias[o];
     for (var k = 0u; k < n; k++) {
         var y: f32;
