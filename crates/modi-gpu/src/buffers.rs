@@ -6,6 +6,7 @@ use wgpu::util::DeviceExt;
 
 use modi_core::meta::LayerKind;
 
+use crate::GpuError;
 use crate::kernels::Resource;
 use crate::pack::PackedModel;
 
@@ -89,12 +90,25 @@ pub(crate) const WEIGHT_TEXTURE_WIDTH: usize = 4096;
 /// storage load measured ~16x a texel fetch's cost, and moving the weights of the mapping, styles and convs here
 /// (with the one-row kernels and the CPU-adapter workgroup size of `kernels`) took a batch-16 forward from ~770-990
 /// to ~380-490 ms and batch 1 from ~90-130 to ~44-53 ms (AMD EPYC Zen 3, 2 threads). At most
-/// `WEIGHT_TEXTURE_WIDTH × max_texture_dimension_2d` vec4s (512 MiB with the default limits); callers check
-/// [`weight_texture_fits`].
-pub(crate) fn weight_texture(device: &wgpu::Device, queue: &wgpu::Queue, label: &str, v: &[f32]) -> wgpu::TextureView {
+/// `WEIGHT_TEXTURE_WIDTH × max_texture_dimension_2d` vec4s (512 MiB with the default limits): a larger array, or a
+/// device whose texture limit is below the width, is an `Unsupported` error naming the array.
+pub(crate) fn weight_texture(device: &wgpu::Device, queue: &wgpu::Queue, label: &str, v: &[f32]) -> Result<wgpu::TextureView, GpuError> {
     assert!(v.len().is_multiple_of(4), "{label}: weight texture of {} floats, not a multiple of 4", v.len());
     let texels = (v.len() / 4).max(1);
     let rows = texels.div_ceil(WEIGHT_TEXTURE_WIDTH);
+    let max_rows = device.limits().max_texture_dimension_2d as usize;
+    if max_rows < WEIGHT_TEXTURE_WIDTH {
+        return Err(GpuError::Unsupported(format!(
+            "{label}: weight textures are {WEIGHT_TEXTURE_WIDTH} texels wide, above the device limit {max_rows} \
+             (WebGPU guarantees 8192)"
+        )));
+    }
+    if rows > max_rows {
+        return Err(GpuError::Unsupported(format!(
+            "{label}: {} weights need a weight texture of {rows} rows, above the device limit {max_rows}",
+            v.len()
+        )));
+    }
     let mut data = v.to_vec();
     data.resize(rows * WEIGHT_TEXTURE_WIDTH * 4, 0.0);
     let texture = device.create_texture_with_data(
@@ -112,12 +126,7 @@ pub(crate) fn weight_texture(device: &wgpu::Device, queue: &wgpu::Queue, label: 
         wgpu::util::TextureDataOrder::LayerMajor,
         f32_bytes(&data),
     );
-    texture.create_view(&wgpu::TextureViewDescriptor::default())
-}
-
-/// Whether `floats` weights fit one [`weight_texture`] under `limits`.
-pub(crate) fn weight_texture_fits(floats: usize, limits: &wgpu::Limits) -> bool {
-    (floats / 4).div_ceil(WEIGHT_TEXTURE_WIDTH) <= limits.max_texture_dimension_2d as usize
+    Ok(texture.create_view(&wgpu::TextureViewDescriptor::default()))
 }
 
 pub(crate) fn scratch(device: &wgpu::Device, label: &str, floats: usize) -> wgpu::Buffer {
@@ -166,31 +175,33 @@ pub(crate) fn unpad_channels(v: &[f32], batch: usize, c_pad: usize, c: usize) ->
     (0..batch).flat_map(|b| v[b * per..][..c * block].iter().copied()).collect()
 }
 
-pub(crate) fn upload_weights(device: &wgpu::Device, queue: &wgpu::Queue, p: &PackedModel) -> Weights {
-    Weights {
+pub(crate) fn upload_weights(device: &wgpu::Device, queue: &wgpu::Queue, p: &PackedModel) -> Result<Weights, GpuError> {
+    Ok(Weights {
         mapping: p
             .mapping
             .iter()
-            .map(|(w, b)| (weight_texture(device, queue, "mapping.weight", w), storage_f32(device, "mapping.bias", b)))
-            .collect(),
-        styles_mt: weight_texture(device, queue, "styles.weight", &p.styles_mt),
+            .map(|(w, b)| Ok((weight_texture(device, queue, "mapping.weight", w)?, storage_f32(device, "mapping.bias", b))))
+            .collect::<Result<_, GpuError>>()?,
+        styles_mt: weight_texture(device, queue, "styles.weight", &p.styles_mt)?,
         styles_bias: storage_f32(device, "styles.bias", &p.styles_bias),
         styles_rows: storage_u32(device, "styles.rows", &p.styles_rows),
         layers: p
             .layers
             .iter()
-            .map(|l| LayerBuffers {
-                weight: match l.kind {
-                    LayerKind::Keep | LayerKind::Up => LayerWeight::Texture(weight_texture(device, queue, &l.name, &l.weight)),
-                    LayerKind::ToMotion => LayerWeight::Buffer(storage_f32(device, &l.name, &l.weight)),
-                },
-                bias: storage_f32(device, &l.name, &l.bias),
-                table: storage_u32(device, &l.name, &l.table),
+            .map(|l| {
+                Ok(LayerBuffers {
+                    weight: match l.kind {
+                        LayerKind::Keep | LayerKind::Up => LayerWeight::Texture(weight_texture(device, queue, &l.name, &l.weight)?),
+                        LayerKind::ToMotion => LayerWeight::Buffer(storage_f32(device, &l.name, &l.weight)),
+                    },
+                    bias: storage_f32(device, &l.name, &l.bias),
+                    table: storage_u32(device, &l.name, &l.table),
+                })
             })
-            .collect(),
-        conv1_k: weight_texture(device, queue, "conv1 on const", &p.conv1_k),
+            .collect::<Result<_, GpuError>>()?,
+        conv1_k: weight_texture(device, queue, "conv1 on const", &p.conv1_k)?,
         conv1_zero: scratch(device, "zeros", p.conv1_k.len() / p.layers[0].c),
         mean: scratch(device, "mean latent", p.d),
         dummy: scratch(device, "dummy", 4),
-    }
+    })
 }

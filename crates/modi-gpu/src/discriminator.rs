@@ -65,7 +65,7 @@ impl GpuGenerator {
         let limits = self.device.limits();
         let max_groups = limits.max_compute_workgroups_per_dimension as usize;
         for c in &d.convs {
-            check_skel_conv(c, max_groups, self.kernels.workgroup, &limits)?;
+            check_skel_conv(&c.spec, max_groups, self.kernels.workgroup)?;
         }
         let meta = &self.model.meta;
         let flat = final_flat_size(meta, &d.meta);
@@ -87,13 +87,13 @@ impl GpuGenerator {
         let (c0, l0) = (d.meta.channels[0], &meta.levels[0]);
         let plane0 = l0.topology.entities * l0.frames;
         let state = self.scoped(|_| {
-            let mut convs: Vec<EncoderConv> = d.convs.iter().map(|c| upload_skel_conv(&dev, &queue, c)).collect();
+            let mut convs: Vec<EncoderConv> = d.convs.iter().map(|c| upload_skel_conv(&dev, &queue, c)).collect::<Result<_, _>>()?;
             let final_conv = convs.pop().expect("a discriminator has a final conv");
             let [w0, w1] = &d.final_linear;
             let c0_4 = up4(c0);
             let linear = [
-                linear_pieces(&dev, &queue, "discriminator.final_linear.0", &w0.weight, &w0.bias, c0, flat, c0_4, flat, limit),
-                linear_pieces(&dev, &queue, "discriminator.final_linear.1", &w1.weight, &w1.bias, 1, c0, 4, c0_4, limit),
+                linear_pieces(&dev, &queue, "discriminator.final_linear.0", &w0.weight, &w0.bias, c0, flat, c0_4, flat, limit)?,
+                linear_pieces(&dev, &queue, "discriminator.final_linear.1", &w1.weight, &w1.bias, 1, c0, 4, c0_4, limit)?,
             ];
             Ok(GpuDiscriminator {
                 trunk: convs,

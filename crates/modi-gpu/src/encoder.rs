@@ -72,7 +72,7 @@ pub(crate) fn linear_pieces(
     out_pad: usize,
     in_pad: usize,
     max_bytes: u64,
-) -> Vec<LinearPiece> {
+) -> Result<Vec<LinearPiece>, GpuError> {
     let cols_per_piece = ((max_bytes / (in_pad as u64 * 4)) as usize / 4 * 4).clamp(4, out_pad);
     let mut pieces = Vec::new();
     let mut n0 = 0;
@@ -89,19 +89,19 @@ pub(crate) fn linear_pieces(
             }
         }
         pieces.push(LinearPiece {
-            wt: weight_texture(device, queue, &format!("{name}.weight[{n0}..]"), &wt),
+            wt: weight_texture(device, queue, &format!("{name}.weight[{n0}..]"), &wt)?,
             bias: storage_f32(device, &format!("{name}.bias[{n0}..]"), &bias),
             n0,
             n,
         });
         n0 += n;
     }
-    pieces
+    Ok(pieces)
 }
 
 /// Uploads one plain skeletal conv: `(E, U, O, C)` → `(E', U, C, O4)` with the edges sorted by output entity, and
 /// its table (per output entity: first edge, edge count; then each edge's input entity from `edge_base`).
-pub(crate) fn upload_skel_conv(device: &wgpu::Device, queue: &wgpu::Queue, c: &SkelConvWeights) -> EncoderConv {
+pub(crate) fn upload_skel_conv(device: &wgpu::Device, queue: &wgpu::Queue, c: &SkelConvWeights) -> Result<EncoderConv, GpuError> {
     let s = &c.spec;
     let o4 = up4(s.out_channels);
     let (u_n, c_n, o_n) = (s.kernel, s.in_channels, s.out_channels);
@@ -128,19 +128,18 @@ pub(crate) fn upload_skel_conv(device: &wgpu::Device, queue: &wgpu::Queue, c: &S
     }
     let edge_base = table.len() as u32;
     table.extend(order.iter().map(|&e| c.edges[e].1 as u32));
-    EncoderConv {
+    Ok(EncoderConv {
         spec: s.clone(),
-        weight: weight_texture(device, queue, &s.name, &w),
+        weight: weight_texture(device, queue, &s.name, &w)?,
         table: storage_u32(device, &s.name, &table),
         bias: storage_f32(device, &s.name, &c.bias),
         edge_base,
-    }
+    })
 }
 
-/// Checks that the GPU conv kernel can run `c` (output frames a multiple of 4, workgroups of `workgroup`
-/// invocations within `max_groups`, weights within one weight texture).
-pub(crate) fn check_skel_conv(c: &SkelConvWeights, max_groups: usize, workgroup: u32, limits: &wgpu::Limits) -> Result<(), GpuError> {
-    let s = &c.spec;
+/// Checks that the GPU conv kernel can run `s` (output frames a multiple of 4, workgroups of `workgroup`
+/// invocations within `max_groups`).
+pub(crate) fn check_skel_conv(s: &SkelConvSpec, max_groups: usize, workgroup: u32) -> Result<(), GpuError> {
     if !s.out_frames().is_multiple_of(4) {
         return Err(GpuError::Unsupported(format!("{}: {} output frames, the GPU skeletal conv needs a multiple of 4", s.name, s.out_frames())));
     }
@@ -148,26 +147,22 @@ pub(crate) fn check_skel_conv(c: &SkelConvWeights, max_groups: usize, workgroup:
     if groups > max_groups {
         return Err(GpuError::Unsupported(format!("{} needs {groups} workgroups, above the limit {max_groups}", s.name)));
     }
-    let floats = c.edges.len() * s.kernel * s.in_channels * up4(s.out_channels);
-    if !crate::buffers::weight_texture_fits(floats, limits) {
-        return Err(GpuError::Unsupported(format!("{}: {floats} weights need a weight texture taller than the device limit", s.name)));
-    }
     Ok(())
 }
 
 impl GpuEncoder {
-    fn upload(device: &wgpu::Device, queue: &wgpu::Queue, meta: &modi_core::ModelMeta, enc: &Encoder, max_bytes: u64) -> Self {
-        let convs = enc.convs.iter().map(|c| upload_skel_conv(device, queue, c)).collect();
+    fn upload(device: &wgpu::Device, queue: &wgpu::Queue, meta: &modi_core::ModelMeta, enc: &Encoder, max_bytes: u64) -> Result<Self, GpuError> {
+        let convs = enc.convs.iter().map(|c| upload_skel_conv(device, queue, c)).collect::<Result<_, _>>()?;
         let flat = flat_size(meta, &enc.meta);
         let hidden = enc.meta.hidden;
         let hidden4 = up4(hidden);
         let out = enc.meta.n_latent * meta.latent_dim;
         let [p0, p1] = &enc.predictor;
         let predictor = [
-            linear_pieces(device, queue, "encoder.predictor.0", &p0.weight, &p0.bias, hidden, flat, hidden4, flat, max_bytes),
-            linear_pieces(device, queue, "encoder.predictor.1", &p1.weight, &p1.bias, out, hidden, out, hidden4, max_bytes),
+            linear_pieces(device, queue, "encoder.predictor.0", &p0.weight, &p0.bias, hidden, flat, hidden4, flat, max_bytes)?,
+            linear_pieces(device, queue, "encoder.predictor.1", &p1.weight, &p1.bias, out, hidden, out, hidden4, max_bytes)?,
         ];
-        Self { convs, predictor, flat, hidden4, out, plans: HashMap::new() }
+        Ok(Self { convs, predictor, flat, hidden4, out, plans: HashMap::new() })
     }
 
     /// Column pieces per predictor layer (for tests of the splitting).
@@ -276,10 +271,9 @@ impl GpuGenerator {
         }
         let enc = self.model.encoder.as_ref().ok_or_else(|| GpuError::Unsupported("the model has no encoder".into()))?;
         let limit = self.encoder_piece_limit();
-        let limits = self.device.limits();
-        let max_groups = limits.max_compute_workgroups_per_dimension as usize;
+        let max_groups = self.device.limits().max_compute_workgroups_per_dimension as usize;
         for c in &enc.convs {
-            check_skel_conv(c, max_groups, self.kernels.workgroup, &limits)?;
+            check_skel_conv(&c.spec, max_groups, self.kernels.workgroup)?;
         }
         let flat = flat_size(&self.model.meta, &enc.meta);
         if !flat.is_multiple_of(4) || (flat as u64) * 16 > limit {
@@ -289,7 +283,7 @@ impl GpuGenerator {
         let meta = self.model.meta.clone();
         let enc = enc.clone();
         let queue = self.queue.clone();
-        let state = self.scoped(|_| Ok(GpuEncoder::upload(&dev, &queue, &meta, &enc, limit)))?;
+        let state = self.scoped(|_| GpuEncoder::upload(&dev, &queue, &meta, &enc, limit))?;
         self.encoder = Some(state);
         Ok(())
     }

@@ -20,7 +20,7 @@ pub(crate) struct Kernels {
     /// The discriminator's minibatch stddev, compiled on first use.
     pub(crate) minibatch_stddev: std::sync::OnceLock<wgpu::ComputePipeline>,
     /// Invocations per workgroup of the kernels with a `WORKGROUP` override (conv variants, demod, linear's
-    /// `main`): [`workgroup_size`] of the adapter.
+    /// `main`, skel_conv): [`workgroup_size`] of the adapter.
     pub(crate) workgroup: u32,
 }
 

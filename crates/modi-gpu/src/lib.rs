@@ -123,24 +123,11 @@ impl GpuGenerator {
         let packed = pack::pack(model);
         let kernels = create_kernels(&device, kernels::workgroup_size(info.device_type));
         let limits = device.limits();
-        let textured = packed
-            .mapping
-            .iter()
-            .map(|(w, _)| ("mapping weight", w.len()))
-            .chain([("styles weight", packed.styles_mt.len()), ("conv1 on the constant", packed.conv1_k.len())]);
-        let convs = packed.layers.iter().filter(|l| l.kind != LayerKind::ToMotion).map(|l| ("conv weight", l.weight.len()));
-        for (what, floats) in textured.chain(convs) {
-            if !buffers::weight_texture_fits(floats, &limits) {
-                return Err(GpuError::Unsupported(format!(
-                    "the {what} ({floats} floats) needs a weight texture taller than the device limit {}",
-                    limits.max_texture_dimension_2d
-                )));
-            }
-        }
         let weights = upload_weights(&device, &queue, &packed);
         if let Some(e) = pollster::block_on(scope.pop()) {
             return Err(GpuError::Runtime(format!("creating pipelines and weight buffers: {e}")));
         }
+        let weights = weights?;
         let per_motion = max_binding_floats_per_motion(&model.meta, &packed) as u64 * 4;
         let by_binding = (limits.max_storage_buffer_binding_size / per_motion.max(1)) as usize;
         let chunk = MAX_CHUNK.min(by_binding);
@@ -168,7 +155,8 @@ impl GpuGenerator {
         })
     }
 
-    /// Invocations per workgroup of the kernels with a `WORKGROUP` override (conv variants, demod, linear's blocks):
+    /// Invocations per workgroup of the kernels with a `WORKGROUP` override (conv variants, demod, linear's blocks,
+    /// skel_conv):
     /// chosen from the adapter type at creation (`shaders::WORKGROUP_SIZES`: 16 on CPU adapters, 64 on GPUs).
     pub fn workgroup_size(&self) -> u32 {
         self.kernels.workgroup

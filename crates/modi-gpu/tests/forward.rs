@@ -177,3 +177,24 @@ fn results_larger_than_one_buffer_are_split_and_still_match() {
     let req = Request { latents: Latents::Z { z, mix: Some(Mix { other: z2, inject_index: 3 }) }, batch: b, truncation: None, sub_motions: true };
     compare(&format!("B=100 on 1 MiB buffers (chunk {})", gpu.chunk_size()), &mut cpu, &mut gpu, &req);
 }
+
+#[test]
+fn weights_too_large_for_a_texture_are_a_clear_error() {
+    common::setup_env();
+    // Weight textures are 4096 texels wide; a device limited to 16 texels per dimension cannot hold the first one.
+    let model = official();
+    let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+    let Ok(adapter) = pollster::block_on(instance.request_adapter(&Default::default())) else {
+        let _ = common::generator(&model);
+        return;
+    };
+    let limits = wgpu::Limits { max_texture_dimension_2d: 16, ..Default::default() };
+    let desc = wgpu::DeviceDescriptor { required_limits: limits, ..Default::default() };
+    let (device, queue) = pollster::block_on(adapter.request_device(&desc)).expect("device with small texture limits");
+    let e = match modi_gpu::GpuGenerator::with_device(&model, device, queue) {
+        Ok(_) => panic!("a model whose weights exceed the texture limit was accepted"),
+        Err(e) => e.to_string(),
+    };
+    println!("{e}");
+    assert!(e.contains("mapping.weight") && e.contains("weight textures are 4096 texels wide, above the device limit 16"), "{e}");
+}
