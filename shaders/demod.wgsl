@@ -25,6 +25,14 @@ struct Params {
 @group(0) @binding(1) var<storage, read> src: array<f32>;
 @group(0) @binding(2) var<storage, read> bias: array<f32>;        // (O)
 @group(0) @binding(3) var<storage, read_write> out: array<f32>;   // (B, O, J, T)
+// The same (B, O, J, T) as an activation texture (modi-gpu buffers::activation_texture): floats 4q .. 4q + 3 at
+// texel (q & 4095, q >> 12). The conv kernels read their input from it (a texel fetch is vectorised on lavapipe,
+// a storage load inside a loop is not); the to-motion layer and the op tests read the buffer.
+@group(0) @binding(4) var xt: texture_storage_2d<rgba32float, write>;
+
+fn xstore(q: u32, v: vec4<f32>) {
+    textureStore(xt, vec2<u32>(q & 4095u, q >> 12u), v);
+}
 
 const SQRT2: f32 = 1.4142135623730951;
 
@@ -53,6 +61,9 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         for (var k = 0u; k < n; k++) {
             out[obase + k] = 0.0;
         }
+        for (var q = 0u; q < n / 4u; q++) {
+            xstore(obase / 4u + q, vec4<f32>(0.0));
+        }
         return;
     }
     var st = vec3<f32>(0.0);
@@ -61,7 +72,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             for (var k = 0u; k < n; k++) {
                 out[obase + k] = src[obase + k];
             }
-            return;
+            return; // raw: the texture is not written (no conv reads a pre-demod tensor)
         }
         for (var k = 0u; k < n; k++) {
             welford(&st, src[obase + k]);
@@ -110,14 +121,21 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     let inv = 1.0 / sqrt(st.z / f32(n - 1u));
     let bo = bias[o];
-    for (var k = 0u; k < n; k++) {
-        var y: f32;
+    // J·T is a multiple of 4 (T is), so each (b, o) map is whole texels.
+    for (var q = 0u; q < n / 4u; q++) {
+        var y: vec4<f32>;
+        let k = obase + 4u * q;
         if (p.mode == 0u) {
-            y = src[obase + k];
+            y = vec4<f32>(src[k], src[k + 1u], src[k + 2u], src[k + 3u]);
         } else {
-            y = out[obase + k];
+            y = vec4<f32>(out[k], out[k + 1u], out[k + 2u], out[k + 3u]);
         }
         let v = y * inv + bo;
-        out[obase + k] = select(SQRT2 * v, 0.2 * SQRT2 * v, v < 0.0);
+        let r = select(SQRT2 * v, 0.2 * SQRT2 * v, v < vec4<f32>(0.0));
+        out[k] = r.x;
+        out[k + 1u] = r.y;
+        out[k + 2u] = r.z;
+        out[k + 3u] = r.w;
+        xstore(k / 4u, r);
     }
 }

@@ -24,7 +24,7 @@ struct Params {
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> x: array<f32>;          // (B, C, J_in, T)
+@group(0) @binding(1) var x: texture_2d<f32>;                    // (B, C, J_in, T) as an activation texture
 @group(0) @binding(2) var<storage, read> s: array<f32>;          // (B, s_stride)
 @group(0) @binding(3) var w: texture_2d<f32>;                    // [e][c][u][O/4] as a weight texture
 @group(0) @binding(4) var<storage, read> tab: array<u32>;        // [j_out + 1] edge starts, then input entity per edge
@@ -37,6 +37,12 @@ override WORKGROUP: u32 = 64u;
 // its storage-buffer loads inside loops go lane by lane and component by component.
 fn wload(i: u32) -> vec4<f32> {
     return textureLoad(w, vec2<u32>(i & 4095u, i >> 12u), 0);
+}
+
+// Input frames 4q .. 4q + 3 (modi-gpu buffers::activation_texture, written by demod.wgsl): texel (q & 4095, q >> 12),
+// the same layout; one texel fetch replaces four lane-by-lane storage loads on lavapipe.
+fn xload(q: u32) -> vec4<f32> {
+    return textureLoad(x, vec2<u32>(q & 4095u, q >> 12u), 0);
 }
 @group(0) @binding(5) var<storage, read_write> y: array<vec4<f32>>; // (B, O, J_out, T/4)
 const TB: u32 = 16u;
@@ -55,11 +61,14 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
     }
     let t0 = tb * TB;
     // Halo frames t0 - 1 and t0 + TB: outside [0, T) read the edge frame (a valid address) and zero it unless the
-    // padding replicates.
-    let lo = select(0.0, 1.0, t0 > 0u || p.replicate != 0u);
-    let hi = select(0.0, 1.0, t0 + TB < p.t || p.replicate != 0u);
-    let dm = select(0u, 1u, t0 > 0u);
-    let dp = select(TB - 1u, TB, t0 + TB < p.t);
+    // padding replicates. Inside, they are the last frame of the texel before the block and the first of the one
+    // after it.
+    let inside_lo = t0 > 0u;
+    let inside_hi = t0 + TB < p.t;
+    let lo = select(0.0, 1.0, inside_lo || p.replicate != 0u);
+    let hi = select(0.0, 1.0, inside_hi || p.replicate != 0u);
+    let qm = select(0u, 1u, inside_lo);
+    let qp = select(TB / 4u - 1u, TB / 4u, inside_hi);
     var a0_0 = vec4<f32>(0.0);
     var a0_1 = vec4<f32>(0.0);
     var a0_2 = vec4<f32>(0.0);
@@ -94,33 +103,39 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
     var a7_3 = vec4<f32>(0.0);
     let e0 = tab[j];
     let e1 = tab[j + 1u];
-    let cstride = p.j_in * p.t;
+    let cstride4 = p.j_in * p.t / 4u;
     let sb = b * p.s_stride + p.s_offset;
     let wstep = 3u * p.o4;
     for (var e = e0; e < e1; e++) {
         let i = tab[p.j_out + 1u + e];
-        var xo = b * p.x_bstride + i * p.t + t0;
+        var xq = (b * p.x_bstride + i * p.t + t0) / 4u;
         var wi = e * p.c * wstep + ob;
         for (var c = 0u; c < p.c; c++) {
             let sv = s[sb + c];
-            let xm = x[xo - dm] * (sv * lo);
-            let x0 = x[xo + 0u] * sv;
-            let x1 = x[xo + 1u] * sv;
-            let x2 = x[xo + 2u] * sv;
-            let x3 = x[xo + 3u] * sv;
-            let x4 = x[xo + 4u] * sv;
-            let x5 = x[xo + 5u] * sv;
-            let x6 = x[xo + 6u] * sv;
-            let x7 = x[xo + 7u] * sv;
-            let x8 = x[xo + 8u] * sv;
-            let x9 = x[xo + 9u] * sv;
-            let x10 = x[xo + 10u] * sv;
-            let x11 = x[xo + 11u] * sv;
-            let x12 = x[xo + 12u] * sv;
-            let x13 = x[xo + 13u] * sv;
-            let x14 = x[xo + 14u] * sv;
-            let x15 = x[xo + 15u] * sv;
-            let xp = x[xo + dp] * (sv * hi);
+            let tm = xload(xq - qm);
+            let tp = xload(xq + qp);
+            let xm = select(tm.x, tm.w, inside_lo) * (sv * lo);
+            let xp = select(tp.w, tp.x, inside_hi) * (sv * hi);
+            let xt0 = xload(xq + 0u) * sv;
+            let xt1 = xload(xq + 1u) * sv;
+            let xt2 = xload(xq + 2u) * sv;
+            let xt3 = xload(xq + 3u) * sv;
+            let x0 = xt0.x;
+            let x1 = xt0.y;
+            let x2 = xt0.z;
+            let x3 = xt0.w;
+            let x4 = xt1.x;
+            let x5 = xt1.y;
+            let x6 = xt1.z;
+            let x7 = xt1.w;
+            let x8 = xt2.x;
+            let x9 = xt2.y;
+            let x10 = xt2.z;
+            let x11 = xt2.w;
+            let x12 = xt3.x;
+            let x13 = xt3.y;
+            let x14 = xt3.z;
+            let x15 = xt3.w;
             let w00 = wload(wi + 0u);
             let w10 = wload(wi + p.o4 + 0u);
             let w20 = wload(wi + 2u * p.o4 + 0u);
@@ -171,7 +186,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
             a7_1 += w01.w * v0_1 + w11.w * v1_1 + w21.w * v2_1;
             a7_2 += w01.w * v0_2 + w11.w * v1_2 + w21.w * v2_2;
             a7_3 += w01.w * v0_3 + w11.w * v1_3 + w21.w * v2_3;
-            xo += cstride;
+            xq += cstride4;
             wi += wstep;
         }
     }

@@ -23,7 +23,7 @@ struct Params {
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> x: array<f32>;          // (B, C, J_in, T)
+@group(0) @binding(1) var x: texture_2d<f32>;                    // (B, C, J_in, T) as an activation texture
 @group(0) @binding(2) var<storage, read> s: array<f32>;          // (B, s_stride)
 @group(0) @binding(3) var w: texture_2d<f32>;                    // [e][c][u][O/4] as a weight texture
 @group(0) @binding(4) var<storage, read> tab: array<u32>;        // [j_out + 1] edge starts, then input entity per edge
@@ -36,6 +36,12 @@ override WORKGROUP: u32 = 64u;
 // its storage-buffer loads inside loops go lane by lane and component by component.
 fn wload(i: u32) -> vec4<f32> {
     return textureLoad(w, vec2<u32>(i & 4095u, i >> 12u), 0);
+}
+
+// Input frames 4q .. 4q + 3 (modi-gpu buffers::activation_texture, written by demod.wgsl): texel (q & 4095, q >> 12),
+// the same layout; one texel fetch replaces four lane-by-lane storage loads on lavapipe.
+fn xload(q: u32) -> vec4<f32> {
+    return textureLoad(x, vec2<u32>(q & 4095u, q >> 12u), 0);
 }
 @group(0) @binding(5) var<storage, read_write> y: array<vec4<f32>>; // (B, 3, O, J_out, T/4)
 const TB: u32 = 16u;
@@ -74,19 +80,19 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
     var a3_3 = vec4<f32>(0.0);
     let e0 = tab[f];
     let e1 = tab[f + 1u];
-    let cstride = p.j_in * p.t;
+    let cstride4 = p.j_in * p.t / 4u;
     let sb = b * p.s_stride + p.s_offset;
     let wstep = 3u * p.o4;
     for (var e = e0; e < e1; e++) {
         let i = tab[p.j_out + 1u + e];
-        var xo = b * p.x_bstride + i * p.t + t0;
+        var xq = (b * p.x_bstride + i * p.t + t0) / 4u;
         var wi = e * p.c * wstep + u * p.o4 + ob;
         for (var c = 0u; c < p.c; c++) {
             let sv = s[sb + c];
-            let v0 = vec4<f32>(x[xo + 0u], x[xo + 1u], x[xo + 2u], x[xo + 3u]) * sv;
-            let v1 = vec4<f32>(x[xo + 4u], x[xo + 5u], x[xo + 6u], x[xo + 7u]) * sv;
-            let v2 = vec4<f32>(x[xo + 8u], x[xo + 9u], x[xo + 10u], x[xo + 11u]) * sv;
-            let v3 = vec4<f32>(x[xo + 12u], x[xo + 13u], x[xo + 14u], x[xo + 15u]) * sv;
+            let v0 = xload(xq + 0u) * sv;
+            let v1 = xload(xq + 1u) * sv;
+            let v2 = xload(xq + 2u) * sv;
+            let v3 = xload(xq + 3u) * sv;
             let wv0 = wload(wi + 0u);
             a0_0 += wv0.x * v0;
             a0_1 += wv0.x * v1;
@@ -104,7 +110,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
             a3_1 += wv0.w * v1;
             a3_2 += wv0.w * v2;
             a3_3 += wv0.w * v3;
-            xo += cstride;
+            xq += cstride4;
             wi += wstep;
         }
     }

@@ -57,7 +57,7 @@ struct Params {
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> x: array<f32>;          // (B, C, J_in, T)
+@group(0) @binding(1) var x: texture_2d<f32>;                    // (B, C, J_in, T) as an activation texture
 @group(0) @binding(2) var<storage, read> s: array<f32>;          // (B, s_stride)
 @group(0) @binding(3) var w: texture_2d<f32>;                    // [e][c][u][O/4] as a weight texture
 @group(0) @binding(4) var<storage, read> tab: array<u32>;        // [j_out + 1] edge starts, then input entity per edge
@@ -70,6 +70,12 @@ override WORKGROUP: u32 = 64u;
 // its storage-buffer loads inside loops go lane by lane and component by component.
 fn wload(i: u32) -> vec4<f32> {
     return textureLoad(w, vec2<u32>(i & 4095u, i >> 12u), 0);
+}
+
+// Input frames 4q .. 4q + 3 (modi-gpu buffers::activation_texture, written by demod.wgsl): texel (q & 4095, q >> 12),
+// the same layout; one texel fetch replaces four lane-by-lane storage loads on lavapipe.
+fn xload(q: u32) -> vec4<f32> {
+    return textureLoad(x, vec2<u32>(q & 4095u, q >> 12u), 0);
 }
 ";
 
@@ -146,33 +152,41 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
     }
     let t0 = tb * TB;
     // Halo frames t0 - 1 and t0 + TB: outside [0, T) read the edge frame (a valid address) and zero it unless the
-    // padding replicates.
-    let lo = select(0.0, 1.0, t0 > 0u || p.replicate != 0u);
-    let hi = select(0.0, 1.0, t0 + TB < p.t || p.replicate != 0u);
-    let dm = select(0u, 1u, t0 > 0u);
-    let dp = select(TB - 1u, TB, t0 + TB < p.t);
+    // padding replicates. Inside, they are the last frame of the texel before the block and the first of the one
+    // after it.
+    let inside_lo = t0 > 0u;
+    let inside_hi = t0 + TB < p.t;
+    let lo = select(0.0, 1.0, inside_lo || p.replicate != 0u);
+    let hi = select(0.0, 1.0, inside_hi || p.replicate != 0u);
+    let qm = select(0u, 1u, inside_lo);
+    let qp = select(TB / 4u - 1u, TB / 4u, inside_hi);
 ",
     );
     accumulators(&mut out, ob, q);
     out.push_str(
         "    let e0 = tab[j];
     let e1 = tab[j + 1u];
-    let cstride = p.j_in * p.t;
+    let cstride4 = p.j_in * p.t / 4u;
     let sb = b * p.s_stride + p.s_offset;
     let wstep = 3u * p.o4;
     for (var e = e0; e < e1; e++) {
         let i = tab[p.j_out + 1u + e];
-        var xo = b * p.x_bstride + i * p.t + t0;
+        var xq = (b * p.x_bstride + i * p.t + t0) / 4u;
         var wi = e * p.c * wstep + ob;
         for (var c = 0u; c < p.c; c++) {
             let sv = s[sb + c];
-            let xm = x[xo - dm] * (sv * lo);
+            let tm = xload(xq - qm);
+            let tp = xload(xq + qp);
+            let xm = select(tm.x, tm.w, inside_lo) * (sv * lo);
+            let xp = select(tp.w, tp.x, inside_hi) * (sv * hi);
 ",
     );
-    for k in 0..tb {
-        line!(out, "            let x{k} = x[xo + {k}u] * sv;");
+    for k in 0..q {
+        line!(out, "            let xt{k} = xload(xq + {k}u) * sv;");
     }
-    line!(out, "            let xp = x[xo + dp] * (sv * hi);");
+    for k in 0..tb {
+        line!(out, "            let x{k} = xt{}.{};", k / 4, COMPONENTS[k % 4]);
+    }
     for h in 0..ob / 4 {
         line!(out, "            let w0{h} = wload(wi + {h}u);");
         line!(out, "            let w1{h} = wload(wi + p.o4 + {h}u);");
@@ -201,7 +215,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
         }
     }
     out.push_str(
-        "            xo += cstride;
+        "            xq += cstride4;
             wi += wstep;
         }
     }
@@ -254,20 +268,19 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
     out.push_str(
         "    let e0 = tab[f];
     let e1 = tab[f + 1u];
-    let cstride = p.j_in * p.t;
+    let cstride4 = p.j_in * p.t / 4u;
     let sb = b * p.s_stride + p.s_offset;
     let wstep = 3u * p.o4;
     for (var e = e0; e < e1; e++) {
         let i = tab[p.j_out + 1u + e];
-        var xo = b * p.x_bstride + i * p.t + t0;
+        var xq = (b * p.x_bstride + i * p.t + t0) / 4u;
         var wi = e * p.c * wstep + u * p.o4 + ob;
         for (var c = 0u; c < p.c; c++) {
             let sv = s[sb + c];
 ",
     );
     for k in 0..q {
-        let t = 4 * k;
-        line!(out, "            let v{k} = vec4<f32>(x[xo + {t}u], x[xo + {}u], x[xo + {}u], x[xo + {}u]) * sv;", t + 1, t + 2, t + 3);
+        line!(out, "            let v{k} = xload(xq + {k}u) * sv;");
     }
     for h in 0..ob / 4 {
         line!(out, "            let wv{h} = wload(wi + {h}u);");
@@ -278,7 +291,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
         }
     }
     out.push_str(
-        "            xo += cstride;
+        "            xq += cstride4;
             wi += wstep;
         }
     }

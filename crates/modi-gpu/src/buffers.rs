@@ -129,6 +129,46 @@ pub(crate) fn weight_texture(device: &wgpu::Device, queue: &wgpu::Queue, label: 
     Ok(texture.create_view(&wgpu::TextureViewDescriptor::default()))
 }
 
+/// Texels needed for `floats` activations (a multiple of 4) in an activation texture: `(width, rows)`.
+pub(crate) fn activation_texture_size(floats: usize) -> (usize, usize) {
+    (WEIGHT_TEXTURE_WIDTH, (floats / 4).max(1).div_ceil(WEIGHT_TEXTURE_WIDTH))
+}
+
+/// Motions whose largest activation (`floats_per_motion`) still fits one activation texture on `device`.
+pub(crate) fn activation_texture_motions(device: &wgpu::Device, floats_per_motion: usize) -> usize {
+    let max_rows = device.limits().max_texture_dimension_2d as usize;
+    max_rows * WEIGHT_TEXTURE_WIDTH * 4 / floats_per_motion.max(1)
+}
+
+/// An activation `(B, C, J, T)` (T a multiple of 4) as an `rgba32float` texture laid out like a weight texture
+/// (floats `4q .. 4q + 3` at texel `(q % 4096, q / 4096)`): `demod.wgsl` writes it beside its output buffer and the
+/// keep and up conv kernels read their input from it with `textureLoad`. On lavapipe that fetch is one vector load
+/// per lane, where the storage loads it replaces went lane by lane and float by float: a batch-1 forward's GPU time
+/// (`modi bench --profile`) 44.3 -> 31.7 ms, its keep convs 1.3-2.3x faster (AMD EPYC Zen 3, 2 threads). `data`, when given, is uploaded (the op
+/// tests); otherwise the texture starts zeroed. Callers bound the size first ([`activation_texture_motions`]).
+pub(crate) fn activation_texture(device: &wgpu::Device, queue: &wgpu::Queue, label: &str, floats: usize, data: Option<&[f32]>) -> wgpu::TextureView {
+    let (width, rows) = activation_texture_size(floats);
+    let desc = wgpu::TextureDescriptor {
+        label: Some(label),
+        size: wgpu::Extent3d { width: width as u32, height: rows as u32, depth_or_array_layers: 1 },
+        mip_level_count: 1,
+        sample_count: 1,
+        dimension: wgpu::TextureDimension::D2,
+        format: wgpu::TextureFormat::Rgba32Float,
+        usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::STORAGE_BINDING | wgpu::TextureUsages::COPY_DST,
+        view_formats: &[],
+    };
+    let texture = match data {
+        Some(v) => {
+            let mut padded = v.to_vec();
+            padded.resize(rows * width * 4, 0.0);
+            device.create_texture_with_data(queue, &desc, wgpu::util::TextureDataOrder::LayerMajor, f32_bytes(&padded))
+        }
+        None => device.create_texture(&desc),
+    };
+    texture.create_view(&wgpu::TextureViewDescriptor::default())
+}
+
 pub(crate) fn scratch(device: &wgpu::Device, label: &str, floats: usize) -> wgpu::Buffer {
     device.create_buffer(&wgpu::BufferDescriptor {
         label: Some(label),

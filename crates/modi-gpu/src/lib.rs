@@ -26,8 +26,10 @@
 //! more parallelism down to about one workgroup), `MODI_GPU_TRACE` (print submit / wait times),
 //! `MODI_GPU_PROFILE_IN_PASS` (see [`GpuGenerator::profile`]); in the API, [`GpuGenerator::set_workgroup_size`].
 //!
-//! Weights live in `rgba32float` textures read with `textureLoad` (`buffers::weight_texture`), activations in
-//! storage buffers: lavapipe fetches texels as vectors but loads storage buffers inside loops lane by lane.
+//! Weights live in `rgba32float` textures read with `textureLoad` (`buffers::weight_texture`); each demodulated
+//! activation is written twice, to a storage buffer (read by the to-motion layers and the op tests) and to an
+//! activation texture (`buffers::activation_texture`, read by the next keep or up conv): lavapipe fetches texels as
+//! vectors but loads storage buffers inside loops lane by lane.
 //!
 //! Tensor layouts of the public API are those of `modi_core`: activations `(B, C, J, T)`, styles `(B, C)`,
 //! z / w `(B, latent_dim)`, W+ `(B, n_latent, latent_dim)`, all f32, row-major.
@@ -59,7 +61,7 @@ use buffers::{Weights, div_ceil, upload_weights};
 use device::open_device;
 use kernels::{Kernels, create_kernels};
 use pack::PackedModel;
-use plan::{Plan, max_binding_floats_per_motion};
+use plan::{Plan, activation_floats_per_motion, max_binding_floats_per_motion};
 
 /// Largest number of motions processed by one pass through the network; larger batches are split into chunks
 /// (inside the same submission).
@@ -130,13 +132,21 @@ impl GpuGenerator {
         let weights = weights?;
         let per_motion = max_binding_floats_per_motion(&model.meta, &packed) as u64 * 4;
         let by_binding = (limits.max_storage_buffer_binding_size / per_motion.max(1)) as usize;
-        let chunk = MAX_CHUNK.min(by_binding);
-        if chunk == 0 {
+        if by_binding == 0 {
             return Err(GpuError::Unsupported(format!(
                 "one motion needs a {per_motion}-byte storage binding, above the device limit {}",
                 limits.max_storage_buffer_binding_size
             )));
         }
+        let act_floats = activation_floats_per_motion(&model.meta, &packed);
+        let by_texture = buffers::activation_texture_motions(&device, act_floats);
+        if by_texture == 0 {
+            return Err(GpuError::Unsupported(format!(
+                "one motion's activation of {act_floats} floats needs an activation texture taller than the device limit {}",
+                limits.max_texture_dimension_2d
+            )));
+        }
+        let chunk = MAX_CHUNK.min(by_binding).min(by_texture);
         check_workgroups(&packed, kernels.workgroup, &limits)?;
         Ok(Self {
             device,

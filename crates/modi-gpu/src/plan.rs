@@ -3,7 +3,7 @@
 
 use modi_core::meta::{LayerKind, MOTION_CHANNELS};
 
-use crate::buffers::scratch;
+use crate::buffers::{activation_texture, scratch};
 use crate::kernels::Dispatch;
 use crate::pack::{PackedLayer, PackedModel};
 use crate::params::DEMOD_FULL;
@@ -50,9 +50,11 @@ impl GpuGenerator {
         let latent_in = scratch(dev, "latent_in", batch * n * d);
         let wplus = scratch(dev, "wplus", batch * n * d);
         let styles = scratch(dev, "styles", batch * p.s_total);
-        let act_len = meta.levels.iter().zip(&p.level_channels).map(|(l, c)| c * l.topology.entities * l.frames).max().unwrap_or(0);
+        let act_len = activation_floats_per_motion(meta, p);
         let act_a = scratch(dev, "act_a", batch * act_len);
         let act_b = scratch(dev, "act_b", batch * act_len);
+        let tex_a = activation_texture(dev, &self.queue, "act_a", batch * act_len, None);
+        let tex_b = activation_texture(dev, &self.queue, "act_b", batch * act_len, None);
         let pre = scratch(dev, "pre", batch * pre_floats_per_motion(p));
         let motions: Vec<wgpu::Buffer> =
             meta.levels.iter().map(|l| scratch(dev, "motion", batch * MOTION_CHANNELS * l.topology.entities * l.frames)).collect();
@@ -66,23 +68,23 @@ impl GpuGenerator {
         // Which buffer holds the current activation: None = the constant input.
         let mut cur: Option<bool> = None; // Some(false) = act_a, Some(true) = act_b
         for (li, l) in p.layers.iter().enumerate() {
-            let (x, x_bstride) = match cur {
-                None => (&self.weights.dummy, 0), // conv1 reads the constant through K
-                Some(false) => (&act_a, l.c * l.j_in * l.t_in),
-                Some(true) => (&act_b, l.c * l.j_in * l.t_in),
+            let (x, x_tex, x_bstride) = match cur {
+                None => (&self.weights.dummy, &tex_b, 0), // conv1 reads the constant through K
+                Some(false) => (&act_a, &tex_a, l.c * l.j_in * l.t_in),
+                Some(true) => (&act_b, &tex_b, l.c * l.j_in * l.t_in),
             };
-            let input = ops::LayerInput { x, x_bstride, s: &styles, s_stride: p.s_total, s_offset: l.s_offset };
+            let input = ops::LayerInput { x, x_tex, x_bstride, s: &styles, s_stride: p.s_total, s_offset: l.s_offset };
             match l.kind {
                 LayerKind::Keep if cur.is_none() => {
                     // conv1 on the constant: pre = s · K (linear.wgsl), then demod.
                     synth.push(ops::linear::conv1(self, batch, &styles, &pre).0);
-                    synth.push(ops::demod::dispatch(self, li, batch, &pre, &act_a, DEMOD_FULL));
+                    synth.push(ops::demod::dispatch(self, li, batch, &pre, &act_a, &tex_a, DEMOD_FULL));
                     cur = Some(false);
                 }
                 LayerKind::Keep | LayerKind::Up => {
                     let next = !cur.unwrap_or(true);
-                    let out = if next { &act_b } else { &act_a };
-                    synth.extend(self.conv_layer(li, batch, input, &pre, out, DEMOD_FULL, None));
+                    let (out, out_tex) = if next { (&act_b, &tex_b) } else { (&act_a, &tex_a) };
+                    synth.extend(self.conv_layer(li, batch, input, &pre, out, out_tex, DEMOD_FULL, None));
                     cur = Some(next);
                 }
                 LayerKind::ToMotion => {
@@ -102,7 +104,7 @@ impl GpuGenerator {
     }
 
     /// The two dispatches of keep or up layer `li`: its conv from `input` into `pre`, then the epilogue into `out`
-    /// (`demod_flags`: `DEMOD_FULL`, or `DEMOD_RAW` for the pre-demod tensor).
+    /// and `out_tex` (`demod_flags`: `DEMOD_FULL`, or `DEMOD_RAW` for the pre-demod tensor).
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn conv_layer(
         &self,
@@ -111,6 +113,7 @@ impl GpuGenerator {
         input: ops::LayerInput<'_>,
         pre: &wgpu::Buffer,
         out: &wgpu::Buffer,
+        out_tex: &wgpu::TextureView,
         demod_flags: u32,
         force_variant: Option<usize>,
     ) -> [Dispatch; 2] {
@@ -118,7 +121,7 @@ impl GpuGenerator {
             LayerKind::Up => ops::up_conv::dispatch(self, li, batch, input, pre, force_variant),
             _ => ops::keep_conv::dispatch(self, li, batch, input, pre, force_variant),
         };
-        [conv, ops::demod::dispatch(self, li, batch, pre, out, demod_flags)]
+        [conv, ops::demod::dispatch(self, li, batch, pre, out, out_tex, demod_flags)]
     }
 }
 
@@ -135,8 +138,13 @@ pub(crate) fn pre_floats_per_motion(p: &PackedModel) -> usize {
     p.layers.iter().map(pre_floats).max().unwrap_or(0)
 }
 
+/// The largest activation `(C, J, T)` of one motion, in floats.
+pub(crate) fn activation_floats_per_motion(meta: &modi_core::ModelMeta, p: &PackedModel) -> usize {
+    meta.levels.iter().zip(&p.level_channels).map(|(l, c)| c * l.topology.entities * l.frames).max().unwrap_or(0)
+}
+
 /// The largest storage binding one motion needs, in floats.
 pub(crate) fn max_binding_floats_per_motion(meta: &modi_core::ModelMeta, p: &PackedModel) -> usize {
-    let act = meta.levels.iter().zip(&p.level_channels).map(|(l, c)| c * l.topology.entities * l.frames).max().unwrap_or(0);
+    let act = activation_floats_per_motion(meta, p);
     [act, pre_floats_per_motion(p), p.n_latent * p.d, 2 * p.d, p.s_total].into_iter().max().unwrap_or(1)
 }

@@ -3,7 +3,7 @@
 
 use modi_core::meta::{LayerKind, MOTION_CHANNELS};
 
-use crate::buffers::{pad_channels, scratch, storage_f32, unpad_channels};
+use crate::buffers::{activation_texture, pad_channels, scratch, storage_f32, unpad_channels};
 use crate::kernels::Dispatch;
 use crate::params::{DEMOD_FULL, DEMOD_RAW};
 use crate::plan::pre_floats;
@@ -84,14 +84,16 @@ impl GpuGenerator {
         let unpad = |v: Vec<f32>| unpad_channels(&v, batch, l.o, l.o_real);
         self.scoped(|g| {
             let x = storage_f32(&g.device, "op x", &input);
+            let x_tex = activation_texture(&g.device, &g.queue, "op x", input.len(), Some(&input));
             let s = storage_f32(&g.device, "op s", &style);
             let pre = scratch(&g.device, "op pre", batch * pre_floats(&l));
             let raw = scratch(&g.device, "op raw", batch * out_len);
             let out = scratch(&g.device, "op out", batch * out_len);
-            let input = ops::LayerInput { x: &x, x_bstride: in_len, s: &s, s_stride: l.c, s_offset: 0 };
-            let [conv, demod] = g.conv_layer(li, batch, input, &pre, &out, DEMOD_FULL, variant);
+            let out_tex = activation_texture(&g.device, &g.queue, "op out", batch * out_len, None);
+            let input = ops::LayerInput { x: &x, x_tex: &x_tex, x_bstride: in_len, s: &s, s_stride: l.c, s_offset: 0 };
+            let [conv, demod] = g.conv_layer(li, batch, input, &pre, &out, &out_tex, DEMOD_FULL, variant);
             // A second epilogue in raw mode gives the pre-demod tensor (for up: after the overlap-add and blur).
-            let raw_pass = ops::demod::dispatch(g, li, batch, &pre, &raw, DEMOD_RAW);
+            let raw_pass = ops::demod::dispatch(g, li, batch, &pre, &raw, &out_tex, DEMOD_RAW);
             let disp = [conv, demod, raw_pass];
             let mut r = g.run_ops(&disp, &[(&raw, batch * out_len), (&out, batch * out_len)])?;
             let o = r.pop().expect("two outputs");
@@ -116,9 +118,10 @@ impl GpuGenerator {
         let style = pad_channels(style, batch, l.c_real, l.c);
         let taps = self.scoped(|g| {
             let x = storage_f32(&g.device, "op x", &input);
+            let x_tex = activation_texture(&g.device, &g.queue, "op x", input.len(), Some(&input));
             let s = storage_f32(&g.device, "op s", &style);
             let pre = scratch(&g.device, "op taps", batch * pre_floats(&l));
-            let input = ops::LayerInput { x: &x, x_bstride: l.c * l.j_in * l.t_in, s: &s, s_stride: l.c, s_offset: 0 };
+            let input = ops::LayerInput { x: &x, x_tex: &x_tex, x_bstride: l.c * l.j_in * l.t_in, s: &s, s_stride: l.c, s_offset: 0 };
             let disp = ops::up_conv::dispatch(g, li, batch, input, &pre, None);
             g.run_ops(&[disp], &[(&pre, batch * pre_floats(&l))]).map(|mut v| v.remove(0))
         })?;
@@ -151,7 +154,8 @@ impl GpuGenerator {
             let s = storage_f32(&g.device, "op s", &style);
             let sk = skip.map(|v| storage_f32(&g.device, "op skip", v));
             let out = scratch(&g.device, "op out", batch * out_len);
-            let input = ops::LayerInput { x: &x, x_bstride: in_len, s: &s, s_stride: l.c, s_offset: 0 };
+            let x_tex = activation_texture(&g.device, &g.queue, "op x (unused)", 4, None);
+            let input = ops::LayerInput { x: &x, x_tex: &x_tex, x_bstride: in_len, s: &s, s_stride: l.c, s_offset: 0 };
             let disp = ops::to_motion::dispatch(g, li, batch, input, sk.as_ref(), &out);
             g.run_ops(&[disp], &[(&out, batch * out_len)]).map(|mut v| v.remove(0))
         })

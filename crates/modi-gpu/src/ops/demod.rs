@@ -5,12 +5,21 @@
 
 use crate::GpuGenerator;
 use crate::buffers::uniform_pod;
-use crate::kernels::{Dispatch, Kernel};
+use crate::kernels::{Dispatch, Kernel, Resource};
 use crate::params::{DEMOD_KEEP, DEMOD_REPLICATE, DEMOD_UP, DemodParams};
 
-/// The epilogue of keep or up layer `li`: `pre` (keep `(B, O, J, T)`, up `(B, 3, O, J, T/2)`) → `out` `(B, O, J, T)`;
-/// `flags` is `DEMOD_FULL` or `DEMOD_RAW`.
-pub(crate) fn dispatch(g: &GpuGenerator, li: usize, batch: usize, pre: &wgpu::Buffer, out: &wgpu::Buffer, flags: u32) -> Dispatch {
+/// The epilogue of keep or up layer `li`: `pre` (keep `(B, O, J, T)`, up `(B, 3, O, J, T/2)`) → `out` `(B, O, J, T)`,
+/// written a second time into the activation texture `out_tex` (the next conv's input) unless `flags` is
+/// `DEMOD_RAW` (then only `out`, with the pre-demod tensor); `flags` is `DEMOD_FULL` or `DEMOD_RAW`.
+pub(crate) fn dispatch(
+    g: &GpuGenerator,
+    li: usize,
+    batch: usize,
+    pre: &wgpu::Buffer,
+    out: &wgpu::Buffer,
+    out_tex: &wgpu::TextureView,
+    flags: u32,
+) -> Dispatch {
     let l = &g.packed.layers[li];
     let up = l.kind == modi_core::meta::LayerKind::Up;
     let replicate = up && g.model.meta.time_padding() == modi_core::meta::TimePadding::Replicate;
@@ -31,7 +40,16 @@ pub(crate) fn dispatch(g: &GpuGenerator, li: usize, batch: usize, pre: &wgpu::Bu
     Dispatch {
         label: format!("{} (demod)", l.name),
         kernel: Kernel::Demod,
-        bind: g.bind(Kernel::Demod, &[&params, pre, &g.weights.layers[li].bias, out]),
+        bind: g.bind_resources(
+            Kernel::Demod,
+            &[
+                Resource::Buffer(&params),
+                Resource::Buffer(pre),
+                Resource::Buffer(&g.weights.layers[li].bias),
+                Resource::Buffer(out),
+                Resource::Texture(out_tex),
+            ],
+        ),
         groups: ((batch * l.o).div_ceil(g.kernels.workgroup as usize) as u32, 1),
     }
 }

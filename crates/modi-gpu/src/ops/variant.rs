@@ -80,7 +80,7 @@ pub(crate) fn dispatch(
             kernel,
             &[
                 Resource::Buffer(&params),
-                Resource::Buffer(input.x),
+                Resource::Texture(input.x_tex),
                 Resource::Buffer(input.s),
                 wb.weight.resource(),
                 Resource::Buffer(&wb.table),
