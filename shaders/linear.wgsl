@@ -10,7 +10,10 @@
 //   Workgroups of WORKGROUP (64, or 16 on CPU adapters, where a row block's ⌈N/16⌉ invocations, 32 for the
 //   mapping, would otherwise leave half of each workgroup idle).
 // - `row`, one row (batch 1): one vec4 column per invocation, a kernel of its own (the same loop inside `main`'s
-//   larger body measured 1.7-2.3 vs 2.9-4.3 ms per mapping layer on lavapipe). A layer too large for one binding
+//   larger body measured 1.7-2.3 vs 2.9-4.3 ms per mapping layer on lavapipe).
+// - `row_uniform`: `row` with x read from a 64 KiB uniform block (ops/linear.rs takes it when the row fits one). The
+//   row index is the same in every lane, and lavapipe loads such a uniform value once for all lanes where a storage
+//   load inside a loop goes lane by lane: a 512 x 512 layer ~0.44 -> ~0.2 ms. A layer too large for one binding
 // (the encoder's predictor) runs as column pieces, each writing its columns of y through y_stride4/y_offset4.
 // Wt is a weight texture (modi-gpu buffers::weight_texture): vec4 i of the row-major (K, N/4) array at texel
 // (i & 4095, i >> 12), read with textureLoad (lavapipe fetches texels as vectors, storage loads lane by lane).
@@ -28,6 +31,9 @@ struct Params {
 
 @group(0) @binding(0) var<uniform> p: Params;
 @group(0) @binding(1) var<storage, read> x: array<vec4<f32>>;      // (R, K/4)
+// The same binding as a uniform block, for `row_uniform` only (an entry point uses one of the two): x_offset4 + K/4
+// <= 4096, the 64 KiB of WebGPU's default max_uniform_buffer_binding_size.
+@group(0) @binding(1) var<uniform> xu: array<vec4<f32>, 4096>;
 @group(0) @binding(2) var wt: texture_2d<f32>;                     // (K, N/4), transposed weight, as a weight texture
 @group(0) @binding(3) var<storage, read> bias: array<vec4<f32>>;   // (N/4)
 @group(0) @binding(4) var<storage, read_write> y: array<vec4<f32>>; // (R, N/4)
@@ -67,6 +73,34 @@ fn row(@builtin(global_invocation_id) gid: vec3<u32>) {
     var qq = 0.0;
     for (var kk = 0u; kk < kb; kk++) {
         let x0 = x[r + kk];
+        let wi = 4u * kk * nb + col;
+        a += x0.x * wload(wi) + x0.y * wload(wi + nb) + x0.z * wload(wi + 2u * nb) + x0.w * wload(wi + 3u * nb);
+        qq += dot(x0, x0);
+    }
+    var inv = 1.0;
+    if ((p.flags & 1u) != 0u) {
+        inv = 1.0 / sqrt(qq / f32(p.k) + 1e-8);
+    }
+    var o = a * inv + bias[col];
+    if ((p.flags & 2u) != 0u) {
+        o = act(o);
+    }
+    y[p.y_offset4 + col] = o;
+}
+
+@compute @workgroup_size(64)
+fn row_uniform(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let nb = p.n / 4u;
+    let kb = p.k / 4u;
+    let col = gid.x;
+    if (col >= nb) {
+        return;
+    }
+    let r = p.x_offset4;
+    var a = vec4<f32>(0.0);
+    var qq = 0.0;
+    for (var kk = 0u; kk < kb; kk++) {
+        let x0 = xu[r + kk];
         let wi = 4u * kk * nb + col;
         a += x0.x * wload(wi) + x0.y * wload(wi + nb) + x0.z * wload(wi + 2u * nb) + x0.w * wload(wi + 3u * nb);
         qq += dot(x0, x0);

@@ -12,6 +12,9 @@ struct Params {
 
 @group(0) @binding(0) var<uniform> p: Params;
 @group(0) @binding(1) var<storage, read> wplus: array<vec4<f32>>;  // (B, n_latent, d/4)
+// The same binding as a 64 KiB uniform block, for `one` only (an entry point uses one of the two): n_latent · d/4
+// <= 4096 (ops/styles.rs checks it, else batch 1 runs `main`).
+@group(0) @binding(1) var<uniform> wplus_u: array<vec4<f32>, 4096>;
 @group(0) @binding(2) var mt: texture_2d<f32>;                     // (d, S/4): transposed modulation weights, a weight
                                                                    // texture (vec4 i at texel (i & 4095, i >> 12))
 @group(0) @binding(3) var<storage, read> bias: array<vec4<f32>>;   // (S/4)
@@ -23,7 +26,8 @@ fn wload(i: u32) -> vec4<f32> {
 }
 
 // Batch 1 (entry point `one`, a kernel of its own: on lavapipe the batch-1 loop inside `main` ran ~4x slower, as
-// measured for linear.wgsl's `row`): no row blocking.
+// measured for linear.wgsl's `row`): no row blocking; W+ from the uniform block (lavapipe gathers uniform loads as
+// vectors, where storage loads inside loops go lane by lane).
 @compute @workgroup_size(64)
 fn one(@builtin(global_invocation_id) gid: vec3<u32>) {
     let col = gid.x;
@@ -33,7 +37,7 @@ fn one(@builtin(global_invocation_id) gid: vec3<u32>) {
     var a = vec4<f32>(0.0);
     let xr = rows[col] * p.d4;
     for (var kk = 0u; kk < p.d4; kk++) {
-        let x0 = wplus[xr + kk];
+        let x0 = wplus_u[xr + kk];
         let wi = 4u * kk * p.s4 + col;
         a += x0.x * wload(wi) + x0.y * wload(wi + p.s4) + x0.z * wload(wi + 2u * p.s4) + x0.w * wload(wi + 3u * p.s4);
     }

@@ -178,6 +178,17 @@ pub(crate) fn scratch(device: &wgpu::Device, label: &str, floats: usize) -> wgpu
     })
 }
 
+/// A scratch buffer that kernels may also read as a uniform block (`kernels::Resource::Uniform`): usage
+/// `STORAGE | UNIFORM`, at least `kernels::UNIFORM_BLOCK_BYTES` long.
+pub(crate) fn scratch_uniform(device: &wgpu::Device, label: &str, floats: usize) -> wgpu::Buffer {
+    device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some(label),
+        size: ((floats.max(4) * 4) as u64).max(crate::kernels::UNIFORM_BLOCK_BYTES),
+        usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::COPY_SRC,
+        mapped_at_creation: false,
+    })
+}
+
 /// A uniform block holding one `#[repr(C)]` parameter struct (typed twin of a WGSL `Params`).
 pub(crate) fn uniform_pod<T: bytemuck::Pod>(device: &wgpu::Device, label: &str, params: &T) -> wgpu::Buffer {
     device.create_buffer_init(&wgpu::util::BufferInitDescriptor {

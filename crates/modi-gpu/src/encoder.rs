@@ -236,7 +236,7 @@ impl GpuGenerator {
             };
             let pb = uniform_pod(&self.device, name, &params);
             let label = format!("{name}[{}..{}]", piece.n0, piece.n0 + piece.n);
-            dispatches.push(ops::linear::dispatch(self, label, &pb, (src, &piece.wt, &piece.bias, dst), piece.n, batch));
+            dispatches.push(ops::linear::dispatch(self, label, &pb, (src, &piece.wt, &piece.bias, dst), (piece.n, batch, k / 4)));
             buffers.push(pb);
         }
         (dispatches, buffers)

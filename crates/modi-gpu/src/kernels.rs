@@ -7,6 +7,7 @@ use crate::{GpuGenerator, shaders};
 pub(crate) struct Kernels {
     pub(crate) linear: wgpu::ComputePipeline,
     pub(crate) linear_row: wgpu::ComputePipeline,
+    pub(crate) linear_row_uniform: wgpu::ComputePipeline,
     pub(crate) compose: wgpu::ComputePipeline,
     pub(crate) styles: wgpu::ComputePipeline,
     pub(crate) styles_one: wgpu::ComputePipeline,
@@ -39,6 +40,8 @@ pub(crate) enum Kernel {
     Linear,
     /// Linear layer, one row.
     LinearRow,
+    /// Linear layer, one row read from a uniform block ([`Resource::Uniform`]).
+    LinearRowUniform,
     Compose,
     /// Styles, several motions.
     Styles,
@@ -57,6 +60,7 @@ impl Kernels {
         match k {
             Kernel::Linear => &self.linear,
             Kernel::LinearRow => &self.linear_row,
+            Kernel::LinearRowUniform => &self.linear_row_uniform,
             Kernel::Compose => &self.compose,
             Kernel::Styles => &self.styles,
             Kernel::StylesOne => &self.styles_one,
@@ -69,11 +73,22 @@ impl Kernels {
     }
 }
 
-/// One binding of a bind group: a buffer, or a weight texture ([`crate::buffers::weight_texture`]).
+/// One binding of a bind group: a buffer, the first [`UNIFORM_BLOCK_BYTES`] of a buffer as a uniform block, or a
+/// texture (weight or activation, [`crate::buffers`]).
 #[derive(Clone, Copy)]
 pub(crate) enum Resource<'a> {
     Buffer(&'a wgpu::Buffer),
+    Uniform(&'a wgpu::Buffer),
     Texture(&'a wgpu::TextureView),
+}
+
+/// Bytes of the uniform blocks kernels read their small inputs from (`array<vec4<f32>, 4096>`): WebGPU's default
+/// `max_uniform_buffer_binding_size`.
+pub(crate) const UNIFORM_BLOCK_BYTES: u64 = 65536;
+
+/// Whether `buffer` may be bound as a [`Resource::Uniform`] whose kernel reads vec4s `0 .. end4`.
+pub(crate) fn fits_uniform_block(buffer: &wgpu::Buffer, end4: usize) -> bool {
+    buffer.usage().contains(wgpu::BufferUsages::UNIFORM) && buffer.size() >= UNIFORM_BLOCK_BYTES && end4 as u64 * 16 <= UNIFORM_BLOCK_BYTES
 }
 
 /// One recorded dispatch: kernel, bind group, workgroup counts.
@@ -105,6 +120,7 @@ pub(crate) fn create_kernels(device: &wgpu::Device, workgroup: u32) -> Kernels {
     Kernels {
         linear: make(shaders::LINEAR),
         linear_row: make(shaders::LINEAR_ROW),
+        linear_row_uniform: make(shaders::LINEAR_ROW_UNIFORM),
         compose: make(shaders::COMPOSE),
         styles: make(shaders::STYLES),
         styles_one: make(shaders::STYLES_ONE),
@@ -125,7 +141,7 @@ impl GpuGenerator {
         self.bind_resources(kernel, &resources)
     }
 
-    /// A bind group of buffers and weight textures at bindings 0, 1, … of `kernel`'s layout.
+    /// A bind group of buffers and textures at bindings 0, 1, … of `kernel`'s layout.
     pub(crate) fn bind_resources(&self, kernel: Kernel, resources: &[Resource<'_>]) -> wgpu::BindGroup {
         let layout = self.kernels.get(kernel).get_bind_group_layout(0);
         let entries: Vec<wgpu::BindGroupEntry<'_>> = resources
@@ -135,6 +151,11 @@ impl GpuGenerator {
                 binding: i as u32,
                 resource: match r {
                     Resource::Buffer(b) => b.as_entire_binding(),
+                    Resource::Uniform(b) => wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+                        buffer: b,
+                        offset: 0,
+                        size: std::num::NonZeroU64::new(UNIFORM_BLOCK_BYTES),
+                    }),
                     Resource::Texture(t) => wgpu::BindingResource::TextureView(t),
                 },
             })

@@ -3,7 +3,7 @@
 
 use modi_core::meta::{LayerKind, MOTION_CHANNELS};
 
-use crate::buffers::{activation_texture, scratch};
+use crate::buffers::{activation_texture, scratch, scratch_uniform};
 use crate::kernels::Dispatch;
 use crate::pack::{PackedLayer, PackedModel};
 use crate::params::DEMOD_FULL;
@@ -44,12 +44,13 @@ impl GpuGenerator {
         let p = &self.packed;
         let (d, n) = (p.d, p.n_latent);
         let dev = &self.device;
-        let z = scratch(dev, "z", 2 * batch * d);
-        let m1 = scratch(dev, "map1", 2 * batch * d);
-        let m2 = scratch(dev, "map2", 2 * batch * d);
+        // Inputs of the one-row kernels (mapping, styles, conv1 on the constant) may be read as uniform blocks.
+        let z = scratch_uniform(dev, "z", 2 * batch * d);
+        let m1 = scratch_uniform(dev, "map1", 2 * batch * d);
+        let m2 = scratch_uniform(dev, "map2", 2 * batch * d);
         let latent_in = scratch(dev, "latent_in", batch * n * d);
-        let wplus = scratch(dev, "wplus", batch * n * d);
-        let styles = scratch(dev, "styles", batch * p.s_total);
+        let wplus = scratch_uniform(dev, "wplus", batch * n * d);
+        let styles = scratch_uniform(dev, "styles", batch * p.s_total);
         let act_len = activation_floats_per_motion(meta, p);
         let act_a = scratch(dev, "act_a", batch * act_len);
         let act_b = scratch(dev, "act_b", batch * act_len);

@@ -42,13 +42,15 @@ pub const RENDER: &[RenderShader] = &[APP_VIEWPORT];
 pub const LINEAR: Shader = shader!("linear.wgsl");
 /// The same file's one-row entry point (batch 1).
 pub const LINEAR_ROW: Shader = Shader { entry: "row", ..LINEAR };
+/// The same file's one-row entry point with x in a 64 KiB uniform block.
+pub const LINEAR_ROW_UNIFORM: Shader = Shader { entry: "row_uniform", ..LINEAR };
 
 /// The values modi-gpu gives the `override WORKGROUP: u32 = 64u;` of the kernels that declare it: on CPU adapters,
 /// on GPUs (`kernels::workgroup_size`).
 pub const WORKGROUP_SIZES: [u32; 2] = [16, 64];
 
 /// Further entry points of registered files (validated with them; [`ALL`] lists each file once).
-pub const MORE_ENTRIES: &[Shader] = &[LINEAR_ROW, STYLES_ONE];
+pub const MORE_ENTRIES: &[Shader] = &[LINEAR_ROW, LINEAR_ROW_UNIFORM, STYLES_ONE];
 /// W+ composition: style mixing and truncation.
 pub const COMPOSE: Shader = shader!("compose.wgsl");
 /// The styles of all layers at once.

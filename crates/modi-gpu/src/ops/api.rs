@@ -3,7 +3,7 @@
 
 use modi_core::meta::{LayerKind, MOTION_CHANNELS};
 
-use crate::buffers::{activation_texture, pad_channels, scratch, storage_f32, unpad_channels};
+use crate::buffers::{activation_texture, f32_bytes, pad_channels, scratch, scratch_uniform, storage_f32, unpad_channels};
 use crate::kernels::Dispatch;
 use crate::params::{DEMOD_FULL, DEMOD_RAW};
 use crate::plan::pre_floats;
@@ -37,7 +37,9 @@ impl GpuGenerator {
         let l = &self.packed.layers[li];
         let (off, c) = (l.s_offset, l.c_real);
         let all = self.scoped(|g| {
-            let wp = storage_f32(&g.device, "op wplus", wplus);
+            // Uniform-capable, so batch 1 takes the same `one` entry point as a forward.
+            let wp = scratch_uniform(&g.device, "op wplus", wplus.len());
+            g.queue.write_buffer(&wp, 0, f32_bytes(wplus));
             let s = scratch(&g.device, "op styles", batch * s_total);
             let (disp, _params) = ops::styles::dispatch(g, batch, &wp, &s);
             g.run_ops(&[disp], &[(&s, batch * s_total)]).map(|mut v| v.remove(0))

@@ -4,28 +4,31 @@
 
 use crate::GpuGenerator;
 use crate::buffers::uniform_pod;
-use crate::kernels::{Dispatch, Kernel, Resource};
+use crate::kernels::{Dispatch, Kernel, Resource, fits_uniform_block};
 use crate::params::{LinearParams, mapping_params};
 
-/// One linear dispatch over `rows` rows (`params.rows`): x, the weight texture `Wt (K, N)`, bias, y. One row takes
-/// the `row` entry point, more rows the 4-row blocks of `main`, whose y workgroup count is `⌈rows / 4⌉` (the
-/// mapping's is set per call from the request's row count, see [`crate::forward`]).
+/// One linear dispatch over `rows` rows (`params.rows`): x, the weight texture `Wt (K, N)`, bias, y; the one row of
+/// a single-row dispatch ends at vec4 `x_end4` of x (`x_offset4 + K/4`). One row takes the `row_uniform` entry
+/// point where x fits a uniform block ([`fits_uniform_block`]: a buffer made by `buffers::scratch_uniform`), else
+/// `row`; more rows the 4-row blocks of `main`, whose y workgroup count is `⌈rows / 4⌉` (the mapping's is set per
+/// call from the request's row count, see [`crate::forward`]).
 pub(crate) fn dispatch(
     g: &GpuGenerator,
     label: String,
     params: &wgpu::Buffer,
     (x, w, b, y): (&wgpu::Buffer, &wgpu::TextureView, &wgpu::Buffer, &wgpu::Buffer),
-    n: usize,
-    rows: usize,
+    (n, rows, x_end4): (usize, usize, usize),
 ) -> Dispatch {
-    use Resource::{Buffer, Texture};
+    use Resource::{Buffer, Texture, Uniform};
     let (kernel, groups) = if rows == 1 {
-        (Kernel::LinearRow, ((n / 4).div_ceil(64) as u32, 1))
+        let kernel = if fits_uniform_block(x, x_end4) { Kernel::LinearRowUniform } else { Kernel::LinearRow };
+        (kernel, ((n / 4).div_ceil(64) as u32, 1))
     } else {
         // 4 vec4 columns per invocation (shaders/linear.wgsl).
         (Kernel::Linear, ((n / 4).div_ceil(4).div_ceil(g.kernels.workgroup as usize) as u32, rows.div_ceil(4) as u32))
     };
-    Dispatch { label, kernel, bind: g.bind_resources(kernel, &[Buffer(params), Buffer(x), Texture(w), Buffer(b), Buffer(y)]), groups }
+    let xr = if kernel == Kernel::LinearRowUniform { Uniform(x) } else { Buffer(x) };
+    Dispatch { label, kernel, bind: g.bind_resources(kernel, &[Buffer(params), xr, Texture(w), Buffer(b), Buffer(y)]), groups }
 }
 
 /// The mapping network for up to `2 · batch` rows: `z → m1 → m2 → … → latent_in`; returns the dispatches for
@@ -58,7 +61,7 @@ pub(crate) fn mapping(
             m2
         };
         let (wt, bias) = &g.weights.mapping[k];
-        dispatch(g, format!("mapping.{k}"), &params[k], (src, wt, bias, dst), d, rows)
+        dispatch(g, format!("mapping.{k}"), &params[k], (src, wt, bias, dst), (d, rows, d / 4))
     };
     let blocks = (0..layers).map(|k| layer(k, 2)).collect();
     let row = if batch == 1 { (0..layers).map(|k| layer(k, 1)).collect() } else { Vec::new() };
@@ -85,6 +88,7 @@ pub(crate) fn conv1(g: &GpuGenerator, batch: usize, styles: &wgpu::Buffer, pre: 
         },
     );
     let w = &g.weights;
-    let d = dispatch(g, format!("{} (s·K)", l.name), &params, (styles, &w.conv1_k, &w.conv1_zero, pre), nk, batch);
+    let x_end4 = (l.s_offset + l.c) / 4;
+    let d = dispatch(g, format!("{} (s·K)", l.name), &params, (styles, &w.conv1_k, &w.conv1_zero, pre), (nk, batch, x_end4));
     (d, params)
 }
