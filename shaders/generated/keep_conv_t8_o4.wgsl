@@ -52,11 +52,14 @@ const OB4: u32 = 1u; // output channel quads per invocation
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) li: u32) {
     let b = wg.y;
     let idx = wg.x * WORKGROUP + li;
-    let tb = idx % p.tblocks;
-    let rest = idx / p.tblocks;
-    let j = rest % p.j_out;
-    let ob = (rest / p.j_out) * OB4;
-    if (ob >= p.o4) {
+    // Channel blocks vary fastest: neighbouring invocations (one SIMD batch on a CPU adapter) share their input
+    // frames and edges and read neighbouring weight texels (lavapipe, level 1: ~20 % faster than frames fastest).
+    let nob = p.o4 / OB4;
+    let ob = (idx % nob) * OB4;
+    let rest = idx / nob;
+    let tb = rest % p.tblocks;
+    let j = rest / p.tblocks;
+    if (j >= p.j_out) {
         return;
     }
     let t0 = tb * TB;

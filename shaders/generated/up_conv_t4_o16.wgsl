@@ -51,14 +51,16 @@ const OB4: u32 = 4u; // output channel quads per invocation
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) li: u32) {
     let b = wg.y;
     let idx = wg.x * WORKGROUP + li;
-    let tb = idx % p.tblocks;
-    let rest = idx / p.tblocks;
-    let f = rest % p.j_out;
-    let r2 = rest / p.j_out;
+    // Tap and channel block vary fastest (together they index contiguous weight texels): neighbouring invocations
+    // share their input frames and edges.
     let nob = p.o4 / OB4;
-    let ob = (r2 % nob) * OB4;
-    let u = r2 / nob;
-    if (u >= 3u) {
+    let m = idx % (3u * nob);
+    let ob = (m % nob) * OB4;
+    let u = m / nob;
+    let rest = idx / (3u * nob);
+    let tb = rest % p.tblocks;
+    let f = rest / p.tblocks;
+    if (f >= p.j_out) {
         return;
     }
     let t0 = tb * TB;

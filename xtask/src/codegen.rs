@@ -143,11 +143,14 @@ pub fn keep(tb: usize, ob: usize) -> String {
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) li: u32) {
     let b = wg.y;
     let idx = wg.x * WORKGROUP + li;
-    let tb = idx % p.tblocks;
-    let rest = idx / p.tblocks;
-    let j = rest % p.j_out;
-    let ob = (rest / p.j_out) * OB4;
-    if (ob >= p.o4) {
+    // Channel blocks vary fastest: neighbouring invocations (one SIMD batch on a CPU adapter) share their input
+    // frames and edges and read neighbouring weight texels (lavapipe, level 1: ~20 % faster than frames fastest).
+    let nob = p.o4 / OB4;
+    let ob = (idx % nob) * OB4;
+    let rest = idx / nob;
+    let tb = rest % p.tblocks;
+    let j = rest / p.tblocks;
+    if (j >= p.j_out) {
         return;
     }
     let t0 = tb * TB;
@@ -251,14 +254,16 @@ pub fn up(tb: usize, ob: usize) -> String {
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) li: u32) {
     let b = wg.y;
     let idx = wg.x * WORKGROUP + li;
-    let tb = idx % p.tblocks;
-    let rest = idx / p.tblocks;
-    let f = rest % p.j_out;
-    let r2 = rest / p.j_out;
+    // Tap and channel block vary fastest (together they index contiguous weight texels): neighbouring invocations
+    // share their input frames and edges.
     let nob = p.o4 / OB4;
-    let ob = (r2 % nob) * OB4;
-    let u = r2 / nob;
-    if (u >= 3u) {
+    let m = idx % (3u * nob);
+    let ob = (m % nob) * OB4;
+    let u = m / nob;
+    let rest = idx / (3u * nob);
+    let tb = rest % p.tblocks;
+    let f = rest / p.tblocks;
+    if (f >= p.j_out) {
         return;
     }
     let t0 = tb * TB;
