@@ -37,11 +37,22 @@ struct Params {
 @group(0) @binding(2) var wt: texture_2d<f32>;                     // (K, N/4), transposed weight, as a weight texture
 @group(0) @binding(3) var<storage, read> bias: array<vec4<f32>>;   // (N/4)
 @group(0) @binding(4) var<storage, read_write> y: array<vec4<f32>>; // (R, N/4)
+// flags bit 2: y goes to this activation texture instead (vec4 i at texel (i & 4095, i >> 12), modi-gpu
+// buffers::activation_texture; conv1's pre-demod output, which demod.wgsl reads as texels).
+@group(0) @binding(5) var yt: texture_storage_2d<rgba32float, write>;
 
 const SQRT2: f32 = 1.4142135623730951;
 
 fn wload(i: u32) -> vec4<f32> {
     return textureLoad(wt, vec2<u32>(i & 4095u, i >> 12u), 0);
+}
+
+fn put(i: u32, v: vec4<f32>) {
+    if ((p.flags & 4u) != 0u) {
+        textureStore(yt, vec2<u32>(i & 4095u, i >> 12u), v);
+    } else {
+        y[i] = v;
+    }
 }
 
 fn act(v: vec4<f32>) -> vec4<f32> {
@@ -56,7 +67,7 @@ fn store(i: u32, keep: bool, v: vec4<f32>) {
         if ((p.flags & 2u) != 0u) {
             o = act(o);
         }
-        y[i] = o;
+        put(i, o);
     }
 }
 
@@ -85,7 +96,7 @@ fn row(@builtin(global_invocation_id) gid: vec3<u32>) {
     if ((p.flags & 2u) != 0u) {
         o = act(o);
     }
-    y[p.y_offset4 + col] = o;
+    put(p.y_offset4 + col, o);
 }
 
 @compute @workgroup_size(64)
@@ -113,7 +124,7 @@ fn row_uniform(@builtin(global_invocation_id) gid: vec3<u32>) {
     if ((p.flags & 2u) != 0u) {
         o = act(o);
     }
-    y[p.y_offset4 + col] = o;
+    put(p.y_offset4 + col, o);
 }
 
 // Invocations per workgroup of `main`, set by modi-gpu at pipeline creation (kernels.rs, WORKGROUP).

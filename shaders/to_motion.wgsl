@@ -20,13 +20,19 @@ struct Params {
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> x: array<f32>;          // (B, C, J, T)
+@group(0) @binding(1) var x: texture_2d<f32>;                    // (B, C, J, T) as an activation texture
 @group(0) @binding(2) var<storage, read> s: array<f32>;          // (B, s_stride)
-@group(0) @binding(3) var<storage, read> w: array<vec4<f32>>;    // [j][c] over the 4 motion channels
+@group(0) @binding(3) var w: texture_2d<f32>;                    // [j][c] over the 4 motion channels, a weight texture
 @group(0) @binding(4) var<storage, read> bias: array<vec4<f32>>; // (1): the 4 biases
 @group(0) @binding(5) var<storage, read> unpool: array<u32>;     // [j + 1] starts, then (coarse entity, weight bits)
 @group(0) @binding(6) var<storage, read> skip: array<f32>;       // (B, 4, Jc, Tc)
 @group(0) @binding(7) var<storage, read_write> out: array<vec4<f32>>; // (B, 4, J, T/4)
+
+// Texel q of an activation or weight texture (modi-gpu buffers): (q & 4095, q >> 12). lavapipe fetches texels as
+// vectors; its storage loads inside loops go lane by lane.
+fn texel(t: texture_2d<f32>, q: u32) -> vec4<f32> {
+    return textureLoad(t, vec2<u32>(q & 4095u, q >> 12u), 0);
+}
 
 fn skip_at(base: u32, t: i32) -> f32 {
     if (t < 0 || t >= i32(p.tc)) {
@@ -61,18 +67,18 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
     var a1 = vec4<f32>(0.0);
     var a2 = vec4<f32>(0.0);
     var a3 = vec4<f32>(0.0);
-    let cstride = p.j * p.t;
-    var xo = b * p.c * cstride + j * p.t + t0;
+    let cstride4 = p.j * p.t4;
+    var xq = b * p.c * cstride4 + j * p.t4 + tb;
     let sb = b * p.s_stride + p.s_offset;
     for (var c = 0u; c < p.c; c++) {
         let sv = s[sb + c];
-        let v = vec4<f32>(x[xo], x[xo + 1u], x[xo + 2u], x[xo + 3u]) * sv;
-        let wv = w[j * p.c + c];
+        let v = texel(x, xq) * sv;
+        let wv = texel(w, j * p.c + c);
         a0 += wv.x * v;
         a1 += wv.y * v;
         a2 += wv.z * v;
         a3 += wv.w * v;
-        xo += cstride;
+        xq += cstride4;
     }
     let bv = bias[0];
     a0 += bv.x;

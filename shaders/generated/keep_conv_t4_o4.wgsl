@@ -44,7 +44,10 @@ fn wload(i: u32) -> vec4<f32> {
 fn xload(q: u32) -> vec4<f32> {
     return textureLoad(x, vec2<u32>(q & 4095u, q >> 12u), 0);
 }
-@group(0) @binding(5) var<storage, read_write> y: array<vec4<f32>>; // (B, O, J_out, T/4)
+@group(0) @binding(5) var yt: texture_storage_2d<rgba32float, write>; // (B, O, J_out, T/4) as an activation texture
+fn ystore(q: u32, v: vec4<f32>) {
+    textureStore(yt, vec2<u32>(q & 4095u, q >> 12u), v);
+}
 const TB: u32 = 4u;
 const OB4: u32 = 1u; // output channel quads per invocation
 
@@ -113,8 +116,8 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
     let t4 = p.t / 4u;
     let ostride = p.j_out * t4;
     let base = ((b * p.o4 * 4u + ob * 4u) * p.j_out + j) * t4 + tb * (TB / 4u);
-    y[base + 0u] = a0_0;
-    y[base + 1u * ostride + 0u] = a1_0;
-    y[base + 2u * ostride + 0u] = a2_0;
-    y[base + 3u * ostride + 0u] = a3_0;
+    ystore(base + 0u, a0_0);
+    ystore(base + 1u * ostride + 0u, a1_0);
+    ystore(base + 2u * ostride + 0u, a2_0);
+    ystore(base + 3u * ostride + 0u, a3_0);
 }

@@ -43,7 +43,10 @@ fn wload(i: u32) -> vec4<f32> {
 fn xload(q: u32) -> vec4<f32> {
     return textureLoad(x, vec2<u32>(q & 4095u, q >> 12u), 0);
 }
-@group(0) @binding(5) var<storage, read_write> y: array<vec4<f32>>; // (B, 3, O, J_out, T/4)
+@group(0) @binding(5) var yt: texture_storage_2d<rgba32float, write>; // (B, 3, O, J_out, T/4) as an activation texture
+fn ystore(q: u32, v: vec4<f32>) {
+    textureStore(yt, vec2<u32>(q & 4095u, q >> 12u), v);
+}
 const TB: u32 = 4u;
 const OB4: u32 = 8u; // output channel quads per invocation
 
@@ -156,36 +159,36 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
     let t4 = p.t / 4u;
     let ostride = p.j_out * t4;
     let base = (((b * 3u + u) * o_n + ob * 4u) * p.j_out + f) * t4 + tb * (TB / 4u);
-    y[base + 0u] = a0_0;
-    y[base + 1u * ostride + 0u] = a1_0;
-    y[base + 2u * ostride + 0u] = a2_0;
-    y[base + 3u * ostride + 0u] = a3_0;
-    y[base + 4u * ostride + 0u] = a4_0;
-    y[base + 5u * ostride + 0u] = a5_0;
-    y[base + 6u * ostride + 0u] = a6_0;
-    y[base + 7u * ostride + 0u] = a7_0;
-    y[base + 8u * ostride + 0u] = a8_0;
-    y[base + 9u * ostride + 0u] = a9_0;
-    y[base + 10u * ostride + 0u] = a10_0;
-    y[base + 11u * ostride + 0u] = a11_0;
-    y[base + 12u * ostride + 0u] = a12_0;
-    y[base + 13u * ostride + 0u] = a13_0;
-    y[base + 14u * ostride + 0u] = a14_0;
-    y[base + 15u * ostride + 0u] = a15_0;
-    y[base + 16u * ostride + 0u] = a16_0;
-    y[base + 17u * ostride + 0u] = a17_0;
-    y[base + 18u * ostride + 0u] = a18_0;
-    y[base + 19u * ostride + 0u] = a19_0;
-    y[base + 20u * ostride + 0u] = a20_0;
-    y[base + 21u * ostride + 0u] = a21_0;
-    y[base + 22u * ostride + 0u] = a22_0;
-    y[base + 23u * ostride + 0u] = a23_0;
-    y[base + 24u * ostride + 0u] = a24_0;
-    y[base + 25u * ostride + 0u] = a25_0;
-    y[base + 26u * ostride + 0u] = a26_0;
-    y[base + 27u * ostride + 0u] = a27_0;
-    y[base + 28u * ostride + 0u] = a28_0;
-    y[base + 29u * ostride + 0u] = a29_0;
-    y[base + 30u * ostride + 0u] = a30_0;
-    y[base + 31u * ostride + 0u] = a31_0;
+    ystore(base + 0u, a0_0);
+    ystore(base + 1u * ostride + 0u, a1_0);
+    ystore(base + 2u * ostride + 0u, a2_0);
+    ystore(base + 3u * ostride + 0u, a3_0);
+    ystore(base + 4u * ostride + 0u, a4_0);
+    ystore(base + 5u * ostride + 0u, a5_0);
+    ystore(base + 6u * ostride + 0u, a6_0);
+    ystore(base + 7u * ostride + 0u, a7_0);
+    ystore(base + 8u * ostride + 0u, a8_0);
+    ystore(base + 9u * ostride + 0u, a9_0);
+    ystore(base + 10u * ostride + 0u, a10_0);
+    ystore(base + 11u * ostride + 0u, a11_0);
+    ystore(base + 12u * ostride + 0u, a12_0);
+    ystore(base + 13u * ostride + 0u, a13_0);
+    ystore(base + 14u * ostride + 0u, a14_0);
+    ystore(base + 15u * ostride + 0u, a15_0);
+    ystore(base + 16u * ostride + 0u, a16_0);
+    ystore(base + 17u * ostride + 0u, a17_0);
+    ystore(base + 18u * ostride + 0u, a18_0);
+    ystore(base + 19u * ostride + 0u, a19_0);
+    ystore(base + 20u * ostride + 0u, a20_0);
+    ystore(base + 21u * ostride + 0u, a21_0);
+    ystore(base + 22u * ostride + 0u, a22_0);
+    ystore(base + 23u * ostride + 0u, a23_0);
+    ystore(base + 24u * ostride + 0u, a24_0);
+    ystore(base + 25u * ostride + 0u, a25_0);
+    ystore(base + 26u * ostride + 0u, a26_0);
+    ystore(base + 27u * ostride + 0u, a27_0);
+    ystore(base + 28u * ostride + 0u, a28_0);
+    ystore(base + 29u * ostride + 0u, a29_0);
+    ystore(base + 30u * ostride + 0u, a30_0);
+    ystore(base + 31u * ostride + 0u, a31_0);
 }

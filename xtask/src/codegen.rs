@@ -79,6 +79,12 @@ fn xload(q: u32) -> vec4<f32> {
 }
 ";
 
+/// The output store: vec4 `q` of y at texel `(q & 4095, q >> 12)` (read by demod.wgsl).
+const YSTORE: &str = "fn ystore(q: u32, v: vec4<f32>) {
+    textureStore(yt, vec2<u32>(q & 4095u, q >> 12u), v);
+}
+";
+
 const COMPONENTS: [char; 4] = ['x', 'y', 'z', 'w'];
 
 /// Appends a line (format arguments) to a `String`; writing to a `String` cannot fail.
@@ -110,9 +116,9 @@ fn stores(out: &mut String, ob: usize, q: usize) {
     for o in 0..ob {
         for k in 0..q {
             if o == 0 {
-                line!(out, "    y[base + {k}u] = a{o}_{k};");
+                line!(out, "    ystore(base + {k}u, a{o}_{k});");
             } else {
-                line!(out, "    y[base + {o}u * ostride + {k}u] = a{o}_{k};");
+                line!(out, "    ystore(base + {o}u * ostride + {k}u, a{o}_{k});");
             }
         }
     }
@@ -135,7 +141,8 @@ pub fn keep(tb: usize, ob: usize) -> String {
 ",
         "frames of one (b, j)",
     );
-    line!(out, "@group(0) @binding(5) var<storage, read_write> y: array<vec4<f32>>; // (B, O, J_out, T/4)");
+    line!(out, "@group(0) @binding(5) var yt: texture_storage_2d<rgba32float, write>; // (B, O, J_out, T/4) as an activation texture");
+    out.push_str(YSTORE);
     line!(out, "const TB: u32 = {tb}u;\nconst OB4: u32 = {}u; // output channel quads per invocation", ob / 4);
     out.push_str(
         "
@@ -246,7 +253,8 @@ pub fn up(tb: usize, ob: usize) -> String {
 ",
         "coarse frames of one (b, u, f)",
     );
-    line!(out, "@group(0) @binding(5) var<storage, read_write> y: array<vec4<f32>>; // (B, 3, O, J_out, T/4)");
+    line!(out, "@group(0) @binding(5) var yt: texture_storage_2d<rgba32float, write>; // (B, 3, O, J_out, T/4) as an activation texture");
+    out.push_str(YSTORE);
     line!(out, "const TB: u32 = {tb}u;\nconst OB4: u32 = {}u; // output channel quads per invocation", ob / 4);
     out.push_str(
         "
@@ -390,6 +398,6 @@ mod tests {
         // 8 channels × 2 frame quads: one accumulator, one update and one store each.
         assert_eq!(text.matches("vec4<f32>(0.0);").count(), 16);
         assert_eq!(text.matches(" += w0").count(), 16);
-        assert_eq!(text.matches("] = a").count(), 16);
+        assert_eq!(text.matches(", a").count(), 16);
     }
 }

@@ -4,31 +4,12 @@
 
 use wgpu::util::DeviceExt;
 
-use modi_core::meta::LayerKind;
-
 use crate::GpuError;
-use crate::kernels::Resource;
 use crate::pack::PackedModel;
 
-/// A layer's weights on the device: a weight texture for the keep and up convs, a storage buffer for the
-/// to-motion layers (whose kernel reads them as vec4 channel rows).
-pub(crate) enum LayerWeight {
-    Buffer(wgpu::Buffer),
-    Texture(wgpu::TextureView),
-}
-
-impl LayerWeight {
-    pub(crate) fn resource(&self) -> Resource<'_> {
-        match self {
-            LayerWeight::Buffer(b) => Resource::Buffer(b),
-            LayerWeight::Texture(t) => Resource::Texture(t),
-        }
-    }
-}
-
-/// The model's weights on the device.
+/// One synthesis layer's weights on the device: the weight texture, bias and edge table.
 pub(crate) struct LayerBuffers {
-    pub(crate) weight: LayerWeight,
+    pub(crate) weight: wgpu::TextureView,
     pub(crate) bias: wgpu::Buffer,
     pub(crate) table: wgpu::Buffer,
 }
@@ -46,8 +27,10 @@ pub(crate) struct Weights {
     pub(crate) conv1_zero: wgpu::Buffer,
     /// (latent_dim) mean latent for truncation, written per request.
     pub(crate) mean: wgpu::Buffer,
-    /// Bound where a kernel's optional input is unused.
+    /// Bound where a kernel's optional input or output is unused.
     pub(crate) dummy: wgpu::Buffer,
+    /// The same for a texture binding (an activation texture of one texel).
+    pub(crate) dummy_texture: wgpu::TextureView,
 }
 
 pub(crate) fn f32_bytes(v: &[f32]) -> &[u8] {
@@ -141,10 +124,12 @@ pub(crate) fn activation_texture_motions(device: &wgpu::Device, floats_per_motio
 }
 
 /// An activation `(B, C, J, T)` (T a multiple of 4) as an `rgba32float` texture laid out like a weight texture
-/// (floats `4q .. 4q + 3` at texel `(q % 4096, q / 4096)`): `demod.wgsl` writes it beside its output buffer and the
-/// keep and up conv kernels read their input from it with `textureLoad`. On lavapipe that fetch is one vector load
-/// per lane, where the storage loads it replaces went lane by lane and float by float: a batch-1 forward's GPU time
-/// (`modi bench --profile`) 44.3 -> 31.7 ms, its keep convs 1.3-2.3x faster (AMD EPYC Zen 3, 2 threads). `data`, when given, is uploaded (the op
+/// (floats `4q .. 4q + 3` at texel `(q % 4096, q / 4096)`): every synthesis activation lives in one (the conv
+/// kernels write their pre-demod output with `textureStore`, `demod.wgsl` reads it and writes the activation, the
+/// next conv and the to-motion layer read that with `textureLoad`). On lavapipe a texel access is one vector access
+/// per lane, where the storage accesses it replaced went lane by lane and float by float: conv inputs as textures
+/// took a batch-1 forward's GPU time (`modi bench --profile`) 44.3 -> 31.7 ms, its keep convs 1.3-2.3x faster
+/// (AMD EPYC Zen 3, 2 threads). `data`, when given, is uploaded (the op
 /// tests); otherwise the texture starts zeroed. Callers bound the size first ([`activation_texture_motions`]).
 pub(crate) fn activation_texture(device: &wgpu::Device, queue: &wgpu::Queue, label: &str, floats: usize, data: Option<&[f32]>) -> wgpu::TextureView {
     let (width, rows) = activation_texture_size(floats);
@@ -155,7 +140,10 @@ pub(crate) fn activation_texture(device: &wgpu::Device, queue: &wgpu::Queue, lab
         sample_count: 1,
         dimension: wgpu::TextureDimension::D2,
         format: wgpu::TextureFormat::Rgba32Float,
-        usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::STORAGE_BINDING | wgpu::TextureUsages::COPY_DST,
+        usage: wgpu::TextureUsages::TEXTURE_BINDING
+            | wgpu::TextureUsages::STORAGE_BINDING
+            | wgpu::TextureUsages::COPY_DST
+            | wgpu::TextureUsages::COPY_SRC,
         view_formats: &[],
     };
     let texture = match data {
@@ -241,10 +229,7 @@ pub(crate) fn upload_weights(device: &wgpu::Device, queue: &wgpu::Queue, p: &Pac
             .iter()
             .map(|l| {
                 Ok(LayerBuffers {
-                    weight: match l.kind {
-                        LayerKind::Keep | LayerKind::Up => LayerWeight::Texture(weight_texture(device, queue, &l.name, &l.weight)?),
-                        LayerKind::ToMotion => LayerWeight::Buffer(storage_f32(device, &l.name, &l.weight)),
-                    },
+                    weight: weight_texture(device, queue, &l.name, &l.weight)?,
                     bias: storage_f32(device, &l.name, &l.bias),
                     table: storage_u32(device, &l.name, &l.table),
                 })
@@ -254,5 +239,6 @@ pub(crate) fn upload_weights(device: &wgpu::Device, queue: &wgpu::Queue, p: &Pac
         conv1_zero: scratch(device, "zeros", p.conv1_k.len() / p.layers[0].c),
         mean: scratch(device, "mean latent", p.d),
         dummy: scratch(device, "dummy", 4),
+        dummy_texture: activation_texture(device, queue, "dummy", 4, None),
     })
 }

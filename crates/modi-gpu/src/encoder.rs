@@ -236,7 +236,13 @@ impl GpuGenerator {
             };
             let pb = uniform_pod(&self.device, name, &params);
             let label = format!("{name}[{}..{}]", piece.n0, piece.n0 + piece.n);
-            dispatches.push(ops::linear::dispatch(self, label, &pb, (src, &piece.wt, &piece.bias, dst), (piece.n, batch, k / 4)));
+            dispatches.push(ops::linear::dispatch(
+                self,
+                label,
+                &pb,
+                (src, &piece.wt, &piece.bias, ops::linear::LinearOut::Buffer(dst)),
+                (piece.n, batch, k / 4),
+            ));
             buffers.push(pb);
         }
         (dispatches, buffers)

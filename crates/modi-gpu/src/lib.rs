@@ -26,10 +26,11 @@
 //! more parallelism down to about one workgroup), `MODI_GPU_TRACE` (print submit / wait times),
 //! `MODI_GPU_PROFILE_IN_PASS` (see [`GpuGenerator::profile`]); in the API, [`GpuGenerator::set_workgroup_size`].
 //!
-//! Weights live in `rgba32float` textures read with `textureLoad` (`buffers::weight_texture`); each demodulated
-//! activation is written twice, to a storage buffer (read by the to-motion layers and the op tests) and to an
-//! activation texture (`buffers::activation_texture`, read by the next keep or up conv): lavapipe fetches texels as
-//! vectors but loads storage buffers inside loops lane by lane.
+//! Weights live in `rgba32float` textures read with `textureLoad` (`buffers::weight_texture`), the synthesis
+//! activations and the convs' pre-demod outputs in activation textures of the same layout
+//! (`buffers::activation_texture`, written with `textureStore`), and the one-row kernels read their small inputs
+//! as uniform blocks: lavapipe accesses texels as vectors and loads a lane-uniform uniform value once, but goes lane
+//! by lane and float by float through storage buffers inside loops.
 //!
 //! Tensor layouts of the public API are those of `modi_core`: activations `(B, C, J, T)`, styles `(B, C)`,
 //! z / w `(B, latent_dim)`, W+ `(B, n_latent, latent_dim)`, all f32, row-major.

@@ -126,7 +126,7 @@ params!(
         rows: u32,
         k: u32,
         n: u32,
-        /// [`LINEAR_PIXELNORM`] | [`LINEAR_LRELU`].
+        /// [`LINEAR_PIXELNORM`] | [`LINEAR_LRELU`] | [`LINEAR_TO_TEXTURE`].
         flags: u32,
         /// vec4s between rows of x (0: k / 4).
         x_stride4: u32,
@@ -143,6 +143,8 @@ params!(
 pub(crate) const LINEAR_PIXELNORM: u32 = 1;
 /// `LinearParams::flags`: leaky ReLU · √2 after the bias.
 pub(crate) const LINEAR_LRELU: u32 = 2;
+/// `LinearParams::flags`: write y to the activation texture of binding 5 instead of the buffer of binding 4.
+pub(crate) const LINEAR_TO_TEXTURE: u32 = 4;
 
 params!(
     /// `compose.wgsl`: W+ from w rows (style mixing at `inject`) or a given W+, then truncation.

@@ -51,12 +51,11 @@ impl GpuGenerator {
         let latent_in = scratch(dev, "latent_in", batch * n * d);
         let wplus = scratch_uniform(dev, "wplus", batch * n * d);
         let styles = scratch_uniform(dev, "styles", batch * p.s_total);
+        // Activations and the convs' pre-demod outputs live in activation textures (buffers::activation_texture).
         let act_len = activation_floats_per_motion(meta, p);
-        let act_a = scratch(dev, "act_a", batch * act_len);
-        let act_b = scratch(dev, "act_b", batch * act_len);
-        let tex_a = activation_texture(dev, &self.queue, "act_a", batch * act_len, None);
-        let tex_b = activation_texture(dev, &self.queue, "act_b", batch * act_len, None);
-        let pre = scratch(dev, "pre", batch * pre_floats_per_motion(p));
+        let act_a = activation_texture(dev, &self.queue, "act_a", batch * act_len, None);
+        let act_b = activation_texture(dev, &self.queue, "act_b", batch * act_len, None);
+        let pre = activation_texture(dev, &self.queue, "pre", batch * pre_floats_per_motion(p), None);
         let motions: Vec<wgpu::Buffer> =
             meta.levels.iter().map(|l| scratch(dev, "motion", batch * MOTION_CHANNELS * l.topology.entities * l.frames)).collect();
 
@@ -69,23 +68,23 @@ impl GpuGenerator {
         // Which buffer holds the current activation: None = the constant input.
         let mut cur: Option<bool> = None; // Some(false) = act_a, Some(true) = act_b
         for (li, l) in p.layers.iter().enumerate() {
-            let (x, x_tex, x_bstride) = match cur {
-                None => (&self.weights.dummy, &tex_b, 0), // conv1 reads the constant through K
-                Some(false) => (&act_a, &tex_a, l.c * l.j_in * l.t_in),
-                Some(true) => (&act_b, &tex_b, l.c * l.j_in * l.t_in),
+            let (x, x_bstride) = match cur {
+                None => (&act_b, 0), // conv1 reads the constant through K
+                Some(false) => (&act_a, l.c * l.j_in * l.t_in),
+                Some(true) => (&act_b, l.c * l.j_in * l.t_in),
             };
-            let input = ops::LayerInput { x, x_tex, x_bstride, s: &styles, s_stride: p.s_total, s_offset: l.s_offset };
+            let input = ops::LayerInput { x, x_bstride, s: &styles, s_stride: p.s_total, s_offset: l.s_offset };
             match l.kind {
                 LayerKind::Keep if cur.is_none() => {
                     // conv1 on the constant: pre = s · K (linear.wgsl), then demod.
                     synth.push(ops::linear::conv1(self, batch, &styles, &pre).0);
-                    synth.push(ops::demod::dispatch(self, li, batch, &pre, &act_a, &tex_a, DEMOD_FULL));
+                    synth.push(ops::demod::dispatch(self, li, batch, &pre, (&act_a, &self.weights.dummy), DEMOD_FULL));
                     cur = Some(false);
                 }
                 LayerKind::Keep | LayerKind::Up => {
                     let next = !cur.unwrap_or(true);
-                    let (out, out_tex) = if next { (&act_b, &tex_b) } else { (&act_a, &tex_a) };
-                    synth.extend(self.conv_layer(li, batch, input, &pre, out, out_tex, DEMOD_FULL, None));
+                    let out = if next { &act_b } else { &act_a };
+                    synth.extend(self.conv_layer(li, batch, input, &pre, (out, &self.weights.dummy), DEMOD_FULL, None));
                     cur = Some(next);
                 }
                 LayerKind::ToMotion => {
@@ -104,17 +103,17 @@ impl GpuGenerator {
         }
     }
 
-    /// The two dispatches of keep or up layer `li`: its conv from `input` into `pre`, then the epilogue into `out`
-    /// and `out_tex` (`demod_flags`: `DEMOD_FULL`, or `DEMOD_RAW` for the pre-demod tensor).
+    /// The two dispatches of keep or up layer `li`: its conv from `input` into the activation texture `pre`, then
+    /// the epilogue into `out` (the activation texture with `DEMOD_FULL`, the buffer with `DEMOD_RAW`, see
+    /// [`ops::demod::dispatch`]).
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn conv_layer(
         &self,
         li: usize,
         batch: usize,
         input: ops::LayerInput<'_>,
-        pre: &wgpu::Buffer,
-        out: &wgpu::Buffer,
-        out_tex: &wgpu::TextureView,
+        pre: &wgpu::TextureView,
+        out: (&wgpu::TextureView, &wgpu::Buffer),
         demod_flags: u32,
         force_variant: Option<usize>,
     ) -> [Dispatch; 2] {
@@ -122,7 +121,7 @@ impl GpuGenerator {
             LayerKind::Up => ops::up_conv::dispatch(self, li, batch, input, pre, force_variant),
             _ => ops::keep_conv::dispatch(self, li, batch, input, pre, force_variant),
         };
-        [conv, ops::demod::dispatch(self, li, batch, pre, out, out_tex, demod_flags)]
+        [conv, ops::demod::dispatch(self, li, batch, pre, out, demod_flags)]
     }
 }
 

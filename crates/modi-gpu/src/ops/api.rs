@@ -3,7 +3,9 @@
 
 use modi_core::meta::{LayerKind, MOTION_CHANNELS};
 
-use crate::buffers::{activation_texture, f32_bytes, pad_channels, scratch, scratch_uniform, storage_f32, unpad_channels};
+use crate::buffers::{
+    WEIGHT_TEXTURE_WIDTH, activation_texture, activation_texture_size, f32_bytes, pad_channels, scratch, scratch_uniform, storage_f32, unpad_channels,
+};
 use crate::kernels::Dispatch;
 use crate::params::{DEMOD_FULL, DEMOD_RAW};
 use crate::plan::pre_floats;
@@ -42,7 +44,7 @@ impl GpuGenerator {
             g.queue.write_buffer(&wp, 0, f32_bytes(wplus));
             let s = scratch(&g.device, "op styles", batch * s_total);
             let (disp, _params) = ops::styles::dispatch(g, batch, &wp, &s);
-            g.run_ops(&[disp], &[(&s, batch * s_total)]).map(|mut v| v.remove(0))
+            g.run_ops(&[disp], &[OpOutput::Buffer(&s, batch * s_total)]).map(|mut v| v.remove(0))
         })?;
         Ok((0..batch).flat_map(|b| all[b * s_total + off..b * s_total + off + c].iter().copied()).collect())
     }
@@ -85,19 +87,17 @@ impl GpuGenerator {
         let style = pad_channels(style, batch, l.c_real, l.c);
         let unpad = |v: Vec<f32>| unpad_channels(&v, batch, l.o, l.o_real);
         self.scoped(|g| {
-            let x = storage_f32(&g.device, "op x", &input);
-            let x_tex = activation_texture(&g.device, &g.queue, "op x", input.len(), Some(&input));
+            let x = activation_texture(&g.device, &g.queue, "op x", input.len(), Some(&input));
             let s = storage_f32(&g.device, "op s", &style);
-            let pre = scratch(&g.device, "op pre", batch * pre_floats(&l));
+            let pre = activation_texture(&g.device, &g.queue, "op pre", batch * pre_floats(&l), None);
             let raw = scratch(&g.device, "op raw", batch * out_len);
-            let out = scratch(&g.device, "op out", batch * out_len);
-            let out_tex = activation_texture(&g.device, &g.queue, "op out", batch * out_len, None);
-            let input = ops::LayerInput { x: &x, x_tex: &x_tex, x_bstride: in_len, s: &s, s_stride: l.c, s_offset: 0 };
-            let [conv, demod] = g.conv_layer(li, batch, input, &pre, &out, &out_tex, DEMOD_FULL, variant);
+            let out = activation_texture(&g.device, &g.queue, "op out", batch * out_len, None);
+            let input = ops::LayerInput { x: &x, x_bstride: in_len, s: &s, s_stride: l.c, s_offset: 0 };
+            let [conv, demod] = g.conv_layer(li, batch, input, &pre, (&out, &g.weights.dummy), DEMOD_FULL, variant);
             // A second epilogue in raw mode gives the pre-demod tensor (for up: after the overlap-add and blur).
-            let raw_pass = ops::demod::dispatch(g, li, batch, &pre, &raw, &out_tex, DEMOD_RAW);
+            let raw_pass = ops::demod::dispatch(g, li, batch, &pre, (&g.weights.dummy_texture, &raw), DEMOD_RAW);
             let disp = [conv, demod, raw_pass];
-            let mut r = g.run_ops(&disp, &[(&raw, batch * out_len), (&out, batch * out_len)])?;
+            let mut r = g.run_ops(&disp, &[OpOutput::Buffer(&raw, batch * out_len), OpOutput::Texture(&out, batch * out_len)])?;
             let o = r.pop().expect("two outputs");
             let p = r.pop().expect("two outputs");
             Ok((unpad(p), unpad(o)))
@@ -119,13 +119,12 @@ impl GpuGenerator {
         let input = pad_channels(input, batch, l.c_real, l.c);
         let style = pad_channels(style, batch, l.c_real, l.c);
         let taps = self.scoped(|g| {
-            let x = storage_f32(&g.device, "op x", &input);
-            let x_tex = activation_texture(&g.device, &g.queue, "op x", input.len(), Some(&input));
+            let x = activation_texture(&g.device, &g.queue, "op x", input.len(), Some(&input));
             let s = storage_f32(&g.device, "op s", &style);
-            let pre = scratch(&g.device, "op taps", batch * pre_floats(&l));
-            let input = ops::LayerInput { x: &x, x_tex: &x_tex, x_bstride: l.c * l.j_in * l.t_in, s: &s, s_stride: l.c, s_offset: 0 };
+            let pre = activation_texture(&g.device, &g.queue, "op taps", batch * pre_floats(&l), None);
+            let input = ops::LayerInput { x: &x, x_bstride: l.c * l.j_in * l.t_in, s: &s, s_stride: l.c, s_offset: 0 };
             let disp = ops::up_conv::dispatch(g, li, batch, input, &pre, None);
-            g.run_ops(&[disp], &[(&pre, batch * pre_floats(&l))]).map(|mut v| v.remove(0))
+            g.run_ops(&[disp], &[OpOutput::Texture(&pre, batch * pre_floats(&l))]).map(|mut v| v.remove(0))
         })?;
         // (B, 3, O_pad, J, T) → (B, 3, O, J, T): the padding is per tap.
         Ok(unpad_channels(&taps, 3 * batch, l.o, l.o_real))
@@ -152,20 +151,26 @@ impl GpuGenerator {
             Self::check_len("skip", sk, batch * MOTION_CHANNELS * c.topology.entities * c.frames)?;
         }
         self.scoped(|g| {
-            let x = storage_f32(&g.device, "op x", &input);
+            let x = activation_texture(&g.device, &g.queue, "op x", input.len(), Some(&input));
             let s = storage_f32(&g.device, "op s", &style);
             let sk = skip.map(|v| storage_f32(&g.device, "op skip", v));
             let out = scratch(&g.device, "op out", batch * out_len);
-            let x_tex = activation_texture(&g.device, &g.queue, "op x (unused)", 4, None);
-            let input = ops::LayerInput { x: &x, x_tex: &x_tex, x_bstride: in_len, s: &s, s_stride: l.c, s_offset: 0 };
+            let input = ops::LayerInput { x: &x, x_bstride: in_len, s: &s, s_stride: l.c, s_offset: 0 };
             let disp = ops::to_motion::dispatch(g, li, batch, input, sk.as_ref(), &out);
-            g.run_ops(&[disp], &[(&out, batch * out_len)]).map(|mut v| v.remove(0))
+            g.run_ops(&[disp], &[OpOutput::Buffer(&out, batch * out_len)]).map(|mut v| v.remove(0))
         })
     }
 
-    /// Runs dispatches in one submission and reads back the given buffers (one readback buffer).
-    pub(crate) fn run_ops(&self, disp: &[Dispatch], outputs: &[(&wgpu::Buffer, usize)]) -> Result<Vec<Vec<f32>>, GpuError> {
-        let total: usize = outputs.iter().map(|o| o.1).sum();
+    /// Runs dispatches in one submission and reads back the first floats of the given buffers and activation
+    /// textures (one readback buffer).
+    pub(crate) fn run_ops(&self, disp: &[Dispatch], outputs: &[OpOutput<'_>]) -> Result<Vec<Vec<f32>>, GpuError> {
+        // Each output's region of the readback: a buffer's floats, or an activation texture's whole rows; regions
+        // start at multiples of 256 bytes (copy alignment).
+        let region = |o: &OpOutput<'_>| match *o {
+            OpOutput::Buffer(_, len) => len.div_ceil(64) * 64,
+            OpOutput::Texture(_, len) => activation_texture_size(len).1 * WEIGHT_TEXTURE_WIDTH * 4,
+        };
+        let total: usize = outputs.iter().map(region).sum();
         let readback = self.readback_buffer(total)?;
         let mut enc = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("op") });
         {
@@ -173,17 +178,43 @@ impl GpuGenerator {
             self.record_dispatches(&mut pass, disp, None);
         }
         let mut off = 0;
-        for (buf, len) in outputs {
-            enc.copy_buffer_to_buffer(buf, 0, &readback, (off * 4) as u64, (len * 4) as u64);
-            off += len;
+        for o in outputs {
+            match *o {
+                OpOutput::Buffer(buf, len) => enc.copy_buffer_to_buffer(buf, 0, &readback, (off * 4) as u64, (len * 4) as u64),
+                OpOutput::Texture(view, len) => {
+                    let (width, rows) = activation_texture_size(len);
+                    enc.copy_texture_to_buffer(
+                        view.texture().as_image_copy(),
+                        wgpu::TexelCopyBufferInfo {
+                            buffer: &readback,
+                            layout: wgpu::TexelCopyBufferLayout {
+                                offset: (off * 4) as u64,
+                                bytes_per_row: Some((width * 16) as u32),
+                                rows_per_image: None,
+                            },
+                        },
+                        wgpu::Extent3d { width: width as u32, height: rows as u32, depth_or_array_layers: 1 },
+                    );
+                }
+            }
+            off += region(o);
         }
         let data = self.finish_and_read(enc, &readback, total)?;
         let mut out = Vec::new();
         let mut off = 0;
-        for (_, len) in outputs {
+        for o in outputs {
+            let len = match *o {
+                OpOutput::Buffer(_, len) | OpOutput::Texture(_, len) => len,
+            };
             out.push(data[off..off + len].to_vec());
-            off += len;
+            off += region(o);
         }
         Ok(out)
     }
+}
+
+/// One result [`GpuGenerator::run_ops`] reads back: the first `len` floats of a buffer or of an activation texture.
+pub(crate) enum OpOutput<'a> {
+    Buffer(&'a wgpu::Buffer, usize),
+    Texture(&'a wgpu::TextureView, usize),
 }

@@ -8,16 +8,16 @@ use crate::buffers::uniform_pod;
 use crate::kernels::{Dispatch, Kernel, Resource};
 use crate::params::{DEMOD_KEEP, DEMOD_REPLICATE, DEMOD_UP, DemodParams};
 
-/// The epilogue of keep or up layer `li`: `pre` (keep `(B, O, J, T)`, up `(B, 3, O, J, T/2)`) → `out` `(B, O, J, T)`,
-/// written a second time into the activation texture `out_tex` (the next conv's input) unless `flags` is
-/// `DEMOD_RAW` (then only `out`, with the pre-demod tensor); `flags` is `DEMOD_FULL` or `DEMOD_RAW`.
+/// The epilogue of keep or up layer `li` on the activation texture `pre` (keep `(B, O, J, T)`, up
+/// `(B, 3, O, J, T/2)`): with `DEMOD_FULL`, the activation `(B, O, J, T)` into the activation texture `out`;
+/// with `DEMOD_RAW`, the pre-demod tensor `(B, O, J, T)` into the buffer `raw` (parity tests). The output the
+/// mode does not write may be any texture / buffer.
 pub(crate) fn dispatch(
     g: &GpuGenerator,
     li: usize,
     batch: usize,
-    pre: &wgpu::Buffer,
-    out: &wgpu::Buffer,
-    out_tex: &wgpu::TextureView,
+    pre: &wgpu::TextureView,
+    (out, raw): (&wgpu::TextureView, &wgpu::Buffer),
     flags: u32,
 ) -> Dispatch {
     let l = &g.packed.layers[li];
@@ -44,10 +44,10 @@ pub(crate) fn dispatch(
             Kernel::Demod,
             &[
                 Resource::Buffer(&params),
-                Resource::Buffer(pre),
+                Resource::Texture(pre),
                 Resource::Buffer(&g.weights.layers[li].bias),
-                Resource::Buffer(out),
-                Resource::Texture(out_tex),
+                Resource::Buffer(raw),
+                Resource::Texture(out),
             ],
         ),
         groups: ((batch * l.o).div_ceil(g.kernels.workgroup as usize) as u32, 1),

@@ -13,7 +13,7 @@ pub(crate) fn dispatch(
     li: usize,
     batch: usize,
     input: LayerInput<'_>,
-    pre: &wgpu::Buffer,
+    pre: &wgpu::TextureView,
     force_variant: Option<usize>,
 ) -> Dispatch {
     debug_assert_eq!(g.packed.layers[li].kind, modi_core::meta::LayerKind::Keep);

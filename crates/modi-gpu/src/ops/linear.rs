@@ -5,7 +5,15 @@
 use crate::GpuGenerator;
 use crate::buffers::uniform_pod;
 use crate::kernels::{Dispatch, Kernel, Resource, fits_uniform_block};
-use crate::params::{LinearParams, mapping_params};
+use crate::params::{LINEAR_TO_TEXTURE, LinearParams, mapping_params};
+
+/// Where a linear dispatch writes y: a storage buffer, or (with `LINEAR_TO_TEXTURE` in its flags) an activation
+/// texture.
+#[derive(Clone, Copy)]
+pub(crate) enum LinearOut<'a> {
+    Buffer(&'a wgpu::Buffer),
+    Texture(&'a wgpu::TextureView),
+}
 
 /// One linear dispatch over `rows` rows (`params.rows`): x, the weight texture `Wt (K, N)`, bias, y; the one row of
 /// a single-row dispatch ends at vec4 `x_end4` of x (`x_offset4 + K/4`). One row takes the `row_uniform` entry
@@ -16,7 +24,7 @@ pub(crate) fn dispatch(
     g: &GpuGenerator,
     label: String,
     params: &wgpu::Buffer,
-    (x, w, b, y): (&wgpu::Buffer, &wgpu::TextureView, &wgpu::Buffer, &wgpu::Buffer),
+    (x, w, b, y): (&wgpu::Buffer, &wgpu::TextureView, &wgpu::Buffer, LinearOut<'_>),
     (n, rows, x_end4): (usize, usize, usize),
 ) -> Dispatch {
     use Resource::{Buffer, Texture, Uniform};
@@ -28,7 +36,11 @@ pub(crate) fn dispatch(
         (Kernel::Linear, ((n / 4).div_ceil(4).div_ceil(g.kernels.workgroup as usize) as u32, rows.div_ceil(4) as u32))
     };
     let xr = if kernel == Kernel::LinearRowUniform { Uniform(x) } else { Buffer(x) };
-    Dispatch { label, kernel, bind: g.bind_resources(kernel, &[Buffer(params), xr, Texture(w), Buffer(b), Buffer(y)]), groups }
+    let (yb, yt) = match y {
+        LinearOut::Buffer(buf) => (buf, &g.weights.dummy_texture),
+        LinearOut::Texture(t) => (&g.weights.dummy, t),
+    };
+    Dispatch { label, kernel, bind: g.bind_resources(kernel, &[Buffer(params), xr, Texture(w), Buffer(b), Buffer(yb), Texture(yt)]), groups }
 }
 
 /// The mapping network for up to `2 · batch` rows: `z → m1 → m2 → … → latent_in`; returns the dispatches for
@@ -61,16 +73,16 @@ pub(crate) fn mapping(
             m2
         };
         let (wt, bias) = &g.weights.mapping[k];
-        dispatch(g, format!("mapping.{k}"), &params[k], (src, wt, bias, dst), (d, rows, d / 4))
+        dispatch(g, format!("mapping.{k}"), &params[k], (src, wt, bias, LinearOut::Buffer(dst)), (d, rows, d / 4))
     };
     let blocks = (0..layers).map(|k| layer(k, 2)).collect();
     let row = if batch == 1 { (0..layers).map(|k| layer(k, 1)).collect() } else { Vec::new() };
     (blocks, row, params)
 }
 
-/// conv1 on the learned constant, pre-demod: `pre (B, O·J0·T0) = s (B, C) · K`, reading layer 0's style columns of
+/// conv1 on the learned constant, pre-demod: `pre (B, O·J0·T0) = s (B, C) · K` into the activation texture `pre`, reading layer 0's style columns of
 /// `styles` `(B, s_total)`; returns the dispatch and its uniform block.
-pub(crate) fn conv1(g: &GpuGenerator, batch: usize, styles: &wgpu::Buffer, pre: &wgpu::Buffer) -> (Dispatch, wgpu::Buffer) {
+pub(crate) fn conv1(g: &GpuGenerator, batch: usize, styles: &wgpu::Buffer, pre: &wgpu::TextureView) -> (Dispatch, wgpu::Buffer) {
     let p = &g.packed;
     let l = &p.layers[0];
     let nk = l.o * l.j_out * l.t_out;
@@ -81,7 +93,7 @@ pub(crate) fn conv1(g: &GpuGenerator, batch: usize, styles: &wgpu::Buffer, pre: 
             rows: batch as u32,
             k: l.c as u32,
             n: nk as u32,
-            flags: 0,
+            flags: LINEAR_TO_TEXTURE,
             x_stride4: (p.s_total / 4) as u32,
             x_offset4: (l.s_offset / 4) as u32,
             ..Default::default()
@@ -89,6 +101,6 @@ pub(crate) fn conv1(g: &GpuGenerator, batch: usize, styles: &wgpu::Buffer, pre: 
     );
     let w = &g.weights;
     let x_end4 = (l.s_offset + l.c) / 4;
-    let d = dispatch(g, format!("{} (s·K)", l.name), &params, (styles, &w.conv1_k, &w.conv1_zero, pre), (nk, batch, x_end4));
+    let d = dispatch(g, format!("{} (s·K)", l.name), &params, (styles, &w.conv1_k, &w.conv1_zero, LinearOut::Texture(pre)), (nk, batch, x_end4));
     (d, params)
 }

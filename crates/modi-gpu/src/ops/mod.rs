@@ -22,14 +22,12 @@ pub(crate) mod to_motion;
 pub(crate) mod up_conv;
 mod variant;
 
-/// Where a layer reads its input and its style: `x` holds `(B, C, J_in, T_in)` motions `x_bstride` floats apart
-/// (0: one input shared by all motions), `x_tex` the same floats as an activation texture
-/// ([`crate::buffers::activation_texture`]: the keep and up convs read it, the to-motion layer reads `x`), `s`
-/// holds `(B, s_stride)` styles of which the layer's start at `s_offset`.
+/// Where a layer reads its input and its style: the activation texture `x` ([`crate::buffers::activation_texture`])
+/// holds `(B, C, J_in, T_in)` motions `x_bstride` floats apart (0: one input shared by all motions), `s` holds
+/// `(B, s_stride)` styles of which the layer's start at `s_offset`.
 #[derive(Clone, Copy)]
 pub(crate) struct LayerInput<'a> {
-    pub(crate) x: &'a wgpu::Buffer,
-    pub(crate) x_tex: &'a wgpu::TextureView,
+    pub(crate) x: &'a wgpu::TextureView,
     pub(crate) x_bstride: usize,
     pub(crate) s: &'a wgpu::Buffer,
     pub(crate) s_stride: usize,

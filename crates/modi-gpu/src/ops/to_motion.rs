@@ -55,9 +55,9 @@ pub(crate) fn dispatch(
             Kernel::ToMotion,
             &[
                 Resource::Buffer(&params),
-                Resource::Buffer(input.x),
+                Resource::Texture(input.x),
                 Resource::Buffer(input.s),
-                wb.weight.resource(),
+                Resource::Texture(&wb.weight),
                 Resource::Buffer(&wb.bias),
                 Resource::Buffer(&wb.table),
                 Resource::Buffer(skip_buf),

@@ -38,14 +38,14 @@ pub(crate) fn choose(up: bool, t: usize, o: usize, j: usize, batch: usize) -> us
         .expect("the 4-frame, 4-channel variant always fits")
 }
 
-/// The conv dispatch of layer `li` (keep or up) from `input` into `pre`, with kernel `force_variant` or the
-/// automatic choice.
+/// The conv dispatch of layer `li` (keep or up) from `input` into the activation texture `pre`, with kernel
+/// `force_variant` or the automatic choice.
 pub(crate) fn dispatch(
     g: &GpuGenerator,
     li: usize,
     batch: usize,
     input: LayerInput<'_>,
-    pre: &wgpu::Buffer,
+    pre: &wgpu::TextureView,
     force_variant: Option<usize>,
 ) -> Dispatch {
     let l = &g.packed.layers[li];
@@ -80,11 +80,11 @@ pub(crate) fn dispatch(
             kernel,
             &[
                 Resource::Buffer(&params),
-                Resource::Texture(input.x_tex),
+                Resource::Texture(input.x),
                 Resource::Buffer(input.s),
-                wb.weight.resource(),
+                Resource::Texture(&wb.weight),
                 Resource::Buffer(&wb.table),
-                Resource::Buffer(pre),
+                Resource::Texture(pre),
             ],
         ),
         groups: (threads.div_ceil(g.kernels.workgroup as usize) as u32, batch as u32),
