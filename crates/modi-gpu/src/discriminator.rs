@@ -12,7 +12,7 @@ use modi_core::discriminator::final_flat_size;
 use modi_core::latent::{GenerateError, validate_discriminate};
 use modi_core::meta::MOTION_CHANNELS;
 
-use crate::buffers::scratch;
+use crate::buffers::{scratch, scratch_uniform};
 use crate::encoder::{EncoderConv, LinearPiece, check_skel_conv, linear_pieces, upload_skel_conv};
 use crate::kernels::Dispatch;
 use crate::ops::skel_conv::up4;
@@ -119,10 +119,11 @@ impl GpuGenerator {
         let g = batch.min(d.stddev_group);
         let with_stddev = scratch(dev, "discriminator stddev.output", batch * (d.flat + d.plane0));
         let (sd, sd_pb) = ops::minibatch_stddev::dispatch(self, batch, g, d.flat, d.plane0, features, &with_stddev);
-        let conv_out = scratch(dev, "discriminator final_conv.output", batch * d.flat);
+        // Inputs of the two linears: uniform-capable (a batch-1 linear reads its row as a uniform block).
+        let conv_out = scratch_uniform(dev, "discriminator final_conv.output", batch * d.flat);
         let (fc, fc_pb) = ops::skel_conv::dispatch(self, &d.final_conv, batch, &with_stddev, &self.weights.dummy, &conv_out);
         let c0_4 = up4(d.c0);
-        let hidden = scratch(dev, "discriminator final_linear.0.output", batch * c0_4);
+        let hidden = scratch_uniform(dev, "discriminator final_linear.0.output", batch * c0_4);
         let out = scratch(dev, "discriminator logits", batch * 4);
         let mut dispatches = vec![sd, fc];
         let mut buffers = vec![sd_pb, fc_pb];

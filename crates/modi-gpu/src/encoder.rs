@@ -12,7 +12,7 @@ use std::collections::HashMap;
 use modi_core::encoder::{Encoder, FrameMask, SkelConvKind, SkelConvSpec, SkelConvWeights, flat_size};
 use modi_core::latent::{GenerateError, validate_encode};
 
-use crate::buffers::{WEIGHT_TEXTURE_WIDTH, scratch, storage_f32, storage_u32, uniform_pod, weight_texture};
+use crate::buffers::{WEIGHT_TEXTURE_WIDTH, scratch, scratch_uniform, storage_f32, storage_u32, uniform_pod, weight_texture};
 use crate::kernels::Dispatch;
 use crate::ops::skel_conv::up4;
 use crate::params::{LINEAR_LRELU, LinearParams};
@@ -187,7 +187,8 @@ impl GpuGenerator {
         let mut skip: Option<wgpu::Buffer> = None;
         for c in convs {
             let s = &c.spec;
-            let y = scratch(&self.device, &s.name, batch * s.out_channels * s.out_entities * s.out_frames());
+            // Uniform-capable: the last one is the predictor's input, which a batch-1 linear reads as a uniform block.
+            let y = scratch_uniform(&self.device, &s.name, batch * s.out_channels * s.out_entities * s.out_frames());
             let res = match s.kind {
                 SkelConvKind::Down => skip.take().expect("skip precedes its down conv"),
                 _ => self.weights.dummy.clone(),
@@ -300,7 +301,7 @@ impl GpuGenerator {
         let [_, j, t] = self.model.meta.motion_shape();
         let input = scratch(dev, "encoder input", batch * modi_core::meta::MOTION_CHANNELS * j * t);
         let (mut dispatches, mut buffers, cur) = self.skel_conv_chain(&e.convs, batch, &input);
-        let hidden = scratch(dev, "encoder hidden", batch * e.hidden4);
+        let hidden = scratch_uniform(dev, "encoder hidden", batch * e.hidden4);
         let out = scratch(dev, "encoder W+", batch * e.out);
         for (layer, (src, k, dst, n_total, flags)) in
             [(&cur, e.flat, &hidden, e.hidden4, LINEAR_LRELU), (&hidden, e.hidden4, &out, e.out, 0)].into_iter().enumerate()
