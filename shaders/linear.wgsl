@@ -71,23 +71,16 @@ fn store(i: u32, keep: bool, v: vec4<f32>) {
     }
 }
 
-@compute @workgroup_size(64)
-fn row(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let nb = p.n / 4u;
-    let kb = p.k / 4u;
-    let col = gid.x;
-    if (col >= nb) {
-        return;
-    }
-    let r = p.x_offset4;
-    var a = vec4<f32>(0.0);
-    var qq = 0.0;
-    for (var kk = 0u; kk < kb; kk++) {
-        let x0 = x[r + kk];
-        let wi = 4u * kk * nb + col;
-        a += x0.x * wload(wi) + x0.y * wload(wi + nb) + x0.z * wload(wi + 2u * nb) + x0.w * wload(wi + 3u * nb);
-        qq += dot(x0, x0);
-    }
+// One row's columns 4·col .. 4·col + 3 (the entry points `row` and `row_uniform` differ only in where x0, the
+// row's vec4 kk, comes from): a += x0 · Wt[4kk .. 4kk + 3][col], qq += x0 · x0.
+fn row_step(kk: u32, col: u32, nb: u32, x0: vec4<f32>, a: ptr<function, vec4<f32>>, qq: ptr<function, f32>) {
+    let wi = 4u * kk * nb + col;
+    *a += x0.x * wload(wi) + x0.y * wload(wi + nb) + x0.z * wload(wi + 2u * nb) + x0.w * wload(wi + 3u * nb);
+    *qq += dot(x0, x0);
+}
+
+// One row's output vec4 col: PixelNorm (flag bit 0, from qq = Σ x²), bias, activation (flag bit 1).
+fn row_finish(col: u32, a: vec4<f32>, qq: f32) {
     var inv = 1.0;
     if ((p.flags & 1u) != 0u) {
         inv = 1.0 / sqrt(qq / f32(p.k) + 1e-8);
@@ -100,31 +93,29 @@ fn row(@builtin(global_invocation_id) gid: vec3<u32>) {
 }
 
 @compute @workgroup_size(64)
-fn row_uniform(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let nb = p.n / 4u;
-    let kb = p.k / 4u;
-    let col = gid.x;
-    if (col >= nb) {
+fn row(@builtin(global_invocation_id) gid: vec3<u32>) {
+    if (gid.x >= p.n / 4u) {
         return;
     }
-    let r = p.x_offset4;
     var a = vec4<f32>(0.0);
     var qq = 0.0;
-    for (var kk = 0u; kk < kb; kk++) {
-        let x0 = xu[r + kk];
-        let wi = 4u * kk * nb + col;
-        a += x0.x * wload(wi) + x0.y * wload(wi + nb) + x0.z * wload(wi + 2u * nb) + x0.w * wload(wi + 3u * nb);
-        qq += dot(x0, x0);
+    for (var kk = 0u; kk < p.k / 4u; kk++) {
+        row_step(kk, gid.x, p.n / 4u, x[p.x_offset4 + kk], &a, &qq);
     }
-    var inv = 1.0;
-    if ((p.flags & 1u) != 0u) {
-        inv = 1.0 / sqrt(qq / f32(p.k) + 1e-8);
+    row_finish(gid.x, a, qq);
+}
+
+@compute @workgroup_size(64)
+fn row_uniform(@builtin(global_invocation_id) gid: vec3<u32>) {
+    if (gid.x >= p.n / 4u) {
+        return;
     }
-    var o = a * inv + bias[col];
-    if ((p.flags & 2u) != 0u) {
-        o = act(o);
+    var a = vec4<f32>(0.0);
+    var qq = 0.0;
+    for (var kk = 0u; kk < p.k / 4u; kk++) {
+        row_step(kk, gid.x, p.n / 4u, xu[p.x_offset4 + kk], &a, &qq);
     }
-    put(p.y_offset4 + col, o);
+    row_finish(gid.x, a, qq);
 }
 
 // Invocations per workgroup of `main`, set by modi-gpu at pipeline creation (kernels.rs, WORKGROUP).
