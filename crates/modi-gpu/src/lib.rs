@@ -62,7 +62,7 @@ use buffers::{Weights, div_ceil, upload_weights};
 use device::open_device;
 use kernels::{Kernels, create_kernels};
 use pack::PackedModel;
-use plan::{Plan, activation_floats_per_motion, max_binding_floats_per_motion};
+use plan::{Plan, max_binding_floats_per_motion, texture_floats_per_motion};
 
 /// Largest number of motions processed by one pass through the network; larger batches are split into chunks
 /// (inside the same submission).
@@ -139,7 +139,7 @@ impl GpuGenerator {
                 limits.max_storage_buffer_binding_size
             )));
         }
-        let act_floats = activation_floats_per_motion(&model.meta, &packed);
+        let act_floats = texture_floats_per_motion(&model.meta, &packed);
         let by_texture = buffers::activation_texture_motions(&device, act_floats);
         if by_texture == 0 {
             return Err(GpuError::Unsupported(format!(
@@ -205,7 +205,8 @@ impl GpuGenerator {
         &self.model
     }
 
-    /// Largest chunk of motions per pass (≤ [`MAX_CHUNK`], less where the device's binding limit requires it).
+    /// Largest chunk of motions per pass (≤ [`MAX_CHUNK`], less where the device's storage-binding or texture-size
+    /// limit requires it).
     pub fn chunk_size(&self) -> usize {
         self.chunk
     }

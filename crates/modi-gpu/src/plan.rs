@@ -143,8 +143,14 @@ pub(crate) fn activation_floats_per_motion(meta: &modi_core::ModelMeta, p: &Pack
     meta.levels.iter().zip(&p.level_channels).map(|(l, c)| c * l.topology.entities * l.frames).max().unwrap_or(0)
 }
 
-/// The largest storage binding one motion needs, in floats.
+/// The largest activation texture one motion needs (an activation or a conv's pre-demod output), in floats.
+pub(crate) fn texture_floats_per_motion(meta: &modi_core::ModelMeta, p: &PackedModel) -> usize {
+    activation_floats_per_motion(meta, p).max(pre_floats_per_motion(p))
+}
+
+/// The largest storage binding one motion needs, in floats: W+, the mapping rows, the styles, the finest motion
+/// (activations are textures: [`texture_floats_per_motion`]).
 pub(crate) fn max_binding_floats_per_motion(meta: &modi_core::ModelMeta, p: &PackedModel) -> usize {
-    let act = activation_floats_per_motion(meta, p);
-    [act, pre_floats_per_motion(p), p.n_latent * p.d, 2 * p.d, p.s_total].into_iter().max().unwrap_or(1)
+    let motion = MOTION_CHANNELS * meta.finest().topology.entities * meta.finest().frames;
+    [p.n_latent * p.d, 2 * p.d, p.s_total, motion].into_iter().max().unwrap_or(1)
 }
