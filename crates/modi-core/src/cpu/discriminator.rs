@@ -9,7 +9,7 @@
 
 use super::encoder::{EncAct, PackedSkelConv, Trace, pack_skel_conv, record_into, run_trunk, skel_conv};
 use super::minibatch_stddev::minibatch_stddev;
-use super::{MAX_CHUNK, linear};
+use super::{Isa, MAX_CHUNK, linear};
 use crate::discriminator::{Discriminator, final_flat_size};
 use crate::meta::{MOTION_CHANNELS, ModelMeta};
 use crate::model::LinearWeights;
@@ -26,13 +26,22 @@ pub struct CpuDiscriminator {
     /// (C0, J0, T0).
     level0: [usize; 3],
     motion_shape: [usize; 3],
+    /// Kernels of the final linears' matrix-vector products.
+    isa: Isa,
 }
 
 impl CpuDiscriminator {
+    /// With the best kernels this CPU has ([`Isa::detect`]).
     pub fn new(meta: &ModelMeta, d: &Discriminator) -> Self {
+        Self::with_isa(meta, d, Isa::detect())
+    }
+
+    /// With the kernels of `isa` (which the CPU must support, as `CpuGenerator::with_isa` checks).
+    pub fn with_isa(meta: &ModelMeta, d: &Discriminator, isa: Isa) -> Self {
         let (last, trunk) = d.convs.split_last().expect("a discriminator has a final conv");
         let l0 = &meta.levels[0];
         Self {
+            isa,
             trunk: trunk.iter().map(pack_skel_conv).collect(),
             final_conv: pack_skel_conv(last),
             final_linear: d.final_linear.clone(),
@@ -63,8 +72,8 @@ impl CpuDiscriminator {
         record_into(&mut trace, "final_conv.output", h.clone());
         record_into(&mut trace, "flat", h.clone());
         let [l0, l1] = &self.final_linear;
-        let f = linear(&h, &l0.weight, &l0.bias, batch, self.flat, c0, true);
+        let f = linear(&h, &l0.weight, &l0.bias, batch, self.flat, c0, true, self.isa);
         record_into(&mut trace, "final_linear.0.output", f.clone());
-        linear(&f, &l1.weight, &l1.bias, batch, c0, 1, false)
+        linear(&f, &l1.weight, &l1.bias, batch, c0, 1, false, self.isa)
     }
 }

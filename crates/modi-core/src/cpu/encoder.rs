@@ -8,7 +8,7 @@
 
 use rayon::prelude::*;
 
-use super::{MAX_CHUNK, SQRT2, gemm, linear};
+use super::{Isa, MAX_CHUNK, SQRT2, gemm, linear};
 use crate::encoder::{Encoder, FrameMask, SkelConvKind, SkelConvSpec, SkelConvWeights, flat_size};
 use crate::meta::{MOTION_CHANNELS, ModelMeta};
 
@@ -226,11 +226,20 @@ pub struct CpuEncoder {
     hidden: usize,
     out: usize,
     motion_shape: [usize; 3],
+    /// Kernels of the predictor's matrix-vector products.
+    isa: Isa,
 }
 
 impl CpuEncoder {
+    /// With the best kernels this CPU has ([`Isa::detect`]).
     pub fn new(meta: &ModelMeta, enc: &Encoder) -> Self {
+        Self::with_isa(meta, enc, Isa::detect())
+    }
+
+    /// With the kernels of `isa` (which the CPU must support, as `CpuGenerator::with_isa` checks).
+    pub fn with_isa(meta: &ModelMeta, enc: &Encoder, isa: Isa) -> Self {
         Self {
+            isa,
             convs: enc.convs.iter().map(pack_skel_conv).collect(),
             predictor: enc.predictor.clone(),
             flat: flat_size(meta, &enc.meta),
@@ -268,10 +277,10 @@ impl CpuEncoder {
             record_into(&mut trace, "flat", flat.clone());
         }
         let [p0, p1] = &self.predictor;
-        let hid = linear(&flat, &p0.weight, &p0.bias, batch, self.flat, self.hidden, true);
+        let hid = linear(&flat, &p0.weight, &p0.bias, batch, self.flat, self.hidden, true, self.isa);
         if tracing {
             record_into(&mut trace, "predictor.0.output", hid.clone());
         }
-        linear(&hid, &p1.weight, &p1.bias, batch, self.hidden, self.out, false)
+        linear(&hid, &p1.weight, &p1.bias, batch, self.hidden, self.out, false, self.isa)
     }
 }

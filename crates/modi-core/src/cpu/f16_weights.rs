@@ -90,17 +90,34 @@ pub(crate) fn axpy_f16(isa: Isa, y: &mut [f32], a: f32, w: &[u16]) {
 }
 
 #[cfg(target_arch = "x86_64")]
-mod x86 {
+pub(crate) mod x86 {
     use std::arch::x86_64::*;
 
     use super::widen;
 
+    /// f32 weights: loaded as they are, the tail as it is.
+    macro_rules! load_f32_512 {
+        ($p:expr) => {
+            _mm512_loadu_ps($p)
+        };
+    }
+    macro_rules! load_f32_256 {
+        ($p:expr) => {
+            _mm256_loadu_ps($p)
+        };
+    }
+    fn same(v: f32) -> f32 {
+        v
+    }
+
+    // The dot product and axpy of one instruction set for weights of type `$wty` (f16 bits widened by `$loadw` /
+    // `$widen`, or f32).
     macro_rules! dot_axpy {
-        ($dot:ident, $axpy:ident, $features:literal, $vec:ty, $lanes:expr, $zero:ident, $loadx:ident, $loadw:ident, $fmadd:ident, $add:ident, $set1:ident, $store:ident) => {
+        ($dot:ident, $axpy:ident, $features:literal, $wty:ty, $widen:ident, $vec:ty, $lanes:expr, $zero:ident, $loadx:ident, $loadw:ident, $fmadd:ident, $add:ident, $set1:ident, $store:ident) => {
             /// # Safety
             /// The CPU has the features; `x` and `w` have the same length.
             #[target_feature(enable = $features)]
-            pub(super) unsafe fn $dot(x: &[f32], w: &[u16]) -> f32 {
+            pub(crate) unsafe fn $dot(x: &[f32], w: &[$wty]) -> f32 {
                 let n = x.len();
                 let mut acc: [$vec; 4] = [$zero(); 4];
                 let mut i = 0;
@@ -118,13 +135,13 @@ mod x86 {
                 let mut lanes = [0.0f32; $lanes];
                 // SAFETY: `lanes` holds one vector.
                 unsafe { $store(lanes.as_mut_ptr(), $add($add(acc[0], acc[1]), $add(acc[2], acc[3]))) };
-                lanes.iter().sum::<f32>() + x[i..].iter().zip(&w[i..]).map(|(&a, &h)| a * widen(h)).sum::<f32>()
+                lanes.iter().sum::<f32>() + x[i..].iter().zip(&w[i..]).map(|(&a, &h)| a * $widen(h)).sum::<f32>()
             }
 
             /// # Safety
             /// The CPU has the features; `y` and `w` have the same length.
             #[target_feature(enable = $features)]
-            pub(super) unsafe fn $axpy(y: &mut [f32], a: f32, w: &[u16]) {
+            pub(crate) unsafe fn $axpy(y: &mut [f32], a: f32, w: &[$wty]) {
                 let n = y.len();
                 let av = $set1(a);
                 let mut i = 0;
@@ -136,14 +153,20 @@ mod x86 {
                     }
                     i += $lanes;
                 }
-                y[i..].iter_mut().zip(&w[i..]).for_each(|(v, &h)| *v += a * widen(h));
+                y[i..].iter_mut().zip(&w[i..]).for_each(|(v, &h)| *v += a * $widen(h));
             }
         };
     }
     #[rustfmt::skip]
-    dot_axpy!(dot_avx512, axpy_avx512, "avx512f,fma", __m512, 16, _mm512_setzero_ps, _mm512_loadu_ps, load_f16_512,
+    dot_axpy!(dot_avx512, axpy_avx512, "avx512f,fma", u16, widen, __m512, 16, _mm512_setzero_ps, _mm512_loadu_ps, load_f16_512,
         _mm512_fmadd_ps, _mm512_add_ps, _mm512_set1_ps, _mm512_storeu_ps);
     #[rustfmt::skip]
-    dot_axpy!(dot_avx2, axpy_avx2, "avx2,fma,f16c", __m256, 8, _mm256_setzero_ps, _mm256_loadu_ps, load_f16_256,
+    dot_axpy!(dot_avx2, axpy_avx2, "avx2,fma,f16c", u16, widen, __m256, 8, _mm256_setzero_ps, _mm256_loadu_ps, load_f16_256,
+        _mm256_fmadd_ps, _mm256_add_ps, _mm256_set1_ps, _mm256_storeu_ps);
+    #[rustfmt::skip]
+    dot_axpy!(dot_f32_avx512, axpy_f32_avx512, "avx512f,fma", f32, same, __m512, 16, _mm512_setzero_ps, _mm512_loadu_ps, load_f32_512,
+        _mm512_fmadd_ps, _mm512_add_ps, _mm512_set1_ps, _mm512_storeu_ps);
+    #[rustfmt::skip]
+    dot_axpy!(dot_f32_avx2, axpy_f32_avx2, "avx2,fma", f32, same, __m256, 8, _mm256_setzero_ps, _mm256_loadu_ps, load_f32_256,
         _mm256_fmadd_ps, _mm256_add_ps, _mm256_set1_ps, _mm256_storeu_ps);
 }

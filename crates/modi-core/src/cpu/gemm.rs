@@ -1,4 +1,6 @@
-//! Dense products: `gemm` (through `matrixmultiply`) and a lane-parallel dot product.
+//! Dense products: `gemm` (through `matrixmultiply`), dot products and axpy (FMA kernels per [`Isa`], or portable).
+
+use super::Isa;
 
 /// `c = a · b` for row-major `a (m, k)`, `b (k, n)`, `c (m, n)`; `beta` 0 overwrites, 1 accumulates.
 #[allow(clippy::too_many_arguments)]
@@ -13,6 +15,36 @@ pub fn gemm(m: usize, k: usize, n: usize, a: &[f32], b: &[f32], b_row_stride: us
     // SAFETY: the slices cover the strided extents checked above; matrixmultiply reads a, b and writes c only there.
     unsafe {
         matrixmultiply::sgemm(m, k, n, 1.0, a.as_ptr(), k as isize, 1, b.as_ptr(), b_row_stride as isize, 1, beta, c.as_mut_ptr(), n as isize, 1);
+    }
+}
+
+/// `Σ_i x[i] · w[i]` (same lengths) with the FMA kernels of `isa` (4 vector accumulators; the x86 kernels are
+/// `f16_weights`' macro instantiated for f32 weights), else [`dot`]. The matrix-vector products of small batches
+/// (mapping, styles, the predictors) run on it: without it they ran on the baseline target's SSE2 code.
+pub(crate) fn dot_f32(isa: Isa, x: &[f32], w: &[f32]) -> f32 {
+    assert_eq!(x.len(), w.len(), "dot_f32: operands of different lengths");
+    match isa {
+        // SAFETY: a CpuGenerator only holds an `isa` whose `is_supported()` was true (AVX-512F + FMA, AVX2 + FMA).
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx512 => unsafe { super::f16_weights::x86::dot_f32_avx512(x, w) },
+        // SAFETY: as above.
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx2 => unsafe { super::f16_weights::x86::dot_f32_avx2(x, w) },
+        _ => dot(x, w),
+    }
+}
+
+/// `y[i] += a · w[i]` (same lengths) with the FMA kernels of `isa`, else plain code.
+pub(crate) fn axpy_f32(isa: Isa, y: &mut [f32], a: f32, w: &[f32]) {
+    assert_eq!(y.len(), w.len(), "axpy_f32: operands of different lengths");
+    match isa {
+        // SAFETY: as in `dot_f32`.
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx512 => unsafe { super::f16_weights::x86::axpy_f32_avx512(y, a, w) },
+        // SAFETY: as above.
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx2 => unsafe { super::f16_weights::x86::axpy_f32_avx2(y, a, w) },
+        _ => y.iter_mut().zip(w).for_each(|(v, &k)| *v += a * k),
     }
 }
 

@@ -7,7 +7,7 @@ use rayon::prelude::*;
 use super::act::{Act, zero_row_pads};
 use super::demod::demod_bias_lrelu;
 use super::f16_weights::axpy_f16;
-use super::gemm::gemm;
+use super::gemm::{axpy_f32, gemm};
 use super::kernels::{NB, PackedLayer, direct_conv, frame_indices, small_conv, use_direct};
 use super::{CpuGenerator, F16_MAX_BATCH, SCRATCH};
 use crate::meta::{LayerKind, TimePadding};
@@ -49,7 +49,7 @@ impl CpuGenerator {
                     let sv = s[b * c_n + c];
                     match &self.half {
                         Some(h) => axpy_f16(self.isa, row, sv, &h.const_response[c * n..(c + 1) * n]),
-                        None => row.iter_mut().zip(&self.const_response[c * n..(c + 1) * n]).for_each(|(y, &k)| *y += sv * k),
+                        None => axpy_f32(self.isa, row, sv, &self.const_response[c * n..(c + 1) * n]),
                     }
                 }
             }

@@ -4,14 +4,16 @@
 use rayon::prelude::*;
 
 use super::f16_weights::dot_f16;
-use super::gemm::dot;
+use super::gemm::dot_f32;
 use super::{Isa, SQRT2};
 
-/// `y (B, out) = lrelu(x (B, in) · wᵀ + bias) · √2` for `w (out, in)`; `activate` false skips the activation.
-pub(crate) fn linear(x: &[f32], w: &[f32], bias: &[f32], batch: usize, inp: usize, out: usize, activate: bool) -> Vec<f32> {
+/// `y (B, out) = lrelu(x (B, in) · wᵀ + bias) · √2` for `w (out, in)`; `activate` false skips the activation. Small
+/// batches run matrix-vector products on `isa`'s dot kernel.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn linear(x: &[f32], w: &[f32], bias: &[f32], batch: usize, inp: usize, out: usize, activate: bool, isa: Isa) -> Vec<f32> {
     if batch <= super::F16_MAX_BATCH {
         // Matrix-vector: GEMM packing of the whole weight would cost more than the product.
-        return matvec(x, bias, batch, inp, out, activate, |xb, o| dot(xb, &w[o * inp..(o + 1) * inp]));
+        return matvec(x, bias, batch, inp, out, activate, |xb, o| dot_f32(isa, xb, &w[o * inp..(o + 1) * inp]));
     }
     let mut y = vec![0.0f32; batch * out];
     // SAFETY: x is (batch, inp), w is (out, inp) read transposed, y is (batch, out).

@@ -207,8 +207,8 @@ impl CpuGenerator {
     fn build(model: Model, isa: Isa, precision: WeightPrecision) -> Self {
         let packed = model.layers.iter().map(|l| pack(l, model.meta.levels[l.spec.level].topology.entities, isa, precision)).collect();
         let const_response = Self::constant_response(&model);
-        let encoder = model.encoder.as_ref().map(|e| encoder::CpuEncoder::new(&model.meta, e));
-        let discriminator = model.discriminator.as_ref().map(|d| discriminator::CpuDiscriminator::new(&model.meta, d));
+        let encoder = model.encoder.as_ref().map(|e| encoder::CpuEncoder::with_isa(&model.meta, e, isa));
+        let discriminator = model.discriminator.as_ref().map(|d| discriminator::CpuDiscriminator::with_isa(&model.meta, d, isa));
         let half = (precision == WeightPrecision::F16).then(|| HalfWeights::new(&model, &const_response));
         Self { model, packed, const_response, encoder, discriminator, isa, half }
     }
@@ -244,7 +244,7 @@ impl CpuGenerator {
         for (i, m) in self.model.mapping.iter().enumerate() {
             x = match &self.half {
                 Some(h) if batch <= F16_MAX_BATCH => linear_f16(&x, &h.mapping[i], &m.bias, batch, d, d, true, self.isa),
-                _ => linear(&x, &m.weight, &m.bias, batch, d, d, true),
+                _ => linear(&x, &m.weight, &m.bias, batch, d, d, true, self.isa),
             };
         }
         x

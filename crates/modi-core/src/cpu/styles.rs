@@ -16,7 +16,7 @@ impl CpuGenerator {
             Some(h) if batch <= F16_MAX_BATCH => {
                 linear_f16(&w, &h.modulation[index], &layer.modulation_bias, batch, d, layer.spec.in_channels, false, self.isa)
             }
-            _ => linear(&w, &layer.modulation_weight, &layer.modulation_bias, batch, d, layer.spec.in_channels, false),
+            _ => linear(&w, &layer.modulation_weight, &layer.modulation_bias, batch, d, layer.spec.in_channels, false, self.isa),
         }
     }
 }
