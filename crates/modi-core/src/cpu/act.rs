@@ -1,7 +1,21 @@
 //! The CPU backend's activation layout ([`Act`]: entity-major padded rows) and its conversion to and from the
 //! public `(B, C, J, T)` layout.
 
+use rayon::prelude::*;
+
 use super::kernels::NB;
+
+/// Below this many floats an elementwise pass over an activation (modulation, demodulation) runs on the calling
+/// thread: waking the pool and joining cost more than the work. Measured on the AVX2 Zen 3 EPYC, one process
+/// alternating both forms: default model at B = 1 0.95-0.97 -> 0.83-0.84 ms median, unchanged at B = 4 and 16 and
+/// at official size (3.21 / 3.20 ms); the convs stay parallel (serial ones were 6-30 % slower).
+pub(crate) const SERIAL_FLOATS: usize = 1 << 16;
+
+/// `f((index, chunk))` on every chunk of `chunk` elements of `v`: on the calling thread when `serial`, else across
+/// the pool.
+pub(crate) fn for_each_chunk<T: Send>(v: &mut [T], chunk: usize, serial: bool, f: impl Fn((usize, &mut [T])) + Sync + Send) {
+    if serial { v.chunks_mut(chunk).enumerate().for_each(f) } else { v.par_chunks_mut(chunk).enumerate().for_each(f) }
+}
 
 /// Activations of one level, entity-major rows `[j][c]`, each row holding the B samples' frames with one zero frame
 /// of padding on both sides of every sample (so temporal shifts are plain offsets), plus guards:

@@ -1,10 +1,8 @@
 //! The conv epilogue (GPU twin `shaders/demod.wgsl`): for up layers the overlap-add of the tap products and the
 //! [1,3,3,1]/4 blur ([`overlap_add_blur`]), then data demodulation + bias + leaky ReLU ([`demod_bias_lrelu`]).
 
-use rayon::prelude::*;
-
 use super::SQRT2;
-use super::act::Act;
+use super::act::{Act, SERIAL_FLOATS, for_each_chunk};
 use crate::meta::TimePadding;
 
 /// Data demodulation (divide each (b, o) map by its unbiased std over (J, T), no epsilon), then
@@ -13,9 +11,10 @@ pub(crate) fn demod_bias_lrelu(a: &mut Act, bias: &[f32]) {
     let (o_n, j_n, t, batch, r) = (a.channels, a.entities, a.frames, a.batch, a.row());
     let count = (j_n * t) as f64;
     let mut inv_std = vec![0.0f32; o_n * batch];
+    let serial = a.data.len() < SERIAL_FLOATS;
     {
         let data = &a.data;
-        inv_std.par_iter_mut().enumerate().for_each(|(ob, inv)| {
+        for_each_chunk(&mut inv_std, 1, serial, |(ob, inv)| {
             let (o, b) = (ob / batch, ob % batch);
             let seg = |j: usize| {
                 let at = (j * o_n + o) * r + 2 + b * (t + 2);
@@ -24,10 +23,10 @@ pub(crate) fn demod_bias_lrelu(a: &mut Act, bias: &[f32]) {
             let sum: f64 = (0..j_n).map(|j| lane_sum(seg(j), |v| v)).sum();
             let mean = sum / count;
             let ss: f64 = (0..j_n).map(|j| lane_sum(seg(j), |v| (v - mean) * (v - mean))).sum();
-            *inv = (1.0 / (ss / (count - 1.0)).sqrt()) as f32;
+            inv[0] = (1.0 / (ss / (count - 1.0)).sqrt()) as f32;
         });
     }
-    a.data.par_chunks_mut(r).enumerate().for_each(|(jo, row)| {
+    for_each_chunk(&mut a.data, r, serial, |(jo, row)| {
         let o = jo % o_n;
         for b in 0..batch {
             let inv = inv_std[o * batch + b];

@@ -4,7 +4,7 @@
 
 use rayon::prelude::*;
 
-use super::act::{Act, zero_row_pads};
+use super::act::{Act, SERIAL_FLOATS, for_each_chunk, zero_row_pads};
 use super::demod::demod_bias_lrelu;
 use super::f16_weights::axpy_f16;
 use super::gemm::{axpy_f32, gemm};
@@ -74,7 +74,8 @@ impl CpuGenerator {
     /// activation, 6 MB of fresh pages, cost as much as its scaling).
     pub(crate) fn modulate(mut xs: Act, s: &[f32], padding: TimePadding) -> Act {
         let (c_n, t, batch, r) = (xs.channels, xs.frames, xs.batch, xs.row());
-        xs.data.par_chunks_mut(r).enumerate().for_each(|(jc, row)| {
+        let serial = xs.data.len() < SERIAL_FLOATS;
+        for_each_chunk(&mut xs.data, r, serial, |(jc, row)| {
             let c = jc % c_n;
             for b in 0..batch {
                 let sv = s[b * c_n + c];
