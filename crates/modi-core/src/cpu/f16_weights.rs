@@ -21,6 +21,20 @@ macro_rules! load_f16_256 {
     };
 }
 
+/// 16 f32 values at `$p` (`*const f32`) as one `__m512`: the f32 twin of `load_f16_512` for the same kernels.
+macro_rules! load_f32_512 {
+    ($p:expr) => {
+        std::arch::x86_64::_mm512_loadu_ps($p)
+    };
+}
+
+/// 8 f32 values at `$p` (`*const f32`) as one `__m256`.
+macro_rules! load_f32_256 {
+    ($p:expr) => {
+        std::arch::x86_64::_mm256_loadu_ps($p)
+    };
+}
+
 /// IEEE half bits of every value (round to nearest even).
 pub(crate) fn to_f16(v: &[f32]) -> Vec<u16> {
     v.iter().map(|&x| half::f16::from_f32(x).to_bits()).collect()
@@ -95,17 +109,7 @@ pub(crate) mod x86 {
 
     use super::widen;
 
-    /// f32 weights: loaded as they are, the tail as it is.
-    macro_rules! load_f32_512 {
-        ($p:expr) => {
-            _mm512_loadu_ps($p)
-        };
-    }
-    macro_rules! load_f32_256 {
-        ($p:expr) => {
-            _mm256_loadu_ps($p)
-        };
-    }
+    /// f32 weights' tail, as it is.
     fn same(v: f32) -> f32 {
         v
     }

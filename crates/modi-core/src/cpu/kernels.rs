@@ -281,18 +281,8 @@ mod x86 {
             }
         };
     }
-    // Weight loaders: f32 as is; f16 (IEEE half, `u16` bits) widened on load by `f16_weights`' `load_f16_512` /
-    // `load_f16_256` (AVX-512F / F16C).
-    macro_rules! load_f32_512 {
-        ($p:expr) => {
-            _mm512_loadu_ps($p)
-        };
-    }
-    macro_rules! load_f32_256 {
-        ($p:expr) => {
-            _mm256_loadu_ps($p)
-        };
-    }
+    // Weight loaders (`f16_weights`): f32 as is (`load_f32_512` / `load_f32_256`); f16 (IEEE half, `u16` bits)
+    // widened on load (`load_f16_512` / `load_f16_256`, AVX-512F / F16C).
     #[rustfmt::skip]
     small_kernel!(small_avx512, "avx512f,fma", __m512, 16, f32, load_f32_512, _mm512_setzero_ps, _mm512_set1_ps, _mm512_fmadd_ps, _mm512_storeu_ps);
     #[rustfmt::skip]
