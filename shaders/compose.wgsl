@@ -15,13 +15,19 @@ struct Params {
     _pad: u32,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
+// The parameters: a storage binding copied once into the private `p` (modi-gpu params.rs), not a uniform block:
+// Mesa's lavapipe inlines uniform values that bound loops and recompiles the shader whenever they change, which made
+// every dispatch of a small-channel model recompile (a 4-channel model's convs 4-9 ms each, its to-motion layers
+// 20-25 ms, against 0.1-0.5 ms read this way).
+@group(0) @binding(0) var<storage, read> params: Params;
+var<private> p: Params;
 @group(0) @binding(1) var<storage, read> src: array<vec4<f32>>;
 @group(0) @binding(2) var<storage, read> mean: array<vec4<f32>>;    // (d/4)
 @group(0) @binding(3) var<storage, read_write> wplus: array<vec4<f32>>; // (B, n_latent, d/4)
 
 @compute @workgroup_size(64)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    p = params;
     let k = gid.x;
     let row = gid.y;        // b * n_latent + r
     if (k >= p.d4 || row >= p.batch * p.n_latent) {

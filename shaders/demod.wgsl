@@ -26,7 +26,12 @@ struct Params {
     _p2: u32,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
+// The parameters: a storage binding copied once into the private `p` (modi-gpu params.rs), not a uniform block:
+// Mesa's lavapipe inlines uniform values that bound loops and recompiles the shader whenever they change, which made
+// every dispatch of a small-channel model recompile (a 4-channel model's convs 4-9 ms each, its to-motion layers
+// 20-25 ms, against 0.1-0.5 ms read this way).
+@group(0) @binding(0) var<storage, read> params: Params;
+var<private> p: Params;
 @group(0) @binding(1) var src: texture_2d<f32>;                   // keep: (B, O, J, T); up: (B, 3, O, J, T/2)
 @group(0) @binding(2) var<storage, read> bias: array<f32>;        // (O)
 @group(0) @binding(3) var<storage, read_write> raw: array<f32>;   // (B, O, J, T), raw mode
@@ -128,6 +133,7 @@ fn up_group(z: ptr<function, vec3<f32>>, q0: u32, plane4: u32, g: u32, ng: u32, 
 
 @compute @workgroup_size(WORKGROUP)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    p = params;
     if (gid.x >= p.batch * p.o) {
         return;
     }

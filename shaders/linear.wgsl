@@ -29,7 +29,12 @@ struct Params {
     y_offset4: u32, // vec4s before column 0 of y
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
+// The parameters: a storage binding copied once into the private `p` (modi-gpu params.rs), not a uniform block:
+// Mesa's lavapipe inlines uniform values that bound loops and recompiles the shader whenever they change, which made
+// every dispatch of a small-channel model recompile (a 4-channel model's convs 4-9 ms each, its to-motion layers
+// 20-25 ms, against 0.1-0.5 ms read this way).
+@group(0) @binding(0) var<storage, read> params: Params;
+var<private> p: Params;
 @group(0) @binding(1) var<storage, read> x: array<vec4<f32>>;      // (R, K/4)
 // The same binding as a uniform block, for `row_uniform` only (an entry point uses one of the two): x_offset4 + K/4
 // <= 4096, the 64 KiB of WebGPU's default max_uniform_buffer_binding_size.
@@ -94,6 +99,7 @@ fn row_finish(col: u32, a: vec4<f32>, qq: f32) {
 
 @compute @workgroup_size(64)
 fn row(@builtin(global_invocation_id) gid: vec3<u32>) {
+    p = params;
     if (gid.x >= p.n / 4u) {
         return;
     }
@@ -107,6 +113,7 @@ fn row(@builtin(global_invocation_id) gid: vec3<u32>) {
 
 @compute @workgroup_size(64)
 fn row_uniform(@builtin(global_invocation_id) gid: vec3<u32>) {
+    p = params;
     if (gid.x >= p.n / 4u) {
         return;
     }
@@ -123,6 +130,7 @@ override WORKGROUP: u32 = 64u;
 
 @compute @workgroup_size(WORKGROUP)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    p = params;
     let nb = p.n / 4u;
     let kb = p.k / 4u;
     let q = (nb + 3u) / 4u;

@@ -26,7 +26,12 @@ struct Params {
     _pad: u32,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
+// The parameters: a storage binding copied once into the private `p` (modi-gpu params.rs), not a uniform block:
+// Mesa's lavapipe inlines uniform values that bound loops and recompiles the shader whenever they change, which made
+// every dispatch of a small-channel model recompile (a 4-channel model's convs 4-9 ms each, its to-motion layers
+// 20-25 ms, against 0.1-0.5 ms read this way).
+@group(0) @binding(0) var<storage, read> params: Params;
+var<private> p: Params;
 @group(0) @binding(1) var<storage, read> x: array<f32>;
 @group(0) @binding(2) var w: texture_2d<f32>;    // (E', U, C, O4/4) vec4s as a weight texture (modi-gpu buffers::weight_texture)
 @group(0) @binding(3) var<storage, read> table: array<u32>;
@@ -54,6 +59,7 @@ fn xat(row: u32, n: i32) -> f32 {
 
 @compute @workgroup_size(WORKGROUP)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    p = params;
     let o_blocks = p.o4 / 4u;
     let t_blocks = p.t_out / 4u;
     let per_sample = p.j_out * o_blocks * t_blocks;

@@ -10,7 +10,12 @@ struct Params {
     s4: u32,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
+// The parameters: a storage binding copied once into the private `p` (modi-gpu params.rs), not a uniform block:
+// Mesa's lavapipe inlines uniform values that bound loops and recompiles the shader whenever they change, which made
+// every dispatch of a small-channel model recompile (a 4-channel model's convs 4-9 ms each, its to-motion layers
+// 20-25 ms, against 0.1-0.5 ms read this way).
+@group(0) @binding(0) var<storage, read> params: Params;
+var<private> p: Params;
 @group(0) @binding(1) var<storage, read> wplus: array<vec4<f32>>;  // (B, n_latent, d/4)
 // The same binding as a 64 KiB uniform block, for `one` only (an entry point uses one of the two): n_latent · d/4
 // <= 4096 (ops/styles.rs checks it, else batch 1 runs `main`).
@@ -30,6 +35,7 @@ fn wload(i: u32) -> vec4<f32> {
 // vectors, where storage loads inside loops go lane by lane).
 @compute @workgroup_size(64)
 fn one(@builtin(global_invocation_id) gid: vec3<u32>) {
+    p = params;
     let col = gid.x;
     if (col >= p.s4) {
         return;
@@ -47,6 +53,7 @@ fn one(@builtin(global_invocation_id) gid: vec3<u32>) {
 // Several motions (entry point `main`): 4 motions × 4 columns per invocation.
 @compute @workgroup_size(64)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    p = params;
     let col = gid.x;
     let b0 = gid.y * 4u;
     if (col >= p.s4 || b0 >= p.batch) {

@@ -22,7 +22,12 @@ struct Params {
     _p2: u32,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
+// The parameters: a storage binding copied once into the private `p` (modi-gpu params.rs), not a uniform block:
+// Mesa's lavapipe inlines uniform values that bound loops and recompiles the shader whenever they change, which made
+// every dispatch of a small-channel model recompile (a 4-channel model's convs 4-9 ms each, its to-motion layers
+// 20-25 ms, against 0.1-0.5 ms read this way).
+@group(0) @binding(0) var<storage, read> params: Params;
+var<private> p: Params;
 @group(0) @binding(1) var x: texture_2d<f32>;                    // (B, C, J_in, T) as an activation texture
 @group(0) @binding(2) var<storage, read> s: array<f32>;          // (B, s_stride)
 @group(0) @binding(3) var w: texture_2d<f32>;                    // [e][c][u][O/4] as a weight texture
@@ -52,6 +57,7 @@ const OB4: u32 = 1u; // output channel quads per invocation
 
 @compute @workgroup_size(WORKGROUP)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) li: u32) {
+    p = params;
     let b = wg.y;
     let idx = wg.x * WORKGROUP + li;
     // Tap and channel block vary fastest (together they index contiguous weight texels): neighbouring invocations

@@ -56,7 +56,12 @@ struct Params {
     _p2: u32,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
+// The parameters: a storage binding copied once into the private `p` (modi-gpu params.rs), not a uniform block:
+// Mesa's lavapipe inlines uniform values that bound loops and recompiles the shader whenever they change, which made
+// every dispatch of a small-channel model recompile (a 4-channel model's convs 4-9 ms each, its to-motion layers
+// 20-25 ms, against 0.1-0.5 ms read this way).
+@group(0) @binding(0) var<storage, read> params: Params;
+var<private> p: Params;
 @group(0) @binding(1) var x: texture_2d<f32>;                    // (B, C, J_in, T) as an activation texture
 @group(0) @binding(2) var<storage, read> s: array<f32>;          // (B, s_stride)
 @group(0) @binding(3) var w: texture_2d<f32>;                    // [e][c][u][O/4] as a weight texture
@@ -148,6 +153,7 @@ pub fn keep(tb: usize, ob: usize) -> String {
         "
 @compute @workgroup_size(WORKGROUP)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) li: u32) {
+    p = params;
     let b = wg.y;
     let idx = wg.x * WORKGROUP + li;
     // Channel blocks vary fastest: neighbouring invocations (one SIMD batch on a CPU adapter) share their input
@@ -260,6 +266,7 @@ pub fn up(tb: usize, ob: usize) -> String {
         "
 @compute @workgroup_size(WORKGROUP)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) li: u32) {
+    p = params;
     let b = wg.y;
     let idx = wg.x * WORKGROUP + li;
     // Tap and channel block vary fastest (together they index contiguous weight texels): neighbouring invocations

@@ -177,12 +177,15 @@ pub(crate) fn scratch_uniform(device: &wgpu::Device, label: &str, floats: usize)
     })
 }
 
-/// A uniform block holding one `#[repr(C)]` parameter struct (typed twin of a WGSL `Params`).
-pub(crate) fn uniform_pod<T: bytemuck::Pod>(device: &wgpu::Device, label: &str, params: &T) -> wgpu::Buffer {
+/// A kernel's parameter block: one `#[repr(C)]` struct (typed twin of a WGSL `Params`) in a storage buffer, which
+/// the kernel copies once into a private variable. Not a uniform block: lavapipe inlines uniform values that bound
+/// loops and recompiles the shader whenever they change (a 4-channel model's batch-1 forward took 139 ms for it,
+/// 1.9 ms now).
+pub(crate) fn params_buffer<T: bytemuck::Pod>(device: &wgpu::Device, label: &str, params: &T) -> wgpu::Buffer {
     device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
         label: Some(label),
         contents: bytemuck::bytes_of(params),
-        usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+        usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
     })
 }
 

@@ -12,7 +12,7 @@ use std::collections::HashMap;
 use modi_core::encoder::{Encoder, FrameMask, SkelConvKind, SkelConvSpec, SkelConvWeights, flat_size};
 use modi_core::latent::{GenerateError, validate_encode};
 
-use crate::buffers::{WEIGHT_TEXTURE_WIDTH, scratch, scratch_uniform, storage_f32, storage_u32, uniform_pod, weight_texture};
+use crate::buffers::{WEIGHT_TEXTURE_WIDTH, params_buffer, scratch, scratch_uniform, storage_f32, storage_u32, weight_texture};
 use crate::kernels::Dispatch;
 use crate::ops::skel_conv::up4;
 use crate::params::{LINEAR_LRELU, LinearParams};
@@ -209,7 +209,7 @@ impl GpuGenerator {
 
     /// The dispatches of one linear layer split into column pieces: `batch` rows of `k` floats in `src` → the
     /// pieces' columns of `dst` (`n_total` columns, a multiple of 4), with `flags` (e.g. leaky ReLU). Returns the
-    /// dispatches and their uniform blocks.
+    /// dispatches and their parameter blocks.
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn linear_pieces_dispatches(
         &self,
@@ -235,7 +235,7 @@ impl GpuGenerator {
                 y_stride4: (n_total / 4) as u32,
                 y_offset4: (piece.n0 / 4) as u32,
             };
-            let pb = uniform_pod(&self.device, name, &params);
+            let pb = params_buffer(&self.device, name, &params);
             let label = format!("{name}[{}..{}]", piece.n0, piece.n0 + piece.n);
             dispatches.push(ops::linear::dispatch(
                 self,

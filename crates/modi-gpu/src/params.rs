@@ -1,4 +1,4 @@
-//! Typed uniform blocks: one `#[repr(C)]` Pod struct per kernel, field for field the WGSL `Params` struct of its
+//! Typed parameter blocks (`buffers::params_buffer`, bound at group 0 binding 0): one `#[repr(C)]` Pod struct per kernel, field for field the WGSL `Params` struct of its
 //! shader (same names, same order, same offsets; checked against naga's reflection of every shader in the
 //! registry by the test below), and named constants for the flag and mode values the shaders test.
 //!
@@ -242,22 +242,26 @@ pub(crate) fn mapping_params(rows: usize, d: usize, k: usize) -> LinearParams {
 mod tests {
     use super::*;
 
-    /// `(name, byte offset)` of the members of the struct bound as the uniform at group 0 binding 0, and its size.
+    /// `(name, byte offset)` of the members of the parameter struct bound at group 0 binding 0 (a read-only storage
+    /// binding, see `buffers::params_buffer`), and its size.
     fn wgsl_params(source: &str, file: &str) -> (Vec<(String, usize)>, usize) {
         let module = naga::front::wgsl::parse_str(source).unwrap_or_else(|e| panic!("{file}: {}", e.emit_to_string(source)));
         let var = module
             .global_variables
             .iter()
             .map(|(_, v)| v)
-            .find(|v| v.space == naga::AddressSpace::Uniform)
-            .unwrap_or_else(|| panic!("{file}: no uniform block"));
-        let binding = var.binding.as_ref().expect("bound");
-        assert_eq!((binding.group, binding.binding), (0, 0), "{file}: the uniform block is at group 0 binding 0");
+            .find(|v| v.binding.as_ref().is_some_and(|b| (b.group, b.binding) == (0, 0)))
+            .unwrap_or_else(|| panic!("{file}: nothing bound at group 0 binding 0"));
+        assert!(
+            matches!(var.space, naga::AddressSpace::Storage { access } if !access.contains(naga::StorageAccess::STORE)),
+            "{file}: the parameters are a read-only storage binding, found {:?}",
+            var.space
+        );
         match &module.types[var.ty].inner {
             naga::TypeInner::Struct { members, span } => {
                 (members.iter().map(|m| (m.name.clone().unwrap_or_default(), m.offset as usize)).collect(), *span as usize)
             }
-            other => panic!("{file}: the uniform is not a struct: {other:?}"),
+            other => panic!("{file}: the parameters are not a struct: {other:?}"),
         }
     }
 
@@ -287,7 +291,7 @@ mod tests {
             let wgsl: Vec<(&str, usize)> = wgsl.iter().map(|(n, o)| (n.as_str(), *o)).collect();
             assert_eq!(fields, wgsl, "{}: Rust fields (name, offset) vs the WGSL Params", s.file);
             assert_eq!(size, span, "{}: struct size", s.file);
-            assert!(size.is_multiple_of(16), "{}: uniform blocks are whole vec4s ({size} bytes)", s.file);
+            assert!(size.is_multiple_of(16), "{}: parameter blocks are whole vec4s ({size} bytes)", s.file);
             checked.push(s.file);
         }
         assert!(checked.len() >= 7, "checked {checked:?}");

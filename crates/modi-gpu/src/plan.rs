@@ -1,4 +1,4 @@
-//! The forward plan of one chunk size: every buffer, uniform block and bind group of the mapping, the W+
+//! The forward plan of one chunk size: every buffer, parameter block and bind group of the mapping, the W+
 //! composition and the synthesis network, built once by chaining the op builders of [`crate::ops`].
 
 use modi_core::meta::{LayerKind, MOTION_CHANNELS};

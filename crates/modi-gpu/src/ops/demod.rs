@@ -4,7 +4,7 @@
 //! its unbiased std over (J, T), no epsilon), bias and `lrelu_0.2 · √2`. `DEMOD_RAW` stops after the blur.
 
 use crate::GpuGenerator;
-use crate::buffers::uniform_pod;
+use crate::buffers::params_buffer;
 use crate::kernels::{Dispatch, Kernel, Resource};
 use crate::params::{DEMOD_KEEP, DEMOD_REPLICATE, DEMOD_UP, DemodParams};
 
@@ -23,7 +23,7 @@ pub(crate) fn dispatch(
     let l = &g.packed.layers[li];
     let up = l.kind == modi_core::meta::LayerKind::Up;
     let replicate = up && g.model.meta.time_padding() == modi_core::meta::TimePadding::Replicate;
-    let params = uniform_pod(
+    let params = params_buffer(
         &g.device,
         "demod",
         &DemodParams {

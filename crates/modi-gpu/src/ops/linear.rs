@@ -3,7 +3,7 @@
 //! constant (`s · K`, the constant folded into K at load time) and by the encoder's latent predictor.
 
 use crate::GpuGenerator;
-use crate::buffers::uniform_pod;
+use crate::buffers::params_buffer;
 use crate::kernels::{Dispatch, Kernel, Resource, fits_uniform_block};
 use crate::params::{LINEAR_TO_TEXTURE, LinearParams, mapping_params};
 
@@ -44,7 +44,7 @@ pub(crate) fn dispatch(
 }
 
 /// The mapping network for up to `2 · batch` rows: `z → m1 → m2 → … → latent_in`; returns the dispatches for
-/// several rows, for one row (batch 1 without mixing; empty for larger batches), and their uniform blocks
+/// several rows, for one row (batch 1 without mixing; empty for larger batches), and their parameter blocks
 /// (rewritten per request with the row count).
 pub(crate) fn mapping(
     g: &GpuGenerator,
@@ -55,7 +55,7 @@ pub(crate) fn mapping(
 ) -> (Vec<Dispatch>, Vec<Dispatch>, Vec<wgpu::Buffer>) {
     let d = g.packed.d;
     let layers = g.packed.mapping.len();
-    let params: Vec<wgpu::Buffer> = (0..layers).map(|k| uniform_pod(&g.device, "mapping", &mapping_params(batch, d, k))).collect();
+    let params: Vec<wgpu::Buffer> = (0..layers).map(|k| params_buffer(&g.device, "mapping", &mapping_params(batch, d, k))).collect();
     let [m1, m2] = ping_pong;
     let layer = |k: usize, rows: usize| {
         let src = if k == 0 {
@@ -81,12 +81,12 @@ pub(crate) fn mapping(
 }
 
 /// conv1 on the learned constant, pre-demod: `pre (B, O·J0·T0) = s (B, C) · K` into the activation texture `pre`, reading layer 0's style columns of
-/// `styles` `(B, s_total)`; returns the dispatch and its uniform block.
+/// `styles` `(B, s_total)`; returns the dispatch and its parameter block.
 pub(crate) fn conv1(g: &GpuGenerator, batch: usize, styles: &wgpu::Buffer, pre: &wgpu::TextureView) -> (Dispatch, wgpu::Buffer) {
     let p = &g.packed;
     let l = &p.layers[0];
     let nk = l.o * l.j_out * l.t_out;
-    let params = uniform_pod(
+    let params = params_buffer(
         &g.device,
         "conv1",
         &LinearParams {

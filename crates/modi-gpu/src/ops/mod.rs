@@ -1,5 +1,5 @@
 //! One file per op, named like its shader (`shaders/<op>*.wgsl`) and its CPU twin (`modi_core::cpu::<op>`): each
-//! builds the [`Dispatch`]es of its kernel (uniform block, bind group, workgroup counts) for the forward plan
+//! builds the [`Dispatch`]es of its kernel (parameter block, bind group, workgroup counts) for the forward plan
 //! ([`crate::plan`]), the encoder plan and the op-level test API ([`api`]) alike, so an op is set up in exactly one
 //! place. The table in ARCHITECTURE.md maps these files to the official code and the Python names.
 //!

@@ -5,7 +5,7 @@
 use modi_core::encoder::SkelConvKind;
 
 use crate::GpuGenerator;
-use crate::buffers::uniform_pod;
+use crate::buffers::params_buffer;
 use crate::encoder::EncoderConv;
 use crate::kernels::{Dispatch, Kernel, Resource};
 use crate::params::{FLAG_BIAS_LRELU, FLAG_RESIDUAL, SkelConvParams};
@@ -16,7 +16,7 @@ pub(crate) fn up4(n: usize) -> usize {
 }
 
 /// Conv `c` of `batch` motions from `x` into `y`; `residual` is the skip branch for a down conv (else unused).
-/// Returns the dispatch and its uniform block.
+/// Returns the dispatch and its parameter block.
 pub(crate) fn dispatch(
     g: &GpuGenerator,
     c: &EncoderConv,
@@ -45,7 +45,7 @@ pub(crate) fn dispatch(
         edge_base: c.edge_base,
         _pad: 0,
     };
-    let pb = uniform_pod(&g.device, &s.name, &params);
+    let pb = params_buffer(&g.device, &s.name, &params);
     let bias = if s.has_bias() { &c.bias } else { &g.weights.dummy };
     let d = Dispatch {
         label: format!("{} ({:?})", s.name, s.kind),

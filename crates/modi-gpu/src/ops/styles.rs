@@ -2,16 +2,16 @@
 //! (`shaders/styles.wgsl`; CPU twin `modi_core::cpu::styles`).
 
 use crate::GpuGenerator;
-use crate::buffers::uniform_pod;
+use crate::buffers::params_buffer;
 use crate::kernels::{Dispatch, Kernel, Resource, fits_uniform_block};
 use crate::params::StylesParams;
 
-/// All layers' styles `(B, s_total)` into `out` from W+ `(B, n_latent, d)` in `wplus`; also returns the uniform block.
+/// All layers' styles `(B, s_total)` into `out` from W+ `(B, n_latent, d)` in `wplus`; also returns the parameter block.
 /// Batch 1 takes the `one` entry point, which reads W+ as a uniform block, where it fits one (`wplus` made by
 /// `buffers::scratch_uniform`, `n_latent · d ≤ 16384`); otherwise `main`.
 pub(crate) fn dispatch(g: &GpuGenerator, batch: usize, wplus: &wgpu::Buffer, out: &wgpu::Buffer) -> (Dispatch, wgpu::Buffer) {
     let p = &g.packed;
-    let params = uniform_pod(
+    let params = params_buffer(
         &g.device,
         "styles",
         &StylesParams { batch: batch as u32, n_latent: p.n_latent as u32, d4: (p.d / 4) as u32, s4: (p.s_total / 4) as u32 },

@@ -3,7 +3,7 @@
 //! `modi_core::cpu::to_motion`).
 
 use crate::GpuGenerator;
-use crate::buffers::uniform_pod;
+use crate::buffers::params_buffer;
 use crate::kernels::{Dispatch, Kernel, Resource};
 use crate::params::ToMotionParams;
 
@@ -27,7 +27,7 @@ pub(crate) fn dispatch(
         (0, 0)
     };
     let has_skip = skip.is_some() && l.level > 0;
-    let params = uniform_pod(
+    let params = params_buffer(
         &g.device,
         &l.name,
         &ToMotionParams {

@@ -1,7 +1,7 @@
 //! The register-blocked conv kernels shared by [`super::keep_conv`] and [`super::up_conv`]: which generated variant
 //! (`shaders/generated/{keep,up}_conv_t{TB}_o{OB}.wgsl`) a layer uses, and its dispatch.
 
-use crate::buffers::uniform_pod;
+use crate::buffers::params_buffer;
 use crate::kernels::{Dispatch, Kernel, Resource};
 use crate::params::ConvParams;
 use crate::{GpuGenerator, shaders};
@@ -54,7 +54,7 @@ pub(crate) fn dispatch(
     let t = if up { l.t_in } else { l.t_out };
     let variant = force_variant.unwrap_or_else(|| choose(up, t, l.o, l.j_out, batch));
     let (tb, ob) = (shaders::CONV[variant].frames, shaders::CONV[variant].channels);
-    let params = uniform_pod(
+    let params = params_buffer(
         &g.device,
         &l.name,
         &ConvParams {
