@@ -405,6 +405,6 @@ mod tests {
         // 8 channels × 2 frame quads: one accumulator, one update and one store each.
         assert_eq!(text.matches("vec4<f32>(0.0);").count(), 16);
         assert_eq!(text.matches(" += w0").count(), 16);
-        assert_eq!(text.matches(", a").count(), 16);
+        assert_eq!(text.matches("    ystore(base").count(), 16);
     }
 }
