@@ -77,8 +77,7 @@ pub(crate) const WEIGHT_TEXTURE_WIDTH: usize = 4096;
 /// device whose texture limit is below the width, is an `Unsupported` error naming the array.
 pub(crate) fn weight_texture(device: &wgpu::Device, queue: &wgpu::Queue, label: &str, v: &[f32]) -> Result<wgpu::TextureView, GpuError> {
     assert!(v.len().is_multiple_of(4), "{label}: weight texture of {} floats, not a multiple of 4", v.len());
-    let texels = (v.len() / 4).max(1);
-    let rows = texels.div_ceil(WEIGHT_TEXTURE_WIDTH);
+    let (_, rows) = activation_texture_size(v.len());
     let max_rows = device.limits().max_texture_dimension_2d as usize;
     if max_rows < WEIGHT_TEXTURE_WIDTH {
         return Err(GpuError::Unsupported(format!(
@@ -92,27 +91,10 @@ pub(crate) fn weight_texture(device: &wgpu::Device, queue: &wgpu::Queue, label: 
             v.len()
         )));
     }
-    let mut data = v.to_vec();
-    data.resize(rows * WEIGHT_TEXTURE_WIDTH * 4, 0.0);
-    let texture = device.create_texture_with_data(
-        queue,
-        &wgpu::TextureDescriptor {
-            label: Some(label),
-            size: wgpu::Extent3d { width: WEIGHT_TEXTURE_WIDTH as u32, height: rows as u32, depth_or_array_layers: 1 },
-            mip_level_count: 1,
-            sample_count: 1,
-            dimension: wgpu::TextureDimension::D2,
-            format: wgpu::TextureFormat::Rgba32Float,
-            usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
-            view_formats: &[],
-        },
-        wgpu::util::TextureDataOrder::LayerMajor,
-        f32_bytes(&data),
-    );
-    Ok(texture.create_view(&wgpu::TextureViewDescriptor::default()))
+    Ok(texture_4096(device, queue, label, v.len(), Some(v), wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST))
 }
 
-/// Texels needed for `floats` activations (a multiple of 4) in an activation texture: `(width, rows)`.
+/// Texels needed for `floats` floats (a multiple of 4) in a weight or activation texture: `(width, rows)`.
 pub(crate) fn activation_texture_size(floats: usize) -> (usize, usize) {
     (WEIGHT_TEXTURE_WIDTH, (floats / 4).max(1).div_ceil(WEIGHT_TEXTURE_WIDTH))
 }
@@ -132,6 +114,21 @@ pub(crate) fn activation_texture_motions(device: &wgpu::Device, floats_per_motio
 /// (AMD EPYC Zen 3, 2 threads). `data`, when given, is uploaded (the op
 /// tests); otherwise the texture starts zeroed. Callers bound the size first ([`activation_texture_motions`]).
 pub(crate) fn activation_texture(device: &wgpu::Device, queue: &wgpu::Queue, label: &str, floats: usize, data: Option<&[f32]>) -> wgpu::TextureView {
+    let usage =
+        wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::STORAGE_BINDING | wgpu::TextureUsages::COPY_DST | wgpu::TextureUsages::COPY_SRC;
+    texture_4096(device, queue, label, floats, data, usage)
+}
+
+/// The `rgba32float` texture of weight and activation textures: `floats` floats as vec4s in rows of
+/// `WEIGHT_TEXTURE_WIDTH` texels, `data` (when given) uploaded with the last row zero-padded, else zeroed.
+fn texture_4096(
+    device: &wgpu::Device,
+    queue: &wgpu::Queue,
+    label: &str,
+    floats: usize,
+    data: Option<&[f32]>,
+    usage: wgpu::TextureUsages,
+) -> wgpu::TextureView {
     let (width, rows) = activation_texture_size(floats);
     let desc = wgpu::TextureDescriptor {
         label: Some(label),
@@ -140,10 +137,7 @@ pub(crate) fn activation_texture(device: &wgpu::Device, queue: &wgpu::Queue, lab
         sample_count: 1,
         dimension: wgpu::TextureDimension::D2,
         format: wgpu::TextureFormat::Rgba32Float,
-        usage: wgpu::TextureUsages::TEXTURE_BINDING
-            | wgpu::TextureUsages::STORAGE_BINDING
-            | wgpu::TextureUsages::COPY_DST
-            | wgpu::TextureUsages::COPY_SRC,
+        usage,
         view_formats: &[],
     };
     let texture = match data {
