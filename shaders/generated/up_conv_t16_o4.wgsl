@@ -22,10 +22,7 @@ struct Params {
     _p2: u32,
 }
 
-// The parameters: a storage binding copied once into the private `p` (modi-gpu params.rs), not a uniform block:
-// Mesa's lavapipe inlines uniform values that bound loops and recompiles the shader whenever they change, which made
-// every dispatch of a small-channel model recompile (a 4-channel model's convs 4-9 ms each, its to-motion layers
-// 20-25 ms, against 0.1-0.5 ms read this way).
+// Parameters: a read-only storage binding copied once into `p`, not a uniform block (why: modi-gpu buffers::params_buffer).
 @group(0) @binding(0) var<storage, read> params: Params;
 var<private> p: Params;
 @group(0) @binding(1) var x: texture_2d<f32>;                    // (B, C, J_in, T) as an activation texture
