@@ -9,17 +9,60 @@ use crate::model::LayerWeights;
 
 /// Width (frames) of one output tile of the direct convolution kernel.
 pub(crate) const NB: usize = 32;
-/// Output channels of one tile of the portable and AVX2 direct kernels (AVX-512: [`direct_tile_rows`]).
+/// Output channels of one tile of the portable direct kernel, and of the narrow tiles of the others ([`DirectTiling`]).
 pub(crate) const OB: usize = 4;
+/// How the direct kernel of an instruction set cuts `O` output rows into register tiles: tiles of `wide` rows over
+/// rows `0..wide_rows`, then tiles of [`OB`] rows. AVX-512: 8 rows × 2 zmm (16 accumulators); AVX2: 6 rows × 2 ymm
+/// (12 accumulators; with the two input vectors and the broadcast weight 15 of the 16 registers); portable: [`OB`].
+/// Weights of the tile of rows `s..s + n` are stored at `s·K` as `[K][n]`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct DirectTiling {
+    pub(crate) wide: usize,
+    pub(crate) wide_rows: usize,
+}
+
+impl DirectTiling {
+    /// The tiling of `o_n` rows for `isa`: as many wide tiles as leave a multiple of [`OB`] rows. `None` when `o_n`
+    /// is not a positive multiple of [`OB`] (such layers take the other kernels).
+    pub(crate) fn new(isa: Isa, o_n: usize) -> Option<Self> {
+        if o_n == 0 || !o_n.is_multiple_of(OB) {
+            return None;
+        }
+        let wide = match isa {
+            Isa::Avx512 => 8,
+            Isa::Avx2 => 6,
+            Isa::Portable => OB,
+        };
+        let mut n = o_n / wide;
+        while !(o_n - n * wide).is_multiple_of(OB) {
+            n -= 1; // ends at n = 0 at the latest: o_n is a multiple of OB
+        }
+        Some(DirectTiling { wide, wide_rows: n * wide })
+    }
+
+    /// `(first row, rows)` of every tile of `o_n` rows, in storage order.
+    pub(crate) fn tiles(self, o_n: usize) -> impl Iterator<Item = (usize, usize)> {
+        let wide = (0..self.wide_rows).step_by(self.wide).map(move |s| (s, self.wide));
+        wide.chain((self.wide_rows..o_n).step_by(OB).map(|s| (s, OB)))
+    }
+}
+
 /// Below this many padded columns (B·(T+2)) a conv with small-batch tiles runs the small-batch kernel instead of
-/// the direct one (40, 64, 70 and 100 measured within 5 % of each other at B = 1).
-pub(crate) const DIRECT_MIN_COLUMNS: usize = 64;
+/// the direct one. AVX2: 140, so level 4 at B = 1 and 2 (66 and 132 columns) takes the 6-frame small tiles, measured
+/// 3 % faster per call at B = 1 and 2 than 64 (interleaved, AMD EPYC Zen 3); 600 and 1200 within noise at B = 4–16.
+/// AVX-512 and portable: 64 (40, 64, 70 and 100 measured within 5 % of each other at B = 1 on a Xeon).
+fn direct_min_columns(isa: Isa) -> usize {
+    match isa {
+        Isa::Avx2 => 140,
+        Isa::Avx512 | Isa::Portable => 64,
+    }
+}
 
 /// Whether a conv of `n_cols` padded columns runs the direct kernel (else the small-batch one, else im2col + GEMM).
 /// A layer with no small-batch tiling (the 4 rows of a to-motion conv) takes the direct kernel at any width: its
 /// wasted columns cost less than im2col + GEMM packing (measured: B = 1 2.1 → 1.7 ms at official size).
-pub(crate) fn use_direct(pe: &PackedEntity, n_cols: usize) -> bool {
-    !pe.w_tiles.is_empty() && (pe.small_to == 0 || n_cols >= DIRECT_MIN_COLUMNS)
+pub(crate) fn use_direct(isa: Isa, pe: &PackedEntity, n_cols: usize) -> bool {
+    !pe.w_tiles.is_empty() && (pe.small_to == 0 || n_cols >= direct_min_columns(isa))
 }
 
 /// A layer repacked for the CPU kernels.
@@ -32,9 +75,11 @@ pub(crate) struct PackedEntity {
     pub(crate) inputs: Vec<usize>,
     /// Keep / to-motion: `(O, E_j·U·C)` row-major, column `(e·U + u)·C + c`. Up: `(U·O, E_f·C)`, row `u·O + o`.
     pub(crate) w: Vec<f32>,
-    /// For the direct kernel: the rows of `w` tiled as `[rows/ob][K][ob]`, `ob = direct_tile_rows` (the ob weights
-    /// of one column contiguous; empty when no tile fits).
+    /// For the direct kernel: the rows of `w` in the tiles of [`DirectTiling`], the tile of rows `s..s + n` at
+    /// `s·K` as `[K][n]` (the n weights of one column contiguous; empty when no tiling fits).
     pub(crate) w_tiles: Vec<f32>,
+    /// The tiles of `w_tiles` (`None` with `w_tiles` empty).
+    pub(crate) tiling: Option<DirectTiling>,
     /// For the small-batch kernel: the rows of `w` tiled as `[rows/TO][K][TO]`, `TO = small_to` (0 = not available).
     pub(crate) w_small: Vec<f32>,
     /// With [`WeightPrecision::F16`] the small-batch tiles rounded to f16 (bits), and `w_small` is empty; else empty.
@@ -68,38 +113,44 @@ pub(crate) fn pack(layer: &LayerWeights, entities: usize, isa: Isa, precision: W
                 }
             }
         }
-        let mut w_tiles = Vec::new();
-        let tile = direct_tile_rows(isa, rows);
-        if let Some(tiles) = rows.checked_div(tile) {
-            w_tiles = vec![0.0f32; rows * k];
-            for ob in 0..tiles {
-                for kk in 0..k {
-                    for oo in 0..tile {
-                        w_tiles[(ob * k + kk) * tile + oo] = w[(ob * tile + oo) * k + kk];
-                    }
-                }
-            }
-        }
+        let tiling = DirectTiling::new(isa, rows);
+        let w_tiles = tiling.map_or_else(Vec::new, |t| direct_tiles(&w, rows, k, t));
         let small_to = isa.small_tile(rows);
-        let mut w_small = Vec::new();
-        if let Some(tiles) = rows.checked_div(small_to) {
-            w_small = vec![0.0f32; rows * k];
-            for ob in 0..tiles {
-                for kk in 0..k {
-                    for oo in 0..small_to {
-                        w_small[(ob * k + kk) * small_to + oo] = w[(ob * small_to + oo) * k + kk];
-                    }
-                }
-            }
-        }
+        let w_small = if small_to > 0 { small_tiles(&w, rows, k, small_to) } else { Vec::new() };
         // One copy in the precision the kernel reads (the f32 tiles are not kept beside the f16 ones).
         let (w_small, w_small_f16) = match precision {
             WeightPrecision::F16 => (Vec::new(), to_f16(&w_small)),
             WeightPrecision::F32 => (w_small, Vec::new()),
         };
-        per_entity.push(PackedEntity { inputs, w, w_tiles, w_small, w_small_f16, small_to });
+        per_entity.push(PackedEntity { inputs, w, w_tiles, tiling, w_small, w_small_f16, small_to });
     }
     PackedLayer { per_entity }
+}
+
+/// `w` (`rows × k`, row-major) as the direct kernel's tiles of `tiling` (see [`PackedEntity::w_tiles`]).
+fn direct_tiles(w: &[f32], rows: usize, k: usize, tiling: DirectTiling) -> Vec<f32> {
+    let mut out = vec![0.0f32; rows * k];
+    for (start, size) in tiling.tiles(rows) {
+        for kk in 0..k {
+            for oo in 0..size {
+                out[start * k + kk * size + oo] = w[(start + oo) * k + kk];
+            }
+        }
+    }
+    out
+}
+
+/// `w` (`rows × k`, row-major, rows a multiple of `to`) as the small-batch kernel's `[rows/to][K][to]` tiles.
+fn small_tiles(w: &[f32], rows: usize, k: usize, to: usize) -> Vec<f32> {
+    let mut out = vec![0.0f32; rows * k];
+    for ob in 0..rows / to {
+        for kk in 0..k {
+            for oo in 0..to {
+                out[(ob * k + kk) * to + oo] = w[(ob * to + oo) * k + kk];
+            }
+        }
+    }
+    out
 }
 
 /// Direct convolution of one output entity: `y[o][1 + p] = Σ_k w[o][k] · x[offs[k] + p]` for padded positions
@@ -137,8 +188,9 @@ pub(crate) fn direct_conv_portable(w_tiles: &[f32], offs: &[usize], x: &[f32], o
 
 /// The x86-64 direct kernels in intrinsics: a register tile of `OB` output channels × `NV` vectors of frames,
 /// accumulated over every (input row, tap) `k` with one broadcast weight per channel; full tiles first, then
-/// one-vector tiles for the remaining columns. Sizes (register budget): AVX-512 8 × 2 zmm = 16 accumulators of
-/// 32 (4 × 2 when O is not a multiple of 8); AVX2 4 × 2 ymm = 8 of 16 (measured faster than 4 × 3 here).
+/// one-vector tiles for the remaining columns. Sizes (register budget, [`DirectTiling`]): AVX-512 8 × 2 zmm = 16
+/// accumulators of 32 registers; AVX2 6 × 2 ymm = 12 of 16 (4 × 3 spills, measured 40 % slower); 4-row tiles for
+/// the rest.
 #[cfg(target_arch = "x86_64")]
 mod x86 {
     use std::arch::x86_64::*;
@@ -185,17 +237,19 @@ mod x86 {
 
     macro_rules! direct_driver {
         ($name:ident, $features:literal, $tile:ident, $lanes:expr, $nv:expr) => {
-            /// Every tile of one output entity (see [`super::direct_conv`]).
+            /// Every tile of one output entity (see [`super::direct_conv`]): per column block, `WIDE`-row tiles over
+            /// rows `0..wide_rows`, then 4-row tiles.
             ///
             /// # Safety
             /// The CPU has the features and the extents were checked by [`super::direct_conv`].
             #[target_feature(enable = $features)]
             #[allow(clippy::too_many_arguments)]
-            pub(super) unsafe fn $name<const OB: usize>(
+            pub(super) unsafe fn $name<const WIDE: usize>(
                 w_tiles: &[f32],
                 offs: &[usize],
                 x: &[f32],
                 o_n: usize,
+                wide_rows: usize,
                 y: &mut [f32],
                 r: usize,
                 n_cols: usize,
@@ -203,16 +257,23 @@ mod x86 {
                 let k = offs.len();
                 let (wp, xp, yp) = (w_tiles.as_ptr(), x.as_ptr(), y.as_mut_ptr());
                 let mut p0 = 0;
-                // SAFETY (every call below): the caller checked the extents of the rounded-up column range.
+                // SAFETY (every call below): the caller checked the extents of the rounded-up column range; the
+                // tile of rows o.. starts at o·K.
                 while p0 + $nv * $lanes <= n_cols {
-                    for ob in 0..o_n / OB {
-                        unsafe { $tile::<OB, $nv>(wp.add(ob * k * OB), offs, xp.add(p0), yp.add(ob * OB * r + 1 + p0), r) };
+                    for o in (0..wide_rows).step_by(WIDE) {
+                        unsafe { $tile::<WIDE, $nv>(wp.add(o * k), offs, xp.add(p0), yp.add(o * r + 1 + p0), r) };
+                    }
+                    for o in (wide_rows..o_n).step_by(4) {
+                        unsafe { $tile::<4, $nv>(wp.add(o * k), offs, xp.add(p0), yp.add(o * r + 1 + p0), r) };
                     }
                     p0 += $nv * $lanes;
                 }
                 while p0 < n_cols {
-                    for ob in 0..o_n / OB {
-                        unsafe { $tile::<OB, 1>(wp.add(ob * k * OB), offs, xp.add(p0), yp.add(ob * OB * r + 1 + p0), r) };
+                    for o in (0..wide_rows).step_by(WIDE) {
+                        unsafe { $tile::<WIDE, 1>(wp.add(o * k), offs, xp.add(p0), yp.add(o * r + 1 + p0), r) };
+                    }
+                    for o in (wide_rows..o_n).step_by(4) {
+                        unsafe { $tile::<4, 1>(wp.add(o * k), offs, xp.add(p0), yp.add(o * r + 1 + p0), r) };
                     }
                     p0 += $lanes;
                 }
@@ -293,15 +354,6 @@ mod x86 {
     small_kernel!(small_avx2_f16, "avx2,fma,f16c", __m256, 8, u16, load_f16_256, _mm256_setzero_ps, _mm256_set1_ps, _mm256_fmadd_ps, _mm256_storeu_ps);
 }
 
-/// Output channels per register tile of the direct kernel of `isa` for `o_n` output rows (0: not available).
-pub(crate) fn direct_tile_rows(isa: Isa, o_n: usize) -> usize {
-    let rows: &[usize] = match isa {
-        Isa::Avx512 => &[8, 4],
-        Isa::Avx2 | Isa::Portable => &[OB],
-    };
-    rows.iter().copied().find(|&ob| o_n.is_multiple_of(ob)).unwrap_or(0)
-}
-
 /// Columns the direct kernel of `isa` computes for `n_cols` padded positions (its vector width, or NB, rounded up).
 fn direct_columns(isa: Isa, n_cols: usize) -> usize {
     let step = match isa {
@@ -314,39 +366,58 @@ fn direct_columns(isa: Isa, n_cols: usize) -> usize {
 
 /// Direct convolution of one output entity: `y[o·r + 1 + p] = Σ_k w[o][k] · x[offs[k] + p]` for padded positions
 /// `p < n_cols` (computed rounded up to the kernel's width; the extra columns land in the row's tail, which the
-/// caller zeroes), `o < o_n`. `w_tiles` is `[O/ob][K][ob]` with `ob = direct_tile_rows(isa, o_n)` (as `pack` wrote it).
+/// caller zeroes), `o < o_n`, with the weight tiles of `pe` (as `pack` wrote them for the same `isa`).
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn direct_conv(isa: Isa, w_tiles: &[f32], offs: &[usize], x: &[f32], o_n: usize, y: &mut [f32], r: usize, n_cols: usize) {
-    let ob = direct_tile_rows(isa, o_n);
+pub(crate) fn direct_conv(isa: Isa, pe: &PackedEntity, offs: &[usize], x: &[f32], o_n: usize, y: &mut [f32], r: usize, n_cols: usize) {
+    let (w_tiles, tiling) = (&pe.w_tiles[..], pe.tiling.expect("direct_conv: the entity has direct-kernel tiles"));
     let cols = direct_columns(isa, n_cols);
     // Real checks (the x86 kernels read and write through raw pointers): once per entity, nil next to the kernel.
     let max_off = offs.iter().copied().max().unwrap_or(0);
-    assert!(ob > 0 && w_tiles.len() == o_n * offs.len(), "direct_conv: weights are not {o_n} x {} tiles of {ob}", offs.len());
+    let tiles_fit = Some(tiling) == DirectTiling::new(isa, o_n);
+    assert!(tiles_fit && w_tiles.len() == o_n * offs.len(), "direct_conv: weights are not {o_n} x {} tiles of {tiling:?}", offs.len());
     assert!(max_off + cols <= x.len(), "direct_conv: input shorter than offset {max_off} + {cols} columns");
     assert!(cols < r && o_n * r <= y.len(), "direct_conv: output rows of {r} cannot hold {cols} columns x {o_n} channels");
-    match (isa, ob) {
+    let wide_rows = tiling.wide_rows;
+    match (isa, tiling.wide) {
         // SAFETY: a CpuGenerator only holds an `isa` whose `is_supported()` was true (checked in `with_isa`); the
-        // extents were checked above.
+        // extents and the tiling were checked above.
         #[cfg(target_arch = "x86_64")]
-        (Isa::Avx512, 8) => unsafe { x86::direct_avx512::<8>(w_tiles, offs, x, o_n, y, r, cols) },
+        (Isa::Avx512, 8) => unsafe { x86::direct_avx512::<8>(w_tiles, offs, x, o_n, wide_rows, y, r, cols) },
         // SAFETY: as above.
         #[cfg(target_arch = "x86_64")]
-        (Isa::Avx512, _) => unsafe { x86::direct_avx512::<4>(w_tiles, offs, x, o_n, y, r, cols) },
-        // SAFETY: as above.
-        #[cfg(target_arch = "x86_64")]
-        (Isa::Avx2, _) => unsafe { x86::direct_avx2::<OB>(w_tiles, offs, x, o_n, y, r, cols) },
+        (Isa::Avx2, 6) => unsafe { x86::direct_avx2::<6>(w_tiles, offs, x, o_n, wide_rows, y, r, cols) },
         _ => direct_conv_portable(w_tiles, offs, x, o_n, y, r, cols),
     }
 }
 
-/// Frames per tile of the small-batch kernel.
-pub(crate) const TP: usize = 4;
+/// The sample-frame lists of the small-batch kernels are a multiple of this long ([`frame_indices`]).
+pub(crate) const FRAME_STEP: usize = 2;
+/// How the small-batch kernel of `isa` cuts `n` frames (a multiple of [`FRAME_STEP`]): the first `wide` frames in
+/// tiles of `wide_tp` frames, the rest in tiles of 4 and a last one of 2. AVX2 (16 channels per tile): 6-frame tiles
+/// (12 accumulators) and the rest in as few 4-frame tiles as make it divide (n = 6a + 4b, b ≤ 2: 32 = 24 + 8),
+/// measured 2–15 % faster per frame than 4-frame tiles alone (8 accumulators, exactly the FMA latency × throughput,
+/// no slack); a 6 + 2 split of 8 frames is slower than 4 + 4, as the 2-frame tile is latency-bound. AVX-512 (32 or
+/// 64 channels, 8 or 16 accumulators): 4-frame tiles.
+fn small_frame_split(isa: Isa, n: usize) -> (usize, usize) {
+    match isa {
+        Isa::Avx2 => {
+            let wide = match n % 6 {
+                0 => n,
+                4 => n - 4,
+                _ => n.saturating_sub(8), // n % 6 == 2 (n even): 8 frames as 4 + 4, or n = 2
+            };
+            (6, wide)
+        }
+        Isa::Avx512 | Isa::Portable => (4, n / 4 * 4),
+    }
+}
 
 /// Small-batch convolution of one output entity, vectorised over output channels: for the sample-frame row indices
 /// `frames` (a multiple of TP long), `y[o][idx] = Σ_k w[o][k] · x[offs[k] + idx − 1]`. `w_small` is `[O/TO][K][TO]`.
 macro_rules! small_conv_body {
-    ($to:expr, $w_small:ident, $offs:ident, $x:ident, $o_n:ident, $y:ident, $r:ident, $frames:ident, $fma:expr) => {{
+    ($to:expr, $tp:expr, $w_small:ident, $offs:ident, $x:ident, $o_n:ident, $y:ident, $r:ident, $frames:ident, $fma:expr) => {{
         const TO: usize = $to;
+        const TP: usize = $tp;
         let k = $offs.len();
         for q in $frames.chunks_exact(TP) {
             for ob in 0..$o_n / TO {
@@ -372,11 +443,15 @@ macro_rules! small_conv_body {
 }
 
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn small_conv_portable(to: usize, w: &[f32], offs: &[usize], x: &[f32], o_n: usize, y: &mut [f32], r: usize, frames: &[usize]) {
-    match to {
-        64 => small_conv_body!(64, w, offs, x, o_n, y, r, frames, |a: f32, b: f32, c: f32| c + a * b),
-        32 => small_conv_body!(32, w, offs, x, o_n, y, r, frames, |a: f32, b: f32, c: f32| c + a * b),
-        _ => small_conv_body!(16, w, offs, x, o_n, y, r, frames, |a: f32, b: f32, c: f32| c + a * b),
+pub(crate) fn small_conv_portable(to: usize, tp: usize, w: &[f32], offs: &[usize], x: &[f32], o_n: usize, y: &mut [f32], r: usize, frames: &[usize]) {
+    let fma = |a: f32, b: f32, c: f32| c + a * b;
+    match (to, tp) {
+        (64, 4) => small_conv_body!(64, 4, w, offs, x, o_n, y, r, frames, fma),
+        (64, _) => small_conv_body!(64, 2, w, offs, x, o_n, y, r, frames, fma),
+        (32, 4) => small_conv_body!(32, 4, w, offs, x, o_n, y, r, frames, fma),
+        (32, _) => small_conv_body!(32, 2, w, offs, x, o_n, y, r, frames, fma),
+        (_, 4) => small_conv_body!(16, 4, w, offs, x, o_n, y, r, frames, fma),
+        _ => small_conv_body!(16, 2, w, offs, x, o_n, y, r, frames, fma),
     }
 }
 
@@ -409,45 +484,222 @@ pub(crate) fn small_conv(isa: Isa, to: usize, w: SmallWeights, offs: &[usize], x
     // Real checks (the x86 kernels index through raw pointers): once per entity, nil next to the kernel.
     let (max_off, max_q) = (offs.iter().copied().max().unwrap_or(0), frames.iter().copied().max().unwrap_or(0));
     assert!(to > 0 && o_n.is_multiple_of(to) && w.len() == o_n * offs.len(), "small_conv: weights are not {o_n} x {} tiles of {to}", offs.len());
-    assert!(frames.len().is_multiple_of(TP) && frames.iter().all(|&q| q >= 1 && q < r), "small_conv: frame indices outside rows of {r}");
+    assert!(frames.len().is_multiple_of(FRAME_STEP) && frames.iter().all(|&q| q >= 1 && q < r), "small_conv: frame indices outside rows of {r}");
     assert!(max_off + max_q <= x.len() && o_n * r <= y.len(), "small_conv: input or output shorter than its rows");
-    match (isa, to, w) {
-        // SAFETY: a CpuGenerator only holds an `isa` whose `is_supported()` was true (checked in `with_isa`), and
-        // f16 weights only where `WeightPrecision::F16.is_supported(isa)` (F16C with AVX2); the extents were
-        // checked above.
-        #[cfg(target_arch = "x86_64")]
-        (Isa::Avx512, 64, SmallWeights::F32(w)) => unsafe { x86::small_avx512::<4, 4>(w, offs, x, o_n, y, r, frames) },
-        // SAFETY: as above.
-        #[cfg(target_arch = "x86_64")]
-        (Isa::Avx512, 32, SmallWeights::F32(w)) => unsafe { x86::small_avx512::<2, 4>(w, offs, x, o_n, y, r, frames) },
-        // SAFETY: as above.
-        #[cfg(target_arch = "x86_64")]
-        (Isa::Avx2, 16, SmallWeights::F32(w)) => unsafe { x86::small_avx2::<2, 4>(w, offs, x, o_n, y, r, frames) },
-        // SAFETY: as above.
-        #[cfg(target_arch = "x86_64")]
-        (Isa::Avx512, 64, SmallWeights::F16(w)) => unsafe { x86::small_avx512_f16::<4, 4>(w, offs, x, o_n, y, r, frames) },
-        // SAFETY: as above.
-        #[cfg(target_arch = "x86_64")]
-        (Isa::Avx512, 32, SmallWeights::F16(w)) => unsafe { x86::small_avx512_f16::<2, 4>(w, offs, x, o_n, y, r, frames) },
-        // SAFETY: as above.
-        #[cfg(target_arch = "x86_64")]
-        (Isa::Avx2, 16, SmallWeights::F16(w)) => unsafe { x86::small_avx2_f16::<2, 4>(w, offs, x, o_n, y, r, frames) },
-        (_, _, SmallWeights::F32(w)) => small_conv_portable(to, w, offs, x, o_n, y, r, frames),
-        // Not reached through the API (`WeightPrecision::F16` is refused for the portable kernels); correct, so
-        // the match is total on every target.
-        (_, _, SmallWeights::F16(w)) => {
-            let wf: Vec<f32> = w.iter().map(|&h| half::f16::from_bits(h).to_f32()).collect();
-            small_conv_portable(to, &wf, offs, x, o_n, y, r, frames)
+    let (tp, wide) = small_frame_split(isa, frames.len());
+    let (head, tail) = frames.split_at(wide);
+    let (fours, two) = tail.split_at(tail.len() / 4 * 4);
+    // One tile height per call: `tp` frames over the head, 4 over `fours`, 2 over the last two.
+    for (part, part_tp) in [(head, tp), (fours, 4), (two, 2)] {
+        if !part.is_empty() {
+            small_conv_frames(isa, to, w, offs, x, o_n, y, r, part, part_tp);
         }
     }
 }
 
-/// Row indices of every sample frame, padded to a multiple of TP by repeating the last one.
+/// [`small_conv`] over `frames` in tiles of `tp` frames (`frames.len()` a multiple of `tp`; 6 only for AVX2).
+#[allow(clippy::too_many_arguments)]
+fn small_conv_frames(
+    isa: Isa,
+    to: usize,
+    w: SmallWeights,
+    offs: &[usize],
+    x: &[f32],
+    o_n: usize,
+    y: &mut [f32],
+    r: usize,
+    frames: &[usize],
+    tp: usize,
+) {
+    debug_assert!(frames.len().is_multiple_of(tp));
+    match (isa, to, w, tp) {
+        // SAFETY: a CpuGenerator only holds an `isa` whose `is_supported()` was true (checked in `with_isa`), and
+        // f16 weights only where `WeightPrecision::F16.is_supported(isa)` (F16C with AVX2); [`small_conv`] checked
+        // the extents.
+        #[cfg(target_arch = "x86_64")]
+        (Isa::Avx512, 64, SmallWeights::F32(w), 4) => unsafe { x86::small_avx512::<4, 4>(w, offs, x, o_n, y, r, frames) },
+        // SAFETY: as above.
+        #[cfg(target_arch = "x86_64")]
+        (Isa::Avx512, 64, SmallWeights::F32(w), _) => unsafe { x86::small_avx512::<4, 2>(w, offs, x, o_n, y, r, frames) },
+        // SAFETY: as above.
+        #[cfg(target_arch = "x86_64")]
+        (Isa::Avx512, 32, SmallWeights::F32(w), 4) => unsafe { x86::small_avx512::<2, 4>(w, offs, x, o_n, y, r, frames) },
+        // SAFETY: as above.
+        #[cfg(target_arch = "x86_64")]
+        (Isa::Avx512, 32, SmallWeights::F32(w), _) => unsafe { x86::small_avx512::<2, 2>(w, offs, x, o_n, y, r, frames) },
+        // SAFETY: as above.
+        #[cfg(target_arch = "x86_64")]
+        (Isa::Avx2, 16, SmallWeights::F32(w), 6) => unsafe { x86::small_avx2::<2, 6>(w, offs, x, o_n, y, r, frames) },
+        // SAFETY: as above.
+        #[cfg(target_arch = "x86_64")]
+        (Isa::Avx2, 16, SmallWeights::F32(w), 4) => unsafe { x86::small_avx2::<2, 4>(w, offs, x, o_n, y, r, frames) },
+        // SAFETY: as above.
+        #[cfg(target_arch = "x86_64")]
+        (Isa::Avx2, 16, SmallWeights::F32(w), _) => unsafe { x86::small_avx2::<2, 2>(w, offs, x, o_n, y, r, frames) },
+        // SAFETY: as above.
+        #[cfg(target_arch = "x86_64")]
+        (Isa::Avx512, 64, SmallWeights::F16(w), 4) => unsafe { x86::small_avx512_f16::<4, 4>(w, offs, x, o_n, y, r, frames) },
+        // SAFETY: as above.
+        #[cfg(target_arch = "x86_64")]
+        (Isa::Avx512, 64, SmallWeights::F16(w), _) => unsafe { x86::small_avx512_f16::<4, 2>(w, offs, x, o_n, y, r, frames) },
+        // SAFETY: as above.
+        #[cfg(target_arch = "x86_64")]
+        (Isa::Avx512, 32, SmallWeights::F16(w), 4) => unsafe { x86::small_avx512_f16::<2, 4>(w, offs, x, o_n, y, r, frames) },
+        // SAFETY: as above.
+        #[cfg(target_arch = "x86_64")]
+        (Isa::Avx512, 32, SmallWeights::F16(w), _) => unsafe { x86::small_avx512_f16::<2, 2>(w, offs, x, o_n, y, r, frames) },
+        // SAFETY: as above.
+        #[cfg(target_arch = "x86_64")]
+        (Isa::Avx2, 16, SmallWeights::F16(w), 6) => unsafe { x86::small_avx2_f16::<2, 6>(w, offs, x, o_n, y, r, frames) },
+        // SAFETY: as above.
+        #[cfg(target_arch = "x86_64")]
+        (Isa::Avx2, 16, SmallWeights::F16(w), 4) => unsafe { x86::small_avx2_f16::<2, 4>(w, offs, x, o_n, y, r, frames) },
+        // SAFETY: as above.
+        #[cfg(target_arch = "x86_64")]
+        (Isa::Avx2, 16, SmallWeights::F16(w), _) => unsafe { x86::small_avx2_f16::<2, 2>(w, offs, x, o_n, y, r, frames) },
+        (_, _, SmallWeights::F32(w), _) => small_conv_portable(to, tp, w, offs, x, o_n, y, r, frames),
+        // Not reached through the API (`WeightPrecision::F16` is refused for the portable kernels); correct, so
+        // the match is total on every target.
+        (_, _, SmallWeights::F16(w), _) => {
+            let wf: Vec<f32> = w.iter().map(|&h| half::f16::from_bits(h).to_f32()).collect();
+            small_conv_portable(to, tp, &wf, offs, x, o_n, y, r, frames)
+        }
+    }
+}
+
+/// Row indices of every sample frame, padded to a multiple of [`FRAME_STEP`] by repeating the last one.
 pub(crate) fn frame_indices(batch: usize, t: usize) -> Vec<usize> {
     let mut v: Vec<usize> = (0..batch).flat_map(|b| (0..t).map(move |f| 2 + b * (t + 2) + f)).collect();
     let last = *v.last().expect("at least one frame");
-    while !v.len().is_multiple_of(TP) {
+    while !v.len().is_multiple_of(FRAME_STEP) {
         v.push(last);
     }
     v
+}
+
+#[cfg(test)]
+mod tests {
+    //! The kernels against a plain f64 sum over the same offsets, on every instruction set this CPU runs, for every
+    //! tile shape: each row count's wide and 4-row tiles, each frame count's 6-, 4- and 2-frame tiles.
+    use super::*;
+
+    /// Deterministic values in [−1, 1).
+    fn values(n: usize, seed: usize) -> Vec<f32> {
+        (0..n).map(|i| (((i * 7919 + seed * 104_729) % 2003) as f32 / 1001.5) - 1.0).collect()
+    }
+
+    /// An entity with `rows × k` weights packed for `isa` as `pack` does.
+    fn entity(isa: Isa, rows: usize, k: usize) -> PackedEntity {
+        let w = values(rows * k, rows + k);
+        let tiling = DirectTiling::new(isa, rows);
+        let w_tiles = tiling.map_or_else(Vec::new, |t| direct_tiles(&w, rows, k, t));
+        let small_to = isa.small_tile(rows);
+        let w_small = if small_to > 0 { small_tiles(&w, rows, k, small_to) } else { Vec::new() };
+        PackedEntity { inputs: Vec::new(), w, w_tiles, tiling, w_small, w_small_f16: Vec::new(), small_to }
+    }
+
+    /// Row offsets of `k` inputs into rows of `r` floats, taps −1..=1 over 5 input rows, in a scattered order.
+    fn offsets(k: usize, r: usize) -> Vec<usize> {
+        (0..k).map(|kk| ((kk * 3) % 5) * r + 1 + kk % 3 - 1 + 1).collect()
+    }
+
+    fn max_rel(got: f32, want: f64, scale: f64) -> f64 {
+        (got as f64 - want).abs() / scale.max(1.0)
+    }
+
+    #[test]
+    fn the_direct_tiling_covers_every_row_once_with_the_most_wide_tiles() {
+        for isa in Isa::ALL {
+            for o_n in (4..=260).step_by(4) {
+                let t = DirectTiling::new(isa, o_n).expect("multiples of 4 tile");
+                let mut next = 0;
+                for (start, size) in t.tiles(o_n) {
+                    assert_eq!(start, next, "{isa:?} O = {o_n}: tiles not contiguous");
+                    assert!(size == t.wide || size == OB, "{isa:?} O = {o_n}: tile of {size}");
+                    next += size;
+                }
+                assert_eq!(next, o_n, "{isa:?} O = {o_n}: rows covered");
+                // One more wide tile would leave no multiple of 4.
+                let more = t.wide_rows + t.wide;
+                assert!(more > o_n || !(o_n - more).is_multiple_of(OB), "{isa:?} O = {o_n}: {t:?} not the most wide tiles");
+            }
+            assert_eq!(DirectTiling::new(isa, 6), None);
+            assert_eq!(DirectTiling::new(isa, 0), None);
+        }
+        assert_eq!(DirectTiling::new(Isa::Avx2, 32), Some(DirectTiling { wide: 6, wide_rows: 24 }));
+        assert_eq!(DirectTiling::new(Isa::Avx2, 64), Some(DirectTiling { wide: 6, wide_rows: 60 }));
+        assert_eq!(DirectTiling::new(Isa::Avx512, 36), Some(DirectTiling { wide: 8, wide_rows: 32 }));
+    }
+
+    #[test]
+    fn the_small_frame_split_uses_at_most_two_four_frame_tiles_on_avx2() {
+        for n in (2..=400).step_by(2) {
+            for isa in Isa::ALL {
+                let (tp, wide) = small_frame_split(isa, n);
+                assert!(wide <= n && wide.is_multiple_of(tp), "{isa:?} n = {n}: head {wide} in tiles of {tp}");
+            }
+            let (_, wide) = small_frame_split(Isa::Avx2, n);
+            let rest = n - wide;
+            assert!(rest <= 8 && (rest.is_multiple_of(4) || n == 2), "AVX2 n = {n}: {rest} frames left to 4-frame tiles");
+        }
+    }
+
+    #[test]
+    fn the_direct_kernel_matches_a_plain_sum_for_every_tile_shape() {
+        let k = 37;
+        let mut worst = 0.0f64;
+        for isa in Isa::supported() {
+            for o_n in [4, 8, 12, 16, 20, 28, 32, 64, 128] {
+                let pe = entity(isa, o_n, k);
+                for n_cols in [1, 8, 15, 16, 17, 40, 66] {
+                    let r = n_cols + 40;
+                    let x = values(6 * r, n_cols);
+                    let offs = offsets(k, r);
+                    let mut y = vec![0.0f32; o_n * r];
+                    direct_conv(isa, &pe, &offs, &x, o_n, &mut y, r, n_cols);
+                    for o in 0..o_n {
+                        for p in 0..n_cols {
+                            let want: f64 = (0..k).map(|kk| pe.w[o * k + kk] as f64 * x[offs[kk] + p] as f64).sum();
+                            let e = max_rel(y[o * r + 1 + p], want, want.abs());
+                            assert!(e < 1e-5, "{isa:?} O = {o_n}, {n_cols} columns: y[{o}][{p}] = {} vs {want}", y[o * r + 1 + p]);
+                            worst = worst.max(e);
+                        }
+                    }
+                }
+            }
+        }
+        println!("direct kernel: max relative error {worst:.2e} on {:?}", Isa::supported());
+    }
+
+    #[test]
+    fn the_small_batch_kernel_matches_a_plain_sum_for_every_frame_split() {
+        let k = 29;
+        let mut worst = 0.0f64;
+        for isa in Isa::supported() {
+            for o_n in [16, 32, 64, 128] {
+                let pe = entity(isa, o_n, k);
+                if pe.small_to == 0 {
+                    continue;
+                }
+                for n in [1, 2, 3, 4, 6, 8, 10, 12, 14, 16, 20, 22, 32, 64] {
+                    let r = n + 8;
+                    let x = values(6 * r, n);
+                    let offs = offsets(k, r);
+                    // One sample of n frames at rows 2.., padded to FRAME_STEP as frame_indices does.
+                    let frames = frame_indices(1, n);
+                    let mut y = vec![0.0f32; o_n * r];
+                    small_conv(isa, pe.small_to, pe.small_weights(), &offs, &x, o_n, &mut y, r, &frames);
+                    for o in 0..o_n {
+                        for &q in &frames[..n] {
+                            let want: f64 = (0..k).map(|kk| pe.w[o * k + kk] as f64 * x[offs[kk] + q - 1] as f64).sum();
+                            let e = max_rel(y[o * r + q], want, want.abs());
+                            assert!(e < 1e-5, "{isa:?} O = {o_n}, {n} frames: y[{o}][{q}] = {} vs {want}", y[o * r + q]);
+                            worst = worst.max(e);
+                        }
+                    }
+                }
+            }
+        }
+        println!("small-batch kernel: max relative error {worst:.2e} on {:?}", Isa::supported());
+    }
 }
