@@ -43,15 +43,21 @@ impl CpuGenerator {
         let mut pre = vec![0.0f32; batch * n];
         if batch <= F16_MAX_BATCH {
             // Vector-matrix: streaming K once per sample beats packing it for a GEMM.
+            // Each thread streams its own column range of every row of K (one thread alone does not reach the
+            // machine's read bandwidth).
+            let part = n.div_ceil(rayon::current_num_threads()).next_multiple_of(64);
             for b in 0..batch {
-                let row = &mut pre[b * n..(b + 1) * n];
-                for c in 0..c_n {
-                    let sv = s[b * c_n + c];
-                    match &self.half {
-                        Some(h) => axpy_f16(self.isa, row, sv, &h.const_response[c * n..(c + 1) * n]),
-                        None => axpy_f32(self.isa, row, sv, &self.const_response[c * n..(c + 1) * n]),
+                pre[b * n..(b + 1) * n].par_chunks_mut(part).enumerate().for_each(|(i, row)| {
+                    let cols = i * part..i * part + row.len();
+                    for c in 0..c_n {
+                        let sv = s[b * c_n + c];
+                        let k_row = c * n + cols.start..c * n + cols.end;
+                        match &self.half {
+                            Some(h) => axpy_f16(self.isa, row, sv, &h.const_response[k_row]),
+                            None => axpy_f32(self.isa, row, sv, &self.const_response[k_row]),
+                        }
                     }
-                }
+                });
             }
         } else {
             gemm(batch, c_n, n, s, &self.const_response, n, &mut pre, 0.0);
