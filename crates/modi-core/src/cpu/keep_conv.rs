@@ -119,7 +119,7 @@ impl CpuGenerator {
                     }
                 }
             }
-            if use_direct(self.isa, pe, n_cols) {
+            if use_direct(pe, n_cols) {
                 direct_conv(self.isa, pe, &offs, &xs.data, o_n, yj, r, n_cols);
             } else if pe.small_to > 0 {
                 small_conv(self.isa, pe.small_to, pe.small_weights(), &offs, &xs.data, o_n, yj, r, &frames);

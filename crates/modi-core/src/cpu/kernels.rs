@@ -48,21 +48,15 @@ impl DirectTiling {
 }
 
 /// Below this many padded columns (B·(T+2)) a conv with small-batch tiles runs the small-batch kernel instead of
-/// the direct one. AVX2: 140, so level 4 at B = 1 and 2 (66 and 132 columns) takes the 6-frame small tiles, measured
-/// 3 % faster per call at B = 1 and 2 than 64 (interleaved, AMD EPYC Zen 3); 600 and 1200 within noise at B = 4–16.
-/// AVX-512 and portable: 64 (40, 64, 70 and 100 measured within 5 % of each other at B = 1 on a Xeon).
-fn direct_min_columns(isa: Isa) -> usize {
-    match isa {
-        Isa::Avx2 => 140,
-        Isa::Avx512 | Isa::Portable => 64,
-    }
-}
+/// the direct one (40, 64, 70 and 100 measured within 5 % of each other at B = 1 on a Xeon; on an AMD EPYC Zen 3
+/// with the 6-row / 6-frame AVX2 tiles, 140 within noise of 64 in construction-order-balanced runs).
+pub(crate) const DIRECT_MIN_COLUMNS: usize = 64;
 
 /// Whether a conv of `n_cols` padded columns runs the direct kernel (else the small-batch one, else im2col + GEMM).
 /// A layer with no small-batch tiling (the 4 rows of a to-motion conv) takes the direct kernel at any width: its
 /// wasted columns cost less than im2col + GEMM packing (measured: B = 1 2.1 → 1.7 ms at official size).
-pub(crate) fn use_direct(isa: Isa, pe: &PackedEntity, n_cols: usize) -> bool {
-    !pe.w_tiles.is_empty() && (pe.small_to == 0 || n_cols >= direct_min_columns(isa))
+pub(crate) fn use_direct(pe: &PackedEntity, n_cols: usize) -> bool {
+    !pe.w_tiles.is_empty() && (pe.small_to == 0 || n_cols >= DIRECT_MIN_COLUMNS)
 }
 
 /// A layer repacked for the CPU kernels.

@@ -21,7 +21,7 @@ impl CpuGenerator {
         let (c_n, o_n, u_n) = spec;
         let (rc, batch, tc) = (xs.row(), xs.batch, xs.frames);
         let k = pe.inputs.len() * c_n;
-        if !use_direct(self.isa, pe, Act::padded_columns(batch, tc)) && pe.small_to > 0 {
+        if !use_direct(pe, Act::padded_columns(batch, tc)) && pe.small_to > 0 {
             let offs: Vec<usize> = pe.inputs.iter().flat_map(|&i| (0..c_n).map(move |c| (i * c_n + c) * rc + 1)).collect();
             small_conv(self.isa, pe.small_to, pe.small_weights(), &offs, &xs.data, u_n * o_n, p, rc, frames);
         } else if !pe.w_tiles.is_empty() {
