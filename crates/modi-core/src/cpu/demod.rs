@@ -1,5 +1,6 @@
 //! The conv epilogue (GPU twin `shaders/demod.wgsl`): for up layers the overlap-add of the tap products and the
-//! [1,3,3,1]/4 blur ([`overlap_add_blur`]), then data demodulation + bias + leaky ReLU ([`demod_bias_lrelu`]).
+//! [1,3,3,1]/4 blur ([`overlap_add_blur`]), then data demodulation + bias + leaky ReLU ([`demod_bias_lrelu`]; in the
+//! forward from per-entity statistics the convs gather while each entity's rows are in cache, [`EntityStats`]).
 
 use super::SQRT2;
 use super::act::{Act, SERIAL_FLOATS, for_each_chunk};
@@ -8,24 +9,57 @@ use crate::meta::TimePadding;
 /// Data demodulation (divide each (b, o) map by its unbiased std over (J, T), no epsilon), then
 /// `lrelu_0.2(y + bias) · √2`, in place on the sample frames (pads stay zero).
 pub(crate) fn demod_bias_lrelu(a: &mut Act, bias: &[f32]) {
-    let (o_n, j_n, t, batch, r) = (a.channels, a.entities, a.frames, a.batch, a.row());
-    let count = (j_n * t) as f64;
-    let mut inv_std = vec![0.0f32; o_n * batch];
+    let (o_n, t, batch, r) = (a.channels, a.frames, a.batch, a.row());
     let serial = a.data.len() < SERIAL_FLOATS;
+    let mut stats = vec![EntityStats::default(); a.entities];
     {
         let data = &a.data;
-        for_each_chunk(&mut inv_std, 1, serial, |(ob, inv)| {
-            let (o, b) = (ob / batch, ob % batch);
-            let seg = |j: usize| {
-                let at = (j * o_n + o) * r + 2 + b * (t + 2);
-                &data[at..at + t]
-            };
-            let sum: f64 = (0..j_n).map(|j| lane_sum(seg(j), |v| v)).sum();
-            let mean = sum / count;
-            let ss: f64 = (0..j_n).map(|j| lane_sum(seg(j), |v| (v - mean) * (v - mean))).sum();
-            inv[0] = (1.0 / (ss / (count - 1.0)).sqrt()) as f32;
-        });
+        for_each_chunk(&mut stats, 1, serial, |(j, st)| st[0] = EntityStats::of(&data[j * o_n * r..(j + 1) * o_n * r], o_n, batch, t));
     }
+    demod_bias_lrelu_with(a, bias, &stats);
+}
+
+/// The statistics one entity contributes to the data demodulation: per `(o, b)` (index `o·B + b`) the mean and the
+/// sum of squared deviations (M2) of its T pre-demod frames, in f64. The convs compute them per entity while its
+/// rows are in cache, and [`demod_bias_lrelu_with`] merges them (Chan et al.'s pairwise update, equal counts).
+#[derive(Clone, Default)]
+pub(crate) struct EntityStats {
+    mean_m2: Vec<[f64; 2]>,
+}
+
+impl EntityStats {
+    /// Of one entity's `o_n` rows (`Act` row layout, `B` samples of `t` frames).
+    pub(crate) fn of(rows: &[f32], o_n: usize, batch: usize, t: usize) -> Self {
+        let r = rows.len() / o_n;
+        let mut mean_m2 = Vec::with_capacity(o_n * batch);
+        for o in 0..o_n {
+            for b in 0..batch {
+                let at = o * r + 2 + b * (t + 2);
+                let seg = &rows[at..at + t];
+                let mean = lane_sum(seg, |v| v) / t as f64;
+                mean_m2.push([mean, lane_sum(seg, |v| (v - mean) * (v - mean))]);
+            }
+        }
+        EntityStats { mean_m2 }
+    }
+}
+
+/// [`demod_bias_lrelu`] from the entities' statistics (`stats[j]` of entity j, as [`EntityStats::of`] gives them).
+pub(crate) fn demod_bias_lrelu_with(a: &mut Act, bias: &[f32], stats: &[EntityStats]) {
+    let (o_n, j_n, t, batch, r) = (a.channels, a.entities, a.frames, a.batch, a.row());
+    assert!(
+        stats.len() == j_n && stats.iter().all(|s| s.mean_m2.len() == o_n * batch),
+        "demod: statistics of {j_n} entities x {o_n} x {batch} expected"
+    );
+    let (count, per) = ((j_n * t) as f64, t as f64);
+    let mut inv_std = vec![0.0f32; o_n * batch];
+    let serial = a.data.len() < SERIAL_FLOATS;
+    for_each_chunk(&mut inv_std, 1, serial, |(ob, inv)| {
+        // Equal counts: the overall mean is the mean of the means, M2 = Σ M2_j + t · Σ (mean_j − mean)².
+        let mean = stats.iter().map(|s| s.mean_m2[ob][0]).sum::<f64>() / j_n as f64;
+        let m2: f64 = stats.iter().map(|s| s.mean_m2[ob][1] + per * (s.mean_m2[ob][0] - mean).powi(2)).sum();
+        inv[0] = (1.0 / (m2 / (count - 1.0)).sqrt()) as f32;
+    });
     for_each_chunk(&mut a.data, r, serial, |(jo, row)| {
         let o = jo % o_n;
         for b in 0..batch {

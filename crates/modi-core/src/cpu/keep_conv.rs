@@ -5,7 +5,7 @@
 use rayon::prelude::*;
 
 use super::act::{Act, SERIAL_FLOATS, for_each_chunk, zero_row_pads};
-use super::demod::demod_bias_lrelu;
+use super::demod::{EntityStats, demod_bias_lrelu, demod_bias_lrelu_with};
 use super::f16_weights::axpy_f16;
 use super::gemm::{axpy_f32, gemm};
 use super::kernels::{NB, PackedLayer, direct_conv, frame_indices, small_conv, use_direct};
@@ -108,45 +108,52 @@ impl CpuGenerator {
         let half = u_n / 2;
         let mut y = Act::zeros(o_n, x.entities, x.frames, x.batch);
         let frames = frame_indices(x.batch, x.frames);
-        y.data.par_chunks_mut(o_n * r).enumerate().for_each(|(j, yj)| {
-            let pe = &packed.per_entity[j];
-            // Row offsets: input entity i, channel c, tap u reads padded position p + u − half at 1 + p + u − half.
-            let mut offs = Vec::with_capacity(pe.inputs.len() * u_n * c_n);
-            for &i in &pe.inputs {
-                for u in 0..u_n {
-                    for c in 0..c_n {
-                        offs.push((i * c_n + c) * r + 1 + u - half);
+        let stats: Vec<EntityStats> = y
+            .data
+            .par_chunks_mut(o_n * r)
+            .enumerate()
+            .map(|(j, yj)| {
+                let pe = &packed.per_entity[j];
+                // Row offsets: input entity i, channel c, tap u reads padded position p + u − half at 1 + p + u − half.
+                let mut offs = Vec::with_capacity(pe.inputs.len() * u_n * c_n);
+                for &i in &pe.inputs {
+                    for u in 0..u_n {
+                        for c in 0..c_n {
+                            offs.push((i * c_n + c) * r + 1 + u - half);
+                        }
                     }
                 }
-            }
-            if use_direct(pe, n_cols) {
-                direct_conv(self.isa, pe, &offs, &xs.data, o_n, yj, r, n_cols);
-            } else if pe.small_to > 0 {
-                small_conv(self.isa, pe.small_to, pe.small_weights(), &offs, &xs.data, o_n, yj, r, &frames);
-            } else {
-                let n_cols = n_cols.div_ceil(NB) * NB;
-                let k = offs.len();
-                SCRATCH.with(|cell| {
-                    let mut col = cell.borrow_mut();
-                    if col.len() < k * n_cols {
-                        col.resize(k * n_cols, 0.0);
-                    }
-                    for (kk, &off) in offs.iter().enumerate() {
-                        col[kk * n_cols..(kk + 1) * n_cols].copy_from_slice(&xs.data[off..off + n_cols]);
-                    }
-                    // Output rows start at index 1 of each y row: write through a strided view.
-                    let mut tmp = vec![0.0f32; o_n * n_cols];
-                    gemm(o_n, k, n_cols, &pe.w, &col[..k * n_cols], n_cols, &mut tmp, 0.0);
-                    for o in 0..o_n {
-                        yj[o * r + 1..o * r + 1 + n_cols].copy_from_slice(&tmp[o * n_cols..(o + 1) * n_cols]);
-                    }
-                });
-            }
-            let t = x.frames;
-            yj.chunks_mut(r).for_each(|row| zero_row_pads(row, x.batch, t));
-        });
+                if use_direct(pe, n_cols) {
+                    direct_conv(self.isa, pe, &offs, &xs.data, o_n, yj, r, n_cols);
+                } else if pe.small_to > 0 {
+                    small_conv(self.isa, pe.small_to, pe.small_weights(), &offs, &xs.data, o_n, yj, r, &frames);
+                } else {
+                    let n_cols = n_cols.div_ceil(NB) * NB;
+                    let k = offs.len();
+                    SCRATCH.with(|cell| {
+                        let mut col = cell.borrow_mut();
+                        if col.len() < k * n_cols {
+                            col.resize(k * n_cols, 0.0);
+                        }
+                        for (kk, &off) in offs.iter().enumerate() {
+                            col[kk * n_cols..(kk + 1) * n_cols].copy_from_slice(&xs.data[off..off + n_cols]);
+                        }
+                        // Output rows start at index 1 of each y row: write through a strided view.
+                        let mut tmp = vec![0.0f32; o_n * n_cols];
+                        gemm(o_n, k, n_cols, &pe.w, &col[..k * n_cols], n_cols, &mut tmp, 0.0);
+                        for o in 0..o_n {
+                            yj[o * r + 1..o * r + 1 + n_cols].copy_from_slice(&tmp[o * n_cols..(o + 1) * n_cols]);
+                        }
+                    });
+                }
+                let t = x.frames;
+                yj.chunks_mut(r).for_each(|row| zero_row_pads(row, x.batch, t));
+                // The demodulation's statistics while the entity's rows are in cache.
+                if finish { EntityStats::of(yj, o_n, x.batch, t) } else { EntityStats::default() }
+            })
+            .collect();
         if finish {
-            demod_bias_lrelu(&mut y, &layer.bias);
+            demod_bias_lrelu_with(&mut y, &layer.bias, &stats);
         }
         y
     }

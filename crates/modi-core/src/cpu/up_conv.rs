@@ -6,7 +6,7 @@
 use rayon::prelude::*;
 
 use super::act::Act;
-use super::demod::{demod_bias_lrelu, overlap_add_blur};
+use super::demod::{EntityStats, demod_bias_lrelu_with, overlap_add_blur};
 use super::gemm::gemm;
 use super::kernels::{PackedEntity, PackedLayer, direct_conv, frame_indices, small_conv, use_direct};
 use super::{CpuGenerator, SCRATCH};
@@ -52,25 +52,32 @@ impl CpuGenerator {
         let mut y = Act::zeros(o_n, jf, tf, batch);
         let rf = y.row();
         let frames = frame_indices(batch, tc);
-        y.data.par_chunks_mut(o_n * rf).enumerate().for_each(|(f, yf)| {
-            let pe = &packed.per_entity[f];
-            if pe.inputs.is_empty() {
-                return;
-            }
-            SCRATCH.with(|cell| {
-                let mut buf = cell.borrow_mut();
-                let p_len = u_n * o_n * rc;
-                let col_len = if pe.inputs.len() == 1 { 0 } else { pe.inputs.len() * c_n * rc };
-                if buf.len() < p_len + col_len {
-                    buf.resize(p_len + col_len, 0.0);
+        let stats: Vec<EntityStats> = y
+            .data
+            .par_chunks_mut(o_n * rf)
+            .enumerate()
+            .map(|(f, yf)| {
+                let pe = &packed.per_entity[f];
+                if pe.inputs.is_empty() {
+                    return if finish { EntityStats::of(yf, o_n, batch, tf) } else { EntityStats::default() };
                 }
-                let (p, rest) = buf.split_at_mut(p_len);
-                self.entity_taps(pe, (c_n, o_n, u_n), &xs, &frames, p, &mut rest[..col_len]);
-                overlap_add_blur(p, (o_n, u_n), padding, batch, tc, yf);
-            });
-        });
+                SCRATCH.with(|cell| {
+                    let mut buf = cell.borrow_mut();
+                    let p_len = u_n * o_n * rc;
+                    let col_len = if pe.inputs.len() == 1 { 0 } else { pe.inputs.len() * c_n * rc };
+                    if buf.len() < p_len + col_len {
+                        buf.resize(p_len + col_len, 0.0);
+                    }
+                    let (p, rest) = buf.split_at_mut(p_len);
+                    self.entity_taps(pe, (c_n, o_n, u_n), &xs, &frames, p, &mut rest[..col_len]);
+                    overlap_add_blur(p, (o_n, u_n), padding, batch, tc, yf);
+                });
+                // The demodulation's statistics while the entity's rows are in cache.
+                if finish { EntityStats::of(yf, o_n, batch, tf) } else { EntityStats::default() }
+            })
+            .collect();
         if finish {
-            demod_bias_lrelu(&mut y, &layer.bias);
+            demod_bias_lrelu_with(&mut y, &layer.bias, &stats);
         }
         y
     }
