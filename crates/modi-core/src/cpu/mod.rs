@@ -266,7 +266,9 @@ impl CpuGenerator {
     }
 
     /// Wall time of every layer (style + convolution, index = `model.layers`) of one synthesis of `batch` W+
-    /// `(B, n_latent, latent_dim)` (B ≤ [`MAX_CHUNK`], one chunk), for profiling; the motions are discarded.
+    /// `(B, n_latent, latent_dim)` (B ≤ [`MAX_CHUNK`], one chunk), for profiling; the motions are discarded. Each
+    /// layer's style is computed with it here (the forward computes all styles of a batch ≤ [`F16_MAX_BATCH`] in one
+    /// pass first).
     pub fn profile_layers(&self, wplus: &[f32], batch: usize) -> Result<Vec<std::time::Duration>, GenerateError> {
         let meta = &self.model.meta;
         if batch == 0 || batch > MAX_CHUNK {
@@ -296,9 +298,12 @@ impl CpuGenerator {
             }
         }
         let mut skip: Option<Act> = None;
+        // Small batches: every layer's style in one parallel pass first; profiling computes each with its layer, so
+        // that the layer's time includes it.
+        let mut styles = if batch <= F16_MAX_BATCH && times.is_none() { self.styles_small_batch(wplus, batch) } else { Vec::new() };
         for (index, (layer, packed)) in self.model.layers.iter().zip(&self.packed).enumerate() {
             let started = std::time::Instant::now();
-            let s = self.style(index, wplus, batch);
+            let s = if styles.is_empty() { self.style(index, wplus, batch) } else { std::mem::take(&mut styles[index]) };
             match layer.spec.kind {
                 LayerKind::Keep if index == 0 => x = self.first_layer(&s, batch),
                 LayerKind::Keep => x = self.keep_conv(layer, packed, x, &s, true),

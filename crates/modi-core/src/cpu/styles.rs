@@ -1,8 +1,15 @@
 //! The style of a modulated layer (`convs.N.conv.modulation`; GPU twin `shaders/styles.wgsl`, which computes all
 //! layers' at once): `s (B, C) = w_row (B, d) · Mᵀ + bias`, row = the layer's W+ row.
 
+use rayon::prelude::*;
+
+use super::f16_weights::dot_f16;
+use super::gemm::dot_f32;
 use super::linear::{linear, linear_f16};
 use super::{CpuGenerator, F16_MAX_BATCH};
+
+/// Output rows per task of [`CpuGenerator::styles_small_batch`].
+const ROWS_PER_TASK: usize = 64;
 
 impl CpuGenerator {
     /// Style of layer `index`: `s (B, C) = w_row (B, d) · modulationᵀ + bias`.
@@ -18,5 +25,35 @@ impl CpuGenerator {
             }
             _ => linear(&w, &layer.modulation_weight, &layer.modulation_bias, batch, d, layer.spec.in_channels, false, self.isa),
         }
+    }
+
+    /// Every layer's style at once for B ≤ [`F16_MAX_BATCH`] (`[layer] → (B, C)`, the values of [`Self::style`]), as
+    /// the GPU's styles kernel does: one parallel pass over all layers' output rows instead of one per layer, where
+    /// the layers of 32–128 channels ran on one thread.
+    pub(crate) fn styles_small_batch(&self, wplus: &[f32], batch: usize) -> Vec<Vec<f32>> {
+        debug_assert!(batch <= F16_MAX_BATCH);
+        let (layers, d, n_latent) = (&self.model.layers, self.model.meta.latent_dim, self.model.meta.n_latent);
+        let mut out: Vec<Vec<f32>> = layers.iter().map(|l| vec![0.0f32; batch * l.spec.in_channels]).collect();
+        let mut tasks: Vec<(usize, usize, usize, &mut [f32])> = Vec::new();
+        for (index, s) in out.iter_mut().enumerate() {
+            for (b, sb) in s.chunks_mut(layers[index].spec.in_channels).enumerate() {
+                for (chunk, rows) in sb.chunks_mut(ROWS_PER_TASK).enumerate() {
+                    tasks.push((index, b, chunk * ROWS_PER_TASK, rows));
+                }
+            }
+        }
+        tasks.into_par_iter().for_each(|(index, b, o0, rows)| {
+            let layer = &layers[index];
+            let w = &wplus[(b * n_latent + layer.spec.latent_row) * d..][..d];
+            for (i, v) in rows.iter_mut().enumerate() {
+                let o = o0 + i;
+                let dot = match &self.half {
+                    Some(h) => dot_f16(self.isa, w, &h.modulation[index][o * d..(o + 1) * d]),
+                    None => dot_f32(self.isa, w, &layer.modulation_weight[o * d..(o + 1) * d]),
+                };
+                *v = dot + layer.modulation_bias[o];
+            }
+        });
+        out
     }
 }
