@@ -506,58 +506,39 @@ fn small_conv_frames(
     tp: usize,
 ) {
     debug_assert!(frames.len().is_multiple_of(tp));
-    match (isa, to, w, tp) {
-        // SAFETY: a CpuGenerator only holds an `isa` whose `is_supported()` was true (checked in `with_isa`), and
-        // f16 weights only where `WeightPrecision::F16.is_supported(isa)` (F16C with AVX2); [`small_conv`] checked
-        // the extents.
-        #[cfg(target_arch = "x86_64")]
-        (Isa::Avx512, 64, SmallWeights::F32(w), 4) => unsafe { x86::small_avx512::<4, 4>(w, offs, x, o_n, y, r, frames) },
-        // SAFETY: as above.
-        #[cfg(target_arch = "x86_64")]
-        (Isa::Avx512, 64, SmallWeights::F32(w), _) => unsafe { x86::small_avx512::<4, 2>(w, offs, x, o_n, y, r, frames) },
-        // SAFETY: as above.
-        #[cfg(target_arch = "x86_64")]
-        (Isa::Avx512, 32, SmallWeights::F32(w), 4) => unsafe { x86::small_avx512::<2, 4>(w, offs, x, o_n, y, r, frames) },
-        // SAFETY: as above.
-        #[cfg(target_arch = "x86_64")]
-        (Isa::Avx512, 32, SmallWeights::F32(w), _) => unsafe { x86::small_avx512::<2, 2>(w, offs, x, o_n, y, r, frames) },
-        // SAFETY: as above.
-        #[cfg(target_arch = "x86_64")]
-        (Isa::Avx2, 16, SmallWeights::F32(w), 6) => unsafe { x86::small_avx2::<2, 6>(w, offs, x, o_n, y, r, frames) },
-        // SAFETY: as above.
-        #[cfg(target_arch = "x86_64")]
-        (Isa::Avx2, 16, SmallWeights::F32(w), 4) => unsafe { x86::small_avx2::<2, 4>(w, offs, x, o_n, y, r, frames) },
-        // SAFETY: as above.
-        #[cfg(target_arch = "x86_64")]
-        (Isa::Avx2, 16, SmallWeights::F32(w), _) => unsafe { x86::small_avx2::<2, 2>(w, offs, x, o_n, y, r, frames) },
-        // SAFETY: as above.
-        #[cfg(target_arch = "x86_64")]
-        (Isa::Avx512, 64, SmallWeights::F16(w), 4) => unsafe { x86::small_avx512_f16::<4, 4>(w, offs, x, o_n, y, r, frames) },
-        // SAFETY: as above.
-        #[cfg(target_arch = "x86_64")]
-        (Isa::Avx512, 64, SmallWeights::F16(w), _) => unsafe { x86::small_avx512_f16::<4, 2>(w, offs, x, o_n, y, r, frames) },
-        // SAFETY: as above.
-        #[cfg(target_arch = "x86_64")]
-        (Isa::Avx512, 32, SmallWeights::F16(w), 4) => unsafe { x86::small_avx512_f16::<2, 4>(w, offs, x, o_n, y, r, frames) },
-        // SAFETY: as above.
-        #[cfg(target_arch = "x86_64")]
-        (Isa::Avx512, 32, SmallWeights::F16(w), _) => unsafe { x86::small_avx512_f16::<2, 2>(w, offs, x, o_n, y, r, frames) },
-        // SAFETY: as above.
-        #[cfg(target_arch = "x86_64")]
-        (Isa::Avx2, 16, SmallWeights::F16(w), 6) => unsafe { x86::small_avx2_f16::<2, 6>(w, offs, x, o_n, y, r, frames) },
-        // SAFETY: as above.
-        #[cfg(target_arch = "x86_64")]
-        (Isa::Avx2, 16, SmallWeights::F16(w), 4) => unsafe { x86::small_avx2_f16::<2, 4>(w, offs, x, o_n, y, r, frames) },
-        // SAFETY: as above.
-        #[cfg(target_arch = "x86_64")]
-        (Isa::Avx2, 16, SmallWeights::F16(w), _) => unsafe { x86::small_avx2_f16::<2, 2>(w, offs, x, o_n, y, r, frames) },
-        (_, _, SmallWeights::F32(w), _) => small_conv_portable(to, tp, w, offs, x, o_n, y, r, frames),
-        // Not reached through the API (`WeightPrecision::F16` is refused for the portable kernels); correct, so
-        // the match is total on every target.
-        (_, _, SmallWeights::F16(w), _) => {
+    // The x86 kernels of one weight precision by (isa, channels per tile, frames per tile); `$other` otherwise.
+    macro_rules! tiles {
+        ($w:ident, $avx512:ident, $avx2:ident, $other:expr) => {
+            // SAFETY (every arm): a CpuGenerator only holds an `isa` whose `is_supported()` was true (checked in
+            // `with_isa`), and f16 weights only where `WeightPrecision::F16.is_supported(isa)` (F16C with AVX2);
+            // [`small_conv`] checked the extents.
+            match (isa, to, tp) {
+                #[cfg(target_arch = "x86_64")]
+                (Isa::Avx512, 64, 4) => unsafe { x86::$avx512::<4, 4>($w, offs, x, o_n, y, r, frames) },
+                #[cfg(target_arch = "x86_64")]
+                (Isa::Avx512, 64, _) => unsafe { x86::$avx512::<4, 2>($w, offs, x, o_n, y, r, frames) },
+                #[cfg(target_arch = "x86_64")]
+                (Isa::Avx512, 32, 4) => unsafe { x86::$avx512::<2, 4>($w, offs, x, o_n, y, r, frames) },
+                #[cfg(target_arch = "x86_64")]
+                (Isa::Avx512, 32, _) => unsafe { x86::$avx512::<2, 2>($w, offs, x, o_n, y, r, frames) },
+                #[cfg(target_arch = "x86_64")]
+                (Isa::Avx2, 16, 6) => unsafe { x86::$avx2::<2, 6>($w, offs, x, o_n, y, r, frames) },
+                #[cfg(target_arch = "x86_64")]
+                (Isa::Avx2, 16, 4) => unsafe { x86::$avx2::<2, 4>($w, offs, x, o_n, y, r, frames) },
+                #[cfg(target_arch = "x86_64")]
+                (Isa::Avx2, 16, _) => unsafe { x86::$avx2::<2, 2>($w, offs, x, o_n, y, r, frames) },
+                _ => $other,
+            }
+        };
+    }
+    match w {
+        SmallWeights::F32(w) => tiles!(w, small_avx512, small_avx2, small_conv_portable(to, tp, w, offs, x, o_n, y, r, frames)),
+        // The portable arm is not reached through the API (`WeightPrecision::F16` is refused for the portable
+        // kernels); correct, so the match is total on every target.
+        SmallWeights::F16(w) => tiles!(w, small_avx512_f16, small_avx2_f16, {
             let wf: Vec<f32> = w.iter().map(|&h| half::f16::from_bits(h).to_f32()).collect();
             small_conv_portable(to, tp, &wf, offs, x, o_n, y, r, frames)
-        }
+        }),
     }
 }
 
