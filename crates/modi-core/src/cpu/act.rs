@@ -28,6 +28,28 @@ pub(crate) struct Act {
     pub(crate) entities: usize,
     pub(crate) frames: usize,
     pub(crate) batch: usize,
+    /// A conv's output whose demod + bias + lrelu is still to be applied: `data` holds the pre-demod values, and the
+    /// next conv's modulation applies both in one pass ([`Finish::Deferred`]).
+    pub(crate) pending: Option<Pending>,
+}
+
+/// The demodulation of a conv output left to its consumer: per `(o, b)` (index `o·B + b`) the inverse std, and the
+/// layer's bias per channel.
+#[derive(Clone)]
+pub(crate) struct Pending {
+    pub(crate) inv_std: Vec<f32>,
+    pub(crate) bias: Vec<f32>,
+}
+
+/// What a conv does after its pre-demod output.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Finish {
+    /// Nothing: the output is the pre-demod values (to-motion layers, the op API's pre-demod output).
+    No,
+    /// Demod + bias + lrelu now.
+    Now,
+    /// The statistics now, the normalisation by the next conv's modulation (an output with a single consumer).
+    Deferred,
 }
 
 impl Act {
@@ -41,7 +63,7 @@ impl Act {
 
     pub(crate) fn zeros(channels: usize, entities: usize, frames: usize, batch: usize) -> Self {
         let data = vec![0.0; entities * channels * Self::row_len(batch, frames)];
-        Act { data, channels, entities, frames, batch }
+        Act { data, channels, entities, frames, batch, pending: None }
     }
 
     pub(crate) fn row(&self) -> usize {
@@ -65,6 +87,7 @@ pub(crate) fn zero_row_pads(row: &mut [f32], batch: usize, t: usize) {
 
 /// Internal padded layout → public `(B, C, J, T)`.
 pub(crate) fn to_bcjt(a: &Act) -> Vec<f32> {
+    assert!(a.pending.is_none(), "to_bcjt: an activation with a pending demodulation");
     let (c_n, j_n, t, batch, r) = (a.channels, a.entities, a.frames, a.batch, a.row());
     let mut out = vec![0.0f32; batch * c_n * j_n * t];
     for j in 0..j_n {

@@ -46,31 +46,43 @@ impl EntityStats {
 
 /// [`demod_bias_lrelu`] from the entities' statistics (`stats[j]` of entity j, as [`EntityStats::of`] gives them).
 pub(crate) fn demod_bias_lrelu_with(a: &mut Act, bias: &[f32], stats: &[EntityStats]) {
-    let (o_n, j_n, t, batch, r) = (a.channels, a.entities, a.frames, a.batch, a.row());
+    let inv_std = inverse_std(a, stats);
+    let (o_n, t, batch, r) = (a.channels, a.frames, a.batch, a.row());
+    let serial = a.data.len() < SERIAL_FLOATS;
+    for_each_chunk(&mut a.data, r, serial, |(jo, row)| {
+        let o = jo % o_n;
+        for b in 0..batch {
+            let inv = inv_std[o * batch + b];
+            let at = 2 + b * (t + 2);
+            row[at..at + t].iter_mut().for_each(|v| *v = bias_lrelu(*v * inv, bias[o]));
+        }
+    });
+}
+
+/// Per `(o, b)` (index `o·B + b`) the inverse unbiased std over (J, T) of `a`'s pre-demod maps, from the entities'
+/// statistics (`stats[j]` of entity j, as [`EntityStats::of`] gives them).
+pub(crate) fn inverse_std(a: &Act, stats: &[EntityStats]) -> Vec<f32> {
+    let (o_n, j_n, t, batch) = (a.channels, a.entities, a.frames, a.batch);
     assert!(
         stats.len() == j_n && stats.iter().all(|s| s.mean_m2.len() == o_n * batch),
         "demod: statistics of {j_n} entities x {o_n} x {batch} expected"
     );
     let (count, per) = ((j_n * t) as f64, t as f64);
     let mut inv_std = vec![0.0f32; o_n * batch];
-    let serial = a.data.len() < SERIAL_FLOATS;
-    for_each_chunk(&mut inv_std, 1, serial, |(ob, inv)| {
+    for_each_chunk(&mut inv_std, 1, a.data.len() < SERIAL_FLOATS, |(ob, inv)| {
         // Equal counts: the overall mean is the mean of the means, M2 = Σ M2_j + t · Σ (mean_j − mean)².
         let mean = stats.iter().map(|s| s.mean_m2[ob][0]).sum::<f64>() / j_n as f64;
         let m2: f64 = stats.iter().map(|s| s.mean_m2[ob][1] + per * (s.mean_m2[ob][0] - mean).powi(2)).sum();
         inv[0] = (1.0 / (m2 / (count - 1.0)).sqrt()) as f32;
     });
-    for_each_chunk(&mut a.data, r, serial, |(jo, row)| {
-        let o = jo % o_n;
-        for b in 0..batch {
-            let inv = inv_std[o * batch + b];
-            let at = 2 + b * (t + 2);
-            for v in &mut row[at..at + t] {
-                let x = *v * inv + bias[o];
-                *v = if x < 0.0 { 0.2 * SQRT2 * x } else { SQRT2 * x };
-            }
-        }
-    });
+    inv_std
+}
+
+/// `lrelu_0.2(y + bias) · √2` of a demodulated value `y`.
+#[inline]
+pub(crate) fn bias_lrelu(y: f32, bias: f32) -> f32 {
+    let x = y + bias;
+    if x < 0.0 { 0.2 * SQRT2 * x } else { SQRT2 * x }
 }
 
 /// `Σ f(x[i])` in f64 over 8 independent lanes (vectorises; one running sum is latency-bound at a quarter element

@@ -4,8 +4,8 @@
 
 use rayon::prelude::*;
 
-use super::act::{Act, SERIAL_FLOATS, for_each_chunk, zero_row_pads};
-use super::demod::{EntityStats, demod_bias_lrelu, demod_bias_lrelu_with};
+use super::act::{Act, Finish, Pending, SERIAL_FLOATS, for_each_chunk, zero_row_pads};
+use super::demod::{EntityStats, bias_lrelu, demod_bias_lrelu, demod_bias_lrelu_with, inverse_std};
 use super::f16_weights::axpy_f16;
 use super::gemm::{axpy_f32, gemm};
 use super::kernels::{NB, PackedLayer, direct_conv, frame_indices, small_conv, use_direct};
@@ -81,12 +81,21 @@ impl CpuGenerator {
     pub(crate) fn modulate(mut xs: Act, s: &[f32], padding: TimePadding) -> Act {
         let (c_n, t, batch, r) = (xs.channels, xs.frames, xs.batch, xs.row());
         let serial = xs.data.len() < SERIAL_FLOATS;
+        // A deferred demodulation of the producing conv is applied in the same pass (the same operations in the
+        // same order as the two passes).
+        let pending = xs.pending.take();
         for_each_chunk(&mut xs.data, r, serial, |(jc, row)| {
             let c = jc % c_n;
             for b in 0..batch {
                 let sv = s[b * c_n + c];
                 let at = 2 + b * (t + 2);
-                row[at..at + t].iter_mut().for_each(|v| *v *= sv);
+                match &pending {
+                    Some(p) => {
+                        let (inv, bias) = (p.inv_std[c * batch + b], p.bias[c]);
+                        row[at..at + t].iter_mut().for_each(|v| *v = bias_lrelu(*v * inv, bias) * sv);
+                    }
+                    None => row[at..at + t].iter_mut().for_each(|v| *v *= sv),
+                }
                 if padding == TimePadding::Replicate {
                     row[at - 1] = row[at];
                     row[at + t] = row[at + t - 1];
@@ -97,8 +106,8 @@ impl CpuGenerator {
     }
 
     /// Keep conv (U = 3, or U = 1 for to-motion), the model's time padding: pre-demod output, then demod + bias +
-    /// lrelu when `finish`. Large column counts run the direct tiled kernel, small ones im2col + GEMM.
-    pub(crate) fn keep_conv(&self, layer: &LayerWeights, packed: &PackedLayer, x: Act, s: &[f32], finish: bool) -> Act {
+    /// lrelu as `finish` says (an input with a pending demodulation gets it in the modulation pass). Large column counts run the direct tiled kernel, small ones im2col + GEMM.
+    pub(crate) fn keep_conv(&self, layer: &LayerWeights, packed: &PackedLayer, x: Act, s: &[f32], finish: Finish) -> Act {
         let spec = &layer.spec;
         let (c_n, o_n, u_n) = (spec.in_channels, spec.out_channels, spec.kernel);
         let xs = Self::modulate(x, s, self.model.meta.time_padding());
@@ -149,12 +158,20 @@ impl CpuGenerator {
                 let t = x.frames;
                 yj.chunks_mut(r).for_each(|row| zero_row_pads(row, x.batch, t));
                 // The demodulation's statistics while the entity's rows are in cache.
-                if finish { EntityStats::of(yj, o_n, x.batch, t) } else { EntityStats::default() }
+                if finish == Finish::No { EntityStats::default() } else { EntityStats::of(yj, o_n, x.batch, t) }
             })
             .collect();
-        if finish {
-            demod_bias_lrelu_with(&mut y, &layer.bias, &stats);
-        }
+        finish_conv(&mut y, &layer.bias, &stats, finish);
         y
+    }
+}
+
+/// The end of a conv with the entities' statistics `stats` (empty for [`Finish::No`]): demod + bias + lrelu now, or
+/// left pending for the next conv's modulation.
+pub(crate) fn finish_conv(y: &mut Act, bias: &[f32], stats: &[EntityStats], finish: Finish) {
+    match finish {
+        Finish::No => {}
+        Finish::Now => demod_bias_lrelu_with(y, bias, stats),
+        Finish::Deferred => y.pending = Some(Pending { inv_std: inverse_std(y, stats), bias: bias.to_vec() }),
     }
 }

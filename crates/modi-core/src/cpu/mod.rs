@@ -37,7 +37,7 @@ use std::cell::RefCell;
 
 pub use gemm::gemm;
 
-use act::{Act, to_bcjt};
+use act::{Act, Finish, to_bcjt};
 use f16_weights::HalfWeights;
 use kernels::{PackedLayer, pack};
 use linear::{linear, linear_f16};
@@ -298,6 +298,13 @@ impl CpuGenerator {
             }
         }
         let mut skip: Option<Act> = None;
+        // A conv whose only consumer is the next conv leaves its demodulation to that conv's modulation pass; one
+        // that also feeds a to-motion layer (the level's last) finishes now.
+        let layers = &self.model.layers;
+        let finish_for = |i: usize| match layers.get(i + 1).map(|l| l.spec.kind) {
+            Some(LayerKind::Keep | LayerKind::Up) => Finish::Deferred,
+            _ => Finish::Now,
+        };
         // Small batches: every layer's style in one parallel pass first; profiling computes each with its layer, so
         // that the layer's time includes it.
         let mut styles = if batch <= F16_MAX_BATCH && times.is_none() { self.styles_small_batch(wplus, batch) } else { Vec::new() };
@@ -306,8 +313,8 @@ impl CpuGenerator {
             let s = if styles.is_empty() { self.style(index, wplus, batch) } else { std::mem::take(&mut styles[index]) };
             match layer.spec.kind {
                 LayerKind::Keep if index == 0 => x = self.first_layer(&s, batch),
-                LayerKind::Keep => x = self.keep_conv(layer, packed, x, &s, true),
-                LayerKind::Up => x = self.up_conv(layer, packed, x, &s, true),
+                LayerKind::Keep => x = self.keep_conv(layer, packed, x, &s, finish_for(index)),
+                LayerKind::Up => x = self.up_conv(layer, packed, x, &s, finish_for(index)),
                 LayerKind::ToMotion => {
                     let out = self.to_motion(layer, packed, &x, &s, skip.as_ref());
                     levels_out.push(to_bcjt(&out));

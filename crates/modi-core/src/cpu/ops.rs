@@ -2,7 +2,7 @@
 //! (`modi_gpu::GpuGenerator::op_*`, same contracts and op boundaries).
 
 use super::CpuGenerator;
-use super::act::{from_bcjt, to_bcjt};
+use super::act::{Finish, from_bcjt, to_bcjt};
 use super::kernels::PackedLayer;
 use crate::meta::{LayerKind, MOTION_CHANNELS};
 use crate::model::LayerWeights;
@@ -31,7 +31,7 @@ pub fn conv(g: &CpuGenerator, name: &str, input: &[f32], style: &[f32], batch: u
         LayerKind::Up => g.up_conv(l, p, x.clone(), style, finish),
         _ => g.keep_conv(l, p, x.clone(), style, finish),
     };
-    Some((to_bcjt(&run(false)), to_bcjt(&run(true))))
+    Some((to_bcjt(&run(Finish::No)), to_bcjt(&run(Finish::Now))))
 }
 
 /// The tap products of up layer `name` (the `up_conv` op without the overlap-add and blur of `demod`) on input

@@ -2,7 +2,7 @@
 //! bias, plus the coarser level's output upsampled ×2 in time and unpooled.
 
 use super::CpuGenerator;
-use super::act::Act;
+use super::act::{Act, Finish};
 use super::kernels::PackedLayer;
 use crate::meta::{MOTION_CHANNELS, TimePadding};
 use crate::model::LayerWeights;
@@ -10,7 +10,7 @@ use crate::model::LayerWeights;
 impl CpuGenerator {
     /// To-motion: U = 1 modulated conv to 4 channels + bias + unpool(upsample(skip)).
     pub(crate) fn to_motion(&self, layer: &LayerWeights, packed: &PackedLayer, x: &Act, s: &[f32], skip: Option<&Act>) -> Act {
-        let mut out = self.keep_conv(layer, packed, x.clone(), s, false); // x feeds the next level's up conv too
+        let mut out = self.keep_conv(layer, packed, x.clone(), s, Finish::No); // x feeds the next level's up conv too
         let (t, batch, r) = (out.frames, out.batch, out.row());
         let up = skip.map(|s| upsample_time(s, self.model.meta.time_padding()));
         let unpool = if skip.is_some() { self.model.meta.unpool(layer.spec.level) } else { Vec::new() };

@@ -5,9 +5,10 @@
 
 use rayon::prelude::*;
 
-use super::act::Act;
-use super::demod::{EntityStats, demod_bias_lrelu_with, overlap_add_blur};
+use super::act::{Act, Finish};
+use super::demod::{EntityStats, overlap_add_blur};
 use super::gemm::gemm;
+use super::keep_conv::finish_conv;
 use super::kernels::{PackedEntity, PackedLayer, direct_conv, frame_indices, small_conv, use_direct};
 use super::{CpuGenerator, SCRATCH};
 use crate::meta::TimePadding;
@@ -39,8 +40,8 @@ impl CpuGenerator {
     }
 
     /// Up conv into the finer level: per fine entity the tap products ([`Self::entity_taps`]) and, while they are in
-    /// cache, the overlap-add + blur of the epilogue ([`overlap_add_blur`]); then demod + bias + lrelu when `finish`.
-    pub(crate) fn up_conv(&self, layer: &LayerWeights, packed: &PackedLayer, x: Act, s: &[f32], finish: bool) -> Act {
+    /// cache, the overlap-add + blur of the epilogue ([`overlap_add_blur`]); then demod + bias + lrelu as `finish` says.
+    pub(crate) fn up_conv(&self, layer: &LayerWeights, packed: &PackedLayer, x: Act, s: &[f32], finish: Finish) -> Act {
         let spec = &layer.spec;
         let fine = &self.model.meta.levels[spec.level];
         let (c_n, o_n, u_n, tc, batch) = (spec.in_channels, spec.out_channels, spec.kernel, x.frames, x.batch);
@@ -59,7 +60,7 @@ impl CpuGenerator {
             .map(|(f, yf)| {
                 let pe = &packed.per_entity[f];
                 if pe.inputs.is_empty() {
-                    return if finish { EntityStats::of(yf, o_n, batch, tf) } else { EntityStats::default() };
+                    return if finish == Finish::No { EntityStats::default() } else { EntityStats::of(yf, o_n, batch, tf) };
                 }
                 SCRATCH.with(|cell| {
                     let mut buf = cell.borrow_mut();
@@ -73,12 +74,10 @@ impl CpuGenerator {
                     overlap_add_blur(p, (o_n, u_n), padding, batch, tc, yf);
                 });
                 // The demodulation's statistics while the entity's rows are in cache.
-                if finish { EntityStats::of(yf, o_n, batch, tf) } else { EntityStats::default() }
+                if finish == Finish::No { EntityStats::default() } else { EntityStats::of(yf, o_n, batch, tf) }
             })
             .collect();
-        if finish {
-            demod_bias_lrelu_with(&mut y, &layer.bias, &stats);
-        }
+        finish_conv(&mut y, &layer.bias, &stats, finish);
         y
     }
 
