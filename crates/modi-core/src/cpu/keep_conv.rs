@@ -7,11 +7,18 @@ use rayon::prelude::*;
 use super::act::{Act, Finish, Pending, SERIAL_FLOATS, for_each_chunk, zero_row_pads};
 use super::demod::{EntityStats, bias_lrelu, demod_bias_lrelu, demod_bias_lrelu_with, inverse_std};
 use super::f16_weights::axpy_f16;
+use super::f16_weights::to_f16;
 use super::gemm::{axpy_f32, gemm};
-use super::kernels::{NB, PackedLayer, direct_conv, frame_indices, small_conv, use_direct};
-use super::{CpuGenerator, F16_MAX_BATCH, SCRATCH};
+use super::kernels::{NB, PackedEntity, PackedLayer, direct_conv, frame_indices, small_conv, small_tiles, use_direct};
+use super::{CpuGenerator, F16_MAX_BATCH, Isa, SCRATCH, WeightPrecision};
 use crate::meta::{LayerKind, TimePadding};
 use crate::model::{LayerWeights, Model};
+
+/// Largest batch whose first layer runs on the small-batch kernel ([`CpuGenerator::first_layer`]). Against the
+/// previous paths (rows of K streamed once per sample up to B = 4, GEMM above), conv1's profiled time: B = 4
+/// 0.56–0.68 → 0.28–0.29 ms, B = 16 1.38–1.46 → 0.77–0.96 ms, B = 32 2.06–2.32 → 1.37–1.94 ms (AMD EPYC Zen 3,
+/// interleaved runs); larger batches keep the GEMM (not measured against it).
+const CONV1_SMALL_MAX_BATCH: usize = 32;
 
 impl CpuGenerator {
     /// [`Model::constant_response`] rearranged to `K[c][(j, o, t)]` (f32), the layout of [`Self::first_layer`].
@@ -34,14 +41,73 @@ impl CpuGenerator {
         out
     }
 
-    /// The first layer on the constant input: `s (B, C0) · K`, then demod + bias + lrelu.
+    /// [`Self::constant_response`] as small-batch tiles: the matrix `(J0·O0·T0) × C0` with `w[n][c] = K[c][n]`
+    /// (`small_to` 0 when its rows do not tile).
+    pub(crate) fn constant_tiles(model: &Model, const_response: &[f32], isa: Isa, precision: WeightPrecision) -> PackedEntity {
+        let c_n = model.layers[0].spec.in_channels;
+        let n = const_response.len() / c_n;
+        let small_to = isa.small_tile(n);
+        let (mut w_small, mut w_small_f16) = (Vec::new(), Vec::new());
+        if small_to > 0 {
+            let mut w = vec![0.0f32; n * c_n];
+            for c in 0..c_n {
+                for (nn, &v) in const_response[c * n..(c + 1) * n].iter().enumerate() {
+                    w[nn * c_n + c] = v;
+                }
+            }
+            let tiles = small_tiles(&w, n, c_n, small_to);
+            match precision {
+                WeightPrecision::F16 => w_small_f16 = to_f16(&tiles),
+                WeightPrecision::F32 => w_small = tiles,
+            }
+        }
+        PackedEntity { inputs: Vec::new(), w: Vec::new(), w_tiles: Vec::new(), tiling: None, w_small, w_small_f16, small_to }
+    }
+
+    /// `pre (B, n) = s (B, C0) · K` for B ≥ 2 on the small-batch kernel: K streamed once for the whole batch (the
+    /// samples are the kernel's frames), in tasks of whole tiles of rows.
+    fn first_layer_small(&self, s: &[f32], batch: usize, pre: &mut [f32]) {
+        let tiles = &self.const_tiles;
+        let (c_n, to) = (self.model.layers[0].spec.in_channels, tiles.small_to);
+        let n = pre.len() / batch;
+        // x[c·B + b] = s[b][c]: sample b is "frame" b + 1 of row c.
+        let mut x = vec![0.0f32; c_n * batch];
+        for b in 0..batch {
+            for c in 0..c_n {
+                x[c * batch + b] = s[b * c_n + c];
+            }
+        }
+        let offs: Vec<usize> = (0..c_n).map(|c| c * batch).collect();
+        let frames: Vec<usize> = (1..=batch).chain((batch % 2 == 1).then_some(batch)).collect();
+        let r = batch + 2;
+        let mut y = vec![0.0f32; n * r];
+        let rows_per_task = (n / (4 * rayon::current_num_threads())).max(to) / to * to;
+        y.par_chunks_mut(rows_per_task * r).enumerate().for_each(|(i, yc)| {
+            let rows = yc.len() / r;
+            let w = tiles.small_weights().rows(i * rows_per_task..i * rows_per_task + rows, c_n);
+            small_conv(self.isa, to, w, &offs, &x, rows, yc, r, &frames);
+        });
+        for b in 0..batch {
+            for (nn, p) in pre[b * n..(b + 1) * n].iter_mut().enumerate() {
+                *p = y[nn * r + b + 1];
+            }
+        }
+    }
+
+    /// The first layer on the constant input: `s (B, C0) · K` (one sample: K's rows streamed with axpy; 2 to
+    /// [`CONV1_SMALL_MAX_BATCH`]: the small-batch kernel; more: GEMM), then demod + bias + lrelu.
     pub(crate) fn first_layer(&self, s: &[f32], batch: usize) -> Act {
         let layer = &self.model.layers[0];
         let l0 = &self.model.meta.levels[0];
         let (c_n, o_n, j_n, t_n) = (layer.spec.in_channels, layer.spec.out_channels, l0.topology.entities, l0.frames);
         let n = j_n * o_n * t_n;
         let mut pre = vec![0.0f32; batch * n];
-        if batch <= F16_MAX_BATCH {
+        // Batches of 2..=32: the small-batch kernel, K read once for all samples (with f16 weights only up to
+        // F16_MAX_BATCH, where its tiles are f16); one sample: K streamed as rows; larger batches: GEMM.
+        let small = (2..=CONV1_SMALL_MAX_BATCH).contains(&batch) && self.const_tiles.small_to > 0 && (batch <= F16_MAX_BATCH || self.half.is_none());
+        if small {
+            self.first_layer_small(s, batch, &mut pre);
+        } else if batch <= F16_MAX_BATCH {
             // Vector-matrix: streaming K once per sample beats packing it for a GEMM.
             // Each thread streams its own column range of every row of K (one thread alone does not reach the
             // machine's read bandwidth).

@@ -135,7 +135,7 @@ fn direct_tiles(w: &[f32], rows: usize, k: usize, tiling: DirectTiling) -> Vec<f
 }
 
 /// `w` (`rows × k`, row-major, rows a multiple of `to`) as the small-batch kernel's `[rows/to][K][to]` tiles.
-fn small_tiles(w: &[f32], rows: usize, k: usize, to: usize) -> Vec<f32> {
+pub(crate) fn small_tiles(w: &[f32], rows: usize, k: usize, to: usize) -> Vec<f32> {
     let mut out = vec![0.0f32; rows * k];
     for ob in 0..rows / to {
         for kk in 0..k {
@@ -456,11 +456,20 @@ pub(crate) enum SmallWeights<'a> {
     F16(&'a [u16]),
 }
 
-impl SmallWeights<'_> {
+impl<'a> SmallWeights<'a> {
     fn len(&self) -> usize {
         match self {
             SmallWeights::F32(w) => w.len(),
             SmallWeights::F16(w) => w.len(),
+        }
+    }
+
+    /// The tiles of output rows `rows` (whole tiles) of weights with `k` columns.
+    pub(crate) fn rows(self, rows: std::ops::Range<usize>, k: usize) -> SmallWeights<'a> {
+        let at = rows.start * k..rows.end * k;
+        match self {
+            SmallWeights::F32(w) => SmallWeights::F32(&w[at]),
+            SmallWeights::F16(w) => SmallWeights::F16(&w[at]),
         }
     }
 }

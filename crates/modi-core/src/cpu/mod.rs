@@ -164,6 +164,10 @@ pub struct CpuGenerator {
     /// The first layer only ever sees the learned constant, so its modulated conv is a linear map of the style:
     /// `pre_demod[b] = s[b] · const_response`, with `const_response` `(C0, J0·O0·T0)` (entity, channel, frame order).
     const_response: Vec<f32>,
+    /// `const_response` transposed into the small-batch kernel's tiles (rows `J0·O0·T0`, `K = C0`), in the
+    /// precision of the small-batch weights, for batches of 2 to 32 ([`Self::first_layer`]); no tiles when the
+    /// row count does not tile.
+    const_tiles: kernels::PackedEntity,
     /// The encoder, repacked, when the model has one.
     encoder: Option<encoder::CpuEncoder>,
     /// The discriminator, repacked, when the model has one.
@@ -210,7 +214,8 @@ impl CpuGenerator {
         let encoder = model.encoder.as_ref().map(|e| encoder::CpuEncoder::with_isa(&model.meta, e, isa));
         let discriminator = model.discriminator.as_ref().map(|d| discriminator::CpuDiscriminator::with_isa(&model.meta, d, isa));
         let half = (precision == WeightPrecision::F16).then(|| HalfWeights::new(&model, &const_response));
-        Self { model, packed, const_response, encoder, discriminator, isa, half }
+        let const_tiles = Self::constant_tiles(&model, &const_response, isa, precision);
+        Self { model, packed, const_response, const_tiles, encoder, discriminator, isa, half }
     }
 
     /// The storage precision of the small-batch weights.
