@@ -39,25 +39,36 @@ fn finish(t: f32, activate: bool) -> f32 {
     if activate { if t < 0.0 { 0.2 * t * SQRT2 } else { t * SQRT2 } } else { t }
 }
 
-/// `y[b][o] = finish(row_dot(x[b], o) + bias[o])`. Output rows are split over the threads when the weight is large
-/// (a 512 x 512 mapping layer is 1 MiB: memory-bound on one core).
+/// `y[b][o] = finish(row_dot(x[b], o) + bias[o])`. Each weight row is used for every sample while it is in cache
+/// (the weights are read once per call, not once per sample), and the output rows are split over the threads when
+/// the weight is large (a 512 x 512 mapping layer is 1 MiB: memory-bound on one core).
 fn matvec(x: &[f32], bias: &[f32], batch: usize, inp: usize, out: usize, activate: bool, row_dot: impl Fn(&[f32], usize) -> f32 + Sync) -> Vec<f32> {
     const ROWS_PER_TASK: usize = 64;
-    let mut y = vec![0.0f32; batch * out];
-    let row = |xb: &[f32], o: usize| finish(row_dot(xb, o) + bias[o], activate);
-    for b in 0..batch {
-        let xb = &x[b * inp..(b + 1) * inp];
-        let yb = &mut y[b * out..(b + 1) * out];
-        if out * inp >= 1 << 16 {
-            yb.par_chunks_mut(ROWS_PER_TASK).enumerate().for_each(|(c, ys)| {
-                for (i, v) in ys.iter_mut().enumerate() {
-                    *v = row(xb, c * ROWS_PER_TASK + i);
-                }
-            });
-        } else {
-            for (o, v) in yb.iter_mut().enumerate() {
-                *v = row(xb, o);
+    let row = |o: usize, yo: &mut [f32]| {
+        for (b, v) in yo.iter_mut().enumerate() {
+            *v = finish(row_dot(&x[b * inp..(b + 1) * inp], o) + bias[o], activate);
+        }
+    };
+    // yt[o][b], then transposed to y[b][o] (one copy of B·out floats).
+    let mut yt = vec![0.0f32; out * batch];
+    if out * inp >= 1 << 16 {
+        yt.par_chunks_mut(ROWS_PER_TASK * batch).enumerate().for_each(|(c, ys)| {
+            for (i, yo) in ys.chunks_exact_mut(batch).enumerate() {
+                row(c * ROWS_PER_TASK + i, yo);
             }
+        });
+    } else {
+        for (o, yo) in yt.chunks_exact_mut(batch).enumerate() {
+            row(o, yo);
+        }
+    }
+    if batch == 1 {
+        return yt;
+    }
+    let mut y = vec![0.0f32; batch * out];
+    for (o, yo) in yt.chunks_exact(batch).enumerate() {
+        for (b, &v) in yo.iter().enumerate() {
+            y[b * out + o] = v;
         }
     }
     y

@@ -33,27 +33,42 @@ impl CpuGenerator {
     pub(crate) fn styles_small_batch(&self, wplus: &[f32], batch: usize) -> Vec<Vec<f32>> {
         debug_assert!(batch <= F16_MAX_BATCH);
         let (layers, d, n_latent) = (&self.model.layers, self.model.meta.latent_dim, self.model.meta.n_latent);
-        let mut out: Vec<Vec<f32>> = layers.iter().map(|l| vec![0.0f32; batch * l.spec.in_channels]).collect();
-        let mut tasks: Vec<(usize, usize, usize, &mut [f32])> = Vec::new();
-        for (index, s) in out.iter_mut().enumerate() {
-            for (b, sb) in s.chunks_mut(layers[index].spec.in_channels).enumerate() {
-                for (chunk, rows) in sb.chunks_mut(ROWS_PER_TASK).enumerate() {
-                    tasks.push((index, b, chunk * ROWS_PER_TASK, rows));
-                }
+        // Per layer `st[o][b]`, transposed to `(B, C)` at the end: each weight row serves every sample while in cache.
+        let mut st: Vec<Vec<f32>> = layers.iter().map(|l| vec![0.0f32; l.spec.in_channels * batch]).collect();
+        let mut tasks: Vec<(usize, usize, &mut [f32])> = Vec::new();
+        for (index, s) in st.iter_mut().enumerate() {
+            for (chunk, rows) in s.chunks_mut(ROWS_PER_TASK * batch).enumerate() {
+                tasks.push((index, chunk * ROWS_PER_TASK, rows));
             }
         }
-        tasks.into_par_iter().for_each(|(index, b, o0, rows)| {
+        tasks.into_par_iter().for_each(|(index, o0, rows)| {
             let layer = &layers[index];
-            let w = &wplus[(b * n_latent + layer.spec.latent_row) * d..][..d];
-            for (i, v) in rows.iter_mut().enumerate() {
+            for (i, yo) in rows.chunks_exact_mut(batch).enumerate() {
                 let o = o0 + i;
-                let dot = match &self.half {
-                    Some(h) => dot_f16(self.isa, w, &h.modulation[index][o * d..(o + 1) * d]),
-                    None => dot_f32(self.isa, w, &layer.modulation_weight[o * d..(o + 1) * d]),
-                };
-                *v = dot + layer.modulation_bias[o];
+                for (b, v) in yo.iter_mut().enumerate() {
+                    let w = &wplus[(b * n_latent + layer.spec.latent_row) * d..][..d];
+                    let dot = match &self.half {
+                        Some(h) => dot_f16(self.isa, w, &h.modulation[index][o * d..(o + 1) * d]),
+                        None => dot_f32(self.isa, w, &layer.modulation_weight[o * d..(o + 1) * d]),
+                    };
+                    *v = dot + layer.modulation_bias[o];
+                }
             }
         });
+        let out: Vec<Vec<f32>> = st
+            .iter()
+            .zip(layers)
+            .map(|(s, l)| {
+                let c_n = l.spec.in_channels;
+                let mut v = vec![0.0f32; batch * c_n];
+                for (o, so) in s.chunks_exact(batch).enumerate() {
+                    for (b, &x) in so.iter().enumerate() {
+                        v[b * c_n + o] = x;
+                    }
+                }
+                v
+            })
+            .collect();
         out
     }
 }
