@@ -28,8 +28,30 @@ pub(crate) struct EntityStats {
 }
 
 impl EntityStats {
-    /// Of one entity's `o_n` rows (`Act` row layout, `B` samples of `t` frames).
+    /// Of one entity's `o_n` rows (`Act` row layout, `B` samples of `t` frames). On x86-64 with AVX2 the same code
+    /// compiled for 256-bit vectors (4 f64 lanes instead of SSE2's 2; each lane sums in the same order, so the
+    /// results are identical).
     pub(crate) fn of(rows: &[f32], o_n: usize, batch: usize, t: usize) -> Self {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2 (checked on the line above).
+            return unsafe { Self::of_avx2(rows, o_n, batch, t) };
+        }
+        Self::of_any(rows, o_n, batch, t)
+    }
+
+    /// [`Self::of`] for AVX2.
+    ///
+    /// # Safety
+    /// The CPU has AVX2.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn of_avx2(rows: &[f32], o_n: usize, batch: usize, t: usize) -> Self {
+        Self::of_any(rows, o_n, batch, t)
+    }
+
+    #[inline(always)]
+    fn of_any(rows: &[f32], o_n: usize, batch: usize, t: usize) -> Self {
         let r = rows.len() / o_n;
         let mut mean_m2 = Vec::with_capacity(o_n * batch);
         for o in 0..o_n {
@@ -87,6 +109,7 @@ pub(crate) fn bias_lrelu(y: f32, bias: f32) -> f32 {
 
 /// `Σ f(x[i])` in f64 over 8 independent lanes (vectorises; one running sum is latency-bound at a quarter element
 /// per cycle, which made the statistics cost as much as a keep conv's kernel at B = 16).
+#[inline(always)]
 fn lane_sum(x: &[f32], f: impl Fn(f64) -> f64) -> f64 {
     let mut acc = [0.0f64; 8];
     let chunks = x.chunks_exact(8);
