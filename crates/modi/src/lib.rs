@@ -20,8 +20,8 @@
 //! README's "Speed" section has the table, the bandwidth floor and FMA peak it is compared to, and the other
 //! machines measured. For batches of one where the weights' bytes bound the time, [`BackendChoice::CpuF16`]
 //! (opt-in f16 weights, 1.3e-3 relative error) halves what is read: 1.65 ms at B = 1 in the same run. On a 2-core
-//! AMD EPYC with AVX2 only (Zen 3) the CPU backend took 3.4 ms at B = 1 (29.6× the official fast path, 2.6 ms
-//! with f16 weights), 468 motions/s at B = 16 (90× `--conv3fast`) and 472 at B = 256.
+//! AMD EPYC with AVX2 only (Zen 3) the CPU backend took 2.9 ms at B = 1 (24.7× the official fast path of the same
+//! run; 2.5–2.8 ms with f16 weights), 514 motions/s at B = 16 (89× the official code) and 490 at B = 256.
 
 pub mod generator;
 pub mod invert;
