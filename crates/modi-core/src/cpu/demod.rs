@@ -3,7 +3,7 @@
 //! forward from per-entity statistics the convs gather while each entity's rows are in cache, [`EntityStats`]).
 
 use super::SQRT2;
-use super::act::{Act, SERIAL_FLOATS, for_each_chunk};
+use super::act::{Act, Finish, SERIAL_FLOATS, for_each_chunk};
 use crate::meta::TimePadding;
 
 /// Data demodulation (divide each (b, o) map by its unbiased std over (J, T), no epsilon), then
@@ -38,6 +38,11 @@ impl EntityStats {
             return unsafe { Self::of_avx2(rows, o_n, batch, t) };
         }
         Self::of_any(rows, o_n, batch, t)
+    }
+
+    /// [`Self::of`] when `finish` needs the statistics, else none.
+    pub(crate) fn unless_no(finish: Finish, rows: &[f32], o_n: usize, batch: usize, t: usize) -> Self {
+        if finish == Finish::No { Self::default() } else { Self::of(rows, o_n, batch, t) }
     }
 
     /// [`Self::of`] for AVX2.

@@ -224,7 +224,7 @@ impl CpuGenerator {
                 let t = x.frames;
                 yj.chunks_mut(r).for_each(|row| zero_row_pads(row, x.batch, t));
                 // The demodulation's statistics while the entity's rows are in cache.
-                if finish == Finish::No { EntityStats::default() } else { EntityStats::of(yj, o_n, x.batch, t) }
+                EntityStats::unless_no(finish, yj, o_n, x.batch, t)
             })
             .collect();
         finish_conv(&mut y, &layer.bias, &stats, finish);

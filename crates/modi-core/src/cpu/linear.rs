@@ -62,9 +62,15 @@ fn matvec(x: &[f32], bias: &[f32], batch: usize, inp: usize, out: usize, activat
             row(o, yo);
         }
     }
+    by_sample(yt, batch)
+}
+
+/// `yt (out, B)` → `(B, out)`.
+pub(crate) fn by_sample(yt: Vec<f32>, batch: usize) -> Vec<f32> {
     if batch == 1 {
         return yt;
     }
+    let out = yt.len() / batch;
     let mut y = vec![0.0f32; batch * out];
     for (o, yo) in yt.chunks_exact(batch).enumerate() {
         for (b, &v) in yo.iter().enumerate() {

@@ -5,7 +5,7 @@ use rayon::prelude::*;
 
 use super::f16_weights::dot_f16;
 use super::gemm::dot_f32;
-use super::linear::{linear, linear_f16};
+use super::linear::{by_sample, linear, linear_f16};
 use super::{CpuGenerator, F16_MAX_BATCH};
 
 /// Output rows per task of [`CpuGenerator::styles_small_batch`].
@@ -55,20 +55,6 @@ impl CpuGenerator {
                 }
             }
         });
-        let out: Vec<Vec<f32>> = st
-            .iter()
-            .zip(layers)
-            .map(|(s, l)| {
-                let c_n = l.spec.in_channels;
-                let mut v = vec![0.0f32; batch * c_n];
-                for (o, so) in s.chunks_exact(batch).enumerate() {
-                    for (b, &x) in so.iter().enumerate() {
-                        v[b * c_n + o] = x;
-                    }
-                }
-                v
-            })
-            .collect();
-        out
+        st.into_iter().map(|s| by_sample(s, batch)).collect()
     }
 }

@@ -59,22 +59,22 @@ impl CpuGenerator {
             .enumerate()
             .map(|(f, yf)| {
                 let pe = &packed.per_entity[f];
-                if pe.inputs.is_empty() {
-                    return if finish == Finish::No { EntityStats::default() } else { EntityStats::of(yf, o_n, batch, tf) };
+                // A fine entity without coarse inputs keeps its zero rows.
+                if !pe.inputs.is_empty() {
+                    SCRATCH.with(|cell| {
+                        let mut buf = cell.borrow_mut();
+                        let p_len = u_n * o_n * rc;
+                        let col_len = if pe.inputs.len() == 1 { 0 } else { pe.inputs.len() * c_n * rc };
+                        if buf.len() < p_len + col_len {
+                            buf.resize(p_len + col_len, 0.0);
+                        }
+                        let (p, rest) = buf.split_at_mut(p_len);
+                        self.entity_taps(pe, (c_n, o_n, u_n), &xs, &frames, p, &mut rest[..col_len]);
+                        overlap_add_blur(p, (o_n, u_n), padding, batch, tc, yf);
+                    });
                 }
-                SCRATCH.with(|cell| {
-                    let mut buf = cell.borrow_mut();
-                    let p_len = u_n * o_n * rc;
-                    let col_len = if pe.inputs.len() == 1 { 0 } else { pe.inputs.len() * c_n * rc };
-                    if buf.len() < p_len + col_len {
-                        buf.resize(p_len + col_len, 0.0);
-                    }
-                    let (p, rest) = buf.split_at_mut(p_len);
-                    self.entity_taps(pe, (c_n, o_n, u_n), &xs, &frames, p, &mut rest[..col_len]);
-                    overlap_add_blur(p, (o_n, u_n), padding, batch, tc, yf);
-                });
                 // The demodulation's statistics while the entity's rows are in cache.
-                if finish == Finish::No { EntityStats::default() } else { EntityStats::of(yf, o_n, batch, tf) }
+                EntityStats::unless_no(finish, yf, o_n, batch, tf)
             })
             .collect();
         finish_conv(&mut y, &layer.bias, &stats, finish);
