@@ -660,11 +660,11 @@ mod tests {
         let k = 29;
         let mut worst = 0.0f64;
         for isa in Isa::supported() {
-            for o_n in [16, 32, 64, 128] {
+            // Every ISA tiles 32, 64 and 128 channels; AVX2 also 16.
+            let tiled: Vec<usize> = [16, 32, 64, 128].into_iter().filter(|&o_n| isa.small_tile(o_n) > 0).collect();
+            assert!(tiled.len() >= 3, "{isa:?}: small-batch tiles for only {tiled:?} channels");
+            for o_n in tiled {
                 let pe = entity(isa, o_n, k);
-                if pe.small_to == 0 {
-                    continue;
-                }
                 for n in [1, 2, 3, 4, 6, 8, 10, 12, 14, 16, 20, 22, 32, 64] {
                     let r = n + 8;
                     let x = values(6 * r, n);
